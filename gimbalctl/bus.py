@@ -1,0 +1,336 @@
+"""The hardware boundary: the ServoBus protocol, tick/radian conversion, the backend registry.
+
+A backend implements a handful of small hooks (``_open``, ``_close``,
+``_set_torque``, ``_write_goal_ticks``, ``_read_raw``, ``_read_reg``,
+``_write_reg``, ``_reboot``) in raw register units. Everything shared —
+limit checks, tick conversion, idempotent open/close, torque off on close —
+lives here, in :class:`ServoBus`, so each backend stays small.
+
+Backends are chosen by URL scheme and imported lazily::
+
+    sim://?config=configs/yaw-pitch-roll.toml       in-process MuJoCo, sim time
+    dxl:///dev/ttyUSB0?baud=4000000                 real servos (or the emulator's pty)
+
+Units: joint angles in radians measured from the servo's centre tick 2048
+(``ticks = 2048 + q·4096/2π``); velocities in rad/s (register unit 0.229 rpm).
+"""
+from __future__ import annotations
+
+import importlib
+import math
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, Sequence
+from urllib.parse import parse_qsl, urlsplit
+
+from .config import CENTER_TICK, TICKS_PER_REV, GimbalConfig
+from .errors import BusError, InputError, LimitError
+
+__all__ = [
+    "ServoBus", "ServoState", "Clock", "WallClock", "open_bus", "register_backend", "backends",
+    "rad_to_ticks", "ticks_to_rad", "VELOCITY_UNIT", "parse_bus_url", "ADDR",
+]
+
+RAD_PER_TICK = 2.0 * math.pi / TICKS_PER_REV
+VELOCITY_UNIT = 0.229 * 2.0 * math.pi / 60.0     # rad/s per Present Velocity unit
+LIMIT_TOL = 1e-9                                 # rad: float noise allowed at a limit
+
+
+class ADDR:
+    """X-series control-table addresses used above the backends (size in the comment)."""
+
+    MODEL_NUMBER = 0            # 2
+    FIRMWARE_VERSION = 6        # 1
+    ID = 7                      # 1
+    BAUD_RATE = 8               # 1
+    RETURN_DELAY_TIME = 9       # 1
+    DRIVE_MODE = 10             # 1
+    OPERATING_MODE = 11         # 1
+    HOMING_OFFSET = 20          # 4
+    PWM_LIMIT = 36              # 2
+    VELOCITY_LIMIT = 44         # 4
+    MAX_POSITION_LIMIT = 48     # 4
+    MIN_POSITION_LIMIT = 52     # 4
+    SHUTDOWN = 63               # 1
+    TORQUE_ENABLE = 64          # 1
+    LED = 65                    # 1
+    STATUS_RETURN_LEVEL = 68    # 1
+    HARDWARE_ERROR_STATUS = 70  # 1
+    POSITION_D_GAIN = 80        # 2
+    POSITION_I_GAIN = 82        # 2
+    POSITION_P_GAIN = 84        # 2
+    FEEDFORWARD_2ND_GAIN = 88   # 2
+    FEEDFORWARD_1ST_GAIN = 90   # 2
+    BUS_WATCHDOG = 98           # 1
+    GOAL_PWM = 100              # 2
+    PROFILE_ACCELERATION = 108  # 4
+    PROFILE_VELOCITY = 112      # 4
+    GOAL_POSITION = 116         # 4
+    MOVING = 122                # 1
+    MOVING_STATUS = 123         # 1
+    PRESENT_CURRENT = 126       # 2
+    PRESENT_VELOCITY = 128      # 4
+    PRESENT_POSITION = 132      # 4
+    PRESENT_INPUT_VOLTAGE = 144  # 2
+    PRESENT_TEMPERATURE = 146   # 1
+
+
+def rad_to_ticks(q: float) -> int:
+    """Servo angle (rad from the centre) → Goal Position ticks (rounded)."""
+    return int(round(CENTER_TICK + q / RAD_PER_TICK))
+
+
+def ticks_to_rad(t: int) -> float:
+    """Present/Goal Position ticks → servo angle (rad from the centre)."""
+    return (t - CENTER_TICK) * RAD_PER_TICK
+
+
+# --------------------------------------------------------------------------- clocks
+
+class Clock:
+    """What the controller paces itself with: ``now()`` in seconds, ``sleep_until(t)``."""
+
+    def now(self) -> float:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def sleep_until(self, t: float) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    @property
+    def realtime(self) -> bool:
+        return True
+
+
+class WallClock(Clock):
+    """Monotonic wall clock; ``sleep_until`` sleeps, then spins the last 0.3 ms for accuracy."""
+
+    def now(self) -> float:
+        return time.perf_counter()
+
+    def sleep_until(self, t: float) -> None:
+        while True:
+            d = t - time.perf_counter()
+            if d <= 0:
+                return
+            if d > 0.0006:
+                time.sleep(d - 0.0003)
+
+
+# --------------------------------------------------------------------------- the protocol
+
+@dataclass(frozen=True)
+class ServoState:
+    """One read of every joint, base → payload.
+
+    positions: rad (servo angle), velocities: rad/s, errors: Hardware Error
+    Status bits per servo (0 = healthy), time: the bus clock in s when read.
+    """
+
+    positions: tuple[float, float, float]
+    velocities: tuple[float, float, float]
+    errors: tuple[int, int, int]
+    time: float
+
+
+class ServoBus(ABC):
+    """A bus with the gimbal's three servos on it. Open it with :func:`open_bus`.
+
+    All methods take and return joint-ordered values (base → payload). Use as
+    a context manager: leaving it switches torque off and closes the port,
+    whatever happened.
+    """
+
+    scheme: str = ""
+
+    def __init__(self, config: GimbalConfig, **options: Any):
+        self.config = config
+        self.options = options
+        self._is_open = False
+        self._torque = False
+        j = config.joints
+        # tick limits: inside the angle limits after rounding
+        self._tick_lo = tuple(math.ceil(CENTER_TICK + x.min / RAD_PER_TICK - 1e-9) for x in j)
+        self._tick_hi = tuple(math.floor(CENTER_TICK + x.max / RAD_PER_TICK + 1e-9) for x in j)
+
+    # ----------------------------------------------------------- backend hooks
+    @abstractmethod
+    def _open(self) -> None: ...
+
+    @abstractmethod
+    def _close(self) -> None: ...
+
+    @abstractmethod
+    def _set_torque(self, on: bool) -> None: ...
+
+    @abstractmethod
+    def _write_goal_ticks(self, ticks: Sequence[int]) -> None: ...
+
+    @abstractmethod
+    def _read_raw(self) -> tuple[Sequence[int], Sequence[int], Sequence[int], float]:
+        """(position ticks, velocity units, hardware error bits, time) for every joint."""
+
+    @abstractmethod
+    def _read_reg(self, servo_id: int, address: int, size: int) -> int: ...
+
+    @abstractmethod
+    def _write_reg(self, servo_id: int, address: int, size: int, value: int) -> None: ...
+
+    @abstractmethod
+    def _reboot(self, servo_id: int) -> None: ...
+
+    def _configure(self) -> None:
+        """Write the config's servo settings (torque is off). Default: nothing."""
+
+    @property
+    @abstractmethod
+    def clock(self) -> Clock: ...
+
+    # ----------------------------------------------------------- lifecycle
+    @property
+    def is_open(self) -> bool:
+        return self._is_open
+
+    def open(self) -> "ServoBus":
+        """Open the port and check the servos are there. Idempotent."""
+        if not self._is_open:
+            self._open()
+            self._is_open = True
+        return self
+
+    def close(self) -> None:
+        """Switch torque off (best effort) and close. Idempotent; never raises for a dead bus."""
+        if not self._is_open:
+            return
+        try:
+            if self._torque:
+                self.torque(False)
+        except BusError:
+            pass
+        finally:
+            self._is_open = False
+            self._close()
+
+    def __enter__(self) -> "ServoBus":
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _check_open(self) -> None:
+        if not self._is_open:
+            raise BusError(f"{self.scheme}:// bus is not open")
+
+    # ----------------------------------------------------------- operations
+    def configure(self) -> None:
+        """Write operating mode, position limits and settings from the config. Torque must be off."""
+        self._check_open()
+        if self._torque:
+            raise BusError("configure() needs torque off (EEPROM is locked while torque is on)")
+        self._configure()
+
+    def torque(self, on: bool) -> None:
+        """Switch torque on or off on every joint."""
+        self._check_open()
+        self._set_torque(bool(on))
+        self._torque = bool(on)
+
+    @property
+    def torque_enabled(self) -> bool:
+        return self._torque
+
+    def write_goals(self, q: Sequence[float]) -> None:
+        """Goal positions (rad) for all joints in one transaction.
+
+        Refuses (``LimitError``, nothing sent) any angle outside its joint
+        limits or not finite: the last guard before the servos.
+        """
+        self._check_open()
+        if len(q) != 3:
+            raise InputError(f"write_goals: expected 3 joint angles, got {len(q)}")
+        ticks = []
+        for x, j, lo, hi in zip(q, self.config.joints, self._tick_lo, self._tick_hi):
+            if not (math.isfinite(x) and j.min - LIMIT_TOL <= x <= j.max + LIMIT_TOL):
+                raise LimitError(f"goal for joint {j.name} = {math.degrees(x):.3f} deg is outside its "
+                                 f"limits [{math.degrees(j.min):.3f}, {math.degrees(j.max):.3f}] deg; "
+                                 "nothing was sent")
+            ticks.append(min(max(rad_to_ticks(x), lo), hi))
+        self._write_goal_ticks(ticks)
+
+    def read_state(self) -> ServoState:
+        """Positions, velocities and hardware error bits of all joints in one transaction."""
+        self._check_open()
+        pos, vel, err, t = self._read_raw()
+        return ServoState(tuple(ticks_to_rad(p) for p in pos),  # type: ignore[arg-type]
+                          tuple(v * VELOCITY_UNIT for v in vel),  # type: ignore[arg-type]
+                          tuple(int(e) for e in err), t)  # type: ignore[arg-type]
+
+    def read_register(self, joint: int | str, address: int, size: int) -> int:
+        """Read one control-table item (raw, signed for 4-byte items) of one joint."""
+        self._check_open()
+        return self._read_reg(self._joint(joint).id, address, size)
+
+    def write_register(self, joint: int | str, address: int, size: int, value: int) -> None:
+        """Write one control-table item (raw) of one joint."""
+        self._check_open()
+        self._write_reg(self._joint(joint).id, address, size, int(value))
+
+    def reboot(self, joints: Sequence[int | str] | None = None) -> None:
+        """Reboot servos (all by default): the only way to clear a latched hardware error."""
+        self._check_open()
+        for j in (joints if joints is not None else range(3)):
+            self._reboot(self._joint(j).id)
+        self._torque = False
+
+    def _joint(self, joint: int | str):  # -> JointConfig
+        if isinstance(joint, str):
+            return self.config.joint(joint)
+        return self.config.joints[joint]
+
+
+# --------------------------------------------------------------------------- registry
+
+_BACKENDS: dict[str, str] = {
+    "sim": "gimbalctl_sim.simbus:SimBus",
+    "dxl": "gimbalctl.dynamixel:DynamixelBus",
+}
+
+
+def register_backend(scheme: str, target: str | Callable[..., ServoBus]) -> None:
+    """Register a backend class (or ``"module:Class"``, imported on first use) for a URL scheme."""
+    _BACKENDS[scheme] = target  # type: ignore[assignment]
+
+
+def backends() -> tuple[str, ...]:
+    return tuple(sorted(_BACKENDS))
+
+
+def parse_bus_url(url: str) -> tuple[str, str, dict[str, str]]:
+    """``"dxl:///dev/ttyUSB0?baud=1000000"`` → ``("dxl", "/dev/ttyUSB0", {"baud": "1000000"})``."""
+    parts = urlsplit(url)
+    if not parts.scheme or "://" not in url:
+        raise InputError(f"bus URL {url!r}: expected SCHEME://..., e.g. sim:// or dxl:///dev/ttyUSB0; "
+                         f"known schemes: {', '.join(backends())}")
+    return parts.scheme, parts.netloc + parts.path, dict(parse_qsl(parts.query))
+
+
+def open_bus(url: str, config: GimbalConfig, **options: Any) -> ServoBus:
+    """Create the backend for ``url`` and open it. Unknown schemes name the known ones."""
+    scheme, path, query = parse_bus_url(url)
+    target: Any = _BACKENDS.get(scheme)
+    if target is None:
+        raise InputError(f"bus URL {url!r}: unknown scheme {scheme!r}; known: {', '.join(backends())}")
+    if isinstance(target, str):
+        mod, _, cls = target.partition(":")
+        target = getattr(importlib.import_module(mod), cls)
+    bus: ServoBus = target(config, path=path, **{**query, **options})
+    return bus.open()
+
+
+def options_float(options: Mapping[str, Any], key: str, default: float) -> float:
+    """A numeric URL/keyword option, with an error naming it."""
+    v = options.get(key, default)
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        raise InputError(f"bus option {key}={v!r}: expected a number") from None

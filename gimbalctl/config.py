@@ -1,0 +1,382 @@
+"""Gimbal configuration: TOML files → frozen, validated dataclasses.
+
+Conventions
+-----------
+* A joint angle ``q`` (radians inside, ``*_deg`` in files) is the servo's own
+  angle, measured from its centre tick 2048: ``ticks = 2048 + q · 4096 / 2π``.
+  Limits (``min_deg``, ``max_deg``) are on ``q``.
+* The geometric rotation of a joint is ``direction · (q − zero)`` about its
+  ``axis`` (x, y or z of the previous link's frame), so forward kinematics is
+  ``R = Rot(a0, s0(q0 − z0)) · Rot(a1, s1(q1 − z1)) · Rot(a2, s2(q2 − z2))``.
+* Joints are listed base → payload.
+
+The file layout (see configs/*.toml for complete examples)::
+
+    [gimbal]                      name, mjcf (model file in sim/), description
+    [bus]                         url, baud, rate_hz, latency_timer_ms, watchdog_ms
+    [stop]                        on_exit = "torque_off" | "hold" | "park"
+    [[joints]]                    three tables, base → payload
+    [orientations.home]           quat = [w, x, y, z] | euler = "ZYX" + deg = [a, b, c]
+    [orientations.park]           ... | joints_deg = [q0, q1, q2]
+
+Everything is validated once, at load; an error names the file, the key and
+what is allowed.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from .errors import ConfigError
+
+__all__ = [
+    "SERVO_MODELS", "ServoModel", "JointConfig", "BusConfig", "NamedOrientation",
+    "GimbalConfig", "load_config", "parse_config", "default_config_path", "resolve_config",
+    "CONFIG_DIR", "DEFAULT_CONFIG",
+]
+
+TICKS_PER_REV = 4096
+CENTER_TICK = 2048
+EXTENDED_MAX_TICK = 1_048_575
+
+
+@dataclass(frozen=True)
+class ServoModel:
+    """Datasheet facts of one Dynamixel model (12 V unless stated)."""
+
+    name: str
+    model_number: int
+    stall_torque: float          # N·m
+    no_load_speed: float         # rad/s
+    modes: tuple[int, ...]       # supported operating modes
+    velocity_limit_default: int  # 0.229 rpm units
+    position_p_gain: int
+    position_d_gain: int
+
+
+SERVO_MODELS: dict[str, ServoModel] = {
+    "XM430-W350": ServoModel("XM430-W350", 1020, 4.1, 46 * 2 * math.pi / 60, (0, 1, 3, 4, 5, 16), 200, 800, 0),
+    "XL430-W250": ServoModel("XL430-W250", 1060, 1.4, 57 * 2 * math.pi / 60, (1, 3, 4, 16), 265, 640, 4000),
+    "XM540-W270": ServoModel("XM540-W270", 1120, 10.6, 30 * 2 * math.pi / 60, (0, 1, 3, 4, 5, 16), 128, 800, 0),
+}
+
+AXES = ("x", "y", "z")
+STOP_ACTIONS = ("torque_off", "hold", "park")
+DEFAULT_CONFIG = "yaw-pitch-roll"
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+@dataclass(frozen=True)
+class JointConfig:
+    """One joint/servo. Angles in radians (converted from the file's degrees)."""
+
+    name: str
+    id: int
+    servo: str
+    axis: str                 # "x" | "y" | "z"
+    direction: int            # +1 | -1
+    zero: float               # rad
+    min: float                # rad, on the servo angle q
+    max: float                # rad
+    max_velocity: float       # rad/s
+    max_acceleration: float   # rad/s²
+    mode: int                 # 3 position, 4 extended position
+
+    @property
+    def model(self) -> ServoModel:
+        return SERVO_MODELS[self.servo]
+
+    @property
+    def axis_index(self) -> int:
+        return AXES.index(self.axis)
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    url: str = "sim://"
+    baud: int = 4_000_000
+    rate_hz: float = 200.0
+    latency_timer_ms: int = 1
+    watchdog_ms: int = 100     # bus watchdog armed on real servos; 0 disables
+
+
+@dataclass(frozen=True)
+class NamedOrientation:
+    """A named pose: an orientation (unit quaternion w,x,y,z) or, for a joint pose, joint angles (rad)."""
+
+    name: str
+    quat: tuple[float, float, float, float] | None = None
+    joints: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class GimbalConfig:
+    name: str
+    joints: tuple[JointConfig, JointConfig, JointConfig]
+    bus: BusConfig = field(default_factory=BusConfig)
+    orientations: Mapping[str, NamedOrientation] = field(default_factory=dict)
+    stop: str = "torque_off"
+    mjcf: str | None = None
+    description: str = ""
+    source: str | None = None   # path of the file it came from
+
+    @property
+    def sequence(self) -> str:
+        """Intrinsic Euler sequence of the joint axes, base → payload, e.g. "ZYX"."""
+        return "".join(j.axis.upper() for j in self.joints)
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return tuple(j.name for j in self.joints)
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        return tuple(j.id for j in self.joints)
+
+    def joint(self, name: str) -> JointConfig:
+        for j in self.joints:
+            if j.name == name:
+                return j
+        raise ConfigError(f"no joint named {name!r}; joints are {', '.join(self.joint_names)}",
+                          file=self.source)
+
+
+# --------------------------------------------------------------------------- parsing
+
+class _Reader:
+    """Typed access to one TOML table that records which keys were used."""
+
+    def __init__(self, table: Mapping[str, Any], prefix: str, file: str | None):
+        if not isinstance(table, Mapping):
+            raise ConfigError(f"expected a table, got {type(table).__name__}", file=file, key=prefix)
+        self.table, self.prefix, self.file = table, prefix, file
+        self.used: set[str] = set()
+
+    def key(self, k: str) -> str:
+        return f"{self.prefix}.{k}" if self.prefix else k
+
+    def err(self, k: str, msg: str) -> ConfigError:
+        return ConfigError(msg, file=self.file, key=self.key(k))
+
+    def get(self, k: str, types: type | tuple[type, ...], default: Any = ..., what: str = "") -> Any:
+        self.used.add(k)
+        if k not in self.table:
+            if default is ...:
+                raise self.err(k, f"missing key ({what or _typename(types)} required)")
+            return default
+        v = self.table[k]
+        if isinstance(v, bool) and bool not in _as_tuple(types):
+            raise self.err(k, f"expected {what or _typename(types)}, got {v!r}")
+        if not isinstance(v, types):
+            raise self.err(k, f"expected {what or _typename(types)}, got {type(v).__name__} {v!r}")
+        return v
+
+    def number(self, k: str, default: Any = ...) -> float:
+        v = self.get(k, (int, float), default, "a number")
+        if v is not None and v is not ... and not math.isfinite(v):
+            raise self.err(k, f"expected a finite number, got {v!r}")
+        return float(v) if v is not None else v
+
+    def finish(self, allowed_extra: tuple[str, ...] = ()) -> None:
+        unknown = [k for k in self.table if k not in self.used and k not in allowed_extra]
+        if unknown:
+            allowed = ", ".join(sorted(self.used | set(allowed_extra)))
+            raise self.err(unknown[0], f"unknown key; allowed here: {allowed}")
+
+
+def _as_tuple(t: type | tuple[type, ...]) -> tuple[type, ...]:
+    return t if isinstance(t, tuple) else (t,)
+
+
+def _typename(t: type | tuple[type, ...]) -> str:
+    names = {int: "an integer", float: "a number", str: "a string", bool: "true or false",
+             list: "an array", dict: "a table"}
+    return " or ".join(names.get(x, x.__name__) for x in _as_tuple(t))
+
+
+def _parse_joint(tbl: Mapping[str, Any], i: int, file: str | None) -> JointConfig:
+    r = _Reader(tbl, f"joints[{i}]", file)
+    name = r.get("name", str)
+    if not name.isidentifier():
+        raise r.err("name", f"expected an identifier (letters, digits, _), got {name!r}")
+    sid = r.get("id", int)
+    if not 0 <= sid <= 252:
+        raise r.err("id", f"servo id must be 0..252, got {sid}")
+    servo = r.get("servo", str)
+    if servo not in SERVO_MODELS:
+        raise r.err("servo", f"unknown servo model {servo!r}; known: {', '.join(SERVO_MODELS)}")
+    axis = r.get("axis", str)
+    if axis not in AXES:
+        raise r.err("axis", f"expected one of x, y, z, got {axis!r}")
+    direction = r.get("direction", int, 1)
+    if direction not in (1, -1):
+        raise r.err("direction", f"expected 1 or -1, got {direction}")
+    zero = r.number("zero_deg", 0.0)
+    lo = r.number("min_deg")
+    hi = r.number("max_deg")
+    if lo >= hi:
+        raise r.err("min_deg", f"min_deg ({lo}) must be below max_deg ({hi})")
+    mode_name = r.get("mode", str, None)
+    model = SERVO_MODELS[servo]
+    if mode_name is None:
+        mode = 3 if (lo >= -180.0 and hi < 180.0) else 4
+    elif mode_name in ("position", "extended"):
+        mode = 3 if mode_name == "position" else 4
+    else:
+        raise r.err("mode", f"expected \"position\" or \"extended\", got {mode_name!r}")
+    if mode not in model.modes:
+        raise r.err("mode", f"{servo} does not support operating mode {mode}")
+    if mode == 3 and (lo < -180.0 or hi >= 180.0):
+        raise r.err("max_deg" if hi >= 180.0 else "min_deg",
+                    f"position mode allows -180 <= angle < 180 deg (ticks 0..4095); got [{lo}, {hi}]; "
+                    "use mode = \"extended\" for multi-turn travel")
+    ext = EXTENDED_MAX_TICK * 360.0 / TICKS_PER_REV
+    if mode == 4 and (lo < -ext or hi > ext):
+        raise r.err("max_deg" if hi > ext else "min_deg",
+                    f"extended position mode allows ±{ext:.1f} deg (±256 turns); got [{lo}, {hi}]")
+    vmax_servo = model.no_load_speed * 180 / math.pi
+    vel = r.number("max_velocity_deg_s")
+    if not 0 < vel <= vmax_servo:
+        raise r.err("max_velocity_deg_s", f"must be in (0, {vmax_servo:.1f}] deg/s "
+                    f"(the {servo}'s no-load speed), got {vel}")
+    acc = r.number("max_acceleration_deg_s2")
+    if not 0 < acc <= 100_000:
+        raise r.err("max_acceleration_deg_s2", f"must be in (0, 100000] deg/s², got {acc}")
+    r.finish()
+    d = math.pi / 180
+    return JointConfig(name, sid, servo, axis, direction, zero * d, lo * d, hi * d, vel * d, acc * d, mode)
+
+
+def _parse_orientation(name: str, tbl: Any, file: str | None) -> NamedOrientation:
+    r = _Reader(tbl, f"orientations.{name}", file)
+    kinds = [k for k in ("quat", "euler", "joints_deg") if k in tbl]
+    if len(kinds) != 1:
+        raise r.err("quat", "give exactly one of quat = [w, x, y, z], euler = \"SEQ\" with deg = [a, b, c], "
+                    "or joints_deg = [q0, q1, q2]")
+    kind = kinds[0]
+    if kind == "quat":
+        q = _numbers(r, "quat", 4)
+        n = math.sqrt(sum(x * x for x in q))
+        if abs(n - 1.0) > 1e-3:
+            raise r.err("quat", f"quaternion norm {n:.6g} is not 1 (w, x, y, z)")
+        r.finish()
+        return NamedOrientation(name, quat=tuple(x / n for x in q))  # type: ignore[arg-type]
+    if kind == "euler":
+        from . import so3
+        seq = r.get("euler", str)
+        try:
+            so3.check_seq(seq)
+        except ValueError as e:
+            raise r.err("euler", str(e)) from None
+        a = _numbers(r, "deg", 3)
+        r.finish()
+        q = so3.matrix_to_quat(so3.euler_to_matrix([x * math.pi / 180 for x in a], seq))
+        return NamedOrientation(name, quat=tuple(float(x) for x in q))  # type: ignore[arg-type]
+    j = _numbers(r, "joints_deg", 3)
+    r.finish()
+    return NamedOrientation(name, joints=tuple(x * math.pi / 180 for x in j))  # type: ignore[arg-type]
+
+
+def _numbers(r: _Reader, k: str, n: int) -> list[float]:
+    v = r.get(k, list, what=f"an array of {n} numbers")
+    if len(v) != n or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+        raise r.err(k, f"expected an array of {n} numbers, got {v!r}")
+    if not all(math.isfinite(x) for x in v):
+        raise r.err(k, f"expected finite numbers, got {v!r}")
+    return [float(x) for x in v]
+
+
+def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalConfig:
+    """Validate a TOML document (already parsed) into a :class:`GimbalConfig`."""
+    top = _Reader(data, "", source)
+    g = _Reader(top.get("gimbal", dict, what="a [gimbal] table"), "gimbal", source)
+    name = g.get("name", str)
+    mjcf = g.get("mjcf", str, None)
+    description = g.get("description", str, "")
+    g.finish()
+
+    b = _Reader(top.get("bus", dict, {}, "a [bus] table"), "bus", source)
+    url = b.get("url", str, "sim://")
+    baud = b.get("baud", int, 4_000_000)
+    bauds = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000)
+    if baud not in bauds:
+        raise b.err("baud", f"expected one of {', '.join(map(str, bauds))}, got {baud}")
+    rate = b.number("rate_hz", 200.0)
+    if not 1.0 <= rate <= 2000.0:
+        raise b.err("rate_hz", f"control rate must be within 1..2000 Hz, got {rate}")
+    latency = b.get("latency_timer_ms", int, 1)
+    if not 1 <= latency <= 16:
+        raise b.err("latency_timer_ms", f"expected 1..16, got {latency}")
+    watchdog = b.get("watchdog_ms", int, 100)
+    if watchdog and not 20 <= watchdog <= 127 * 20:
+        raise b.err("watchdog_ms", f"expected 0 (off) or 20..2540 ms, got {watchdog}")
+    b.finish()
+    bus = BusConfig(url, baud, rate, latency, watchdog)
+
+    s = _Reader(top.get("stop", dict, {}, "a [stop] table"), "stop", source)
+    stop = s.get("on_exit", str, "torque_off")
+    if stop not in STOP_ACTIONS:
+        raise s.err("on_exit", f"expected one of {', '.join(STOP_ACTIONS)}, got {stop!r}")
+    s.finish()
+
+    jl = top.get("joints", list, what="an array of three [[joints]] tables")
+    if len(jl) != 3:
+        raise top.err("joints", f"a gimbal has exactly 3 joints (base → payload), got {len(jl)}")
+    joints = tuple(_parse_joint(t, i, source) for i, t in enumerate(jl))
+    for i in range(1, 3):
+        if joints[i].axis == joints[i - 1].axis:
+            raise ConfigError(f"consecutive joints cannot share an axis ({joints[i].axis}): "
+                              "the gimbal would lose a degree of freedom", file=source,
+                              key=f"joints[{i}].axis")
+    seen: dict[Any, int] = {}
+    for i, j in enumerate(joints):
+        for attr in ("id", "name"):
+            v = getattr(j, attr)
+            if (attr, v) in seen:
+                raise ConfigError(f"duplicate joint {attr} {v!r} (also joints[{seen[(attr, v)]}])",
+                                  file=source, key=f"joints[{i}].{attr}")
+            seen[(attr, v)] = i
+
+    o_tbl = top.get("orientations", dict, {}, "an [orientations] table")
+    orientations = {k: _parse_orientation(k, v, source) for k, v in o_tbl.items()}
+    if stop == "park" and "park" not in orientations:
+        raise ConfigError("stop.on_exit = \"park\" needs an [orientations.park] entry",
+                          file=source, key="stop.on_exit")
+    top.finish()
+    return GimbalConfig(name, joints, bus, orientations, stop, mjcf, description, source)  # type: ignore[arg-type]
+
+
+def load_config(path: str | Path) -> GimbalConfig:
+    """Read and validate a TOML config file. Errors name the file and key."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as e:
+        raise ConfigError(f"cannot read config: {e.strerror}", file=str(p)) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"not valid TOML: {e}", file=str(p)) from None
+    return parse_config(data, str(p))
+
+
+def default_config_path() -> Path:
+    """The default config (``configs/yaw-pitch-roll.toml``)."""
+    return CONFIG_DIR / f"{DEFAULT_CONFIG}.toml"
+
+
+def resolve_config(spec: str | Path | None) -> Path:
+    """A config path from a CLI value: a path, or the name of a shipped config; None → default."""
+    if spec is None:
+        return default_config_path()
+    p = Path(spec)
+    if p.exists():
+        return p
+    shipped = CONFIG_DIR / f"{spec}.toml"
+    if shipped.exists():
+        return shipped
+    names = sorted(x.stem for x in CONFIG_DIR.glob("*.toml"))
+    raise ConfigError(f"no such config file; shipped configs: {', '.join(names)}", file=str(spec))
