@@ -1,0 +1,49 @@
+"""Shared test set-up.
+
+* MuJoCo appends fatal errors to MUJOCO_LOG.TXT in the working directory: every
+  test runs with a temporary working directory so nothing lands in the repo.
+* MUJOCO_GL defaults to egl (headless rendering).
+* Hardware tests are marked ``hardware`` and skipped unless GIMBALCTL_TEST_BUS
+  names a port (e.g. ``dxl:///dev/ttyUSB0?baud=4000000``).
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+REPO = Path(__file__).resolve().parent.parent
+CONFIGS = REPO / "configs"
+TRAJECTORIES = REPO / "trajectories"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "hardware: needs real servos (GIMBALCTL_TEST_BUS=dxl://...)")
+    config.addinivalue_line("markers", "slow: takes more than a few seconds")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if os.environ.get("GIMBALCTL_TEST_BUS"):
+        return
+    skip = pytest.mark.skip(reason="hardware test: set GIMBALCTL_TEST_BUS=dxl:///dev/ttyUSB0?baud=...")
+    for item in items:
+        if "hardware" in item.keywords:
+            item.add_marker(skip)
+
+
+@pytest.fixture(autouse=True)
+def _tmp_cwd(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+
+
+@pytest.fixture
+def repo() -> Path:
+    return REPO
+
+
+@pytest.fixture
+def default_config_path() -> Path:
+    return CONFIGS / "yaw-pitch-roll.toml"
