@@ -1,0 +1,463 @@
+"""The streaming loop: target orientation → joint angles → one write → one read → telemetry.
+
+One :class:`Controller` serves every use — trajectory playback, point moves,
+live tracking — on any :class:`~gimbalctl.bus.ServoBus` (``sim://`` in sim
+time, ``dxl://`` on the wall clock). It paces itself with the bus's clock and
+never imports the simulator.
+
+A *source* is anything with ``duration`` (s; ``math.inf`` for a live stream)
+and ``target(t) -> (w, x, y, z)`` giving the orientation to hold at source
+time ``t``; a live source may also implement ``joint_target(previous)`` (see
+:class:`JointFollower`).
+
+Safety, on every exit path (the end, Ctrl-C/SIGTERM, an exception, a lost bus):
+* every goal is clamped to the joint limits before it is written (and the bus
+  refuses anything outside them);
+* on a normal end or an interrupt the joints decelerate within their
+  acceleration limits, then the configured stop action runs (``torque_off``,
+  ``hold`` or ``park``); on a bus or servo fault torque goes off at once,
+  best effort;
+* the recording is flushed and closed.
+
+Tracking: a P-only X-series servo against its back-EMF line behaves like a
+first-order lag with time constant ``T = b/kp = 885·128·2π / (P·4096·ω0)``
+(45 ms for an XM430 at P = 800). With ``lead="auto"`` the goal is
+``q(τ) + (T + dt/2)·q̇(τ)``: the lag's inverse plus half a control period for
+the zero-order hold; ``q̇`` is a central difference of the decomposed path.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Protocol, Sequence
+
+from .bus import ServoBus, ServoState
+from .config import GimbalConfig, SERVO_MODELS
+from .errors import BusError, GimbalError, LimitError, ServoFault
+from .so3 import quat_multiply_scalar
+from .telemetry import Recorder
+
+__all__ = ["Controller", "RunResult", "Source", "JointMove", "min_jerk_duration", "servo_lag_time",
+           "fk_quat_scalar", "quat_angle_scalar", "JointFollower", "ControllerOptions"]
+
+Quat = tuple[float, float, float, float]
+Joints = tuple[float, float, float]
+
+
+class Source(Protocol):
+    duration: float
+
+    def target(self, t: float) -> Quat: ...
+
+
+class _Terminate(KeyboardInterrupt):
+    """SIGTERM, delivered like Ctrl-C so the same safe-stop path runs."""
+
+
+# --------------------------------------------------------------------------- small math
+
+def fk_quat_scalar(config: GimbalConfig, q: Sequence[float]) -> Quat:
+    """Payload orientation (w, x, y, z) of joint angles ``q`` (rad), plain math."""
+    out: Quat = (1.0, 0.0, 0.0, 0.0)
+    for j, x in zip(config.joints, q):
+        h = 0.5 * j.direction * (x - j.zero)
+        e = [math.cos(h), 0.0, 0.0, 0.0]
+        e[1 + j.axis_index] = math.sin(h)
+        out = quat_multiply_scalar(out, (e[0], e[1], e[2], e[3]))
+    return out
+
+
+def quat_angle_scalar(a: Quat, b: Quat) -> float:
+    """Angle (rad) between two unit quaternions, sign-agnostic, accurate for small angles."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    # d = conj(a) ⊗ b
+    dw = aw * bw + ax * bx + ay * by + az * bz
+    dx = aw * bx - ax * bw - ay * bz + az * by
+    dy = aw * by + ax * bz - ay * bw - az * bx
+    dz = aw * bz - ax * by + ay * bx - az * bw
+    return 2.0 * math.atan2(math.sqrt(dx * dx + dy * dy + dz * dz), abs(dw))
+
+
+def servo_lag_time(servo: str, p_gain: int | None = None) -> float:
+    """First-order lag (s) of a P-only X-series position loop against its back-EMF line."""
+    m = SERVO_MODELS[servo]
+    p = p_gain if p_gain is not None else m.position_p_gain
+    return 885.0 * 128.0 * 2.0 * math.pi / (p * 4096.0 * m.no_load_speed)
+
+
+def min_jerk_duration(delta: Sequence[float], vmax: Sequence[float], amax: Sequence[float],
+                      minimum: float = 0.05) -> float:
+    """Shortest duration (s) of a synchronised minimum-jerk joint move within velocity/acceleration limits.
+
+    A quintic over T moves Δ with peak speed 1.875·Δ/T and peak acceleration 5.7735·Δ/T².
+    """
+    T = minimum
+    for d, v, a in zip(delta, vmax, amax):
+        d = abs(d)
+        T = max(T, 1.875 * d / v, math.sqrt(5.7735 * d / a))
+    return T
+
+
+class JointMove:
+    """A synchronised minimum-jerk move in joint space (used for the smooth start and parking)."""
+
+    def __init__(self, q0: Sequence[float], q1: Sequence[float], duration: float):
+        self.q0 = tuple(q0)
+        self.q1 = tuple(q1)
+        self.duration = max(duration, 1e-9)
+
+    def at(self, t: float) -> Joints:
+        s = min(max(t / self.duration, 0.0), 1.0)
+        h = s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+        return tuple(a + (b - a) * h for a, b in zip(self.q0, self.q1))  # type: ignore[return-value]
+
+
+class JointFollower:
+    """Follows a moving joint-space target within velocity and acceleration limits.
+
+    Per joint: the speed towards the target is limited to ``min(vmax, sqrt(2·amax·|e|))``
+    (so it brakes in time) and changes by at most ``amax·dt`` per cycle. The target
+    itself is always inside the limits, and the output is clamped to them.
+    """
+
+    def __init__(self, config: GimbalConfig, q: Sequence[float], scale: float = 1.0):
+        self.lo = tuple(j.min for j in config.joints)
+        self.hi = tuple(j.max for j in config.joints)
+        self.vmax = tuple(j.max_velocity * scale for j in config.joints)
+        self.amax = tuple(j.max_acceleration * scale for j in config.joints)
+        self.q = list(q)
+        self.v = [0.0, 0.0, 0.0]
+
+    def step(self, target: Sequence[float], dt: float) -> Joints:
+        for i in range(3):
+            e = target[i] - self.q[i]
+            a, vm = self.amax[i], self.vmax[i]
+            # speed we may have now and still stop at the target (discrete-time safe)
+            vs = math.sqrt(max(2.0 * a * abs(e) + (a * dt) ** 2, 0.0)) - a * dt
+            vdes = math.copysign(min(vm, vs, abs(e) / dt), e)
+            dv = max(-a * dt, min(a * dt, vdes - self.v[i]))
+            self.v[i] += dv
+            self.q[i] = min(max(self.q[i] + self.v[i] * dt, self.lo[i]), self.hi[i])
+        return (self.q[0], self.q[1], self.q[2])
+
+
+# --------------------------------------------------------------------------- results
+
+@dataclass
+class RunResult:
+    """What a run did. Angles in degrees, times in seconds."""
+
+    cycles: int = 0
+    overruns: int = 0
+    duration: float = 0.0           # bus-clock time the loop ran
+    wall_time: float = 0.0
+    rms_error_deg: float = 0.0      # orientation tracking error over the trajectory part
+    max_error_deg: float = 0.0
+    max_cycle_us: float = 0.0
+    stopped_by: str = "end"         # end | interrupt | fault | error
+    fault: str | None = None
+    start_move_s: float = 0.0
+    errors: list[float] = field(default_factory=list, repr=False)
+
+    @property
+    def ok(self) -> bool:
+        return self.stopped_by == "end"
+
+
+@dataclass
+class ControllerOptions:
+    """Loop settings. ``rate_hz`` None → the config's; ``stop`` None → the config's."""
+
+    rate_hz: float | None = None
+    rate_scale: float = 1.0          # trajectory time per bus-clock second
+    lead: str | float = "auto"       # "auto", "off" or a lead time in s
+    start_speed_scale: float = 0.5   # fraction of the joint limits used for the smooth start
+    stop: str | None = None          # torque_off | hold | park
+    settle_s: float = 0.3            # hold the final target this long before stopping
+    progress: Callable[[float, float, float], None] | None = None   # (t, fraction, err_deg)
+
+
+# --------------------------------------------------------------------------- the loop
+
+class Controller:
+    """A fixed-rate loop on one bus. ``solve_quat(q, previous)`` decomposes orientations."""
+
+    def __init__(self, bus: ServoBus, gimbal, options: ControllerOptions | None = None,
+                 recorder: Recorder | None = None):
+        self.bus = bus
+        self.gimbal = gimbal
+        self.config: GimbalConfig = bus.config
+        self.opt = options or ControllerOptions()
+        self.recorder = recorder
+        self.rate = float(self.opt.rate_hz or self.config.bus.rate_hz)
+        self.dt = 1.0 / self.rate
+        self.clock = bus.clock
+        self.stop_action = self.opt.stop or self.config.stop
+        if self.opt.lead == "auto":
+            self.lead = max(servo_lag_time(j.servo) for j in self.config.joints) + 0.5 * self.dt
+        elif self.opt.lead == "off":
+            self.lead = 0.0
+        else:
+            self.lead = float(self.opt.lead)
+        self.lo = tuple(j.min for j in self.config.joints)
+        self.hi = tuple(j.max for j in self.config.joints)
+        self.q_cmd: list[float] = [0.0, 0.0, 0.0]
+        self.v_cmd: list[float] = [0.0, 0.0, 0.0]
+        self.last_state: ServoState | None = None
+
+    # ----------------------------------------------------------- helpers
+    def _clamp(self, q: Sequence[float]) -> Joints:
+        return tuple(min(max(x, lo), hi) for x, lo, hi in zip(q, self.lo, self.hi))  # type: ignore[return-value]
+
+    def _check_faults(self, st: ServoState) -> None:
+        for j, e in zip(self.config.joints, st.errors):
+            if e:
+                raise ServoFault(servo_id=j.id, bits=e, joint=j.name)
+
+    def _cycle(self, t: float, q_goal: Sequence[float], target: Quat | None, deadline: float,
+               res: RunResult, track: bool) -> ServoState:
+        """Write, read, record, pace. ``t`` is the time stamp written to the recording."""
+        t0 = time.perf_counter()
+        q_goal = self._clamp(q_goal)
+        self.bus.write_goals(q_goal)
+        st = self.bus.read_state()
+        self.last_state = st
+        self._check_faults(st)
+        meas_q = fk_quat_scalar(self.config, st.positions)
+        tgt = target if target is not None else fk_quat_scalar(self.config, q_goal)
+        err = quat_angle_scalar(tgt, meas_q)
+        if track:
+            res.errors.append(err)
+        cyc = time.perf_counter() - t0
+        overrun = self.clock.now() > deadline
+        res.cycles += 1
+        res.overruns += overrun
+        res.max_cycle_us = max(res.max_cycle_us, cyc * 1e6)
+        if self.recorder is not None:
+            self.recorder.record(t, tgt, q_goal, st.positions, st.velocities, err, cyc, overrun)
+        return st
+
+    def _pace(self, deadline: float) -> float:
+        """Sleep until ``deadline``; returns the next deadline (no catch-up burst after an overrun)."""
+        now = self.clock.now()
+        if now < deadline:
+            self.clock.sleep_until(deadline)
+            return deadline + self.dt
+        return now + self.dt
+
+    # ----------------------------------------------------------- phases
+    def start(self) -> Joints:
+        """Read the present joints, hold them as the goal and switch torque on. Returns them."""
+        st = self.bus.read_state()
+        self._check_faults(st)
+        for j, x in zip(self.config.joints, st.positions):
+            if not (j.min - math.radians(1.0) <= x <= j.max + math.radians(1.0)):
+                raise LimitError(f"joint {j.name} is at {math.degrees(x):.1f} deg, outside its limits "
+                                 f"[{math.degrees(j.min):.1f}, {math.degrees(j.max):.1f}] deg: move it inside "
+                                 "by hand (torque is off) before starting")
+        q = self._clamp(st.positions)
+        self.bus.write_goals(q)
+        if not self.bus.torque_enabled:
+            self.bus.torque(True)
+        self.q_cmd = list(q)
+        self.v_cmd = [0.0, 0.0, 0.0]
+        return q
+
+    def move_joints(self, q1: Sequence[float], res: RunResult, *, speed_scale: float | None = None,
+                    t_offset: float = 0.0) -> None:
+        """A smooth synchronised joint-space move from the last command to ``q1``."""
+        s = self.opt.start_speed_scale if speed_scale is None else speed_scale
+        q0 = list(self.q_cmd)
+        T = min_jerk_duration([b - a for a, b in zip(q0, q1)],
+                              [j.max_velocity * s for j in self.config.joints],
+                              [j.max_acceleration * s for j in self.config.joints])
+        mv = JointMove(q0, self._clamp(q1), T)
+        t_start = self.clock.now()
+        deadline = t_start + self.dt
+        prev = mv.q0
+        while True:
+            tau = self.clock.now() - t_start
+            q = mv.at(tau)
+            self._cycle(t_offset + tau, q, None, deadline, res, track=False)
+            self.v_cmd = [(a - b) * self.rate for a, b in zip(q, prev)]
+            self.q_cmd, prev = list(q), q
+            if tau >= mv.duration:
+                break
+            deadline = self._pace(deadline)
+
+    def decelerate(self, res: RunResult) -> None:
+        """Bring the commanded joints to rest within the acceleration limits."""
+        q, v = list(self.q_cmd), list(self.v_cmd)
+        amax = [j.max_acceleration for j in self.config.joints]
+        deadline = self.clock.now() + self.dt
+        for _ in range(int(5.0 * self.rate)):       # bounded: at most 5 s of braking
+            if all(abs(x) < 1e-9 for x in v):
+                break
+            for i in range(3):
+                dv = min(abs(v[i]), amax[i] * self.dt)
+                v[i] -= math.copysign(dv, v[i])
+                q[i] = min(max(q[i] + v[i] * self.dt, self.lo[i]), self.hi[i])
+            self._cycle(self.clock.now(), q, None, deadline, res, track=False)
+            self.q_cmd, self.v_cmd = list(q), list(v)
+            deadline = self._pace(deadline)
+
+    def finish(self, res: RunResult) -> None:
+        """The configured stop action after the joints are at rest."""
+        if self.stop_action == "park":
+            park = self.config.orientations.get("park")
+            if park is not None and park.joints is not None:
+                self.move_joints(park.joints, res)
+            elif park is not None and park.quat is not None:
+                self.move_joints(self.gimbal.solve_quat(park.quat, tuple(self.q_cmd)), res)
+            self.bus.torque(False)
+        elif self.stop_action == "torque_off":
+            self.bus.torque(False)
+        # "hold": torque stays on at the last goal
+
+    # ----------------------------------------------------------- the main entry
+    def run(self, source: Source, *, start_at: float = 0.0, loop: bool = False) -> RunResult:
+        """Play ``source`` from ``start_at`` (s): smooth start, the loop, a safe stop. Never leaves torque on
+        after a fault; returns a :class:`RunResult` (``stopped_by`` says how it ended)."""
+        res = RunResult()
+        wall0 = time.perf_counter()
+        t_begin = self.clock.now()
+        restore = self._install_sigterm()
+        try:
+            try:
+                q0 = self.start()
+                first = self.gimbal.solve_quat(source.target(start_at), q0)
+                self.move_joints(first, res)
+                res.start_move_s = self.clock.now() - t_begin
+                self._play(source, start_at, loop, res)
+                self._settle(source, res)
+                self.decelerate(res)
+                self.finish(res)
+            except KeyboardInterrupt:
+                res.stopped_by = "interrupt"
+                self._safe_stop(res, decelerate=True)
+                if self.recorder is not None:
+                    self.recorder.note("stopped: interrupted")
+            except (BusError, GimbalError) as e:
+                res.stopped_by = "fault" if isinstance(e, BusError) else "error"
+                res.fault = str(e)
+                if self.recorder is not None:
+                    self.recorder.note(f"stopped: {e}")
+                self._safe_stop(res, decelerate=not isinstance(e, BusError))
+                raise
+            except BaseException as e:
+                res.stopped_by = "error"
+                res.fault = f"{type(e).__name__}: {e}"
+                if self.recorder is not None:
+                    self.recorder.note(f"stopped: {res.fault}")
+                self._safe_stop(res, decelerate=False)
+                raise
+        finally:
+            restore()
+            if self.recorder is not None:
+                self.recorder.close()
+            res.duration = self.clock.now() - t_begin
+            res.wall_time = time.perf_counter() - wall0
+            if res.errors:
+                res.rms_error_deg = math.degrees(math.sqrt(sum(e * e for e in res.errors) / len(res.errors)))
+                res.max_error_deg = math.degrees(max(res.errors))
+        return res
+
+    def _goal(self, source: Source, tau: float, prev: Joints) -> tuple[Joints, Joints, Quat]:
+        """Decompose the target at ``tau`` nearest ``prev``; returns (solution, goal with lead, target)."""
+        tgt = source.target(tau)
+        q = tuple(self.gimbal.solve_quat(tgt, prev))
+        if self.lead <= 0.0:
+            return q, q, tgt  # type: ignore[return-value]
+        h = 0.5 * self.dt
+        ta, tb = max(tau - h, 0.0), min(tau + h, source.duration)
+        if tb <= ta:
+            return q, q, tgt  # type: ignore[return-value]
+        qa = self.gimbal.solve_quat(source.target(ta), q)
+        qb = self.gimbal.solve_quat(source.target(tb), q)
+        k = self.lead / (tb - ta)
+        return q, tuple(x + k * (b - a) for x, a, b in zip(q, qa, qb)), tgt  # type: ignore[return-value]
+
+    def _play(self, source: Source, start_at: float, loop: bool, res: RunResult) -> None:
+        dur = source.duration
+        t0 = self.clock.now()
+        deadline = t0 + self.dt
+        qd_prev: Joints = tuple(self.q_cmd)  # type: ignore[assignment]
+        progress = self.opt.progress
+        while True:
+            tau = start_at + (self.clock.now() - t0) * self.opt.rate_scale
+            if tau > dur:
+                if not loop:
+                    break
+                tau = math.fmod(tau, dur) if dur > 0 else 0.0
+            qd_prev, qd, tgt = self._goal(source, tau, qd_prev)
+            goal = self._clamp(qd)
+            self._cycle(tau, goal, tgt, deadline, res, track=True)
+            self.v_cmd = [(a - b) * self.rate for a, b in zip(goal, self.q_cmd)]
+            self.q_cmd = list(goal)
+            if progress is not None and res.errors:
+                progress(tau, tau / dur if dur and math.isfinite(dur) else 0.0, math.degrees(res.errors[-1]))
+            deadline = self._pace(deadline)
+
+    def _settle(self, source: Source, res: RunResult) -> None:
+        """Hold the final target briefly so the servos arrive (its error counts as tracking)."""
+        if self.opt.settle_s <= 0 or not math.isfinite(source.duration):
+            return
+        tgt = source.target(source.duration)
+        q = self.gimbal.solve_quat(tgt, tuple(self.q_cmd))
+        t0 = self.clock.now()
+        deadline = t0 + self.dt
+        while self.clock.now() - t0 < self.opt.settle_s:
+            self._cycle(source.duration + self.clock.now() - t0, q, tgt, deadline, res, track=False)
+            self.v_cmd = [(a - b) * self.rate for a, b in zip(q, self.q_cmd)]
+            self.q_cmd = list(q)
+            deadline = self._pace(deadline)
+
+    def _safe_stop(self, res: RunResult, decelerate: bool) -> None:
+        """Best effort: brake (if the bus works), then the stop action; torque off if anything fails."""
+        try:
+            if decelerate and self.bus.is_open:
+                self.decelerate(res)
+                self.finish(res)
+                return
+        except BaseException:
+            pass
+        try:
+            if self.bus.is_open:
+                self.bus.torque(False)
+        except BaseException:
+            pass
+
+    @staticmethod
+    def _install_sigterm() -> Callable[[], None]:
+        if threading.current_thread() is not threading.main_thread():
+            return lambda: None
+
+        def handler(signum, frame):  # noqa: ARG001
+            raise _Terminate()
+
+        try:
+            old = signal.signal(signal.SIGTERM, handler)
+        except (ValueError, OSError):
+            return lambda: None
+        return lambda: signal.signal(signal.SIGTERM, old)
+
+
+def print_progress(stream=sys.stderr) -> Callable[[float, float, float], None]:
+    """A one-line progress bar: time, percent, tracking error (refreshed ~10×/s of wall time)."""
+    last = [0.0]
+
+    def show(t: float, frac: float, err: float) -> None:
+        now = time.perf_counter()
+        if now - last[0] < 0.1 and frac < 1.0:
+            return
+        last[0] = now
+        n = int(30 * min(max(frac, 0.0), 1.0))
+        stream.write(f"\r[{'#' * n}{'.' * (30 - n)}] t={t:7.2f}s {100 * frac:5.1f}%  err {err:5.2f}°")
+        stream.flush()
+
+    return show

@@ -1,0 +1,200 @@
+"""Recording of control runs (CSV) and plots of recordings.
+
+A recording is a CSV file whose leading ``#`` lines say what each column
+holds and in which unit, followed by one header line and one row per control
+cycle. It is flushed every ``flush_every`` rows and always on close, so a run
+that fails still leaves every cycle it completed on disk.
+
+Columns (joint names come from the config, e.g. ``yaw``)::
+
+    t_s                     trajectory time, s (sim time on sim://, wall clock otherwise)
+    target_qw..target_qz    commanded orientation, unit quaternion (w, x, y, z), base frame
+    cmd_<joint>_deg         goal position sent to the servo, deg (servo angle, 0 = centre tick)
+    meas_<joint>_deg        present position read back, deg
+    vel_<joint>_deg_s       present velocity read back, deg/s
+    err_deg                 orientation error: angle between target and fk(measured joints), deg
+    cycle_us                time spent in this cycle (solve + write + read + record), µs
+    overrun                 1 if the cycle missed its deadline
+    fault                   empty, or the fault that ended the run
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+from typing import IO, Sequence
+
+import numpy as np
+
+from .errors import InputError, TrajectoryError
+
+__all__ = ["Recorder", "read_recording", "Recording", "plot_recording"]
+
+DEG = 180.0 / math.pi
+
+
+class Recorder:
+    """Writes one CSV row per control cycle. Use as a context manager (closing flushes)."""
+
+    def __init__(self, path: str | Path | None, joint_names: Sequence[str], *, meta: dict[str, str] | None = None,
+                 flush_every: int = 200):
+        self.path = Path(path) if path is not None else None
+        self.joint_names = tuple(joint_names)
+        self.rows = 0
+        self._flush_every = flush_every
+        self._file: IO[str] | None = None
+        if self.path is not None:
+            try:
+                self._file = open(self.path, "w", newline="", encoding="utf-8")
+            except OSError as e:
+                raise InputError(f"{self.path}: cannot write recording: {e.strerror}") from None
+            self._writer = csv.writer(self._file, lineterminator="\n")
+            self._file.write("# gimbalctl recording\n")
+            for k, v in (meta or {}).items():
+                self._file.write(f"# {k}: {v}\n")
+            self._file.write("# units: t_s s; target_q* unit quaternion w,x,y,z (base frame); *_deg degrees "
+                             "(servo angle, 0 = centre tick 2048); vel_*_deg_s deg/s; err_deg degrees between "
+                             "target and fk(measured); cycle_us microseconds; overrun 0/1; fault text\n")
+            self._writer.writerow(self.header())
+            self._file.flush()
+
+    def header(self) -> list[str]:
+        j = self.joint_names
+        return (["t_s", "target_qw", "target_qx", "target_qy", "target_qz"]
+                + [f"cmd_{n}_deg" for n in j] + [f"meas_{n}_deg" for n in j]
+                + [f"vel_{n}_deg_s" for n in j] + ["err_deg", "cycle_us", "overrun", "fault"])
+
+    def record(self, t: float, target: Sequence[float], cmd: Sequence[float], meas: Sequence[float],
+               vel: Sequence[float], err: float, cycle_s: float, overrun: bool, fault: str = "") -> None:
+        """One cycle. Angles in radians (written in degrees), times in seconds."""
+        self.rows += 1
+        if self._file is None:
+            return
+        self._writer.writerow(
+            [f"{t:.6f}"] + [f"{x:.9f}" for x in target]
+            + [f"{x * DEG:.5f}" for x in cmd] + [f"{x * DEG:.5f}" for x in meas]
+            + [f"{x * DEG:.4f}" for x in vel] + [f"{err * DEG:.5f}", f"{cycle_s * 1e6:.1f}",
+                                                  "1" if overrun else "0", fault])
+        if self.rows % self._flush_every == 0:
+            self._file.flush()
+
+    def note(self, text: str) -> None:
+        """A comment line (e.g. the fault that stopped the run)."""
+        if self._file is not None:
+            self._file.write(f"# {text}\n")
+            self._file.flush()
+
+    def close(self) -> None:
+        if self._file is not None and not self._file.closed:
+            self._file.flush()
+            self._file.close()
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Recording:
+    """A recording read back: ``columns`` (name → float array), ``meta`` (comment key: value)."""
+
+    def __init__(self, columns: dict[str, np.ndarray], meta: dict[str, str], faults: list[str]):
+        self.columns = columns
+        self.meta = meta
+        self.faults = faults
+
+    @property
+    def joint_names(self) -> list[str]:
+        return [c[4:-4] for c in self.columns if c.startswith("cmd_") and c.endswith("_deg")]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    def __len__(self) -> int:
+        return len(self.columns.get("t_s", ()))
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Read a recording written by :class:`Recorder`. Malformed lines raise TrajectoryError(file, line)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as e:
+        raise InputError(f"{p}: cannot read recording: {e.strerror}") from None
+    meta: dict[str, str] = {}
+    header: list[str] | None = None
+    rows: list[list[float]] = []
+    faults: list[str] = []
+    for lineno, line in enumerate(io.StringIO(text), start=1):
+        line = line.rstrip("\n")
+        if not line.strip():
+            continue
+        if line.startswith("#"):
+            k, sep, v = line[1:].strip().partition(":")
+            if sep:
+                meta[k.strip()] = v.strip()
+            continue
+        cells = next(csv.reader([line]))
+        if header is None:
+            header = cells
+            if "t_s" not in header or "err_deg" not in header:
+                raise TrajectoryError("not a gimbalctl recording (expected a header with t_s and err_deg)",
+                                      file=str(p), line=lineno)
+            continue
+        if len(cells) != len(header):
+            raise TrajectoryError(f"expected {len(header)} columns, got {len(cells)}", file=str(p), line=lineno)
+        try:
+            rows.append([float(c) if h != "fault" else 0.0 for c, h in zip(cells, header)])
+        except ValueError:
+            raise TrajectoryError("non-numeric value", file=str(p), line=lineno) from None
+        f = cells[header.index("fault")]
+        if f:
+            faults.append(f)
+    if header is None:
+        raise TrajectoryError("empty recording", file=str(p), line=1)
+    a = np.array(rows, dtype=float).reshape(-1, len(header))
+    return Recording({h: a[:, i] for i, h in enumerate(header) if h != "fault"}, meta, faults)
+
+
+def plot_recording(rec: Recording, out: str | Path, *, limits_deg_s: Sequence[float] | None = None,
+                   title: str | None = None) -> Path:
+    """Commanded vs measured joints, orientation error, joint velocities vs limits → PNG (headless)."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise InputError("plotting needs matplotlib: pip install 'gimbalctl[plot]'") from None
+    t = rec["t_s"]
+    names = rec.joint_names
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True)
+    colors = ["tab:blue", "tab:orange", "tab:green"]
+    for n, c in zip(names, colors):
+        axes[0].plot(t, rec[f"cmd_{n}_deg"], color=c, lw=1.2, ls="--", label=f"{n} commanded")
+        axes[0].plot(t, rec[f"meas_{n}_deg"], color=c, lw=1.0, label=f"{n} measured")
+    axes[0].set_ylabel("joint angle [deg]")
+    axes[0].legend(ncol=3, fontsize=8, loc="best")
+    axes[1].plot(t, rec["err_deg"], color="tab:red", lw=1.0)
+    rms = float(np.sqrt(np.mean(rec["err_deg"] ** 2))) if len(rec) else float("nan")
+    axes[1].set_ylabel("orientation error [deg]")
+    axes[1].set_title(f"tracking error: RMS {rms:.2f}°, max {np.max(rec['err_deg'], initial=0):.2f}°", fontsize=9)
+    for i, (n, c) in enumerate(zip(names, colors)):
+        axes[2].plot(t, rec[f"vel_{n}_deg_s"], color=c, lw=1.0, label=n)
+        if limits_deg_s is not None:
+            axes[2].axhline(limits_deg_s[i], color=c, lw=0.8, ls=":")
+            axes[2].axhline(-limits_deg_s[i], color=c, lw=0.8, ls=":")
+    axes[2].set_ylabel("joint velocity [deg/s]")
+    axes[2].set_xlabel("time [s]")
+    axes[2].legend(ncol=3, fontsize=8)
+    fig.suptitle(title or rec.meta.get("trajectory", "gimbalctl recording"), fontsize=11)
+    fig.tight_layout()
+    out = Path(out)
+    try:
+        fig.savefig(out, dpi=90)
+    except OSError as e:
+        raise InputError(f"{out}: cannot write plot: {e.strerror}") from None
+    finally:
+        plt.close(fig)
+    return out
