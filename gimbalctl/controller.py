@@ -461,3 +461,120 @@ def print_progress(stream=sys.stderr) -> Callable[[float, float, float], None]:
         stream.flush()
 
     return show
+
+
+# --------------------------------------------------------------------------- live tracking
+
+class PacedClock:
+    """Wraps a sim-time clock so it also keeps pace with the wall clock (live input on sim://)."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self._sim0 = inner.now()
+        self._wall0 = time.perf_counter()
+
+    @property
+    def realtime(self) -> bool:
+        return True
+
+    def now(self) -> float:
+        return self.inner.now()
+
+    def sleep_until(self, t: float) -> None:
+        self.inner.sleep_until(t)
+        wall_target = self._wall0 + (t - self._sim0)
+        while True:
+            d = wall_target - time.perf_counter()
+            if d <= 0:
+                return
+            time.sleep(d if d < 0.002 else d - 0.0005)
+
+
+class LiveTarget:
+    """The latest target of a live stream, set from any thread: ``set(quat)``; ``close()`` at end of input."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._q: Quat | None = None
+        self._t = -math.inf
+        self.closed = False
+        self.received = 0
+
+    def set(self, q: Quat) -> None:
+        with self._lock:
+            self._q, self._t = q, time.perf_counter()
+            self.received += 1
+
+    def get(self) -> tuple[Quat | None, float]:
+        """(latest quaternion or None, its age in wall-clock seconds)."""
+        with self._lock:
+            return self._q, time.perf_counter() - self._t
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: float = math.inf,
+          on_unreachable: Callable[[Exception], None] | None = None) -> RunResult:
+    """Follow a live stream of orientations within velocity and acceleration limits.
+
+    Each new target is decomposed nearest the previous *target* joints (continuity),
+    then a :class:`JointFollower` moves the goal towards it. A target older than
+    ``timeout`` s is dropped: the gimbal brakes to a stop and holds. The run ends when
+    the input is closed and the gimbal is at rest, after ``max_time`` s, or on Ctrl-C.
+    """
+    res = RunResult()
+    if not ctl.clock.realtime:
+        ctl.clock = PacedClock(ctl.clock)
+    restore = ctl._install_sigterm()
+    wall0 = time.perf_counter()
+    t_begin = ctl.clock.now()
+    try:
+        try:
+            q0 = ctl.start()
+            fol = JointFollower(ctl.config, q0)
+            q_target: Joints = q0
+            last_q: Quat | None = None
+            deadline = ctl.clock.now() + ctl.dt
+            while ctl.clock.now() - t_begin < max_time:
+                q, age = live.get()
+                if q is not None and age <= timeout:
+                    if q is not last_q:
+                        try:
+                            q_target = tuple(ctl.gimbal.solve_quat(q, q_target))  # type: ignore[assignment]
+                        except GimbalError as e:      # unreachable: report, keep the last target
+                            if on_unreachable is not None:
+                                on_unreachable(e)
+                        last_q = q
+                    tgt: Quat | None = q
+                else:
+                    q_target = tuple(fol.q)  # type: ignore[assignment]  # stale: stop here
+                    tgt = None
+                    if live.closed and all(abs(v) < 1e-6 for v in fol.v):
+                        break
+                goal = fol.step(q_target, ctl.dt)
+                ctl._cycle(ctl.clock.now() - t_begin, goal, tgt, deadline, res, track=tgt is not None)
+                ctl.q_cmd, ctl.v_cmd = list(goal), list(fol.v)
+                deadline = ctl._pace(deadline)
+            ctl.decelerate(res)
+            ctl.finish(res)
+        except KeyboardInterrupt:
+            res.stopped_by = "interrupt"
+            ctl._safe_stop(res, decelerate=True)
+        except BaseException as e:
+            res.stopped_by = "fault" if isinstance(e, BusError) else "error"
+            res.fault = str(e)
+            if ctl.recorder is not None:
+                ctl.recorder.note(f"stopped: {e}")
+            ctl._safe_stop(res, decelerate=not isinstance(e, BusError))
+            raise
+    finally:
+        restore()
+        if ctl.recorder is not None:
+            ctl.recorder.close()
+        res.duration = ctl.clock.now() - t_begin
+        res.wall_time = time.perf_counter() - wall0
+        if res.errors:
+            res.rms_error_deg = math.degrees(math.sqrt(sum(e * e for e in res.errors) / len(res.errors)))
+            res.max_error_deg = math.degrees(max(res.errors))
+    return res
