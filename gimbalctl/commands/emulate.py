@@ -1,0 +1,62 @@
+"""``gimbalctl emulate``: Protocol 2.0 servos on a pseudo-terminal, backed by the simulator.
+
+Prints the pty path as the first line of standard output, then serves until SIGTERM or
+Ctrl-C (exit 0). Point dynamixel-sdk or ``dxl://<path>`` at it. The fault SPEC grammar is
+documented in :mod:`gimbalctl_sim.emulator`.
+"""
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from typing import Any
+
+from ..config import load_config, resolve_config
+
+FAULT_HELP = ("faults to inject, e.g. 'drop:id=2:p=0.5,hwerror:id=3:bits=0x20:at=2.0,disconnect:at=5'; "
+              "kinds drop|crc|delay|hwerror|disconnect, keys id, p, at, until|for, count, ms (delay), "
+              "bits (hwerror); times in seconds after start")
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser("emulate", help="serve emulated Dynamixel servos on a pseudo-terminal",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("--config", "-c", default=None, help="config name or TOML path (default: yaw-pitch-roll)")
+    p.add_argument("--faults", default=None, metavar="SPEC", help=FAULT_HELP)
+    p.add_argument("--wire-timing", action="store_true",
+                   help="simulate the wire: 10 bits per byte at the servos' baud, plus Return Delay Time")
+    p.add_argument("--baud", type=int, default=None,
+                   help="baud for --wire-timing (default: the config's bus.baud, via the servos' Baud Rate)")
+    p.add_argument("--seed", type=int, default=0, help="seed for probabilistic faults (default 0)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Serve until SIGTERM/SIGINT; return 0."""
+    from gimbalctl_sim.emulator import Emulator, parse_faults
+
+    faults = parse_faults(args.faults)          # InputError before anything opens
+    config = load_config(resolve_config(args.config))
+    emu = Emulator(config, faults=faults, wire_timing=args.wire_timing, baud=args.baud, seed=args.seed)
+    done = threading.Event()
+
+    def _on_signal(signum: int, frame: object) -> None:
+        done.set()
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        emu.start()
+        print(emu.port, flush=True)
+        ids = ", ".join(f"{j.id} {j.servo} ({j.name})" for j in config.joints)
+        print(f"gimbalctl emulate: {config.name}: servos {ids} on {emu.port}; "
+              "SIGTERM or Ctrl-C stops", file=sys.stderr, flush=True)
+        while not done.wait(0.2):
+            if emu.error is not None:
+                print(f"gimbalctl: error: emulator stopped: {emu.error}", file=sys.stderr)
+                return 1
+    finally:
+        emu.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return 0

@@ -1,0 +1,755 @@
+"""Protocol 2.0 Dynamixel servos on a pseudo-terminal, backed by the simulated world.
+
+The emulator is a protocol layer: packets in, :class:`gimbalctl_sim.firmware.Firmware`
+calls, status packets out. The firmware does every access, range and EEPROM-lock check
+itself (as the real servo does); the emulator handles framing (read by LEN, check the CRC,
+then unstuff — so dynamixel-sdk's unstuffed packets are accepted — and stuff every reply
+except fast-read replies), addressing and broadcast rules, Status Return Level, the Alert
+bit, Reg Write/Action, group reads and writes, optional wire timing, and fault injection.
+
+Use::
+
+    with Emulator(load_config(resolve_config(None))) as emu:
+        port = emu.port                     # e.g. /dev/pts/7: give it to dynamixel-sdk
+        ...
+        with emu.lock:                      # the serving thread steps the world under this lock
+            torque = emu.world.servos[0].read(64, 1)
+
+or from a shell: ``gimbalctl emulate [--config C] [--faults SPEC] [--wire-timing]`` (also
+``python -m gimbalctl_sim.emulator``), which prints the pty path as its first line.
+
+Time: with ``realtime=True`` (default) the world is advanced to the wall clock before every
+packet and while idle (every ``idle_poll`` seconds). With ``realtime=False`` the world only
+moves when you call :meth:`Emulator.advance_to` — deterministic tests.
+
+Wire timing (``wire_timing=True``): every byte costs 10 bit-times at the servo's baud rate
+(its Baud Rate register, address 8, initialised from the config's ``bus.baud``, or the
+``baud`` argument), and every reply waits the servo's Return Delay Time (address 9, 2 µs
+units) first. The bus is half duplex: a request cannot start before the previous reply has
+ended. Without wire timing, replies go out as soon as they are computed.
+
+Fault SPEC grammar (``--faults`` and the ``faults=`` argument)::
+
+    SPEC   := FAULT ("," FAULT)*
+    FAULT  := KIND (":" KEY "=" VALUE)*
+    KIND   := drop | crc | delay | hwerror | disconnect
+    KEY    := id     servo id it applies to (default: every servo)
+            | p      probability per reply, 0..1 (default 1)
+            | at     start, seconds after the emulator started (default 0)
+            | until  end, seconds after start (default: never)   | for  duration (s), = until - at
+            | count  at most this many times (default: unlimited)
+            | ms     delay: extra milliseconds before the reply (required for delay)
+            | bits   hwerror: Hardware Error Status bits to latch, e.g. 0x20 (default 0x20, overload)
+
+* ``drop``       — the servo executes the instruction but its reply is lost.
+* ``crc``        — the reply goes out with a corrupted CRC (in a fast-read reply: that servo's
+                   segment CRC).
+* ``delay``      — the reply goes out ``ms`` milliseconds late.
+* ``hwerror``    — at time ``at`` the servo latches Hardware Error Status ``bits`` (once):
+                   Alert bit on every reply, torque off for bits in Shutdown; only Reboot clears.
+* ``disconnect`` — the servo (every servo without ``id``) neither hears nor answers while
+                   active: instructions are not executed. The world keeps running, so an armed
+                   bus watchdog fires.
+
+Example: ``drop:id=2:p=0.5,hwerror:id=3:bits=0x20:at=2.0,disconnect:at=5``. A malformed SPEC
+raises :class:`gimbalctl.errors.InputError` naming the bad part. Randomness (``p``) uses a
+``random.Random(seed)``.
+
+Fast reads: a requested servo that is absent, dropped or disconnected breaks the chain — the
+reply stops before its segment (LEN still announces every servo), as on a real bus, so the
+client sees an incomplete packet.
+"""
+from __future__ import annotations
+
+import errno
+import os
+import random
+import select
+import sys
+import threading
+import time
+import tty
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Sequence
+
+from gimbalctl.config import GimbalConfig
+from gimbalctl.errors import BusError, InputError
+from gimbalctl.protocol2 import (
+    BROADCAST_ID, CLEAR_MULTITURN_PARAMS, BACKUP_RESTORE_PARAMS, BACKUP_STORE_PARAMS, Err, Inst,
+    Packet, PacketReader, fast_read_reply, parse_bulk_read_params, parse_bulk_write_params,
+    parse_sync_read_params, parse_sync_write_params, status_packet,
+)
+
+__all__ = ["Emulator", "Fault", "parse_faults", "FAULT_KINDS", "BAUD_CODES", "main"]
+
+#: Baud Rate register (address 8) value → bits per second.
+BAUD_CODES = {0: 9600, 1: 57600, 2: 115200, 3: 1_000_000, 4: 2_000_000, 5: 3_000_000,
+              6: 4_000_000, 7: 4_500_000}
+
+FAULT_KINDS = ("drop", "crc", "delay", "hwerror", "disconnect")
+
+ADDR_BAUD = 8
+ADDR_RETURN_DELAY = 9
+ADDR_TORQUE = 64
+ADDR_STATUS_RETURN = 68
+ADDR_REGISTERED = 69
+
+_READ_INSTS = (Inst.READ, Inst.SYNC_READ, Inst.FAST_SYNC_READ, Inst.BULK_READ, Inst.FAST_BULK_READ)
+_GROUP_INSTS = (Inst.SYNC_READ, Inst.SYNC_WRITE, Inst.FAST_SYNC_READ, Inst.BULK_READ,
+                Inst.BULK_WRITE, Inst.FAST_BULK_READ)
+
+
+# --------------------------------------------------------------------------- faults
+
+@dataclass(frozen=True)
+class Fault:
+    """One injected fault; see the module docstring for what each kind does."""
+
+    kind: str
+    id: int | None = None
+    p: float = 1.0
+    at: float = 0.0
+    until: float | None = None
+    count: int | None = None
+    ms: float = 0.0
+    bits: int = 0x20
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_KINDS:
+            raise InputError(f"fault kind {self.kind!r}: expected one of {', '.join(FAULT_KINDS)}")
+        if self.id is not None and not 0 <= self.id <= 252:
+            raise InputError(f"fault {self.kind}: id={self.id} outside 0..252")
+        if not 0.0 <= self.p <= 1.0:
+            raise InputError(f"fault {self.kind}: p={self.p} outside 0..1")
+        if self.at < 0:
+            raise InputError(f"fault {self.kind}: at={self.at} is negative")
+        if self.until is not None and self.until < self.at:
+            raise InputError(f"fault {self.kind}: until={self.until} is before at={self.at}")
+        if self.count is not None and self.count < 1:
+            raise InputError(f"fault {self.kind}: count={self.count}: expected at least 1")
+        if self.kind == "delay" and not self.ms > 0:
+            raise InputError("fault delay: needs ms=MILLISECONDS > 0")
+        if self.kind == "hwerror" and not 0 < self.bits <= 0xFF:
+            raise InputError(f"fault hwerror: bits=0x{self.bits:X}: expected 0x01..0xFF")
+
+    @classmethod
+    def parse(cls, text: str) -> "Fault":
+        """One FAULT of the SPEC grammar, e.g. ``"drop:id=2:p=0.5"``."""
+        return _parse_fault(text, text)
+
+    def active(self, t: float) -> bool:
+        """Whether the fault's time window contains ``t`` (seconds after start)."""
+        return t >= self.at and (self.until is None or t < self.until)
+
+    def applies(self, servo_id: int) -> bool:
+        return self.id is None or self.id == servo_id
+
+
+_FAULT_KEYS = {"id": int, "p": float, "at": float, "until": float, "for": float, "count": int,
+               "ms": float, "bits": int}
+_KEYS_FOR = {"drop": {"id", "p", "at", "until", "for", "count"},
+             "crc": {"id", "p", "at", "until", "for", "count"},
+             "delay": {"id", "p", "at", "until", "for", "count", "ms"},
+             "hwerror": {"id", "at", "bits"},
+             "disconnect": {"id", "at", "until", "for"}}
+
+
+def _parse_fault(part: str, where: str) -> Fault:
+    fields = part.strip().split(":")
+    kind = fields[0].strip().lower()
+    if kind not in FAULT_KINDS:
+        raise InputError(f"fault {where!r}: unknown kind {kind!r}; expected one of {', '.join(FAULT_KINDS)}")
+    kw: dict[str, Any] = {}
+    for f in fields[1:]:
+        key, eq, value = f.partition("=")
+        key, value = key.strip().lower(), value.strip()
+        if not eq or not key or not value:
+            raise InputError(f"fault {where!r}: {f!r} is not KEY=VALUE")
+        if key not in _FAULT_KEYS:
+            raise InputError(f"fault {where!r}: unknown key {key!r}; "
+                             f"{kind} takes {', '.join(sorted(_KEYS_FOR[kind]))}")
+        if key not in _KEYS_FOR[kind]:
+            raise InputError(f"fault {where!r}: {kind} does not take {key!r}; "
+                             f"it takes {', '.join(sorted(_KEYS_FOR[kind]))}")
+        if key in kw or (key in ("until", "for") and ("until" in kw or "for" in kw)):
+            raise InputError(f"fault {where!r}: {key!r} given twice (or both until and for)")
+        try:
+            kw[key] = int(value, 0) if _FAULT_KEYS[key] is int else float(value)
+        except ValueError:
+            what = "an integer" if _FAULT_KEYS[key] is int else "a number"
+            raise InputError(f"fault {where!r}: {key}={value!r} is not {what}") from None
+        if _FAULT_KEYS[key] is float and kw[key] != kw[key]:
+            raise InputError(f"fault {where!r}: {key}={value!r} is not a number")
+    if "for" in kw:
+        kw["until"] = kw.get("at", 0.0) + kw.pop("for")
+    try:
+        return Fault(kind, **kw)
+    except InputError as e:
+        raise InputError(f"fault {where!r}: {e}") from None
+
+
+def parse_faults(spec: str | Fault | Sequence[Fault | str] | None) -> list[Fault]:
+    """The SPEC grammar (module docstring) → faults. Also takes Fault objects or a list."""
+    if spec is None:
+        return []
+    if isinstance(spec, Fault):
+        return [spec]
+    if isinstance(spec, str):
+        parts = [p for p in spec.split(",")]
+        if not spec.strip():
+            return []
+        out = []
+        for i, p in enumerate(parts, 1):
+            if not p.strip():
+                raise InputError(f"fault SPEC {spec!r}: part {i} is empty")
+            out.append(_parse_fault(p, p.strip()))
+        return out
+    out = []
+    for f in spec:
+        out.extend(parse_faults(f))
+    return out
+
+
+@dataclass
+class _FaultState:
+    fault: Fault
+    used: int = 0
+    fired: bool = False
+
+
+# --------------------------------------------------------------------------- emulator
+
+@dataclass
+class _Reply:
+    servo_id: int
+    data: bytes
+    delay: float = 0.0      # extra seconds (delay fault)
+    rdt: float = 0.0        # Return Delay Time, seconds
+    baud: int = 1_000_000
+
+
+class Emulator:
+    """Protocol 2.0 servos of ``config`` on a pseudo-terminal (see the module docstring).
+
+    ``world``: a ready World (default ``World.from_config(config)``). ``faults``: SPEC text
+    or Fault objects. ``baud``: overrides the servos' baud rate for wire timing.
+    ``seed``: for probabilistic faults. ``idle_poll``: seconds between world advances while
+    no bytes arrive.
+    """
+
+    def __init__(self, config: GimbalConfig, *, faults: str | Sequence[Fault | str] | Fault | None = None,
+                 wire_timing: bool = False, realtime: bool = True, world: Any = None,
+                 baud: int | None = None, seed: int | None = 0, idle_poll: float = 0.002):
+        self.config = config
+        self.wire_timing = bool(wire_timing)
+        self.realtime = bool(realtime)
+        self.baud = baud
+        self.idle_poll = float(idle_poll)
+        self._faults = [_FaultState(f) for f in parse_faults(faults)]
+        self._rng = random.Random(seed)
+        if world is None:
+            from .world import World
+            world = World.from_config(config)
+        self.world = world
+        self.lock = threading.RLock()
+        self._pending: dict[int, tuple[int, bytes]] = {}   # id(fw) → registered (address, data)
+        self._backup: dict[int, list[tuple[int, bytes]]] = {}
+        self._reader = PacketReader()
+        self._master: int | None = None
+        self._slave: int | None = None
+        self.port: str | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._t0_wall = 0.0
+        self._t0_world = float(getattr(world, "time", 0.0))
+        self._bus_free = 0.0
+        self._last_rx = 0.0
+        self.error: BaseException | None = None
+        #: counters for tests and diagnostics
+        self.stats = {"packets": 0, "replies": 0, "crc_errors": 0, "ignored": 0, "dropped": 0}
+        self._init_baud()
+
+    # ----------------------------------------------------------- lifecycle
+    def _init_baud(self) -> None:
+        """Set each servo's Baud Rate register to the config's bus baud (as if commissioned)."""
+        code = {v: k for k, v in BAUD_CODES.items()}.get(self.config.bus.baud)
+        if code is None:
+            return
+        for fw in self.servos:
+            fw.write(ADDR_BAUD, bytes((code,)))
+
+    @property
+    def servos(self) -> list[Any]:
+        """The firmware models, in joint order."""
+        return list(self.world.servos)
+
+    def start(self) -> "Emulator":
+        """Open the pty and serve in a background thread. Returns self."""
+        if self._thread is not None:
+            return self
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        tty.setraw(master)
+        os.set_blocking(master, False)
+        self._master, self._slave = master, slave
+        self.port = os.ttyname(slave)
+        self._t0_wall = time.monotonic()
+        self._t0_world = float(getattr(self.world, "time", 0.0))
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._serve, name="dxl-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop serving and close the pty. Idempotent."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        for fd in (self._master, self._slave):
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self._master = self._slave = None
+
+    def __enter__(self) -> "Emulator":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def serve_forever(self) -> None:
+        """Serve in the calling thread until :meth:`stop` is called from elsewhere (or a signal)."""
+        self.start()
+        while self._thread is not None and self._thread.is_alive():
+            self._thread.join(0.2)
+        if self.error is not None:
+            raise BusError(f"emulator stopped: {self.error}") from self.error
+
+    # ----------------------------------------------------------- time and faults
+    def elapsed(self) -> float:
+        """Seconds since start, in world time."""
+        return float(self.world.time) - self._t0_world
+
+    def advance_to(self, t: float) -> None:
+        """Advance the world to ``t`` seconds after start (for ``realtime=False``)."""
+        with self.lock:
+            self.world.advance_to(self._t0_world + t)
+            self._fire_timed_faults()
+
+    def inject(self, fault: Fault | str) -> None:
+        """Add faults at run time (``at`` and ``until`` count from the emulator's start)."""
+        new = [_FaultState(f) for f in parse_faults(fault)]
+        with self.lock:
+            self._faults.extend(new)
+            self._fire_timed_faults()
+
+    def clear_faults(self) -> None:
+        """Remove every fault (latched hardware errors stay latched until a reboot)."""
+        with self.lock:
+            self._faults.clear()
+
+    def _fire_timed_faults(self) -> None:
+        t = self.elapsed()
+        for st in self._faults:
+            f = st.fault
+            if f.kind == "hwerror" and not st.fired and t >= f.at:
+                st.fired = True
+                for fw in self.servos:
+                    if f.applies(fw.id):
+                        _latch(fw, f.bits)
+
+    def _hit(self, kind: str, servo_id: int) -> _FaultState | None:
+        """The first active fault of ``kind`` for ``servo_id`` that fires now (counts it)."""
+        t = self.elapsed()
+        for st in self._faults:
+            f = st.fault
+            if f.kind != kind or not f.applies(servo_id) or not f.active(t):
+                continue
+            if f.count is not None and st.used >= f.count:
+                continue
+            if f.p < 1.0 and self._rng.random() >= f.p:
+                continue
+            st.used += 1
+            return st
+        return None
+
+    def _disconnected(self, servo_id: int) -> bool:
+        t = self.elapsed()
+        return any(st.fault.kind == "disconnect" and st.fault.applies(servo_id) and st.fault.active(t)
+                   for st in self._faults)
+
+    # ----------------------------------------------------------- serving loop
+    def _serve(self) -> None:
+        master = self._master
+        assert master is not None
+        try:
+            while not self._stop.is_set():
+                r, _, _ = select.select([master], [], [], self.idle_poll)
+                if r:
+                    try:
+                        data = os.read(master, 4096)
+                    except BlockingIOError:
+                        data = b""
+                    except OSError as e:
+                        if e.errno == errno.EIO:   # no client has the slave open
+                            time.sleep(self.idle_poll)
+                            continue
+                        raise
+                    now = time.monotonic()
+                    if data:
+                        if self._reader.buffer and now - self._last_rx > 0.05:
+                            self._reader.clear()    # stale partial packet: inter-byte gap exceeded
+                        self._last_rx = now
+                        errors_before = self._reader.errors
+                        packets = self._reader.feed(data)
+                        self.stats["crc_errors"] += self._reader.errors - errors_before
+                        for pkt in packets:
+                            self._handle(pkt, now)
+                        continue
+                with self.lock:
+                    self._advance_wall()
+        except BaseException as e:  # pragma: no cover - reported through .error
+            self.error = e
+            print(f"gimbalctl emulate: serving thread died: {e!r}", file=sys.stderr)
+
+    def _advance_wall(self) -> None:
+        if self.realtime:
+            self.world.advance_to(self._t0_world + (time.monotonic() - self._t0_wall))
+        self._fire_timed_faults()
+
+    def _handle(self, pkt: Packet, arrival: float) -> None:
+        with self.lock:
+            self._advance_wall()
+            self.stats["packets"] += 1
+            replies = self.process(pkt)
+        if not replies:
+            return
+        self._send(replies, pkt, arrival)
+
+    def _send(self, replies: list[_Reply], pkt: Packet, arrival: float) -> None:
+        master = self._master
+        if master is None:
+            return
+        if self.wire_timing:
+            req_len = 10 + len(pkt.params) + (0 if pkt.error is None else 1)
+            t = max(arrival, self._bus_free) + req_len * 10.0 / replies[0].baud
+        else:
+            t = time.monotonic()
+        for rep in replies:
+            if self.wire_timing:
+                t += rep.rdt
+                t += len(rep.data) * 10.0 / rep.baud
+            t += rep.delay
+            _sleep_until(t)
+            self._write(rep.data)
+        if self.wire_timing:
+            self._bus_free = t
+
+    def _write(self, data: bytes) -> None:
+        assert self._master is not None
+        try:
+            os.write(self._master, data)
+            self.stats["replies"] += 1
+        except (BlockingIOError, OSError):
+            self.stats["dropped"] += 1    # nobody is reading: the bytes are lost, as on a bus
+
+    # ----------------------------------------------------------- protocol
+    def process(self, pkt: Packet) -> list[_Reply]:
+        """Execute one decoded instruction packet; return the replies (call under :attr:`lock`).
+
+        Public so that tests can drive the protocol layer without a pty.
+        """
+        if pkt.error is not None:           # a status packet from someone else: not for us
+            self.stats["ignored"] += 1
+            return []
+        inst = pkt.instruction
+        now = float(self.world.time)
+        if inst in _GROUP_INSTS:
+            if pkt.id != BROADCAST_ID:
+                self.stats["ignored"] += 1
+                return []
+            return self._group(pkt, now)
+        targets = [fw for fw in self.servos
+                   if (pkt.id == BROADCAST_ID or fw.id == pkt.id) and not self._disconnected(fw.id)]
+        if not targets:
+            return []
+        replies: list[_Reply] = []
+        for fw in sorted(targets, key=lambda f: f.id) if pkt.id == BROADCAST_ID else targets:
+            fw.note_instruction(now)
+            sid = fw.id                         # the status carries the id it was addressed by,
+            result = self._single(fw, pkt)      # even after a write of ID or a factory reset
+            if result is None:
+                continue
+            err, params = result
+            if pkt.id == BROADCAST_ID and inst != Inst.PING:
+                continue                        # broadcast: only Ping is answered
+            if not self._returns_status(fw, inst):
+                continue
+            rep = self._reply(fw, status_packet(sid, err | self._alert(fw), params), sid)
+            if rep is not None:
+                replies.append(rep)
+        return replies
+
+    def _single(self, fw: Any, pkt: Packet) -> tuple[int, bytes] | None:
+        """One servo executes a non-group instruction → (error, params), None for no reply."""
+        inst, p = pkt.instruction, pkt.params
+        if inst == Inst.PING:
+            if p:
+                return Err.DATA_LENGTH, b""
+            err, data = fw.read(0, 2)
+            err2, ver = fw.read(6, 1)
+            return 0, bytes(data) + bytes(ver)
+        if inst == Inst.READ:
+            if len(p) != 4:
+                return Err.DATA_LENGTH, b""
+            address, length = p[0] | p[1] << 8, p[2] | p[3] << 8
+            return self._read(fw, address, length)
+        if inst == Inst.WRITE:
+            if len(p) < 3:
+                return Err.DATA_LENGTH, b""
+            return self._write_fw(fw, p[0] | p[1] << 8, bytes(p[2:])), b""
+        if inst == Inst.REG_WRITE:
+            if len(p) < 3:
+                return Err.DATA_LENGTH, b""
+            self._pending[id(fw)] = (p[0] | p[1] << 8, bytes(p[2:]))
+            return 0, b""
+        if inst == Inst.ACTION:
+            if p:
+                return Err.DATA_LENGTH, b""
+            reg = self._pending.pop(id(fw), None)
+            if reg is None:
+                return Err.INSTRUCTION, b""
+            return self._write_fw(fw, reg[0], reg[1]), b""
+        if inst == Inst.FACTORY_RESET:
+            if len(p) != 1 or p[0] not in (0xFF, 0x01, 0x02):
+                return Err.DATA_RANGE, b""
+            if pkt.id == BROADCAST_ID and p[0] == 0xFF:
+                return None                     # refused by the firmware: would clash every ID
+            self._pending.pop(id(fw), None)
+            return int(fw.factory_reset(p[0]) or 0), b""
+        if inst == Inst.REBOOT:
+            if p:
+                return Err.DATA_LENGTH, b""
+            alert = self._alert(fw)
+            self._pending.pop(id(fw), None)
+            fw.reboot()
+            return alert, b""                   # the status goes out before the reboot
+        if inst == Inst.CLEAR:
+            if bytes(p) != CLEAR_MULTITURN_PARAMS:
+                return Err.DATA_RANGE, b""
+            return int(fw.clear_multiturn() or 0), b""
+        if inst == Inst.BACKUP:
+            if bytes(p) == BACKUP_STORE_PARAMS:
+                return self._backup_store(fw), b""
+            if bytes(p) == BACKUP_RESTORE_PARAMS:
+                return self._backup_restore(fw), b""
+            return Err.DATA_RANGE, b""
+        return Err.INSTRUCTION, b""
+
+    def _read(self, fw: Any, address: int, length: int) -> tuple[int, bytes]:
+        err, data = fw.read(address, length)
+        if err:
+            return int(err), b""
+        data = bytes(data)
+        if address <= ADDR_REGISTERED < address + length:
+            i = ADDR_REGISTERED - address
+            data = data[:i] + bytes((1 if id(fw) in self._pending else 0,)) + data[i + 1:]
+        return 0, data
+
+    def _write_fw(self, fw: Any, address: int, data: bytes) -> int:
+        return int(fw.write(address, data) or 0)
+
+    def _torque_lock_error(self, fw: Any) -> int:
+        err, data = fw.read(ADDR_TORQUE, 1)
+        return Err.ACCESS if not err and data and data[0] else 0
+
+    def _backup_store(self, fw: Any) -> int:
+        err = self._torque_lock_error(fw)
+        if err:
+            return Err.RESULT_FAIL
+        items = []
+        for address, size in _rw_items(fw):
+            e, data = fw.read(address, size)
+            if not e:
+                items.append((address, bytes(data)))
+        self._backup[id(fw)] = items
+        return 0
+
+    def _backup_restore(self, fw: Any) -> int:
+        if self._torque_lock_error(fw):
+            return Err.RESULT_FAIL
+        items = self._backup.get(id(fw))
+        if items is None:
+            return Err.RESULT_FAIL
+        for address, data in items:
+            fw.write(address, data)
+        return 0
+
+    def _group(self, pkt: Packet, now: float) -> list[_Reply]:
+        inst, p = pkt.instruction, bytes(pkt.params)
+        by_id: dict[int, Any] = {}
+        for fw in self.servos:
+            if not self._disconnected(fw.id):
+                by_id.setdefault(fw.id, fw)
+        try:
+            if inst in (Inst.SYNC_READ, Inst.FAST_SYNC_READ):
+                address, length, ids = parse_sync_read_params(p)
+                reads = [(i, address, length) for i in ids]
+            elif inst in (Inst.BULK_READ, Inst.FAST_BULK_READ):
+                reads = parse_bulk_read_params(p)
+            elif inst == Inst.SYNC_WRITE:
+                address, length, items = parse_sync_write_params(p)
+                for sid, data in items:
+                    fw = by_id.get(sid)
+                    if fw is not None:
+                        fw.note_instruction(now)
+                        self._write_fw(fw, address, data)
+                return []
+            else:  # BULK_WRITE
+                for sid, address, data in parse_bulk_write_params(p):
+                    fw = by_id.get(sid)
+                    if fw is not None:
+                        fw.note_instruction(now)
+                        self._write_fw(fw, address, data)
+                return []
+        except ValueError:
+            self.stats["ignored"] += 1           # malformed group parameters: nobody answers
+            return []
+        if inst in (Inst.FAST_SYNC_READ, Inst.FAST_BULK_READ):
+            return self._fast_read(reads, by_id, now)
+        replies = []
+        for sid, address, length in reads:
+            fw = by_id.get(sid)
+            if fw is None:
+                continue
+            fw.note_instruction(now)
+            err, data = self._read(fw, address, length)
+            if not self._returns_status(fw, inst):
+                continue
+            rep = self._reply(fw, status_packet(fw.id, err | self._alert(fw), data))
+            if rep is not None:
+                replies.append(rep)
+        return replies
+
+    def _fast_read(self, reads: list[tuple[int, int, int]], by_id: dict[int, Any], now: float) -> list[_Reply]:
+        segments: list[tuple[int, int, bytes]] = []
+        broken = False
+        delay = 0.0
+        corrupt: list[int] = []
+        first: Any = None
+        for k, (sid, address, length) in enumerate(reads):
+            fw = by_id.get(sid)
+            if fw is not None:
+                fw.note_instruction(now)
+            if broken:
+                continue
+            if fw is None or not self._returns_status(fw, Inst.FAST_SYNC_READ) \
+                    or self._hit("drop", sid) is not None:
+                broken = True
+                continue
+            err, data = self._read(fw, address, length)
+            if err:
+                data = bytes(length)           # keep the layout: the error byte tells the client
+            segments.append((err | self._alert(fw), sid, data))
+            first = first or fw
+            if self._hit("crc", sid) is not None:
+                corrupt.append(k)
+            d = self._hit("delay", sid)
+            if d is not None:
+                delay += d.fault.ms / 1000.0
+        if not segments:
+            return []
+        full = [(0, sid, bytes(length)) for sid, _, length in reads]
+        full[:len(segments)] = segments
+        pkt = bytearray(fast_read_reply(full))
+        if broken:
+            keep = 8 + sum(len(d) + 4 for _, _, d in segments)
+            del pkt[keep:]
+        pos = 8
+        for k, (_, _, d) in enumerate(segments):
+            pos += len(d) + 4
+            if k in corrupt:
+                pkt[pos - 1] ^= 0xFF
+        rdt, baud = self._timing(first)
+        return [_Reply(BROADCAST_ID, bytes(pkt), delay, rdt, baud)]
+
+    def _returns_status(self, fw: Any, inst: int) -> bool:
+        if inst == Inst.PING:
+            return True
+        err, data = fw.read(ADDR_STATUS_RETURN, 1)
+        level = data[0] if not err and data else 2
+        if level >= 2:
+            return True
+        return level == 1 and inst in _READ_INSTS
+
+    def _alert(self, fw: Any) -> int:
+        return Err.ALERT if fw.alert else 0
+
+    def _timing(self, fw: Any) -> tuple[float, int]:
+        if not self.wire_timing or fw is None:
+            return 0.0, 1_000_000
+        err, data = fw.read(ADDR_RETURN_DELAY, 1)
+        rdt = (data[0] * 2e-6) if not err and data else 0.0
+        if self.baud:
+            return rdt, self.baud
+        err, data = fw.read(ADDR_BAUD, 1)
+        baud = BAUD_CODES.get(data[0], 57600) if not err and data else 57600
+        return rdt, baud
+
+    def _reply(self, fw: Any, data: bytes, sid: int | None = None) -> _Reply | None:
+        sid = fw.id if sid is None else sid
+        if self._hit("drop", sid) is not None:
+            return None
+        if self._hit("crc", sid) is not None:
+            data = data[:-1] + bytes((data[-1] ^ 0xFF,))
+        d = self._hit("delay", sid)
+        rdt, baud = self._timing(fw)
+        return _Reply(sid, data, d.fault.ms / 1000.0 if d else 0.0, rdt, baud)
+
+
+# --------------------------------------------------------------------------- helpers
+
+def _sleep_until(t: float) -> None:
+    while True:
+        dt = t - time.monotonic()
+        if dt <= 0:
+            return
+        if dt > 0.002:
+            time.sleep(dt - 0.001)
+        # spin the last millisecond: sleep() overshoots by more than a wire byte
+
+
+def _latch(fw: Any, bits: int) -> None:
+    """Latch Hardware Error Status bits in a firmware model."""
+    fw.latch_hardware_error(bits)
+
+
+def _rw_items(fw: Any) -> Iterable[tuple[int, int]]:
+    """(address, size) of the writable control-table items of a firmware model."""
+    from .control_table import MODELS
+    table = MODELS[fw.model] if hasattr(fw, "model") else None
+    if table is None:
+        return []
+    return [(it.address, it.size) for it in _items(table) if "W" in str(it.access).upper()]
+
+
+def _items(table: Any) -> Iterable[Any]:
+    items = getattr(table, "items", table)
+    if callable(items):
+        items = items()
+    if isinstance(items, dict):
+        items = items.values()
+    return items
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m gimbalctl_sim.emulator [--config C] [--faults SPEC] [--wire-timing]``."""
+    from gimbalctl.cli import main as cli_main
+    return cli_main(["emulate", *(sys.argv[1:] if argv is None else argv)])
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
