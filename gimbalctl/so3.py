@@ -58,6 +58,15 @@ SEQUENCES: tuple[str, ...] = tuple(
 )
 
 
+#: Rows processed per block by the vectorized kernels: small enough that the
+#: temporaries of one block stay in the L2 cache, large enough that numpy's
+#: per-call overhead is amortised.
+_CHUNK = 4096
+_TINY2 = 1e-24  # squared norm below which a quaternion counts as zero
+
+_ZERO_QUAT_MSG = "zero quaternion has no rotation (expected a non-zero (w, x, y, z))"
+
+
 # --------------------------------------------------------------------------- validation
 
 def _array(x: ArrayLike, name: str, tail: tuple[int, ...]) -> Array:
@@ -66,20 +75,36 @@ def _array(x: ArrayLike, name: str, tail: tuple[int, ...]) -> Array:
     except (TypeError, ValueError):
         raise InputError(f"{name}: expected an array of numbers with shape (..., "
                          f"{', '.join(map(str, tail))}), got {type(x).__name__}") from None
-    if a.shape[a.ndim - len(tail):] != tail or a.ndim < len(tail):
+    if a.ndim < len(tail) or a.shape[a.ndim - len(tail):] != tail:
         raise InputError(f"{name}: expected shape (..., {', '.join(map(str, tail))}), got {a.shape}")
     return a
 
 
-def _finite(a: Array, name: str) -> None:
+def _where(a: Array, flat_index: int, tail: int) -> str:
+    lead = a.shape[:a.ndim - tail]
+    if not lead:
+        return ""
+    return f" at index {tuple(int(x) for x in np.unravel_index(flat_index, lead))}"
+
+
+def _finite(a: Array, name: str, tail: int = 1) -> None:
     if not np.isfinite(a).all():
-        raise InputError(f"{name}: contains NaN or infinite values")
+        bad = int(np.argmin(np.isfinite(a.reshape(-1, a.shape[-1])).all(axis=-1))) if tail == 1 else 0
+        raise InputError(f"{name}: contains NaN or infinite values{_where(a, bad, 1) if tail == 1 else ''}")
 
 
 def _quat(q: ArrayLike, name: str = "q") -> Array:
     a = _array(q, name, (4,))
     _finite(a, name)
     return a
+
+
+def _zero_quat(a: Array, name: str) -> None:
+    """Raise for the first zero quaternion in ``a`` (finite, shape (..., 4))."""
+    n2 = np.einsum("...i,...i->...", a, a).reshape(-1)
+    bad = np.flatnonzero(~(n2 >= _TINY2))
+    if bad.size:
+        raise InputError(f"{name}: {_ZERO_QUAT_MSG}{_where(a, int(bad[0]), 1)}")
 
 
 class _Seq(NamedTuple):
@@ -93,8 +118,8 @@ class _Seq(NamedTuple):
 
 
 @lru_cache(maxsize=None)
-def _parse_seq(seq: str) -> _Seq:
-    if not isinstance(seq, str) or len(seq) != 3 or not (seq.isupper() or seq.islower()) \
+def _parse_seq_cached(seq: str) -> _Seq:
+    if len(seq) != 3 or not (seq.isupper() or seq.islower()) \
             or any(c not in "xyzXYZ" for c in seq) or seq[0].lower() == seq[1].lower() \
             or seq[1].lower() == seq[2].lower():
         raise InputError(
@@ -112,30 +137,189 @@ def _parse_seq(seq: str) -> _Seq:
     return _Seq(i, j, k, symmetric, sign, intrinsic, axes)  # type: ignore[arg-type]
 
 
+def _parse_seq(seq: str) -> _Seq:
+    if not isinstance(seq, str):
+        raise InputError(f"seq: expected an Euler sequence name such as 'ZYX' or 'xyz', "
+                         f"got {type(seq).__name__} {seq!r}")
+    return _parse_seq_cached(seq)
+
+
 def check_seq(seq: str) -> str:
     """Validate an Euler sequence name; returns it. Raises ``InputError`` (a ValueError)."""
     _parse_seq(seq)
     return seq
 
 
+def _rotation_error(c: Array) -> tuple[Array, Array]:
+    """Per rotation: max |R·Rᵀ − I| entry and det R, from the 9 entries ``c`` (9, n) row-major."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = c
+    e = r00 * r00 + r01 * r01 + r02 * r02 - 1.0
+    np.abs(e, out=e)
+    for g in (r10 * r10 + r11 * r11 + r12 * r12 - 1.0,
+              r20 * r20 + r21 * r21 + r22 * r22 - 1.0,
+              r00 * r10 + r01 * r11 + r02 * r12,
+              r00 * r20 + r01 * r21 + r02 * r22,
+              r10 * r20 + r11 * r21 + r12 * r22):
+        np.abs(g, out=g)
+        np.maximum(e, g, out=e)
+    det = r20 * (r01 * r12 - r02 * r11) + r21 * (r02 * r10 - r00 * r12) + r22 * (r00 * r11 - r01 * r10)
+    return e, det
+
+
+def _check_rot_block(c: Array, tol: float, name: str, a: Array, offset: int) -> None:
+    """Raise unless every matrix of the block ``c`` (9, n) is a rotation."""
+    e, det = _rotation_error(c)
+    if e.max() <= tol and det.min() > 0:  # NaN fails both
+        return
+    bad = offset + int(np.flatnonzero(~((e <= tol) & (det > 0)))[0])
+    what = "contains NaN or infinite values" if not np.isfinite(c).all() else "not a rotation matrix"
+    raise InputError(f"{name}: {what}{_where(a, bad, 2)} (expected RᵀR = I within "
+                     f"{tol:g} and det R = +1)")
+
+
 def is_rotation(R: ArrayLike, tol: float = ROTATION_TOL) -> NDArray[np.bool_]:
-    """True where ``R`` is orthonormal with determinant +1 (to ``tol``)."""
-    R = _array(R, "R", (3, 3))
-    E = np.einsum("...ji,...jk->...ik", R, R) - np.eye(3)
-    ok = np.abs(E).max(axis=(-2, -1)) <= tol
-    return ok & (np.linalg.det(R) > 0) & np.isfinite(R).all(axis=(-2, -1))
+    """True where ``R`` is orthonormal (every entry of R·Rᵀ − I within ``tol``) with det R > 0."""
+    a = _array(R, "R", (3, 3))
+    c = a.reshape(-1, 9).T
+    e, det = _rotation_error(c)
+    return ((e <= tol) & (det > 0)).reshape(a.shape[:-2])
 
 
 def _rot(R: ArrayLike, name: str = "R", validate: bool = True) -> Array:
     a = _array(R, name, (3, 3))
     if validate:
-        ok = is_rotation(a)
-        if not np.all(ok):
-            bad = np.argwhere(~np.atleast_1d(ok))[0]
-            where = f" at index {tuple(int(x) for x in bad)}" if a.ndim > 2 else ""
-            raise InputError(f"{name}: not a rotation matrix{where} (expected RᵀR = I within "
-                             f"{ROTATION_TOL:g} and det R = +1)")
+        flat = a.reshape(-1, 9)
+        for s in range(0, flat.shape[0], _CHUNK):
+            _check_rot_block(flat[s:s + _CHUNK].T, ROTATION_TOL, name, a, s)
     return a
+
+
+# --------------------------------------------------------------------------- block kernels
+#
+# Each kernel works on one block of rows, given as component arrays (contiguous
+# copies of the block's columns), and writes into a block of the output.
+
+def _cols(block: Array) -> Array:
+    return np.ascontiguousarray(block.T)
+
+
+def _quat_to_matrix_block(u: Array, out: Array, name: str, a: Array, offset: int) -> None:
+    w, x, y, z = _cols(u)
+    n2 = w * w
+    n2 += x * x
+    n2 += y * y
+    n2 += z * z
+    if not n2.min() >= _TINY2 or not n2.max() < math.inf:
+        _zero_quat(u, name)
+        # finite but so large that |q|² overflows: rescale the block and start again
+        _quat_to_matrix_block(u / np.abs(u).max(axis=-1, keepdims=True), out, name, a, offset)
+        return
+    s = np.divide(2.0, n2, out=n2)
+    xs, ys, zs = x * s, y * s, z * s
+    xx, yy, zz = x * xs, y * ys, z * zs
+    xy, xz, yz = x * ys, x * zs, y * zs
+    wx, wy, wz = w * xs, w * ys, w * zs
+    o = out.reshape(-1, 9)
+    np.subtract(1.0, yy + zz, out=o[:, 0])
+    np.subtract(xy, wz, out=o[:, 1])
+    np.add(xz, wy, out=o[:, 2])
+    np.add(xy, wz, out=o[:, 3])
+    np.subtract(1.0, xx + zz, out=o[:, 4])
+    np.subtract(yz, wx, out=o[:, 5])
+    np.subtract(xz, wy, out=o[:, 6])
+    np.add(yz, wx, out=o[:, 7])
+    np.subtract(1.0, xx + yy, out=o[:, 8])
+
+
+def _shepperd(c: Array) -> tuple[Array, Array, Array, Array]:
+    """Unnormalised quaternion (w, x, y, z) of rotation matrices, entries ``c`` (9, n).
+
+    Shepperd's method: of the four candidates 4·q_b·q, take the one whose
+    b-th component (4·q_b²) is largest, so no small number is ever divided by.
+    """
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = c
+    tr = r00 + r11 + r22
+    omt = 1.0 - tr
+    dw = 1.0 + tr
+    dx = omt + 2.0 * r00
+    dy = omt + 2.0 * r11
+    dz = omt + 2.0 * r22
+    s21, s02, s10 = r21 - r12, r02 - r20, r10 - r01
+    a01, a02, a12 = r01 + r10, r02 + r20, r12 + r21
+    mw = (dw >= dx) & (dw >= dy) & (dw >= dz)
+    mx = (dx >= dy) & (dx >= dz)
+    my = dy >= dz
+    w = np.where(mw, dw, np.where(mx, s21, np.where(my, s02, s10)))
+    x = np.where(mw, s21, np.where(mx, dx, np.where(my, a01, a02)))
+    y = np.where(mw, s02, np.where(mx, a01, np.where(my, dy, a12)))
+    z = np.where(mw, s10, np.where(mx, a02, np.where(my, a12, dz)))
+    return w, x, y, z
+
+
+def _matrix_to_quat_block(m: Array, out: Array, validate: bool, name: str, a: Array,
+                          offset: int) -> None:
+    c = _cols(m.reshape(-1, 9))
+    if validate:
+        _check_rot_block(c, ROTATION_TOL, name, a, offset)
+    w, x, y, z = _shepperd(c)
+    n2 = w * w
+    n2 += x * x
+    n2 += y * y
+    n2 += z * z
+    f = np.sqrt(n2, out=n2)
+    np.divide(1.0, f, out=f)
+    np.copysign(f, w, out=f)  # w >= 0
+    np.multiply(w, f, out=out[:, 0])
+    np.multiply(x, f, out=out[:, 1])
+    np.multiply(y, f, out=out[:, 2])
+    np.multiply(z, f, out=out[:, 3])
+
+
+def _wrap_inplace(x: Array) -> None:
+    """Wrap angles in [-2π, 2π] into [-π, π] (in place)."""
+    np.subtract(x, TWO_PI, out=x, where=x > PI)
+    np.add(x, TWO_PI, out=x, where=x < -PI)
+
+
+def _euler_block(w: Array, x: Array, y: Array, z: Array, p: _Seq, out: Array,
+                 check_zero: str | None, a: Array | None = None, offset: int = 0) -> None:
+    """Euler angles of (not necessarily unit, either sign) quaternions into ``out`` (n, 3).
+
+    Bernardes & Viollet (2022). The angles depend only on ratios, so neither
+    the scale nor the sign of the quaternion matters.
+    """
+    comps = (x, y, z)
+    qi, qj, qk = comps[p.i], comps[p.j], comps[p.k]
+    ks = qk if p.sign > 0 else -qk
+    if p.symmetric:
+        qa, qb, qc, qd = w, qi, qj, ks
+    else:
+        qa, qb, qc, qd = w - qj, qi + ks, qj + w, ks - qi
+    hab = np.hypot(qa, qb)
+    hcd = np.hypot(qc, qd)
+    if check_zero is not None:
+        tot = hab + hcd
+        if not tot.min() >= 1e-12:
+            assert a is not None
+            bad = offset + int(np.flatnonzero(~(tot >= 1e-12))[0])
+            raise InputError(f"{check_zero}: {_ZERO_QUAT_MSG}{_where(a, bad, 1)}")
+    mid = np.arctan2(hcd, hab, out=hab)
+    mid *= 2.0
+    if not p.symmetric:
+        mid -= 0.5 * PI
+    out[:, 1] = mid
+    hs = np.arctan2(qb, qa)
+    hd = np.arctan2(qd, qc, out=hcd)
+    first = hs - hd
+    third = np.add(hs, hd, out=hs)
+    if not p.symmetric and p.sign < 0:
+        np.negative(third, out=third)
+    if p.intrinsic:
+        first, third = third, first
+    _wrap_inplace(first)
+    _wrap_inplace(third)
+    out[:, 0] = first
+    out[:, 2] = third
 
 
 # --------------------------------------------------------------------------- quaternions
@@ -144,8 +328,11 @@ def quat_normalize(q: ArrayLike) -> Array:
     """Unit quaternion(s) ``q/|q|``. A zero or non-finite quaternion is refused."""
     a = _quat(q)
     n = np.sqrt(np.einsum("...i,...i->...", a, a))
-    if np.any(n < 1e-12):
-        raise InputError("q: zero quaternion has no rotation (expected a non-zero (w, x, y, z))")
+    if not n.min(initial=math.inf) >= 1e-12:
+        _zero_quat(a, "q")
+    if not n.max(initial=0.0) < math.inf:  # finite entries, overflowing norm
+        a = a / np.abs(a).max(axis=-1, keepdims=True)
+        n = np.sqrt(np.einsum("...i,...i->...", a, a))
     return a / n[..., None]
 
 
@@ -160,63 +347,47 @@ def quat_multiply(a: ArrayLike, b: ArrayLike) -> Array:
     p, q = _quat(a, "a"), _quat(b, "b")
     pw, px, py, pz = np.moveaxis(p, -1, 0)
     qw, qx, qy, qz = np.moveaxis(q, -1, 0)
-    return np.stack([
-        pw * qw - px * qx - py * qy - pz * qz,
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-    ], axis=-1)
+    out = np.empty(np.broadcast_shapes(p.shape, q.shape))
+    out[..., 0] = pw * qw - px * qx - py * qy - pz * qz
+    out[..., 1] = pw * qx + px * qw + py * qz - pz * qy
+    out[..., 2] = pw * qy - px * qz + py * qw + pz * qx
+    out[..., 3] = pw * qz + px * qy - py * qx + pz * qw
+    return out
 
 
 def quat_to_matrix(q: ArrayLike) -> Array:
     """Rotation matrices ``(..., 3, 3)`` of quaternions ``(..., 4)`` (normalised first)."""
-    u = quat_normalize(q)
-    w, x, y, z = np.moveaxis(u, -1, 0)
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    R = np.empty(u.shape[:-1] + (3, 3))
-    R[..., 0, 0] = 1 - 2 * (yy + zz)
-    R[..., 0, 1] = 2 * (xy - wz)
-    R[..., 0, 2] = 2 * (xz + wy)
-    R[..., 1, 0] = 2 * (xy + wz)
-    R[..., 1, 1] = 1 - 2 * (xx + zz)
-    R[..., 1, 2] = 2 * (yz - wx)
-    R[..., 2, 0] = 2 * (xz - wy)
-    R[..., 2, 1] = 2 * (yz + wx)
-    R[..., 2, 2] = 1 - 2 * (xx + yy)
-    return R
+    a = _quat(q)
+    if a.ndim == 1:
+        return np.array(quat_to_matrix_scalar(a.tolist()))
+    flat = a.reshape(-1, 4)
+    out = np.empty((flat.shape[0], 3, 3))
+    for s in range(0, flat.shape[0], _CHUNK):
+        _quat_to_matrix_block(flat[s:s + _CHUNK], out[s:s + _CHUNK], "q", a, s)
+    return out.reshape(a.shape[:-1] + (3, 3))
 
 
 def matrix_to_quat(R: ArrayLike, validate: bool = True) -> Array:
     """Unit quaternions ``(..., 4)`` with ``w >= 0`` of rotation matrices.
 
-    Shepperd's method: the branch with the largest of (trace, R00, R11, R22)
-    avoids any division by a small number. ``validate`` refuses non-rotations.
+    Shepperd's method (no division by a small number). ``validate`` refuses
+    anything that is not a rotation within 1e-6 (see :func:`is_rotation`).
     """
-    m = _rot(R, validate=validate)
-    r00, r01, r02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
-    r10, r11, r12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
-    r20, r21, r22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
-    tr = r00 + r11 + r22
-    choice = np.argmax(np.stack([r00, r11, r22, tr], axis=-1), axis=-1)
-    s21, s02, s10 = r21 - r12, r02 - r20, r10 - r01
-    a01, a02, a12 = r01 + r10, r02 + r20, r12 + r21
-    cand = np.empty(m.shape[:-2] + (4, 4))
-    cand[..., 0, :] = np.stack([s21, 1 + r00 - r11 - r22, a01, a02], axis=-1)
-    cand[..., 1, :] = np.stack([s02, a01, 1 - r00 + r11 - r22, a12], axis=-1)
-    cand[..., 2, :] = np.stack([s10, a02, a12, 1 - r00 - r11 + r22], axis=-1)
-    cand[..., 3, :] = np.stack([1 + tr, s21, s02, s10], axis=-1)
-    q = np.take_along_axis(cand, choice[..., None, None], axis=-2)[..., 0, :]
-    q /= np.sqrt(np.einsum("...i,...i->...", q, q))[..., None]
-    q *= np.where(q[..., 0] < 0, -1.0, 1.0)[..., None]
-    return q
+    a = _array(R, "R", (3, 3))
+    flat = a.reshape(-1, 3, 3)
+    out = np.empty((flat.shape[0], 4))
+    for s in range(0, flat.shape[0], _CHUNK):
+        _matrix_to_quat_block(flat[s:s + _CHUNK], out[s:s + _CHUNK], validate, "R", a, s)
+    return out.reshape(a.shape[:-2] + (4,))
 
 
 # --------------------------------------------------------------------------- rotation vectors
 
 def rotvec_to_quat(r: ArrayLike) -> Array:
-    """Unit quaternions (w >= 0 for |r| <= π) of rotation vectors (exp map), exact near θ = 0."""
+    """Unit quaternions with w >= 0 of rotation vectors (exp map), exact near θ = 0.
+
+    ``θ = |r|`` (rad) may exceed π: the result is the same rotation, sign-flipped to w >= 0.
+    """
     v = _array(r, "r", (3,))
     _finite(v, "r")
     th = np.sqrt(np.einsum("...i,...i->...", v, v))
@@ -225,9 +396,12 @@ def rotvec_to_quat(r: ArrayLike) -> Array:
     safe = np.where(small, 1.0, th)
     # sin(θ/2)/θ, with its Taylor series near 0 (error < 1e-19 for θ < 1e-3)
     k = np.where(small, 0.5 - t2 / 48.0 + t2 * t2 / 3840.0, np.sin(0.5 * th) / safe)
+    w = np.cos(0.5 * th)
+    # cos(θ/2) < 0 beyond π (and by rounding at |r| = π): take -q, the same rotation
+    sgn = np.where(w < 0, -1.0, 1.0)
     q = np.empty(v.shape[:-1] + (4,))
-    q[..., 0] = np.cos(0.5 * th)
-    q[..., 1:] = v * k[..., None]
+    q[..., 0] = w * sgn
+    q[..., 1:] = v * (k * sgn)[..., None]
     return q
 
 
@@ -246,12 +420,12 @@ def quat_to_rotvec(q: ArrayLike) -> Array:
 
 
 def rotvec_to_matrix(r: ArrayLike) -> Array:
-    """Rotation matrices of rotation vectors (exp map)."""
+    """Rotation matrices of rotation vectors ``(..., 3)`` (rad; exp map)."""
     return quat_to_matrix(rotvec_to_quat(r))
 
 
 def matrix_to_rotvec(R: ArrayLike, validate: bool = True) -> Array:
-    """Rotation vectors of rotation matrices (log map), ``|r| <= π``."""
+    """Rotation vectors (rad) of rotation matrices (log map), ``|r| <= π``."""
     return quat_to_rotvec(matrix_to_quat(R, validate=validate))
 
 
@@ -259,6 +433,8 @@ def matrix_to_rotvec(R: ArrayLike, validate: bool = True) -> Array:
 
 def axis_rotation(axis: int, angle: ArrayLike) -> Array:
     """Rotation matrices about coordinate axis 0 (x), 1 (y) or 2 (z) by ``angle`` (rad)."""
+    if axis not in (0, 1, 2):
+        raise InputError(f"axis: expected 0 (x), 1 (y) or 2 (z), got {axis!r}")
     a = np.asarray(angle, dtype=np.float64)
     c, s = np.cos(a), np.sin(a)
     R = np.zeros(a.shape + (3, 3))
@@ -271,123 +447,142 @@ def axis_rotation(axis: int, angle: ArrayLike) -> Array:
     return R
 
 
+def _angles(angles: ArrayLike) -> Array:
+    a = _array(angles, "angles", (3,))
+    _finite(a, "angles")
+    return a
+
+
 def euler_to_quat(angles: ArrayLike, seq: str) -> Array:
     """Unit quaternions (w >= 0) of Euler angles ``(..., 3)`` (rad) in sequence ``seq``."""
     p = _parse_seq(seq)
-    a = _array(angles, "angles", (3,))
-    _finite(a, "angles")
+    a = _angles(angles)
     half = 0.5 * a
     c, s = np.cos(half), np.sin(half)
-    # q = q(axis0, a0) ⊗ q(axis1, a1) ⊗ q(axis2, a2) for intrinsic; reversed product for extrinsic
-    order = (0, 1, 2) if p.intrinsic else (2, 1, 0)
+    # intrinsic: q = q(ax0, a0) ⊗ q(ax1, a1) ⊗ q(ax2, a2); extrinsic: the reverse product
+    n0, n1, n2 = (0, 1, 2) if p.intrinsic else (2, 1, 0)
+    ax0, ax1, ax2 = p.axes[n0], p.axes[n1], p.axes[n2]
+    # first two factors: e0 ⊗ e1 with e = (c, s·unit axis)
+    c0, s0, c1, s1 = c[..., n0], s[..., n0], c[..., n1], s[..., n1]
     q = np.zeros(a.shape[:-1] + (4,))
-    q[..., 0] = 1.0
-    for n in order:
-        e = np.zeros(a.shape[:-1] + (4,))
-        e[..., 0] = c[..., n]
-        e[..., 1 + p.axes[n]] = s[..., n]
-        q = quat_multiply(q, e)
-    return q * np.where(q[..., 0] < 0, -1.0, 1.0)[..., None]
+    q[..., 0] = c0 * c1
+    q[..., 1 + ax0] = s0 * c1
+    q[..., 1 + ax1] = c0 * s1
+    # cross term s0·s1·(ax0 × ax1): ax0 ≠ ax1, so it lies along the third axis
+    ax3 = 3 - ax0 - ax1
+    parity = 1.0 if (ax1 - ax0) % 3 == 1 else -1.0
+    q[..., 1 + ax3] = parity * s0 * s1
+    # times e2 = (c2, s2·unit ax2): q ⊗ e2 = (c2·w − s2·v[ax2], c2·v + s2·w·e_ax2 + s2·(v × e_ax2))
+    c2, s2 = c[..., n2], s[..., n2]
+    w, v = q[..., 0], q[..., 1:]
+    out = np.empty_like(q)
+    out[..., 0] = c2 * w - s2 * v[..., ax2]
+    out[..., 1:] = c2[..., None] * v
+    out[..., 1 + ax2] += s2 * w
+    b1, b2 = (ax2 + 1) % 3, (ax2 + 2) % 3
+    # v × e_ax2: component b1 gets +v[b2], component b2 gets −v[b1]
+    out[..., 1 + b1] += s2 * v[..., b2]
+    out[..., 1 + b2] -= s2 * v[..., b1]
+    out *= np.where(out[..., 0] < 0, -1.0, 1.0)[..., None]
+    return out
 
 
 def euler_to_matrix(angles: ArrayLike, seq: str) -> Array:
     """Rotation matrices of Euler angles ``(..., 3)`` (rad) in sequence ``seq``."""
     p = _parse_seq(seq)
-    a = _array(angles, "angles", (3,))
-    _finite(a, "angles")
+    a = _angles(angles)
     m = [axis_rotation(p.axes[n], a[..., n]) for n in range(3)]
     return m[0] @ m[1] @ m[2] if p.intrinsic else m[2] @ m[1] @ m[0]
-
-
-def _wrap(x: Array) -> Array:
-    x = np.where(x > PI, x - TWO_PI, x)
-    return np.where(x < -PI, x + TWO_PI, x)
 
 
 def quat_to_euler(q: ArrayLike, seq: str) -> Array:
     """Euler angles ``(..., 3)`` (rad) of quaternions in sequence ``seq``; never NaN.
 
-    At gimbal lock only the sum (or difference) of the outer angles is
-    determined; the returned split is one valid solution whose round trip is
-    exact. Choosing the split from a previous joint state is kinematics' job.
+    First and third angle in [-π, π]; the middle one in [-π/2, π/2]
+    (Tait-Bryan) or [0, π] (proper Euler). At gimbal lock only the sum (or
+    difference) of the outer angles is determined; the returned split is one
+    valid solution whose round trip is exact. Choosing the split from a
+    previous joint state is the kinematics' job.
     """
     p = _parse_seq(seq)
-    u = _quat(q)
-    w = u[..., 0]
-    qi, qj, qk = u[..., 1 + p.i], u[..., 1 + p.j], u[..., 1 + p.k]
-    if p.symmetric:
-        a, b, c, d = w, qi, qj, qk * p.sign
-    else:
-        ks = qk * p.sign
-        a, b, c, d = w - qj, qi + ks, qj + w, ks - qi
-    if np.any(np.abs(a) + np.abs(b) + np.abs(c) + np.abs(d) < 1e-12):
-        raise InputError("q: zero quaternion has no rotation (expected a non-zero (w, x, y, z))")
-    out = np.empty(u.shape[:-1] + (3,))
-    mid = 2.0 * np.arctan2(np.hypot(c, d), np.hypot(a, b))
-    hs = np.arctan2(b, a)
-    hd = np.arctan2(d, c)
-    first, third = hs - hd, hs + hd
-    if not p.symmetric:
-        third = third * p.sign
-        mid = mid - 0.5 * PI
-    if p.intrinsic:
-        first, third = third, first
-    out[..., 0] = _wrap(first)
-    out[..., 1] = mid
-    out[..., 2] = _wrap(third)
-    return out
+    a = _quat(q)
+    if a.ndim == 1:
+        return np.array(quat_to_euler_scalar(a.tolist(), seq))
+    flat = a.reshape(-1, 4)
+    out = np.empty((flat.shape[0], 3))
+    for s in range(0, flat.shape[0], _CHUNK):
+        w, x, y, z = _cols(flat[s:s + _CHUNK])
+        _euler_block(w, x, y, z, p, out[s:s + _CHUNK], "q", a, s)
+    return out.reshape(a.shape[:-1] + (3,))
 
 
 def matrix_to_euler(R: ArrayLike, seq: str, validate: bool = True) -> Array:
-    """Euler angles ``(..., 3)`` (rad) of rotation matrices in sequence ``seq``; never NaN."""
-    _parse_seq(seq)
-    return quat_to_euler(matrix_to_quat(R, validate=validate), seq)
+    """Euler angles ``(..., 3)`` (rad) of rotation matrices in sequence ``seq``; never NaN.
+
+    Same ranges and lock handling as :func:`quat_to_euler`.
+    """
+    p = _parse_seq(seq)
+    a = _array(R, "R", (3, 3))
+    if a.ndim == 2:
+        return np.array(matrix_to_euler_scalar(a.tolist(), seq, validate=validate))
+    flat = a.reshape(-1, 9)
+    out = np.empty((flat.shape[0], 3))
+    for s in range(0, flat.shape[0], _CHUNK):
+        c = _cols(flat[s:s + _CHUNK])
+        if validate:
+            _check_rot_block(c, ROTATION_TOL, "R", a, s)
+        w, x, y, z = _shepperd(c)
+        _euler_block(w, x, y, z, p, out[s:s + _CHUNK], None)
+    return out.reshape(a.shape[:-2] + (3,))
 
 
 # --------------------------------------------------------------------------- group operations
 
-def compose(Ra: ArrayLike, Rb: ArrayLike) -> Array:
+def compose(Ra: ArrayLike, Rb: ArrayLike, validate: bool = True) -> Array:
     """``Ra · Rb``: apply ``Rb`` first, then ``Ra``."""
-    return _rot(Ra, "Ra", validate=False) @ _rot(Rb, "Rb", validate=False)
+    return _rot(Ra, "Ra", validate) @ _rot(Rb, "Rb", validate)
 
 
-def inverse(R: ArrayLike) -> Array:
+def inverse(R: ArrayLike, validate: bool = True) -> Array:
     """``Rᵀ``, the inverse rotation."""
-    return np.swapaxes(_rot(R, validate=False), -1, -2).copy()
+    return np.swapaxes(_rot(R, "R", validate), -1, -2).copy()
 
 
-def apply(R: ArrayLike, v: ArrayLike) -> Array:
+def apply(R: ArrayLike, v: ArrayLike, validate: bool = True) -> Array:
     """``R · v`` for vectors ``(..., 3)``: payload-frame vectors to base frame."""
-    m = _rot(R, validate=False)
+    m = _rot(R, "R", validate)
     x = _array(v, "v", (3,))
-    return np.einsum("...ij,...j->...i", m, x)
+    _finite(x, "v")
+    return np.matmul(m, x[..., None])[..., 0]
 
 
-def geodesic_distance(Ra: ArrayLike, Rb: ArrayLike) -> Array:
+def geodesic_distance(Ra: ArrayLike, Rb: ArrayLike, validate: bool = True) -> Array:
     """Angle (rad, in [0, π]) of ``Raᵀ·Rb``; accurate for tiny angles and near π.
 
     Uses ``atan2(|axial(M − Mᵀ)|/2, (tr M − 1)/2)`` rather than ``acos`` of the
-    trace, which loses half the digits near 0.
+    trace, which loses half the digits near 0; near π the quaternion form.
     """
-    a = _rot(Ra, "Ra", validate=False)
-    b = _rot(Rb, "Rb", validate=False)
-    M = np.einsum("...ji,...jk->...ik", a, b)
+    a = _rot(Ra, "Ra", validate)
+    b = _rot(Rb, "Rb", validate)
+    M = np.matmul(np.swapaxes(a, -1, -2), b)
     sx = M[..., 2, 1] - M[..., 1, 2]
     sy = M[..., 0, 2] - M[..., 2, 0]
     sz = M[..., 1, 0] - M[..., 0, 1]
     s = 0.5 * np.sqrt(sx * sx + sy * sy + sz * sz)
     c = 0.5 * (M[..., 0, 0] + M[..., 1, 1] + M[..., 2, 2] - 1.0)
+    d = np.arctan2(s, c)
     # near π the skew part loses its digits; the quaternion form does not
     near_pi = c < -0.9
     if np.any(near_pi):
-        qa = matrix_to_quat(a, validate=False)
-        qb = matrix_to_quat(b, validate=False)
-        return np.where(near_pi, quat_distance(qa, qb), np.arctan2(s, c))
-    return np.arctan2(s, c)
+        qa = matrix_to_quat(np.broadcast_to(a, M.shape)[near_pi], validate=False)
+        qb = matrix_to_quat(np.broadcast_to(b, M.shape)[near_pi], validate=False)
+        d = np.array(d)
+        d[near_pi] = quat_distance(qa, qb)
+    return d
 
 
 def quat_distance(qa: ArrayLike, qb: ArrayLike) -> Array:
-    """Angle (rad, in [0, π]) between unit quaternions, sign-agnostic, accurate everywhere."""
+    """Angle (rad, in [0, π]) between the rotations of two quaternions; sign-agnostic."""
     a, b = quat_normalize(qa), quat_normalize(qb)
     d = quat_multiply(quat_conjugate(a), b)
     return 2.0 * np.arctan2(np.sqrt(np.einsum("...i,...i->...", d[..., 1:], d[..., 1:])),
@@ -395,13 +590,19 @@ def quat_distance(qa: ArrayLike, qb: ArrayLike) -> Array:
 
 
 # --------------------------------------------------------------------------- scalar fast path
+#
+# One rotation at a time with plain floats: tuples in, tuples out. Same
+# conventions, checks and formulas as the array functions.
 
-_atan2, _hypot, _sqrt = math.atan2, math.hypot, math.sqrt
+_atan2, _hypot, _sqrt, _isfinite = math.atan2, math.hypot, math.sqrt, math.isfinite
+_INF = math.inf
+
+Quat = tuple[float, float, float, float]
+Matrix = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
 
 
-def quat_multiply_scalar(a: tuple[float, float, float, float],
-                         b: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
-    """Hamilton product of two (w, x, y, z) tuples."""
+def quat_multiply_scalar(a: Quat, b: Quat) -> Quat:
+    """Hamilton product of two (w, x, y, z) tuples (``b`` applied first)."""
     pw, px, py, pz = a
     qw, qx, qy, qz = b
     return (pw * qw - px * qx - py * qy - pz * qz,
@@ -410,55 +611,104 @@ def quat_multiply_scalar(a: tuple[float, float, float, float],
             pw * qz + px * qy - py * qx + pz * qw)
 
 
-def quat_to_matrix_scalar(q: tuple[float, float, float, float]) -> tuple[tuple[float, ...], ...]:
+def _unpack_quat(q: object, name: str = "q") -> tuple[float, float, float, float, float]:
+    """(w, x, y, z, |q|²) of one quaternion, refusing a zero, non-finite or malformed one."""
+    try:
+        w, x, y, z = q  # type: ignore[misc]
+        n = w * w + x * x + y * y + z * z
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected one quaternion (w, x, y, z) of 4 numbers, "
+                         f"got {q!r}") from None
+    if not _TINY2 <= n < _INF:
+        if not (_isfinite(w) and _isfinite(x) and _isfinite(y) and _isfinite(z)):
+            raise InputError(f"{name}: contains NaN or infinite values: {q!r}")
+        if n < _TINY2:
+            raise InputError(f"{name}: {_ZERO_QUAT_MSG}")
+        # finite, but |q|² overflows: rescale
+        m = max(abs(w), abs(x), abs(y), abs(z))
+        w, x, y, z = w / m, x / m, y / m, z / m
+        n = w * w + x * x + y * y + z * z
+    return w, x, y, z, n
+
+
+def quat_to_matrix_scalar(q: Quat) -> Matrix:
     """Row-major 3×3 tuple of one quaternion (normalised first)."""
-    w, x, y, z = q
-    n = w * w + x * x + y * y + z * z
-    if not n > 1e-24 or n == math.inf:
-        raise InputError(f"q: expected a non-zero finite quaternion, got {q!r}")
+    w, x, y, z, n = _unpack_quat(q)
     s = 2.0 / n
-    xx, yy, zz = x * x * s, y * y * s, z * z * s
-    xy, xz, yz = x * y * s, x * z * s, y * z * s
-    wx, wy, wz = w * x * s, w * y * s, w * z * s
-    return ((1 - yy - zz, xy - wz, xz + wy),
-            (xy + wz, 1 - xx - zz, yz - wx),
-            (xz - wy, yz + wx, 1 - xx - yy))
+    xs, ys, zs = x * s, y * s, z * s
+    xx, yy, zz = x * xs, y * ys, z * zs
+    xy, xz, yz = x * ys, x * zs, y * zs
+    wx, wy, wz = w * xs, w * ys, w * zs
+    return ((1.0 - (yy + zz), xy - wz, xz + wy),
+            (xy + wz, 1.0 - (xx + zz), yz - wx),
+            (xz - wy, yz + wx, 1.0 - (xx + yy)))
 
 
-def matrix_to_quat_scalar(R: tuple[tuple[float, ...], ...] | Array) -> tuple[float, float, float, float]:
-    """Unit quaternion (w >= 0) of one rotation matrix (not validated: the fast path)."""
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+def _unpack_matrix(R: object, validate: bool, name: str = "R") -> tuple[float, ...]:
+    if isinstance(R, np.ndarray):
+        R = R.tolist()
+    try:
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R  # type: ignore[misc]
+        if validate:
+            tol = ROTATION_TOL
+            ok = (abs(r00 * r00 + r01 * r01 + r02 * r02 - 1.0) <= tol
+                  and abs(r10 * r10 + r11 * r11 + r12 * r12 - 1.0) <= tol
+                  and abs(r20 * r20 + r21 * r21 + r22 * r22 - 1.0) <= tol
+                  and abs(r00 * r10 + r01 * r11 + r02 * r12) <= tol
+                  and abs(r00 * r20 + r01 * r21 + r02 * r22) <= tol
+                  and abs(r10 * r20 + r11 * r21 + r12 * r22) <= tol
+                  and r20 * (r01 * r12 - r02 * r11) + r21 * (r02 * r10 - r00 * r12)
+                  + r22 * (r00 * r11 - r01 * r10) > 0)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected one 3×3 rotation matrix (3 rows of 3 numbers), "
+                         f"got {R!r}") from None
+    if validate and not ok:
+        what = ("contains NaN or infinite values"
+                if not all(_isfinite(v) for v in (r00, r01, r02, r10, r11, r12, r20, r21, r22))
+                else "not a rotation matrix")
+        raise InputError(f"{name}: {what} (expected RᵀR = I within {ROTATION_TOL:g} and "
+                         f"det R = +1), got {R!r}")
+    return r00, r01, r02, r10, r11, r12, r20, r21, r22
+
+
+def _shepperd_scalar(r00: float, r01: float, r02: float, r10: float, r11: float, r12: float,
+                     r20: float, r21: float, r22: float) -> Quat:
     tr = r00 + r11 + r22
-    if tr >= r00 and tr >= r11 and tr >= r22:
-        q = (1 + tr, r21 - r12, r02 - r20, r10 - r01)
-    elif r00 >= r11 and r00 >= r22:
-        q = (r21 - r12, 1 + r00 - r11 - r22, r01 + r10, r02 + r20)
-    elif r11 >= r22:
-        q = (r02 - r20, r01 + r10, 1 - r00 + r11 - r22, r12 + r21)
-    else:
-        q = (r10 - r01, r02 + r20, r12 + r21, 1 - r00 - r11 + r22)
-    n = _sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    if q[0] < 0:
-        n = -n
-    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+    omt = 1.0 - tr
+    dw, dx, dy, dz = 1.0 + tr, omt + 2.0 * r00, omt + 2.0 * r11, omt + 2.0 * r22
+    if dw >= dx and dw >= dy and dw >= dz:
+        return (dw, r21 - r12, r02 - r20, r10 - r01)
+    if dx >= dy and dx >= dz:
+        return (r21 - r12, dx, r01 + r10, r02 + r20)
+    if dy >= dz:
+        return (r02 - r20, r01 + r10, dy, r12 + r21)
+    return (r10 - r01, r02 + r20, r12 + r21, dz)
 
 
-def quat_to_euler_scalar(q: tuple[float, float, float, float] | Array, seq: str) -> tuple[float, float, float]:
-    """Euler angles (rad) of one quaternion; same results as :func:`quat_to_euler`."""
-    p = _parse_seq(seq)
-    w = q[0]
-    qi, qj, qk = q[1 + p.i], q[1 + p.j], q[1 + p.k]
+def matrix_to_quat_scalar(R: Matrix | Array, validate: bool = True) -> Quat:
+    """Unit quaternion (w >= 0) of one rotation matrix (rows); refuses non-rotations."""
+    w, x, y, z = _shepperd_scalar(*_unpack_matrix(R, validate))
+    f = 1.0 / _sqrt(w * w + x * x + y * y + z * z)
+    if w < 0:
+        f = -f
+    return (w * f, x * f, y * f, z * f)
+
+
+def _euler_scalar(w: float, x: float, y: float, z: float, p: _Seq) -> tuple[float, float, float]:
+    comps = (x, y, z)
+    qi, qj, qk = comps[p.i], comps[p.j], comps[p.k]
+    ks = qk if p.sign > 0 else -qk
     if p.symmetric:
-        a, b, c, d = w, qi, qj, qk * p.sign
+        a, b, c, d = w, qi, qj, ks
     else:
-        ks = qk * p.sign
         a, b, c, d = w - qj, qi + ks, qj + w, ks - qi
     mid = 2.0 * _atan2(_hypot(c, d), _hypot(a, b))
     hs = _atan2(b, a)
     hd = _atan2(d, c)
     first, third = hs - hd, hs + hd
     if not p.symmetric:
-        third *= p.sign
+        if p.sign < 0:
+            third = -third
         mid -= 0.5 * PI
     if p.intrinsic:
         first, third = third, first
@@ -473,18 +723,37 @@ def quat_to_euler_scalar(q: tuple[float, float, float, float] | Array, seq: str)
     return (first, mid, third)
 
 
-def matrix_to_euler_scalar(R: tuple[tuple[float, ...], ...] | Array, seq: str) -> tuple[float, float, float]:
-    """Euler angles (rad) of one rotation matrix (not validated: the fast path)."""
-    return quat_to_euler_scalar(matrix_to_quat_scalar(R), seq)
-
-
-def euler_to_quat_scalar(angles: tuple[float, float, float], seq: str) -> tuple[float, float, float, float]:
-    """Unit quaternion (w >= 0) of Euler angles (rad)."""
+def quat_to_euler_scalar(q: Quat | Array, seq: str) -> tuple[float, float, float]:
+    """Euler angles (rad) of one quaternion; the same numbers as :func:`quat_to_euler`."""
     p = _parse_seq(seq)
+    if isinstance(q, np.ndarray):
+        q = q.tolist()
+    w, x, y, z, _ = _unpack_quat(q)
+    return _euler_scalar(w, x, y, z, p)
+
+
+def matrix_to_euler_scalar(R: Matrix | Array, seq: str, validate: bool = True) -> tuple[float, float, float]:
+    """Euler angles (rad) of one rotation matrix (rows); refuses non-rotations."""
+    p = _parse_seq(seq)
+    w, x, y, z = _shepperd_scalar(*_unpack_matrix(R, validate))
+    return _euler_scalar(w, x, y, z, p)
+
+
+def euler_to_quat_scalar(angles: tuple[float, float, float], seq: str) -> Quat:
+    """Unit quaternion (w >= 0) of Euler angles (rad) in sequence ``seq``."""
+    p = _parse_seq(seq)
+    try:
+        a0, a1, a2 = angles
+        if not (_isfinite(a0) and _isfinite(a1) and _isfinite(a2)):
+            raise InputError(f"angles: contains NaN or infinite values: {angles!r}")
+    except (TypeError, ValueError) as e:
+        if isinstance(e, InputError):
+            raise
+        raise InputError(f"angles: expected 3 Euler angles (rad), got {angles!r}") from None
+    a = (a0, a1, a2)
     q = (1.0, 0.0, 0.0, 0.0)
-    order = (0, 1, 2) if p.intrinsic else (2, 1, 0)
-    for n in order:
-        h = 0.5 * angles[n]
+    for n in ((0, 1, 2) if p.intrinsic else (2, 1, 0)):
+        h = 0.5 * a[n]
         e = [math.cos(h), 0.0, 0.0, 0.0]
         e[1 + p.axes[n]] = math.sin(h)
         q = quat_multiply_scalar(q, tuple(e))  # type: ignore[arg-type]
