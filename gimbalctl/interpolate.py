@@ -1,0 +1,902 @@
+"""Interpolation on SO(3): slerp, a local C2 spline through timed keyframes, and
+point-to-point moves with smooth time laws.
+
+Conventions (as everywhere in gimbalctl): quaternions are scalar first
+``(w, x, y, z)``, Hamilton product; times in seconds; angular velocity ``ω``
+(rad/s) and angular acceleration ``α`` (rad/s²) are expressed in the **base
+frame** (``Ṙ = [ω]× R``, ``α = dω/dt``).
+
+The spline (:class:`Spline`)
+----------------------------
+Keyframes ``R_k`` at times ``t_k``. On segment ``k`` (``t_k <= t < t_{k+1}``,
+``h_k = t_{k+1} - t_k``, ``τ = (t - t_k)/h_k``)::
+
+    R(t) = R_k · exp(p_k(τ))
+
+where ``p_k`` is a quintic (Hermite) in the rotation-vector coordinates of the
+segment, ``p_k(0) = 0`` and ``p_k(1) = r_k``, the step from ``R_k`` to
+``R_{k+1}`` (see *winding* below). The body angular velocity of
+``exp(p)`` is ``J_r(p)·ṗ`` (``J_r``: the right Jacobian of SO(3)) and its
+acceleration ``J_r(p)·p̈ + J̇_r(p, ṗ)·ṗ``. Each knot gets an angular velocity
+and acceleration chosen *locally* from its neighbouring steps (the derivative
+and second derivative of the parabola through the three keyframes in the
+knot's tangent space); each segment's quintic then takes, at its start,
+``ṗ = Ω_k`` and ``p̈ = A_k`` (``J_r(0) = I``, ``J̇_r(0)ṗ = 0``) and at its end
+``ṗ = J_r(r)⁻¹ Ω_{k+1}``, ``p̈ = J_r(r)⁻¹ (A_{k+1} − J̇_r(r, ṗ) ṗ)``.
+So the two segments meeting at a knot have the same ω and α there by
+construction (to rounding), the spline passes through every keyframe exactly
+(``exp(0) = I``: at ``t = t_k`` the result *is* ``R_k``), it is C2, and it
+is built in O(K) without any global solve. :meth:`Spline.append` recomputes
+only the last two segments.
+
+Boundary conditions: ``"rest"`` (default) — ω = α = 0 at both ends (a
+playback that starts from rest has no velocity step); ``"natural"`` — α = 0 at
+both ends, end velocity from the natural-cubic end rule ``ω₀ = (3·v₀ − ω₁)/2``
+(two keyframes then give exactly slerp at constant speed).
+
+Winding policy: ``winding="short"`` (default) takes every step the short way,
+``|r_k| <= π`` (keyframes ``q`` and ``−q`` are the same). ``winding="follow"``
+takes the keyframe quaternions' signs literally, so a step is the rotation
+``q_k⁻¹ q_{k+1}`` of angle ``2·atan2(|v|, w)`` in ``[0, 2π)``: a turn of more
+than 180° between keyframes goes the way the keyframes wind. Trajectory
+readers build sign-continuous quaternions from Euler angles and rotation
+vectors, so Euler keyframes 0°, 100°, 190°, 280°, 470° of yaw turn +100°, +90°,
++90°, +190° (the short way would make the last one −170°). Quaternion files carry
+their winding only in their signs: with ``follow``, a file whose writer
+flipped signs (e.g. to keep ``w >= 0``) makes long turns — use ``short`` for
+those. Steps within 1e-6 rad of a full turn are refused (no axis).
+
+Outside ``[t_0, t_{K-1}]`` the orientation holds the end keyframe and ω = α = 0.
+
+Point-to-point moves (:func:`point_to_point`)
+---------------------------------------------
+The geodesic (short way) from ``q0`` to ``q1`` with a rest-to-rest time law
+``s(t)`` along it: ``R(t) = R0 · exp(s(t)·u)``, ``ω = R0·u·ṡ``, ``α = R0·u·s̈``.
+Laws: ``"min_jerk"`` (quintic ``10τ³ − 15τ⁴ + 6τ⁵``), ``"trapezoid"`` (limits on
+velocity and acceleration), ``"scurve"`` (7-phase double-S with limits on
+velocity, acceleration and jerk). Without ``duration`` the move takes the
+shortest time the limits allow; with a longer ``duration`` the profile is
+slowed uniformly (all limits still hold); a shorter one raises
+:class:`~gimbalctl.errors.LimitError`.
+"""
+from __future__ import annotations
+
+import math
+from bisect import bisect_right
+from typing import Literal, NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import InputError, LimitError, TrajectoryError
+
+__all__ = [
+    "slerp", "Spline", "point_to_point", "PointToPoint", "quat_log", "quat_exp",
+    "relative_rotvec", "right_jacobian", "right_jacobian_inverse",
+]
+
+Array = NDArray[np.float64]
+Boundary = Literal["rest", "natural"]
+Winding = Literal["short", "follow"]
+Law = Literal["min_jerk", "trapezoid", "scurve"]
+
+_NORM_TOL = 1e-3          # keyframe quaternion norms within this of 1 are normalised
+_FULL_TURN_TOL = 1e-6     # "follow" steps this close to 2π have no axis
+_SERIES = 0.2             # below this angle (rad) the Jacobian coefficients use series
+_CHUNK = 1 << 15          # samples per vectorised chunk (keeps temporaries in cache)
+
+
+# --------------------------------------------------------------------------- helpers
+
+def _as_quats(q: ArrayLike, name: str) -> Array:
+    try:
+        a = np.array(q, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected quaternions (w, x, y, z), got {type(q).__name__}") from None
+    if a.ndim == 0 or a.shape[-1] != 4:
+        raise InputError(f"{name}: expected shape (..., 4) scalar-first quaternions, got {a.shape}")
+    if not np.isfinite(a).all():
+        raise InputError(f"{name}: contains NaN or infinite values")
+    n = np.sqrt(np.einsum("...i,...i->...", a, a))
+    bad = np.abs(n - 1.0) > _NORM_TOL
+    if np.any(bad):
+        idx = np.argwhere(np.atleast_1d(bad))[0]
+        where = f" at index {int(idx[0])}" if a.ndim > 1 else ""
+        nv = float(np.atleast_1d(n)[tuple(idx)])
+        raise InputError(f"{name}: quaternion norm {nv:.6g}{where} is not within {_NORM_TOL:g} of 1")
+    return a / n[..., None]
+
+
+def _qmul(a: Array, b: Array) -> Array:
+    """Hamilton product for (..., 4) arrays (no validation)."""
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
+
+
+def _conj(q: Array) -> Array:
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def _cross(a: Array, b: Array) -> Array:
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+def _dot(a: Array, b: Array) -> Array:
+    return np.einsum("...i,...i->...", a, b)
+
+
+def _rotate(q: Array, v: Array) -> Array:
+    """``R(q)·v`` for unit quaternions (..., 4) and vectors (..., 3)."""
+    u = q[..., 1:]
+    t = 2.0 * _cross(u, v)
+    return v + q[..., 0:1] * t + _cross(u, t)
+
+
+def quat_exp(r: ArrayLike) -> Array:
+    """Unit quaternion(s) ``exp(r)`` of rotation vector(s) ``r`` (rad), any length.
+
+    Unlike :func:`gimbalctl.so3.rotvec_to_quat` the sign is not canonicalised:
+    for ``|r| > π`` the result has ``w < 0``, which keeps winding information.
+    """
+    v = np.asarray(r, dtype=np.float64)
+    th2 = _dot(v, v)
+    th = np.sqrt(th2)
+    small = th < 1e-3
+    k = np.where(small, 0.5 - th2 / 48.0 + th2 * th2 / 3840.0,
+                 np.sin(0.5 * th) / np.where(small, 1.0, th))
+    out = np.empty(v.shape[:-1] + (4,))
+    out[..., 0] = np.cos(0.5 * th)
+    out[..., 1:] = v * k[..., None]
+    return out
+
+
+def quat_log(q: ArrayLike, winding: Winding = "short") -> Array:
+    """Rotation vector(s) (rad) of unit quaternion(s).
+
+    ``winding="short"``: ``|r| <= π`` (q and −q alike). ``"follow"``: the sign
+    is taken literally, ``|r| = 2·atan2(|v|, w)`` in ``[0, 2π]``; ``w < 0``
+    gives a turn of more than π.
+    """
+    _check_winding(winding)
+    u = np.asarray(q, dtype=np.float64)
+    if winding == "short":
+        u = u * np.where(u[..., 0] < 0, -1.0, 1.0)[..., None]
+    w = u[..., 0]
+    v = u[..., 1:]
+    s = np.sqrt(_dot(v, v))
+    small = (s < 1e-3) & (w > 0)
+    ws = np.where(small, w, 1.0)
+    x2 = (s / ws) ** 2
+    series = (2.0 / ws) * (1 - x2 / 3 + x2 * x2 / 5 - x2 * x2 * x2 / 7)
+    k = np.where(small, series, 2.0 * np.arctan2(s, w) / np.where(small | (s == 0), 1.0, s))
+    return v * k[..., None]
+
+
+def relative_rotvec(q0: ArrayLike, q1: ArrayLike, winding: Winding = "short") -> Array:
+    """Step ``r = log(q0⁻¹ q1)`` (rad, in the frame of ``q0``) under the winding policy."""
+    a = _as_quats(q0, "q0")
+    b = _as_quats(q1, "q1")
+    return quat_log(_qmul(_conj(a), b), winding)
+
+
+def _check_winding(winding: str) -> None:
+    if winding not in ("short", "follow"):
+        raise InputError(f"winding: expected 'short' or 'follow', got {winding!r}")
+
+
+# --- SO(3) Jacobian coefficients --------------------------------------------------------
+# J_r(p) = I − a(θ)[p]× + b(θ)[p]×²,  J_l(p) = J_r(−p) = I + a[p]× + b[p]×²
+# a = (1 − cos θ)/θ²,  b = (θ − sin θ)/θ³,  A2 = a'(θ)/θ,  B2 = b'(θ)/θ
+# J_r⁻¹(p) = I + ½[p]× + c(θ)[p]×²,  c = 1/θ² − cot(θ/2)/(2θ)
+
+def _coef(th: Array) -> tuple[Array, Array, Array, Array]:
+    """a, b, A2, B2 of the Jacobian (vectorised; series below 0.2 rad)."""
+    t2 = th * th
+    small = th < _SERIES
+    ts = np.where(small, 1.0, th)
+    s, c = np.sin(ts), np.cos(ts)
+    hs = np.sin(0.5 * ts)
+    one_m_cos = 2.0 * hs * hs
+    a_d = one_m_cos / (ts * ts)
+    b_d = (ts - s) / ts ** 3
+    A2_d = (ts * s - 2.0 * one_m_cos) / ts ** 4
+    B2_d = (one_m_cos * ts - 3.0 * (ts - s)) / ts ** 5
+    t4, t6, t8 = t2 * t2, t2 * t2 * t2, t2 * t2 * t2 * t2
+    a_s = 0.5 - t2 / 24 + t4 / 720 - t6 / 40320 + t8 / 3628800
+    b_s = 1 / 6 - t2 / 120 + t4 / 5040 - t6 / 362880 + t8 / 39916800
+    A2_s = -1 / 12 + t2 / 180 - t4 / 6720 + t6 / 453600 - t8 / 47900160
+    B2_s = -1 / 60 + t2 / 1260 - t4 / 60480 + t6 / 4989600 - t8 / 622702080
+    del c
+    return (np.where(small, a_s, a_d), np.where(small, b_s, b_d),
+            np.where(small, A2_s, A2_d), np.where(small, B2_s, B2_d))
+
+
+def _coef_inv(th: Array) -> Array:
+    """c(θ) of J_r⁻¹ (finite for θ < 2π)."""
+    t2 = th * th
+    small = th < _SERIES
+    ts = np.where(small, 1.0, th)
+    half = 0.5 * ts
+    c_d = (1.0 - half * np.cos(half) / np.sin(half)) / (ts * ts)
+    c_s = 1 / 12 + t2 / 720 + t2 * t2 / 30240 + t2 ** 3 / 1209600 + t2 ** 4 / 47900160
+    return np.where(small, c_s, c_d)
+
+
+def _jr_apply(p: Array, v: Array, sign: float = -1.0) -> Array:
+    """``J_r(p)·v`` (sign −1) or ``J_l(p)·v`` (sign +1)."""
+    th = np.sqrt(_dot(p, p))
+    a, b, _, _ = _coef(th)
+    pv = _cross(p, v)
+    return v + (sign * a)[..., None] * pv + b[..., None] * _cross(p, pv)
+
+
+def _jr_inv_apply(p: Array, v: Array) -> Array:
+    """``J_r(p)⁻¹·v``."""
+    th = np.sqrt(_dot(p, p))
+    c = _coef_inv(th)
+    pv = _cross(p, v)
+    return v + 0.5 * pv + c[..., None] * _cross(p, pv)
+
+
+def _jdot_v(p: Array, pd: Array, sign: float = -1.0) -> Array:
+    """``J̇_r(p, ṗ)·ṗ`` (sign −1) or ``J̇_l(p, ṗ)·ṗ`` (sign +1)."""
+    th = np.sqrt(_dot(p, p))
+    _, b, A2, B2 = _coef(th)
+    pp = _dot(p, pd)
+    x = _cross(p, pd)
+    return ((sign * A2 * pp)[..., None] * x + (B2 * pp)[..., None] * _cross(p, x)
+            + b[..., None] * _cross(pd, x))
+
+
+def right_jacobian(p: ArrayLike) -> Array:
+    """Right Jacobian ``J_r(p)`` (..., 3, 3) of SO(3): body ω of ``exp(p(t))`` is ``J_r(p)·ṗ``."""
+    v = np.asarray(p, dtype=np.float64)
+    eye = np.broadcast_to(np.eye(3), v.shape[:-1] + (3, 3))
+    return np.moveaxis(_jr_apply(v[..., None, :], np.swapaxes(eye, -1, -2)), -2, -1)
+
+
+def right_jacobian_inverse(p: ArrayLike) -> Array:
+    """``J_r(p)⁻¹`` (..., 3, 3), defined for ``|p| < 2π``."""
+    v = np.asarray(p, dtype=np.float64)
+    eye = np.broadcast_to(np.eye(3), v.shape[:-1] + (3, 3))
+    return np.moveaxis(_jr_inv_apply(v[..., None, :], np.swapaxes(eye, -1, -2)), -2, -1)
+
+
+# --------------------------------------------------------------------------- slerp
+
+def slerp(q0: ArrayLike, q1: ArrayLike, s: ArrayLike) -> Array:
+    """Geodesic interpolation ``R(s) = A·exp(s·log(A⁻¹B))`` (short way), vectorised over ``s``.
+
+    ``q0``, ``q1``: unit quaternions (w, x, y, z); ``s``: fraction(s), 0 → q0,
+    1 → q1 (values outside [0, 1] extrapolate along the geodesic). Returns
+    ``s.shape + (4,)``; the angular speed ``|log(A⁻¹B)|`` per unit of ``s`` is constant.
+    """
+    a = _as_quats(q0, "q0")
+    b = _as_quats(q1, "q1")
+    if a.ndim != 1 or b.ndim != 1:
+        raise InputError("slerp: q0 and q1 must each be one quaternion (w, x, y, z)")
+    r = quat_log(_qmul(_conj(a), b))
+    ss = np.asarray(s, dtype=np.float64)
+    if not np.isfinite(ss).all():
+        raise InputError("slerp: s contains NaN or infinite values")
+    out = _qmul(a, quat_exp(ss[..., None] * r))
+    return out
+
+
+# --------------------------------------------------------------------------- the spline
+
+class _Buf:
+    """A growable float array (amortised O(1) append along axis 0)."""
+
+    def __init__(self, data: Array):
+        self._a = np.array(data, dtype=np.float64)
+        self.n = len(self._a)
+
+    @property
+    def a(self) -> Array:
+        return self._a[:self.n]
+
+    def push(self, row: ArrayLike) -> None:
+        if self.n == len(self._a):
+            grow = np.empty((max(8, 2 * self.n),) + self._a.shape[1:])
+            grow[:self.n] = self._a[:self.n]
+            self._a = grow
+        self._a[self.n] = row
+        self.n += 1
+
+
+class Spline:
+    """C2 spline on SO(3) through timed keyframes (see the module docstring for the construction).
+
+    ``times``: (K,) strictly increasing seconds; ``quats``: (K, 4) unit
+    quaternions (w, x, y, z), norms within 1e-3 of 1 are normalised.
+    ``boundary``: ``"rest"`` (ω = α = 0 at both ends) or ``"natural"`` (α = 0
+    at both ends). ``winding``: ``"short"`` or ``"follow"`` (keyframe signs
+    literal). Bad input raises :class:`~gimbalctl.errors.TrajectoryError`
+    naming the keyframe index.
+    """
+
+    def __init__(self, times: ArrayLike, quats: ArrayLike, boundary: Boundary = "rest",
+                 winding: Winding = "short"):
+        if boundary not in ("rest", "natural"):
+            raise InputError(f"boundary: expected 'rest' or 'natural', got {boundary!r}")
+        _check_winding(winding)
+        self.boundary: str = boundary
+        self.winding: str = winding
+        t = np.array(times, dtype=np.float64).reshape(-1)
+        try:
+            q = _as_quats(quats, "quats")
+        except InputError as e:
+            raise TrajectoryError(str(e)) from None
+        if q.ndim != 2 or len(q) != len(t):
+            raise TrajectoryError(f"spline: expected {len(t)} quaternions of shape (K, 4) for "
+                                  f"{len(t)} times, got shape {q.shape}")
+        if len(t) < 1:
+            raise TrajectoryError("spline: needs at least one keyframe")
+        if not np.isfinite(t).all():
+            raise TrajectoryError(f"spline: time {int(np.argmin(np.isfinite(t)))} is not finite")
+        dt = np.diff(t)
+        if np.any(dt <= 0):
+            k = int(np.argmax(dt <= 0)) + 1
+            raise TrajectoryError(f"spline: times must increase strictly; keyframe {k} at "
+                                  f"t={t[k]!r} s follows t={t[k - 1]!r} s")
+        K = len(t)
+        r = self._steps(q[:-1], q[1:])
+        h = dt
+        self._t = _Buf(t)
+        self._q = _Buf(q)
+        self._r = _Buf(r.reshape(-1, 3))           # step k in the frame of keyframe k
+        self._h = _Buf(h)
+        self._Om = _Buf(np.zeros((K, 3)))           # knot ω, body frame of the knot
+        self._Al = _Buf(np.zeros((K, 3)))           # knot α, body frame of the knot
+        self._C = _Buf(np.zeros((K - 1, 18)))       # quintic coefficients, τ powers 0..5 × xyz
+        self._seg: list[tuple[float, ...]] = []     # scalar path: per segment tuple
+        self._tl: list[float] = [float(x) for x in t]
+        self._Ct: Array | None = None
+        self._Qt: Array = np.empty((4, 0))
+        self._ih: Array = np.empty(0)
+        self._knots(np.arange(K))
+        self._segments(np.arange(K - 1))
+
+    # ---------------------------------------------------------------- construction
+
+    def _steps(self, qa: Array, qb: Array) -> Array:
+        r = quat_log(_qmul(_conj(qa), qb), self.winding)
+        if self.winding == "follow" and len(r):
+            ang = np.sqrt(_dot(r, r))
+            bad = ang > 2 * math.pi - _FULL_TURN_TOL
+            if np.any(bad):
+                k = int(np.argmax(bad))
+                raise TrajectoryError(f"spline: step from keyframe {k} to {k + 1} is a full turn "
+                                      "(q and −q with winding='follow'); its axis is undefined")
+        return r
+
+    def _knots(self, ks: Array) -> None:
+        """(Re)compute the knot velocities/accelerations of knots ``ks`` (body frames)."""
+        K = self._t.n
+        Om, Al = self._Om.a, self._Al.a
+        r, h = self._r.a, self._h.a
+        if K == 1:
+            Om[:] = 0.0
+            Al[:] = 0.0
+            return
+        ks = np.asarray(ks)
+        inner = ks[(ks > 0) & (ks < K - 1)]
+        if len(inner):
+            hm, hp = h[inner - 1][:, None], h[inner][:, None]
+            vm, vp = r[inner - 1] / hm, r[inner] / hp
+            Om[inner] = (hp * vm + hm * vp) / (hm + hp)
+            Al[inner] = 2.0 * (vp - vm) / (hm + hp)
+        ends = [k for k in (0, K - 1) if k in set(ks.tolist())]
+        if self.boundary == "rest":
+            for k in ends:
+                Om[k] = 0.0
+                Al[k] = 0.0
+            return
+        # natural: α = 0, ω = (3·chord − ω_neighbour)/2 in a common frame
+        if K == 2:
+            Om[0] = Om[1] = r[0] / h[0]
+            Al[0] = Al[1] = 0.0
+            return
+        for k in ends:
+            if k == 0:
+                v = r[0] / h[0]
+                # ω_1 in the frame of keyframe 0: exp(r_0)·Ω_1
+                nb = _rotate(quat_exp(r[0]), Om[1])
+            else:
+                v = r[K - 2] / h[K - 2]
+                # ω_{K-2} in the frame of keyframe K-1: exp(−r_{K-2})·Ω_{K-2}
+                nb = _rotate(quat_exp(-r[K - 2]), Om[K - 2])
+            Om[k] = 1.5 * v - 0.5 * nb
+            Al[k] = 0.0
+
+    def _segments(self, ks: Array) -> None:
+        """(Re)compute the quintic coefficients of segments ``ks``."""
+        ks = np.asarray(ks, dtype=int)
+        if len(ks) == 0:
+            return
+        r, h = self._r.a[ks], self._h.a[ks][:, None]
+        Om, Al = self._Om.a, self._Al.a
+        P1 = r
+        V0 = Om[ks] * h
+        A0 = Al[ks] * h * h
+        pd1 = _jr_inv_apply(r, Om[ks + 1])
+        pdd1 = _jr_inv_apply(r, Al[ks + 1] - _jdot_v(r, pd1))
+        V1 = pd1 * h
+        A1 = pdd1 * h * h
+        c3 = 10 * P1 - 6 * V0 - 4 * V1 - (3 * A0 - A1) / 2
+        c4 = -15 * P1 + 8 * V0 + 7 * V1 + (3 * A0 - 2 * A1) / 2
+        c5 = 6 * P1 - 3 * (V0 + V1) - (A0 - A1) / 2
+        C = np.concatenate([np.zeros_like(P1), V0, A0 / 2, c3, c4, c5], axis=1)
+        self._C.a[ks] = C
+        self._Ct = None  # evaluation caches, rebuilt lazily
+        q, t = self._q.a, self._t.a
+        for j, k in enumerate(ks.tolist()):
+            row = (float(t[k]), 1.0 / float(self._h.a[k])) + tuple(float(x) for x in q[k]) \
+                + tuple(float(x) for x in C[j, 3:])
+            if k < len(self._seg):
+                self._seg[k] = row
+            else:
+                self._seg.append(row)
+
+    def append(self, t: float, q: ArrayLike) -> None:
+        """Add a keyframe at time ``t`` (s, after the last) with quaternion ``q`` (w, x, y, z).
+
+        Only the last two segments are recomputed (O(1) amortised).
+        """
+        t = float(t)
+        last = self._tl[-1]
+        if not math.isfinite(t):
+            raise TrajectoryError(f"append: time {t!r} is not finite")
+        if not t > last:
+            raise TrajectoryError(f"append: time {t!r} s must be after the last keyframe at {last!r} s")
+        try:
+            qq = _as_quats(q, "q")
+        except InputError as e:
+            raise TrajectoryError(str(e)) from None
+        if qq.shape != (4,):
+            raise TrajectoryError(f"append: expected one quaternion (w, x, y, z), got shape {qq.shape}")
+        r = self._steps(self._q.a[-1:], qq[None, :])[0]
+        self._t.push(t)
+        self._q.push(qq)
+        self._r.push(r)
+        self._h.push(t - last)
+        self._Om.push(np.zeros(3))
+        self._Al.push(np.zeros(3))
+        self._C.push(np.zeros(18))
+        self._tl.append(t)
+        K = self._t.n
+        # the old end knot K-2 is now interior, K-1 is the new end; under "natural"
+        # with K == 3 the start knot depends on knot 1 too. Inner knots are computed
+        # before end knots inside _knots, so one call suffices.
+        knots = {K - 2, K - 1}
+        if K <= 3:
+            knots.add(0)
+        self._knots(np.array(sorted(knots)))
+        self._segments(np.arange(max(0, K - 3), K - 1))
+
+    # ---------------------------------------------------------------- properties
+
+    @property
+    def times(self) -> Array:
+        """Keyframe times (K,), seconds (a copy)."""
+        return self._t.a.copy()
+
+    @property
+    def quats(self) -> Array:
+        """Keyframe quaternions (K, 4), normalised, signs as given (a copy)."""
+        return self._q.a.copy()
+
+    @property
+    def duration(self) -> float:
+        """``t_{K-1} − t_0`` in seconds."""
+        return self._tl[-1] - self._tl[0]
+
+    def __len__(self) -> int:
+        return self._t.n
+
+    def knot_velocities(self) -> Array:
+        """Angular velocity at each keyframe (K, 3), rad/s, base frame."""
+        return _rotate(self._q.a, self._Om.a)
+
+    def knot_accelerations(self) -> Array:
+        """Angular acceleration at each keyframe (K, 3), rad/s², base frame."""
+        return _rotate(self._q.a, self._Al.a)
+
+    # ---------------------------------------------------------------- evaluation
+
+    def _locate(self, t: Array) -> tuple[Array, Array]:
+        """Segment index and τ in [0, 1] for times ``t`` (1-D)."""
+        T = self._t.a
+        k = np.searchsorted(T, t, side="right")
+        k -= 1
+        np.clip(k, 0, len(T) - 2, out=k)
+        tau = t - T[k]
+        tau *= self._ih.take(k)
+        np.clip(tau, 0.0, 1.0, out=tau)
+        return k, tau
+
+    def _eval(self, t: ArrayLike, what: int) -> Array:
+        tt = np.asarray(t, dtype=np.float64)
+        shape = tt.shape
+        flat = tt.reshape(-1)
+        if not np.isfinite(flat).all():
+            raise InputError("t: contains NaN or infinite values")
+        K = self._t.n
+        width = 4 if what == 0 else 3
+        out = np.empty((flat.size, width))
+        if K == 1:
+            out[:] = self._q.a[0] if what == 0 else 0.0
+            return out.reshape(shape + (width,))
+        if self._Ct is None:
+            self._Ct = np.ascontiguousarray(self._C.a.T)          # (18, K-1)
+            self._Qt = np.ascontiguousarray(self._q.a[:-1].T)     # (4, K-1)
+            self._ih = 1.0 / self._h.a
+        Ct, Qt = self._Ct, self._Qt
+        t_end, t_start = self._tl[-1], self._tl[0]
+        for lo in range(0, flat.size, _CHUNK):
+            ts = flat[lo:lo + _CHUNK]
+            k, x = self._locate(ts)
+            G = Ct.take(k, axis=1)
+            Q = Qt.take(k, axis=1)
+            # p(τ) by Horner; row 3j + c holds the τ^j coefficient of component c
+            p = []
+            for c in range(3):
+                v = G[15 + c] * x
+                for j in (12, 9, 6, 3):
+                    v += G[j + c]
+                    v *= x
+                p.append(v)
+            dst = out[lo:lo + len(ts)]
+            if what == 0:
+                th = np.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+                half = 0.5 * th
+                w = np.cos(half)
+                sn = np.sin(half)
+                th[th == 0.0] = 1.0
+                sn /= th
+                ex, ey, ez = p[0] * sn, p[1] * sn, p[2] * sn
+                qw, qx, qy, qz = Q
+                dst[:, 0] = qw * w - qx * ex - qy * ey - qz * ez
+                dst[:, 1] = qw * ex + qx * w + qy * ez - qz * ey
+                dst[:, 2] = qw * ey - qx * ez + qy * w + qz * ex
+                dst[:, 3] = qw * ez + qx * ey - qy * ex + qz * w
+                # exactly the end keyframe at and beyond the end
+                dst[ts >= t_end] = self._q.a[-1]
+                continue
+            ih = self._ih.take(k)
+            P = np.stack(p, axis=-1)
+            d = []
+            for c in range(3):
+                v = G[15 + c] * (5.0 * x)
+                v += 4.0 * G[12 + c]
+                v *= x
+                v += 3.0 * G[9 + c]
+                v *= x
+                v += 2.0 * G[6 + c]
+                v *= x
+                v += G[3 + c]
+                v *= ih
+                d.append(v)
+            PD = np.stack(d, axis=-1)
+            Qr = Q.T
+            if what == 1:
+                res = _rotate(Qr, _jr_apply(P, PD, +1.0))
+            else:
+                dd = []
+                ih2 = ih * ih
+                for c in range(3):
+                    v = G[15 + c] * (20.0 * x)
+                    v += 12.0 * G[12 + c]
+                    v *= x
+                    v += 6.0 * G[9 + c]
+                    v *= x
+                    v += 2.0 * G[6 + c]
+                    v *= ih2
+                    dd.append(v)
+                PDD = np.stack(dd, axis=-1)
+                res = _rotate(Qr, _jr_apply(P, PDD, +1.0) + _jdot_v(P, PD, +1.0))
+            res[(ts < t_start) | (ts > t_end)] = 0.0
+            end = ts == t_end
+            if np.any(end):  # the knot value itself, not the polynomial's rounding of it
+                knot = self.knot_velocities()[-1] if what == 1 else self.knot_accelerations()[-1]
+                res[end] = knot
+            dst[:] = res
+        return out.reshape(shape + (width,))
+
+    def orientation(self, t: ArrayLike) -> Array:
+        """Quaternions ``t.shape + (4,)`` (w, x, y, z) at times ``t`` (s); held outside the range."""
+        return self._eval(t, 0)
+
+    def angular_velocity(self, t: ArrayLike) -> Array:
+        """Angular velocity ``t.shape + (3,)`` in rad/s, base frame; 0 outside the range."""
+        return self._eval(t, 1)
+
+    def angular_acceleration(self, t: ArrayLike) -> Array:
+        """Angular acceleration ``t.shape + (3,)`` in rad/s², base frame; 0 outside the range."""
+        return self._eval(t, 2)
+
+    def __call__(self, t: ArrayLike) -> Array:
+        return self.orientation(t)
+
+    def orientation_scalar(self, t: float) -> tuple[float, float, float, float]:
+        """One orientation (w, x, y, z) at time ``t`` (s) in plain ``math`` (the control loop's path)."""
+        t = float(t)
+        tl = self._tl
+        if t >= tl[-1]:
+            q = self._q.a[-1]
+            return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+        k = bisect_right(tl, t) - 1
+        if k < 0:
+            k = 0
+        (tk, ih, qw, qx, qy, qz, c1x, c1y, c1z, c2x, c2y, c2z, c3x, c3y, c3z,
+         c4x, c4y, c4z, c5x, c5y, c5z) = self._seg[k]
+        x = (t - tk) * ih
+        if x < 0.0:
+            x = 0.0
+        px = ((((c5x * x + c4x) * x + c3x) * x + c2x) * x + c1x) * x
+        py = ((((c5y * x + c4y) * x + c3y) * x + c2y) * x + c1y) * x
+        pz = ((((c5z * x + c4z) * x + c3z) * x + c2z) * x + c1z) * x
+        th2 = px * px + py * py + pz * pz
+        if th2 < 1e-6:
+            s = 0.5 - th2 / 48.0 + th2 * th2 / 3840.0
+            w = 1.0 - th2 / 8.0 + th2 * th2 / 384.0
+        else:
+            th = math.sqrt(th2)
+            s = math.sin(0.5 * th) / th
+            w = math.cos(0.5 * th)
+        x, y, z = px * s, py * s, pz * s
+        return (qw * w - qx * x - qy * y - qz * z,
+                qw * x + qx * w + qy * z - qz * y,
+                qw * y - qx * z + qy * w + qz * x,
+                qw * z + qx * y - qy * x + qz * w)
+
+
+# --------------------------------------------------------------------------- time laws
+
+class _Phases(NamedTuple):
+    t: tuple[float, ...]   # phase start times (s), last entry = duration
+    s: tuple[float, ...]   # position at each phase start (rad)
+    v: tuple[float, ...]
+    a: tuple[float, ...]
+    j: tuple[float, ...]   # jerk during each phase
+
+
+def _build_phases(durs: list[float], accs: list[float | None], jerks: list[float]) -> _Phases:
+    """Integrate piecewise-constant-jerk phases; ``accs[i]`` (if not None) resets a at phase i."""
+    t, s, v, a = 0.0, 0.0, 0.0, 0.0
+    T, S, V, A, J = [], [], [], [], []
+    for d, a_set, j in zip(durs, accs, jerks):
+        if a_set is not None:
+            a = a_set
+        T.append(t); S.append(s); V.append(v); A.append(a); J.append(j)
+        s += v * d + a * d * d / 2 + j * d ** 3 / 6
+        v += a * d + j * d * d / 2
+        a += j * d
+        t += d
+    T.append(t)
+    return _Phases(tuple(T), tuple(S), tuple(V), tuple(A), tuple(J))
+
+
+class _TimeLaw:
+    """Rest-to-rest progress s(t) from 0 to ``angle`` (rad) in ``duration`` (s)."""
+
+    def __init__(self, law: str, angle: float, duration: float | None, vmax: float | None,
+                 amax: float | None, jmax: float | None):
+        self.law = law
+        self.angle = angle
+        for name, val in (("duration", duration), ("max_velocity", vmax),
+                          ("max_acceleration", amax), ("max_jerk", jmax)):
+            if val is not None and not (math.isfinite(val) and val > 0):
+                raise InputError(f"{name}: expected a positive finite number, got {val!r}")
+        self.phases: _Phases | None = None
+        if law == "min_jerk":
+            if duration is None and vmax is None and amax is None and jmax is None:
+                raise InputError("point_to_point: min_jerk needs a duration or at least one of "
+                                 "max_velocity, max_acceleration, max_jerk")
+            cand = [0.0]
+            if vmax is not None:
+                cand.append(1.875 * angle / vmax)
+            if amax is not None:
+                cand.append(math.sqrt(10.0 / math.sqrt(3.0) * angle / amax))
+            if jmax is not None:
+                cand.append((60.0 * angle / jmax) ** (1.0 / 3.0))
+            tmin = max(cand)
+        elif law == "trapezoid":
+            if vmax is None or amax is None:
+                raise InputError("point_to_point: the trapezoid law needs max_velocity and max_acceleration")
+            ta = vmax / amax
+            if angle >= vmax * ta:
+                tv = angle / vmax - ta
+            else:
+                ta = math.sqrt(angle / amax)
+                tv = 0.0
+            self.phases = _build_phases([ta, tv, ta], [amax, 0.0, -amax], [0.0, 0.0, 0.0])
+            tmin = 2 * ta + tv
+        elif law == "scurve":
+            if vmax is None or amax is None or jmax is None:
+                raise InputError("point_to_point: the scurve law needs max_velocity, max_acceleration "
+                                 "and max_jerk")
+            # Biagiotti & Melchiorri, double-S, rest to rest
+            if vmax * jmax >= amax * amax:
+                tj = amax / jmax
+                ta = tj + vmax / amax
+            else:
+                tj = math.sqrt(vmax / jmax)
+                ta = 2 * tj
+            tv = angle / vmax - ta
+            if tv < 0:
+                tv = 0.0
+                tj = amax / jmax
+                delta = amax ** 4 / jmax ** 2 + 4 * angle * amax
+                ta = (amax * amax / jmax + math.sqrt(delta)) / (2 * amax)
+                if ta < 2 * tj:
+                    tj = (angle / (2 * jmax)) ** (1.0 / 3.0)
+                    ta = 2 * tj
+            tc = ta - 2 * tj  # constant-acceleration time
+            if tc < 0:
+                tc = 0.0
+            j = jmax
+            self.phases = _build_phases([tj, tc, tj, tv, tj, tc, tj],
+                                        [0.0, None, None, None, None, None, None],
+                                        [j, 0.0, -j, 0.0, -j, 0.0, j])
+            tmin = self.phases.t[-1]
+        else:
+            raise InputError(f"law: expected 'min_jerk', 'trapezoid' or 'scurve', got {law!r}")
+        if angle == 0.0:
+            tmin = 0.0
+        if duration is None:
+            duration = tmin
+        elif duration < tmin * (1 - 1e-12):
+            raise LimitError(f"point_to_point: duration {duration:g} s is shorter than the "
+                             f"{tmin:.6g} s the {law} law needs within the given limits")
+        self.tmin = tmin
+        self.duration = float(duration)
+        # time scale k: s(t) = s_min(k·t), k = tmin/duration (1 when no stretching)
+        self.k = (tmin / duration) if (self.phases is not None and duration > 0) else 1.0
+
+    def eval(self, t: Array) -> tuple[Array, Array, Array]:
+        """s (rad), ṡ (rad/s), s̈ (rad/s²) at times t (clamped to [0, duration])."""
+        T, th = self.duration, self.angle
+        if T == 0.0 or th == 0.0:
+            z = np.zeros_like(t)
+            return z + (th if T == 0.0 else 0.0), z, z
+        tc = np.clip(t, 0.0, T)
+        if self.phases is None:
+            x = tc / T
+            s = th * x ** 3 * (10 + x * (-15 + 6 * x))
+            sd = th / T * 30 * x * x * (1 - x) ** 2
+            sdd = th / (T * T) * 60 * x * (1 - x) * (1 - 2 * x)
+        else:
+            ph = self.phases
+            u = tc * self.k
+            i = np.clip(np.searchsorted(np.array(ph.t), u, side="right") - 1, 0, len(ph.j) - 1)
+            d = u - np.array(ph.t)[i]
+            S, V, A, J = (np.array(x)[i] for x in (ph.s, ph.v, ph.a, ph.j))
+            s = S + V * d + A * d * d / 2 + J * d ** 3 / 6
+            sd = (V + A * d + J * d * d / 2) * self.k
+            sdd = (A + J * d) * self.k ** 2
+            s = np.minimum(s, th)
+        outside = (t <= 0) | (t >= T)
+        sd = np.where(outside, 0.0, sd)
+        sdd = np.where(outside, 0.0, sdd)
+        s = np.where(t >= T, th, s)
+        return s, sd, sdd
+
+    def s_scalar(self, t: float) -> float:
+        T, th = self.duration, self.angle
+        if t >= T:
+            return th
+        if t <= 0:
+            return 0.0
+        if self.phases is None:
+            x = t / T
+            return th * x * x * x * (10 + x * (-15 + 6 * x))
+        ph = self.phases
+        u = t * self.k
+        i = bisect_right(ph.t, u) - 1
+        if i >= len(ph.j):
+            i = len(ph.j) - 1
+        d = u - ph.t[i]
+        s = ph.s[i] + ph.v[i] * d + ph.a[i] * d * d / 2 + ph.j[i] * d * d * d / 6
+        return s if s < th else th
+
+
+class PointToPoint:
+    """A rest-to-rest move along the geodesic (short way) from ``q0`` to ``q1``.
+
+    Times are seconds from the start of the move (0 … ``duration``); before 0
+    the orientation is ``q0``, after ``duration`` exactly ``q1``; ω and α are 0
+    outside (0, duration). Build it with :func:`point_to_point`.
+    """
+
+    def __init__(self, q0: ArrayLike, q1: ArrayLike, *, duration: float | None = None,
+                 max_velocity: float | None = None, max_acceleration: float | None = None,
+                 max_jerk: float | None = None, law: Law = "min_jerk"):
+        a = _as_quats(q0, "q0")
+        b = _as_quats(q1, "q1")
+        if a.shape != (4,) or b.shape != (4,):
+            raise InputError("point_to_point: q0 and q1 must each be one quaternion (w, x, y, z)")
+        r = quat_log(_qmul(_conj(a), b))
+        angle = float(np.sqrt(_dot(r, r)))
+        self.q0: Array = a
+        self.q1: Array = b
+        #: rotation angle of the move (rad) and its unit axis in the frame of q0
+        self.angle: float = angle
+        self.axis: Array = r / angle if angle > 0 else np.array([1.0, 0.0, 0.0])
+        self.law: str = law
+        self._law = _TimeLaw(law, angle, duration, max_velocity, max_acceleration, max_jerk)
+        self.duration: float = self._law.duration
+        self._axis_base = _rotate(a, self.axis)
+        self._q0t = tuple(float(x) for x in a)
+        self._q1t = tuple(float(x) for x in b)
+        self._axt = tuple(float(x) for x in self.axis)
+
+    def progress(self, t: ArrayLike) -> tuple[Array, Array, Array]:
+        """Angle travelled s (rad), ṡ (rad/s), s̈ (rad/s²) at times ``t`` (s)."""
+        tt = np.asarray(t, dtype=np.float64)
+        if not np.isfinite(tt).all():
+            raise InputError("t: contains NaN or infinite values")
+        return self._law.eval(tt)
+
+    def orientation(self, t: ArrayLike) -> Array:
+        """Quaternions ``t.shape + (4,)`` (w, x, y, z) at times ``t`` (s)."""
+        tt = np.asarray(t, dtype=np.float64)
+        s, _, _ = self.progress(tt)
+        out = _qmul(self.q0, quat_exp(s[..., None] * self.axis))
+        out[tt >= self.duration] = self.q1
+        return out
+
+    def angular_velocity(self, t: ArrayLike) -> Array:
+        """Angular velocity ``t.shape + (3,)``, rad/s, base frame."""
+        _, sd, _ = self.progress(t)
+        return sd[..., None] * self._axis_base
+
+    def angular_acceleration(self, t: ArrayLike) -> Array:
+        """Angular acceleration ``t.shape + (3,)``, rad/s², base frame."""
+        _, _, sdd = self.progress(t)
+        return sdd[..., None] * self._axis_base
+
+    def orientation_scalar(self, t: float) -> tuple[float, float, float, float]:
+        """One orientation (w, x, y, z) at time ``t`` (s), plain ``math``."""
+        t = float(t)
+        if t >= self.duration:
+            return self._q1t  # type: ignore[return-value]
+        s = self._law.s_scalar(t)
+        h = 0.5 * s
+        sn = math.sin(h)
+        w, x, y, z = math.cos(h), self._axt[0] * sn, self._axt[1] * sn, self._axt[2] * sn
+        qw, qx, qy, qz = self._q0t
+        return (qw * w - qx * x - qy * y - qz * z,
+                qw * x + qx * w + qy * z - qz * y,
+                qw * y - qx * z + qy * w + qz * x,
+                qw * z + qx * y - qy * x + qz * w)
+
+    def __call__(self, t: ArrayLike) -> Array:
+        return self.orientation(t)
+
+
+def point_to_point(q0: ArrayLike, q1: ArrayLike, *, duration: float | None = None,
+                   max_velocity: float | None = None, max_acceleration: float | None = None,
+                   max_jerk: float | None = None, law: Law = "min_jerk") -> PointToPoint:
+    """Rest-to-rest geodesic move from ``q0`` to ``q1`` (see :class:`PointToPoint`).
+
+    Limits are on the angular speed along the path: rad/s, rad/s², rad/s³.
+    ``min_jerk`` needs ``duration`` or some limit; ``trapezoid`` needs
+    velocity and acceleration; ``scurve`` needs all three. Without
+    ``duration`` the move takes the least time the limits allow
+    (``.duration``); a longer ``duration`` slows the profile uniformly; a
+    shorter one raises :class:`~gimbalctl.errors.LimitError`.
+    """
+    return PointToPoint(q0, q1, duration=duration, max_velocity=max_velocity,
+                        max_acceleration=max_acceleration, max_jerk=max_jerk, law=law)
