@@ -1,0 +1,721 @@
+"""Gimbal geometry, forward kinematics and a decomposition that never jumps.
+
+Conventions
+-----------
+* Joints are ordered base → payload; joint ``i`` turns about coordinate axis
+  ``a_i`` (x, y or z of the previous link's frame). The joint angle ``q_i``
+  (radians) is the servo's own angle from its centre tick; its geometric angle
+  is ``θ_i = s_i·(q_i − z_i)`` with direction ``s_i = ±1`` and zero offset
+  ``z_i``. Forward kinematics::
+
+      R = Rot(a0, θ0) · Rot(a1, θ1) · Rot(a2, θ2)
+
+  i.e. θ are the intrinsic Euler angles of the sequence ``gimbal.sequence``
+  (e.g. ``"ZYX"``). ``R`` maps payload-frame vectors to base-frame vectors.
+* An *extrinsic* sequence (lower case, ``"xyz"``: about fixed x, then y, then
+  z) is the same product read backwards, so ``Gimbal.from_sequence("xyz")`` is
+  the gimbal whose joints, base → payload, turn about z, y, x (``"ZYX"``);
+  its Euler angles ``(a, b, c)`` are the joint angles ``(c, b, a)``.
+
+Which solution is chosen
+------------------------
+Every non-singular orientation has two solution branches (Tait-Bryan:
+``(θ0+π, π−θ1, θ2+π)``, proper Euler: ``(θ0+π, −θ1, θ2+π)``), each repeated
+every 2π in every joint. Of those inside the joint limits, :meth:`Gimbal.solve`
+returns the one nearest the previous joint state in the Euclidean metric of
+joint space, ``‖q − q_prev‖₂`` (radians). Per joint this is the short way
+round unless a limit blocks it, then the long way.
+
+At gimbal lock (middle joint at ±90° for Tait-Bryan, 0°/180° for proper Euler)
+only ``S = θ0 + σθ2`` is determined (σ = ±1 depends on the sequence and the
+side of the lock); ``F = θ0 − σθ2`` is free. The Euclidean-nearest solution
+keeps F at its previous value, so the outer joints move no more than the
+orientation does. Within :data:`NEAR_LOCK` rad of the lock the solver does the
+same with a tolerance: F is the value nearest the previous one among those
+that reproduce R to :data:`FREE_TOL` rad (the window ``FREE_TOL / sin(δ/2)``),
+which also removes the round-off of the stateless split, which grows as 1/δ.
+
+No clipping: an orientation without a solution inside the limits raises
+:class:`~gimbalctl.errors.UnreachableError` naming the joint whose limit blocks it.
+
+The keyhole
+-----------
+A path passing at δ from the singular direction makes the outer joints turn at
+(path angular speed)/sin δ. :func:`check_path` measures it and every joint's
+velocity and acceleration against its limits; :func:`retime` slows the time
+law down locally until the sampled path respects every limit.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from . import so3
+from .config import GimbalConfig, load_config
+from .errors import InfeasibleError, InputError, UnreachableError
+
+__all__ = [
+    "Gimbal", "NEAR_LOCK", "FREE_TOL", "Report", "JointPeak", "Violation", "Keyhole",
+    "check_path", "retime", "Retimed", "path_speed",
+]
+
+Array = NDArray[np.float64]
+PI = math.pi
+TWO_PI = 2.0 * math.pi
+INV_TWO_PI = 1.0 / TWO_PI
+HALF_PI = 0.5 * math.pi
+INF = math.inf
+
+#: rad: within this distance δ of gimbal lock the free combination of the outer joints is
+#: taken from the previous state (within the FREE_TOL window).
+NEAR_LOCK = 2e-3
+#: rad: orientation error accepted when the free combination is held near the lock.
+FREE_TOL = 1e-13
+
+_floor = math.floor
+_atan2 = math.atan2
+_hypot = math.hypot
+_sin = math.sin
+
+
+def _deg(x: float) -> str:
+    return f"{math.degrees(x):.2f}°"
+
+
+class Gimbal:
+    """A three-joint gimbal: geometry, limits, forward kinematics and the decomposition.
+
+    Angles in radians. ``lower``/``upper`` bound the servo angle ``q`` of each joint;
+    ``max_velocity`` (rad/s) and ``max_acceleration`` (rad/s²) are used by
+    :func:`check_path` and :func:`retime`. Build one with :meth:`from_config` or
+    :meth:`from_sequence`.
+    """
+
+    def __init__(self, axes: Sequence[int], directions: Sequence[int] = (1, 1, 1),
+                 zeros: Sequence[float] = (0.0, 0.0, 0.0),
+                 lower: Sequence[float] = (-INF, -INF, -INF),
+                 upper: Sequence[float] = (INF, INF, INF),
+                 names: Sequence[str] = ("joint0", "joint1", "joint2"),
+                 max_velocity: Sequence[float] = (INF, INF, INF),
+                 max_acceleration: Sequence[float] = (INF, INF, INF),
+                 config: GimbalConfig | None = None):
+        axes = tuple(int(a) for a in axes)
+        if len(axes) != 3 or any(a not in (0, 1, 2) for a in axes) or axes[0] == axes[1] \
+                or axes[1] == axes[2]:
+            raise InputError(f"axes: expected three of 0 (x), 1 (y), 2 (z) with no axis twice in a "
+                             f"row, got {axes!r}")
+        for what, v in (("directions", directions), ("zeros", zeros), ("lower", lower),
+                        ("upper", upper), ("names", names), ("max_velocity", max_velocity),
+                        ("max_acceleration", max_acceleration)):
+            if len(v) != 3:
+                raise InputError(f"{what}: expected 3 values (one per joint, base → payload), got {len(v)}")
+        if any(d not in (1, -1) for d in directions):
+            raise InputError(f"directions: expected +1 or -1 per joint, got {tuple(directions)!r}")
+        for n in range(3):
+            if not (lower[n] < upper[n]) or math.isnan(lower[n]) or math.isnan(upper[n]):
+                raise InputError(f"limits of joint {n} ({names[n]}): min ({lower[n]}) must be below "
+                                 f"max ({upper[n]})")
+            if not (max_velocity[n] > 0 and max_acceleration[n] > 0):
+                raise InputError(f"joint {n} ({names[n]}): max velocity and acceleration must be > 0")
+        self.axes: tuple[int, int, int] = axes  # type: ignore[assignment]
+        self.sequence: str = "".join("XYZ"[a] for a in axes)
+        self.directions: tuple[int, int, int] = tuple(int(d) for d in directions)  # type: ignore
+        self.zeros: tuple[float, float, float] = tuple(float(z) for z in zeros)  # type: ignore
+        self.lower: tuple[float, float, float] = tuple(float(x) for x in lower)  # type: ignore
+        self.upper: tuple[float, float, float] = tuple(float(x) for x in upper)  # type: ignore
+        self.names: tuple[str, str, str] = tuple(str(x) for x in names)  # type: ignore
+        self.max_velocity: Array = np.array(max_velocity, dtype=float)
+        self.max_acceleration: Array = np.array(max_acceleration, dtype=float)
+        self.config = config
+        self.symmetric: bool = axes[0] == axes[2]
+        # geometric limits on θ = s (q − z)
+        glo, ghi = [], []
+        for n in range(3):
+            s, z = self.directions[n], self.zeros[n]
+            if s > 0:
+                glo.append(self.lower[n] - z)
+                ghi.append(self.upper[n] - z)
+            else:
+                glo.append(z - self.upper[n])
+                ghi.append(z - self.lower[n])
+        self._glo: tuple[float, float, float] = tuple(glo)  # type: ignore[assignment]
+        self._ghi: tuple[float, float, float] = tuple(ghi)  # type: ignore[assignment]
+        # Bernardes–Viollet constants (extrinsic order = reversed intrinsic axes)
+        i, j = axes[2], axes[1]
+        k = 3 - i - j if self.symmetric else axes[0]
+        self._I, self._J, self._K = 1 + i, 1 + j, 1 + k
+        self._bv_sign = (i - j) * (j - k) * (k - i) // 2
+        a0, a1, a2 = axes
+        # parity a0·(a1 × a2) of a Tait-Bryan sequence
+        self._eps = (a0 - a1) * (a1 - a2) * (a2 - a0) // 2 if not self.symmetric else 0
+        self._rest = tuple(min(max(0.0, self.lower[n]), self.upper[n]) for n in range(3))
+
+    # ------------------------------------------------------------------ construction
+
+    @classmethod
+    def from_config(cls, config: str | Path | GimbalConfig) -> "Gimbal":
+        """A gimbal from a :class:`GimbalConfig` or the path of a TOML config."""
+        cfg = config if isinstance(config, GimbalConfig) else load_config(config)
+        js = cfg.joints
+        return cls(tuple(j.axis_index for j in js), tuple(j.direction for j in js),
+                   tuple(j.zero for j in js), tuple(j.min for j in js), tuple(j.max for j in js),
+                   tuple(j.name for j in js), tuple(j.max_velocity for j in js),
+                   tuple(j.max_acceleration for j in js), config=cfg)
+
+    @classmethod
+    def from_sequence(cls, seq: str, limits_deg: Sequence[tuple[float, float]] | None = None,
+                      directions: Sequence[int] | None = None,
+                      offsets_deg: Sequence[float] | None = None,
+                      names: Sequence[str] | None = None,
+                      max_velocity_deg_s: Sequence[float] | None = None,
+                      max_acceleration_deg_s2: Sequence[float] | None = None) -> "Gimbal":
+        """A gimbal whose joints turn about the axes of Euler sequence ``seq``.
+
+        ``seq`` intrinsic (``"ZYX"``) names the joint axes base → payload; an
+        extrinsic one (``"xyz"``) is taken as the reversed intrinsic sequence
+        (``"ZYX"``). ``limits_deg`` are ``(min, max)`` per joint in degrees of the
+        servo angle (None: unlimited); ``offsets_deg`` are zero offsets; all per
+        joint base → payload.
+        """
+        so3.check_seq(seq)
+        s = seq if seq.isupper() else seq[::-1].upper()
+        axes = tuple("XYZ".index(c) for c in s)
+        d = math.pi / 180.0
+        if limits_deg is None:
+            lo, hi = (-INF,) * 3, (INF,) * 3
+        else:
+            if len(limits_deg) != 3 or any(len(x) != 2 for x in limits_deg):
+                raise InputError("limits_deg: expected three (min, max) pairs in degrees")
+            lo = tuple(float(x[0]) * d for x in limits_deg)
+            hi = tuple(float(x[1]) * d for x in limits_deg)
+        zeros = (0.0,) * 3 if offsets_deg is None else tuple(float(x) * d for x in offsets_deg)
+        names = tuple(names) if names is not None else tuple(f"{c.lower()}{n}" for n, c in enumerate(s))
+        vel = (INF,) * 3 if max_velocity_deg_s is None else tuple(float(x) * d for x in max_velocity_deg_s)
+        acc = (INF,) * 3 if max_acceleration_deg_s2 is None else \
+            tuple(float(x) * d for x in max_acceleration_deg_s2)
+        return cls(axes, directions if directions is not None else (1, 1, 1), zeros, lo, hi, names,
+                   vel, acc)
+
+    def __repr__(self) -> str:
+        lim = ", ".join(f"{n}[{_deg(a)}, {_deg(b)}]" for n, a, b in zip(self.names, self.lower, self.upper))
+        return f"Gimbal({self.sequence}: {lim})"
+
+    @property
+    def rest(self) -> tuple[float, float, float]:
+        """Joint state assumed when no previous one is given: q = 0 (servo centre) clipped to limits."""
+        return self._rest  # type: ignore[return-value]
+
+    @property
+    def limits(self) -> Array:
+        """(3, 2) array of (min, max) servo angles, rad."""
+        return np.array([self.lower, self.upper])
+
+    # ------------------------------------------------------------------ forward kinematics
+
+    def _theta(self, q: ArrayLike) -> Array:
+        a = np.asarray(q, dtype=np.float64)
+        if a.shape[-1:] != (3,):
+            raise InputError(f"q: expected joint angles of shape (..., 3), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise InputError("q: joint angles contain NaN or infinite values")
+        return (a - np.array(self.zeros)) * np.array(self.directions, dtype=float)
+
+    def fk(self, q: ArrayLike) -> Array:
+        """Rotation matrices ``(..., 3, 3)`` of joint angles ``(..., 3)`` (rad)."""
+        th = self._theta(q)
+        m = [so3.axis_rotation(self.axes[n], th[..., n]) for n in range(3)]
+        return m[0] @ m[1] @ m[2]
+
+    def fk_quat(self, q: ArrayLike) -> Array:
+        """Unit quaternions ``(..., 4)`` (w, x, y, z; w ≥ 0) of joint angles ``(..., 3)`` (rad)."""
+        th = self._theta(q)
+        h = 0.5 * th
+        c, s = np.cos(h), np.sin(h)
+        out = np.zeros(th.shape[:-1] + (4,))
+        out[..., 0] = c[..., 0]
+        out[..., 1 + self.axes[0]] = s[..., 0]
+        for n in (1, 2):
+            e = np.zeros_like(out)
+            e[..., 0] = c[..., n]
+            e[..., 1 + self.axes[n]] = s[..., n]
+            out = so3.quat_multiply(out, e)
+        return out * np.where(out[..., 0] < 0, -1.0, 1.0)[..., None]
+
+    def fk_quat_scalar(self, q: Sequence[float]) -> tuple[float, float, float, float]:
+        """One quaternion (w, x, y, z; w ≥ 0) of one joint state (rad), plain ``math``."""
+        out = [1.0, 0.0, 0.0, 0.0]
+        for n in range(3):
+            h = 0.5 * self.directions[n] * (q[n] - self.zeros[n])
+            e = [math.cos(h), 0.0, 0.0, 0.0]
+            e[1 + self.axes[n]] = math.sin(h)
+            out = list(so3.quat_multiply_scalar(tuple(out), tuple(e)))  # type: ignore[arg-type]
+        if out[0] < 0:
+            out = [-x for x in out]
+        return tuple(out)  # type: ignore[return-value]
+
+    def singularity_distance(self, q: ArrayLike) -> Array:
+        """δ (rad, in [0, π/2]): angle between the first and the (moved) third joint axis
+        lines of joint states ``(..., 3)``; 0 at gimbal lock."""
+        th1 = self._theta(q)[..., 1]
+        x = np.abs(np.cos(th1)) if not self.symmetric else np.abs(np.sin(th1))
+        return np.arcsin(np.minimum(x, 1.0))
+
+    # ------------------------------------------------------------------ decomposition (scalar)
+
+    def _stateless(self, w: float, x: float, y: float, z: float
+                   ) -> tuple[float, float, float, float, int]:
+        """(θ0, θ1, θ2, δ, σ): one solution (Bernardes–Viollet), lock distance δ, lock sign σ."""
+        q = (w, x, y, z)
+        qi, qj, qk = q[self._I], q[self._J], q[self._K]
+        if self.symmetric:
+            a, b, c, d = w, qi, qj, qk * self._bv_sign
+        else:
+            ks = qk * self._bv_sign
+            a, b, c, d = w - qj, qi + ks, qj + w, ks - qi
+        hab = _hypot(a, b)
+        hcd = _hypot(c, d)
+        mid = 2.0 * _atan2(hcd, hab)
+        hs = _atan2(b, a)
+        hd = _atan2(d, c)
+        if hab < hcd:
+            delta = 2.0 * _atan2(hab, hcd)
+        else:
+            delta = 2.0 * _atan2(hcd, hab)
+        if self.symmetric:
+            sigma = 1 if hcd < hab else -1
+            return hs + hd, mid, hs - hd, delta, sigma
+        sigma = self._eps if hcd > hab else -self._eps
+        return (hs + hd) * self._bv_sign, mid - HALF_PI, hs - hd, delta, sigma
+
+    @staticmethod
+    def _rep(x: float, p: float, lo: float, hi: float) -> float | None:
+        """The 2π repetition of angle x inside [lo, hi] nearest p (None if there is none)."""
+        y = x + TWO_PI * _floor((p - x) * INV_TWO_PI + 0.5)
+        if y > hi:
+            y -= TWO_PI * math.ceil((y - hi) * INV_TWO_PI)
+            if y > hi:
+                y -= TWO_PI
+            return y if y >= lo else None
+        if y < lo:
+            y += TWO_PI * math.ceil((lo - y) * INV_TWO_PI)
+            if y < lo:
+                y += TWO_PI
+            return y if y <= hi else None
+        return y
+
+    def _branches(self, e0: float, e1: float, e2: float) -> tuple[tuple[float, float, float], ...]:
+        b1 = -e1 if self.symmetric else PI - e1
+        return ((e0, e1, e2), (e0 + PI, b1, e2 + PI))
+
+    def _solve_theta(self, w: float, x: float, y: float, z: float,
+                     p0: float, p1: float, p2: float, index: int | None = None
+                     ) -> tuple[float, float, float]:
+        """Geometric angles θ nearest the previous θ (p0, p1, p2) inside the limits."""
+        e0, e1, e2, delta, sigma = self._stateless(w, x, y, z)
+        if delta < NEAR_LOCK:
+            return self._solve_near(e0, e1, e2, delta, sigma, p0, p1, p2, index)
+        lo, hi = self._glo, self._ghi
+        rep = self._rep
+        best = None
+        best_cost = INF
+        for x0, x1, x2 in self._branches(e0, e1, e2):
+            m = rep(x1, p1, lo[1], hi[1])
+            if m is None:
+                continue
+            a = rep(x0, p0, lo[0], hi[0])
+            if a is None:
+                continue
+            c = rep(x2, p2, lo[2], hi[2])
+            if c is None:
+                continue
+            cost = (a - p0) ** 2 + (m - p1) ** 2 + (c - p2) ** 2
+            if cost < best_cost:
+                best_cost, best = cost, (a, m, c)
+        if best is None:
+            raise self._unreachable(e0, e1, e2, (p0, p1, p2), index)
+        return best
+
+    def _solve_near(self, e0: float, e1: float, e2: float, delta: float, sigma: int,
+                    p0: float, p1: float, p2: float, index: int | None) -> tuple[float, float, float]:
+        """Near/at the lock: choose S = θ0 + σθ2 (2π repetitions) and F = θ0 − σθ2 within the
+        window allowed by FREE_TOL, nearest the previous state, inside the limits."""
+        kappa = _sin(0.5 * delta)
+        wdw = FREE_TOL / kappa if kappa > 0.0 else INF
+        lo, hi = self._glo, self._ghi
+        l0, l2, h0, h2 = lo[0], lo[2], hi[0], hi[2]
+        Sp = p0 + sigma * p2
+        Fp = p0 - sigma * p2
+        if sigma > 0:
+            Smin, Smax = l0 + l2, h0 + h2
+        else:
+            Smin, Smax = l0 - h2, h0 - l2
+        best: tuple[float, float, float] | None = None
+        best_cost = INF
+        for x0, x1, x2 in self._branches(e0, e1, e2):
+            m1 = self._rep(x1, p1, lo[1], hi[1])
+            if m1 is None:
+                continue
+            c1 = (m1 - p1) ** 2
+            s = x0 + sigma * x2
+            f = x0 - sigma * x2
+            m0 = _floor((Sp - s) * INV_TWO_PI + 0.5)
+            d = 0
+            while True:
+                dist = max(0.0, TWO_PI * (d - 0.5))
+                if 0.5 * dist * dist + c1 >= best_cost:
+                    break
+                ms = (m0,) if d == 0 else (m0 + d, m0 - d)
+                inside = False
+                for m in ms:
+                    S = s + TWO_PI * m
+                    if S < Smin or S > Smax:
+                        continue
+                    inside = True
+                    # F range from the box: θ0 = (S+F)/2 ∈ [l0,h0], θ2 = σ(S−F)/2 ∈ [l2,h2]
+                    if sigma > 0:
+                        Flo, Fhi = max(2 * l0 - S, S - 2 * h2), min(2 * h0 - S, S - 2 * l2)
+                    else:
+                        Flo, Fhi = max(2 * l0 - S, S + 2 * l2), min(2 * h0 - S, S + 2 * h2)
+                    if Flo > Fhi:
+                        continue
+                    F = self._best_free(f, wdw, m, Flo, Fhi, Fp)
+                    if F is None:
+                        continue
+                    cost = 0.5 * ((S - Sp) ** 2 + (F - Fp) ** 2) + c1
+                    if cost < best_cost:
+                        t0 = 0.5 * (S + F)
+                        t2 = 0.5 * sigma * (S - F)
+                        best_cost = cost
+                        best = (min(max(t0, l0), h0), m1, min(max(t2, l2), h2))
+                if not inside and (s + TWO_PI * (m0 - d) < Smin) and (s + TWO_PI * (m0 + d) > Smax):
+                    break
+                d += 1
+                if d > 100_000:  # unbounded limits: the cost test ends the loop long before this
+                    break
+        if best is None:
+            raise self._unreachable(e0, e1, e2, (p0, p1, p2), index)
+        return best
+
+    @staticmethod
+    def _best_free(f: float, wdw: float, m: int, Flo: float, Fhi: float, Fp: float) -> float | None:
+        """F in [Flo, Fhi] ∩ ⋃_{n ≡ m (mod 2)} [f + 2πn − wdw, f + 2πn + wdw], nearest Fp."""
+        if wdw >= TWO_PI:
+            return min(max(Fp, Flo), Fhi)
+        Fc = min(max(Fp, Flo), Fhi)
+        n = m + 2 * _floor(((Fc - f) * INV_TWO_PI - m) * 0.5 + 0.5)
+        best, bc = None, INF
+        for nn in (n - 2, n, n + 2):
+            c = f + TWO_PI * nn
+            a, b = max(c - wdw, Flo), min(c + wdw, Fhi)
+            if a <= b:
+                F = min(max(Fp, a), b)
+                if (F - Fp) ** 2 < bc:
+                    best, bc = F, (F - Fp) ** 2
+        return best
+
+    def _unreachable(self, e0: float, e1: float, e2: float, p: Sequence[float],
+                     index: int | None) -> UnreachableError:
+        """An UnreachableError naming the joint limit that blocks the nearer solution branch."""
+        lo, hi = self._glo, self._ghi
+        blocks = []
+        for x in self._branches(e0, e1, e2):
+            worst = None
+            for n in range(3):
+                if self._rep(x[n], p[n], lo[n], hi[n]) is not None:
+                    continue
+                # needed servo angle: the repetition nearest the limit interval
+                th = x[n] + TWO_PI * _floor((0.5 * (lo[n] + hi[n]) - x[n]) * INV_TWO_PI + 0.5) \
+                    if math.isfinite(lo[n] + hi[n]) else x[n]
+                qv = self.zeros[n] + self.directions[n] * th
+                excess = max(self.lower[n] - qv, qv - self.upper[n])
+                if worst is None or excess > worst[0]:
+                    worst = (excess, n, qv)
+            if worst is None:  # blocked only jointly (outer joints at the lock)
+                worst = (0.0, 0, self.zeros[0] + self.directions[0] * x[0])
+            blocks.append(worst)
+        blocks.sort(key=lambda b: b[0])
+        parts = []
+        for excess, n, qv in blocks:
+            parts.append(f"{self.names[n]} would need {_deg(qv)} (limits {_deg(self.lower[n])} .. "
+                         f"{_deg(self.upper[n])})")
+        where = f"sample {index}: " if index is not None else ""
+        joint = self.names[blocks[0][1]]
+        ang = ", ".join(_deg(v) for v in (e0, e1, e2))
+        return UnreachableError(
+            f"{where}orientation out of reach ({self.sequence} angles {ang}): joint limit of "
+            f"{joint} blocks it; {parts[0]}; the other solution branch: {parts[1]}",
+            joint=joint, index=index)
+
+    # ------------------------------------------------------------------ public single step
+
+    def _prev_theta(self, previous: Sequence[float] | None) -> tuple[float, float, float]:
+        if previous is None:
+            previous = self._rest
+        try:
+            p0, p1, p2 = previous
+            p0, p1, p2 = float(p0), float(p1), float(p2)
+        except (TypeError, ValueError):
+            raise InputError(f"previous: expected 3 joint angles (rad), got {previous!r}") from None
+        if not (math.isfinite(p0) and math.isfinite(p1) and math.isfinite(p2)):
+            raise InputError(f"previous: joint angles must be finite, got {previous!r}")
+        s, z = self.directions, self.zeros
+        return s[0] * (p0 - z[0]), s[1] * (p1 - z[1]), s[2] * (p2 - z[2])
+
+    def _to_q(self, t: tuple[float, float, float]) -> tuple[float, float, float]:
+        s, z, lo, hi = self.directions, self.zeros, self.lower, self.upper
+        # θ is inside its limits; the clamp only removes the last-bit rounding of z + sθ
+        return (min(max(z[0] + s[0] * t[0], lo[0]), hi[0]),
+                min(max(z[1] + s[1] * t[1], lo[1]), hi[1]),
+                min(max(z[2] + s[2] * t[2], lo[2]), hi[2]))
+
+    def solve_quat(self, q: Sequence[float], previous: Sequence[float] | None = None
+                   ) -> tuple[float, float, float]:
+        """Joint angles (rad) for orientation ``q`` = (w, x, y, z), nearest ``previous`` (rad).
+
+        The control-loop fast path (plain ``math``). ``q`` need not be exactly unit
+        (it is normalised implicitly); ``previous`` None means :attr:`rest`.
+        Raises ``UnreachableError`` when no solution lies inside the limits.
+        """
+        w, x, y, z = q
+        n = w * w + x * x + y * y + z * z
+        if not 1e-12 < n < 1e12:
+            raise InputError(f"q: expected a non-zero finite quaternion (w, x, y, z), got {tuple(q)!r}")
+        if previous is None:
+            previous = self._rest
+        s, zz = self.directions, self.zeros
+        p0, p1, p2 = previous
+        t = self._solve_theta(w, x, y, z, s[0] * (p0 - zz[0]), s[1] * (p1 - zz[1]), s[2] * (p2 - zz[2]))
+        lo, hi = self.lower, self.upper
+        a = zz[0] + s[0] * t[0]
+        b = zz[1] + s[1] * t[1]
+        c = zz[2] + s[2] * t[2]
+        return (lo[0] if a < lo[0] else hi[0] if a > hi[0] else a,
+                lo[1] if b < lo[1] else hi[1] if b > hi[1] else b,
+                lo[2] if c < lo[2] else hi[2] if c > hi[2] else c)
+
+    def solve(self, R: ArrayLike, previous: Sequence[float] | None = None) -> Array:
+        """Joint angles (3,) rad for rotation matrix ``R`` (3, 3), nearest ``previous``.
+
+        ``R`` is validated (orthonormal, det +1); ``previous`` None means :attr:`rest`.
+        Raises ``UnreachableError`` (naming the blocking joint) when no solution lies
+        inside the limits.
+        """
+        m = np.asarray(R, dtype=np.float64)
+        if m.shape != (3, 3):
+            raise InputError(f"R: expected one rotation matrix of shape (3, 3), got {m.shape}")
+        if not bool(so3.is_rotation(m)):
+            raise InputError("R: not a rotation matrix (expected RᵀR = I and det R = +1)")
+        q = so3.matrix_to_quat_scalar(m.tolist())
+        p = self._prev_theta(previous)
+        return np.array(self._to_q(self._solve_theta(*q, *p)))
+
+    # ------------------------------------------------------------------ paths (vectorised)
+
+    def _stateless_array(self, Q: Array) -> tuple[list[Array], list[Array], Array]:
+        """Vectorised :meth:`_stateless`: A-branch θ columns, B-branch θ columns, δ (N,).
+
+        δ is computed from the middle angle here (absolute error ~1e-16 rad: enough to
+        decide which samples are near the lock; those are redone by the scalar path).
+        """
+        w = Q[:, 0]
+        qi, qj, qk = Q[:, self._I], Q[:, self._J], Q[:, self._K]
+        sg = self._bv_sign
+        if self.symmetric:
+            a, b, c, d = w, qi, qj, qk * sg if sg != 1 else qk
+        else:
+            ks = qk * sg
+            a, b, c, d = w - qj, qi + ks, qj + w, ks - qi
+        hab = np.sqrt(a * a + b * b)
+        hcd = np.sqrt(c * c + d * d)
+        mid = np.arctan2(hcd, hab)
+        mid *= 2.0
+        hs = np.arctan2(b, a)
+        hd = np.arctan2(d, c)
+        e0 = hs + hd
+        e2 = hs - hd
+        if self.symmetric:
+            delta = np.minimum(mid, PI - mid)
+            b1 = -mid
+        else:
+            if sg != 1:
+                e0 *= sg
+            mid -= HALF_PI
+            delta = HALF_PI - np.abs(mid)
+            b1 = PI - mid
+        return [e0, mid, e2], [e0 + PI, b1, e2 + PI], delta
+
+    def solve_path_quat(self, qs: ArrayLike, q0: Sequence[float] | None = None) -> Array:
+        """Joint angles (N, 3) rad for a sampled path of quaternions (N, 4) (w, x, y, z).
+
+        The result of calling :meth:`solve_quat` on every sample in turn, starting
+        from ``q0`` (None: :attr:`rest`), computed with vectorised numpy: the branch
+        and 2π choices between consecutive samples are decided for all samples at
+        once (they do not depend on the state), and only samples within
+        :data:`NEAR_LOCK` of the lock or where a limit interferes are solved one by
+        one. An ``UnreachableError`` carries the sample ``index``.
+        """
+        Q = np.asarray(qs, dtype=np.float64)
+        if Q.ndim != 2 or Q.shape[1] != 4:
+            raise InputError(f"qs: expected quaternions of shape (N, 4), got {Q.shape}")
+        n2 = Q[:, 0] * Q[:, 0] + Q[:, 1] * Q[:, 1] + Q[:, 2] * Q[:, 2] + Q[:, 3] * Q[:, 3]
+        bad = ~((n2 > 1e-12) & (n2 < 1e12))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise InputError(f"qs: sample {i} is not a non-zero finite quaternion: {Q[i].tolist()!r}")
+        N = Q.shape[0]
+        out = [np.empty(N), np.empty(N), np.empty(N)]
+        if N == 0:
+            return np.empty((0, 3))
+        A, B, delta = self._stateless_array(Q)
+        P = self._prev_theta(q0)
+        near = np.flatnonzero(delta < NEAR_LOCK).tolist()
+        lo, hi = self._glo, self._ghi
+        # branch flips between consecutive samples do not depend on the state
+        cost_same = np.zeros(N - 1)
+        cost_flip = np.zeros(N - 1)
+        for n in range(3):
+            d = A[n][1:] - A[n][:-1]
+            d -= TWO_PI * np.rint(d * INV_TWO_PI)
+            cost_same += d * d
+            d = A[n][1:] - B[n][:-1]
+            d -= TWO_PI * np.rint(d * INV_TWO_PI)
+            cost_flip += d * d
+        flip = cost_flip < cost_same
+        del cost_same, cost_flip
+        stops = near + [N]
+        si = 0
+        a = 0
+
+        def step(i: int, P: tuple[float, float, float]) -> tuple[float, float, float]:
+            w, x, y, z = Q[i].tolist()
+            t = self._solve_theta(w, x, y, z, *P, index=i)
+            out[0][i], out[1][i], out[2][i] = t
+            return t
+
+        while a < N:
+            while stops[si] < a:
+                si += 1
+            b = stops[si]
+            if a == b:  # a near-lock sample: one sequential step
+                P = step(a, P)
+                a += 1
+                continue
+            # chain [a, b): first element nearest P among all candidates, then by continuity
+            ca = cb = 0.0
+            for n in range(3):
+                d = A[n][a] - P[n]
+                d -= TWO_PI * round(d * INV_TWO_PI)
+                ca += d * d
+                d = B[n][a] - P[n]
+                d -= TWO_PI * round(d * INV_TWO_PI)
+                cb += d * d
+            start_b = cb < ca
+            L = b - a
+            beta = np.empty(L, dtype=bool)
+            beta[0] = start_b
+            if L > 1:
+                np.bitwise_xor.accumulate(flip[a:b - 1], out=beta[1:])
+                if start_b:
+                    np.logical_not(beta[1:], out=beta[1:])
+            first_bad = L
+            segs = []
+            for n in range(3):
+                X = np.where(beta, B[n][a:b], A[n][a:b])
+                K = np.empty(L)
+                K[0] = round((P[n] - X[0]) * INV_TWO_PI)
+                if L > 1:
+                    np.rint((X[:-1] - X[1:]) * INV_TWO_PI, out=K[1:])
+                np.cumsum(K, out=K)
+                K *= TWO_PI
+                X += K
+                segs.append(X)
+                viol = (X < lo[n]) | (X > hi[n])
+                if viol.any():
+                    first_bad = min(first_bad, int(np.argmax(viol)))
+            for n in range(3):
+                out[n][a:a + first_bad] = segs[n][:first_bad]
+            if first_bad:
+                P = (float(segs[0][first_bad - 1]), float(segs[1][first_bad - 1]),
+                     float(segs[2][first_bad - 1]))
+            a += first_bad
+            if first_bad < L:
+                # a limit interferes at sample a: solve it sequentially, then chain again
+                P = step(a, P)
+                a += 1
+        # θ → q, clamped only against last-bit rounding (θ is inside its limits)
+        qout = np.empty((N, 3))
+        for n in range(3):
+            col = out[n]
+            if self.directions[n] < 0:
+                np.negative(col, out=col)
+            if self.zeros[n] != 0.0:
+                col += self.zeros[n]
+            np.clip(col, self.lower[n], self.upper[n], out=col)
+            qout[:, n] = col
+        return qout
+
+    def solve_path(self, Rs: ArrayLike, q0: Sequence[float] | None = None, validate: bool = True
+                   ) -> Array:
+        """Joint angles (N, 3) rad for a sampled path of rotation matrices (N, 3, 3).
+
+        Same as :meth:`solve_path_quat` on the matrices' quaternions. ``validate``
+        refuses non-rotations (costs about a third of the time).
+        """
+        M = np.asarray(Rs, dtype=np.float64)
+        if M.ndim != 3 or M.shape[1:] != (3, 3):
+            raise InputError(f"Rs: expected rotation matrices of shape (N, 3, 3), got {M.shape}")
+        c = np.ascontiguousarray(M.reshape(-1, 9).T)   # nine contiguous columns r00 .. r22
+        if validate:
+            r = c
+            err = np.zeros(c.shape[1])
+            for i in range(3):          # RᵀR − I, column by column
+                for j in range(i, 3):
+                    e = r[i] * r[j] + r[3 + i] * r[3 + j] + r[6 + i] * r[6 + j]
+                    if i == j:
+                        e -= 1.0
+                    np.maximum(err, np.abs(e), out=err)
+            det = (r[0] * (r[4] * r[8] - r[5] * r[7]) - r[1] * (r[3] * r[8] - r[5] * r[6])
+                   + r[2] * (r[3] * r[7] - r[4] * r[6]))
+            bad = ~((err <= so3.ROTATION_TOL) & (det > 0))
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise InputError(f"Rs: sample {i} is not a rotation matrix (expected RᵀR = I within "
+                                 f"{so3.ROTATION_TOL:g} and det R = +1)")
+        return self.solve_path_quat(_matrix_to_quat_fast(c), q0)
+
+
+def _matrix_to_quat_fast(c: Array) -> Array:
+    """Quaternions (N, 4) of rotation matrices given as nine columns (9, N) (r00, r01, …, r22).
+
+    Shepperd's method; the sign is not normalised (the decomposition ignores it).
+    """
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = c
+    tr = r00 + r11 + r22
+    s21 = r21 - r12
+    s02 = r02 - r20
+    s10 = r10 - r01
+    Q = np.empty((c.shape[1], 4))
+    Q[:, 0] = 1.0 + tr
+    Q[:, 1] = s21
+    Q[:, 2] = s02
+    Q[:, 3] = s10
+    m = np.maximum(np.maximum(r00, r11), r22)
+    other = np.flatnonzero(m > tr)
+    if other.size:
+        o = other
+        x00, x11, x22 = r00[o], r11[o], r22[o]
+        a01, a02, a12 = r01[o] + r10[o], r02[o] + r20[o], r12[o] + r21[o]
+        c0 = (x00 >= x11) & (x00 >= x22)
+        c1 = ~c0 & (x11 >= x22)
+        c2 = ~c0 & ~c1
+        sub = np.empty((o.size, 4))
+        sub[c0] = np.stack([s21[o][c0], 1 + x00[c0] - x11[c0] - x22[c0], a01[c0], a02[c0]], axis=1)
+        sub[c1] = np.stack([s02[o][c1], a01[c1], 1 - x00[c1] + x11[c1] - x22[c1], a12[c1]], axis=1)
+        sub[c2] = np.stack([s10[o][c2], a02[c2], a12[c2], 1 - x00[c2] - x11[c2] + x22[c2]], axis=1)
+        Q[o] = sub
+    return Q
