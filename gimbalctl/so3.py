@@ -101,7 +101,8 @@ def _quat(q: ArrayLike, name: str = "q") -> Array:
 
 def _zero_quat(a: Array, name: str) -> None:
     """Raise for the first zero quaternion in ``a`` (finite, shape (..., 4))."""
-    n2 = np.einsum("...i,...i->...", a, a).reshape(-1)
+    with np.errstate(over="ignore"):
+        n2 = np.einsum("...i,...i->...", a, a).reshape(-1)
     bad = np.flatnonzero(~(n2 >= _TINY2))
     if bad.size:
         raise InputError(f"{name}: {_ZERO_QUAT_MSG}{_where(a, int(bad[0]), 1)}")
@@ -153,16 +154,18 @@ def check_seq(seq: str) -> str:
 def _rotation_error(c: Array) -> tuple[Array, Array]:
     """Per rotation: max |R·Rᵀ − I| entry and det R, from the 9 entries ``c`` (9, n) row-major."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = c
-    e = r00 * r00 + r01 * r01 + r02 * r02 - 1.0
-    np.abs(e, out=e)
-    for g in (r10 * r10 + r11 * r11 + r12 * r12 - 1.0,
-              r20 * r20 + r21 * r21 + r22 * r22 - 1.0,
-              r00 * r10 + r01 * r11 + r02 * r12,
-              r00 * r20 + r01 * r21 + r02 * r22,
-              r10 * r20 + r11 * r21 + r12 * r22):
-        np.abs(g, out=g)
-        np.maximum(e, g, out=e)
-    det = r20 * (r01 * r12 - r02 * r11) + r21 * (r02 * r10 - r00 * r12) + r22 * (r00 * r11 - r01 * r10)
+    with np.errstate(over="ignore", invalid="ignore"):  # NaN/inf fail the test below
+        e = r00 * r00 + r01 * r01 + r02 * r02 - 1.0
+        np.abs(e, out=e)
+        for g in (r10 * r10 + r11 * r11 + r12 * r12 - 1.0,
+                  r20 * r20 + r21 * r21 + r22 * r22 - 1.0,
+                  r00 * r10 + r01 * r11 + r02 * r12,
+                  r00 * r20 + r01 * r21 + r02 * r22,
+                  r10 * r20 + r11 * r21 + r12 * r22):
+            np.abs(g, out=g)
+            np.maximum(e, g, out=e)
+        det = (r20 * (r01 * r12 - r02 * r11) + r21 * (r02 * r10 - r00 * r12)
+               + r22 * (r00 * r11 - r01 * r10))
     return e, det
 
 
@@ -205,12 +208,15 @@ def _cols(block: Array) -> Array:
 
 def _quat_to_matrix_block(u: Array, out: Array, name: str, a: Array, offset: int) -> None:
     w, x, y, z = _cols(u)
-    n2 = w * w
-    n2 += x * x
-    n2 += y * y
-    n2 += z * z
+    with np.errstate(over="ignore"):
+        n2 = w * w
+        n2 += x * x
+        n2 += y * y
+        n2 += z * z
     if not n2.min() >= _TINY2 or not n2.max() < math.inf:
-        _zero_quat(u, name)
+        bad = np.flatnonzero(~(n2 >= _TINY2))
+        if bad.size:
+            raise InputError(f"{name}: {_ZERO_QUAT_MSG}{_where(a, offset + int(bad[0]), 1)}")
         # finite but so large that |q|² overflows: rescale the block and start again
         _quat_to_matrix_block(u / np.abs(u).max(axis=-1, keepdims=True), out, name, a, offset)
         return
@@ -327,7 +333,8 @@ def _euler_block(w: Array, x: Array, y: Array, z: Array, p: _Seq, out: Array,
 def quat_normalize(q: ArrayLike) -> Array:
     """Unit quaternion(s) ``q/|q|``. A zero or non-finite quaternion is refused."""
     a = _quat(q)
-    n = np.sqrt(np.einsum("...i,...i->...", a, a))
+    with np.errstate(over="ignore"):
+        n = np.sqrt(np.einsum("...i,...i->...", a, a))
     if not n.min(initial=math.inf) >= 1e-12:
         _zero_quat(a, "q")
     if not n.max(initial=0.0) < math.inf:  # finite entries, overflowing norm
@@ -614,7 +621,7 @@ def quat_multiply_scalar(a: Quat, b: Quat) -> Quat:
 def _unpack_quat(q: object, name: str = "q") -> tuple[float, float, float, float, float]:
     """(w, x, y, z, |q|²) of one quaternion, refusing a zero, non-finite or malformed one."""
     try:
-        w, x, y, z = q  # type: ignore[misc]
+        w, x, y, z = map(float, q)  # type: ignore[call-overload]
         n = w * w + x * x + y * y + z * z
     except (TypeError, ValueError):
         raise InputError(f"{name}: expected one quaternion (w, x, y, z) of 4 numbers, "
@@ -633,7 +640,13 @@ def _unpack_quat(q: object, name: str = "q") -> tuple[float, float, float, float
 
 def quat_to_matrix_scalar(q: Quat) -> Matrix:
     """Row-major 3×3 tuple of one quaternion (normalised first)."""
-    w, x, y, z, n = _unpack_quat(q)
+    try:
+        w, x, y, z = q  # type: ignore[misc]
+        n = w * w + x * x + y * y + z * z
+    except (TypeError, ValueError):
+        n = math.nan
+    if not _TINY2 <= n < _INF:
+        w, x, y, z, n = _unpack_quat(q)  # raises, or rescales a huge quaternion
     s = 2.0 / n
     xs, ys, zs = x * s, y * s, z * s
     xx, yy, zz = x * xs, y * ys, z * zs
@@ -723,38 +736,126 @@ def _euler_scalar(w: float, x: float, y: float, z: float, p: _Seq) -> tuple[floa
     return (first, mid, third)
 
 
+def _seq_scalar(seq: str) -> _Seq:
+    try:
+        return _SEQ_TABLE[seq]
+    except (KeyError, TypeError):
+        return _parse_seq(seq)  # raises for anything not in the table
+
+
 def quat_to_euler_scalar(q: Quat | Array, seq: str) -> tuple[float, float, float]:
     """Euler angles (rad) of one quaternion; the same numbers as :func:`quat_to_euler`."""
-    p = _parse_seq(seq)
-    if isinstance(q, np.ndarray):
-        q = q.tolist()
-    w, x, y, z, _ = _unpack_quat(q)
-    return _euler_scalar(w, x, y, z, p)
+    p = _seq_scalar(seq)
+    if type(q) is not tuple:
+        q = q.tolist() if isinstance(q, np.ndarray) else q
+    try:
+        w, x, y, z = q  # type: ignore[misc]
+        n = w * w + x * x + y * y + z * z
+    except (TypeError, ValueError):
+        n = math.nan
+    if not _TINY2 <= n < _INF:
+        w, x, y, z, n = _unpack_quat(q)  # raises, or rescales a huge quaternion
+    # inlined _euler_scalar: this is the control loop's hot path
+    if p.i == 0:
+        qi = x
+        qj, qk = (y, z) if p.j == 1 else (z, y)
+    elif p.i == 1:
+        qi = y
+        qj, qk = (x, z) if p.j == 0 else (z, x)
+    else:
+        qi = z
+        qj, qk = (x, y) if p.j == 0 else (y, x)
+    if p.sign < 0:
+        qk = -qk
+    if p.symmetric:
+        a, b, c, d = w, qi, qj, qk
+        mid = 2.0 * _atan2(_hypot(c, d), _hypot(a, b))
+        hs = _atan2(b, a)
+        hd = _atan2(d, c)
+        first, third = hs - hd, hs + hd
+    else:
+        a, b, c, d = w - qj, qi + qk, qj + w, qk - qi
+        mid = 2.0 * _atan2(_hypot(c, d), _hypot(a, b)) - 0.5 * PI
+        hs = _atan2(b, a)
+        hd = _atan2(d, c)
+        first, third = hs - hd, hs + hd
+        if p.sign < 0:
+            third = -third
+    if p.intrinsic:
+        first, third = third, first
+    if first > PI:
+        first -= TWO_PI
+    elif first < -PI:
+        first += TWO_PI
+    if third > PI:
+        third -= TWO_PI
+    elif third < -PI:
+        third += TWO_PI
+    return (first, mid, third)
 
 
 def matrix_to_euler_scalar(R: Matrix | Array, seq: str, validate: bool = True) -> tuple[float, float, float]:
     """Euler angles (rad) of one rotation matrix (rows); refuses non-rotations."""
-    p = _parse_seq(seq)
+    p = _seq_scalar(seq)
     w, x, y, z = _shepperd_scalar(*_unpack_matrix(R, validate))
     return _euler_scalar(w, x, y, z, p)
 
 
-def euler_to_quat_scalar(angles: tuple[float, float, float], seq: str) -> Quat:
-    """Unit quaternion (w >= 0) of Euler angles (rad) in sequence ``seq``."""
+class _EulerQuatPlan(NamedTuple):
+    n0: int    # index of the angle of the first factor of the quaternion product
+    n1: int
+    n2: int
+    ax0: int   # its axis
+    ax1: int
+    ax2: int
+    ax3: int   # the axis of ax0 × ax1
+    parity: float
+    b1: int    # the other two axes of ax2, cyclic
+    b2: int
+
+
+@lru_cache(maxsize=None)
+def _euler_quat_plan(seq: str) -> _EulerQuatPlan:
     p = _parse_seq(seq)
+    n0, n1, n2 = (0, 1, 2) if p.intrinsic else (2, 1, 0)
+    ax0, ax1, ax2 = p.axes[n0], p.axes[n1], p.axes[n2]
+    return _EulerQuatPlan(n0, n1, n2, ax0, ax1, ax2, 3 - ax0 - ax1,
+                          1.0 if (ax1 - ax0) % 3 == 1 else -1.0, (ax2 + 1) % 3, (ax2 + 2) % 3)
+
+
+def euler_to_quat_scalar(angles: tuple[float, float, float], seq: str) -> Quat:
+    """Unit quaternion (w >= 0) of Euler angles (rad) in sequence ``seq``.
+
+    Intrinsic ``ABC``: ``q = q_A(a0) ⊗ q_B(a1) ⊗ q_C(a2)``; extrinsic: the reverse product.
+    """
+    _seq_scalar(seq)
+    pl = _euler_quat_plan(seq)
     try:
-        a0, a1, a2 = angles
-        if not (_isfinite(a0) and _isfinite(a1) and _isfinite(a2)):
-            raise InputError(f"angles: contains NaN or infinite values: {angles!r}")
-    except (TypeError, ValueError) as e:
-        if isinstance(e, InputError):
-            raise
+        a = (float(angles[0]), float(angles[1]), float(angles[2]))  # type: ignore[index]
+        if len(angles) != 3:  # type: ignore[arg-type]
+            raise ValueError
+    except (TypeError, ValueError, IndexError):
         raise InputError(f"angles: expected 3 Euler angles (rad), got {angles!r}") from None
-    a = (a0, a1, a2)
-    q = (1.0, 0.0, 0.0, 0.0)
-    for n in ((0, 1, 2) if p.intrinsic else (2, 1, 0)):
-        h = 0.5 * a[n]
-        e = [math.cos(h), 0.0, 0.0, 0.0]
-        e[1 + p.axes[n]] = math.sin(h)
-        q = quat_multiply_scalar(q, tuple(e))  # type: ignore[arg-type]
-    return q if q[0] >= 0 else (-q[0], -q[1], -q[2], -q[3])
+    if not (_isfinite(a[0]) and _isfinite(a[1]) and _isfinite(a[2])):
+        raise InputError(f"angles: contains NaN or infinite values: {angles!r}")
+    h0, h1, h2 = 0.5 * a[pl.n0], 0.5 * a[pl.n1], 0.5 * a[pl.n2]
+    c0, s0, c1, s1 = math.cos(h0), math.sin(h0), math.cos(h1), math.sin(h1)
+    c2, s2 = math.cos(h2), math.sin(h2)
+    v = [0.0, 0.0, 0.0]
+    w = c0 * c1
+    v[pl.ax0] = s0 * c1
+    v[pl.ax1] = c0 * s1
+    v[pl.ax3] = pl.parity * s0 * s1
+    # ⊗ (c2, s2·e_ax2)
+    o = [c2 * v[0], c2 * v[1], c2 * v[2]]
+    o[pl.ax2] += s2 * w
+    o[pl.b1] += s2 * v[pl.b2]
+    o[pl.b2] -= s2 * v[pl.b1]
+    w2 = c2 * w - s2 * v[pl.ax2]
+    if w2 < 0:
+        return (-w2, -o[0], -o[1], -o[2])
+    return (w2, o[0], o[1], o[2])
+
+
+#: Parsed form of every valid sequence name, for the scalar fast path.
+_SEQ_TABLE: dict[str, _Seq] = {s: _parse_seq(s) for s in SEQUENCES}
