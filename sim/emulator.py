@@ -70,7 +70,7 @@ import threading
 import time
 import tty
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Sequence
+from typing import Any, Sequence
 
 from gimbalctl.config import GimbalConfig
 from gimbalctl.errors import BusError, InputError
@@ -87,6 +87,9 @@ BAUD_CODES = {0: 9600, 1: 57600, 2: 115200, 3: 1_000_000, 4: 2_000_000, 5: 3_000
               6: 4_000_000, 7: 4_500_000}
 
 FAULT_KINDS = ("drop", "crc", "delay", "hwerror", "disconnect")
+
+#: Fast Sync/Bulk Read need this firmware version (X430/X540); older servos do not answer them.
+FAST_READ_MIN_FIRMWARE = 45
 
 ADDR_BAUD = 8
 ADDR_RETURN_DELAY = 9
@@ -480,13 +483,14 @@ class Emulator:
         for fw in sorted(targets, key=lambda f: f.id) if pkt.id == BROADCAST_ID else targets:
             fw.note_instruction(now)
             sid = fw.id                         # the status carries the id it was addressed by,
-            result = self._single(fw, pkt)      # even after a write of ID or a factory reset
+            answer = self._returns_status(fw, inst)   # and follows the Status Return Level in force
+            result = self._single(fw, pkt)      # when it arrived (a write of ID/68 or a reset changes them)
             if result is None:
                 continue
             err, params = result
             if pkt.id == BROADCAST_ID and inst != Inst.PING:
                 continue                        # broadcast: only Ping is answered
-            if not self._returns_status(fw, inst):
+            if not answer:
                 continue
             rep = self._reply(fw, status_packet(sid, err | self._alert(fw), params), sid)
             if rep is not None:
@@ -646,7 +650,8 @@ class Emulator:
                 fw.note_instruction(now)
             if broken:
                 continue
-            if fw is None or not self._returns_status(fw, Inst.FAST_SYNC_READ) \
+            if fw is None or getattr(fw, "firmware_version", 52) < FAST_READ_MIN_FIRMWARE \
+                    or not self._returns_status(fw, Inst.FAST_SYNC_READ) \
                     or self._hit("drop", sid) is not None:
                 broken = True
                 continue
@@ -724,25 +729,17 @@ def _sleep_until(t: float) -> None:
 
 def _latch(fw: Any, bits: int) -> None:
     """Latch Hardware Error Status bits in a firmware model."""
-    fw.latch_hardware_error(bits)
+    fw.latch_error(bits)
 
 
-def _rw_items(fw: Any) -> Iterable[tuple[int, int]]:
+def _rw_items(fw: Any) -> list[tuple[int, int]]:
     """(address, size) of the writable control-table items of a firmware model."""
-    from .control_table import MODELS
-    table = MODELS[fw.model] if hasattr(fw, "model") else None
+    from .control_table import BY_NUMBER
+    err, data = fw.read(0, 2)
+    table = BY_NUMBER.get(int.from_bytes(bytes(data), "little")) if not err else None
     if table is None:
         return []
-    return [(it.address, it.size) for it in _items(table) if "W" in str(it.access).upper()]
-
-
-def _items(table: Any) -> Iterable[Any]:
-    items = getattr(table, "items", table)
-    if callable(items):
-        items = items()
-    if isinstance(items, dict):
-        items = items.values()
-    return items
+    return [(it.address, it.size) for it in table.items.values() if it.writable]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
