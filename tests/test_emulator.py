@@ -15,10 +15,10 @@ import pytest
 import serial
 
 from gimbalctl.config import load_config, resolve_config
-from gimbalctl.errors import InputError
+from gimbalctl.errors import InputError, ProtocolError
 from gimbalctl.protocol2 import (
-    BROADCAST_ID, Err, Inst, PacketReader, bulk_read_params, instruction_packet,
-    parse_fast_read_reply, read_packet,
+    BACKUP_RESTORE_PARAMS, BACKUP_STORE_PARAMS, BROADCAST_ID, Err, Inst, PacketReader,
+    instruction_packet, parse_fast_read_reply, read_packet, sync_read_params,
 )
 from gimbalctl_sim.emulator import Emulator, Fault, parse_faults
 
@@ -470,12 +470,69 @@ def test_fault_disconnect_window_and_fast_read_chain(emu, client):
     assert sr.fastSyncRead() == COMM_SUCCESS
 
 
+def test_fast_read_faults_break_or_corrupt_one_segment(emu):
+    req = instruction_packet(BROADCAST_ID, Inst.FAST_SYNC_READ, sync_read_params(PRESENT_POS, 4, [1, 2, 3]))
+    with raw_port(emu.port) as s:
+        s.write(req)
+        full = raw_reply(s)
+        assert [i for i, _, _ in parse_fast_read_reply(full, [(1, 4), (2, 4), (3, 4)])] == [1, 2, 3]
+        emu.inject("crc:id=2:count=1")
+        s.write(req)
+        with pytest.raises(ProtocolError, match="id 2") as ei:
+            parse_fast_read_reply(raw_reply(s), [(1, 4), (2, 4), (3, 4)])
+        assert ei.value.servo_id == 2
+        emu.inject("drop:id=2:count=1")
+        s.write(req)
+        cut = raw_reply(s)
+        assert cut[5] == full[5]                    # LEN still announces three servos ...
+        assert len(cut) == 8 + 8                    # ... but the chain stopped after servo 1
+        s.write(req)
+        assert len(raw_reply(s)) == len(full)
+
+
+def test_control_table_backup_and_restore(emu):
+    store = instruction_packet(1, Inst.BACKUP, BACKUP_STORE_PARAMS)
+    restore = instruction_packet(1, Inst.BACKUP, BACKUP_RESTORE_PARAMS)
+    with raw_port(emu.port) as s:
+        s.write(instruction_packet(1, Inst.BACKUP, BACKUP_RESTORE_PARAMS))
+        assert read_packet(raw_reply(s))[0].error == Err.RESULT_FAIL     # nothing stored yet
+        s.write(store)
+        assert read_packet(raw_reply(s))[0].error == 0
+        s.write(instruction_packet(1, Inst.WRITE, bytes((RDT, 0, 33))))
+        raw_reply(s)
+        with emu.lock:
+            assert emu.world.servos[0].read(RDT, 1) == (0, bytes((33,)))
+        s.write(restore)
+        assert read_packet(raw_reply(s))[0].error == 0
+        with emu.lock:
+            assert emu.world.servos[0].read(RDT, 1) == (0, bytes((250,)))
+        s.write(instruction_packet(1, Inst.WRITE, bytes((TORQUE, 0, 1))))
+        raw_reply(s)
+        s.write(store)
+        assert read_packet(raw_reply(s))[0].error == Err.RESULT_FAIL     # torque must be off
+
+
 def test_fault_hwerror_at_time(emu, client):
     emu.inject(f"hwerror:id=1:bits=0x20:at={emu.elapsed() + 0.1:.3f}")
     assert client.ph.read1ByteTxRx(client.port, 1, HW_ERR) == (0, COMM_SUCCESS, 0)
     time.sleep(0.2)
     val, res, err = client.ph.read1ByteTxRx(client.port, 1, HW_ERR)
     assert (val, res, err) == (0x20, COMM_SUCCESS, Err.ALERT)
+
+
+def test_realtime_false_world_moves_only_when_advanced(config):
+    with Emulator(config, world=_world(config), realtime=False, faults="hwerror:id=2:at=0.5") as e:
+        c = Client(e.port)
+        try:
+            t0 = c.ph.read2ByteTxRx(c.port, 1, 120)[0]            # Realtime Tick (ms)
+            time.sleep(0.1)
+            assert c.ph.read2ByteTxRx(c.port, 1, 120)[0] == t0
+            assert c.ph.read1ByteTxRx(c.port, 2, HW_ERR) == (0, COMM_SUCCESS, 0)
+            e.advance_to(0.6)
+            assert c.ph.read2ByteTxRx(c.port, 1, 120)[0] == t0 + 600
+            assert c.ph.read1ByteTxRx(c.port, 2, HW_ERR) == (0x20, COMM_SUCCESS, Err.ALERT)
+        finally:
+            c.close()
 
 
 def test_fault_spec_grammar():

@@ -21,7 +21,9 @@ FAULT_HELP = ("faults to inject, e.g. 'drop:id=2:p=0.5,hwerror:id=3:bits=0x20:at
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser("emulate", help="serve emulated Dynamixel servos on a pseudo-terminal",
-                              description=__doc__.splitlines()[0])
+                              description="Serve the config's servos (Protocol 2.0, backed by the "
+                              "MuJoCo simulator) on a pseudo-terminal. Prints the pty path as the first "
+                              "line, then serves until SIGTERM or Ctrl-C (exit 0).")
     p.add_argument("--config", "-c", default=None, help="config name or TOML path (default: yaw-pitch-roll)")
     p.add_argument("--faults", default=None, metavar="SPEC", help=FAULT_HELP)
     p.add_argument("--wire-timing", action="store_true",
