@@ -57,7 +57,7 @@ from bisect import bisect_right
 from json.decoder import JSONArray, JSONObject
 from json.scanner import py_make_scanner
 from pathlib import Path
-from typing import Any, Literal, Sequence
+from typing import Any, Literal, NamedTuple, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -69,7 +69,7 @@ from .interpolate import Spline, quat_exp
 __all__ = [
     "Trajectory", "read_trajectory", "write_trajectory", "parse_trajectory",
     "format_trajectory", "detect_format", "euler_angles", "euler_to_quat_continuous",
-    "FORMATS", "NORM_TOL",
+    "FORMATS", "NORM_TOL", "Peaks",
 ]
 
 Array = NDArray[np.float64]
@@ -150,6 +150,14 @@ def euler_angles(quats: ArrayLike, seq: str, *, continuous: bool = True) -> Arra
 
 
 # --------------------------------------------------------------------------- Trajectory
+
+class Peaks(NamedTuple):
+    """Peaks of an interpolated trajectory: rad/s, rad/s², and the times (s) they occur."""
+    speed: float
+    acceleration: float
+    speed_time: float
+    acceleration_time: float
+
 
 class Trajectory:
     """Timed keyframes: ``times`` (N,) strictly increasing seconds, ``quats`` (N, 4) unit (w, x, y, z).
@@ -284,24 +292,26 @@ class Trajectory:
         return t, self._cached(boundary, winding).orientation(t)
 
     def peaks(self, boundary: str = "rest", winding: str = "short",
-              samples: int | None = None) -> tuple[float, float]:
+              samples: int | None = None) -> "Peaks":
         """Peak angular speed (rad/s) and acceleration (rad/s²) of the interpolated trajectory.
 
-        Dense sampling: at least 64 samples per segment and 4000 overall (at most 10⁶).
+        Dense sampling of the spline: at least 64 samples per segment and 4000
+        overall (at most about 10⁶), knots included. Returns a :class:`Peaks`.
         """
         if len(self) < 2:
-            return 0.0, 0.0
+            return Peaks(0.0, 0.0, self.start, self.start)
         s = self._cached(boundary, winding)
         if samples is None:
             samples = min(10 ** 6, max(4000, 64 * (len(self) - 1)))
-        # per-segment uniform sampling, knots included
         per = max(2, samples // (len(self) - 1))
         tau = np.linspace(0.0, 1.0, per)
         t = (self._t[:-1, None] + np.diff(self._t)[:, None] * tau[None, :]).reshape(-1)
         w = s.angular_velocity(t)
         a = s.angular_acceleration(t)
-        return float(np.sqrt(np.einsum("ij,ij->i", w, w)).max()), \
-            float(np.sqrt(np.einsum("ij,ij->i", a, a)).max())
+        ws = np.sqrt(np.einsum("ij,ij->i", w, w))
+        acc = np.sqrt(np.einsum("ij,ij->i", a, a))
+        iw, ia = int(np.argmax(ws)), int(np.argmax(acc))
+        return Peaks(float(ws[iw]), float(acc[ia]), float(t[iw]), float(t[ia]))
 
     def euler(self, seq: str, *, degrees: bool = False, continuous: bool = True) -> Array:
         """Keyframe Euler angles (N, 3) in ``seq`` (see :func:`euler_angles`)."""

@@ -1,0 +1,121 @@
+"""``gimbalctl convert`` and ``gimbalctl info``: trajectory files.
+
+``convert IN OUT`` rewrites a trajectory in another format or representation
+(e.g. quaternions to Euler angles in degrees for a spreadsheet). ``info FILE``
+prints the duration, the number of keyframes and the peak angular speed and
+acceleration of the interpolated (C2 spline) trajectory. Formats: csv, tum,
+json (see :mod:`gimbalctl.trajectory`). Bad input exits 2 with one line
+``gimbalctl: error: FILE:LINE: …``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+from ..trajectory import FORMATS, read_trajectory, write_trajectory
+
+_SEQ_HELP = "Euler sequence in scipy's letters: upper case intrinsic (ZYX), lower case extrinsic (zyx)"
+
+
+def _units(value: str | None) -> bool | None:
+    return None if value is None else value == "deg"
+
+
+def register(subparsers: Any) -> None:
+    c = subparsers.add_parser(
+        "convert", help="convert a trajectory file between formats (csv, tum, json) and representations",
+        description="Convert a trajectory between csv, tum and json, and between quaternions, Euler "
+                    "angles and rotation vectors. Euler output is continuous from row to row "
+                    "(no ±180° wraps; at gimbal lock the previous first angle is kept).")
+    c.add_argument("input", metavar="IN", help="trajectory file (.csv, .tum/.txt, .json; '-' = stdin)")
+    c.add_argument("output", metavar="OUT", help="output file; the suffix picks the format ('-' = stdout, csv)")
+    c.add_argument("--to", choices=FORMATS, default=None, help="output format (default: from OUT's suffix)")
+    c.add_argument("--from", dest="from_fmt", choices=FORMATS, default=None,
+                   help="input format (default: from IN's suffix, else its content)")
+    c.add_argument("--euler", metavar="SEQ", default=None,
+                   help=f"write Euler angles in this sequence instead of quaternions; {_SEQ_HELP}")
+    c.add_argument("--degrees", action="store_true", help="write angles in degrees (default radians)")
+    c.add_argument("--rotvec", action="store_true", help="write rotation vectors rx,ry,rz instead of quaternions")
+    c.add_argument("--in-euler", metavar="SEQ", default=None,
+                   help="Euler sequence of IN's angle columns, when IN has no '# euler:' line")
+    c.add_argument("--in-units", choices=("deg", "rad"), default=None,
+                   help="unit of IN's angle columns that have no _deg/_rad suffix")
+    c.set_defaults(func=run_convert)
+
+    i = subparsers.add_parser(
+        "info", help="duration, keyframes and peak angular speed/acceleration of a trajectory",
+        description="Summarise a trajectory file: duration, number of keyframes, and the peak angular "
+                    "speed and acceleration of the interpolated C2 spline (rest boundary by default).")
+    i.add_argument("file", metavar="FILE", help="trajectory file (.csv, .tum/.txt, .json; '-' = stdin)")
+    i.add_argument("--euler", metavar="SEQ", default=None,
+                   help="Euler sequence: reads angle columns of a file without '# euler:' and prints "
+                        f"the keyframes' angle ranges in it; {_SEQ_HELP}")
+    i.add_argument("--units", choices=("deg", "rad"), default=None,
+                   help="unit of angle columns that have no _deg/_rad suffix")
+    i.add_argument("--from", dest="from_fmt", choices=FORMATS, default=None, help="input format")
+    i.add_argument("--boundary", choices=("rest", "natural"), default="rest",
+                   help="spline end conditions (default rest: zero ω and α at both ends)")
+    i.add_argument("--winding", choices=("short", "follow"), default="short",
+                   help="turns over 180°: the short way (default) or the way the keyframes wind")
+    i.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    i.set_defaults(func=run_info)
+
+
+def run_convert(args: argparse.Namespace) -> int:
+    """Read IN, write OUT; a one-line summary on stderr."""
+    traj = read_trajectory(args.input, fmt=args.from_fmt, euler=args.in_euler,
+                           degrees=_units(args.in_units))
+    write_trajectory(traj, args.output, fmt=args.to, euler=args.euler, degrees=args.degrees,
+                     rotvec=args.rotvec)
+    what = (f"Euler {args.euler} {'deg' if args.degrees else 'rad'}" if args.euler else
+            "rotation vectors" if args.rotvec else "quaternions")
+    if args.output != "-":
+        print(f"gimbalctl convert: {len(traj)} keyframes, {traj.duration:g} s: {args.input} "
+              f"({traj.fmt}) -> {args.output} ({what})", file=sys.stderr)
+    return 0
+
+
+def run_info(args: argparse.Namespace) -> int:
+    """Print the summary of FILE."""
+    traj = read_trajectory(args.file, fmt=args.from_fmt, euler=args.euler, degrees=_units(args.units))
+    pk = traj.peaks(boundary=args.boundary, winding=args.winding)
+    dt = [float(b - a) for a, b in zip(traj.times[:-1], traj.times[1:])]
+    info: dict[str, Any] = {
+        "file": args.file,
+        "format": traj.fmt,
+        "keyframes": len(traj),
+        "start_s": traj.start,
+        "end_s": traj.end,
+        "duration_s": traj.duration,
+        "boundary": args.boundary,
+        "winding": args.winding,
+        "peak_angular_speed_deg_s": math.degrees(pk.speed),
+        "peak_angular_speed_time_s": pk.speed_time,
+        "peak_angular_acceleration_deg_s2": math.degrees(pk.acceleration),
+        "peak_angular_acceleration_time_s": pk.acceleration_time,
+        "min_keyframe_gap_s": min(dt) if dt else None,
+    }
+    if args.euler:
+        ang = traj.euler(args.euler, degrees=True)
+        info["euler"] = args.euler
+        info["euler_range_deg"] = [[float(ang[:, n].min()), float(ang[:, n].max())] for n in range(3)]
+    if args.json:
+        print(json.dumps(info))
+        return 0
+    print(f"{args.file}: {traj.fmt}, {len(traj)} keyframes")
+    print(f"  duration        {traj.duration:.6g} s  ({traj.start:g} s to {traj.end:g} s)")
+    if dt:
+        print(f"  keyframe gaps   {min(dt):.6g} s to {max(dt):.6g} s")
+    print(f"  peak speed      {math.degrees(pk.speed):.4g} deg/s  ({pk.speed:.4g} rad/s) at t = {pk.speed_time:.4g} s")
+    print(f"  peak accel      {math.degrees(pk.acceleration):.4g} deg/s^2  ({pk.acceleration:.4g} rad/s^2) "
+          f"at t = {pk.acceleration_time:.4g} s")
+    print(f"  spline          C2, boundary {args.boundary}, winding {args.winding}")
+    if args.euler:
+        names = args.euler
+        rng = info["euler_range_deg"]
+        parts = ", ".join(f"{names[n]} {lo:.4g}..{hi:.4g}" for n, (lo, hi) in enumerate(rng))
+        print(f"  keyframe Euler  {parts} deg ({args.euler}, continuous)")
+    return 0
