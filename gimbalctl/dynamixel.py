@@ -190,13 +190,17 @@ def parse_ids(spec: str) -> list[int]:
 
 # --------------------------------------------------------------------------- latency timer
 
+#: Where Linux exposes USB serial adapters (FTDI: ``<tty>/latency_timer``, in ms).
+SYSFS_USB_SERIAL = Path("/sys/bus/usb-serial/devices")
+
+
 def latency_timer_path(port: str) -> Path | None:
     """The sysfs latency-timer file of a USB serial adapter (FTDI), or None when there is none."""
     try:
         name = os.path.basename(os.path.realpath(port))
     except OSError:
         return None
-    p = Path("/sys/bus/usb-serial/devices") / name / "latency_timer"
+    p = SYSFS_USB_SERIAL / name / "latency_timer"
     return p if p.exists() else None
 
 
@@ -210,7 +214,7 @@ def set_latency_timer(port: str, ms: int) -> tuple[int | None, str]:
     name = os.path.basename(os.path.realpath(port))
     if path is None:
         if name.startswith("ttyUSB"):
-            return None, (f"{port}: no {Path('/sys/bus/usb-serial/devices') / name / 'latency_timer'}; "
+            return None, (f"{port}: no {SYSFS_USB_SERIAL / name / 'latency_timer'}; "
                           "if this is an FTDI adapter (U2D2), set its latency timer to 1 ms "
                           "or every read may wait up to 16 ms")
         return None, ""
@@ -384,12 +388,16 @@ class DynamixelPort:
             buf += chunk
         return True
 
-    def recv_status(self, servo_id: int, deadline: float, reader: p2.PacketReader | None = None) -> p2.Packet | None:
-        """The next status packet from ``servo_id`` before ``deadline``, or None."""
-        reader = reader or p2.PacketReader()
-        for pkt in reader.feed(b""):
-            if pkt.instruction == p2.Inst.STATUS and pkt.id == servo_id:
-                return pkt
+    def recv_status(self, servo_id: int, deadline: float, reader: "_StatusReader | None" = None) -> p2.Packet | None:
+        """The next status packet from ``servo_id`` before ``deadline``, or None.
+
+        Packets from other ids are skipped; pass one ``reader`` to several calls to keep
+        packets that arrived together (the replies of a sync read).
+        """
+        reader = reader or _StatusReader()
+        pkt = reader.take(servo_id)
+        if pkt is not None:
+            return pkt
         fd, poll = self._fd, self._poll
         while True:
             rem = deadline - time.perf_counter()
@@ -406,9 +414,10 @@ class DynamixelPort:
                     continue
                 raise BusError(f"dxl://{self.path}: read failed ({e.strerror or e}); "
                                "was the adapter unplugged?") from None
-            for pkt in reader.feed(chunk):
-                if pkt.instruction == p2.Inst.STATUS and pkt.id == servo_id:
-                    return pkt
+            reader.feed(chunk)
+            pkt = reader.take(servo_id)
+            if pkt is not None:
+                return pkt
 
     # ----------------------------------------------------------- the SDK, in one place
     def sdk_call(self, fn: Callable[..., tuple], servo_id: int, what: str, *args: Any) -> tuple[Any, int]:
@@ -507,6 +516,27 @@ class DynamixelPort:
         return reader.read(retries=retries, budget=budget)
 
 
+class _StatusReader(p2.PacketReader):
+    """A PacketReader that keeps decoded status packets until they are taken by id."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.queue: list[p2.Packet] = []
+
+    def feed(self, data: bytes) -> list[p2.Packet]:  # type: ignore[override]
+        pkts = super().feed(data)
+        self.queue.extend(p for p in pkts if p.instruction == p2.Inst.STATUS)
+        return pkts
+
+    def take(self, servo_id: int) -> p2.Packet | None:
+        """The first queued status from ``servo_id`` (earlier ones from other ids are dropped)."""
+        for i, pkt in enumerate(self.queue):
+            if pkt.id == servo_id:
+                del self.queue[:i + 1]
+                return pkt
+        return None
+
+
 class GroupReader:
     """A prepared group read of the same items every cycle (the instruction is built once)."""
 
@@ -568,7 +598,7 @@ class GroupReader:
 
     def _plain(self) -> list[tuple[int, int, bytes]]:
         port = self.port
-        reader = p2.PacketReader()
+        reader = _StatusReader()
         deadline = time.perf_counter() + self.timeout
         out = []
         for sid in self.ids:
@@ -1025,18 +1055,3 @@ class DynamixelBus(ServoBus):
             except ProtocolError:
                 pass
         raise BusTimeoutError(f"servo {servo_id} did not come back within 3 s of a reboot", servo_id=servo_id)
-
-    # ----------------------------------------------------------- extras
-    def status(self) -> list[dict[str, Any]]:
-        """Per joint: id, model, firmware, torque, position (rad), velocity (rad/s), temperature (°C),
-        input voltage (V), hardware error bits. Reads registers one by one."""
-        out = []
-        for j in self.config.joints:
-            rd = lambda a, n: self.port.read(j.id, a, n, retries=self.retries)[0]  # noqa: E731
-            out.append(dict(joint=j.name, id=j.id, model=model_name(rd(ADDR.MODEL_NUMBER, 2)),
-                            firmware=rd(ADDR.FIRMWARE_VERSION, 1), torque=bool(rd(ADDR.TORQUE_ENABLE, 1)),
-                            position=(rd(ADDR.PRESENT_POSITION, 4) - CENTER_TICK) * 2 * math.pi / 4096,
-                            temperature=rd(ADDR.PRESENT_TEMPERATURE, 1),
-                            voltage=rd(ADDR.PRESENT_INPUT_VOLTAGE, 2) / 10.0,
-                            hardware_error=rd(ADDR.HARDWARE_ERROR_STATUS, 1)))
-        return out

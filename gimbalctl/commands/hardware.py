@@ -1,0 +1,131 @@
+"""``gimbalctl scan`` (find servos on a port) and ``gimbalctl status`` (per-joint health).
+
+::
+
+    gimbalctl scan --port /dev/ttyUSB0 --all-bauds
+    gimbalctl scan --port /dev/ttyUSB0 --baud 4000000 --ids 1-10
+    gimbalctl status --bus dxl:///dev/ttyUSB0?baud=4000000 --config yaw-pitch-roll
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from typing import Any
+
+from ..bus import ADDR, open_bus, parse_bus_url
+from ..config import load_config, resolve_config
+from ..errors import InputError, decode_hardware_error
+
+DEFAULT_PORT = "/dev/ttyUSB0"
+DEFAULT_SCAN_BAUDS = (4_000_000, 1_000_000, 57_600)   # the config default, a common rate, the factory rate
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "scan", help="find Dynamixel servos on a serial port (id, model, firmware)",
+        description="Ping servo ids on a serial port and print id, model and firmware as a table. "
+                    f"Without --baud/--all-bauds it tries {', '.join(map(str, DEFAULT_SCAN_BAUDS))} baud.")
+    p.add_argument("--port", default=DEFAULT_PORT,
+                   help=f"serial port or dxl:// URL (default {DEFAULT_PORT}; an emulator's pty works too)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--baud", type=int, help="one baud rate, bits/s")
+    g.add_argument("--all-bauds", action="store_true", help="every X-series baud rate the SDK can open")
+    p.add_argument("--ids", default="0-252", help="ids to try, e.g. 1-10,20 (default 0-252)")
+    p.add_argument("--method", choices=("auto", "ping", "broadcast"), default="auto",
+                   help="ping each id with a short timeout, or the SDK's broadcast ping "
+                        "(waits its full ~0.8 s window); auto picks the faster one")
+    p.add_argument("--timeout-ms", type=float, default=None, help="per-id ping timeout, ms")
+    p.set_defaults(func=cmd_scan)
+
+    s = subparsers.add_parser(
+        "status", help="positions, temperatures, voltages and hardware errors per joint",
+        description="Read each joint's servo: model, firmware, torque, position, velocity, "
+                    "temperature, input voltage and Hardware Error Status. Changes nothing.")
+    s.add_argument("--bus", default=None, help="bus URL (default: the config's [bus] url)")
+    s.add_argument("--config", default=None, help="config file or shipped name (default yaw-pitch-roll)")
+    s.set_defaults(func=cmd_status)
+
+
+def _port_and_baud(spec: str) -> tuple[str, int | None]:
+    if "://" not in spec:
+        return spec, None
+    scheme, path, query = parse_bus_url(spec)
+    if scheme != "dxl":
+        raise InputError(f"--port {spec!r}: scan needs a serial port or a dxl:// URL, not {scheme}://")
+    baud = query.get("baud")
+    try:
+        return path, int(baud) if baud is not None else None
+    except ValueError:
+        raise InputError(f"--port {spec!r}: baud={baud!r} is not a number") from None
+
+
+def cmd_scan(args: argparse.Namespace) -> int:
+    from ..dynamixel import SERVO_BAUDS, _check_baud, parse_ids, scan
+
+    port, url_baud = _port_and_baud(args.port)
+    if args.all_bauds:
+        bauds = list(SERVO_BAUDS)
+    elif args.baud is not None:
+        bauds = [_check_baud(args.baud, "--baud")]
+    elif url_baud is not None:
+        bauds = [_check_baud(url_baud, "--port")]
+    else:
+        bauds = list(DEFAULT_SCAN_BAUDS)
+    ids = parse_ids(args.ids)
+    if args.timeout_ms is not None and not 0.05 <= args.timeout_ms <= 1000:
+        raise InputError(f"--timeout-ms {args.timeout_ms}: expected 0.05..1000")
+    t0 = time.perf_counter()
+    found = scan(port, bauds, ids, method=args.method, timeout_ms=args.timeout_ms)
+    dt = time.perf_counter() - t0
+    if not found:
+        print(f"gimbalctl: no servos answered on {port} at {', '.join(map(str, bauds))} baud "
+              f"(ids {args.ids}, {dt:.1f} s); check power, cabling and baud (--all-bauds)", file=sys.stderr)
+        return 1
+    print(f"{'baud':>8}  {'id':>3}  {'model':<12} {'number':>6}  {'firmware':>8}")
+    for f in found:
+        print(f"{f.baud:>8}  {f.id:>3}  {f.model:<12} {f.model_number:>6}  {f.firmware:>8}")
+    print(f"{len(found)} servo(s) on {port} in {dt:.2f} s", file=sys.stderr)
+    return 0
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    config = load_config(resolve_config(args.config))
+    url = args.bus or config.bus.url
+    scheme, _path, query = parse_bus_url(url)
+    options: dict[str, Any] = {}
+    if scheme == "dxl":
+        # look, don't touch: no EEPROM writes, no watchdog
+        options = {k: v for k, v in (("configure", "0"), ("watchdog_ms", "0")) if k not in query}
+    from ..dynamixel import model_name   # the table of model numbers (any backend answers register 0)
+
+    rows = []
+    with open_bus(url, config, **options) as bus:
+        st = bus.read_state()
+        for k, j in enumerate(config.joints):
+            def rd(addr: int, size: int) -> int:
+                return bus.read_register(k, addr, size)
+            model_number = rd(ADDR.MODEL_NUMBER, 2)
+            bits = rd(ADDR.HARDWARE_ERROR_STATUS, 1)
+            rows.append((j.name, j.id, model_name(model_number), rd(ADDR.FIRMWARE_VERSION, 1),
+                         "on" if rd(ADDR.TORQUE_ENABLE, 1) else "off",
+                         math.degrees(st.positions[k]), math.degrees(st.velocities[k]),
+                         rd(ADDR.PRESENT_TEMPERATURE, 1), rd(ADDR.PRESENT_INPUT_VOLTAGE, 2) / 10.0,
+                         bits))
+    print(f"bus {url}  config {config.name}")
+    print(f"{'joint':<8} {'id':>3}  {'model':<12} {'fw':>3}  {'torque':<6} {'position_deg':>12} "
+          f"{'velocity_deg_s':>14} {'temp_C':>6} {'voltage_V':>9}  hardware_error")
+    faults = 0
+    for name, sid, model, fw, tq, pos, vel, temp, volt, bits in rows:
+        err = "none" if not bits else f"0x{bits:02X} " + ", ".join(decode_hardware_error(bits))
+        faults += bool(bits)
+        print(f"{name:<8} {sid:>3}  {model:<12} {fw:>3}  {tq:<6} {pos:>12.2f} {vel:>14.1f} {temp:>6} "
+              f"{volt:>9.1f}  {err}")
+    if faults:
+        print(f"gimbalctl: {faults} servo(s) report a hardware error; only a reboot clears it", file=sys.stderr)
+        return 1
+    return 0
+
+
+__all__ = ["register", "cmd_scan", "cmd_status"]
