@@ -1,0 +1,304 @@
+"""The simulated gimbal: a MuJoCo model with one X-series :class:`Firmware` per joint.
+
+Angles: the firmware sees the *servo angle* ``q`` (rad from the centre tick
+2048, the bus convention); MuJoCo's joint holds the geometric angle
+``θ = direction·(q − zero)`` of the config (see :mod:`gimbalctl.config`), so
+the payload orientation is ``R = Π Rot(axis_i, θ_i)``.
+
+Stepping. Every physics step (``timestep``, 1 ms by default) each servo's
+firmware controls its joint. Two exact-to-a-fraction-of-a-pulse ways to run it:
+
+* the **fast path** (default): while a firmware's controller is a P-D law
+  with feedforward on its profile (I gain 0 — the factory setting), World
+  maps it onto the MJCF actuator (an integrator whose activation is the
+  position trajectory, gain kp, affine bias −kp·θ − kd·θ̇ + feedforward,
+  ``forcerange`` ±τ_stall·PWM-limit) and steps in C with
+  ``mujoco.mj_step(m, d, nstep=k)`` between events: host writes, profile
+  segment ends, chord-tolerance limits in acceleration phases (0.25 pulse),
+  the bus-watchdog deadline, and 1-step chunks while the output is
+  saturated (overload timing);
+* the **slow path**: :meth:`Firmware.tick` in Python every step (used when
+  any servo has an I gain, or with ``fast=False``), torque through
+  ``qfrc_applied``.
+
+Back-EMF: joint damping = mechanical + τ_stall/ω0 while torque is on, the
+mechanical part only while it is off (open motor, back-drivable joint).
+"""
+from __future__ import annotations
+
+import importlib.resources
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gimbalctl.config import GimbalConfig
+from gimbalctl.errors import ConfigError, InputError
+
+from .firmware import Firmware
+
+__all__ = ["World", "mjcf_path", "MODEL_FILES"]
+
+MODEL_FILES = ("yaw-pitch-roll.xml", "yaw-roll-pitch.xml", "yaw-pitch-roll-xl430.xml")
+_AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+
+
+def mjcf_path(config: GimbalConfig) -> Path:
+    """The MJCF file a config names (``[gimbal] mjcf``): shipped model name, or a path
+    (relative to the config file). Defaults to ``<config name>.xml``."""
+    name = config.mjcf or f"{config.name}.xml"
+    candidates = []
+    p = Path(name)
+    if p.is_absolute():
+        candidates.append(p)
+    else:
+        if config.source:
+            candidates.append(Path(config.source).resolve().parent / p)
+        candidates.append(Path(str(importlib.resources.files("gimbalctl_sim") / name)))
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise ConfigError(f"MJCF model {name!r} not found (looked in {', '.join(str(c.parent) for c in candidates)}); "
+                      f"shipped models: {', '.join(MODEL_FILES)}", file=config.source, key="gimbal.mjcf")
+
+
+class World:
+    """MuJoCo model + one firmware per joint, base → payload. Build with :meth:`from_config`."""
+
+    def __init__(self, config: GimbalConfig, model: Any, servos: list[Firmware], *,
+                 fast: bool = True, max_chunk: float = 0.01):
+        import mujoco
+        self._mj = mujoco
+        self.config = config
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.servos = servos
+        self.fast = bool(fast)
+        self.dt = float(model.opt.timestep)
+        self._max_chunk_steps = max(1, int(round(max_chunk / self.dt)))
+        self._nsteps = 0
+        m = model
+        self._jid, self._qadr, self._dadr, self._act, self._actadr = [], [], [], [], []
+        for j in config.joints:
+            jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j.name)
+            if jid < 0:
+                raise ConfigError(f"the MJCF model has no joint named {j.name!r} "
+                                  f"(joints: {', '.join(m.joint(i).name for i in range(m.njnt))})",
+                                  file=config.source, key="gimbal.mjcf")
+            act = [a for a in range(m.nu) if m.actuator_trnid[a, 0] == jid]
+            if len(act) != 1 or m.actuator_dyntype[act[0]] != mujoco.mjtDyn.mjDYN_INTEGRATOR \
+                    or not m.actuator_forcelimited[act[0]]:
+                raise ConfigError(f"joint {j.name!r} needs exactly one <general dyntype=\"integrator\" "
+                                  "forcelimited=\"true\"> actuator in the MJCF model",
+                                  file=config.source, key="gimbal.mjcf")
+            self._jid.append(jid)
+            self._qadr.append(int(m.jnt_qposadr[jid]))
+            self._dadr.append(int(m.jnt_dofadr[jid]))
+            self._act.append(act[0])
+            self._actadr.append(int(m.actuator_actadr[act[0]]))
+        self._sign = [float(j.direction) for j in config.joints]
+        self._zero = [float(j.zero) for j in config.joints]
+        self._check_axes()
+        self._b = [fw.back_emf_damping for fw in servos]
+        self._mech = [max(0.0, float(m.dof_damping[d]) - b) for d, b in zip(self._dadr, self._b)]
+        self._torque_cache = [None, None, None]
+        self._law_cache: list[Any] = [None, None, None]
+        self._mode = ""          # "fast" | "slow"
+        self._quat_sensor = self._sensor_adr(mujoco.mjtSensor.mjSENS_FRAMEQUAT)
+        self._gyro_sensor = self._sensor_adr(mujoco.mjtSensor.mjSENS_GYRO)
+        for i, fw in enumerate(servos):
+            fw.attach(self._sampler(i))
+        self._sync_damping()
+        mujoco.mj_forward(m, self.data)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_config(cls, config: GimbalConfig, *, timestep: float = 0.001, fast: bool = True,
+                    firmware_version: int = 52, max_chunk: float = 0.01, **physics: Any) -> "World":
+        """Load the config's MJCF model, one firmware per joint (ids and operating modes from the config).
+
+        ``timestep`` in s (physics and firmware tick); ``physics`` goes to every :class:`Firmware`.
+        """
+        import mujoco
+        if not (isinstance(timestep, (int, float)) and 1e-5 <= timestep <= 0.01):
+            raise InputError(f"timestep must be within 1e-5..0.01 s, got {timestep!r}")
+        path = mjcf_path(config)
+        try:
+            model = mujoco.MjModel.from_xml_path(str(path))
+        except ValueError as e:
+            raise ConfigError(f"cannot load MJCF model {path}: {e}", file=config.source,
+                              key="gimbal.mjcf") from None
+        model.opt.timestep = float(timestep)
+        servos = []
+        for j in config.joints:
+            fw = Firmware(j.servo, j.id, firmware_version=firmware_version, **physics)
+            # EEPROM as a previous set-up left it: the config's operating mode
+            err = fw.write(11, bytes([j.mode]))
+            if err:
+                raise ConfigError(f"joint {j.name}: {fw.last_error_message}", file=config.source)
+            servos.append(fw)
+        return cls(config, model, servos, fast=fast, max_chunk=max_chunk)
+
+    def _check_axes(self) -> None:
+        m, d = self.model, self._mj.MjData(self.model)
+        self._mj.mj_kinematics(m, d)
+        for i, j in enumerate(self.config.joints):
+            ax = d.xaxis[self._jid[i]]
+            if not np.allclose(ax, _AXES[j.axis], atol=1e-6):
+                raise ConfigError(f"joint {j.name!r}: the MJCF axis at zero is {np.round(ax, 4).tolist()}, "
+                                  f"the config says {j.axis}", file=self.config.source, key=f"joints[{i}].axis")
+
+    def _sensor_adr(self, kind: int) -> int | None:
+        m = self.model
+        for s in range(m.nsensor):
+            if m.sensor_type[s] == kind:
+                return int(m.sensor_adr[s])
+        return None
+
+    def _sampler(self, i: int):
+        qpos, qvel = self.data.qpos, self.data.qvel
+        qa, da, s, z = self._qadr[i], self._dadr[i], self._sign[i], self._zero[i]
+
+        def sample() -> tuple[float, float, float]:
+            return self._nsteps * self.dt, z + s * float(qpos[qa]), s * float(qvel[da])
+        return sample
+
+    # ------------------------------------------------------------------ state access
+    @property
+    def time(self) -> float:
+        """Simulation time, s."""
+        return self._nsteps * self.dt
+
+    def joint_positions(self) -> np.ndarray:
+        """True (unquantised) servo angles q (rad, from the centre tick), base → payload."""
+        qp = self.data.qpos
+        return np.array([z + s * qp[a] for z, s, a in zip(self._zero, self._sign, self._qadr)])
+
+    def joint_velocities(self) -> np.ndarray:
+        """True servo angular velocities q̇ (rad/s), base → payload."""
+        qv = self.data.qvel
+        return np.array([s * qv[a] for s, a in zip(self._sign, self._dadr)])
+
+    def set_joint_positions(self, q: Any) -> None:
+        """Place the joints at servo angles ``q`` (rad), at rest. Use with torque off (like moving by hand)."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (3,) or not np.all(np.isfinite(q)):
+            raise InputError(f"set_joint_positions: expected 3 finite angles, got {q!r}")
+        for i in range(3):
+            self.data.qpos[self._qadr[i]] = self._sign[i] * (q[i] - self._zero[i])
+            self.data.qvel[self._dadr[i]] = 0.0
+            self.data.act[self._actadr[i]] = self.data.qpos[self._qadr[i]]
+        self._mj.mj_forward(self.model, self.data)
+        self._law_cache = [None, None, None]
+
+    def payload_quat(self) -> np.ndarray:
+        """Payload orientation (w, x, y, z), w ≥ 0, in the base frame (the framequat sensor), now."""
+        self._mj.mj_forward(self.model, self.data)
+        if self._quat_sensor is None:
+            raise ConfigError("the MJCF model has no framequat sensor for the payload", key="gimbal.mjcf")
+        q = np.array(self.data.sensordata[self._quat_sensor:self._quat_sensor + 4])
+        q /= np.linalg.norm(q)
+        return -q if q[0] < 0 else q
+
+    def payload_rate(self) -> np.ndarray:
+        """Payload angular velocity (rad/s) in the payload frame (the gyro sensor), now."""
+        self._mj.mj_forward(self.model, self.data)
+        if self._gyro_sensor is None:
+            raise ConfigError("the MJCF model has no gyro sensor for the payload", key="gimbal.mjcf")
+        return np.array(self.data.sensordata[self._gyro_sensor:self._gyro_sensor + 3])
+
+    # ------------------------------------------------------------------ stepping
+    def advance_to(self, t: float) -> None:
+        """Step until the simulation time reaches ``t`` (s), rounded down to whole steps. Cheap when near."""
+        n = int((t - self._nsteps * self.dt) / self.dt + 1e-6)
+        if n > 0:
+            self.step(n)
+
+    def step(self, n: int = 1) -> None:
+        """``n`` physics steps, every firmware ticked every step."""
+        if n <= 0:
+            return
+        self._sync_damping()
+        if not self.fast or any(fw.python_only() for fw in self.servos):
+            self._slow(n)
+        else:
+            self._fast(n)
+
+    def _sync_damping(self) -> None:
+        dd = self.model.dof_damping
+        for i, fw in enumerate(self.servos):
+            on = fw.torque_enabled
+            if self._torque_cache[i] is not on:
+                dd[self._dadr[i]] = self._mech[i] + (self._b[i] if on else 0.0)
+                self._torque_cache[i] = on
+
+    def _fast(self, n: int) -> None:
+        mj, m, d = self._mj, self.model, self.data
+        servos, dt = self.servos, self.dt
+        gain, bias, frange = m.actuator_gainprm, m.actuator_biasprm, m.actuator_forcerange
+        act, ctrl, qpos, qvel = d.act, d.ctrl, d.qpos, d.qvel
+        acts, actadr, qadr, dadr, sign, zero = self._act, self._actadr, self._qadr, self._dadr, self._sign, self._zero
+        if self._mode != "fast":
+            d.qfrc_applied[:] = 0.0
+            self._law_cache = [None, None, None]
+            self._mode = "fast"
+        cache = self._law_cache
+        while n > 0:
+            t0 = self._nsteps * dt
+            k = min(n, self._max_chunk_steps)
+            for fw in servos:
+                h = fw.horizon(t0, dt)
+                if h < t0 + k * dt:
+                    k = max(1, min(k, int((h - t0) / dt + 1e-6)))
+            t1 = t0 + k * dt
+            laws = []
+            for i, fw in enumerate(servos):
+                law = fw.law(t0, t1)
+                laws.append(law)
+                kp, kd, b0, F, qs, qds = law
+                s = sign[i]
+                a = acts[i]
+                th = s * (qs - zero[i])
+                key = (kp, kd, b0, F, qds)
+                if cache[i] != key:
+                    gain[a, 0] = kp
+                    bias[a, 0] = s * (b0 + kd * qds)
+                    bias[a, 1] = -kp
+                    bias[a, 2] = -kd
+                    frange[a, 0] = -F
+                    frange[a, 1] = F
+                    ctrl[a] = s * qds
+                    cache[i] = key
+                act[actadr[i]] = th
+            mj.mj_step(m, d, nstep=k)
+            self._nsteps += k
+            for i, fw in enumerate(servos):
+                was = fw.torque_enabled
+                fw.after_chunk(t1, k * dt, zero[i] + sign[i] * qpos[qadr[i]], sign[i] * qvel[dadr[i]],
+                               laws[i], t0)
+                if fw.torque_enabled is not was:
+                    self._sync_damping()
+            n -= k
+
+    def _slow(self, n: int) -> None:
+        mj, m, d = self._mj, self.model, self.data
+        servos, dt = self.servos, self.dt
+        if self._mode != "slow":
+            for a in self._act:
+                m.actuator_gainprm[a, 0] = 0.0
+                m.actuator_biasprm[a, :3] = 0.0
+                d.ctrl[a] = 0.0
+            self._law_cache = [None, None, None]
+            self._mode = "slow"
+        qpos, qvel, qfrc = d.qpos, d.qvel, d.qfrc_applied
+        rows = list(zip(servos, self._qadr, self._dadr, self._sign, self._zero))
+        for _ in range(n):
+            t = self._nsteps * dt
+            for fw, qa, da, s, z in rows:
+                was = fw.torque_enabled
+                qfrc[da] = s * fw.tick(t, dt, z + s * qpos[qa], s * qvel[da])
+                if fw.torque_enabled is not was:
+                    self._sync_damping()
+            mj.mj_step(m, d)
+            self._nsteps += 1

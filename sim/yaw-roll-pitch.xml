@@ -1,0 +1,115 @@
+<!--
+  Yaw (z) → roll (x) → pitch (y) camera gimbal, three ROBOTIS XM430-W350 servos at 12 V:
+  the handheld layout (configs/yaw-roll-pitch.toml). Gimbal lock at roll ±90°.
+  Units: SI (m, kg, s), angles in degrees in this file.
+
+  Servo model (shared/reference/servo-physics.md): the firmware's P law on PWM against the
+  DC motor's back-EMF line is exactly
+      τ = clip(kp·(act − q) + bias, ±τs) − b·q̇,   kp = 18.9 N·m/rad, τs = 4.1 N·m, b = 0.851
+  The actuator is an integrator (act = position trajectory, ctrl = its rate) so a profile
+  runs in C between host writes; World (world.py) rewrites kp/kd/bias/forcerange from each
+  servo's registers. Joint damping 0.87 = back-EMF 0.851 + ~0.02 mechanical; World removes
+  the back-EMF part while torque is off (open motor: the joint is back-drivable).
+
+  Joint frames: at zero angle every body frame is aligned with the base, so the payload
+  orientation is R = Rz(yaw)·Rx(roll)·Ry(pitch) (the config's FK with direction 1, zero 0).
+  Joint ranges are hard stops 5° outside the config's limits .
+  No contacts inside the gimbal (parts touch at the horns).
+  Camera payload: 150 g body + 30 g lens, ~20 mm in front of the pitch axis; the roll
+  subtree hangs ~15 mm off the roll axis (imbalance).
+  Horn positions on the cases are approximate.
+-->
+<mujoco model="yaw_roll_pitch_xm430">
+  <compiler angle="degree" autolimits="true"/>
+  <option timestep="0.001" integrator="implicitfast"/>
+
+  <visual>
+    <global offwidth="1280" offheight="960"/>
+    <headlight ambient="0.35 0.35 0.35" diffuse="0.6 0.6 0.6"/>
+  </visual>
+
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1=".25 .3 .35" rgb2=".35 .4 .45" width="256" height="256"/>
+    <material name="grid" texture="grid" texrepeat="8 8" reflectance="0.1"/>
+    <material name="servo" rgba="0.12 0.12 0.12 1"/>
+    <material name="alu" rgba="0.75 0.75 0.8 1"/>
+    <material name="cam" rgba="0.8 0.3 0.2 1"/>
+    <material name="glass" rgba="0.2 0.3 0.6 1"/>
+  </asset>
+
+  <default>
+    <default class="xm430">
+      <joint type="hinge" damping="0.87" armature="0.01" frictionloss="0.03" limited="true"/>
+      <general dyntype="integrator" gaintype="fixed" biastype="affine" gainprm="18.9" biasprm="0 -18.9 0"
+               forcelimited="true" forcerange="-4.1 4.1" ctrllimited="false" actlimited="false"/>
+      <default class="xm430_case">
+        <geom type="box" size="0.01425 0.02325 0.017" mass="0.082" material="servo"/>
+      </default>
+    </default>
+    <default class="bracket">
+      <geom type="box" material="alu" mass="0.02"/>
+    </default>
+    <geom contype="0" conaffinity="0"/>
+  </default>
+
+  <worldbody>
+    <light pos="0.3 -0.3 0.8" dir="-0.3 0.3 -0.8" diffuse="0.8 0.8 0.8"/>
+    <geom name="floor" type="plane" size="1 1 0.01" material="grid"/>
+    <camera name="overview" pos="0.30 -0.30 0.28" mode="targetbody" target="roll_link" fovy="45"/>
+
+    <body name="base" pos="0 0 0">
+      <geom class="bracket" type="cylinder" size="0.05 0.004" pos="0 0 0.004" mass="0.1"/>
+      <geom class="bracket" size="0.015 0.015 0.035" pos="0 0 0.04" mass="0.05"/>
+      <geom class="xm430_case" pos="0 0.01 0.083"/>
+
+      <body name="yaw_link" pos="0 0 0.100">
+        <joint name="yaw" class="xm430" axis="0 0 1" range="-175 175"/>
+        <geom class="bracket" size="0.02 0.02 0.002" pos="0 0 0.002"/>
+        <geom class="bracket" size="0.03 0.012 0.002" pos="-0.03 0 0.004"/>
+        <geom class="bracket" size="0.002 0.012 0.042" pos="-0.062 0 0.044"/>
+        <!-- roll servo: horn axis along +x, horn at (-0.034, 0, 0.08) -->
+        <geom class="xm430_case" pos="-0.045 0 0.08" euler="0 90 0"/>
+
+        <body name="roll_link" pos="-0.034 0 0.08">
+          <joint name="roll" class="xm430" axis="1 0 0" range="-105 105"/>
+          <geom class="bracket" size="0.002 0.012 0.012" pos="0.002 0 0"/>
+          <geom class="bracket" size="0.002 0.025 0.012" pos="0.004 -0.025 0"/>
+          <geom class="bracket" size="0.022 0.002 0.012" pos="0.026 -0.05 0"/>
+          <!-- pitch servo: horn axis along +y, horn at (0.04, -0.034, 0) -->
+          <geom class="xm430_case" pos="0.04 -0.045 0" euler="-90 0 0"/>
+
+          <body name="pitch_link" pos="0.04 -0.034 0">
+            <joint name="pitch" class="xm430" axis="0 1 0" range="-105 105"/>
+            <geom class="bracket" size="0.012 0.002 0.012" pos="0 0.002 0"/>
+            <geom class="bracket" size="0.012 0.016 0.002" pos="0 0.02 -0.022"/>
+            <!-- camera payload: 150 g body (35 x 60 x 40 mm) and a 30 g lens, looking along +x -->
+            <geom name="camera_body" type="box" size="0.0175 0.03 0.02" pos="0.0175 0.034 0" mass="0.150" material="cam"/>
+            <geom name="lens" type="cylinder" size="0.012 0.01" pos="0.045 0.034 0" euler="0 90 0" mass="0.03" material="glass"/>
+            <site name="payload" pos="0.055 0.034 0" size="0.004"/>
+            <camera name="payload_cam" pos="0.056 0.034 0" xyaxes="0 -1 0 0 0 1" fovy="60"/>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+
+  <actuator>
+    <general name="yaw" class="xm430" joint="yaw"/>
+    <general name="roll" class="xm430" joint="roll"/>
+    <general name="pitch" class="xm430" joint="pitch"/>
+  </actuator>
+
+  <sensor>
+    <jointpos name="yaw_pos" joint="yaw"/>
+    <jointpos name="pitch_pos" joint="pitch"/>
+    <jointpos name="roll_pos" joint="roll"/>
+    <jointvel name="yaw_vel" joint="yaw"/>
+    <jointvel name="pitch_vel" joint="pitch"/>
+    <jointvel name="roll_vel" joint="roll"/>
+    <actuatorfrc name="yaw_frc" actuator="yaw"/>
+    <actuatorfrc name="pitch_frc" actuator="pitch"/>
+    <actuatorfrc name="roll_frc" actuator="roll"/>
+    <framequat name="payload_quat" objtype="site" objname="payload"/>
+    <gyro name="payload_gyro" site="payload"/>
+  </sensor>
+</mujoco>
