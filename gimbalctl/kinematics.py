@@ -719,3 +719,376 @@ def _matrix_to_quat_fast(c: Array) -> Array:
         sub[c2] = np.stack([s10[o][c2], a02[c2], a12[c2], 1 - x00[c2] - x11[c2] + x22[c2]], axis=1)
         Q[o] = sub
     return Q
+
+
+# --------------------------------------------------------------------------- feasibility
+
+#: a keyhole passage is reported where the path comes within this angle (rad) of the lock
+KEYHOLE_DELTA = math.radians(10.0)
+_LIMIT_RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class JointPeak:
+    """Peak demand on one joint over a sampled path (rad, rad/s, rad/s², s)."""
+
+    joint: str
+    velocity: float
+    velocity_time: float
+    velocity_limit: float
+    acceleration: float
+    acceleration_time: float
+    acceleration_limit: float
+    min_angle: float
+    max_angle: float
+    angle_limits: tuple[float, float]
+
+    @property
+    def velocity_ratio(self) -> float:
+        return self.velocity / self.velocity_limit
+
+    @property
+    def acceleration_ratio(self) -> float:
+        return self.acceleration / self.acceleration_limit
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One interval where a joint exceeds a limit: ``kind`` is "velocity",
+    "acceleration" or "position"; ``peak`` and ``limit`` in rad/s, rad/s² or rad;
+    ``ratio`` = peak / limit (position: peak is the worst angle, ratio the excess in rad)."""
+
+    joint: str
+    kind: str
+    t_start: float
+    t_end: float
+    time: float
+    peak: float
+    limit: float
+    ratio: float
+
+
+@dataclass(frozen=True)
+class Keyhole:
+    """A passage near gimbal lock: closest approach ``delta`` (rad) at ``time`` (s), the path's
+    angular speed there (rad/s), the outer-joint speed it implies (path speed / sin δ) and the
+    peak outer-joint speed actually sampled in the passage (rad/s)."""
+
+    time: float
+    t_start: float
+    t_end: float
+    delta: float
+    path_speed: float
+    predicted_speed: float
+    peak_speed: float
+    joint: str
+    speed_limit: float
+
+    @property
+    def feasible(self) -> bool:
+        return self.peak_speed <= self.speed_limit * (1 + _LIMIT_RTOL)
+
+
+@dataclass(frozen=True)
+class Report:
+    """Feasibility of a timed joint path (see :func:`check_path`). ``ok``: playable as is."""
+
+    duration: float
+    samples: int
+    peaks: tuple[JointPeak, ...]
+    violations: tuple[Violation, ...]
+    keyholes: tuple[Keyhole, ...]
+    unreachable: str | None = None
+    unreachable_time: float | None = None
+    unreachable_joint: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.unreachable is None and not self.violations
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict; angles in degrees (``*_deg``), times in seconds."""
+        d = math.degrees
+        return {
+            "verdict": "playable" if self.ok else ("unreachable" if self.unreachable else "infeasible"),
+            "ok": self.ok,
+            "duration_s": self.duration,
+            "samples": self.samples,
+            "unreachable": None if self.unreachable is None else {
+                "message": self.unreachable, "time_s": self.unreachable_time,
+                "joint": self.unreachable_joint},
+            "joints": [{
+                "joint": p.joint,
+                "peak_velocity_deg_s": d(p.velocity), "at_s": p.velocity_time,
+                "velocity_limit_deg_s": d(p.velocity_limit),
+                "peak_acceleration_deg_s2": d(p.acceleration), "acceleration_at_s": p.acceleration_time,
+                "acceleration_limit_deg_s2": d(p.acceleration_limit),
+                "min_deg": d(p.min_angle), "max_deg": d(p.max_angle),
+                "limits_deg": [d(p.angle_limits[0]), d(p.angle_limits[1])],
+            } for p in self.peaks],
+            "violations": [{
+                "joint": v.joint, "kind": v.kind, "from_s": v.t_start, "to_s": v.t_end, "at_s": v.time,
+                "peak": d(v.peak), "limit": d(v.limit), "ratio": v.ratio,
+                "unit": {"velocity": "deg/s", "acceleration": "deg/s^2", "position": "deg"}[v.kind],
+            } for v in self.violations],
+            "keyholes": [{
+                "at_s": k.time, "from_s": k.t_start, "to_s": k.t_end, "delta_deg": d(k.delta),
+                "path_speed_deg_s": d(k.path_speed), "predicted_joint_speed_deg_s": d(k.predicted_speed),
+                "peak_joint_speed_deg_s": d(k.peak_speed), "joint": k.joint,
+                "speed_limit_deg_s": d(k.speed_limit), "feasible": k.feasible,
+            } for k in self.keyholes],
+            **self.extra,
+        }
+
+    def summary(self) -> str:
+        """Human-readable lines (degrees)."""
+        d = math.degrees
+        lines = []
+        if self.unreachable:
+            lines.append(f"unreachable: {self.unreachable}")
+        for p in self.peaks:
+            lines.append(
+                f"{p.joint:>8}: {d(p.min_angle):8.2f} .. {d(p.max_angle):8.2f} deg "
+                f"(limits {d(p.angle_limits[0]):.1f} .. {d(p.angle_limits[1]):.1f}); "
+                f"peak velocity {d(p.velocity):9.2f} deg/s at {p.velocity_time:.3f} s "
+                f"({100 * p.velocity_ratio:.0f} % of {d(p.velocity_limit):.0f}); "
+                f"peak acceleration {d(p.acceleration):10.1f} deg/s² at {p.acceleration_time:.3f} s "
+                f"({100 * p.acceleration_ratio:.0f} % of {d(p.acceleration_limit):.0f})")
+        for k in self.keyholes:
+            lines.append(
+                f"keyhole at {k.time:.3f} s: δ = {d(k.delta):.3f} deg from lock, path speed "
+                f"{d(k.path_speed):.1f} deg/s → {k.joint} needs ≈ {d(k.predicted_speed):.0f} deg/s "
+                f"(sampled peak {d(k.peak_speed):.0f}, limit {d(k.speed_limit):.0f})"
+                + ("" if k.feasible else "  INFEASIBLE"))
+        for v in self.violations:
+            unit = {"velocity": "deg/s", "acceleration": "deg/s²", "position": "deg"}[v.kind]
+            lines.append(f"infeasible: {v.joint} {v.kind} {d(v.peak):.1f} {unit} > limit "
+                         f"{d(v.limit):.1f} from {v.t_start:.3f} to {v.t_end:.3f} s "
+                         f"(worst at {v.time:.3f} s, {v.ratio:.2f}×)")
+        verdict = "playable as is" if self.ok else \
+            ("NOT playable: unreachable" if self.unreachable else "NOT playable: exceeds joint limits")
+        lines.append(f"verdict: {verdict}")
+        return "\n".join(lines)
+
+
+def _runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """[start, end) index pairs of the True runs of a 1-D mask."""
+    if not mask.any():
+        return []
+    m = np.concatenate(([False], mask, [False]))
+    edges = np.flatnonzero(m[1:] != m[:-1])
+    return list(zip(edges[0::2].tolist(), edges[1::2].tolist()))
+
+
+def path_speed(gimbal: Gimbal, times: ArrayLike, joints: ArrayLike) -> Array:
+    """Angular speed (rad/s, (N−1,)) of the orientation between consecutive samples."""
+    t = np.asarray(times, dtype=float)
+    Q = gimbal.fk_quat(joints)
+    return so3.quat_distance(Q[:-1], Q[1:]) / np.diff(t)
+
+
+def check_path(gimbal: Gimbal, times: ArrayLike, joints: ArrayLike) -> Report:
+    """Feasibility of a sampled joint path: times (N,) s, joints (N, 3) rad.
+
+    Velocities are the finite differences between samples (at the midpoints),
+    accelerations the differences of those (at the inner samples): the demand at
+    the sampled rate, compared with each joint's ``max_velocity`` and
+    ``max_acceleration``. Also reports angles against the position limits and
+    the keyhole passages (closest approaches within ``KEYHOLE_DELTA`` of the lock).
+    """
+    t = np.asarray(times, dtype=float).reshape(-1)
+    J = np.asarray(joints, dtype=float)
+    if J.ndim != 2 or J.shape != (len(t), 3):
+        raise InputError(f"joints: expected shape ({len(t)}, 3) for {len(t)} times, got {J.shape}")
+    if len(t) and not (np.isfinite(t).all() and np.isfinite(J).all()):
+        raise InputError("times/joints: contain NaN or infinite values")
+    if len(t) > 1 and np.any(np.diff(t) <= 0):
+        i = int(np.argmax(np.diff(t) <= 0)) + 1
+        raise InputError(f"times: must increase strictly; sample {i} at {t[i]!r} s follows {t[i - 1]!r} s")
+    names = gimbal.names
+    peaks, viol = [], []
+    if len(t) >= 2:
+        dt = np.diff(t)
+        V = np.diff(J, axis=0) / dt[:, None]
+        tv = 0.5 * (t[1:] + t[:-1])
+    else:
+        V, tv = np.zeros((0, 3)), np.zeros(0)
+    if len(t) >= 3:
+        Acc = np.diff(V, axis=0) / np.diff(tv)[:, None]
+        ta = t[1:-1]
+    else:
+        Acc, ta = np.zeros((0, 3)), np.zeros(0)
+    for n in range(3):
+        vlim, alim = float(gimbal.max_velocity[n]), float(gimbal.max_acceleration[n])
+        lo, hi = gimbal.lower[n], gimbal.upper[n]
+        v = np.abs(V[:, n])
+        a = np.abs(Acc[:, n])
+        iv = int(np.argmax(v)) if len(v) else 0
+        ia = int(np.argmax(a)) if len(a) else 0
+        peaks.append(JointPeak(
+            names[n], float(v[iv]) if len(v) else 0.0, float(tv[iv]) if len(v) else 0.0, vlim,
+            float(a[ia]) if len(a) else 0.0, float(ta[ia]) if len(a) else 0.0, alim,
+            float(J[:, n].min()) if len(t) else 0.0, float(J[:, n].max()) if len(t) else 0.0, (lo, hi)))
+        for kind, x, tt, lim in (("velocity", v, tv, vlim), ("acceleration", a, ta, alim)):
+            for s, e in _runs(x > lim * (1 + _LIMIT_RTOL)):
+                k = s + int(np.argmax(x[s:e]))
+                viol.append(Violation(names[n], kind, float(tt[s]), float(tt[e - 1]), float(tt[k]),
+                                      float(x[k]), lim, float(x[k] / lim)))
+        out = (J[:, n] < lo - 1e-12) | (J[:, n] > hi + 1e-12)
+        for s, e in _runs(out):
+            seg = J[s:e, n]
+            k = s + int(np.argmax(np.maximum(lo - seg, seg - hi)))
+            ex = max(lo - J[k, n], J[k, n] - hi)
+            viol.append(Violation(names[n], "position", float(t[s]), float(t[e - 1]), float(t[k]),
+                                  float(J[k, n]), hi if J[k, n] > hi else lo, float(ex)))
+    keyholes = []
+    if len(t) >= 2:
+        delta = gimbal.singularity_distance(J)
+        w = path_speed(gimbal, t, J)
+        outer = np.maximum(np.abs(V[:, 0]), np.abs(V[:, 2]))
+        for s, e in _runs(delta < KEYHOLE_DELTA):
+            k = s + int(np.argmin(delta[s:e]))
+            # path speed at the closest approach (mean of the neighbouring intervals)
+            ks = [i for i in (k - 1, k) if 0 <= i < len(w)]
+            ws = float(np.mean(w[ks]))
+            dk = float(delta[k])
+            vs, ve = max(s - 1, 0), min(e, len(V))
+            pk = float(outer[vs:ve].max()) if ve > vs else 0.0
+            jn = 0 if (ve > vs and np.abs(V[vs:ve, 0]).max() >= np.abs(V[vs:ve, 2]).max()) else 2
+            keyholes.append(Keyhole(float(t[k]), float(t[s]), float(t[e - 1]), dk, ws,
+                                    ws / math.sin(dk) if dk > 0 else INF, pk, names[jn],
+                                    float(min(gimbal.max_velocity[0], gimbal.max_velocity[2]))))
+    viol.sort(key=lambda v: (v.t_start, v.joint))
+    return Report(float(t[-1] - t[0]) if len(t) else 0.0, len(t), tuple(peaks), tuple(viol),
+                  tuple(keyholes))
+
+
+# --------------------------------------------------------------------------- retiming
+
+@dataclass(frozen=True)
+class Retimed:
+    """A retimed path: new sample ``times`` (s, from 0), the original path times ``tau``
+    they map to, ``quats`` and ``joints`` (rad) at those samples, the ``time_added`` (s)
+    and the feasibility ``report`` of the result."""
+
+    times: Array
+    tau: Array
+    quats: Array
+    joints: Array
+    duration: float
+    original_duration: float
+    report: Report
+
+    @property
+    def time_added(self) -> float:
+        return self.duration - self.original_duration
+
+
+JUMP = 0.5   # rad: a joint step that does not shrink under refinement is a jump
+
+
+def _refuse_jumps(gimbal: Gimbal, orientation: Callable[[Array], Array], tau: Array, J: Array) -> None:
+    """Raise InfeasibleError where the joint path is discontinuous (a limit forces another
+    solution branch): such a step does not shrink when the interval is bisected."""
+    steps = np.abs(np.diff(J, axis=0)).max(axis=1)
+    for i in np.flatnonzero(steps > JUMP).tolist():
+        a, b = float(tau[i]), float(tau[i + 1])
+        qa = tuple(J[i].tolist())
+        for _ in range(40):
+            m = 0.5 * (a + b)
+            qm = gimbal.solve_quat(tuple(orientation(np.array([m]))[0].tolist()), qa)
+            qb = gimbal.solve_quat(tuple(orientation(np.array([b]))[0].tolist()), qm)
+            if max(abs(x - y) for x, y in zip(qm, qa)) > max(abs(x - y) for x, y in zip(qb, qm)):
+                b = m
+            else:
+                a, qa = m, qm
+            qb = gimbal.solve_quat(tuple(orientation(np.array([b]))[0].tolist()), qa)
+            big = max(abs(x - y) for x, y in zip(qb, qa))
+            if big <= JUMP:
+                break
+        else:
+            n = int(np.argmax(np.abs(np.array(qb) - np.array(qa))))
+            raise InfeasibleError(
+                f"the joint path jumps at t = {a:.6f} s: {gimbal.names[n]} must turn "
+                f"{math.degrees(qb[n] - qa[n]):.1f}° at once because a joint limit blocks the "
+                "continuous solution; no time law can fix that")
+
+
+def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: float, rate_hz: float,
+           q0: Sequence[float] | None = None, *, margin: float = 0.97, oversample: int = 8,
+           max_iter: int = 12) -> Retimed:
+    """Slow the time law of a path down locally so every joint respects its limits.
+
+    ``orientation(τ)`` maps original times τ ∈ [0, duration] (array, s) to unit
+    quaternions (…, 4); the result is sampled at ``rate_hz`` in the new time.
+    The path itself (the orientations, hence the joint path) is unchanged; only
+    the speed along it, ṡ = dτ/dt ≤ 1, is lowered where a joint would exceed
+    ``margin`` × its velocity limit (ṡ ≤ v_max/|q'|), its acceleration limit
+    (q''ṡ² within half the budget, the slope of ṡ² bounded by the other half:
+    |d(ṡ²)/dτ| ≤ a_max/|q'|). The result is checked at the sampled rate and, where
+    it still exceeds a limit, slowed further (at most ``max_iter`` passes);
+    ``InfeasibleError`` (with the last report) if that does not converge.
+    """
+    T = float(duration)
+    rate = float(rate_hz)
+    if not (math.isfinite(T) and T > 0):
+        raise InputError(f"duration: expected a positive number of seconds, got {duration!r}")
+    if not (math.isfinite(rate) and rate > 0):
+        raise InputError(f"rate_hz: expected a positive number, got {rate_hz!r}")
+    # dense grid in original time for the derivatives along the path
+    n = max(int(math.ceil(T * rate * oversample)), 16)
+    tau = np.linspace(0.0, T, n + 1)
+    Jd = gimbal.solve_path_quat(orientation(tau), q0)
+    _refuse_jumps(gimbal, orientation, tau, Jd)
+    d1 = np.gradient(Jd, tau, axis=0)
+    d2 = np.gradient(d1, tau, axis=0)
+    vmax = gimbal.max_velocity * margin
+    amax = gimbal.max_acceleration * margin
+    with np.errstate(divide="ignore"):
+        cap = np.minimum(1.0, np.min((vmax / np.abs(d1)) ** 2, axis=1))
+        cap = np.minimum(cap, np.min(0.5 * amax / np.abs(d2), axis=1))
+        slope = np.min(amax / np.abs(d1), axis=1)       # bound on |d(ṡ²)/dτ|
+    slope = np.minimum(slope[1:], slope[:-1])
+    dtau = np.diff(tau)
+    scale = np.ones(n + 1)
+    last: Report | None = None
+    for _ in range(max_iter):
+        x = (cap * scale).tolist()
+        inc = (slope * dtau).tolist()
+        for i in range(1, n + 1):               # forward: ṡ² may rise only at the allowed slope
+            v = x[i - 1] + inc[i - 1]
+            if v < x[i]:
+                x[i] = v
+        for i in range(n - 1, -1, -1):          # backward: and must be able to fall in time
+            v = x[i + 1] + inc[i]
+            if v < x[i]:
+                x[i] = v
+        sd = np.sqrt(np.maximum(np.array(x), 1e-300))
+        # new time: t(τ) = ∫ dτ / ṡ (trapezoid)
+        tn = np.concatenate(([0.0], np.cumsum(0.5 * dtau * (1.0 / sd[1:] + 1.0 / sd[:-1]))))
+        Tn = float(tn[-1])
+        if Tn * rate > 5e7:
+            raise InfeasibleError(f"retiming would stretch the path from {T:.3f} s to {Tn:.0f} s; "
+                                  "the joint limits are too tight for this path", report=last)
+        m = int(math.floor(Tn * rate + 1e-9))
+        ts = np.arange(m + 1) / rate
+        if ts[-1] < Tn - 1e-9:
+            ts = np.append(ts, Tn)
+        taus = np.interp(ts, tn, tau)
+        taus[-1] = T
+        Q = orientation(taus)
+        J = gimbal.solve_path_quat(Q, q0)
+        rep = check_path(gimbal, ts, J)
+        last = rep
+        if rep.ok:
+            return Retimed(ts, taus, Q, J, Tn, T, rep)
+        # slow down further around each violation, by what it exceeds
+        for v in rep.violations:
+            f = 1.0 / v.ratio ** 2 if v.kind == "velocity" else 1.0 / v.ratio
+            f *= 0.95
+            a_, b_ = np.interp([v.t_start - 2.0 / rate, v.t_end + 2.0 / rate], tn, tau)
+            sel = (tau >= a_) & (tau <= b_)
+            scale[sel] *= f
+    raise InfeasibleError(f"retiming did not converge in {max_iter} passes; "
+                          f"{len(last.violations) if last else 0} violations remain", report=last)
