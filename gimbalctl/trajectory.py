@@ -106,46 +106,72 @@ def euler_to_quat_continuous(angles: ArrayLike, seq: str) -> Array:
     return q
 
 
-def euler_angles(quats: ArrayLike, seq: str, *, continuous: bool = True) -> Array:
-    """Euler angles (N, 3) in radians of quaternions (N, 4) in sequence ``seq``.
+def _nearest_euler(prev: tuple[float, float, float] | None, q: Sequence[float], seq: str,
+                   proper: bool) -> tuple[float, float, float]:
+    """The Euler triple of ``q`` nearest ``prev`` (both branches, 2π shifts, lock split)."""
+    a, b, c = so3.quat_to_euler_scalar(tuple(float(x) for x in q), seq)  # type: ignore[arg-type]
+    if prev is None:
+        return (a, b, c)
+    pi, two_pi = math.pi, 2.0 * math.pi
+    cands = [(a, b, c), (a + pi, (-b if proper else pi - b), c + pi)]
+    locks = (0.0, pi) if proper else (-0.5 * pi, 0.5 * pi)
+    if min(abs(b - m) for m in locks) < 1e-9:
+        # at gimbal lock only a ± c is fixed: keep the previous first angle if that reproduces q
+        qn = tuple(float(x) for x in q)
+        for sgn in (1.0, -1.0):
+            trial = (prev[0], b, c + sgn * (prev[0] - a))
+            qt = so3.euler_to_quat_scalar(trial, seq)
+            dot = abs(qt[0] * qn[0] + qt[1] * qn[1] + qt[2] * qn[2] + qt[3] * qn[3])
+            if dot > 1.0 - 1e-15:
+                cands.insert(0, trial)
+                break
+    best: tuple[float, float, float] = cands[0]
+    best_d = math.inf
+    for ca, cb, cc in cands:
+        sa = ca + two_pi * round((prev[0] - ca) / two_pi)
+        sb = cb + two_pi * round((prev[1] - cb) / two_pi)
+        sc = cc + two_pi * round((prev[2] - cc) / two_pi)
+        dd = (sa - prev[0]) ** 2 + (sb - prev[1]) ** 2 + (sc - prev[2]) ** 2
+        if dd < best_d - 1e-12:
+            best, best_d = (sa, sb, sc), dd
+    return best
 
-    With ``continuous`` (default) each row picks, among the triples that give
-    the same rotation (both branches, any multiple of 2π per angle), the one
-    nearest the previous row; at gimbal lock the free split keeps the
-    previous first angle. The first row has the principal values of
-    :func:`gimbalctl.so3.quat_to_euler`. Without it, principal values only.
+
+def euler_angles(quats: ArrayLike, seq: str, *, continuous: bool = True,
+                 winding: str = "short") -> Array:
+    """Euler angles (N, 3) in radians of keyframe quaternions (N, 4) in sequence ``seq``.
+
+    With ``continuous`` (default) the angles are tracked along the geodesic
+    from each keyframe to the next (in steps under 60°; ``winding`` "short" or
+    "follow" as in :class:`~gimbalctl.interpolate.Spline`): each keyframe gets,
+    among the triples that give its rotation (both branches, any multiple of
+    2π per angle), the one nearest the tracked angles; at gimbal lock the free
+    split keeps the previous first angle. So Euler keyframes that wind (0°,
+    190°, 380° of yaw) come back as they went in. The first row has the
+    principal values of :func:`gimbalctl.so3.quat_to_euler`. Without
+    ``continuous``: principal values only.
     """
+    from .interpolate import quat_log, _check_winding
+    _check_winding(winding)
+    so3.check_seq(seq)
     q = np.asarray(quats, dtype=np.float64).reshape(-1, 4)
-    base = so3.quat_to_euler(q, seq)
-    if not continuous or len(base) < 2:
-        return base
+    if not continuous or len(q) < 2:
+        return so3.quat_to_euler(q, seq)
     proper = seq[0].lower() == seq[2].lower()
-    out = np.empty_like(base)
-    out[0] = base[0]
-    two_pi = 2 * math.pi
-    lock_mid = (0.0, math.pi) if proper else (-0.5 * math.pi, 0.5 * math.pi)
-    for n in range(1, len(base)):
-        prev = out[n - 1]
-        a, b, c = base[n]
-        cands = [np.array([a, b, c]),
-                 np.array([a + math.pi, -b if proper else math.pi - b, c + math.pi])]
-        if min(abs(b - m) for m in lock_mid) < 1e-9:
-            # at lock only a ± c is fixed: keep the previous first angle if that reproduces q
-            qn = q[n] if q[n, 0] >= 0 else -q[n]
-            for sgn in (1.0, -1.0):
-                trial = np.array([prev[0], b, c + sgn * (prev[0] - a)])
-                qt = so3.euler_to_quat(trial, seq)
-                if abs(abs(float(np.dot(qt, qn))) - 1.0) < 1e-15 or \
-                        float(so3.quat_distance(qt, qn)) < 1e-12:
-                    cands.insert(0, trial)
-                    break
-        best, best_d = None, math.inf
-        for cand in cands:
-            shifted = cand + two_pi * np.round((prev - cand) / two_pi)
-            d = float(np.sum((shifted - prev) ** 2))
-            if d < best_d - 1e-12:
-                best, best_d = shifted, d
-        out[n] = best
+    steps = quat_log(so3.quat_multiply(so3.quat_conjugate(q[:-1]), q[1:]), winding)  # type: ignore[arg-type]
+    out = np.empty((len(q), 3))
+    prev = _nearest_euler(None, q[0], seq, proper)
+    out[0] = prev
+    for n in range(1, len(q)):
+        r = steps[n - 1]
+        ang = float(np.sqrt(r @ r))
+        m = int(math.ceil(ang / (math.pi / 3)))
+        if m > 1:
+            sub = so3.quat_multiply(q[n - 1], quat_exp(np.outer(np.arange(1, m) / m, r)))
+            for qs in sub:
+                prev = _nearest_euler(prev, qs, seq, proper)
+        prev = _nearest_euler(prev, q[n], seq, proper)
+        out[n] = prev
     return out
 
 
@@ -313,9 +339,10 @@ class Trajectory:
         iw, ia = int(np.argmax(ws)), int(np.argmax(acc))
         return Peaks(float(ws[iw]), float(acc[ia]), float(t[iw]), float(t[ia]))
 
-    def euler(self, seq: str, *, degrees: bool = False, continuous: bool = True) -> Array:
-        """Keyframe Euler angles (N, 3) in ``seq`` (see :func:`euler_angles`)."""
-        a = euler_angles(self._q, seq, continuous=continuous)
+    def euler(self, seq: str, *, degrees: bool = False, continuous: bool = True,
+              winding: str = "short") -> Array:
+        """Keyframe Euler angles (N, 3) in ``seq``, rad or degrees (see :func:`euler_angles`)."""
+        a = euler_angles(self._q, seq, continuous=continuous, winding=winding)
         return np.rad2deg(a) if degrees else a
 
 
@@ -785,7 +812,7 @@ def _euler_columns(seq: str, degrees: bool) -> list[str]:
 
 
 def format_trajectory(traj: Trajectory, fmt: str, *, euler: str | None = None,
-                      degrees: bool = False, rotvec: bool = False) -> str:
+                      degrees: bool = False, rotvec: bool = False, winding: str = "short") -> str:
     """The text of ``traj`` in ``fmt`` (see :func:`write_trajectory`)."""
     _check_fmt(fmt)
     if euler is not None:
@@ -803,8 +830,9 @@ def format_trajectory(traj: Trajectory, fmt: str, *, euler: str | None = None,
             out.write(f"{_f(ti)} 0 0 0 {_f(x)} {_f(y)} {_f(z)} {_f(w)}\n")
         return out.getvalue()
     if euler is not None:
-        ang = euler_angles(q, euler)
-        vals = np.rad2deg(ang) if degrees else ang
+        ang = euler_angles(q, euler, winding=winding)
+        # degrees are rounded to 1e-12° (2e-14 rad) so a spreadsheet shows 45.0, not 45.00000000000003
+        vals = np.round(np.rad2deg(ang), 12) + 0.0 if degrees else ang
     elif rotvec:
         vals = np.rad2deg(_unwrapped_rotvec(q)) if degrees else _unwrapped_rotvec(q)
     else:
@@ -847,14 +875,17 @@ def _unwrapped_rotvec(q: Array) -> Array:
 
 
 def write_trajectory(traj: Trajectory, path: str | os.PathLike, *, fmt: str | None = None,
-                     euler: str | None = None, degrees: bool = False, rotvec: bool = False) -> None:
+                     euler: str | None = None, degrees: bool = False, rotvec: bool = False,
+                     winding: str = "short") -> None:
     """Write ``traj`` to ``path`` (format from ``fmt`` or the suffix; ``"-"`` writes stdout).
 
     CSV/JSON hold quaternions (w, x, y, z) unless ``euler`` (a sequence) asks
     for Euler angles — radians, or degrees with ``degrees`` — made continuous
-    from row to row (see :func:`euler_angles`), or ``rotvec`` for rotation
+    from row to row along the path (see :func:`euler_angles`; ``winding`` says
+    which way steps over 180° go), or ``rotvec`` for rotation
     vectors. TUM holds quaternions (scalar last) with zero positions. Numbers
-    are written with full precision (``repr``), so a round trip is exact.
+    are written with full precision (``repr``), so a round trip is exact
+    (degrees: to 1e-12°).
     """
     name = os.fspath(path)
     if fmt is None:
@@ -866,7 +897,7 @@ def write_trajectory(traj: Trajectory, path: str | os.PathLike, *, fmt: str | No
                 raise InputError(f"{name}: cannot tell the output format from suffix {suffix!r}; "
                                  "use .csv, .tum/.txt or .json, or name it (--to)")
             fmt = _SUFFIX_FMT[suffix]
-    text = format_trajectory(traj, fmt, euler=euler, degrees=degrees, rotvec=rotvec)
+    text = format_trajectory(traj, fmt, euler=euler, degrees=degrees, rotvec=rotvec, winding=winding)
     if name == "-":
         sys.stdout.write(text)
         return

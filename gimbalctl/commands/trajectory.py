@@ -15,6 +15,8 @@ import math
 import sys
 from typing import Any
 
+import numpy as np
+
 from ..trajectory import FORMATS, read_trajectory, write_trajectory
 
 _SEQ_HELP = "Euler sequence in scipy's letters: upper case intrinsic (ZYX), lower case extrinsic (zyx)"
@@ -39,6 +41,9 @@ def register(subparsers: Any) -> None:
                    help=f"write Euler angles in this sequence instead of quaternions; {_SEQ_HELP}")
     c.add_argument("--degrees", action="store_true", help="write angles in degrees (default radians)")
     c.add_argument("--rotvec", action="store_true", help="write rotation vectors rx,ry,rz instead of quaternions")
+    c.add_argument("--winding", choices=("short", "follow"), default="short",
+                   help="Euler output: steps over 180° the short way (default) or as the quaternion "
+                        "signs wind")
     c.add_argument("--in-euler", metavar="SEQ", default=None,
                    help="Euler sequence of IN's angle columns, when IN has no '# euler:' line")
     c.add_argument("--in-units", choices=("deg", "rad"), default=None,
@@ -69,7 +74,7 @@ def run_convert(args: argparse.Namespace) -> int:
     traj = read_trajectory(args.input, fmt=args.from_fmt, euler=args.in_euler,
                            degrees=_units(args.in_units))
     write_trajectory(traj, args.output, fmt=args.to, euler=args.euler, degrees=args.degrees,
-                     rotvec=args.rotvec)
+                     rotvec=args.rotvec, winding=args.winding)
     what = (f"Euler {args.euler} {'deg' if args.degrees else 'rad'}" if args.euler else
             "rotation vectors" if args.rotvec else "quaternions")
     if args.output != "-":
@@ -99,7 +104,7 @@ def run_info(args: argparse.Namespace) -> int:
         "min_keyframe_gap_s": min(dt) if dt else None,
     }
     if args.euler:
-        ang = traj.euler(args.euler, degrees=True)
+        ang = np.round(traj.euler(args.euler, degrees=True, winding=args.winding), 9) + 0.0
         info["euler"] = args.euler
         info["euler_range_deg"] = [[float(ang[:, n].min()), float(ang[:, n].max())] for n in range(3)]
     if args.json:
