@@ -36,6 +36,7 @@ Conventions
 from __future__ import annotations
 
 import math
+import struct
 from typing import Callable
 
 from gimbalctl.errors import InputError
@@ -99,6 +100,9 @@ _COMMON_PHYSICS: dict[str, float] = dict(
 _GAIN_ADDRS = (76, 78, 80, 82, 84, 88, 90)
 _LIVE_LO, _LIVE_HI = 120, 147       # registers computed from the physics on read
 _GOAL_ADDRS = (100, 102, 104, 116)
+_PACK_II = struct.Struct("<ii").pack_into
+_PACK_H = struct.Struct("<H").pack_into
+_RELOAD_ADDRS = frozenset((10, 11, 20, 36, 44, 48, 52, 64, 80, 82, 84, 88, 90, 98, 100, 108, 112))
 
 
 def _sign(x: float) -> float:
@@ -143,6 +147,10 @@ class Firmware:
         self.no_load_speed = params["no_load_speed"]
         self.stall_current = params["stall_current"]
         self.regs = bytearray(TABLE_SIZE)
+        self._has_current = self.table.has("Present Current")
+        self._gaps = [0]                         # prefix count of addresses holding no item
+        for o in self.table.owner:
+            self._gaps.append(self._gaps[-1] + (o < 0))
         #: human-readable reason of the last non-zero error number (for logs and exceptions)
         self.last_error_message = ""
         # physics/time state
@@ -224,7 +232,14 @@ class Firmware:
         self._homing = self._get(20, 4, True)
         self._ulim = float(min(abs(self._get(100, 2, True)), self._get(36, 2)))
         self._torque = r[64] == 1
+        self._pv = self._get(112, 4)
+        self._pa = self._get(108, 4)
+        self._vl = self._get(44, 4)
+        self._mode = r[11]
+        self._pos_lo = self._get(52, 4)
+        self._pos_hi = self._get(48, 4)
         wd = self._get(98, 1, True)
+        self._wd_tripped = wd < 0
         self._wd_period = wd * 0.020 if wd > 0 else 0.0
         self.version += 1
 
@@ -278,8 +293,8 @@ class Firmware:
         """Plan a profile from the current trajectory state (position, velocity) to ``goal``."""
         p0, v0, _ = self._traj(t)
         d = goal - p0
-        pv = self._get(112, 4)
-        pa = self._get(108, 4)
+        pv = self._pv
+        pa = self._pa
         segs: list[tuple[float, float]] = []      # (duration s, acceleration pulse/s²) from v0
         vjump: float | None = None                # rectangular profile: velocity jumps to this
         if self._time_based:
@@ -300,7 +315,7 @@ class Firmware:
             if pv == 0:
                 self._hold(t, goal)
                 return
-            vl = self._get(44, 4)
+            vl = self._vl
             vm = (min(pv, vl) if vl > 0 else pv) * VEL_UNIT_PULSES
             if pa == 0:
                 vjump = _sign(d) * vm
@@ -471,14 +486,17 @@ class Firmware:
         self._last_instruction = now
 
     # ------------------------------------------------------------------ live registers
-    def _refresh(self) -> None:
-        """Write the physics-derived registers (120..147) for the present moment."""
+    def _refresh(self, lo: int = _LIVE_LO, hi: int = _LIVE_HI) -> None:
+        """Write the physics-derived registers overlapping addresses lo..hi (within 120..147) for now."""
         t = self._now()
         q, qdot = self._q, self._qdot
         r = self.regs
-        self._setv(120, 2, int(t * 1000.0 + 1e-6) % 32768)
         pres = self._present(q)
         vel = int(round(self._rev * qdot / VELOCITY_UNIT))
+        _PACK_II(r, 128, vel, pres)
+        if lo >= 128 and hi <= 135:
+            return
+        _PACK_H(r, 120, int(t * 1000.0 + 1e-6) % 32768)
         p, v, _ = self._traj(t)
         if self._torque:
             u, _, _ = self._pwm(t, q, qdot)
@@ -487,12 +505,10 @@ class Firmware:
         duty = u / 885.0
         load = (duty - self._rev * qdot / self.no_load_speed) if self._torque else 0.0
         self._setv(124, 2, int(round(u)))
-        if self.table.has("Present Current"):
+        if self._has_current:
             self._setv(126, 2, int(round(load * self.stall_current / CURRENT_UNIT)))
         else:
             self._setv(126, 2, int(round(load * 1000)))
-        self._setv(128, 4, vel)
-        self._setv(132, 4, pres)
         self._setv(136, 4, int(round(v / VEL_UNIT_PULSES)))
         self._setv(140, 4, int(round(p)))
         ongoing = bool(self._segs) and t < self._plan_end
@@ -517,21 +533,23 @@ class Firmware:
         if length <= 0 or address < 0 or address + length > TABLE_SIZE:
             self.last_error_message = f"read of {length} byte(s) at address {address} is outside the control table"
             return ERR_ACCESS, b""
-        owner = self.table.owner
-        if all(owner[a] < 0 for a in range(address, address + length)):
-            self.last_error_message = f"no control-table item at addresses {address}..{address + length - 1}"
+        end = address + length
+        gaps = self._gaps[end] - self._gaps[address]
+        if gaps == length:
+            self.last_error_message = f"no control-table item at addresses {address}..{end - 1}"
             return ERR_ACCESS, b""
-        if address <= _LIVE_HI and address + length > _LIVE_LO:
-            self._refresh()
-        elif address + length > INDIRECT_DATA_BASE:
-            pass
-        data = bytearray(self.regs[address:address + length])
-        for a in range(max(address, INDIRECT_DATA_BASE), min(address + length, INDIRECT_DATA_BASE + INDIRECT_COUNT)):
+        if address <= _LIVE_HI and end > _LIVE_LO:
+            self._refresh(address, end - 1)
+        if end <= INDIRECT_DATA_BASE and not gaps:
+            return ERR_OK, bytes(self.regs[address:end])
+        data = bytearray(self.regs[address:end])
+        for a in range(max(address, INDIRECT_DATA_BASE), min(end, INDIRECT_DATA_BASE + INDIRECT_COUNT)):
             n = a - INDIRECT_DATA_BASE
             target = self._get(INDIRECT_ADDRESS_BASE + 2 * n, 2)
             if _LIVE_LO <= target <= _LIVE_HI:
                 self._refresh()
             data[a - address] = self.regs[target] if 0 <= target < TABLE_SIZE else 0
+        owner = self.table.owner
         for i in range(length):
             if owner[address + i] < 0:
                 data[i] = 0
@@ -607,10 +625,18 @@ class Firmware:
         lo, hi = it.lo, it.hi
         a = it.address
         if a == 116:
-            if self.regs[11] == 3:
-                lo, hi = self._get(52, 4), self._get(48, 4)
+            if self._wd_tripped:
+                self.last_error_message = ("'Goal Position' refused: the Bus Watchdog expired; write 0 to "
+                                           "Bus Watchdog (98) to accept goals again")
+                return ERR_DATA_RANGE
+            if self._mode == 3:
+                lo, hi = self._pos_lo, self._pos_hi
             else:
                 lo, hi = -MULTITURN_MAX, MULTITURN_MAX
+            if v < lo or v > hi:
+                self.last_error_message = f"'Goal Position' = {v} is outside {lo}..{hi}"
+                return ERR_DATA_RANGE
+            return ERR_OK
         elif a == 100:
             lim = self._get(36, 2)
             lo, hi = -lim, lim
@@ -661,10 +687,22 @@ class Firmware:
             if err:
                 return err
         now = self._now()
+        reload = False
         for it, v in pairs:
             self._apply(it, v, now)
-        self._reload()
+            reload = reload or it.address in _RELOAD_ADDRS
+        if reload:
+            self._reload()
         return ERR_OK
+
+    def write_value(self, address: int, value: int) -> int:
+        """Write one whole item starting at ``address`` as an integer: same checks and effects as
+        :meth:`write` (the value wraps to the item's size, as the bytes on the wire would)."""
+        it = self.table.items.get(address)
+        if it is None or INDIRECT_DATA_BASE <= address < INDIRECT_DATA_BASE + INDIRECT_COUNT:
+            size = it.size if it is not None else 1
+            return self.write(address, (int(value) & ((1 << (8 * size)) - 1)).to_bytes(size, "little"))
+        return self._write_items([(it, it.decode(it.encode(int(value))))])
 
     def _apply(self, it: Item, v: int, now: float) -> None:
         a = it.address
@@ -678,7 +716,6 @@ class Firmware:
                 self._torque_off()
                 self._hold(now, float(self._present(self._q)))
         elif a == 116:
-            self._reload()
             if not self._torque and self.regs[10] & 8 and self.firmware_version >= 45 \
                     and not (self.regs[70] & self.regs[63]):
                 self.regs[64] = 1
@@ -701,12 +738,16 @@ class Firmware:
             self._hold(now, float(self._present(self._q)))
 
     def _torque_on(self, now: float) -> None:
-        """Torque on: Goal Position and the trajectory start at the present position."""
+        """Torque on: the profile starts at the present position, at rest, towards Goal Position.
+
+        (Goal Position is set to Present Position at power-on and reboot, so a servo switched on
+        without a goal write holds where it is.)
+        """
         pres = self._present(self._q)
-        self._setv(116, 4, pres)
         self._integ = 0.0
         self._sat_time = 0.0
         self._hold(now, float(pres))
+        self._plan(now, float(self._get(116, 4, True)))
         self._last_instruction = now
 
     # ------------------------------------------------------------------ instructions

@@ -1,0 +1,117 @@
+"""Real-time factor of the simulated gimbal (sim/), printed as medians.
+
+A 60 s trajectory (three joints, smooth multi-sine within the default config's limits),
+physics and firmware ticked every 1 ms, host goals written at 200 Hz:
+
+* ``mujoco in-engine``  — bare MuJoCo with <position>-style actuators, ctrl written at
+  200 Hz and ``mj_step(nstep=5)``: the ceiling for any firmware model on this machine;
+* ``world fast``        — World's default path (firmware law mapped onto the actuator,
+  stepped in C between events), goals written as Goal Position registers;
+* ``world per-step``    — the same with the firmware ticked in Python every step;
+* ``sim:// bus``        — SimBus end to end: write_goals + read_state + clock.sleep_until
+  every 5 ms (what the controller does).
+
+Run: ``.venv/bin/python benchmarks/bench_sim.py [--seconds 60] [--repeats 3]``.
+The machine is shared and noisy: figures are medians of ``--repeats`` runs.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import sys
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+
+from gimbalctl.bus import open_bus, rad_to_ticks  # noqa: E402
+from gimbalctl.config import default_config_path, load_config  # noqa: E402
+from gimbalctl_sim.world import World, mjcf_path  # noqa: E402
+
+RATE = 200.0
+
+
+def goals(t: float) -> tuple[float, float, float]:
+    """Joint goals (rad) at time t: a smooth multi-sine inside the default limits."""
+    return (1.5 * math.sin(0.5 * t) + 0.3 * math.sin(2.1 * t),
+            0.6 * math.sin(0.8 * t + 0.3) + 0.4,
+            0.5 * math.sin(1.3 * t + 1.0))
+
+
+def run_engine(cfg, seconds: float) -> float:
+    m = mujoco.MjModel.from_xml_path(str(mjcf_path(cfg)))
+    d = mujoco.MjData(m)
+    n = int(seconds * RATE)
+    k = int(round(1.0 / RATE / m.opt.timestep))
+    t0 = time.perf_counter()
+    for i in range(n):
+        g = goals(i / RATE)
+        d.act[0], d.act[1], d.act[2] = g
+        mujoco.mj_step(m, d, nstep=k)
+    return seconds / (time.perf_counter() - t0)
+
+
+def run_world(cfg, seconds: float, fast: bool) -> float:
+    w = World.from_config(cfg, fast=fast)
+    for fw in w.servos:
+        fw.write_value(64, 1)
+    n = int(seconds * RATE)
+    servos = w.servos
+    t0 = time.perf_counter()
+    for i in range(n):
+        t = i / RATE
+        for fw, q in zip(servos, goals(t)):
+            fw.note_instruction(t)
+            fw.write_value(116, rad_to_ticks(q))
+        w.advance_to(t + 1.0 / RATE)
+    return seconds / (time.perf_counter() - t0)
+
+
+def run_bus(cfg, seconds: float) -> float:
+    bus = open_bus("sim://", cfg)
+    try:
+        bus.configure()
+        bus.torque(True)
+        clock = bus.clock
+        n = int(seconds * RATE)
+        t0 = time.perf_counter()
+        for i in range(n):
+            t = i / RATE
+            bus.write_goals(goals(t))
+            bus.read_state()
+            clock.sleep_until(t + 1.0 / RATE)
+        return seconds / (time.perf_counter() - t0)
+    finally:
+        bus.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--config", default=str(default_config_path()))
+    a = ap.parse_args(argv)
+    cfg = load_config(a.config)
+    cases = [("mujoco in-engine", lambda: run_engine(cfg, a.seconds)),
+             ("world fast", lambda: run_world(cfg, a.seconds, True)),
+             ("world per-step", lambda: run_world(cfg, a.seconds, False)),
+             ("sim:// bus", lambda: run_bus(cfg, a.seconds))]
+    print(f"{a.seconds:g} s trajectory, 1 ms physics/firmware step, host writes at {RATE:g} Hz, "
+          f"median of {a.repeats} ({cfg.name})")
+    res = {}
+    for name, fn in cases:
+        rtf = statistics.median(fn() for _ in range(a.repeats))
+        res[name] = rtf
+        print(f"  {name:18s} {rtf:7.1f}x real time")
+    base = res["mujoco in-engine"]
+    print(f"  ratios to in-engine: world fast {res['world fast'] / base:.2f}, per-step "
+          f"{res['world per-step'] / base:.2f}, sim:// bus {res['sim:// bus'] / base:.2f}; "
+          f"target >= 200x: {'met' if res['world fast'] >= 200 else 'NOT met'} (world fast)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,249 @@
+"""``sim://`` — the ServoBus backend on the in-process simulated gimbal (sim time).
+
+URL: ``sim://?timestep=0.001&realtime=0&fast=1`` (options also as keywords of
+:func:`gimbalctl.bus.open_bus`). The bus talks to each servo's
+:class:`~gimbalctl_sim.firmware.Firmware` through its control-table registers,
+exactly as the Protocol 2.0 emulator serves them: a goal is a Goal Position
+register write, a read is Present Velocity/Position (128..135) and Hardware
+Error Status (70). Every transaction feeds the servo's bus watchdog.
+
+Time: :attr:`SimBus.clock` is sim time. ``clock.sleep_until(t)`` advances the
+world to ``t`` (as fast as it can, or paced to the wall clock with
+``realtime=1``); goals are held between writes; reads return the state at the
+transaction, quantised to register units.
+
+Differences from real servos that a user may notice: a goal a firmware refuses
+(e.g. after its bus watchdog expired) raises :class:`~gimbalctl.errors.BusError`
+here instead of being silently ignored as in a Sync Write; configure() does
+not arm the bus watchdog (the host cannot die without the simulation).
+"""
+from __future__ import annotations
+
+import time
+from typing import Any, Sequence
+
+from gimbalctl.bus import ADDR, Clock, ServoBus
+from gimbalctl.config import GimbalConfig
+from gimbalctl.errors import BusError, InputError, ProtocolError, ServoFault
+
+from .firmware import ERR_RESULT_FAIL, Firmware, PHYSICS, _COMMON_PHYSICS
+from .world import World
+
+__all__ = ["SimBus", "SimClock"]
+
+_OPTIONS = ("timestep", "realtime", "fast", "world", "firmware_version", "max_chunk")
+_ERRNAMES = {1: "Result Fail", 2: "Instruction Error", 3: "CRC Error", 4: "Data Range Error",
+             5: "Data Length Error", 6: "Data Limit Error", 7: "Access Error"}
+
+
+class SimClock(Clock):
+    """Sim time of a :class:`World`: ``sleep_until(t)`` steps the world to ``t`` (s).
+
+    With ``realtime=True`` it also waits for the wall clock (interactive use).
+    """
+
+    def __init__(self, world: World, realtime: bool = False):
+        self.world = world
+        self._realtime = bool(realtime)
+        self._anchor: tuple[float, float] | None = None   # (sim, wall) at the first sleep
+
+    def now(self) -> float:
+        return self.world.time
+
+    def sleep_until(self, t: float) -> None:
+        if self._realtime:
+            if self._anchor is None:
+                self._anchor = (self.world.time, time.perf_counter())
+            s0, w0 = self._anchor
+            self.world.advance_to(t)
+            wall = w0 + (t - s0)
+            while True:
+                d = wall - time.perf_counter()
+                if d <= 0:
+                    break
+                time.sleep(d - 0.0003 if d > 0.0006 else 0)
+        else:
+            self.world.advance_to(t)
+
+    @property
+    def realtime(self) -> bool:
+        return self._realtime
+
+
+def _opt_bool(options: dict[str, Any], key: str, default: bool) -> bool:
+    v = options.pop(key, default)
+    if isinstance(v, bool):
+        return v
+    s = str(v).strip().lower()
+    if s in ("1", "true", "yes", "on"):
+        return True
+    if s in ("0", "false", "no", "off"):
+        return False
+    raise InputError(f"sim:// option {key}={v!r}: expected 0 or 1")
+
+
+def _opt_float(options: dict[str, Any], key: str, default: float) -> float:
+    v = options.pop(key, default)
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        raise InputError(f"sim:// option {key}={v!r}: expected a number") from None
+
+
+class SimBus(ServoBus):
+    """The simulated gimbal as a ServoBus. ``world`` (a :class:`World`) is public for tests and renders."""
+
+    scheme = "sim"
+
+    def __init__(self, config: GimbalConfig, path: str = "", **options: Any):
+        super().__init__(config, **options)
+        opts = dict(options)
+        opts.pop("config", None)          # sim://?config=... is resolved by the caller
+        if path not in ("", "/"):
+            raise InputError(f"sim:// takes no path (got {path!r}); options go in the query, "
+                             "e.g. sim://?timestep=0.001&realtime=0")
+        world = opts.pop("world", None)
+        timestep = _opt_float(opts, "timestep", 0.001)
+        realtime = _opt_bool(opts, "realtime", False)
+        fast = _opt_bool(opts, "fast", True)
+        max_chunk = _opt_float(opts, "max_chunk", 0.01)
+        fwv = int(_opt_float(opts, "firmware_version", 52))
+        physics_keys = set(next(iter(PHYSICS.values()))) | set(_COMMON_PHYSICS)
+        physics = {k: _opt_float(opts, k, 0.0) for k in list(opts) if k in physics_keys}
+        if opts:
+            raise InputError(f"sim:// option(s) {', '.join(sorted(opts))} unknown; known: "
+                             f"{', '.join(_OPTIONS)} and firmware physics {', '.join(sorted(physics_keys))}")
+        if world is None:
+            world = World.from_config(config, timestep=timestep, fast=fast, firmware_version=fwv,
+                                      max_chunk=max_chunk, **physics)
+        elif not isinstance(world, World):
+            raise InputError(f"sim:// option world: expected a gimbalctl_sim.world.World, got {type(world).__name__}")
+        self.world: World = world
+        self._clock = SimClock(world, realtime)
+        self._goal_sent: tuple[int, ...] | None = None
+        self._by_id: dict[int, Firmware] = {}
+
+    @property
+    def clock(self) -> Clock:
+        return self._clock
+
+    # ------------------------------------------------------------------ helpers
+    def _fw(self, servo_id: int) -> Firmware:
+        fw = self._by_id.get(servo_id)
+        if fw is not None and fw.id == servo_id:
+            return fw
+        self._by_id = {f.id: f for f in self.world.servos}
+        for fw in self.world.servos:
+            if fw.id == servo_id:
+                return fw
+        raise BusError(f"sim://: no servo with id {servo_id} answers "
+                       f"(ids on the bus: {', '.join(str(f.id) for f in self.world.servos)})")
+
+    def _joint_fw(self) -> list[Firmware]:
+        return [self._fw(j.id) for j in self.config.joints]
+
+    def _raise(self, fw: Firmware, err: int, what: str) -> None:
+        if err == ERR_RESULT_FAIL and fw.hardware_error:
+            raise ServoFault(f"servo {fw.id}: {what}: {fw.last_error_message}",
+                             servo_id=fw.id, bits=fw.hardware_error)
+        raise ProtocolError(f"servo {fw.id}: {what}: {_ERRNAMES.get(err, err)} ({fw.last_error_message})",
+                            servo_id=fw.id, error=err)
+
+    # ------------------------------------------------------------------ hooks
+    def _open(self) -> None:
+        for j in self.config.joints:
+            fw = self._fw(j.id)
+            if fw.table.model_number != j.model.model_number:
+                raise BusError(f"servo {j.id} (joint {j.name}) is a {fw.model}, the config expects {j.servo}")
+        self._goal_sent = None
+
+    def _close(self) -> None:
+        pass
+
+    def _configure(self) -> None:
+        now = self.world.time
+        for i, j in enumerate(self.config.joints):
+            fw = self._fw(j.id)
+            want = [(ADDR.OPERATING_MODE, 1, j.mode), (ADDR.DRIVE_MODE, 1, 0)]
+            if j.mode == 3:
+                want += [(ADDR.MIN_POSITION_LIMIT, 4, self._tick_lo[i]),
+                         (ADDR.MAX_POSITION_LIMIT, 4, self._tick_hi[i])]
+            for a, n, v in want:
+                fw.note_instruction(now)
+                if fw.reg(fw.table.item_at(a).name) != v:  # type: ignore[union-attr]
+                    err = fw.write_value(a, v)
+                    if err:
+                        self._raise(fw, err, f"configure address {a}")
+
+    def _set_torque(self, on: bool) -> None:
+        now = self.world.time
+        fws = self._joint_fw()
+        if on and self._goal_sent is None:
+            # nobody set a goal yet: hold where the servos are (as the dxl:// backend does)
+            pos = [fw.reg("Present Position") for fw in fws]
+            self._write_goal_ticks([min(max(p, lo), hi) for p, lo, hi in zip(pos, self._tick_lo, self._tick_hi)])
+        first: BusError | None = None
+        for fw in fws:
+            fw.note_instruction(now)
+            err = fw.write_value(ADDR.TORQUE_ENABLE, 1 if on else 0)
+            if err:
+                try:
+                    self._raise(fw, err, f"torque {'on' if on else 'off'}")
+                except BusError as e:
+                    first = first or e
+        if first is not None:
+            if on:
+                for fw in fws:
+                    fw.write_value(ADDR.TORQUE_ENABLE, 0)
+            raise first
+
+    def _write_goal_ticks(self, ticks: Sequence[int]) -> None:
+        now = self.world.time
+        for fw, tk in zip(self._joint_fw(), ticks):
+            fw.note_instruction(now)
+            err = fw.write_value(ADDR.GOAL_POSITION, tk)
+            if err:
+                self._raise(fw, err, f"goal position {tk}")
+        self._goal_sent = tuple(ticks)
+
+    def _read_raw(self) -> tuple[Sequence[int], Sequence[int], Sequence[int], float]:
+        now = self.world.time
+        pos, vel, errs = [], [], []
+        for fw in self._joint_fw():
+            fw.note_instruction(now)
+            err, data = fw.read(ADDR.PRESENT_VELOCITY, 8)
+            if err:
+                self._raise(fw, err, "read present velocity/position")
+            vel.append(int.from_bytes(data[0:4], "little", signed=True))
+            pos.append(int.from_bytes(data[4:8], "little", signed=True))
+            errs.append(fw.hardware_error)
+        return pos, vel, errs, now
+
+    def _read_reg(self, servo_id: int, address: int, size: int) -> int:
+        fw = self._fw(servo_id)
+        fw.note_instruction(self.world.time)
+        err, data = fw.read(address, size)
+        if err:
+            self._raise(fw, err, f"read {size} byte(s) at {address}")
+        it = fw.table.item_at(address)
+        signed = it.signed if it is not None and it.size == size else size == 4
+        return int.from_bytes(data, "little", signed=signed)
+
+    def _write_reg(self, servo_id: int, address: int, size: int, value: int) -> None:
+        if size not in (1, 2, 4):
+            raise InputError(f"register size must be 1, 2 or 4 bytes, got {size}")
+        if not -(1 << (8 * size - 1)) <= value < (1 << (8 * size)):
+            raise InputError(f"value {value} does not fit in {size} byte(s)")
+        fw = self._fw(servo_id)
+        fw.note_instruction(self.world.time)
+        err = fw.write(address, (value & ((1 << (8 * size)) - 1)).to_bytes(size, "little"))
+        if err:
+            self._raise(fw, err, f"write {value} at {address}")
+        if address == ADDR.GOAL_POSITION and self._goal_sent is None:
+            self._goal_sent = ()          # the user set a goal: torque on must not replace it
+
+    def _reboot(self, servo_id: int) -> None:
+        fw = self._fw(servo_id)
+        fw.note_instruction(self.world.time)
+        fw.reboot()
+        self._goal_sent = None
