@@ -60,7 +60,7 @@ from .config import GimbalConfig, load_config
 from .errors import InfeasibleError, InputError, UnreachableError
 
 __all__ = [
-    "Gimbal", "NEAR_LOCK", "FREE_TOL", "Report", "JointPeak", "Violation", "Keyhole",
+    "Gimbal", "NEAR_LOCK", "FREE_TOL", "LIMIT_SLACK", "Report", "JointPeak", "Violation", "Keyhole",
     "check_path", "retime", "Retimed", "path_speed",
 ]
 
@@ -76,6 +76,9 @@ INF = math.inf
 NEAR_LOCK = 2e-3
 #: rad: orientation error accepted when the free combination is held near the lock.
 FREE_TOL = 1e-13
+#: rad: a solution this close beyond a limit (round-off of an angle exactly at the limit)
+#: counts as inside and is returned exactly at the limit.
+LIMIT_SLACK = 1e-12
 
 _floor = math.floor
 _atan2 = math.atan2
@@ -265,6 +268,24 @@ class Gimbal:
         x = np.abs(np.cos(th1)) if not self.symmetric else np.abs(np.sin(th1))
         return np.arcsin(np.minimum(x, 1.0))
 
+    def jacobian(self, q: ArrayLike) -> Array:
+        """Spatial Jacobian (3, 3) at one joint state: column i is the base-frame axis of
+        joint i times its direction, so ω = J · q̇ (rad/s)."""
+        th = self._theta(q).reshape(3)
+        cols = []
+        R = np.eye(3)
+        for n in range(3):
+            e = np.zeros(3)
+            e[self.axes[n]] = 1.0
+            cols.append(R @ e * self.directions[n])
+            R = R @ so3.axis_rotation(self.axes[n], th[n])
+        return np.stack(cols, axis=1)
+
+    def joint_rates(self, q: ArrayLike, omega: ArrayLike) -> Array:
+        """Joint velocities (3,) rad/s producing base-frame angular velocity ``omega`` at
+        state ``q`` (least squares at exact lock)."""
+        return np.linalg.lstsq(self.jacobian(q), np.asarray(omega, dtype=float), rcond=1e-15)[0]
+
     # ------------------------------------------------------------------ decomposition (scalar)
 
     def _stateless(self, w: float, x: float, y: float, z: float
@@ -294,18 +315,23 @@ class Gimbal:
 
     @staticmethod
     def _rep(x: float, p: float, lo: float, hi: float) -> float | None:
-        """The 2π repetition of angle x inside [lo, hi] nearest p (None if there is none)."""
+        """The 2π repetition of angle x inside [lo, hi] nearest p (None if there is none);
+        within LIMIT_SLACK beyond a limit counts as on it."""
         y = x + TWO_PI * _floor((p - x) * INV_TWO_PI + 0.5)
         if y > hi:
-            y -= TWO_PI * math.ceil((y - hi) * INV_TWO_PI)
-            if y > hi:
+            y -= TWO_PI * math.ceil((y - hi - LIMIT_SLACK) * INV_TWO_PI)
+            if y > hi + LIMIT_SLACK:
                 y -= TWO_PI
-            return y if y >= lo else None
+            if y > hi:
+                y = hi
+            return y if y >= lo - LIMIT_SLACK else None
         if y < lo:
-            y += TWO_PI * math.ceil((lo - y) * INV_TWO_PI)
-            if y < lo:
+            y += TWO_PI * math.ceil((lo - LIMIT_SLACK - y) * INV_TWO_PI)
+            if y < lo - LIMIT_SLACK:
                 y += TWO_PI
-            return y if y <= hi else None
+            if y < lo:
+                y = lo
+            return y if y <= hi + LIMIT_SLACK else None
         return y
 
     def _branches(self, e0: float, e1: float, e2: float) -> tuple[tuple[float, float, float], ...]:
@@ -347,7 +373,8 @@ class Gimbal:
         kappa = _sin(0.5 * delta)
         wdw = FREE_TOL / kappa if kappa > 0.0 else INF
         lo, hi = self._glo, self._ghi
-        l0, l2, h0, h2 = lo[0], lo[2], hi[0], hi[2]
+        l0, l2 = lo[0] - LIMIT_SLACK, lo[2] - LIMIT_SLACK
+        h0, h2 = hi[0] + LIMIT_SLACK, hi[2] + LIMIT_SLACK
         Sp = p0 + sigma * p2
         Fp = p0 - sigma * p2
         if sigma > 0:
@@ -391,7 +418,7 @@ class Gimbal:
                         t0 = 0.5 * (S + F)
                         t2 = 0.5 * sigma * (S - F)
                         best_cost = cost
-                        best = (min(max(t0, l0), h0), m1, min(max(t2, l2), h2))
+                        best = (min(max(t0, lo[0]), hi[0]), m1, min(max(t2, lo[2]), hi[2]))
                 if not inside and (s + TWO_PI * (m0 - d) < Smin) and (s + TWO_PI * (m0 + d) > Smax):
                     break
                 d += 1
@@ -574,7 +601,8 @@ class Gimbal:
         A, B, delta = self._stateless_array(Q)
         P = self._prev_theta(q0)
         near = np.flatnonzero(delta < NEAR_LOCK).tolist()
-        lo, hi = self._glo, self._ghi
+        lo = [x - LIMIT_SLACK for x in self._glo]
+        hi = [x + LIMIT_SLACK for x in self._ghi]
         # branch flips between consecutive samples do not depend on the state
         cost_same = np.zeros(N - 1)
         cost_flip = np.zeros(N - 1)
@@ -770,9 +798,12 @@ class Violation:
 
 @dataclass(frozen=True)
 class Keyhole:
-    """A passage near gimbal lock: closest approach ``delta`` (rad) at ``time`` (s), the path's
-    angular speed there (rad/s), the outer-joint speed it implies (path speed / sin δ) and the
-    peak outer-joint speed actually sampled in the passage (rad/s)."""
+    """A passage near gimbal lock: closest sampled approach ``delta`` (rad) at ``time`` (s),
+    the path's angular speed there (rad/s), the outer-joint speed the continuous path needs
+    there, ``predicted_speed`` = |J(q)⁻¹ω| of the outer joints (= path speed / sin δ for a
+    path passing by the lock, ≈ 0 for one heading straight through it), and the peak
+    outer-joint speed between the samples of the passage, ``peak_speed`` (rad/s).
+    ``feasible`` judges the sampled peak (what the servos are sent)."""
 
     time: float
     t_start: float
@@ -860,7 +891,7 @@ class Report:
                 f"keyhole at {k.time:.3f} s: δ = {d(k.delta):.3f} deg from lock, path speed "
                 f"{d(k.path_speed):.1f} deg/s → {k.joint} needs ≈ {d(k.predicted_speed):.0f} deg/s "
                 f"(sampled peak {d(k.peak_speed):.0f}, limit {d(k.speed_limit):.0f})"
-                + ("" if k.feasible else "  INFEASIBLE"))
+                + ("" if k.feasible else "  EXCEEDS THE LIMIT"))
         for v in self.violations:
             unit = {"velocity": "deg/s", "acceleration": "deg/s²", "position": "deg"}[v.kind]
             lines.append(f"infeasible: {v.joint} {v.kind} {d(v.peak):.1f} {unit} > limit "
@@ -879,6 +910,12 @@ def _runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
     m = np.concatenate(([False], mask, [False]))
     edges = np.flatnonzero(m[1:] != m[:-1])
     return list(zip(edges[0::2].tolist(), edges[1::2].tolist()))
+
+
+def _omega(gimbal: Gimbal, qa: Array, qb: Array, dt: float) -> Array:
+    """Base-frame angular velocity (rad/s) carrying fk(qa) to fk(qb) in dt."""
+    Ra, Rb = gimbal.fk(qa), gimbal.fk(qb)
+    return so3.matrix_to_rotvec(Rb @ Ra.T, validate=False) / dt
 
 
 def path_speed(gimbal: Gimbal, times: ArrayLike, joints: ArrayLike) -> Array:
@@ -943,21 +980,20 @@ def check_path(gimbal: Gimbal, times: ArrayLike, joints: ArrayLike) -> Report:
             viol.append(Violation(names[n], "position", float(t[s]), float(t[e - 1]), float(t[k]),
                                   float(J[k, n]), hi if J[k, n] > hi else lo, float(ex)))
     keyholes = []
-    if len(t) >= 2:
+    if len(t) >= 3:
         delta = gimbal.singularity_distance(J)
         w = path_speed(gimbal, t, J)
         outer = np.maximum(np.abs(V[:, 0]), np.abs(V[:, 2]))
         for s, e in _runs(delta < KEYHOLE_DELTA):
-            k = s + int(np.argmin(delta[s:e]))
-            # path speed at the closest approach (mean of the neighbouring intervals)
-            ks = [i for i in (k - 1, k) if 0 <= i < len(w)]
-            ws = float(np.mean(w[ks]))
+            k = min(max(s + int(np.argmin(delta[s:e])), 1), len(t) - 2)
+            ws = 0.5 * float(w[k - 1] + w[k])
             dk = float(delta[k])
+            need = gimbal.joint_rates(J[k], _omega(gimbal, J[k - 1], J[k + 1], float(t[k + 1] - t[k - 1])))
             vs, ve = max(s - 1, 0), min(e, len(V))
             pk = float(outer[vs:ve].max()) if ve > vs else 0.0
-            jn = 0 if (ve > vs and np.abs(V[vs:ve, 0]).max() >= np.abs(V[vs:ve, 2]).max()) else 2
+            jn = 0 if abs(need[0]) >= abs(need[2]) else 2
             keyholes.append(Keyhole(float(t[k]), float(t[s]), float(t[e - 1]), dk, ws,
-                                    ws / math.sin(dk) if dk > 0 else INF, pk, names[jn],
+                                    float(max(abs(need[0]), abs(need[2]))), pk, names[jn],
                                     float(min(gimbal.max_velocity[0], gimbal.max_velocity[2]))))
     viol.sort(key=lambda v: (v.t_start, v.joint))
     return Report(float(t[-1] - t[0]) if len(t) else 0.0, len(t), tuple(peaks), tuple(viol),
