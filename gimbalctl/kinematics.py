@@ -86,6 +86,20 @@ _hypot = math.hypot
 _sin = math.sin
 
 
+def _rep_out(y: float, lo: float, hi: float) -> float | None:
+    """y is the repetition nearest the previous angle but outside [lo, hi] (limits already
+    widened by LIMIT_SLACK): the nearest repetition inside — the long way — or None."""
+    if y > hi:
+        y -= TWO_PI * math.ceil((y - hi) * INV_TWO_PI)
+        if y > hi:
+            y -= TWO_PI
+        return y if y >= lo else None
+    y += TWO_PI * math.ceil((lo - y) * INV_TWO_PI)
+    if y < lo:
+        y += TWO_PI
+    return y if y <= hi else None
+
+
 def _deg(x: float) -> str:
     return f"{math.degrees(x):.2f}°"
 
@@ -157,6 +171,9 @@ class Gimbal:
         # parity a0·(a1 × a2) of a Tait-Bryan sequence
         self._eps = (a0 - a1) * (a1 - a2) * (a2 - a0) // 2 if not self.symmetric else 0
         self._rest = tuple(min(max(0.0, self.lower[n]), self.upper[n]) for n in range(3))
+        self._fast = self._make_fast()
+        # the control loop calls solve_quat every cycle: skip the method layer
+        self.solve_quat = self._fast  # type: ignore[method-assign]
 
     # ------------------------------------------------------------------ construction
 
@@ -508,22 +525,107 @@ class Gimbal:
         (it is normalised implicitly); ``previous`` None means :attr:`rest`.
         Raises ``UnreachableError`` when no solution lies inside the limits.
         """
-        w, x, y, z = q
-        n = w * w + x * x + y * y + z * z
-        if not 1e-12 < n < 1e12:
-            raise InputError(f"q: expected a non-zero finite quaternion (w, x, y, z), got {tuple(q)!r}")
-        if previous is None:
-            previous = self._rest
-        s, zz = self.directions, self.zeros
-        p0, p1, p2 = previous
-        t = self._solve_theta(w, x, y, z, s[0] * (p0 - zz[0]), s[1] * (p1 - zz[1]), s[2] * (p2 - zz[2]))
-        lo, hi = self.lower, self.upper
-        a = zz[0] + s[0] * t[0]
-        b = zz[1] + s[1] * t[1]
-        c = zz[2] + s[2] * t[2]
-        return (lo[0] if a < lo[0] else hi[0] if a > hi[0] else a,
-                lo[1] if b < lo[1] else hi[1] if b > hi[1] else b,
-                lo[2] if c < lo[2] else hi[2] if c > hi[2] else c)
+        return self._fast(q, previous)
+
+    def _make_fast(self) -> Callable[[Sequence[float], Sequence[float] | None], tuple[float, float, float]]:
+        """The scalar solver with every constant bound in a closure (no attribute look-ups)."""
+        I, J, K, sg, eps, symmetric = self._I, self._J, self._K, self._bv_sign, self._eps, self.symmetric
+        s0, s1, s2 = (float(x) for x in self.directions)
+        z0, z1, z2 = self.zeros
+        L0, L1, L2 = (x - LIMIT_SLACK for x in self._glo)
+        H0, H1, H2 = (x + LIMIT_SLACK for x in self._ghi)
+        ql0, ql1, ql2 = self.lower
+        qh0, qh1, qh2 = self.upper
+        rest = self._rest
+        near = self._solve_near
+        unreachable = self._unreachable
+        atan2, hypot, floor = math.atan2, math.hypot, math.floor
+        tp, itp, pi, hp = TWO_PI, INV_TWO_PI, PI, HALF_PI
+        near_lock = NEAR_LOCK
+
+        def fast(q: Sequence[float], previous: Sequence[float] | None) -> tuple[float, float, float]:
+            w, x, y, z = q
+            n = w * w + x * x + y * y + z * z
+            if not 1e-12 < n < 1e12:
+                raise InputError(f"q: expected a non-zero finite quaternion (w, x, y, z), got {tuple(q)!r}")
+            p0, p1, p2 = rest if previous is None else previous
+            p0 = s0 * (p0 - z0)
+            p1 = s1 * (p1 - z1)
+            p2 = s2 * (p2 - z2)
+            qq = (w, x, y, z)
+            qi, qj, qk = qq[I], qq[J], qq[K]
+            if symmetric:
+                a, b, c, d = w, qi, qj, qk * sg
+            else:
+                ks = qk * sg
+                a, b, c, d = w - qj, qi + ks, qj + w, ks - qi
+            hab = hypot(a, b)
+            hcd = hypot(c, d)
+            mid = 2.0 * atan2(hcd, hab)
+            hs = atan2(b, a)
+            hd = atan2(d, c)
+            if symmetric:
+                e0, e1, e2 = hs + hd, mid, hs - hd
+                e1b = -mid
+                delta = e1 if e1 < hp else pi - e1
+            else:
+                e0, e1, e2 = (hs + hd) * sg, mid - hp, hs - hd
+                e1b = pi - e1
+                delta = hp - (e1 if e1 >= 0.0 else -e1)
+            if delta < near_lock:
+                if hab < hcd:
+                    delta = 2.0 * atan2(hab, hcd)
+                else:
+                    delta = 2.0 * atan2(hcd, hab)
+                sigma = (1 if hcd < hab else -1) if symmetric else (eps if hcd > hab else -eps)
+                t = near(e0, e1, e2, delta, sigma, p0, p1, p2, None)
+                t0, t1, t2 = t
+            else:
+                # branch A
+                best = None
+                m = e1 + tp * floor((p1 - e1) * itp + 0.5)
+                if not (L1 <= m <= H1):
+                    m = _rep_out(m, L1, H1)
+                if m is not None:
+                    a0 = e0 + tp * floor((p0 - e0) * itp + 0.5)
+                    if not (L0 <= a0 <= H0):
+                        a0 = _rep_out(a0, L0, H0)
+                    if a0 is not None:
+                        a2 = e2 + tp * floor((p2 - e2) * itp + 0.5)
+                        if not (L2 <= a2 <= H2):
+                            a2 = _rep_out(a2, L2, H2)
+                        if a2 is not None:
+                            best = (a0, m, a2)
+                            cost = (a0 - p0) ** 2 + (m - p1) ** 2 + (a2 - p2) ** 2
+                # branch B
+                m = e1b + tp * floor((p1 - e1b) * itp + 0.5)
+                if not (L1 <= m <= H1):
+                    m = _rep_out(m, L1, H1)
+                if m is not None and (best is None or (m - p1) ** 2 < cost):
+                    b0 = e0 + pi
+                    b0 += tp * floor((p0 - b0) * itp + 0.5)
+                    if not (L0 <= b0 <= H0):
+                        b0 = _rep_out(b0, L0, H0)
+                    if b0 is not None:
+                        b2 = e2 + pi
+                        b2 += tp * floor((p2 - b2) * itp + 0.5)
+                        if not (L2 <= b2 <= H2):
+                            b2 = _rep_out(b2, L2, H2)
+                        if b2 is not None:
+                            if best is None or (b0 - p0) ** 2 + (m - p1) ** 2 + (b2 - p2) ** 2 < cost:
+                                best = (b0, m, b2)
+                if best is None:
+                    raise unreachable(e0, e1, e2, (p0, p1, p2), None)
+                t0, t1, t2 = best
+            r0 = z0 + s0 * t0
+            r1 = z1 + s1 * t1
+            r2 = z2 + s2 * t2
+            return (ql0 if r0 < ql0 else qh0 if r0 > qh0 else r0,
+                    ql1 if r1 < ql1 else qh1 if r1 > qh1 else r1,
+                    ql2 if r2 < ql2 else qh2 if r2 > qh2 else r2)
+
+        fast.__doc__ = Gimbal.solve_quat.__doc__
+        return fast
 
     def solve(self, R: ArrayLike, previous: Sequence[float] | None = None) -> Array:
         """Joint angles (3,) rad for rotation matrix ``R`` (3, 3), nearest ``previous``.
