@@ -21,6 +21,7 @@ from gimbalctl.protocol2 import (
     instruction_packet, parse_fast_read_reply, read_packet, sync_read_params,
 )
 from gimbalctl_sim.emulator import Emulator, Fault, parse_faults
+from gimbalctl_sim.world import World
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
@@ -31,12 +32,6 @@ OP_MODE, RDT, HOMING = 11, 9, 20
 
 
 def _world(config):
-    try:
-        from gimbalctl_sim.world import World
-    except ImportError:  # TEMP until world.py lands
-        sys.path.insert(0, "/tmp/emu")
-        from fake2 import FakeWorld
-        return FakeWorld(config)
     return World.from_config(config)
 
 
