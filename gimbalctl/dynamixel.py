@@ -18,13 +18,16 @@ query or keyword arguments to :func:`gimbalctl.bus.open_bus`):
                    at most once per ``recover_interval_s`` (10) per servo
 =================  ==========================================================
 
-What goes over the wire (dynamixel-sdk 4.1.0 gets two things wrong, see
-``reference/dynamixel-protocol2.md``): the SDK's :class:`PortHandler` opens
-the port and its PacketHandler does pings, plain reads and reboots; every
-*write* is framed by :mod:`gimbalctl.protocol2`, because the SDK does not
-byte-stuff what it sends, and the per-cycle fast sync read is sent and parsed
-here too, because the SDK's group reads throw each servo's error byte (and its
-Alert bit) away.
+What goes over the wire: the SDK's :class:`PortHandler` opens the port (and
+its ``LATENCY_TIMER`` constant, which sizes every SDK packet timeout, is set to
+the latency timer); ``scan --method broadcast`` uses its broadcastPing. Every
+packet of the bus itself is framed and parsed by :mod:`gimbalctl.protocol2`,
+because dynamixel-sdk 4.1.0 does not byte-stuff what it sends (a goal of
+−131073 = ``FF FF FD FF`` would go out corrupt) and its group reads throw each
+servo's error byte, Alert bit included, away. Replies are awaited with
+``poll()`` rather than the SDK's busy loop, which starves an emulator sharing
+the process (measured over the pty: p99 2.8 ms and 8 timeouts in 3000 reads
+with the SDK's readTxRx, p99 0.19 ms and none this way).
 
 Start-up (:meth:`DynamixelBus.open`): the USB latency timer is set to 1 ms via
 sysfs where the adapter exposes it; every configured id is pinged (a missing
@@ -269,8 +272,10 @@ class DynamixelPort:
     ``ProtocolError``, ``BusError``); none returns a placeholder value.
     """
 
-    def __init__(self, path: str, baud: int, *, latency_ms: int = 1, timeout_ms: float | None = None):
+    def __init__(self, path: str, baud: int, *, latency_ms: int = 1, timeout_ms: float | None = None,
+                 retries: int = 2):
         self.path = path
+        self.retries = retries           # extra attempts of a read or write without a reply
         self.baud = _check_baud(int(baud), f"dxl://{path}")
         self.latency_ms = latency_ms
         self.latency_note = ""
@@ -388,25 +393,16 @@ class DynamixelPort:
             buf += chunk
         return True
 
-    def recv_status(self, servo_id: int, deadline: float, reader: "_StatusReader | None" = None) -> p2.Packet | None:
-        """The next status packet from ``servo_id`` before ``deadline``, or None.
-
-        Packets from other ids are skipped; pass one ``reader`` to several calls to keep
-        packets that arrived together (the replies of a sync read).
-        """
-        reader = reader or _StatusReader()
-        pkt = reader.take(servo_id)
-        if pkt is not None:
-            return pkt
-        fd, poll = self._fd, self._poll
+    def pump(self, reader: "_StatusReader", deadline: float) -> bool:
+        """Feed one chunk of input into ``reader``; False once ``deadline`` (perf_counter s) passed."""
         while True:
             rem = deadline - time.perf_counter()
             if rem <= 0:
-                return None
-            if not poll.poll(rem * 1e3):
+                return False
+            if not self._poll.poll(rem * 1e3):
                 continue
             try:
-                chunk = os.read(fd, 4096)
+                chunk = os.read(self._fd, 4096)
             except BlockingIOError:
                 continue
             except OSError as e:
@@ -414,37 +410,46 @@ class DynamixelPort:
                     continue
                 raise BusError(f"dxl://{self.path}: read failed ({e.strerror or e}); "
                                "was the adapter unplugged?") from None
+            if not chunk:
+                raise BusError(f"dxl://{self.path}: device disconnected")
             reader.feed(chunk)
+            return True
+
+    def recv_status(self, servo_id: int, deadline: float, reader: "_StatusReader | None" = None) -> p2.Packet | None:
+        """The next status packet from ``servo_id`` before ``deadline``, or None.
+
+        Packets from other ids are skipped; pass one ``reader`` to several calls to keep
+        packets that arrived together (the replies of a sync read).
+        """
+        reader = reader or _StatusReader()
+        while True:
             pkt = reader.take(servo_id)
             if pkt is not None:
                 return pkt
+            if not self.pump(reader, deadline):
+                return None
 
     # ----------------------------------------------------------- the SDK, in one place
-    def sdk_call(self, fn: Callable[..., tuple], servo_id: int, what: str, *args: Any) -> tuple[Any, int]:
-        """Run one SDK packet-handler call; its result tuple becomes an exception here and only here.
-
-        Returns ``(value, error byte)``; the Alert bit (0x80) is left to the caller.
-        """
-        self._need_open()
-        h = self.handler
-        h.is_using = False          # a call interrupted by Ctrl-C must not leave the port "busy"
-        try:
-            out = fn(h, servo_id, *args)
-        except (OSError, IndexError) as e:
-            raise BusError(f"dxl://{self.path}: servo {servo_id}: {what}: {e}") from None
-        if len(out) == 3:
-            value, result, error = out
-        else:
-            (result, error), value = out, None
+    def sdk_result(self, result: int, error: int, servo_id: int, what: str) -> None:
+        """An SDK ``(result, error)`` pair becomes an exception here and only here."""
         if result != sdk.COMM_SUCCESS:
             msg = f"servo {servo_id}: {what}: {_SDK_COMM.get(result, f'SDK result {result}')}"
             if result in (sdk.COMM_RX_TIMEOUT, sdk.COMM_RX_FAIL):
                 raise BusTimeoutError(msg, servo_id=servo_id)
             if result == sdk.COMM_RX_CORRUPT:
                 raise ProtocolError(msg, servo_id=servo_id)
-            raise BusError(msg)
+            raise BusError(f"dxl://{self.path}: {msg}")
         _check_status_error(error, servo_id, what)
-        return value, error
+
+    def broadcast_ping(self) -> dict[int, tuple[int, int]]:
+        """The SDK's broadcastPing (waits its full window): ``{id: (model number, firmware)}``."""
+        self._need_open()
+        self.handler.is_using = False   # a call interrupted by Ctrl-C must not leave the port "busy"
+        data, result = self.packet.broadcastPing(self.handler)
+        if result == sdk.COMM_RX_TIMEOUT and not data:
+            return {}                   # nobody there: not an error for a scan
+        self.sdk_result(result, 0, p2.BROADCAST_ID, "broadcast ping")
+        return {int(i): (int(m), int(fw)) for i, (m, fw) in data.items()}
 
     # ----------------------------------------------------------- transactions
     def ping(self, servo_id: int, timeout: float | None = None) -> tuple[int, int, int] | None:
@@ -463,21 +468,28 @@ class DynamixelPort:
                                 servo_id=servo_id)
         return st.params[0] | st.params[1] << 8, st.params[2], st.error
 
-    def read(self, servo_id: int, address: int, size: int, retries: int = 1) -> tuple[int, int]:
-        """Read one item with the SDK: ``(value, error byte)``; 4-byte items are signed."""
-        fn = {1: self.packet.read1ByteTxRx, 2: self.packet.read2ByteTxRx, 4: self.packet.read4ByteTxRx}.get(size)
-        if fn is None:
+    def read(self, servo_id: int, address: int, size: int, retries: int | None = None) -> tuple[int, int]:
+        """Read one item: ``(value, error byte)``; 4-byte items are signed. Never a placeholder:
+        no answer → :class:`BusTimeoutError`, an error status → :class:`ProtocolError`."""
+        if size not in (1, 2, 4):
             raise InputError(f"read of address {address}: size {size} must be 1, 2 or 4")
-        for attempt in range(retries + 1):
-            try:
-                value, error = self.sdk_call(fn, servo_id, f"read of address {address} ({size} bytes)", address)
-                return _signed(value, size), error
-            except (BusTimeoutError, ProtocolError) as e:
-                if attempt >= retries or getattr(e, "error", None):
-                    raise
-        raise AssertionError("unreachable")  # pragma: no cover
+        pkt = p2.instruction_packet(servo_id, p2.Inst.READ, struct.pack("<HH", address, size))
+        what = f"read of address {address} ({size} bytes)"
+        timeout = self.reply_timeout(len(pkt), 11 + size)
+        for _attempt in range((self.retries if retries is None else retries) + 1):
+            self.flush_input()
+            self.send(pkt)
+            st = self.recv_status(servo_id, time.perf_counter() + timeout)
+            if st is None:
+                continue
+            _check_status_error(st.error, servo_id, what)
+            if len(st.params) != size:
+                raise ProtocolError(f"servo {servo_id}: {what}: {len(st.params)} bytes came back",
+                                    servo_id=servo_id)
+            return int.from_bytes(st.params, "little", signed=size == 4), st.error
+        raise BusTimeoutError(f"servo {servo_id}: {what}: no status packet", servo_id=servo_id)
 
-    def write(self, servo_id: int, address: int, size: int, value: int, retries: int = 1) -> int:
+    def write(self, servo_id: int, address: int, size: int, value: int, retries: int | None = None) -> int:
         """Write one item and wait for its status (framed and stuffed by the codec). Returns ERR."""
         if size not in (1, 2, 4):
             raise InputError(f"write of address {address}: size {size} must be 1, 2 or 4")
@@ -487,7 +499,7 @@ class DynamixelPort:
         data = (value & ((1 << (8 * size)) - 1)).to_bytes(size, "little")
         pkt = p2.instruction_packet(servo_id, p2.Inst.WRITE, struct.pack("<H", address) + data)
         what = f"write of address {address} = {value}"
-        for attempt in range(retries + 1):
+        for _attempt in range((self.retries if retries is None else retries) + 1):
             self.flush_input()
             self.send(pkt)
             st = self.recv_status(servo_id, time.perf_counter() + self.reply_timeout(len(pkt), 11))
@@ -496,9 +508,15 @@ class DynamixelPort:
                 return st.error
         raise BusTimeoutError(f"servo {servo_id}: {what}: no status packet", servo_id=servo_id)
 
-    def reboot(self, servo_id: int) -> None:
-        """Reboot one servo with the SDK (it answers, then restarts)."""
-        self.sdk_call(self.packet.reboot, servo_id, "reboot")
+    def reboot(self, servo_id: int) -> bool:
+        """Send Reboot to one servo; True if its status came back (it restarts either way)."""
+        pkt = p2.instruction_packet(servo_id, p2.Inst.REBOOT)
+        self.flush_input()
+        self.send(pkt)
+        st = self.recv_status(servo_id, time.perf_counter() + self.reply_timeout(len(pkt), 11))
+        if st is not None:
+            _check_status_error(st.error, servo_id, "reboot")
+        return st is not None
 
     def sync_write(self, address: int, size: int, items: Sequence[tuple[int, bytes]]) -> None:
         """One Sync Write (no reply), correctly stuffed."""
@@ -660,25 +678,45 @@ def scan(port: str, bauds: Iterable[int], ids: Sequence[int] | None = None, *,
             if how == "auto":
                 how = "broadcast" if (dp.latency_ms > 4 and len(ids) > 100) else "ping"
             if how == "broadcast":
-                dp.handler.is_using = False
-                data, result = dp.packet.broadcastPing(dp.handler)
-                if result not in (sdk.COMM_SUCCESS, sdk.COMM_RX_TIMEOUT, sdk.COMM_RX_CORRUPT):
-                    raise BusError(f"dxl://{port}: broadcast ping: {_SDK_COMM.get(result, result)}")
+                data = dp.broadcast_ping()
                 found.extend(Found(baud, i, m, fw) for i, (m, fw) in data.items() if i in ids)
             else:
-                # a reply needs up to the Return Delay Time (≤ 508 µs) plus the latency timer
                 t = (timeout_ms * 1e-3 if timeout_ms is not None
                      else 0.6e-3 + 2e-3 * dp.latency_ms + dp.wire_s(24))
-                for i in ids:
-                    try:
-                        r = dp.ping(i, timeout=t)
-                    except ProtocolError:
-                        r = None        # garbage at a wrong baud
-                    if r is not None:
-                        found.append(Found(baud, i, r[0], r[1]))
+                found.extend(Found(baud, i, m, fw) for i, (m, fw) in _ping_sweep(dp, ids, t).items())
         finally:
             dp.close()
     return sorted(found, key=lambda f: (-f.baud, f.id))
+
+
+def _ping_sweep(dp: DynamixelPort, ids: Sequence[int], timeout: float) -> dict[int, tuple[int, int]]:
+    """Ping ``ids`` one after another, each waiting ``timeout`` s (a reply needs the Return Delay
+    Time, ≤ 508 µs, plus the latency timer). Input is not flushed between pings, so a reply
+    that comes late is still counted while the next id is pinged; a last 20 ms catches
+    stragglers. → ``{id: (model number, firmware)}``."""
+    wanted = set(ids)
+    out: dict[int, tuple[int, int]] = {}
+    reader = _StatusReader()
+
+    def harvest() -> None:
+        for pkt in reader.queue:
+            if pkt.id in wanted and len(pkt.params) == 3 and not pkt.error & 0x7F:
+                out.setdefault(pkt.id, (pkt.params[0] | pkt.params[1] << 8, pkt.params[2]))
+        reader.queue.clear()
+
+    dp.flush_input()
+    for i in ids:
+        if i in out:
+            continue
+        dp.send(p2.instruction_packet(i, p2.Inst.PING))
+        deadline = time.perf_counter() + timeout
+        while i not in out and dp.pump(reader, deadline):
+            harvest()
+    end = time.perf_counter() + 0.02
+    while dp.pump(reader, end):
+        pass
+    harvest()
+    return out
 
 
 # --------------------------------------------------------------------------- the bus
@@ -773,7 +811,7 @@ class DynamixelBus(ServoBus):
         if not path:
             raise InputError("dxl:// URL needs a port path, e.g. dxl:///dev/ttyUSB0?baud=4000000")
         self.path = path
-        self.port = DynamixelPort(path, baud, latency_ms=latency, timeout_ms=timeout_ms)
+        self.port = DynamixelPort(path, baud, latency_ms=latency, timeout_ms=timeout_ms, retries=self.retries)
         self._clock = WallClock()
         self._ids = tuple(j.id for j in config.joints)
         self.servos: tuple[ServoInfo, ...] = ()
@@ -903,7 +941,7 @@ class DynamixelBus(ServoBus):
             first: BusError | None = None
             for sid in self._ids:
                 try:
-                    port.write(sid, ADDR.TORQUE_ENABLE, 1, 0, retries=2)
+                    port.write(sid, ADDR.TORQUE_ENABLE, 1, 0)
                 except BusError as e:
                     first = first or e
             if first is not None:
@@ -924,7 +962,7 @@ class DynamixelBus(ServoBus):
         done = []
         try:
             for sid in self._ids:
-                port.write(sid, ADDR.TORQUE_ENABLE, 1, 1, retries=2)
+                port.write(sid, ADDR.TORQUE_ENABLE, 1, 1)
                 done.append(sid)
         except BaseException:
             for sid in done:
@@ -1035,10 +1073,10 @@ class DynamixelBus(ServoBus):
 
     # ----------------------------------------------------------- registers
     def _read_reg(self, servo_id: int, address: int, size: int) -> int:
-        return self.port.read(servo_id, address, size, retries=self.retries)[0]
+        return self.port.read(servo_id, address, size)[0]
 
     def _write_reg(self, servo_id: int, address: int, size: int, value: int) -> None:
-        self.port.write(servo_id, address, size, value, retries=self.retries)
+        self.port.write(servo_id, address, size, value)
         if address >= 64 and address not in (ADDR.TORQUE_ENABLE, ADDR.GOAL_POSITION):
             self._ram[(servo_id, address)] = (size, value)   # restored after a recovery reboot
 

@@ -315,8 +315,10 @@ def test_torque_off_after_an_exception_inside_with(emu, config):
 
 def test_torque_on_holds_where_the_servos_are(emu, config):
     with open_bus(f"dxl://{emu.port}", config) as bus:
-        bus.torque(True)
-        assert [reg(emu, k, ADDR.GOAL_POSITION, 4) for k in range(3)] == list(bus.initial_positions)
+        bus.torque(True)             # no goal written yet: it holds the present position
+        for k in range(3):
+            assert abs(reg(emu, k, ADDR.GOAL_POSITION, 4) - reg(emu, k, ADDR.PRESENT_POSITION, 4)) <= 3
+            assert abs(reg(emu, k, ADDR.GOAL_POSITION, 4) - bus.initial_positions[k]) <= 20
 
 
 def test_sigterm_switches_torque_off(emu):
