@@ -543,7 +543,7 @@ class Gimbal:
         tp, itp, pi, hp = TWO_PI, INV_TWO_PI, PI, HALF_PI
         near_lock = NEAR_LOCK
 
-        def fast(q: Sequence[float], previous: Sequence[float] | None) -> tuple[float, float, float]:
+        def fast(q: Sequence[float], previous: Sequence[float] | None = None) -> tuple[float, float, float]:
             w, x, y, z = q
             n = w * w + x * x + y * y + z * z
             if not 1e-12 < n < 1e12:
