@@ -269,7 +269,9 @@ class Emulator:
         self._last_rx = 0.0
         self.error: BaseException | None = None
         #: counters for tests and diagnostics
-        self.stats = {"packets": 0, "replies": 0, "crc_errors": 0, "ignored": 0, "dropped": 0}
+        self.stats = {"packets": 0, "replies": 0, "crc_errors": 0, "ignored": 0, "dropped": 0,
+                      "internal_errors": 0}
+        self.last_internal_error: BaseException | None = None
         self._init_baud()
 
     # ----------------------------------------------------------- lifecycle
@@ -427,7 +429,13 @@ class Emulator:
         with self.lock:
             self._advance_wall()
             self.stats["packets"] += 1
-            replies = self.process(pkt)
+            try:
+                replies = self.process(pkt)
+            except Exception as e:   # a bug must not kill the bus: report it, answer nothing
+                self.stats["internal_errors"] += 1
+                self.last_internal_error = e
+                print(f"gimbalctl emulate: internal error on {pkt}: {e!r}", file=sys.stderr)
+                return
         if not replies:
             return
         self._send(replies, pkt, arrival)

@@ -53,6 +53,7 @@ def config():
 def emu(config):
     with Emulator(config, world=_world(config)) as e:
         yield e
+    assert e.stats["internal_errors"] == 0, e.last_internal_error
 
 
 class Client:
@@ -554,6 +555,39 @@ def test_fault_spec_grammar():
 def test_fault_spec_errors_name_the_bad_part(spec, msg):
     with pytest.raises(InputError, match=msg.replace("(", r"\(").replace(".", r"\.")):
         parse_faults(spec)
+
+
+def test_protocol_layer_survives_random_packets(config):
+    # no pty: feed seeded random instruction packets straight to the protocol layer
+    import random
+    rng = random.Random(66)
+    e = Emulator(config, world=_world(config), realtime=False)
+    insts = [v for k, v in vars(Inst).items() if k.isupper() and k != "STATUS"] + [0x00, 0x7F, 0xFF]
+    n_replies = 0
+    for _ in range(1500):
+        sid = rng.choice([1, 2, 3, 9, BROADCAST_ID])
+        inst = rng.choice(insts)
+        if rng.random() < 0.5:
+            params = bytes(rng.randrange(256) for _ in range(rng.randrange(12)))
+        else:   # plausible addresses/lengths so that reads and writes get past the framing
+            params = struct.pack("<HH", rng.randrange(0, 260), rng.randrange(0, 9)) + \
+                bytes(rng.choice([1, 2, 3, 0xFF]) for _ in range(rng.randrange(6)))
+        pkt, _ = read_packet(instruction_packet(sid, inst, params))
+        with e.lock:
+            for rep in e.process(pkt):
+                n_replies += 1
+                if rep.servo_id == BROADCAST_ID:
+                    assert rep.data[7] == Inst.STATUS
+                else:
+                    got, used = read_packet(rep.data)
+                    assert used == len(rep.data) and got.instruction == Inst.STATUS
+                    assert got.id == rep.servo_id and got.error & 0x7F <= Err.ACCESS
+    assert n_replies > 300
+    # the servos still answer sensibly afterwards (a reboot restores RAM)
+    with e.lock:
+        for fw in e.world.servos:
+            fw.reboot()
+            assert fw.read(0, 2) == (0, (1020).to_bytes(2, "little"))
 
 
 # ------------------------------------------------------------------ wire timing
