@@ -35,12 +35,16 @@ from .errors import ConfigError
 __all__ = [
     "SERVO_MODELS", "ServoModel", "JointConfig", "BusConfig", "NamedOrientation",
     "GimbalConfig", "load_config", "parse_config", "default_config_path", "resolve_config",
-    "CONFIG_DIR", "DEFAULT_CONFIG",
+    "CONFIG_DIR", "DEFAULT_CONFIG", "POSITION_RANGE_DEG", "EXTENDED_RANGE_DEG",
 ]
 
 TICKS_PER_REV = 4096
 CENTER_TICK = 2048
 EXTENDED_MAX_TICK = 1_048_575
+#: servo angle range (deg) of position mode (ticks 0..4095) and extended position mode
+POSITION_RANGE_DEG = (-CENTER_TICK * 360.0 / TICKS_PER_REV, (4095 - CENTER_TICK) * 360.0 / TICKS_PER_REV)
+EXTENDED_RANGE_DEG = ((-EXTENDED_MAX_TICK - CENTER_TICK) * 360.0 / TICKS_PER_REV,
+                      (EXTENDED_MAX_TICK - CENTER_TICK) * 360.0 / TICKS_PER_REV)
 
 
 @dataclass(frozen=True)
@@ -215,28 +219,33 @@ def _parse_joint(tbl: Mapping[str, Any], i: int, file: str | None) -> JointConfi
     if direction not in (1, -1):
         raise r.err("direction", f"expected 1 or -1, got {direction}")
     zero = r.number("zero_deg", 0.0)
+    if not -360.0 <= zero <= 360.0:
+        raise r.err("zero_deg", f"zero offset must be within -360..360 deg, got {zero}")
     lo = r.number("min_deg")
     hi = r.number("max_deg")
     if lo >= hi:
         raise r.err("min_deg", f"min_deg ({lo}) must be below max_deg ({hi})")
     mode_name = r.get("mode", str, None)
     model = SERVO_MODELS[servo]
+    pos_lo, pos_hi = POSITION_RANGE_DEG
     if mode_name is None:
-        mode = 3 if (lo >= -180.0 and hi < 180.0) else 4
+        mode = 3 if (lo >= pos_lo and hi <= pos_hi) else 4
     elif mode_name in ("position", "extended"):
         mode = 3 if mode_name == "position" else 4
     else:
         raise r.err("mode", f"expected \"position\" or \"extended\", got {mode_name!r}")
     if mode not in model.modes:
         raise r.err("mode", f"{servo} does not support operating mode {mode}")
-    if mode == 3 and (lo < -180.0 or hi >= 180.0):
-        raise r.err("max_deg" if hi >= 180.0 else "min_deg",
-                    f"position mode allows -180 <= angle < 180 deg (ticks 0..4095); got [{lo}, {hi}]; "
+    if mode == 3 and (lo < pos_lo or hi > pos_hi):
+        raise r.err("max_deg" if hi > pos_hi else "min_deg",
+                    f"position mode allows {pos_lo:.3f} <= angle <= {pos_hi:.3f} deg (ticks 0..4095 "
+                    f"around the centre tick {CENTER_TICK}); got [{lo}, {hi}]; "
                     "use mode = \"extended\" for multi-turn travel")
-    ext = EXTENDED_MAX_TICK * 360.0 / TICKS_PER_REV
-    if mode == 4 and (lo < -ext or hi > ext):
-        raise r.err("max_deg" if hi > ext else "min_deg",
-                    f"extended position mode allows ±{ext:.1f} deg (±256 turns); got [{lo}, {hi}]")
+    ext_lo, ext_hi = EXTENDED_RANGE_DEG
+    if mode == 4 and (lo < ext_lo or hi > ext_hi):
+        raise r.err("max_deg" if hi > ext_hi else "min_deg",
+                    f"extended position mode allows {ext_lo:.1f} .. {ext_hi:.1f} deg (ticks "
+                    f"±{EXTENDED_MAX_TICK}, about ±256 turns); got [{lo}, {hi}]")
     vmax_servo = model.no_load_speed * 180 / math.pi
     vel = r.number("max_velocity_deg_s")
     if not 0 < vel <= vmax_servo:
@@ -342,11 +351,38 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
 
     o_tbl = top.get("orientations", dict, {}, "an [orientations] table")
     orientations = {k: _parse_orientation(k, v, source) for k, v in o_tbl.items()}
+    for oname, o in orientations.items():
+        if o.joints is not None:
+            for i, (j, v) in enumerate(zip(joints, o.joints)):
+                if not j.min - 1e-12 <= v <= j.max + 1e-12:
+                    d = 180.0 / math.pi
+                    raise ConfigError(f"joint {j.name} angle {v * d:g} deg is outside its limits "
+                                      f"{j.min * d:g} .. {j.max * d:g} deg", file=source,
+                                      key=f"orientations.{oname}.joints_deg")
     if stop == "park" and "park" not in orientations:
         raise ConfigError("stop.on_exit = \"park\" needs an [orientations.park] entry",
                           file=source, key="stop.on_exit")
     top.finish()
-    return GimbalConfig(name, joints, bus, orientations, stop, mjcf, description, source)  # type: ignore[arg-type]
+    cfg = GimbalConfig(name, joints, bus, orientations, stop, mjcf, description, source)  # type: ignore[arg-type]
+    _check_reachable(cfg)
+    return cfg
+
+
+def _check_reachable(cfg: GimbalConfig) -> None:
+    """Every named orientation given as a rotation must have a solution inside the limits."""
+    from .errors import UnreachableError
+    from .kinematics import Gimbal   # late: kinematics builds on this module
+
+    g = None
+    for oname, o in cfg.orientations.items():
+        if o.quat is None:
+            continue
+        g = g or Gimbal.from_config(cfg)
+        try:
+            g.solve_quat(o.quat)
+        except UnreachableError as e:
+            raise ConfigError(f"orientation is out of reach of the joint limits: {e}",
+                              file=cfg.source, key=f"orientations.{oname}") from None
 
 
 def load_config(path: str | Path) -> GimbalConfig:
