@@ -592,6 +592,17 @@ def test_protocol_layer_survives_random_packets(config):
 
 # ------------------------------------------------------------------ wire timing
 
+def test_other_models_from_their_config():
+    cfg = load_config(resolve_config("yaw-pitch-roll-xl430"))
+    with Emulator(cfg, world=_world(cfg)) as e:
+        c = Client(e.port)
+        try:
+            assert c.ph.ping(c.port, 2)[:2] == (1060, COMM_SUCCESS)
+            assert c.ph.write2ByteTxRx(c.port, 2, 102, 5) == (COMM_SUCCESS, Err.ACCESS)  # no Goal Current
+        finally:
+            c.close()
+
+
 def test_wire_timing_lower_bound(config):
     # 57 600 baud: ping (10 bytes) + status (14 bytes) = 240 bit-times ≈ 4.2 ms, plus the
     # Return Delay Time (default 250 × 2 µs): a reply can never arrive sooner
@@ -612,7 +623,8 @@ def _env() -> dict[str, str]:
     return {**os.environ, "PYTHONUNBUFFERED": "1"}
 
 
-def test_gimbalctl_emulate_subprocess(tmp_path):
+@pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGINT])
+def test_gimbalctl_emulate_subprocess(stop):
     exe = Path(sys.executable).parent / "gimbalctl"
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "gimbalctl.cli"]
     p = subprocess.Popen(cmd + ["emulate", "--config", "yaw-pitch-roll", "--faults", "drop:id=3"],
@@ -626,8 +638,9 @@ def test_gimbalctl_emulate_subprocess(tmp_path):
             assert c.ph.ping(c.port, 3)[1] == sdk.COMM_RX_TIMEOUT       # the fault from the CLI
         finally:
             c.close()
-        p.send_signal(signal.SIGTERM)
+        p.send_signal(stop)
         assert p.wait(timeout=10) == 0
+        assert "servos 1 XM430-W350 (yaw)" in p.stderr.read()
     finally:
         if p.poll() is None:
             p.kill()
