@@ -143,6 +143,15 @@ class World:
     def _check_axes(self) -> None:
         m, d = self.model, self._mj.MjData(self.model)
         self._mj.mj_kinematics(m, d)
+        for i in (1, 2):      # the joints must form the config's chain, base → payload
+            b, parent = int(m.jnt_bodyid[self._jid[i]]), int(m.jnt_bodyid[self._jid[i - 1]])
+            while b not in (0, parent):
+                b = int(m.body_parentid[b])
+            if b != parent:
+                names = self.config.joint_names
+                raise ConfigError(f"the MJCF joints are not chained in the config's order "
+                                  f"({' → '.join(names)}): {names[i]!r} is not carried by {names[i - 1]!r}",
+                                  file=self.config.source, key="gimbal.mjcf")
         for i, j in enumerate(self.config.joints):
             ax = d.xaxis[self._jid[i]]
             if not np.allclose(ax, _AXES[j.axis], atol=1e-6):
