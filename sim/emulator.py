@@ -69,7 +69,7 @@ import sys
 import threading
 import time
 import tty
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 from gimbalctl.config import GimbalConfig
@@ -326,7 +326,8 @@ class Emulator:
         self.stop()
 
     def serve_forever(self) -> None:
-        """Serve in the calling thread until :meth:`stop` is called from elsewhere (or a signal)."""
+        """Start (if needed) and block until the serving thread ends (:meth:`stop` from another
+        thread or a signal handler); raises BusError if it died of an error."""
         self.start()
         while self._thread is not None and self._thread.is_alive():
             self._thread.join(0.2)
@@ -445,7 +446,7 @@ class Emulator:
         if master is None:
             return
         if self.wire_timing:
-            req_len = 10 + len(pkt.params) + (0 if pkt.error is None else 1)
+            req_len = 10 + len(pkt.params)     # header 7 + INST + CRC 2 (stuffing not counted)
             t = max(arrival, self._bus_free) + req_len * 10.0 / replies[0].baud
         else:
             t = time.monotonic()
