@@ -19,8 +19,8 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	@mkdir -p out
-	$(VENV)/bin/gimbalctl convert trajectories/lock-pass.csv out/lock-pass-euler.csv --euler ZYX --degrees
-	@head -5 out/lock-pass-euler.csv
+	$(VENV)/bin/gimbalctl check trajectories/lock-pass.csv
+	$(VENV)/bin/gimbalctl play trajectories/lock-pass.csv --record out/demo.csv --plot out/demo.png
 
 test: $(STAMP)
 	$(PY) -m pytest -q -p no:cacheprovider

@@ -148,6 +148,8 @@ class ServoBus(ABC):
         self.options = options
         self._is_open = False
         self._torque = False
+        #: leave torque on when closing (``gimbalctl torque on``, stop action "hold")
+        self.keep_torque_on_close = False
         j = config.joints
         # tick limits: inside the angle limits after rounding
         self._tick_lo = tuple(math.ceil(CENTER_TICK + x.min / RAD_PER_TICK - 1e-9) for x in j)
@@ -199,11 +201,13 @@ class ServoBus(ABC):
         return self
 
     def close(self) -> None:
-        """Switch torque off (best effort) and close. Idempotent; never raises for a dead bus."""
+        """Switch torque off (best effort, unless ``keep_torque_on_close``) and close.
+
+        Idempotent; never raises for a dead bus."""
         if not self._is_open:
             return
         try:
-            if self._torque:
+            if self._torque and not self.keep_torque_on_close:
                 self.torque(False)
         except BusError:
             pass

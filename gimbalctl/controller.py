@@ -253,6 +253,8 @@ class Controller:
     # ----------------------------------------------------------- phases
     def start(self) -> Joints:
         """Read the present joints, hold them as the goal and switch torque on. Returns them."""
+        if not self.bus.torque_enabled:
+            self.bus.configure()        # operating modes, limits (EEPROM: only with torque off)
         st = self.bus.read_state()
         self._check_faults(st)
         for j, x in zip(self.config.joints, st.positions):
@@ -317,7 +319,8 @@ class Controller:
             self.bus.torque(False)
         elif self.stop_action == "torque_off":
             self.bus.torque(False)
-        # "hold": torque stays on at the last goal
+        else:   # "hold": torque stays on at the last goal, also after the bus is closed
+            self.bus.keep_torque_on_close = True
 
     # ----------------------------------------------------------- the main entry
     def run(self, source: Source, *, start_at: float = 0.0, loop: bool = False) -> RunResult:
@@ -333,7 +336,10 @@ class Controller:
                 first = self.gimbal.solve_quat(source.target(start_at), q0)
                 self.move_joints(first, res)
                 res.start_move_s = self.clock.now() - t_begin
-                self._play(source, start_at, loop, res)
+                self._play(source, start_at, res)
+                while loop:     # back to the start smoothly, then again (until Ctrl-C)
+                    self.move_joints(self.gimbal.solve_quat(source.target(start_at), tuple(self.q_cmd)), res)
+                    self._play(source, start_at, res)
                 self._settle(source, res)
                 self.decelerate(res)
                 self.finish(res)
@@ -382,7 +388,7 @@ class Controller:
         k = self.lead / (tb - ta)
         return q, tuple(x + k * (b - a) for x, a, b in zip(q, qa, qb)), tgt  # type: ignore[return-value]
 
-    def _play(self, source: Source, start_at: float, loop: bool, res: RunResult) -> None:
+    def _play(self, source: Source, start_at: float, res: RunResult) -> None:
         dur = source.duration
         t0 = self.clock.now()
         deadline = t0 + self.dt
@@ -391,9 +397,7 @@ class Controller:
         while True:
             tau = start_at + (self.clock.now() - t0) * self.opt.rate_scale
             if tau > dur:
-                if not loop:
-                    break
-                tau = math.fmod(tau, dur) if dur > 0 else 0.0
+                break
             qd_prev, qd, tgt = self._goal(source, tau, qd_prev)
             goal = self._clamp(qd)
             self._cycle(tau, goal, tgt, deadline, res, track=True)

@@ -1,0 +1,493 @@
+"""Commands that move the gimbal: ``play``, ``point``, ``track``, ``home``, ``park``, ``torque``; and ``plot``.
+
+Every moving command takes ``--bus URL`` (default: the config's, ``sim://``)
+and ``--config C`` (a path or a shipped config name). Nothing moves before the
+input has been read and checked: a malformed file, an unreachable orientation
+or an infeasible trajectory exits 2 without opening the bus.
+"""
+from __future__ import annotations
+
+import argparse
+import bisect
+import math
+import socket
+import sys
+import threading
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..bus import open_bus
+from ..config import GimbalConfig, load_config, resolve_config
+from ..controller import Controller, ControllerOptions, LiveTarget, RunResult, print_progress, track
+from ..errors import InfeasibleError, InputError, UnreachableError
+from ..kinematics import Gimbal, Report, check_path, retime
+from ..telemetry import Recorder, plot_recording, read_recording
+
+_CONFIG_HELP = "gimbal config: a TOML path or a shipped config name (default: yaw-pitch-roll)"
+
+
+# --------------------------------------------------------------------------- sources
+
+class SplineSource:
+    """A trajectory's spline as a controller source; source time 0 = the first keyframe."""
+
+    def __init__(self, spline: Any, t0: float, duration: float):
+        self._f = spline.orientation_scalar
+        self.t0 = t0
+        self.duration = duration
+
+    def target(self, t: float) -> tuple[float, float, float, float]:
+        return self._f(self.t0 + min(max(t, 0.0), self.duration))
+
+
+class RetimedSource(SplineSource):
+    """The same path under a retimed time law: new time → original time by linear interpolation."""
+
+    def __init__(self, spline: Any, t0: float, new_times: np.ndarray, tau: np.ndarray):
+        super().__init__(spline, t0, float(new_times[-1]))
+        self._ts = new_times.tolist()
+        self._tau = tau.tolist()
+
+    def target(self, t: float) -> tuple[float, float, float, float]:
+        ts, tau = self._ts, self._tau
+        t = min(max(t, 0.0), ts[-1])
+        i = min(max(bisect.bisect_right(ts, t) - 1, 0), len(ts) - 2)
+        a = (t - ts[i]) / (ts[i + 1] - ts[i])
+        return self._f(self.t0 + tau[i] + a * (tau[i + 1] - tau[i]))
+
+
+class MoveSource:
+    """A point-to-point move (interpolate.PointToPoint) as a source."""
+
+    def __init__(self, move: Any):
+        self._f = move.orientation_scalar
+        self.duration = float(move.duration)
+
+    def target(self, t: float) -> tuple[float, float, float, float]:
+        return self._f(min(max(t, 0.0), self.duration))
+
+
+# --------------------------------------------------------------------------- registration
+
+def _moving(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", "-c", metavar="C", default=None, help=_CONFIG_HELP)
+    p.add_argument("--bus", metavar="URL", default=None,
+                   help="servo bus: sim:// (default, the simulator) or dxl:///dev/ttyUSB0?baud=4000000")
+    p.add_argument("--rate", type=float, metavar="HZ", default=None,
+                   help="control rate in Hz (default: the config's bus.rate_hz)")
+    p.add_argument("--record", metavar="CSV", default=None, help="write a recording of every cycle")
+    p.add_argument("--plot", metavar="PNG", default=None, help="plot the recording (needs --record or makes one)")
+    p.add_argument("--lead", default="auto", metavar="auto|off|SECONDS",
+                   help="host-side lead that cancels the servo's lag (default auto: from the servo model)")
+    p.add_argument("--stop", choices=("torque_off", "hold", "park"), default=None,
+                   help="what to do at the end (default: the config's stop.on_exit)")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar (default: when stderr is a terminal)")
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("play", help="check a trajectory, then play it on the gimbal",
+                       description="Check a trajectory against the gimbal (reach, limits, joint speeds), "
+                                   "then play it: a smooth start from the present pose, the trajectory "
+                                   "at the control rate, a safe stop. Refuses an infeasible trajectory "
+                                   "with the check report (exit 2) unless --retime.")
+    p.add_argument("trajectory", metavar="TRAJ", help="trajectory file (.csv, .tum/.txt, .json)")
+    _moving(p)
+    p.add_argument("--euler", metavar="SEQ", default=None, help="Euler sequence of the file's angle columns")
+    p.add_argument("--rate-scale", type=float, default=1.0, metavar="X", help="play X times faster (default 1)")
+    p.add_argument("--loop", action="store_true", help="play again and again until Ctrl-C")
+    p.add_argument("--start-at", type=float, default=0.0, metavar="T", help="start T seconds into the trajectory")
+    p.add_argument("--check-only", action="store_true", help="print the check report and exit (0: playable)")
+    p.add_argument("--retime", action="store_true", help="slow an infeasible trajectory down where needed")
+    p.set_defaults(func=run_play)
+
+    p = sub.add_parser("point", help="a smooth geodesic move to one orientation",
+                       description="Move from the present orientation to a target along the geodesic, "
+                                   "with a minimum-jerk time law; slowed down locally where a joint "
+                                   "would exceed its limits (e.g. near gimbal lock).")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--quat", metavar="W,X,Y,Z", help="unit quaternion, scalar first")
+    g.add_argument("--euler", metavar="SEQ:A,B,C", help="Euler angles, e.g. ZYX:30,60,0 (radians unless --degrees)")
+    g.add_argument("--look-at", metavar="X,Y,Z", help="point the optical (x) axis along this base-frame direction")
+    p.add_argument("--degrees", action="store_true", help="--euler angles are in degrees")
+    h = p.add_mutually_exclusive_group()
+    h.add_argument("--duration", type=float, metavar="S", help="duration of the move in seconds")
+    h.add_argument("--max-speed", type=float, metavar="DEG_PER_S", default=60.0,
+                   help="peak angular speed of the move (default 60 deg/s)")
+    _moving(p)
+    p.set_defaults(func=run_point)
+
+    p = sub.add_parser("track", help="live control from a stream of JSON targets",
+                       description="Follow targets that arrive as JSON lines: {\"q\": [w,x,y,z]}, "
+                                   "{\"euler\": [a,b,c], \"seq\": \"ZYX\", \"degrees\": true} or "
+                                   "{\"look_at\": [x,y,z]}, within the joint velocity and acceleration "
+                                   "limits. A target older than --timeout brings the gimbal to a stop. "
+                                   "Malformed lines are reported and skipped.")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--stdin", action="store_true", help="read JSON lines from standard input")
+    src.add_argument("--udp", metavar="HOST:PORT", help="listen for JSON lines on UDP (default host 127.0.0.1)")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="allow --udp on an address other than loopback")
+    p.add_argument("--timeout", type=float, default=0.5, metavar="S", help="target timeout (default 0.5 s)")
+    p.add_argument("--max-time", type=float, default=math.inf, metavar="S", help="stop after S seconds")
+    _moving(p)
+    p.set_defaults(func=run_track)
+
+    for name, what in (("home", "move to the config's home orientation"),
+                       ("park", "move to the park pose, then switch torque off")):
+        p = sub.add_parser(name, help=what, description=what.capitalize() + ".")
+        _moving(p)
+        p.set_defaults(func=run_home if name == "home" else run_park)
+
+    p = sub.add_parser("torque", help="switch torque on or off", description="Switch every servo's torque "
+                       "on (holding the present position) or off.")
+    p.add_argument("state", choices=("on", "off"))
+    p.add_argument("--config", "-c", metavar="C", default=None, help=_CONFIG_HELP)
+    p.add_argument("--bus", metavar="URL", default=None, help="servo bus (default: the config's)")
+    p.set_defaults(func=run_torque)
+
+    p = sub.add_parser("plot", help="plot a recording", description="Commanded vs measured joint angles, "
+                       "tracking error, joint velocities against their limits → PNG.")
+    p.add_argument("recording", metavar="REC.csv")
+    p.add_argument("-o", "--output", required=True, metavar="PNG")
+    p.add_argument("--config", "-c", metavar="C", default=None, help="config for the velocity limits")
+    p.set_defaults(func=run_plot)
+
+
+# --------------------------------------------------------------------------- shared
+
+def _config(args: argparse.Namespace) -> tuple[GimbalConfig, Gimbal, str]:
+    cfg = load_config(resolve_config(args.config))
+    return cfg, Gimbal.from_config(cfg), args.bus or cfg.bus.url
+
+
+def _options(args: argparse.Namespace, cfg: GimbalConfig, **kw: Any) -> ControllerOptions:
+    lead: str | float = args.lead
+    if lead not in ("auto", "off"):
+        try:
+            lead = float(lead)
+        except ValueError:
+            raise InputError(f"--lead: expected auto, off or seconds, got {args.lead!r}") from None
+        if not (0.0 <= lead <= 0.5):
+            raise InputError(f"--lead: expected 0 to 0.5 s, got {lead}")
+    rate = args.rate
+    if rate is not None and not (1.0 <= rate <= 2000.0):
+        raise InputError(f"--rate: expected 1 to 2000 Hz, got {rate}")
+    show = args.progress if args.progress is not None else sys.stderr.isatty()
+    return ControllerOptions(rate_hz=rate, lead=lead, stop=args.stop,
+                             progress=print_progress() if show else None, **kw)
+
+
+def _recorder(args: argparse.Namespace, cfg: GimbalConfig, meta: dict[str, str]) -> Recorder | None:
+    path = args.record
+    if path is None and args.plot:
+        path = str(Path(args.plot).with_suffix(".csv"))
+        args.record = path
+    if path is None:
+        return None
+    return Recorder(path, cfg.joint_names, meta={"config": cfg.name, **meta})
+
+
+def _summary(res: RunResult, args: argparse.Namespace, cfg: GimbalConfig, what: str) -> int:
+    if getattr(args, "progress", None) or (args.progress is None and sys.stderr.isatty()):
+        sys.stderr.write("\n")
+    speed = res.duration / res.wall_time if res.wall_time > 0 else float("nan")
+    print(f"{what}: {res.stopped_by} after {res.duration:.2f} s ({res.cycles} cycles, {res.overruns} overruns, "
+          f"{speed:.1f}× real time); tracking error RMS {res.rms_error_deg:.2f}°, max {res.max_error_deg:.2f}°")
+    if args.record:
+        print(f"recording: {args.record}")
+    if args.plot:
+        out = plot_recording(read_recording(args.record), args.plot,
+                             limits_deg_s=[math.degrees(j.max_velocity) for j in cfg.joints],
+                             title=what)
+        print(f"plot: {out}")
+    return 130 if res.stopped_by == "interrupt" else 0
+
+
+def _run(args: argparse.Namespace, cfg: GimbalConfig, gimbal: Gimbal, url: str, source: Any,
+         what: str, meta: dict[str, str], **opts: Any) -> int:
+    options = _options(args, cfg, **{k: v for k, v in opts.items() if k in ("rate_scale",)})
+    rec = _recorder(args, cfg, meta)
+    try:
+        with open_bus(url, cfg) as bus:
+            ctl = Controller(bus, gimbal, options, rec)
+            res = ctl.run(source, start_at=opts.get("start_at", 0.0), loop=opts.get("loop", False))
+    finally:
+        if rec is not None:
+            rec.close()
+    return _summary(res, args, cfg, what)
+
+
+# --------------------------------------------------------------------------- play
+
+def _check(gimbal: Gimbal, traj: Any, rate: float, scale: float, name: str) -> tuple[Report, np.ndarray, np.ndarray]:
+    t, quats = traj.sample(rate * scale)
+    try:
+        J = gimbal.solve_path_quat(quats)
+    except UnreachableError as e:
+        at = float(t[e.index]) if e.index is not None else None
+        raise UnreachableError(f"{name}: at t = {at:.3f} s: {e}" if at is not None else f"{name}: {e}",
+                               joint=e.joint, index=e.index, time=at) from None
+    tp = (t - t[0]) / scale        # playback time
+    return check_path(gimbal, tp, J), tp, J
+
+
+def run_play(args: argparse.Namespace) -> int:
+    from ..trajectory import read_trajectory
+
+    cfg, gimbal, url = _config(args)
+    if not (math.isfinite(args.rate_scale) and 0.01 <= args.rate_scale <= 100):
+        raise InputError(f"--rate-scale: expected 0.01 to 100, got {args.rate_scale}")
+    traj = read_trajectory(args.trajectory, euler=args.euler)
+    if not (0.0 <= args.start_at <= traj.duration):
+        raise InputError(f"--start-at: expected 0 to {traj.duration:.3f} s (the trajectory's duration), "
+                         f"got {args.start_at}")
+    rate = args.rate or cfg.bus.rate_hz
+    rep, tp, J = _check(gimbal, traj, rate, args.rate_scale, args.trajectory)
+    spline = traj.spline(boundary="rest")
+    if args.check_only:
+        print(f"{args.trajectory}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
+              f"config {cfg.name} ({gimbal.sequence})")
+        print(rep.summary())
+        return 0 if rep.ok else 2
+    source: Any
+    if rep.ok:
+        source = SplineSource(spline, traj.start, traj.duration)
+    elif args.retime:
+        # retime in playback time (trajectory time / rate-scale); the source then runs at scale 1
+        s = args.rate_scale
+        r = retime(gimbal, lambda tau: spline.orientation(traj.start + tau * s), traj.duration / s, rate)
+        source = RetimedSource(spline, traj.start, r.times, r.tau * s)
+        print(f"{args.trajectory}: retimed from {r.original_duration:.3f} s to {r.duration:.3f} s "
+              f"(+{r.time_added:.3f} s)")
+        args.start_at = float(np.interp(args.start_at / s, r.tau, r.times))
+        args.rate_scale = 1.0
+    else:
+        raise InfeasibleError(f"{args.trajectory}: not playable on {cfg.name} as it is:\n{rep.summary()}\n"
+                              "(use --retime to slow it down where needed)", report=rep)
+    return _run(args, cfg, gimbal, url, source, f"play {args.trajectory}",
+                {"trajectory": str(args.trajectory), "bus": url},
+                rate_scale=args.rate_scale, start_at=args.start_at, loop=args.loop)
+
+
+# --------------------------------------------------------------------------- point / home / park
+
+def _point_source(gimbal: Gimbal, present_q: tuple[float, float, float], target: tuple[float, ...],
+                  rate: float, duration: float | None, max_speed_deg: float | None) -> tuple[Any, str]:
+    from ..interpolate import point_to_point
+
+    q_now = gimbal.fk_quat_scalar(present_q)
+    gimbal.solve_quat(target, present_q)            # unreachable targets fail here, before moving
+    vmax = math.radians(max_speed_deg) if duration is None and max_speed_deg else None
+    if duration is not None and not (math.isfinite(duration) and duration > 0):
+        raise InputError(f"--duration: expected a positive number of seconds, got {duration}")
+    if vmax is not None and not (0 < vmax <= math.radians(1000)):
+        raise InputError(f"--max-speed: expected 0 to 1000 deg/s, got {max_speed_deg}")
+    mv = point_to_point(q_now, target, duration=duration, max_velocity=vmax,
+                        max_acceleration=None if vmax is None else 4.0 * vmax)
+    note = ""
+    if mv.duration <= 0:
+        return MoveSource(mv), note
+    n = max(int(math.ceil(mv.duration * rate)), 2)
+    t = np.linspace(0.0, mv.duration, n + 1)
+    J = gimbal.solve_path_quat(mv.orientation(t), present_q)
+    rep = check_path(gimbal, t, J)
+    if rep.ok:
+        return MoveSource(mv), note
+    r = retime(gimbal, mv.orientation, mv.duration, rate, present_q)
+    src = RetimedSource(mv, 0.0, r.times, r.tau)
+    return src, f" (slowed down near gimbal lock: +{r.time_added:.2f} s)"
+
+
+def _present(bus: Any) -> tuple[float, float, float]:
+    st = bus.read_state()
+    return st.positions
+
+
+def run_point(args: argparse.Namespace) -> int:
+    from ..targets import look_at, parse_euler, parse_quat, parse_vector
+
+    cfg, gimbal, url = _config(args)
+    direction = parse_vector(args.look_at) if args.look_at else None
+    target = parse_quat(args.quat) if args.quat else parse_euler(args.euler, args.degrees) if args.euler else None
+    return _move_to(args, cfg, gimbal, url, target, direction, "point")
+
+
+def _move_to(args: argparse.Namespace, cfg: GimbalConfig, gimbal: Gimbal, url: str,
+             target: tuple[float, ...] | None, direction: tuple[float, float, float] | None, what: str) -> int:
+    from ..targets import look_at
+
+    options = _options(args, cfg)
+    rate = args.rate or cfg.bus.rate_hz
+    rec = _recorder(args, cfg, {"command": what, "bus": url})
+    try:
+        with open_bus(url, cfg) as bus:
+            q = _present(bus)
+            if direction is not None:
+                target = look_at(direction, gimbal.fk_quat_scalar(q))
+            assert target is not None
+            source, note = _point_source(gimbal, q, target, rate, getattr(args, "duration", None),
+                                         getattr(args, "max_speed", 60.0))
+            ctl = Controller(bus, gimbal, options, rec)
+            res = ctl.run(source)
+    finally:
+        if rec is not None:
+            rec.close()
+    return _summary(res, args, cfg, what + note)
+
+
+def run_home(args: argparse.Namespace) -> int:
+    cfg, gimbal, url = _config(args)
+    home = cfg.orientations.get("home")
+    if home is None:
+        raise InputError(f"{cfg.source}: no [orientations.home] in the config")
+    if home.joints is not None:
+        target = gimbal.fk_quat_scalar(home.joints)
+    else:
+        target = home.quat
+    args.duration, args.max_speed = None, 60.0
+    return _move_to(args, cfg, gimbal, url, target, None, "home")
+
+
+def run_park(args: argparse.Namespace) -> int:
+    cfg, gimbal, url = _config(args)
+    if "park" not in cfg.orientations:
+        raise InputError(f"{cfg.source}: no [orientations.park] in the config")
+    options = _options(args, cfg)
+    options.stop = "park"
+    rec = _recorder(args, cfg, {"command": "park", "bus": url})
+    res = RunResult()
+    try:
+        with open_bus(url, cfg) as bus:
+            ctl = Controller(bus, gimbal, options, rec)
+            ctl.start()
+            ctl.finish(res)
+    finally:
+        if rec is not None:
+            rec.close()
+    print(f"park: done after {res.cycles} cycles; torque off")
+    return 0
+
+
+def run_torque(args: argparse.Namespace) -> int:
+    cfg = load_config(resolve_config(args.config))
+    url = args.bus or cfg.bus.url
+    with open_bus(url, cfg) as bus:
+        if args.state == "on":
+            Controller(bus, Gimbal.from_config(cfg)).start()   # holds the present position
+            bus.keep_torque_on_close = True
+        else:
+            bus.torque(False)
+    print(f"torque {args.state}")
+    return 0
+
+
+# --------------------------------------------------------------------------- track
+
+def _reader_stdin(live: LiveTarget, report: Callable[[str], None], current: Callable[[], Any]) -> None:
+    from ..targets import parse_json_target
+
+    for n, line in enumerate(sys.stdin, start=1):
+        if not line.strip():
+            continue
+        try:
+            live.set(parse_json_target(line, current()))
+        except InputError as e:
+            report(f"stdin:{n}: {e} (skipped)")
+    live.close()
+
+
+def _reader_udp(sock: socket.socket, live: LiveTarget, report: Callable[[str], None],
+                current: Callable[[], Any], stop: threading.Event) -> None:
+    from ..targets import parse_json_target
+
+    n = 0
+    while not stop.is_set():
+        try:
+            data, peer = sock.recvfrom(65536)
+        except socket.timeout:
+            continue
+        except OSError:
+            break
+        for line in data.decode("utf-8", "replace").splitlines():
+            if not line.strip():
+                continue
+            n += 1
+            try:
+                live.set(parse_json_target(line, current()))
+            except InputError as e:
+                report(f"udp {peer[0]}:{peer[1]} message {n}: {e} (skipped)")
+
+
+def _udp_socket(spec: str, allow_remote: bool) -> socket.socket:
+    host, sep, port_s = spec.rpartition(":")
+    if not sep:
+        host, port_s = "127.0.0.1", spec
+    host = host or "127.0.0.1"
+    try:
+        port = int(port_s)
+        if not 0 < port < 65536:
+            raise ValueError
+    except ValueError:
+        raise InputError(f"--udp: expected HOST:PORT with a port 1-65535, got {spec!r}") from None
+    if host not in ("127.0.0.1", "localhost", "::1") and not allow_remote:
+        raise InputError(f"--udp: {host} is not loopback; pass --allow-remote to listen there")
+    s = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind((host, port))
+    except OSError as e:
+        s.close()
+        raise InputError(f"--udp: cannot listen on {host}:{port}: {e.strerror}") from None
+    s.settimeout(0.1)
+    return s
+
+
+def run_track(args: argparse.Namespace) -> int:
+    cfg, gimbal, url = _config(args)
+    if not (0.01 <= args.timeout <= 60):
+        raise InputError(f"--timeout: expected 0.01 to 60 s, got {args.timeout}")
+    options = _options(args, cfg)
+    options.progress = None
+    live = LiveTarget()
+    sock = _udp_socket(args.udp, args.allow_remote) if args.udp else None
+    stop = threading.Event()
+    rec = _recorder(args, cfg, {"command": "track", "bus": url})
+
+    def report(msg: str) -> None:
+        print(f"gimbalctl: warning: {msg}", file=sys.stderr, flush=True)
+
+    try:
+        with open_bus(url, cfg) as bus:
+            ctl = Controller(bus, gimbal, options, rec)
+            current = lambda: gimbal.fk_quat_scalar(tuple(ctl.q_cmd))  # noqa: E731
+            if sock is not None:
+                th = threading.Thread(target=_reader_udp, args=(sock, live, report, current, stop), daemon=True)
+                print(f"listening on udp {sock.getsockname()[0]}:{sock.getsockname()[1]}", file=sys.stderr)
+            else:
+                th = threading.Thread(target=_reader_stdin, args=(live, report, current), daemon=True)
+            th.start()
+            res = track(ctl, live, timeout=args.timeout, max_time=args.max_time,
+                        on_unreachable=lambda e: report(f"unreachable target: {e} (ignored)"))
+    finally:
+        stop.set()
+        if sock is not None:
+            sock.close()
+        if rec is not None:
+            rec.close()
+    print(f"track: {live.received} targets received", file=sys.stderr)
+    return _summary(res, args, cfg, "track")
+
+
+# --------------------------------------------------------------------------- plot
+
+def run_plot(args: argparse.Namespace) -> int:
+    rec = read_recording(args.recording)
+    limits = None
+    if args.config is not None:
+        cfg = load_config(resolve_config(args.config))
+        limits = [math.degrees(j.max_velocity) for j in cfg.joints]
+    out = plot_recording(rec, args.output, limits_deg_s=limits, title=str(args.recording))
+    print(f"plot: {out}")
+    return 0
