@@ -57,7 +57,7 @@ def emu(config):
 
 
 class Client:
-    """dynamixel-sdk on the emulator's pty; records every byte the SDK reads."""
+    """dynamixel-sdk on the emulator's pty; records every byte the SDK reads and every packet it sends."""
 
     def __init__(self, path: str, baud: int = 1_000_000):
         self.port = sdk.PortHandler(path)
@@ -65,7 +65,13 @@ class Client:
         assert self.port.setBaudRate(baud)
         self.ph = sdk.PacketHandler(2.0)
         self.rx = bytearray()
-        read = self.port.readPort
+        self.tx: list[bytes] = []
+        read, write = self.port.readPort, self.port.writePort
+
+        def recording_write(packet):
+            self.tx.append(bytes(packet))
+            return write(packet)
+        self.port.writePort = recording_write
 
         def recording_read(length):
             data = read(length)
@@ -367,6 +373,7 @@ def test_multiturn_minus_131073_written_unstuffed_and_read_back_stuffed(emu, cli
     assert struct.pack("<i", value) == b"\xff\xff\xfd\xff"
     # the SDK sends FF FF FD FF unstuffed (LEN 09); the emulator reads by LEN and accepts it
     assert ph.write4ByteTxRx(port, 1, GOAL, value) == (COMM_SUCCESS, 0)
+    assert client.tx[-1] == bytes.fromhex("FF FF FD 00 01 09 00 03 74 00 FF FF FD FF") + client.tx[-1][-2:]
     with emu.lock:
         assert emu.world.servos[0].read(GOAL, 4) == (0, b"\xff\xff\xfd\xff")
     client.rx.clear()
