@@ -462,13 +462,13 @@ def test_fault_drop_probability_is_seeded(config):
 
 def test_fault_disconnect_window_and_fast_read_chain(emu, client):
     ph, port = client.ph, client.port
-    emu.inject(Fault("disconnect", id=2, at=0.0, until=emu.elapsed() + 0.3))
+    emu.inject(Fault("disconnect", id=2, at=0.0, until=emu.elapsed() + 0.6))
     assert ph.write1ByteTxRx(port, 2, LED, 1)[0] == sdk.COMM_RX_TIMEOUT
     sr = sdk.GroupSyncRead(port, ph, PRESENT_POS, 4)
     for i in (1, 2, 3):
         sr.addParam(i)
     assert sr.fastSyncRead() != COMM_SUCCESS            # the chain breaks at servo 2
-    time.sleep(0.35)
+    time.sleep(0.65)
     assert ph.read1ByteTxRx(port, 2, LED) == (0, COMM_SUCCESS, 0)   # the write never arrived
     assert sr.fastSyncRead() == COMM_SUCCESS
 
@@ -516,9 +516,9 @@ def test_control_table_backup_and_restore(emu):
 
 
 def test_fault_hwerror_at_time(emu, client):
-    emu.inject(f"hwerror:id=1:bits=0x20:at={emu.elapsed() + 0.1:.3f}")
+    emu.inject(f"hwerror:id=1:bits=0x20:at={emu.elapsed() + 0.3:.3f}")
     assert client.ph.read1ByteTxRx(client.port, 1, HW_ERR) == (0, COMM_SUCCESS, 0)
-    time.sleep(0.2)
+    time.sleep(0.4)
     val, res, err = client.ph.read1ByteTxRx(client.port, 1, HW_ERR)
     assert (val, res, err) == (0x20, COMM_SUCCESS, Err.ALERT)
 
