@@ -1,0 +1,240 @@
+"""The controller on sim://: playback through gimbal lock, tracking, safety on every exit path."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gimbalctl import so3
+from gimbalctl.bus import open_bus
+from gimbalctl.config import load_config
+from gimbalctl.controller import (Controller, ControllerOptions, JointFollower, LiveTarget, fk_quat_scalar,
+                                  min_jerk_duration, servo_lag_time, track)
+from gimbalctl.errors import ServoFault, UnreachableError
+from gimbalctl.kinematics import Gimbal
+from gimbalctl.telemetry import Recorder, read_recording
+
+from conftest import CONFIGS, TRAJECTORIES
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config(CONFIGS / "yaw-pitch-roll.toml")
+
+
+@pytest.fixture(scope="module")
+def gimbal(cfg):
+    return Gimbal.from_config(cfg)
+
+
+class Sine:
+    """30° amplitude, 1 Hz sine on one Euler angle of the default (ZYX) gimbal."""
+
+    def __init__(self, axis: int = 0, duration: float = 3.0, amp_deg: float = 30.0, hz: float = 1.0):
+        self.axis, self.duration, self.amp, self.w = axis, duration, math.radians(amp_deg), 2 * math.pi * hz
+
+    def target(self, t):
+        a = [0.0, 0.0, 0.0]
+        a[self.axis] = self.amp * math.sin(self.w * t)
+        return so3.euler_to_quat_scalar(tuple(a), "ZYX")
+
+
+class Hook:
+    """Wraps a source; calls ``fn(t)`` once when source time passes ``at``."""
+
+    def __init__(self, inner, at, fn):
+        self.inner, self.at, self.fn, self.fired = inner, at, fn, False
+        self.duration = inner.duration
+
+    def target(self, t):
+        if t >= self.at and not self.fired:
+            self.fired = True
+            self.fn(t)
+        return self.inner.target(t)
+
+
+def test_fk_quat_scalar_matches_kinematics(cfg, gimbal):
+    rng = np.random.default_rng(3)
+    for q in rng.uniform(-1.5, 1.5, size=(50, 3)):
+        assert so3.quat_distance(fk_quat_scalar(cfg, q), gimbal.fk_quat(q)) < 1e-12
+
+
+def test_servo_lag_time_xm430():
+    # b/kp for the XM430 at P = 800: 0.851 / 18.9 N·m·s/rad ÷ N·m/rad ≈ 45 ms (servo-physics.md)
+    assert servo_lag_time("XM430-W350") == pytest.approx(0.851 / 18.87, rel=0.01)
+
+
+def test_min_jerk_duration_respects_limits():
+    T = min_jerk_duration([1.0, 0.2, 0.0], [2.0, 2.0, 2.0], [10.0, 10.0, 10.0])
+    assert 1.875 * 1.0 / T <= 2.0 + 1e-12 and 5.7735 * 1.0 / T ** 2 <= 10.0 + 1e-12
+
+
+def test_playback_through_gimbal_lock(cfg, gimbal, tmp_path):
+    from gimbalctl.commands.control import SplineSource
+    from gimbalctl.trajectory import read_trajectory
+
+    traj = read_trajectory(TRAJECTORIES / "lock-pass.csv")
+    src = SplineSource(traj.spline("rest"), traj.start, traj.duration)
+    rec = Recorder(tmp_path / "r.csv", cfg.joint_names)
+    with open_bus("sim://", cfg) as bus:
+        res = Controller(bus, gimbal, recorder=rec).run(src)
+        assert not bus.torque_enabled                       # stop action: torque off
+    assert res.ok and res.overruns == 0
+    assert res.rms_error_deg < 0.5 and res.max_error_deg < 1.0
+    r = read_recording(tmp_path / "r.csv")
+    for j in cfg.joints:
+        for col in (f"cmd_{j.name}_deg",):
+            assert r[col].min() >= math.degrees(j.min) - 1e-6 and r[col].max() <= math.degrees(j.max) + 1e-6
+    # it really passed the lock: pitch crossed 90°, with no joint jump
+    assert r["cmd_pitch_deg"].max() > 90.0
+    assert np.abs(np.diff(np.column_stack([r[f"cmd_{n}_deg"] for n in cfg.joint_names]), axis=0)).max() < 1.0
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+def test_lead_cuts_the_servo_lag(cfg, gimbal, axis):
+    """A naive loop inherits the P-only servo's ≈ 6° RMS lag on a 30°, 1 Hz sine; the lead removes it."""
+    with open_bus("sim://", cfg) as bus:
+        naive = Controller(bus, gimbal, ControllerOptions(lead="off", settle_s=0)).run(Sine(axis))
+    with open_bus("sim://", cfg) as bus:
+        lead = Controller(bus, gimbal, ControllerOptions(lead="auto", settle_s=0)).run(Sine(axis))
+    assert 4.5 < naive.rms_error_deg < 8.0
+    assert lead.rms_error_deg < 1.5
+
+
+def test_smooth_start_from_a_distant_pose(cfg, gimbal):
+    """The first target is far from the present pose: the start move is smooth and within the limits."""
+    src = Sine(0, duration=0.5, amp_deg=0.0)
+    far = so3.euler_to_quat_scalar((math.radians(120), math.radians(60), 0.0), "ZYX")
+    src.target = lambda t: far
+    with open_bus("sim://", cfg) as bus:
+        ctl = Controller(bus, gimbal)
+        steps = []
+        orig = bus.write_goals
+
+        def spy(q):
+            steps.append(tuple(q))
+            orig(q)
+        bus.write_goals = spy
+        res = ctl.run(src)
+    q = np.array(steps)
+    dq = np.abs(np.diff(q, axis=0)) * cfg.bus.rate_hz
+    vmax = np.array([j.max_velocity for j in cfg.joints])
+    assert (dq <= vmax * 0.5 * 1.001).all()                 # start move at ≤ half the joint limits
+    assert res.start_move_s > 0.5
+    np.testing.assert_allclose(q[-1], gimbal.solve_quat(far, (0, 0, 0)), atol=1e-9)
+
+
+def test_interrupt_decelerates_and_switches_torque_off(cfg, gimbal, tmp_path):
+    rec = Recorder(tmp_path / "r.csv", cfg.joint_names, flush_every=10 ** 6)
+
+    def interrupt(t):
+        raise KeyboardInterrupt
+
+    with open_bus("sim://", cfg) as bus:
+        res = Controller(bus, gimbal, recorder=rec).run(Hook(Sine(0, duration=3.0), 1.0, interrupt))
+        assert not bus.torque_enabled
+        # the torque really is off in the servo's registers
+        assert all(fw.regs[64] == 0 for fw in bus.world.servos)
+    assert res.stopped_by == "interrupt"
+    text = (tmp_path / "r.csv").read_text()
+    assert "stopped: interrupted" in text
+    r = read_recording(tmp_path / "r.csv")
+    assert r["t_s"].max() >= 1.0                          # cycles up to the interrupt are on disk
+    v = np.abs(np.diff(r["cmd_yaw_deg"][-40:]))          # braking, not a jump
+    assert v.max() * cfg.bus.rate_hz < 240
+
+
+def test_servo_fault_mid_run_stops_safely(cfg, gimbal, tmp_path):
+    rec = Recorder(tmp_path / "r.csv", cfg.joint_names, flush_every=10 ** 6)
+    with open_bus("sim://", cfg) as bus:
+        src = Hook(Sine(0, duration=3.0), 1.2, lambda t: bus.world.servos[1].latch_error(0x20))
+        with pytest.raises(ServoFault) as e:
+            Controller(bus, gimbal, recorder=rec).run(src)
+        assert e.value.servo_id == cfg.joints[1].id and e.value.bits & 0x20
+        assert all(fw.regs[64] == 0 for fw in bus.world.servos)
+    r = read_recording(tmp_path / "r.csv")
+    assert 1.1 < r["t_s"].max() < 1.3
+    assert "overload" in (tmp_path / "r.csv").read_text()
+
+
+def test_exception_in_source_switches_torque_off(cfg, gimbal):
+    def boom(t):
+        raise RuntimeError("source failed")
+
+    with open_bus("sim://", cfg) as bus:
+        with pytest.raises(RuntimeError, match="source failed"):
+            Controller(bus, gimbal).run(Hook(Sine(0), 0.5, boom))
+        assert not bus.torque_enabled and all(fw.regs[64] == 0 for fw in bus.world.servos)
+
+
+def test_unreachable_target_mid_run_never_commands_it(cfg, gimbal):
+    bad = so3.euler_to_quat_scalar((0.0, math.radians(-80), 0.0), "ZYX")     # pitch limit is −45°
+    sent = []
+
+    class Src(Sine):
+        def target(self, t):
+            return bad if t > 0.5 else super().target(t)
+
+    with open_bus("sim://", cfg) as bus:
+        orig = bus.write_goals
+        bus.write_goals = lambda q: (sent.append(tuple(q)), orig(q))
+        with pytest.raises(UnreachableError, match="pitch"):
+            Controller(bus, gimbal).run(Src(0, amp_deg=5))
+        assert not bus.torque_enabled
+    lo, hi = np.array([j.min for j in cfg.joints]), np.array([j.max for j in cfg.joints])
+    q = np.array(sent)
+    assert ((q >= lo - 1e-12) & (q <= hi + 1e-12)).all()
+
+
+def test_goals_never_leave_limits_with_lead_near_a_limit(gimbal):
+    """The lead pushes the goal ahead of the path: at a limit it is clamped, never beyond."""
+    cfg = load_config(CONFIGS / "yaw-roll-pitch.toml")        # yaw limited to ±170°
+    g = Gimbal.from_config(cfg)
+    sent = []
+
+    class Src:
+        duration = 2.0
+
+        def target(self, t):     # yaw ramps to its 170° limit at full speed, then holds
+            y = min(math.radians(100) * t, math.radians(170))
+            return so3.euler_to_quat_scalar((y, 0.0, 0.0), "ZXY")
+
+    with open_bus("sim://", cfg) as bus:
+        orig = bus.write_goals
+        bus.write_goals = lambda q: (sent.append(tuple(q)), orig(q))
+        res = Controller(bus, g).run(Src())
+    assert res.ok
+    assert max(q[0] for q in sent) <= cfg.joints[0].max + 1e-12
+
+
+def test_joint_follower_stays_within_limits_and_brakes(cfg):
+    f = JointFollower(cfg, (0.0, 0.0, 0.0))
+    dt = 0.005
+    qs, vs = [], []
+    for _ in range(800):
+        q = f.step((math.radians(170), 0.3, -0.2), dt)
+        qs.append(q)
+        vs.append(list(f.v))
+    qs, vs = np.array(qs), np.array(vs)
+    vmax = np.array([j.max_velocity for j in cfg.joints])
+    amax = np.array([j.max_acceleration for j in cfg.joints])
+    assert (np.abs(vs) <= vmax + 1e-9).all()
+    assert (np.abs(np.diff(vs, axis=0)) <= amax * dt + 1e-9).all()
+    np.testing.assert_allclose(qs[-1], (math.radians(170), 0.3, -0.2), atol=1e-6)
+    overshoot = qs[:, 0].max() - math.radians(170)
+    assert overshoot < math.radians(0.5)
+
+
+def test_track_follows_stale_targets_to_a_stop(cfg, gimbal):
+    live = LiveTarget()
+    goal = so3.euler_to_quat_scalar((math.radians(40), math.radians(20), 0.0), "ZYX")
+    live.set(goal)
+    with open_bus("sim://", cfg) as bus:
+        ctl = Controller(bus, gimbal, ControllerOptions(settle_s=0))
+        import threading
+        threading.Timer(0.6, live.close).start()
+        res = track(ctl, live, timeout=10.0, max_time=1.5)
+        q = bus.read_state().positions
+    assert res.cycles > 100
+    assert so3.quat_distance(fk_quat_scalar(cfg, q), goal) < math.radians(1.0)
