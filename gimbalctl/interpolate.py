@@ -315,6 +315,26 @@ class _Buf:
         self.n += 1
 
 
+class _ColBuf:
+    """A growable (rows, n) float array (amortised O(1) append of columns)."""
+
+    def __init__(self, rows: int, n: int):
+        self._a = np.zeros((rows, max(8, n)))
+        self.n = n
+
+    @property
+    def a(self) -> Array:
+        return self._a[:, :self.n]
+
+    def push_zero(self) -> None:
+        if self.n == self._a.shape[1]:
+            grow = np.zeros((self._a.shape[0], 2 * self.n))
+            grow[:, :self.n] = self._a[:, :self.n]
+            self._a = grow
+        self._a[:, self.n] = 0.0
+        self.n += 1
+
+
 class Spline:
     """C2 spline on SO(3) through timed keyframes (see the module docstring for the construction).
 
@@ -359,12 +379,12 @@ class Spline:
         self._h = _Buf(h)
         self._Om = _Buf(np.zeros((K, 3)))           # knot ω, body frame of the knot
         self._Al = _Buf(np.zeros((K, 3)))           # knot α, body frame of the knot
-        self._C = _Buf(np.zeros((K - 1, 18)))       # quintic coefficients, τ powers 0..5 × xyz
+        # per segment, column-major for fast vectorised gathers:
+        self._C = _ColBuf(18, K - 1)                # quintic coefficients, row 3j+c: τ^j, xyz
+        self._Qs = _ColBuf(4, K - 1)                # the segment's start keyframe (w, x, y, z)
+        self._ih = _Buf(np.zeros(K - 1))            # 1/h
         self._seg: list[tuple[float, ...]] = []     # scalar path: per segment tuple
         self._tl: list[float] = [float(x) for x in t]
-        self._Ct: Array | None = None
-        self._Qt: Array = np.empty((4, 0))
-        self._ih: Array = np.empty(0)
         self._knots(np.arange(K))
         self._segments(np.arange(K - 1))
 
@@ -438,9 +458,10 @@ class Spline:
         c4 = -15 * P1 + 8 * V0 + 7 * V1 + (3 * A0 - 2 * A1) / 2
         c5 = 6 * P1 - 3 * (V0 + V1) - (A0 - A1) / 2
         C = np.concatenate([np.zeros_like(P1), V0, A0 / 2, c3, c4, c5], axis=1)
-        self._C.a[ks] = C
-        self._Ct = None  # evaluation caches, rebuilt lazily
+        self._C.a[:, ks] = C.T
         q, t = self._q.a, self._t.a
+        self._Qs.a[:, ks] = q[ks].T
+        self._ih.a[ks] = 1.0 / self._h.a[ks]
         for j, k in enumerate(ks.tolist()):
             row = (float(t[k]), 1.0 / float(self._h.a[k])) + tuple(float(x) for x in q[k]) \
                 + tuple(float(x) for x in C[j, 3:])
@@ -473,7 +494,9 @@ class Spline:
         self._h.push(t - last)
         self._Om.push(np.zeros(3))
         self._Al.push(np.zeros(3))
-        self._C.push(np.zeros(18))
+        self._C.push_zero()
+        self._Qs.push_zero()
+        self._ih.push(0.0)
         self._tl.append(t)
         K = self._t.n
         # the old end knot K-2 is now interior, K-1 is the new end; under "natural"
@@ -522,7 +545,7 @@ class Spline:
         k -= 1
         np.clip(k, 0, len(T) - 2, out=k)
         tau = t - T[k]
-        tau *= self._ih.take(k)
+        tau *= self._ih.a.take(k)
         np.clip(tau, 0.0, 1.0, out=tau)
         return k, tau
 
@@ -538,17 +561,13 @@ class Spline:
         if K == 1:
             out[:] = self._q.a[0] if what == 0 else 0.0
             return out.reshape(shape + (width,))
-        if self._Ct is None:
-            self._Ct = np.ascontiguousarray(self._C.a.T)          # (18, K-1)
-            self._Qt = np.ascontiguousarray(self._q.a[:-1].T)     # (4, K-1)
-            self._ih = 1.0 / self._h.a
-        Ct, Qt = self._Ct, self._Qt
+        Ct, Qt = self._C.a, self._Qs.a
         t_end, t_start = self._tl[-1], self._tl[0]
         for lo in range(0, flat.size, _CHUNK):
             ts = flat[lo:lo + _CHUNK]
             k, x = self._locate(ts)
             G = Ct.take(k, axis=1)
-            Q = Qt.take(k, axis=1)
+            qw, qx, qy, qz = Qt.take(k, axis=1)
             # p(τ) by Horner; row 3j + c holds the τ^j coefficient of component c
             p = []
             for c in range(3):
@@ -557,16 +576,16 @@ class Spline:
                     v += G[j + c]
                     v *= x
                 p.append(v)
+            px, py, pz = p
             dst = out[lo:lo + len(ts)]
             if what == 0:
-                th = np.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+                th = np.sqrt(px * px + py * py + pz * pz)
                 half = 0.5 * th
                 w = np.cos(half)
                 sn = np.sin(half)
                 th[th == 0.0] = 1.0
                 sn /= th
-                ex, ey, ez = p[0] * sn, p[1] * sn, p[2] * sn
-                qw, qx, qy, qz = Q
+                ex, ey, ez = px * sn, py * sn, pz * sn
                 dst[:, 0] = qw * w - qx * ex - qy * ey - qz * ez
                 dst[:, 1] = qw * ex + qx * w + qy * ez - qz * ey
                 dst[:, 2] = qw * ey - qx * ez + qy * w + qz * ex
@@ -574,8 +593,7 @@ class Spline:
                 # exactly the end keyframe at and beyond the end
                 dst[ts >= t_end] = self._q.a[-1]
                 continue
-            ih = self._ih.take(k)
-            P = np.stack(p, axis=-1)
+            ih = self._ih.a.take(k)
             d = []
             for c in range(3):
                 v = G[15 + c] * (5.0 * x)
@@ -588,13 +606,17 @@ class Spline:
                 v += G[3 + c]
                 v *= ih
                 d.append(v)
-            PD = np.stack(d, axis=-1)
-            Qr = Q.T
+            dx, dy, dz = d
+            th = np.sqrt(px * px + py * py + pz * pz)
+            a, b, A2, B2 = _coef(th)
+            # J_l(p)·v = v + a·(p×v) + b·p×(p×v)
+            cx, cy, cz = py * dz - pz * dy, pz * dx - px * dz, px * dy - py * dx        # p×ṗ
+            ccx, ccy, ccz = py * cz - pz * cy, pz * cx - px * cz, px * cy - py * cx    # p×(p×ṗ)
             if what == 1:
-                res = _rotate(Qr, _jr_apply(P, PD, +1.0))
+                vx, vy, vz = dx + a * cx + b * ccx, dy + a * cy + b * ccy, dz + a * cz + b * ccz
             else:
-                dd = []
                 ih2 = ih * ih
+                e = []
                 for c in range(3):
                     v = G[15 + c] * (20.0 * x)
                     v += 12.0 * G[12 + c]
@@ -603,15 +625,28 @@ class Spline:
                     v *= x
                     v += 2.0 * G[6 + c]
                     v *= ih2
-                    dd.append(v)
-                PDD = np.stack(dd, axis=-1)
-                res = _rotate(Qr, _jr_apply(P, PDD, +1.0) + _jdot_v(P, PD, +1.0))
-            res[(ts < t_start) | (ts > t_end)] = 0.0
+                    e.append(v)
+                ax_, ay_, az_ = e
+                fx, fy, fz = py * az_ - pz * ay_, pz * ax_ - px * az_, px * ay_ - py * ax_   # p×p̈
+                ffx, ffy, ffz = py * fz - pz * fy, pz * fx - px * fz, px * fy - py * fx
+                pp = px * dx + py * dy + pz * dz
+                A2 *= pp
+                B2 *= pp
+                # J̇_l ṗ = A2(p·ṗ)(p×ṗ) + B2(p·ṗ)p×(p×ṗ) + b·ṗ×(p×ṗ)
+                gx, gy, gz = dy * cz - dz * cy, dz * cx - dx * cz, dx * cy - dy * cx
+                vx = ax_ + a * fx + b * ffx + A2 * cx + B2 * ccx + b * gx
+                vy = ay_ + a * fy + b * ffy + A2 * cy + B2 * ccy + b * gy
+                vz = az_ + a * fz + b * ffz + A2 * cz + B2 * ccz + b * gz
+            # rotate into the base frame by the segment's start keyframe: v + w·t + u×t, t = 2u×v
+            tx, ty, tz = 2 * (qy * vz - qz * vy), 2 * (qz * vx - qx * vz), 2 * (qx * vy - qy * vx)
+            dst[:, 0] = vx + qw * tx + (qy * tz - qz * ty)
+            dst[:, 1] = vy + qw * ty + (qz * tx - qx * tz)
+            dst[:, 2] = vz + qw * tz + (qx * ty - qy * tx)
+            dst[(ts < t_start) | (ts > t_end)] = 0.0
             end = ts == t_end
             if np.any(end):  # the knot value itself, not the polynomial's rounding of it
                 knot = self.knot_velocities()[-1] if what == 1 else self.knot_accelerations()[-1]
-                res[end] = knot
-            dst[:] = res
+                dst[end] = knot
         return out.reshape(shape + (width,))
 
     def orientation(self, t: ArrayLike) -> Array:
