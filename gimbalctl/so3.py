@@ -190,7 +190,9 @@ def is_rotation(R: ArrayLike, tol: float = ROTATION_TOL) -> NDArray[np.bool_]:
 
 def _rot(R: ArrayLike, name: str = "R", validate: bool = True) -> Array:
     a = _array(R, name, (3, 3))
-    if validate:
+    if validate and a.ndim == 2:
+        _unpack_matrix(a.tolist(), True, name)
+    elif validate:
         flat = a.reshape(-1, 9)
         for s in range(0, flat.shape[0], _CHUNK):
             _check_rot_block(flat[s:s + _CHUNK].T, ROTATION_TOL, name, a, s)
@@ -352,6 +354,8 @@ def quat_conjugate(q: ArrayLike) -> Array:
 def quat_multiply(a: ArrayLike, b: ArrayLike) -> Array:
     """Hamilton product ``a ⊗ b`` (apply ``b`` first, then ``a``, as for matrices)."""
     p, q = _quat(a, "a"), _quat(b, "b")
+    if p.ndim == 1 and q.ndim == 1:
+        return np.array(quat_multiply_scalar(p.tolist(), q.tolist()))
     pw, px, py, pz = np.moveaxis(p, -1, 0)
     qw, qx, qy, qz = np.moveaxis(q, -1, 0)
     out = np.empty(np.broadcast_shapes(p.shape, q.shape))
@@ -364,9 +368,10 @@ def quat_multiply(a: ArrayLike, b: ArrayLike) -> Array:
 
 def quat_to_matrix(q: ArrayLike) -> Array:
     """Rotation matrices ``(..., 3, 3)`` of quaternions ``(..., 4)`` (normalised first)."""
-    a = _quat(q)
-    if a.ndim == 1:
+    a = _array(q, "q", (4,))
+    if a.ndim == 1:  # one rotation: the scalar path checks it, with the same messages
         return np.array(quat_to_matrix_scalar(a.tolist()))
+    _finite(a, "q")
     flat = a.reshape(-1, 4)
     out = np.empty((flat.shape[0], 3, 3))
     for s in range(0, flat.shape[0], _CHUNK):
@@ -381,6 +386,8 @@ def matrix_to_quat(R: ArrayLike, validate: bool = True) -> Array:
     anything that is not a rotation within 1e-6 (see :func:`is_rotation`).
     """
     a = _array(R, "R", (3, 3))
+    if a.ndim == 2:
+        return np.array(matrix_to_quat_scalar(a.tolist(), validate))
     flat = a.reshape(-1, 3, 3)
     out = np.empty((flat.shape[0], 4))
     for s in range(0, flat.shape[0], _CHUNK):
@@ -390,6 +397,36 @@ def matrix_to_quat(R: ArrayLike, validate: bool = True) -> Array:
 
 # --------------------------------------------------------------------------- rotation vectors
 
+def _rotvec_block(v: Array, out: Array) -> None:
+    """Unit quaternions (w >= 0) of a block of rotation vectors ``v`` (n, 3) into ``out`` (n, 4)."""
+    x, y, z = _cols(v)
+    th = x * x
+    th += y * y
+    th += z * z
+    np.sqrt(th, out=th)
+    h = 0.5 * th
+    w = np.cos(h)
+    k = np.sin(h, out=h)
+    small = th < 1e-3
+    if small.any():
+        # sin(θ/2)/θ by its Taylor series near 0 (error < 1e-19 for θ < 1e-3)
+        t2 = th * th
+        series = 0.5 - t2 / 48.0 + t2 * t2 / 3840.0
+        np.divide(k, np.where(small, 1.0, th), out=k)
+        k = np.where(small, series, k)
+    else:
+        np.divide(k, th, out=k)
+    # cos(θ/2) < 0 beyond π (and by rounding at |r| = π): take -q, the same rotation
+    neg = w < 0
+    if neg.any():
+        np.negative(k, out=k, where=neg)
+        np.abs(w, out=w)
+    out[:, 0] = w
+    np.multiply(x, k, out=out[:, 1])
+    np.multiply(y, k, out=out[:, 2])
+    np.multiply(z, k, out=out[:, 3])
+
+
 def rotvec_to_quat(r: ArrayLike) -> Array:
     """Unit quaternions with w >= 0 of rotation vectors (exp map), exact near θ = 0.
 
@@ -397,38 +434,105 @@ def rotvec_to_quat(r: ArrayLike) -> Array:
     """
     v = _array(r, "r", (3,))
     _finite(v, "r")
-    th = np.sqrt(np.einsum("...i,...i->...", v, v))
-    small = th < 1e-3
-    t2 = th * th
-    safe = np.where(small, 1.0, th)
-    # sin(θ/2)/θ, with its Taylor series near 0 (error < 1e-19 for θ < 1e-3)
-    k = np.where(small, 0.5 - t2 / 48.0 + t2 * t2 / 3840.0, np.sin(0.5 * th) / safe)
-    w = np.cos(0.5 * th)
-    # cos(θ/2) < 0 beyond π (and by rounding at |r| = π): take -q, the same rotation
-    sgn = np.where(w < 0, -1.0, 1.0)
-    q = np.empty(v.shape[:-1] + (4,))
-    q[..., 0] = w * sgn
-    q[..., 1:] = v * (k * sgn)[..., None]
-    return q
+    if v.ndim == 1:
+        return np.array(_rotvec_to_quat_scalar(*v.tolist()))
+    flat = v.reshape(-1, 3)
+    out = np.empty((flat.shape[0], 4))
+    for s in range(0, flat.shape[0], _CHUNK):
+        _rotvec_block(flat[s:s + _CHUNK], out[s:s + _CHUNK])
+    return out.reshape(v.shape[:-1] + (4,))
+
+
+def _rotvec_to_quat_scalar(x: float, y: float, z: float) -> Quat:
+    th = _sqrt(x * x + y * y + z * z)
+    if th < 1e-3:
+        t2 = th * th
+        k = 0.5 - t2 / 48.0 + t2 * t2 / 3840.0
+    else:
+        k = math.sin(0.5 * th) / th
+    w = math.cos(0.5 * th)
+    if w < 0:
+        w, k = -w, -k
+    return (w, x * k, y * k, z * k)
+
+
+def _log_block(u: Array, out: Array, name: str, a: Array, offset: int) -> None:
+    """Rotation vectors of a block of quaternions ``u`` (n, 4) into ``out`` (n, 3)."""
+    w, x, y, z = _cols(u)
+    with np.errstate(over="ignore"):
+        n2 = w * w
+        n2 += x * x
+        n2 += y * y
+        n2 += z * z
+    if not n2.min() >= _TINY2 or not n2.max() < math.inf:
+        bad = np.flatnonzero(~(n2 >= _TINY2))
+        if bad.size:
+            raise InputError(f"{name}: {_ZERO_QUAT_MSG}{_where(a, offset + int(bad[0]), 1)}")
+        _log_block(u / np.abs(u).max(axis=-1, keepdims=True), out, name, a, offset)
+        return
+    f = np.sqrt(n2, out=n2)
+    np.divide(1.0, f, out=f)
+    np.copysign(f, w, out=f)  # to w >= 0
+    w *= f
+    x *= f
+    y *= f
+    z *= f
+    sn = x * x
+    sn += y * y
+    sn += z * z
+    np.sqrt(sn, out=sn)
+    # k = θ/s = 2·atan2(s, w)/s; near s = 0: (2/w)(1 − t²/3 + t⁴/5 − t⁶/7), t = s/w
+    small = sn < 1e-3
+    k = np.arctan2(sn, w)
+    k *= 2.0
+    if small.any():
+        np.divide(k, np.where(small, 1.0, sn), out=k)
+        wi = np.where(small, w, 1.0)
+        t2 = sn / wi
+        t2 *= t2
+        series = (2.0 / wi) * (1.0 - t2 / 3.0 + t2 * t2 / 5.0 - t2 * t2 * t2 / 7.0)
+        k = np.where(small, series, k)
+    else:
+        np.divide(k, sn, out=k)
+    np.multiply(x, k, out=out[:, 0])
+    np.multiply(y, k, out=out[:, 1])
+    np.multiply(z, k, out=out[:, 2])
 
 
 def quat_to_rotvec(q: ArrayLike) -> Array:
-    """Rotation vectors (log map), ``|r| <= π``; exact near θ = 0 and at θ = π."""
-    u = quat_normalize(q)
-    u = u * np.where(u[..., 0] < 0, -1.0, 1.0)[..., None]
-    w = u[..., 0]
-    s = np.sqrt(np.einsum("...i,...i->...", u[..., 1:], u[..., 1:]))
-    small = s < 1e-3
-    # θ/s = 2·atan2(s, w)/s; near s = 0: (2/w)(1 − x²/3 + x⁴/5 − x⁶/7), x = s/w
-    x2 = (s / np.where(small, w, 1.0)) ** 2
-    series = (2.0 / np.where(small, w, 1.0)) * (1 - x2 / 3 + x2 * x2 / 5 - x2 * x2 * x2 / 7)
-    k = np.where(small, series, 2.0 * np.arctan2(s, w) / np.where(small, 1.0, s))
-    return u[..., 1:] * k[..., None]
+    """Rotation vectors (rad; log map), ``|r| <= π``; exact near θ = 0 and at θ = π."""
+    a = _array(q, "q", (4,))
+    if a.ndim == 1:  # one rotation: the scalar path checks it, with the same messages
+        return np.array(_quat_to_rotvec_scalar(a.tolist()))
+    _finite(a, "q")
+    flat = a.reshape(-1, 4)
+    out = np.empty((flat.shape[0], 3))
+    for s in range(0, flat.shape[0], _CHUNK):
+        _log_block(flat[s:s + _CHUNK], out[s:s + _CHUNK], "q", a, s)
+    return out.reshape(a.shape[:-1] + (3,))
+
+
+def _quat_to_rotvec_scalar(q: list[float]) -> tuple[float, float, float]:
+    w, x, y, z, n = _unpack_quat(q)
+    f = 1.0 / _sqrt(n)
+    if w < 0:
+        f = -f
+    w, x, y, z = w * f, x * f, y * f, z * f
+    s = _sqrt(x * x + y * y + z * z)
+    if s < 1e-3:
+        t2 = (s / w) ** 2
+        k = (2.0 / w) * (1.0 - t2 / 3.0 + t2 * t2 / 5.0 - t2 * t2 * t2 / 7.0)
+    else:
+        k = 2.0 * _atan2(s, w) / s
+    return (x * k, y * k, z * k)
 
 
 def rotvec_to_matrix(r: ArrayLike) -> Array:
     """Rotation matrices of rotation vectors ``(..., 3)`` (rad; exp map)."""
-    return quat_to_matrix(rotvec_to_quat(r))
+    q = rotvec_to_quat(r)
+    if q.ndim == 1:
+        return np.array(quat_to_matrix_scalar(q.tolist()))
+    return quat_to_matrix(q)
 
 
 def matrix_to_rotvec(R: ArrayLike, validate: bool = True) -> Array:
@@ -464,6 +568,8 @@ def euler_to_quat(angles: ArrayLike, seq: str) -> Array:
     """Unit quaternions (w >= 0) of Euler angles ``(..., 3)`` (rad) in sequence ``seq``."""
     p = _parse_seq(seq)
     a = _angles(angles)
+    if a.ndim == 1:
+        return np.array(euler_to_quat_scalar(a.tolist(), seq))
     half = 0.5 * a
     c, s = np.cos(half), np.sin(half)
     # intrinsic: q = q(ax0, a0) ⊗ q(ax1, a1) ⊗ q(ax2, a2); extrinsic: the reverse product
@@ -495,11 +601,15 @@ def euler_to_quat(angles: ArrayLike, seq: str) -> Array:
 
 
 def euler_to_matrix(angles: ArrayLike, seq: str) -> Array:
-    """Rotation matrices of Euler angles ``(..., 3)`` (rad) in sequence ``seq``."""
-    p = _parse_seq(seq)
-    a = _angles(angles)
-    m = [axis_rotation(p.axes[n], a[..., n]) for n in range(3)]
-    return m[0] @ m[1] @ m[2] if p.intrinsic else m[2] @ m[1] @ m[0]
+    """Rotation matrices of Euler angles ``(..., 3)`` (rad) in sequence ``seq``.
+
+    Intrinsic ``"ABC"``: ``R = R_A(a0)·R_B(a1)·R_C(a2)``; extrinsic ``"abc"``:
+    ``R = R_c(a2)·R_b(a1)·R_a(a0)``. Computed through the quaternion.
+    """
+    q = euler_to_quat(angles, seq)
+    if q.ndim == 1:
+        return np.array(quat_to_matrix_scalar(q.tolist()))
+    return quat_to_matrix(q)
 
 
 def quat_to_euler(q: ArrayLike, seq: str) -> Array:
@@ -512,9 +622,10 @@ def quat_to_euler(q: ArrayLike, seq: str) -> Array:
     previous joint state is the kinematics' job.
     """
     p = _parse_seq(seq)
-    a = _quat(q)
-    if a.ndim == 1:
+    a = _array(q, "q", (4,))
+    if a.ndim == 1:  # one rotation: the scalar path checks it, with the same messages
         return np.array(quat_to_euler_scalar(a.tolist(), seq))
+    _finite(a, "q")
     flat = a.reshape(-1, 4)
     out = np.empty((flat.shape[0], 3))
     for s in range(0, flat.shape[0], _CHUNK):
@@ -571,6 +682,8 @@ def geodesic_distance(Ra: ArrayLike, Rb: ArrayLike, validate: bool = True) -> Ar
     """
     a = _rot(Ra, "Ra", validate)
     b = _rot(Rb, "Rb", validate)
+    if a.ndim == 2 and b.ndim == 2:
+        return np.float64(_geodesic_scalar(a.tolist(), b.tolist()))
     M = np.matmul(np.swapaxes(a, -1, -2), b)
     sx = M[..., 2, 1] - M[..., 1, 2]
     sy = M[..., 0, 2] - M[..., 2, 0]
@@ -586,6 +699,28 @@ def geodesic_distance(Ra: ArrayLike, Rb: ArrayLike, validate: bool = True) -> Ar
         d = np.array(d)
         d[near_pi] = quat_distance(qa, qb)
     return d
+
+
+def _geodesic_scalar(A: list[list[float]], B: list[list[float]]) -> float:
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = A
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = B
+    # M = Aᵀ·B, only the entries needed
+    m00 = a00 * b00 + a10 * b10 + a20 * b20
+    m11 = a01 * b01 + a11 * b11 + a21 * b21
+    m22 = a02 * b02 + a12 * b12 + a22 * b22
+    m01 = a00 * b01 + a10 * b11 + a20 * b21
+    m10 = a01 * b00 + a11 * b10 + a21 * b20
+    m02 = a00 * b02 + a10 * b12 + a20 * b22
+    m20 = a02 * b00 + a12 * b10 + a22 * b20
+    m12 = a01 * b02 + a11 * b12 + a21 * b22
+    m21 = a02 * b01 + a12 * b11 + a22 * b21
+    c = 0.5 * (m00 + m11 + m22 - 1.0)
+    if c < -0.9:
+        qa = matrix_to_quat_scalar(A, False)
+        qb = matrix_to_quat_scalar(B, False)
+        return float(quat_distance(qa, qb))
+    sx, sy, sz = m21 - m12, m02 - m20, m10 - m01
+    return _atan2(0.5 * _sqrt(sx * sx + sy * sy + sz * sz), c)
 
 
 def quat_distance(qa: ArrayLike, qb: ArrayLike) -> Array:

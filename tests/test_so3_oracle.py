@@ -319,3 +319,30 @@ def test_euler_scalar(Q: np.ndarray, M: np.ndarray, seq: str) -> None:
     back = np.array([so3.euler_to_quat_scalar(x, seq) for x in a.tolist()])
     assert (back[:, 0] >= 0).all()
     assert_quat_close(back, Rotation.from_euler(seq, a).as_quat(scalar_first=True))
+
+
+def test_single_rotation_fast_paths_match_batches(Q: np.ndarray, Q2: np.ndarray, M: np.ndarray) -> None:
+    """One rotation goes through the scalar code; the numbers must be those of the batch path."""
+    rng = np.random.default_rng(13)
+    idx = rng.choice(N, 200, replace=False)
+    M2 = sp(Q2).as_matrix()
+    rv = sp(Q).as_rotvec()
+    v = rng.normal(size=(N, 3))
+    cases = [
+        (so3.quat_to_matrix, (Q,)), (so3.matrix_to_quat, (M,)), (so3.quat_multiply, (Q, Q2)),
+        (so3.quat_to_rotvec, (Q,)), (so3.rotvec_to_quat, (rv,)), (so3.rotvec_to_matrix, (rv,)),
+        (so3.matrix_to_rotvec, (M,)), (so3.geodesic_distance, (M, M2)), (so3.compose, (M, M2)),
+        (so3.inverse, (M,)), (so3.apply, (M, v)),
+    ]
+    for seq in ("ZYX", "xzx", "YXZ", "zyz"):
+        a = so3.quat_to_euler(Q, seq)
+        cases += [(lambda q, s=seq: so3.quat_to_euler(q, s), (Q,)),
+                  (lambda R, s=seq: so3.matrix_to_euler(R, s), (M,)),
+                  (lambda x, s=seq: so3.euler_to_quat(x, s), (a,)),
+                  (lambda x, s=seq: so3.euler_to_matrix(x, s), (a,))]
+    for f, args in cases:
+        batch = f(*(x[idx] for x in args))
+        for n, i in enumerate(idx[:50]):
+            single = f(*(x[i] for x in args))
+            assert np.shape(single) == batch.shape[1:]
+            assert np.abs(single - batch[n]).max() <= 1e-15, f  # a few ulp of values ≤ π
