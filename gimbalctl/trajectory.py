@@ -499,8 +499,10 @@ def _read_csv(text: str, name: str, euler: str | None, degrees: bool | None) -> 
     other = [c for c in header if c not in _TIME_NAMES and c not in qcols]
     unknown = [c for c in other if not _COL_RE.match(c)]
     if unknown:
+        sep = next((c for c in (";", "\t", " ") if c in unknown[0]), None)
+        hint = f" (columns are separated by commas, not {sep!r})" if sep else ""
         raise TrajectoryError(
-            f"unknown column {unknown[0]!r}; expected t and one of: qw,qx,qy,qz | rx,ry,rz | "
+            f"unknown column {unknown[0]!r}{hint}; expected t and one of: qw,qx,qy,qz | rx,ry,rz | "
             "yaw,pitch,roll (with _deg/_rad and '# euler: SEQ') | e1,e2,e3", file=name, line=hline)
     if len(tcols) != 1:
         raise TrajectoryError("header needs exactly one time column 't' (seconds)" if not tcols else

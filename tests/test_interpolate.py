@@ -309,6 +309,27 @@ def test_winding_short_and_follow():
         Spline([0, 1], [_yaw(0), _yaw(360)], winding="follow")
 
 
+def test_follow_winding_with_long_steps_is_c2_and_exact():
+    g = rng(16)
+    ang = np.radians([200, 250, 300, 340, 190, 350])
+    q = [random_quats(1, g)[0]]
+    for a, v in zip(ang, random_axes(len(ang), g)):
+        q.append(so3.quat_multiply(q[-1], quat_exp(v * a)))   # signs carry the long way
+    q = np.array(q)
+    t = np.cumsum(g.uniform(0.5, 1.5, len(q)))
+    S = Spline(t, q, winding="follow")
+    assert np.all(so3.quat_distance(S.orientation(t), q) <= 1e-12)
+    assert knot_jumps(S, S.angular_velocity).max() <= 1e-9
+    assert knot_jumps(S, S.angular_acceleration).max() <= 1e-9
+    ts = np.linspace(t[0] + 1e-3, t[-1] - 1e-3, 2001)
+    w = S.angular_velocity(ts)
+    assert np.abs(omega_fd(S.orientation, ts) - w).max() < 1e-6 * np.abs(w).max()
+    # it really travels the long way: at least the sum of the step angles
+    dense = np.linspace(t[0], t[-1], 200001)
+    travel = np.linalg.norm(S.angular_velocity(dense), axis=1).sum() * (dense[1] - dense[0])
+    assert travel >= ang.sum() * 0.999
+
+
 def test_spline_refuses_bad_input():
     q = np.array([[1.0, 0, 0, 0]] * 3)
     with pytest.raises(TrajectoryError, match="increase strictly"):

@@ -132,6 +132,7 @@ BAD = [
     ("csv-comments-only", "a.csv", "# nothing\n\n# here\n", {}, 3, "no header"),
     ("csv-headerless", "a.csv", "# data\n0,1,0,0,0\n1,1,0,0,0\n", {}, 2, "no header"),
     ("csv-unknown-column", "a.csv", "t,qw,qx,qy,qz,speed\n0,1,0,0,0,3\n", {}, 1, "unknown column 'speed'"),
+    ("csv-semicolons", "a.csv", "t;qw;qx;qy;qz\n0;1;0;0;0\n", {}, 1, "separated by commas"),
     ("csv-duplicate-column", "a.csv", "t,qw,qx,qx,qy,qz\n0,1,0,0,0,0\n", {}, 1, "twice"),
     ("csv-no-time", "a.csv", "# c\nqw,qx,qy,qz\n1,0,0,0\n", {}, 2, "time column"),
     ("csv-two-times", "a.csv", "t,time,qw,qx,qy,qz\n0,0,1,0,0,0\n", {}, 1, "more than one time"),

@@ -110,7 +110,7 @@ def run_info(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info))
         return 0
-    print(f"{args.file}: {traj.fmt}, {len(traj)} keyframes")
+    print(f"{args.file}: {traj.fmt}, {len(traj)} keyframe{'' if len(traj) == 1 else 's'}")
     print(f"  duration        {traj.duration:.6g} s  ({traj.start:g} s to {traj.end:g} s)")
     if dt:
         print(f"  keyframe gaps   {min(dt):.6g} s to {max(dt):.6g} s")
