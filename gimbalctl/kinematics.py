@@ -57,7 +57,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import so3
 from .config import GimbalConfig, load_config
-from .errors import InfeasibleError, InputError, UnreachableError
+from .errors import GimbalError, InfeasibleError, InputError, UnreachableError
 
 __all__ = [
     "Gimbal", "NEAR_LOCK", "FREE_TOL", "LIMIT_SLACK", "Report", "JointPeak", "Violation", "Keyhole",
@@ -624,8 +624,17 @@ class Gimbal:
                     ql1 if r1 < ql1 else qh1 if r1 > qh1 else r1,
                     ql2 if r2 < ql2 else qh2 if r2 > qh2 else r2)
 
-        fast.__doc__ = Gimbal.solve_quat.__doc__
-        return fast
+        def checked(q: Sequence[float], previous: Sequence[float] | None = None) -> tuple[float, float, float]:
+            try:
+                return fast(q, previous)
+            except GimbalError:
+                raise
+            except (TypeError, ValueError, OverflowError):   # NaN/inf/short previous or q
+                raise InputError(f"solve_quat: expected q = (w, x, y, z) and previous = 3 finite joint "
+                                 f"angles (rad), got {q!r}, {previous!r}") from None
+
+        checked.__doc__ = Gimbal.solve_quat.__doc__
+        return checked
 
     def solve(self, R: ArrayLike, previous: Sequence[float] | None = None) -> Array:
         """Joint angles (3,) rad for rotation matrix ``R`` (3, 3), nearest ``previous``.
@@ -634,14 +643,25 @@ class Gimbal:
         Raises ``UnreachableError`` (naming the blocking joint) when no solution lies
         inside the limits.
         """
-        m = np.asarray(R, dtype=np.float64)
-        if m.shape != (3, 3):
-            raise InputError(f"R: expected one rotation matrix of shape (3, 3), got {m.shape}")
-        if not bool(so3.is_rotation(m)):
-            raise InputError("R: not a rotation matrix (expected RᵀR = I and det R = +1)")
-        q = so3.matrix_to_quat_scalar(m.tolist())
-        p = self._prev_theta(previous)
-        return np.array(self._to_q(self._solve_theta(*q, *p)))
+        try:
+            rows = R.tolist() if isinstance(R, np.ndarray) else [list(map(float, r)) for r in R]  # type: ignore[union-attr]
+            (a, b, c), (d, e, f), (g, h, i) = rows
+            a, b, c, d, e, f, g, h, i = (float(x) for x in (a, b, c, d, e, f, g, h, i))
+        except (TypeError, ValueError):
+            raise InputError(f"R: expected one rotation matrix of shape (3, 3), got "
+                             f"{np.shape(R)}") from None
+        tol = so3.ROTATION_TOL
+        err = max(abs(a * a + d * d + g * g - 1.0), abs(b * b + e * e + h * h - 1.0),
+                  abs(c * c + f * f + i * i - 1.0), abs(a * b + d * e + g * h),
+                  abs(a * c + d * f + g * i), abs(b * c + e * f + h * i))
+        det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+        if not (err <= tol and det > 0):   # also refuses NaN
+            raise InputError(f"R: not a rotation matrix (expected RᵀR = I within {tol:g} and det R = +1)")
+        q = so3.matrix_to_quat_scalar(((a, b, c), (d, e, f), (g, h, i)))
+        if previous is not None:
+            p = self._prev_theta(previous)   # validates
+            previous = tuple(self.zeros[n] + self.directions[n] * p[n] for n in range(3))
+        return np.array(self._fast(q, previous))
 
     # ------------------------------------------------------------------ paths (vectorised)
 
@@ -1124,6 +1144,7 @@ class Retimed:
 
 
 JUMP = 0.5   # rad: a joint step that does not shrink under refinement is a jump
+REFINE_STEP = math.radians(0.25)   # rad: largest joint step between retiming grid points
 
 
 def _refuse_jumps(gimbal: Gimbal, orientation: Callable[[Array], Array], tau: Array, J: Array) -> None:
@@ -1179,6 +1200,18 @@ def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: floa
     tau = np.linspace(0.0, T, n + 1)
     Jd = gimbal.solve_path_quat(orientation(tau), q0)
     _refuse_jumps(gimbal, orientation, tau, Jd)
+    # refine where the joints move fast along the path (keyholes): ≤ REFINE_STEP per interval
+    steps = np.abs(np.diff(Jd, axis=0)).max(axis=1)
+    sub = np.minimum(np.ceil(steps / REFINE_STEP), 4096).astype(int)
+    sub = np.maximum(sub, 1)
+    if sub.max() > 1:
+        starts = np.repeat(tau[:-1], sub)
+        width = np.repeat(np.diff(tau) / sub, sub)
+        first = np.repeat(np.cumsum(sub) - sub, sub)
+        frac = np.arange(int(sub.sum())) - first
+        tau = np.append(starts + frac * width, T)
+        Jd = gimbal.solve_path_quat(orientation(tau), q0)
+    n = len(tau) - 1
     d1 = np.gradient(Jd, tau, axis=0)
     d2 = np.gradient(d1, tau, axis=0)
     vmax = gimbal.max_velocity * margin

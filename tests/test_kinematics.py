@@ -243,6 +243,9 @@ def test_bad_input_is_refused_with_a_clear_message():
         g.solve_path(np.stack([np.eye(3), 2 * np.eye(3)]))
     with pytest.raises(InputError, match="previous"):
         g.solve(np.eye(3), [0.0, math.inf, 0.0])
+    for bad in ((0.0, math.nan, 0.0), (math.inf, 0.0, 0.0), (1.0, 2.0)):
+        with pytest.raises(InputError, match="previous"):
+            g.solve_quat((1.0, 0.0, 0.0, 0.0), bad)
     with pytest.raises(InputError, match="seq"):
         Gimbal.from_sequence("ZZX")
     with pytest.raises(InputError, match="min"):
