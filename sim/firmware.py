@@ -100,7 +100,9 @@ _COMMON_PHYSICS: dict[str, float] = dict(
 _GAIN_ADDRS = (76, 78, 80, 82, 84, 88, 90)
 _LIVE_LO, _LIVE_HI = 120, 147       # registers computed from the physics on read
 _GOAL_ADDRS = (100, 102, 104, 116)
+_FREE_LAW = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 _PACK_II = struct.Struct("<ii").pack_into
+_PACK_I = struct.Struct("<i").pack_into
 _PACK_H = struct.Struct("<H").pack_into
 _RELOAD_ADDRS = frozenset((10, 11, 20, 36, 44, 48, 52, 64, 80, 82, 84, 88, 90, 98, 100, 108, 112))
 
@@ -148,6 +150,7 @@ class Firmware:
         self.stall_current = params["stall_current"]
         self.regs = bytearray(TABLE_SIZE)
         self._has_current = self.table.has("Present Current")
+        self._goal_item = self.table.item_at(116)
         self._gaps = [0]                         # prefix count of addresses holding no item
         for o in self.table.owner:
             self._gaps.append(self._gaps[-1] + (o < 0))
@@ -158,12 +161,15 @@ class Firmware:
         self._q = 0.0
         self._qdot = 0.0
         self._sampler: Callable[[], tuple[float, float, float]] | None = None
+        self._clock: Callable[[], float] | None = None
         self._turn_base = 0           # pulses subtracted from the absolute shaft count (multi-turn reset)
         self._last_instruction = 0.0
         self._sat_time = 0.0
         self._integ = 0.0
         self._u = 0.0
         self.version = 0              # bumped on every state change the world's fast path must see
+        self._chunk_cache: tuple | None = None
+        self._overload_load = params["overload_load"]
         for it in self.table.items.values():
             if it.default is not None:
                 self._set(it, it.default)
@@ -244,9 +250,12 @@ class Firmware:
         self.version += 1
 
     # ------------------------------------------------------------------ time and state
-    def attach(self, sampler: Callable[[], tuple[float, float, float]] | None) -> None:
-        """Let the world tell the firmware ``(t, q, q̇)`` now (used by reads and writes between ticks)."""
+    def attach(self, sampler: Callable[[], tuple[float, float, float]] | None,
+               clock: Callable[[], float] | None = None) -> None:
+        """Let the world tell the firmware ``(t, q, q̇)`` now (used by reads and writes between ticks);
+        ``clock`` (optional) returns just ``t``."""
         self._sampler = sampler
+        self._clock = clock
 
     def _now(self) -> float:
         if self._sampler is not None:
@@ -360,12 +369,15 @@ class Firmware:
 
     def _overload_check(self, dt: float, u: float, sat: bool, qdot: float) -> None:
         load = abs(u / 885.0 - self._rev * qdot / self.no_load_speed)
-        if sat and load >= self.physics["overload_load"]:
+        if sat and load >= self._overload_load:
+            if self._sat_time == 0.0:
+                self.version += 1
             self._sat_time += dt
             if self._sat_time >= self.physics["overload_time"] - 1e-9:
                 self.latch_error(HWERR_OVERLOAD)
-        else:
+        elif self._sat_time:
             self._sat_time = 0.0
+            self.version += 1
 
     def tick(self, t: float, dt: float, q: float, qdot: float) -> float:
         """One firmware control step at time ``t`` (s) with the shaft at ``q`` (rad), ``q̇`` (rad/s).
@@ -426,7 +438,7 @@ class Firmware:
         profile over the interval. Zero gains with torque off.
         """
         if not self._torque:
-            return 0.0, 0.0, 0.0, 0.0, self._q, 0.0
+            return _FREE_LAW
         c = self.stall_torque / 885.0
         p0, _, a = self._traj(t0)
         if t1 > t0 and self._segs and t0 < self._plan_end:
@@ -441,6 +453,25 @@ class Firmware:
         kd = c * self._kpd * 0.001 * PULSES_PER_RAD
         bias = c * r * (self._kff1 * vp / VEL_UNIT_PULSES + self._kff2 * a / ACC_UNIT_PULSES)
         return kp, kd, bias, c * self._ulim, qs, qds
+
+    def chunk_law(self, t0: float, dt: float) -> tuple[tuple[float, float, float, float, float, float], float]:
+        """(:meth:`law` from ``t0`` up to its :meth:`horizon`, the horizon). The same tuple object is
+        returned while nothing changes (no profile running, no write), so the world can skip updates."""
+        c = self._chunk_cache
+        if c is not None and c[0] == self.version and t0 < c[1]:
+            return c[2], c[1]
+        h = self.horizon(t0, dt)
+        law = self.law(t0, h if h < INF else t0)
+        if law[5] == 0.0 and self._sat_time == 0.0 and not (self._segs and t0 < self._plan_end):
+            self._chunk_cache = (self.version, h, law)
+        else:
+            self._chunk_cache = None
+        return law, h
+
+    @property
+    def overloading(self) -> bool:
+        """True while the overload timer runs (output saturated under load)."""
+        return self._sat_time > 0.0
 
     def after_chunk(self, t: float, dt: float, q: float, qdot: float,
                     law: tuple[float, float, float, float, float, float], t0: float) -> None:
@@ -534,6 +565,9 @@ class Firmware:
             self.last_error_message = f"read of {length} byte(s) at address {address} is outside the control table"
             return ERR_ACCESS, b""
         end = address + length
+        if address == 128 and length == 8:      # the hot path: Present Velocity + Present Position
+            self._refresh(128, 135)
+            return ERR_OK, bytes(self.regs[128:136])
         gaps = self._gaps[end] - self._gaps[address]
         if gaps == length:
             self.last_error_message = f"no control-table item at addresses {address}..{end - 1}"
@@ -698,6 +732,17 @@ class Firmware:
     def write_value(self, address: int, value: int) -> int:
         """Write one whole item starting at ``address`` as an integer: same checks and effects as
         :meth:`write` (the value wraps to the item's size, as the bytes on the wire would)."""
+        if address == 116:                      # the hot path: Goal Position
+            v = int(value) & 0xFFFFFFFF
+            if v >= 0x80000000:
+                v -= 0x100000000
+            err = self._check(self._goal_item, v)
+            if err:
+                return err
+            now = self._clock() if self._clock is not None else self._now()
+            _PACK_I(self.regs, 116, v)
+            self._goal_written(v, now)
+            return ERR_OK
         it = self.table.items.get(address)
         if it is None or INDIRECT_DATA_BASE <= address < INDIRECT_DATA_BASE + INDIRECT_COUNT:
             size = it.size if it is not None else 1
@@ -716,14 +761,7 @@ class Firmware:
                 self._torque_off()
                 self._hold(now, float(self._present(self._q)))
         elif a == 116:
-            if not self._torque and self.regs[10] & 8 and self.firmware_version >= 45 \
-                    and not (self.regs[70] & self.regs[63]):
-                self.regs[64] = 1
-                self._reload()
-                self._hold(now, float(self._present(self._q)))
-                self._integ = 0.0
-            if self._torque:
-                self._plan(now, float(v))
+            self._goal_written(v, now)
         elif a == 11 and v != old:
             for ga in _GAIN_ADDRS:
                 gi = self.table.item_at(ga)
@@ -736,6 +774,18 @@ class Firmware:
             # homing offset / direction change the present-position scale: hold where the shaft is
             self._reload()
             self._hold(now, float(self._present(self._q)))
+
+    def _goal_written(self, v: int, now: float) -> None:
+        """Goal Position became ``v``: re-plan (torque on), or torque on by goal update (Drive Mode bit 3)."""
+        if not self._torque and self.regs[10] & 8 and self.firmware_version >= 45 \
+                and not (self.regs[70] & self.regs[63]):
+            self._now()
+            self.regs[64] = 1
+            self._reload()
+            self._hold(now, float(self._present(self._q)))
+            self._integ = 0.0
+        if self._torque:
+            self._plan(now, float(v))
 
     def _torque_on(self, now: float) -> None:
         """Torque on: the profile starts at the present position, at rest, towards Goal Position.

@@ -108,7 +108,7 @@ class World:
         self._quat_sensor = self._sensor_adr(mujoco.mjtSensor.mjSENS_FRAMEQUAT)
         self._gyro_sensor = self._sensor_adr(mujoco.mjtSensor.mjSENS_GYRO)
         for i, fw in enumerate(servos):
-            fw.attach(self._sampler(i))
+            fw.attach(self._sampler(i), self._clock_fn)
         self._sync_damping()
         mujoco.mj_forward(m, self.data)
 
@@ -164,6 +164,9 @@ class World:
             if m.sensor_type[s] == kind:
                 return int(m.sensor_adr[s])
         return None
+
+    def _clock_fn(self) -> float:
+        return self._nsteps * self.dt
 
     def _sampler(self, i: int):
         qpos, qvel = self.data.qpos, self.data.qvel
@@ -247,30 +250,40 @@ class World:
         servos, dt = self.servos, self.dt
         gain, bias, frange = m.actuator_gainprm, m.actuator_biasprm, m.actuator_forcerange
         act, ctrl, qpos, qvel = d.act, d.ctrl, d.qpos, d.qvel
-        acts, actadr, qadr, dadr, sign, zero = self._act, self._actadr, self._qadr, self._dadr, self._sign, self._zero
+        acts, actadr, qadr, dadr, sign, zero = (self._act, self._actadr, self._qadr, self._dadr,
+                                                self._sign, self._zero)
         if self._mode != "fast":
             d.qfrc_applied[:] = 0.0
             self._law_cache = [None, None, None]
             self._mode = "fast"
-        cache = self._law_cache
+        applied = self._law_cache
+        laws: list[Any] = [None, None, None]
+        valid = [0.0, 0.0, 0.0]
+        rng = range(len(servos))
+        maxk = self._max_chunk_steps
         while n > 0:
             t0 = self._nsteps * dt
-            k = min(n, self._max_chunk_steps)
-            for fw in servos:
-                h = fw.horizon(t0, dt)
-                if h < t0 + k * dt:
-                    k = max(1, min(k, int((h - t0) / dt + 1e-6)))
+            k = n if n < maxk else maxk
             t1 = t0 + k * dt
-            laws = []
-            for i, fw in enumerate(servos):
-                law = fw.law(t0, t1)
-                laws.append(law)
+            for i in rng:
+                law, h = servos[i].chunk_law(t0, dt)
+                if h < t1 - 1e-12:
+                    k = max(1, min(k, int((h - t0) / dt + 1e-6)))
+                    t1 = t0 + k * dt
+                laws[i] = law
+                valid[i] = h
+            for i in rng:
+                law = laws[i]
+                if law[5] != 0.0:                 # a profile is running: chord over this chunk
+                    law = laws[i] = servos[i].law(t0, t1)
+                elif law is applied[i]:
+                    continue                      # unchanged static law: act stays at q*
                 kp, kd, b0, F, qs, qds = law
                 s = sign[i]
                 a = acts[i]
-                th = s * (qs - zero[i])
-                key = (kp, kd, b0, F, qds)
-                if cache[i] != key:
+                old = applied[i]
+                if old is None or old[0] != kp or old[1] != kd or old[2] != b0 or old[3] != F \
+                        or old[5] != qds:
                     gain[a, 0] = kp
                     bias[a, 0] = s * (b0 + kd * qds)
                     bias[a, 1] = -kp
@@ -278,16 +291,25 @@ class World:
                     frange[a, 0] = -F
                     frange[a, 1] = F
                     ctrl[a] = s * qds
-                    cache[i] = key
-                act[actadr[i]] = th
+                act[actadr[i]] = s * (qs - zero[i]) if kp or kd else 0.0
+                applied[i] = law
             mj.mj_step(m, d, nstep=k)
             self._nsteps += k
-            for i, fw in enumerate(servos):
-                was = fw.torque_enabled
-                fw.after_chunk(t1, k * dt, zero[i] + sign[i] * qpos[qadr[i]], sign[i] * qvel[dadr[i]],
-                               laws[i], t0)
-                if fw.torque_enabled is not was:
-                    self._sync_damping()
+            qp = qpos.tolist()
+            qv = qvel.tolist()
+            for i in rng:
+                fw = servos[i]
+                law = laws[i]
+                kp, kd, b0, F, qs, qds = law
+                s = sign[i]
+                q = zero[i] + s * qp[qadr[i]]
+                qd = s * qv[dadr[i]]
+                if t1 >= valid[i] - 1e-12 or fw.overloading or (
+                        F > 0.0 and abs(kp * (qs + qds * (t1 - t0) - q) + kd * (qds - qd) + b0) >= F):
+                    was = fw.torque_enabled
+                    fw.after_chunk(t1, k * dt, q, qd, law, t0)
+                    if fw.torque_enabled is not was:
+                        self._sync_damping()
             n -= k
 
     def _slow(self, n: int) -> None:
