@@ -29,6 +29,11 @@ construction (to rounding), the spline passes through every keyframe exactly
 is built in O(K) without any global solve. :meth:`Spline.append` recomputes
 only the last two segments.
 
+The knot values are the three-point (Bessel) choice ``Ω_k = (h_k·v_{k-1} + h_{k-1}·v_k)/(h_{k-1}+h_k)``,
+``A_k = 2·(v_k − v_{k-1})/(h_{k-1}+h_k)`` with ``v_k = r_k/h_k``. Like Catmull-Rom, the
+curve can overshoot where consecutive steps turn sharply (a tilt followed by a pan
+makes the pan start slightly backwards); blend the moves or add a keyframe.
+
 Boundary conditions: ``"rest"`` (default) — ω = α = 0 at both ends (a
 playback that starts from rest has no velocity step); ``"natural"`` — α = 0 at
 both ends, end velocity from the natural-cubic end rule ``ω₀ = (3·v₀ − ω₁)/2``

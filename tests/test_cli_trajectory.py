@@ -72,13 +72,13 @@ def test_info_text_and_json(capsys):
     path = str(TRAJ / "yaw-wind.csv")
     rc, out, err = run(capsys, "info", path, "--euler", "ZYX")
     assert rc == 0 and err == ""
-    assert "7 keyframes" in out and "duration        14 s" in out
-    assert "Z 0..375" not in out and "Z 0..370" in out
+    assert "6 keyframes" in out and "duration        14.5 s" in out
+    assert "Z 0..400, Y 0..20, X 0..0 deg" in out
     rc, js, _ = run(capsys, "info", path, "--json")
     d = json.loads(js)
     tr = read_trajectory(path)
     pk = tr.peaks()
-    assert d["keyframes"] == 7 and d["duration_s"] == 14.0
+    assert d["keyframes"] == 6 and d["duration_s"] == 14.5
     assert d["peak_angular_speed_deg_s"] == pytest.approx(math.degrees(pk.speed))
     assert d["peak_angular_acceleration_deg_s2"] == pytest.approx(math.degrees(pk.acceleration))
     assert f"{math.degrees(pk.speed):.4g} deg/s" in out

@@ -398,10 +398,10 @@ def test_lock_pass_goes_exactly_through_gimbal_lock():
 def test_yaw_wind_winds_past_180():
     tr = read_trajectory(TRAJ / "yaw-wind.csv")
     t, ang = _dense_euler(tr)
-    sweep = (t >= 2.0) & (t <= 12.0)
-    assert np.all(np.diff(ang[sweep, 0]) > 0)          # the pan only ever turns one way
+    assert np.all(np.diff(ang[:, 0]) > 0)              # the pan only ever turns one way
+    assert ang[-1, 0] == pytest.approx(400) and ang[:, 0].max() <= 400 + 1e-9
     keys = np.isin(t, tr.times)
-    assert np.allclose(ang[keys, 0], [0, 0, 100, 190, 280, 370, 370], atol=1e-9)
+    assert np.allclose(ang[keys, 0], [0, 100, 190, 280, 370, 400], atol=1e-9)
     assert tr.peaks().speed <= math.radians(60)
     long = read_trajectory(TRAJ / "yaw-long-turn.csv")
     _, short = _dense_euler(long)
