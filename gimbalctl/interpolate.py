@@ -209,7 +209,7 @@ def _coef(th: Array) -> tuple[Array, Array, Array, Array]:
     t2 = th * th
     small = th < _SERIES
     ts = np.where(small, 1.0, th)
-    s, c = np.sin(ts), np.cos(ts)
+    s = np.sin(ts)
     hs = np.sin(0.5 * ts)
     one_m_cos = 2.0 * hs * hs
     a_d = one_m_cos / (ts * ts)
@@ -221,7 +221,6 @@ def _coef(th: Array) -> tuple[Array, Array, Array, Array]:
     b_s = 1 / 6 - t2 / 120 + t4 / 5040 - t6 / 362880 + t8 / 39916800
     A2_s = -1 / 12 + t2 / 180 - t4 / 6720 + t6 / 453600 - t8 / 47900160
     B2_s = -1 / 60 + t2 / 1260 - t4 / 60480 + t6 / 4989600 - t8 / 622702080
-    del c
     return (np.where(small, a_s, a_d), np.where(small, b_s, b_d),
             np.where(small, A2_s, A2_d), np.where(small, B2_s, B2_d))
 

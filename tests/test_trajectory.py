@@ -89,6 +89,12 @@ def test_csv_rotation_vectors():
     assert np.all(so3.quat_distance(read_trajectory(write("r2.csv", text)).quats, ref) < 1e-12)
 
 
+def test_crlf_bom_and_spaces_are_fine():
+    Path("w.csv").write_bytes(b"\xef\xbb\xbf# made on Windows\r\n t , qw , qx , qy , qz \r\n0, 1, 0, 0, 0\r\n")
+    tr = read_trajectory("w.csv")
+    assert tr.quats.tolist() == [[1, 0, 0, 0]] and tr.lines == (3,)
+
+
 def test_norms_close_to_one_are_normalised():
     tr = read_trajectory(write("n.csv", "t,qw,qx,qy,qz\n0,1.0009,0,0,0\n1,0,0.9992,0,0\n"))
     assert np.allclose(np.linalg.norm(tr.quats, axis=1), 1.0, atol=1e-15)
