@@ -76,6 +76,9 @@ INF = math.inf
 NEAR_LOCK = 2e-3
 #: rad: orientation error accepted when the free combination is held near the lock.
 FREE_TOL = 1e-13
+#: rad: windows narrower than this slide F from the per-joint nearest solution; wider ones
+#: (within ~1e-12 rad of the lock) search all 2π combinations of S and F
+WIDE_WINDOW = 0.1
 #: rad: a solution this close beyond a limit (round-off of an angle exactly at the limit)
 #: counts as inside and is returned exactly at the limit.
 LIMIT_SLACK = 1e-12
@@ -390,6 +393,34 @@ class Gimbal:
         kappa = _sin(0.5 * delta)
         wdw = FREE_TOL / kappa if kappa > 0.0 else INF
         lo, hi = self._glo, self._ghi
+        if wdw < WIDE_WINDOW:
+            # a narrow window: the per-joint nearest repetitions, then F slid towards F_prev
+            # by at most the window (and not past a limit)
+            rep = self._rep
+            best_cost = INF
+            best = None
+            for x0, x1, x2 in self._branches(e0, e1, e2):
+                m1 = rep(x1, p1, lo[1], hi[1])
+                a0 = rep(x0, p0, lo[0], hi[0])
+                a2 = rep(x2, p2, lo[2], hi[2])
+                if m1 is None or a0 is None or a2 is None:
+                    continue
+                tlo = max(-wdw, 2.0 * (lo[0] - a0))
+                thi = min(wdw, 2.0 * (hi[0] - a0))
+                if sigma > 0:
+                    tlo, thi = max(tlo, 2.0 * (a2 - hi[2])), min(thi, 2.0 * (a2 - lo[2]))
+                else:
+                    tlo, thi = max(tlo, 2.0 * (lo[2] - a2)), min(thi, 2.0 * (hi[2] - a2))
+                t = (p0 - sigma * p2) - (a0 - sigma * a2)
+                t = 0.0 if tlo > thi else min(max(t, tlo), thi)
+                b0 = a0 + 0.5 * t
+                b2 = a2 - 0.5 * sigma * t
+                cost = (b0 - p0) ** 2 + (m1 - p1) ** 2 + (b2 - p2) ** 2
+                if cost < best_cost:
+                    best_cost = cost
+                    best = (min(max(b0, lo[0]), hi[0]), m1, min(max(b2, lo[2]), hi[2]))
+            if best is not None:
+                return best
         l0, l2 = lo[0] - LIMIT_SLACK, lo[2] - LIMIT_SLACK
         h0, h2 = hi[0] + LIMIT_SLACK, hi[2] + LIMIT_SLACK
         Sp = p0 + sigma * p2
@@ -671,8 +702,9 @@ class Gimbal:
         δ is computed from the middle angle here (absolute error ~1e-16 rad: enough to
         decide which samples are near the lock; those are redone by the scalar path).
         """
-        w = Q[:, 0]
-        qi, qj, qk = Q[:, self._I], Q[:, self._J], Q[:, self._K]
+        Qt = np.ascontiguousarray(Q.T)
+        w = Qt[0]
+        qi, qj, qk = Qt[self._I], Qt[self._J], Qt[self._K]
         sg = self._bv_sign
         if self.symmetric:
             a, b, c, d = w, qi, qj, qk * sg if sg != 1 else qk
@@ -727,16 +759,23 @@ class Gimbal:
         hi = [x + LIMIT_SLACK for x in self._ghi]
         # branch flips between consecutive samples do not depend on the state
         cost_same = np.zeros(N - 1)
-        cost_flip = np.zeros(N - 1)
         for n in range(3):
             d = A[n][1:] - A[n][:-1]
             d -= TWO_PI * np.rint(d * INV_TWO_PI)
-            cost_same += d * d
-            d = A[n][1:] - B[n][:-1]
-            d -= TWO_PI * np.rint(d * INV_TWO_PI)
-            cost_flip += d * d
-        flip = cost_flip < cost_same
-        del cost_same, cost_flip
+            d *= d
+            cost_same += d
+        # wrap(x)² + wrap(x − π)² ≥ π²/2 for each outer joint, so cost_flip + cost_same ≥ π²:
+        # a flip is possible only where cost_same ≥ π²/2
+        flip = np.zeros(N - 1, dtype=bool)
+        cand = np.flatnonzero(cost_same >= 0.5 * PI * PI)
+        if cand.size:
+            cost_flip = np.zeros(cand.size)
+            for n in range(3):
+                d = A[n][cand + 1] - B[n][cand]
+                d -= TWO_PI * np.rint(d * INV_TWO_PI)
+                cost_flip += d * d
+            flip[cand] = cost_flip < cost_same[cand]
+        del cost_same
         stops = near + [N]
         si = 0
         a = 0
@@ -766,16 +805,20 @@ class Gimbal:
                 cb += d * d
             start_b = cb < ca
             L = b - a
-            beta = np.empty(L, dtype=bool)
-            beta[0] = start_b
-            if L > 1:
+            uniform = L == 1 or not flip[a:b - 1].any()
+            if not uniform:
+                beta = np.empty(L, dtype=bool)
+                beta[0] = start_b
                 np.bitwise_xor.accumulate(flip[a:b - 1], out=beta[1:])
                 if start_b:
                     np.logical_not(beta[1:], out=beta[1:])
             first_bad = L
             segs = []
             for n in range(3):
-                X = np.where(beta, B[n][a:b], A[n][a:b])
+                if uniform:
+                    X = (B if start_b else A)[n][a:b].copy()
+                else:
+                    X = np.where(beta, B[n][a:b], A[n][a:b])
                 K = np.empty(L)
                 K[0] = round((P[n] - X[0]) * INV_TWO_PI)
                 if L > 1:
