@@ -26,6 +26,8 @@ from gimbalctl_sim.world import World
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
 COMM_SUCCESS = sdk.COMM_SUCCESS
+SDK_LATENCY_MS = 60
+SDK_TIMEOUT_S = (2 * SDK_LATENCY_MS + 2) / 1000
 TORQUE, LED, SRL, REGISTERED, HW_ERR, WATCHDOG = 64, 65, 68, 69, 70, 98
 GOAL, PRESENT_VEL, PRESENT_POS = 116, 128, 132
 OP_MODE, RDT, HOMING = 11, 9, 20
@@ -36,10 +38,13 @@ def _world(config):
 
 
 @pytest.fixture(autouse=True)
-def _fast_thread_switch():
+def _fast_thread_switch(monkeypatch):
     # the SDK busy-polls in this thread while the emulator serves in another: switch often
     old = sys.getswitchinterval()
     sys.setswitchinterval(0.0002)
+    # the SDK's packet timeout is 2 × LATENCY_TIMER + 2 ms (its module constant, 16 → 34 ms);
+    # 60 → 122 ms keeps a loaded test machine from turning slow replies into timeouts
+    monkeypatch.setattr(sdk.port_handler, "LATENCY_TIMER", SDK_LATENCY_MS)
     yield
     sys.setswitchinterval(old)
 
@@ -288,19 +293,29 @@ def test_sync_write_and_sync_read(client):
     assert [p.id for p in pkts[-3:]] == [1, 2, 3]
 
 
+def _positions(emu) -> dict[int, int]:
+    with emu.lock:
+        return {fw.id: struct.unpack("<i", fw.read(PRESENT_POS, 4)[1])[0] for fw in emu.world.servos}
+
+
 def test_fast_sync_read_of_position_and_velocity(emu, client):
     ph, port = client.ph, client.port
-    with emu.lock:
-        want = {fw.id: fw.read(PRESENT_POS, 4)[1] for fw in emu.world.servos}
     sr = sdk.GroupSyncRead(port, ph, PRESENT_VEL, 8)
     for i in (1, 2, 3):
         sr.addParam(i)
     client.rx.clear()
+    before = _positions(emu)          # with torque off the pitch joint falls: bracket the read
     assert sr.fastSyncRead() == COMM_SUCCESS
+    after = _positions(emu)
     got = {i: sr.getData(i, PRESENT_POS, 4) for i in (1, 2, 3)}
-    assert got == {i: struct.unpack("<i", want[i])[0] for i in want}
+    for i in (1, 2, 3):
+        lo, hi = sorted((before[i], after[i]))
+        assert lo - 2 <= struct.unpack("<i", struct.pack("<I", got[i]))[0] <= hi + 2, (i, got[i], before, after)
     segs = parse_fast_read_reply(bytes(client.rx), [(1, 8), (2, 8), (3, 8)])
     assert [(i, e) for i, e, _ in segs] == [(1, 0), (2, 0), (3, 0)]
+    assert {i: struct.unpack("<I", d[4:])[0] for i, _, d in segs} == got     # what the SDK decoded
+    assert {i: sr.getData(i, PRESENT_VEL, 4) for i in (1, 2, 3)} == \
+        {i: struct.unpack("<I", d[:4])[0] for i, _, d in segs}
 
 
 def test_bulk_write_and_bulk_read(client):
@@ -346,20 +361,23 @@ def test_fast_bulk_read_sdk_bug_is_the_sdks(tmp_path):
     with Emulator(cfg, world=_world(cfg)) as emu:
         c = Client(emu.port)
         try:
-            with emu.lock:
-                want = [fw.read(PRESENT_POS, 4)[1] for fw in emu.world.servos]
+            goals = {1: 1000, 4: 2000, 5: 3000}                 # static, distinct values
+            for i, g in goals.items():
+                assert c.ph.write4ByteTxRx(c.port, i, GOAL, g) == (COMM_SUCCESS, 0)
+            want = [struct.pack("<i", g) for g in goals.values()]
             br = sdk.GroupBulkRead(c.port, c.ph)
             for i in (1, 4, 5):
-                assert br.addParam(i, PRESENT_POS, 4)
+                assert br.addParam(i, GOAL, 4)
+            c.rx.clear()
             assert br.fastBulkRead() == COMM_SUCCESS           # the SDK claims success ...
             with pytest.raises(IndexError):                   # ... but lost a segment
-                [br.getData(i, PRESENT_POS, 4) for i in (1, 4, 5)]
+                [br.getData(i, GOAL, 4) for i in (1, 4, 5)]
             # the bytes it received are a correct reply: our codec decodes every segment
             segs = parse_fast_read_reply(bytes(c.rx), [(1, 4), (4, 4), (5, 4)])
             assert [(i, e, d) for i, e, d in segs] == [(1, 0, want[0]), (4, 0, want[1]), (5, 0, want[2])]
             # and plain bulk read of the same items works
             assert br.txRxPacket() == COMM_SUCCESS
-            assert [struct.pack("<i", br.getData(i, PRESENT_POS, 4)) for i in (1, 4, 5)] == want
+            assert [struct.pack("<i", br.getData(i, GOAL, 4)) for i in (1, 4, 5)] == want
         finally:
             c.close()
 
@@ -440,9 +458,9 @@ def test_fault_drop_crc_delay_and_count(emu, client):
     assert ph.ping(port, 2)[1] == COMM_SUCCESS
     emu.inject("crc:id=1")
     assert ph.ping(port, 1)[1] == sdk.COMM_RX_CORRUPT
-    emu.inject("delay:id=3:ms=80")
-    assert ph.ping(port, 3)[1] == sdk.COMM_RX_TIMEOUT       # later than the SDK's 34 ms window
-    time.sleep(0.08)                                        # the late reply has gone out by now
+    emu.inject(f"delay:id=3:ms={2000 * SDK_TIMEOUT_S:.0f}")
+    assert ph.ping(port, 3)[1] == sdk.COMM_RX_TIMEOUT       # later than the SDK's window
+    time.sleep(1.2 * SDK_TIMEOUT_S)                         # the late reply has gone out by now
     emu.clear_faults()
     assert [ph.ping(port, i)[1] for i in (1, 2, 3)] == [COMM_SUCCESS] * 3
 
@@ -462,13 +480,15 @@ def test_fault_drop_probability_is_seeded(config):
 
 def test_fault_disconnect_window_and_fast_read_chain(emu, client):
     ph, port = client.ph, client.port
-    emu.inject(Fault("disconnect", id=2, at=0.0, until=emu.elapsed() + 0.6))
+    end = emu.elapsed() + 1.0
+    emu.inject(Fault("disconnect", id=2, at=0.0, until=end))
     assert ph.write1ByteTxRx(port, 2, LED, 1)[0] == sdk.COMM_RX_TIMEOUT
     sr = sdk.GroupSyncRead(port, ph, PRESENT_POS, 4)
     for i in (1, 2, 3):
         sr.addParam(i)
     assert sr.fastSyncRead() != COMM_SUCCESS            # the chain breaks at servo 2
-    time.sleep(0.65)
+    assert emu.elapsed() < end, "machine too slow: the disconnect window ended early"
+    time.sleep(max(0.0, end - emu.elapsed()) + 0.05)
     assert ph.read1ByteTxRx(port, 2, LED) == (0, COMM_SUCCESS, 0)   # the write never arrived
     assert sr.fastSyncRead() == COMM_SUCCESS
 
