@@ -437,6 +437,20 @@ _EULER_RE = re.compile(r"^#\s*euler\s*:\s*(\S*)\s*$", re.IGNORECASE)
 _COL_RE = re.compile(r"^(yaw|pitch|roll|e1|e2|e3|rx|ry|rz)(?:_(deg|rad))?$")
 
 
+_KIND_NAMES = {"quat": "quaternion qw,qx,qy,qz", "rotvec": "rotation vector rx,ry,rz",
+               "tb": "Euler yaw,pitch,roll", "e123": "Euler e1,e2,e3"}
+
+
+def _column_kind(col: str) -> str:
+    """Which orientation representation a (known) column name belongs to."""
+    if col in ("qw", "qx", "qy", "qz"):
+        return "quat"
+    base = col.split("_")[0]
+    if base in ("rx", "ry", "rz"):
+        return "rotvec"
+    return "tb" if base in ("yaw", "pitch", "roll") else "e123"
+
+
 def _is_numeric_row(fields: list[str]) -> bool:
     try:
         for f in fields:
@@ -508,17 +522,15 @@ def _read_csv(text: str, name: str, euler: str | None, degrees: bool | None) -> 
         raise TrajectoryError("header needs exactly one time column 't' (seconds)" if not tcols else
                               f"header has more than one time column: {', '.join(tcols)}",
                               file=name, line=hline)
-    kinds = {"quat" if c in qcols else ("rotvec" if c.startswith("r") and c[1] in "xyz" and
-                                        (len(c) == 2 or c[2] == "_") else
-                                        "tb" if c.split("_")[0] in ("yaw", "pitch", "roll") else "pos")
-             for c in qcols + other}
+    kinds = {_column_kind(c) for c in qcols + other}
     if len(kinds) != 1:
         if not kinds:
             raise TrajectoryError("header has a time column but no orientation columns "
                                   "(qw,qx,qy,qz | rx,ry,rz | yaw,pitch,roll | e1,e2,e3)",
                                   file=name, line=hline)
-        raise TrajectoryError(f"header mixes orientation representations ({', '.join(sorted(kinds))}); "
-                              "use exactly one", file=name, line=hline)
+        raise TrajectoryError("header mixes orientation representations ("
+                              f"{', '.join(_KIND_NAMES[k] for k in sorted(kinds))}); use exactly one",
+                              file=name, line=hline)
     kind = kinds.pop()
     base_names = {c: c.split("_")[0] for c in other}
     ti = seen[tcols[0]]
@@ -534,7 +546,7 @@ def _read_csv(text: str, name: str, euler: str | None, degrees: bool | None) -> 
         idx = [seen[c] for c in ("qw", "qx", "qy", "qz")]
         names = ["qw", "qx", "qy", "qz"]
     else:
-        want = {"rotvec": ("rx", "ry", "rz"), "tb": ("yaw", "pitch", "roll"), "pos": ("e1", "e2", "e3")}[kind]
+        want = {"rotvec": ("rx", "ry", "rz"), "tb": ("yaw", "pitch", "roll"), "e123": ("e1", "e2", "e3")}[kind]
         have = {base_names[c]: c for c in other}
         if len(have) != len(other):
             raise TrajectoryError("header names the same angle twice (with different units)",
