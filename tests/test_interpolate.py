@@ -181,6 +181,20 @@ def test_spline_is_c2_at_knots(max_step_deg):
         assert np.abs(wl - wr).max() < 1e-3 * np.abs(S.angular_velocity(tk)).max()
 
 
+@pytest.mark.parametrize("steps", [[1e-7, 1e-5, 1e-3, 1e-6, 1e-4],          # series branches
+                                   [0.15, 0.19, 0.2, 0.21, 0.25],          # across the series switch
+                                   list(np.radians([179.9, 179.99, 179.999]))])
+def test_spline_is_c2_for_tiny_and_near_half_turn_steps(steps):
+    g = rng(17)
+    q = chain(np.array(steps), g)
+    t = np.cumsum(g.uniform(0.1, 2.0, len(q)))
+    for boundary in ("rest", "natural"):
+        S = Spline(t, q, boundary=boundary)
+        assert np.all(so3.quat_distance(S.orientation(t), q) <= 1e-12)
+        assert knot_jumps(S, S.angular_velocity).max() <= 1e-9
+        assert knot_jumps(S, S.angular_acceleration).max() <= 1e-9
+
+
 def test_rest_boundary_is_at_rest_and_natural_has_zero_acceleration():
     g = rng(8)
     q = chain(np.radians([60, 100, 179]), g)
