@@ -28,6 +28,7 @@
   </visual>
 
   <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.55 0.7 0.9" rgb2="0.1 0.15 0.25" width="32" height="512"/>
     <texture name="grid" type="2d" builtin="checker" rgb1=".25 .3 .35" rgb2=".35 .4 .45" width="256" height="256"/>
     <material name="grid" texture="grid" texrepeat="8 8" reflectance="0.1"/>
     <material name="servo" rgba="0.12 0.12 0.12 1"/>
@@ -53,7 +54,12 @@
 
   <worldbody>
     <light pos="0.3 -0.3 0.8" dir="-0.3 0.3 -0.8" diffuse="0.8 0.8 0.8"/>
-    <geom name="floor" type="plane" size="1 1 0.01" material="grid"/>
+    <geom name="floor" type="plane" size="2 2 0.01" material="grid"/>
+    <!-- scenery for the payload camera: coloured posts around the gimbal (no physics) -->
+    <geom name="post_x" type="box" size="0.04 0.04 0.2" pos="1.2 0 0.2" rgba="0.9 0.2 0.2 1"/>
+    <geom name="post_y" type="box" size="0.04 0.04 0.2" pos="0 1.2 0.2" rgba="0.2 0.8 0.2 1"/>
+    <geom name="post_-x" type="box" size="0.04 0.04 0.2" pos="-1.2 0 0.2" rgba="0.9 0.8 0.2 1"/>
+    <geom name="post_-y" type="box" size="0.04 0.04 0.2" pos="0 -1.2 0.2" rgba="0.2 0.3 0.9 1"/>
     <camera name="overview" pos="0.30 -0.30 0.28" mode="targetbody" target="pitch_link" fovy="45"/>
 
     <body name="base" pos="0 0 0">

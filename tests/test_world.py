@@ -193,3 +193,57 @@ def test_bad_inputs_are_named():
     w = World.from_config(cfg)
     with pytest.raises(InputError, match="3 finite"):
         w.set_joint_positions([0.0, float("nan"), 0.0])
+
+
+# ---------------------------------------------------------------------------- gimbalctl render
+
+def _cli(argv):
+    from gimbalctl.cli import main
+    return main(argv)
+
+
+def test_render_png_frame_and_sheet(tmp_path, capsys):
+    import matplotlib.image as mpimg
+    traj = Path(__file__).resolve().parent.parent / "trajectories" / "look-around.json"
+    one = tmp_path / "one.png"
+    assert _cli(["render", str(traj), "-o", str(one), "--frames", "1", "--size", "160x120"]) == 0
+    img = mpimg.imread(one)
+    assert img.shape[:2] == (120, 160) and img.std() > 0.02          # a picture, not a blank
+    sheet = tmp_path / "sheet.png"
+    assert _cli(["render", str(traj), "-o", str(sheet), "--frames", "4", "--size", "160x120"]) == 0
+    s = mpimg.imread(sheet)
+    assert s.shape[:2] == (2 * 120 + 4, 2 * 160 + 4)
+    tiles = [s[:120, :160], s[:120, 164:], s[124:, :160], s[124:, 164:]]
+    assert np.abs(tiles[0] - tiles[1]).max() > 0.1                  # the gimbal moved between frames
+    assert "frame" in capsys.readouterr().out
+
+
+def test_render_refuses_clearly(tmp_path, capsys, monkeypatch):
+    traj = Path(__file__).resolve().parent.parent / "trajectories" / "look-around.json"
+    assert _cli(["render", str(traj), "-o", str(tmp_path / "x.gif")]) == 2
+    assert ".mp4 or .png" in capsys.readouterr().err
+    assert _cli(["render", str(traj), "-o", str(tmp_path / "x.png"), "--size", "big"]) == 2
+    assert "WIDTHxHEIGHT" in capsys.readouterr().err
+    assert _cli(["render", str(tmp_path / "missing.csv"), "-o", str(tmp_path / "x.png")]) == 2
+    assert "missing.csv" in capsys.readouterr().err
+    assert _cli(["render", str(traj), "-o", str(tmp_path / "x.png"), "--camera", "nope",
+                 "--size", "32x32"]) == 2
+    assert "overview" in capsys.readouterr().err
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert _cli(["render", str(traj), "--viewer"]) == 1
+    assert "needs a display" in capsys.readouterr().err
+
+
+def test_render_mp4(tmp_path, capsys):
+    traj = Path(__file__).resolve().parent.parent / "trajectories" / "look-around.json"
+    out = tmp_path / "x.mp4"
+    try:
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError:
+        assert _cli(["render", str(traj), "-o", str(out)]) == 1
+        assert "'video' extra" in capsys.readouterr().err
+        assert not out.exists()
+        return
+    assert _cli(["render", str(traj), "-o", str(out), "--size", "160x120", "--fps", "5"]) == 0
+    assert out.stat().st_size > 1000
