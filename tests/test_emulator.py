@@ -318,6 +318,26 @@ def test_fast_sync_read_of_position_and_velocity(emu, client):
         {i: struct.unpack("<I", d[:4])[0] for i, _, d in segs}
 
 
+def test_fast_reads_need_firmware_45(emu, client):
+    with emu.lock:
+        emu.world.servos[2].firmware_version = 44
+    sr = sdk.GroupSyncRead(client.port, client.ph, GOAL, 4)
+    for i in (1, 2, 3):
+        sr.addParam(i)
+    assert sr.fastSyncRead() != COMM_SUCCESS          # servo 3 does not know the instruction
+    assert sr.txRxPacket() == COMM_SUCCESS            # plain sync read is fine
+    assert sr.getData(3, GOAL, 4) == client.ph.read4ByteTxRx(client.port, 3, GOAL)[0]
+
+
+def test_changing_the_id(emu, client):
+    ph, port = client.ph, client.port
+    assert ph.write1ByteTxRx(port, 3, 7, 9) == (COMM_SUCCESS, 0)   # answered under the old id
+    assert ph.ping(port, 3)[1] == sdk.COMM_RX_TIMEOUT
+    assert ph.ping(port, 9)[:2] == (1020, COMM_SUCCESS)
+    with emu.lock:
+        assert [fw.id for fw in emu.world.servos] == [1, 2, 9]
+
+
 def test_bulk_write_and_bulk_read(client):
     ph, port = client.ph, client.port
     bw = sdk.GroupBulkWrite(port, ph)
