@@ -1,0 +1,113 @@
+"""End to end: the same `gimbalctl play` on sim:// and on dxl://<emulator pty>, Ctrl-C, injected faults."""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gimbalctl.cli import main
+from gimbalctl.config import load_config
+from gimbalctl.telemetry import read_recording
+
+from conftest import CONFIGS, REPO
+
+emulator = pytest.importorskip("gimbalctl_sim.emulator")
+CFG = load_config(CONFIGS / "yaw-pitch-roll.toml")
+GIMBALCTL = str(Path(sys.executable).parent / "gimbalctl")
+
+
+def _short_traj(path: Path, duration: float = 2.0) -> Path:
+    """Tilt down through the lock and beyond (pitch 0 → 130°, passing nadir at 90°) in `duration` s."""
+    rows = ["# euler: ZYX", "t,yaw_deg,pitch_deg,roll_deg", "0,10,0,0", f"{duration:g},10,130,0"]
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def _within_limits(rec) -> bool:
+    return all(rec[f"cmd_{j.name}_deg"].min() >= math.degrees(j.min) - 1e-6
+               and rec[f"cmd_{j.name}_deg"].max() <= math.degrees(j.max) + 1e-6 for j in CFG.joints)
+
+
+@pytest.mark.parametrize("backend", ["sim", "dxl"])
+def test_play_on_both_backends(backend, tmp_path, capsys):
+    traj = _short_traj(tmp_path / "t.csv")
+    rec_path = tmp_path / "rec.csv"
+    if backend == "sim":
+        rc = main(["play", str(traj), "--record", str(rec_path)])
+    else:
+        with emulator.Emulator(CFG) as emu:
+            rc = main(["play", str(traj), "--bus", f"dxl://{emu.port}", "--record", str(rec_path)])
+            with emu.lock:
+                torque = [fw.regs[64] for fw in emu.world.servos]
+        assert torque == [0, 0, 0]          # stop action torque_off reached the servos
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    rec = read_recording(rec_path)
+    assert _within_limits(rec)
+    assert rec["cmd_pitch_deg"].max() > 89.0       # passed through the lock
+    rms = float(np.sqrt(np.mean(rec["err_deg"] ** 2)))
+    assert rms < 1.0, f"{backend}: RMS tracking error {rms:.2f}°"
+    assert "end after" in out
+
+
+def test_sigint_mid_run_leaves_torque_off_on_the_servos(tmp_path):
+    traj = _short_traj(tmp_path / "t.csv", duration=8.0)
+    rec_path = tmp_path / "rec.csv"
+    with emulator.Emulator(CFG) as emu:
+        p = subprocess.Popen([GIMBALCTL, "play", str(traj), "--bus", f"dxl://{emu.port}",
+                              "--record", str(rec_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        try:
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline:        # wait until it is moving with torque on
+                with emu.lock:
+                    on = all(fw.regs[64] == 1 for fw in emu.world.servos)
+                if on:
+                    break
+                time.sleep(0.05)
+            assert on, "torque never came on"
+            time.sleep(1.0)
+            p.send_signal(signal.SIGINT)
+            out, err = p.communicate(timeout=20)
+        finally:
+            if p.poll() is None:
+                p.kill()
+        with emu.lock:
+            torque = [fw.regs[64] for fw in emu.world.servos]
+    assert p.returncode == 130, err
+    assert torque == [0, 0, 0]
+    assert "interrupt" in out
+    rec = read_recording(rec_path)
+    assert len(rec) > 100 and "stopped: interrupted" in rec_path.read_text()
+
+
+def test_injected_fault_is_reported_and_the_run_stops_safely(tmp_path, capsys):
+    traj = _short_traj(tmp_path / "t.csv", duration=6.0)
+    rec_path = tmp_path / "rec.csv"
+    with emulator.Emulator(CFG, faults="hwerror:id=2:bits=0x20:at=2.0") as emu:
+        rc = main(["play", str(traj), "--bus", f"dxl://{emu.port}", "--record", str(rec_path)])
+        with emu.lock:
+            torque = [fw.regs[64] for fw in emu.world.servos]
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert "servo 2" in err and "overload" in err
+    assert torque == [0, 0, 0]
+    rec = read_recording(rec_path)                    # intact and readable
+    assert len(rec) > 50 and _within_limits(rec)
+    assert "stopped:" in rec_path.read_text()
+
+
+def test_bad_input_never_opens_the_bus(tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,qw,qx,qy,qz\n0,1,0,0,0\n1,0.7071068,0,-0.7071068,0\n")    # pitch −90°: beyond −45°
+    rc = main(["play", str(bad), "--bus", "dxl:///dev/does-not-exist", "--record", str(tmp_path / "r.csv")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "pitch" in err
+    assert not (tmp_path / "r.csv").exists()
