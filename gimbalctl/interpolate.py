@@ -204,25 +204,38 @@ def _check_winding(winding: str) -> None:
 # a = (1 − cos θ)/θ²,  b = (θ − sin θ)/θ³,  A2 = a'(θ)/θ,  B2 = b'(θ)/θ
 # J_r⁻¹(p) = I + ½[p]× + c(θ)[p]×²,  c = 1/θ² − cot(θ/2)/(2θ)
 
-def _coef(th: Array) -> tuple[Array, Array, Array, Array]:
-    """a, b, A2, B2 of the Jacobian (vectorised; series below 0.2 rad)."""
-    t2 = th * th
+def _coef(th: Array, second: bool = True) -> tuple[Array, ...]:
+    """a, b (and A2, B2 with ``second``) of the Jacobian, vectorised; series below 0.2 rad."""
+    th = np.asarray(th, dtype=np.float64)
+    shape = th.shape
+    th = th.reshape(-1)
     small = th < _SERIES
-    ts = np.where(small, 1.0, th)
-    s = np.sin(ts)
+    any_small = bool(small.any())
+    ts = np.where(small, 1.0, th) if any_small else th
     hs = np.sin(0.5 * ts)
-    one_m_cos = 2.0 * hs * hs
-    a_d = one_m_cos / (ts * ts)
-    b_d = (ts - s) / ts ** 3
-    A2_d = (ts * s - 2.0 * one_m_cos) / ts ** 4
-    B2_d = (one_m_cos * ts - 3.0 * (ts - s)) / ts ** 5
-    t4, t6, t8 = t2 * t2, t2 * t2 * t2, t2 * t2 * t2 * t2
-    a_s = 0.5 - t2 / 24 + t4 / 720 - t6 / 40320 + t8 / 3628800
-    b_s = 1 / 6 - t2 / 120 + t4 / 5040 - t6 / 362880 + t8 / 39916800
-    A2_s = -1 / 12 + t2 / 180 - t4 / 6720 + t6 / 453600 - t8 / 47900160
-    B2_s = -1 / 60 + t2 / 1260 - t4 / 60480 + t6 / 4989600 - t8 / 622702080
-    return (np.where(small, a_s, a_d), np.where(small, b_s, b_d),
-            np.where(small, A2_s, A2_d), np.where(small, B2_s, B2_d))
+    hc = np.cos(0.5 * ts)
+    s = 2.0 * hs * hc                      # sin θ
+    one_m_cos = 2.0 * hs * hs              # 1 − cos θ, without cancellation
+    inv = 1.0 / ts
+    inv2 = inv * inv
+    a = one_m_cos * inv2
+    ts_m_s = ts - s
+    b = ts_m_s * inv2 * inv
+    out: list[Array] = [a, b]
+    if second:
+        inv4 = inv2 * inv2
+        out.append((ts * s - 2.0 * one_m_cos) * inv4)
+        out.append((one_m_cos * ts - 3.0 * ts_m_s) * inv4 * inv)
+    if any_small:
+        t2 = th[small] ** 2
+        t4 = t2 * t2
+        t6, t8 = t4 * t2, t4 * t4
+        a[small] = 0.5 - t2 / 24 + t4 / 720 - t6 / 40320 + t8 / 3628800
+        b[small] = 1 / 6 - t2 / 120 + t4 / 5040 - t6 / 362880 + t8 / 39916800
+        if second:
+            out[2][small] = -1 / 12 + t2 / 180 - t4 / 6720 + t6 / 453600 - t8 / 47900160
+            out[3][small] = -1 / 60 + t2 / 1260 - t4 / 60480 + t6 / 4989600 - t8 / 622702080
+    return tuple(o.reshape(shape) for o in out)
 
 
 def _coef_inv(th: Array) -> Array:
@@ -239,7 +252,7 @@ def _coef_inv(th: Array) -> Array:
 def _jr_apply(p: Array, v: Array, sign: float = -1.0) -> Array:
     """``J_r(p)·v`` (sign −1) or ``J_l(p)·v`` (sign +1)."""
     th = np.sqrt(_dot(p, p))
-    a, b, _, _ = _coef(th)
+    a, b = _coef(th, second=False)
     pv = _cross(p, v)
     return v + (sign * a)[..., None] * pv + b[..., None] * _cross(p, pv)
 
@@ -612,7 +625,10 @@ class Spline:
                 d.append(v)
             dx, dy, dz = d
             th = np.sqrt(px * px + py * py + pz * pz)
-            a, b, A2, B2 = _coef(th)
+            if what == 1:
+                a, b = _coef(th, second=False)
+            else:
+                a, b, A2, B2 = _coef(th)
             # J_l(p)·v = v + a·(p×v) + b·p×(p×v)
             cx, cy, cz = py * dz - pz * dy, pz * dx - px * dz, px * dy - py * dx        # p×ṗ
             ccx, ccy, ccz = py * cz - pz * cy, pz * cx - px * cz, px * cy - py * cx    # p×(p×ṗ)
