@@ -16,7 +16,8 @@ blank lines ignored. Columns (any order, each once):
 * and exactly one orientation set:
 
   - quaternion ``qw,qx,qy,qz`` (named, so ``qx,qy,qz,qw`` is just as clear);
-  - rotation vector ``rx,ry,rz`` (radians; ``rx_deg,…`` degrees);
+  - rotation vector ``rx,ry,rz`` (radians unless ``degrees=True``; or named
+    ``rx_deg,…`` / ``rx_rad,…``);
   - Euler angles, with the sequence declared by a comment line
     ``# euler: ZYX`` or the ``euler=`` argument (scipy's letters: upper case
     intrinsic, lower case extrinsic) and the unit by a ``_deg``/``_rad`` suffix
@@ -562,13 +563,13 @@ def _read_csv(text: str, name: str, euler: str | None, degrees: bool | None) -> 
             unit = col.split("_")[1] if "_" in col else None
             if unit is None:
                 if kind == "rotvec":
-                    unit = "rad"   # rotation vectors are radians unless named rx_deg, …
+                    unit = "deg" if degrees else "rad"   # rotation vectors default to radians
                 elif degrees is None:
                     raise TrajectoryError(f"unit of column {col!r} not declared: name it {col}_deg or "
                                           f"{col}_rad, or pass degrees (--degrees)", file=name, line=hline)
                 else:
                     unit = "deg" if degrees else "rad"
-            elif degrees is not None and kind != "rotvec" and (unit == "deg") != bool(degrees):
+            elif degrees is not None and (unit == "deg") != bool(degrees):
                 raise TrajectoryError(f"column {col!r} says {unit} but degrees={degrees} was given",
                                       file=name, line=hline)
             scale.append(math.pi / 180.0 if unit == "deg" else 1.0)

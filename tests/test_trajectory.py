@@ -87,6 +87,10 @@ def test_csv_rotation_vectors():
     text = "t,rz_deg,rx_deg,ry_deg\n" + "\n".join(
         f"{i},{c},{a},{b}" for i, (a, b, c) in enumerate(np.degrees(r))) + "\n"
     assert np.all(so3.quat_distance(read_trajectory(write("r2.csv", text)).quats, ref) < 1e-12)
+    text = "t,rx,ry,rz\n" + "\n".join(f"{i},{a},{b},{c}" for i, (a, b, c) in enumerate(np.degrees(r))) + "\n"
+    assert np.all(so3.quat_distance(read_trajectory(write("r3.csv", text), degrees=True).quats, ref) < 1e-12)
+    with pytest.raises(TrajectoryError, match="says deg"):
+        read_trajectory("r2.csv", degrees=False)
 
 
 def test_crlf_bom_and_spaces_are_fine():
