@@ -437,19 +437,17 @@ class Emulator:
                 self.last_internal_error = e
                 print(f"gimbalctl emulate: internal error on {pkt}: {e!r}", file=sys.stderr)
                 return
-        if not replies:
-            return
-        self._send(replies, pkt, arrival)
+            if self.wire_timing:
+                # the request occupies the wire first (header 7 + INST + CRC 2; stuffing not counted)
+                baud = replies[0].baud if replies else self._timing(self.servos[0])[1]
+                self._bus_free = max(arrival, self._bus_free) + (10 + len(pkt.params)) * 10.0 / baud
+        if replies:
+            self._send(replies)
 
-    def _send(self, replies: list[_Reply], pkt: Packet, arrival: float) -> None:
-        master = self._master
-        if master is None:
+    def _send(self, replies: list[_Reply]) -> None:
+        if self._master is None:
             return
-        if self.wire_timing:
-            req_len = 10 + len(pkt.params)     # header 7 + INST + CRC 2 (stuffing not counted)
-            t = max(arrival, self._bus_free) + req_len * 10.0 / replies[0].baud
-        else:
-            t = time.monotonic()
+        t = self._bus_free if self.wire_timing else time.monotonic()
         for rep in replies:
             if self.wire_timing:
                 t += rep.rdt
@@ -727,13 +725,10 @@ class Emulator:
 # --------------------------------------------------------------------------- helpers
 
 def _sleep_until(t: float) -> None:
-    while True:
-        dt = t - time.monotonic()
-        if dt <= 0:
-            return
-        if dt > 0.002:
-            time.sleep(dt - 0.001)
-        # spin the last millisecond: sleep() overshoots by more than a wire byte
+    """Sleep (never spin: the SDK's busy-polling client needs the CPU) until monotonic ``t``."""
+    dt = t - time.monotonic()
+    if dt > 0:
+        time.sleep(dt)
 
 
 def _latch(fw: Any, bits: int) -> None:
