@@ -105,6 +105,8 @@ class World:
         self._torque_cache = [None, None, None]
         self._law_cache: list[Any] = [None, None, None]
         self._mode = ""          # "fast" | "slow"
+        self._versions: tuple[int, ...] = ()
+        self._use_slow = False
         self._quat_sensor = self._sensor_adr(mujoco.mjtSensor.mjSENS_FRAMEQUAT)
         self._gyro_sensor = self._sensor_adr(mujoco.mjtSensor.mjSENS_GYRO)
         for i, fw in enumerate(servos):
@@ -231,8 +233,13 @@ class World:
         """``n`` physics steps, every firmware ticked every step."""
         if n <= 0:
             return
-        self._sync_damping()
-        if not self.fast or any(fw.python_only() for fw in self.servos):
+        s0, s1, s2 = self.servos
+        v = (s0.version, s1.version, s2.version)
+        if v != self._versions:              # something changed since the last step: re-check
+            self._sync_damping()
+            self._versions = v
+            self._use_slow = not self.fast or s0.python_only() or s1.python_only() or s2.python_only()
+        if self._use_slow:
             self._slow(n)
         else:
             self._fast(n)

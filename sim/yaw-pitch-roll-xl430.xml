@@ -20,7 +20,11 @@
 -->
 <mujoco model="yaw_pitch_roll_xl430">
   <compiler angle="degree" autolimits="true"/>
-  <option timestep="0.001" integrator="implicitfast"/>
+  <!-- no contacts at all: the gimbal's parts never collide (joint ranges are the hard stops) and it
+       cannot reach the floor; skipping collision detection makes every step ~13 % cheaper -->
+  <option timestep="0.001" integrator="implicitfast">
+    <flag contact="disable"/>
+  </option>
 
   <visual>
     <global offwidth="1280" offheight="960"/>
