@@ -286,6 +286,7 @@ class DynamixelPort:
         self._fd = -1
         self._poll: Any = None
         self.tx_count = 0          # instruction packets sent (for tests and benchmarks)
+        self.last_tx = 0.0         # perf_counter s of the last packet sent
         self.tx_log: list[bytes] | None = None   # set to a list to record every packet sent
 
     # ----------------------------------------------------------- open / close
@@ -369,41 +370,41 @@ class DynamixelPort:
         except OSError as e:
             raise BusError(f"dxl://{self.path}: write failed: {e.strerror or e}") from None
         self.tx_count += 1
+        self.last_tx = time.perf_counter()
 
     def recv_into(self, buf: bytearray, n: int, deadline: float) -> bool:
-        """Append input to ``buf`` until it holds ``n`` bytes or ``deadline`` (perf_counter s) passes."""
-        fd, poll = self._fd, self._poll
+        """Append input to ``buf`` until it holds ``n`` bytes (True) or ``deadline`` (perf_counter s)
+        has passed with nothing more to read (False)."""
         while len(buf) < n:
-            rem = deadline - time.perf_counter()
-            if rem <= 0:
+            chunk = self._read_chunk(deadline)
+            if chunk is None:
                 return False
-            if not poll.poll(rem * 1e3):
-                continue
-            try:
-                chunk = os.read(fd, 4096)
-            except BlockingIOError:
-                continue
-            except OSError as e:
-                if e.errno == errno.EINTR:
-                    continue
-                raise BusError(f"dxl://{self.path}: read failed ({e.strerror or e}); "
-                               "was the adapter unplugged?") from None
-            if not chunk:
-                raise BusError(f"dxl://{self.path}: device disconnected")
             buf += chunk
         return True
 
     def pump(self, reader: "_StatusReader", deadline: float) -> bool:
-        """Feed one chunk of input into ``reader``; False once ``deadline`` (perf_counter s) passed."""
+        """Feed one chunk of input into ``reader``; False once ``deadline`` (perf_counter s) has
+        passed with nothing more to read (input that arrived meanwhile still counts: a host
+        that was descheduled past the deadline does not time out a reply that is there)."""
+        chunk = self._read_chunk(deadline)
+        if chunk is None:
+            return False
+        reader.feed(chunk)
+        return True
+
+    def _read_chunk(self, deadline: float) -> bytes | None:
+        poll, fd = self._poll, self._fd
         while True:
             rem = deadline - time.perf_counter()
-            if rem <= 0:
-                return False
-            if not self._poll.poll(rem * 1e3):
+            if not poll.poll(rem * 1e3 if rem > 0 else 0):
+                if rem <= 0:
+                    return None
                 continue
             try:
-                chunk = os.read(self._fd, 4096)
+                chunk = os.read(fd, 4096)
             except BlockingIOError:
+                if rem <= 0:
+                    return None
                 continue
             except OSError as e:
                 if e.errno == errno.EINTR:
@@ -412,20 +413,23 @@ class DynamixelPort:
                                "was the adapter unplugged?") from None
             if not chunk:
                 raise BusError(f"dxl://{self.path}: device disconnected")
-            reader.feed(chunk)
-            return True
+            return chunk
 
-    def recv_status(self, servo_id: int, deadline: float, reader: "_StatusReader | None" = None) -> p2.Packet | None:
+    def recv_status(self, servo_id: int, deadline: float, reader: "_StatusReader | None" = None,
+                    nparams: int | None = None) -> p2.Packet | None:
         """The next status packet from ``servo_id`` before ``deadline``, or None.
 
-        Packets from other ids are skipped; pass one ``reader`` to several calls to keep
-        packets that arrived together (the replies of a sync read).
+        Packets from other ids are skipped; so are error-free ones whose parameter count is
+        not ``nparams`` (a late reply to an earlier instruction). Pass one ``reader`` to
+        several calls to keep packets that arrived together (the replies of a sync read).
         """
         reader = reader or _StatusReader()
         while True:
             pkt = reader.take(servo_id)
             if pkt is not None:
-                return pkt
+                if nparams is None or len(pkt.params) == nparams or pkt.error & 0x7F:
+                    return pkt
+                continue
             if not self.pump(reader, deadline):
                 return None
 
@@ -459,7 +463,7 @@ class DynamixelPort:
         self.flush_input()
         self.send(pkt)
         t = self.reply_timeout(len(pkt), 14) if timeout is None else timeout
-        st = self.recv_status(servo_id, time.perf_counter() + t)
+        st = self.recv_status(servo_id, time.perf_counter() + t, nparams=3)
         if st is None:
             return None
         _check_status_error(st.error, servo_id, "ping")
@@ -479,7 +483,7 @@ class DynamixelPort:
         for _attempt in range((self.retries if retries is None else retries) + 1):
             self.flush_input()
             self.send(pkt)
-            st = self.recv_status(servo_id, time.perf_counter() + timeout)
+            st = self.recv_status(servo_id, time.perf_counter() + timeout, nparams=size)
             if st is None:
                 continue
             _check_status_error(st.error, servo_id, what)
@@ -502,7 +506,7 @@ class DynamixelPort:
         for _attempt in range((self.retries if retries is None else retries) + 1):
             self.flush_input()
             self.send(pkt)
-            st = self.recv_status(servo_id, time.perf_counter() + self.reply_timeout(len(pkt), 11))
+            st = self.recv_status(servo_id, time.perf_counter() + self.reply_timeout(len(pkt), 11), nparams=0)
             if st is not None:
                 _check_status_error(st.error, servo_id, what)
                 return st.error
@@ -513,7 +517,7 @@ class DynamixelPort:
         pkt = p2.instruction_packet(servo_id, p2.Inst.REBOOT)
         self.flush_input()
         self.send(pkt)
-        st = self.recv_status(servo_id, time.perf_counter() + self.reply_timeout(len(pkt), 11))
+        st = self.recv_status(servo_id, time.perf_counter() + self.reply_timeout(len(pkt), 11), nparams=0)
         if st is not None:
             _check_status_error(st.error, servo_id, "reboot")
         return st is not None
@@ -620,7 +624,7 @@ class GroupReader:
         deadline = time.perf_counter() + self.timeout
         out = []
         for sid in self.ids:
-            st = port.recv_status(sid, deadline, reader)
+            st = port.recv_status(sid, deadline, reader, nparams=self.size)
             if st is None:
                 raise BusTimeoutError(f"sync read: no status packet from servo {sid}", servo_id=sid)
             if len(st.params) != self.size and not st.error & 0x7F:
@@ -826,7 +830,8 @@ class DynamixelBus(ServoBus):
         self._last_recovery: dict[int, float] = {}
         self._ram: dict[tuple[int, int], tuple[int, int]] = {}   # RAM settings to restore after reboot
         self._goal_sent: tuple[int, ...] | None = None
-        self._watchdog_checked = 0.0
+        self._maybe_torque = False      # torque may be on somewhere (the base class forgets after reboot)
+        self._watchdog_s = 0.8 * max(1, min(127, round(self.watchdog_ms / 20))) * 0.020
         self._budget = 1.0 / config.bus.rate_hz
 
     @property
@@ -924,6 +929,13 @@ class DynamixelBus(ServoBus):
     def _close(self) -> None:
         _OPEN_BUSES.discard(self)
         try:
+            if self.port.is_open and self._maybe_torque:
+                for sid in self._ids:       # best effort: whatever the base class believes
+                    try:
+                        self.port.write(sid, ADDR.TORQUE_ENABLE, 1, 0)
+                    except BusError:
+                        pass
+                self._maybe_torque = False
             if self.port.is_open and self.watchdog_ms:
                 for sid in self._ids:       # torque is off: leave the servos with the watchdog off
                     try:
@@ -946,13 +958,17 @@ class DynamixelBus(ServoBus):
                     first = first or e
             if first is not None:
                 raise first
+            self._maybe_torque = False
             return
         if not self._configured and self.auto_configure:
             self._configure()
+        pos, _v, err = self._read_group()
+        for j, bits in zip(self.config.joints, err):
+            if bits:
+                raise ServoFault(servo_id=j.id, bits=bits, joint=j.name)
         self._arm_watchdog()
         if self._goal_sent is None:
             # nobody set a goal yet: hold where the servos are
-            pos, _v, _e = self._read_group()
             self._write_goal_ticks([min(max(p, lo), hi) for p, lo, hi in zip(pos, self._tick_lo, self._tick_hi)])
         for sid, want in zip(self._ids, self._goal_sent or ()):
             got = port.read(sid, ADDR.GOAL_POSITION, 4)[0]
@@ -960,6 +976,7 @@ class DynamixelBus(ServoBus):
                 raise BusError(f"servo {sid}: Goal Position is {got}, expected {want} (the goal write was "
                                "refused?); torque stays off")
         done = []
+        self._maybe_torque = True
         try:
             for sid in self._ids:
                 port.write(sid, ADDR.TORQUE_ENABLE, 1, 1)
@@ -974,6 +991,11 @@ class DynamixelBus(ServoBus):
 
     # ----------------------------------------------------------- the cycle
     def _write_goal_ticks(self, ticks: Sequence[int]) -> None:
+        if self._torque and self.watchdog_ms and time.perf_counter() - self.port.last_tx > self._watchdog_s:
+            # the host was silent for most of the watchdog window: the servos may have stopped
+            # (Bus Watchdog −1, goals refused); re-arm before the goal goes out
+            log.info("no instruction for over %.0f ms: re-arming the bus watchdog", self._watchdog_s * 1e3)
+            self._arm_watchdog()
         i0, i1, i2 = self._ids
         t0, t1, t2 = ticks
         params = self._goal_struct.pack(ADDR.GOAL_POSITION, 4, i0, t0, i1, t1, i2, t2)
@@ -1011,34 +1033,13 @@ class DynamixelBus(ServoBus):
     def _read_raw(self) -> tuple[Sequence[int], Sequence[int], Sequence[int], float]:
         pos, vel, err = self._read_group()
         now = self._clock.now()
-        if any(err):
-            if self.recover:
-                for k, (sid, bits) in enumerate(zip(self._ids, err)):
-                    if bits:
-                        self._recover(k, bits)
-                pos, vel, err = self._read_group()
-                now = self._clock.now()
-        elif self._torque and self.watchdog_ms and now - self._watchdog_checked > 0.5:
-            self._watchdog_checked = now
-            self._check_watchdog()
+        if self.recover and any(err):
+            for k, bits in enumerate(err):
+                if bits:
+                    self._recover(k, bits)
+            pos, vel, err = self._read_group()
+            now = self._clock.now()
         return pos, vel, err, now
-
-    def _check_watchdog(self) -> None:
-        """Twice a second: has a servo's bus watchdog expired (value −1, goals refused)?"""
-        tripped = []
-        for sid, e, data in GroupReader(self.port, ADDR.BUS_WATCHDOG, 1, self._ids, fast=self.fast_read).read(
-                retries=self.retries, budget=self._budget):
-            if data and data[0] == 0xFF:
-                tripped.append(sid)
-        if not tripped:
-            return
-        if self.recover:
-            log.warning("bus watchdog expired on servo(s) %s: re-arming", tripped)
-            self._arm_watchdog()
-            return
-        raise BusError(f"bus watchdog expired on servo {tripped[0]}: the host sent nothing for "
-                       f"> {self.watchdog_ms} ms, the servo stopped and refuses goals; switch torque "
-                       "off and on to resume")
 
     def _recover(self, k: int, bits: int) -> None:
         """Reboot servo ``k`` (latched ``bits``), restore RAM, torque on from where it is. Rate-limited."""
@@ -1084,6 +1085,7 @@ class DynamixelBus(ServoBus):
         """Reboot one servo and wait (≤ 3 s) until it answers again; clears its latched error."""
         self.port.reboot(servo_id)
         self._hw_bits.pop(servo_id, None)
+        self._goal_sent = None          # its Goal Position is gone: torque-on must set one again
         deadline = time.perf_counter() + 3.0
         while time.perf_counter() < deadline:
             time.sleep(0.02)

@@ -25,7 +25,18 @@ from gimbalctl.errors import BusError, BusTimeoutError, ConfigError, InputError,
 from gimbalctl.protocol2 import Inst, read_packet
 from gimbalctl_sim.emulator import Emulator
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bus_contract import BusContract  # noqa: E402
+
 REPO = Path(__file__).resolve().parent.parent
+#: Reply timeout for these tests. The default (≈4 ms, the SDK's rule for a 1 ms latency timer)
+#: suits a host that owns its cores; here the emulator shares a loaded 2-core machine.
+TEST_TIMEOUT_MS = 100
+
+
+def url(emu: Emulator, query: str = "") -> str:
+    """``dxl://<emulator pty>?timeout_ms=…&query``."""
+    return f"dxl://{emu.port}?timeout_ms={TEST_TIMEOUT_MS}" + (f"&{query}" if query else "")
 
 
 def _world(config):
@@ -111,15 +122,50 @@ def writes(log: list[bytes], eeprom_only: bool = False) -> list[tuple[int, int, 
 
 def make_bus(emu: Emulator, config, **options) -> dxl.DynamixelBus:
     """An unopened bus on the emulator whose every sent packet is recorded in ``bus.port.tx_log``."""
-    bus = dxl.DynamixelBus(config, path=emu.port, **options)
+    bus = dxl.DynamixelBus(config, path=emu.port, **{"timeout_ms": TEST_TIMEOUT_MS, **options})
     bus.port.tx_log = []
     return bus
+
+
+# --------------------------------------------------------------------------- the contract
+
+class TestDxlContract(BusContract):
+    """The backend-independent ServoBus contract on ``dxl://<emulator pty>``."""
+
+    # test_velocity_reported_while_moving wants (goal − q)·v > 0.3 rad²/s 30 ms into a STEP move;
+    # with the default 8° step the simulated XM430 reaches 2.11–2.16 rad/s there (0.29–0.30):
+    # a coin toss on the wall clock. A 10° step keeps the same physics with margin.
+    STEP = math.radians(10.0)
+
+    @pytest.fixture
+    def bus(self, emu, config):
+        self.emu = emu
+        b = open_bus(url(emu, "baud=4000000"), config)
+        yield b
+        b.close()
+
+    def latch_fault(self, bus, joint, bits):
+        self.emu.inject(f"hwerror:id={bus.config.joints[joint].id}:bits={bits}")
+
+
+class TestDxlContractSyncRead(TestDxlContract):
+    """The same on the yaw-roll-pitch layout, with plain Sync Read (the path for firmware < 45)."""
+
+    @pytest.fixture
+    def bus(self):
+        cfg = load_config(resolve_config("yaw-roll-pitch"))
+        with Emulator(cfg, world=_world(cfg)) as emu:
+            self.emu = emu
+            b = open_bus(url(emu, "read=sync"), cfg)
+            assert not b.fast_read
+            yield b
+            b.close()
 
 
 # --------------------------------------------------------------------------- start-up
 
 def test_startup_pings_configures_arms_watchdog_and_reads_positions(emu, config):
-    with open_bus(f"dxl://{emu.port}?baud=4000000", config) as bus:
+    with open_bus(url(emu, "baud=4000000"), config) as bus:
         assert [s.id for s in bus.servos] == [1, 2, 3]
         assert all(s.model == "XM430-W350" and s.firmware >= 45 for s in bus.servos)
         assert bus.fast_read
@@ -145,8 +191,9 @@ def test_eeprom_written_only_where_it_differs(emu, config):
     bus = make_bus(emu, config)
     with bus:
         first = writes(bus.port.tx_log, eeprom_only=True)
-    assert first and sorted(first) == sorted((i, a, v.to_bytes(4 if a >= 48 else 1, "little"))
-                                             for i, a, v in bus.eeprom_writes)
+    # (a write whose status came late is sent again: compare as sets)
+    assert first and set(first) == {(i, a, v.to_bytes(4 if a >= 48 else 1, "little"))
+                                    for i, a, v in bus.eeprom_writes}
     bus = make_bus(emu, config)
     with bus:
         pass
@@ -155,11 +202,11 @@ def test_eeprom_written_only_where_it_differs(emu, config):
     bus = make_bus(emu, config)
     with bus:
         pass
-    assert writes(bus.port.tx_log, eeprom_only=True) == [(2, ADDR.RETURN_DELAY_TIME, b"\x00")]
+    assert set(writes(bus.port.tx_log, eeprom_only=True)) == {(2, ADDR.RETURN_DELAY_TIME, b"\x00")}
 
 
 def test_eeprom_is_written_with_torque_off(emu, config):
-    with open_bus(f"dxl://{emu.port}", config):
+    with open_bus(url(emu), config):
         pass
     set_reg(emu, 2, ADDR.RETURN_DELAY_TIME, 1, 100)
     set_reg(emu, 2, ADDR.TORQUE_ENABLE, 1, 1)             # left on by someone: EEPROM is locked
@@ -199,7 +246,7 @@ def test_goal_with_ff_ff_fd_goes_out_stuffed(emu):
     # −131073 = FF FF FD FF: a legal multi-turn goal (−32.5 turns) in extended position mode
     cfg = parse_config(_config_text(yaw={"min_deg": -12000, "max_deg": 12000}), "wide.toml")
     q = (-131073 - 2048) * 2 * math.pi / 4096
-    with open_bus(f"dxl://{emu.port}", cfg) as bus:
+    with open_bus(url(emu), cfg) as bus:
         assert reg(emu, 0, ADDR.OPERATING_MODE, 1) == 4
         bus.port.tx_log = []
         bus.write_goals([q, 0.0, 0.0])
@@ -219,7 +266,7 @@ def test_goal_with_ff_ff_fd_goes_out_stuffed(emu):
 
 
 def test_cycle_is_one_sync_write_and_one_fast_sync_read(emu, config):
-    with open_bus(f"dxl://{emu.port}", config) as bus:
+    with open_bus(url(emu), config) as bus:
         bus.port.tx_log = []
         bus.write_goals([0.1, 0.2, -0.3])
         st = bus.read_state()
@@ -235,7 +282,7 @@ def test_plain_sync_read_for_old_firmware(emu, config):
     with emu.lock:
         for fw in emu.servos:
             fw.regs[ADDR.FIRMWARE_VERSION] = 44                # no Fast Sync Read before 45
-    with open_bus(f"dxl://{emu.port}", config) as bus:
+    with open_bus(url(emu), config) as bus:
         assert not bus.fast_read
         bus.port.tx_log = []
         st = bus.read_state()
@@ -247,7 +294,7 @@ def test_plain_sync_read_for_old_firmware(emu, config):
 # --------------------------------------------------------------------------- faults
 
 def test_hardware_error_is_reported_with_its_bits(emu, config):
-    with open_bus(f"dxl://{emu.port}", config) as bus:
+    with open_bus(url(emu), config) as bus:
         assert bus.read_state().errors == (0, 0, 0)
         emu.inject("hwerror:id=2:bits=0x24")
         st = bus.read_state()
@@ -262,7 +309,7 @@ def test_hardware_error_is_reported_with_its_bits(emu, config):
 
 
 def test_automatic_recovery_reboots_and_resumes_then_gives_up(emu, config):
-    with open_bus(f"dxl://{emu.port}?recover=1&recover_interval_s=60", config) as bus:
+    with open_bus(url(emu, "recover=1&recover_interval_s=60"), config) as bus:
         bus.write_goals([0.0, 0.1, 0.0])
         bus.torque(True)
         bus.write_register("roll", ADDR.PROFILE_VELOCITY, 4, 123)     # a RAM setting to restore
@@ -282,7 +329,7 @@ def test_automatic_recovery_reboots_and_resumes_then_gives_up(emu, config):
 
 
 def test_dropped_and_corrupt_replies_are_retried(emu, config):
-    with open_bus(f"dxl://{emu.port}", config) as bus:
+    with open_bus(url(emu), config) as bus:
         for fault in ("drop:id=2:count=1", "crc:id=3:count=1"):
             emu.inject(fault)
             bus.port.tx_log = []
@@ -292,7 +339,7 @@ def test_dropped_and_corrupt_replies_are_retried(emu, config):
 
 
 def test_silent_servo_raises_timeout_naming_it_never_zero(emu, config):
-    with open_bus(f"dxl://{emu.port}?retries=1", config) as bus:
+    with open_bus(url(emu, "retries=1"), config) as bus:
         emu.inject("disconnect:id=3")
         with pytest.raises(BusTimeoutError) as ei:
             bus.read_state()
@@ -305,7 +352,7 @@ def test_silent_servo_raises_timeout_naming_it_never_zero(emu, config):
 
 def test_torque_off_after_an_exception_inside_with(emu, config):
     with pytest.raises(RuntimeError):
-        with open_bus(f"dxl://{emu.port}", config) as bus:
+        with open_bus(url(emu), config) as bus:
             bus.torque(True)
             assert [reg(emu, k, ADDR.TORQUE_ENABLE, 1) for k in range(3)] == [1, 1, 1]
             raise RuntimeError("boom")
@@ -314,7 +361,7 @@ def test_torque_off_after_an_exception_inside_with(emu, config):
 
 
 def test_torque_on_holds_where_the_servos_are(emu, config):
-    with open_bus(f"dxl://{emu.port}", config) as bus:
+    with open_bus(url(emu), config) as bus:
         bus.torque(True)             # no goal written yet: it holds the present position
         for k in range(3):
             assert abs(reg(emu, k, ADDR.GOAL_POSITION, 4) - reg(emu, k, ADDR.PRESENT_POSITION, 4)) <= 3
@@ -326,7 +373,7 @@ def test_sigterm_switches_torque_off(emu):
         import sys, time
         from gimbalctl.bus import open_bus
         from gimbalctl.config import load_config, resolve_config
-        bus = open_bus("dxl://{emu.port}", load_config(resolve_config(None)))
+        bus = open_bus("dxl://{emu.port}?timeout_ms={TEST_TIMEOUT_MS}", load_config(resolve_config(None)))
         bus.torque(True)
         print("on", flush=True)
         while True:                       # a controller streaming goals
@@ -345,13 +392,17 @@ def test_sigterm_switches_torque_off(emu):
     assert [reg(emu, k, ADDR.TORQUE_ENABLE, 1) for k in range(3)] == [0, 0, 0]
 
 
-def test_bus_watchdog_expiry_is_detected(emu, config):
-    with open_bus(f"dxl://{emu.port}", config) as bus:
+def test_bus_watchdog_stops_a_silent_host_and_is_rearmed(emu, config):
+    with open_bus(url(emu), config) as bus:
         bus.torque(True)
-        bus.read_state()
-        time.sleep(0.7)           # the host goes quiet for longer than the 100 ms watchdog
-        with pytest.raises(BusError, match="watchdog"):
-            bus.read_state()
+        st = bus.read_state()
+        time.sleep(0.3)           # the host goes quiet for longer than the 100 ms watchdog
+        assert reg(emu, 0, ADDR.BUS_WATCHDOG, 1, signed=False) == 0xFF       # expired: −1
+        goal = [st.positions[0] + 0.05, st.positions[1], st.positions[2]]
+        bus.write_goals(goal)     # re-arms first, so the goal is taken
+        time.sleep(0.01)
+        assert [reg(emu, k, ADDR.BUS_WATCHDOG, 1) for k in range(3)] == [5, 5, 5]
+        assert reg(emu, 0, ADDR.GOAL_POSITION, 4) == round(2048 + goal[0] * 4096 / (2 * math.pi))
 
 
 # --------------------------------------------------------------------------- options and set-up
@@ -425,7 +476,7 @@ def test_scan_nothing_found_exits_1(emu, capsys):
 def test_status_prints_each_joint(emu, capsys):
     emu.inject("hwerror:id=3:bits=0x20")
     set_reg(emu, 1, ADDR.RETURN_DELAY_TIME, 1, 250)
-    assert main(["status", "--bus", f"dxl://{emu.port}"]) == 1      # a hardware error: exit 1
+    assert main(["status", "--bus", url(emu)]) == 1      # a hardware error: exit 1
     out = capsys.readouterr()
     lines = out.out.splitlines()
     rows = {line.split()[0]: line.split() for line in lines[2:]}
