@@ -421,8 +421,7 @@ class Gimbal:
                     best = (min(max(b0, lo[0]), hi[0]), m1, min(max(b2, lo[2]), hi[2]))
             if best is not None:
                 return best
-        l0, l2 = lo[0] - LIMIT_SLACK, lo[2] - LIMIT_SLACK
-        h0, h2 = hi[0] + LIMIT_SLACK, hi[2] + LIMIT_SLACK
+        l0, l2, h0, h2 = lo[0], lo[2], hi[0], hi[2]
         Sp = p0 + sigma * p2
         Fp = p0 - sigma * p2
         if sigma > 0:

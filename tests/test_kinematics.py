@@ -438,3 +438,54 @@ def test_from_config_matches_the_config():
             if o.quat is not None:   # every named orientation is reachable
                 q = gg.solve_quat(o.quat)
                 assert so3.quat_distance(gg.fk_quat(q), o.quat) < 1e-12
+
+
+def test_at_lock_a_limit_moves_the_free_combination_the_least():
+    """Yaw limited to ±10°: at lock the held F would put yaw at 17.5°; the nearest solution on
+    the lock family inside the box has yaw at its limit and roll making up the rest."""
+    g = Gimbal.from_sequence("ZYX", limits_deg=[(-10, 10), (-45, 135), (-90, 90)])
+    R = so3.euler_to_matrix([30 * D, math.pi / 2, 0.0], "ZYX")      # S = yaw − roll = 30°
+    q = g.solve(R, [5 * D, math.pi / 2, 0.0])
+    assert np.allclose(q, [10 * D, math.pi / 2, -20 * D], atol=1e-12)
+    assert geo(g.fk(q), R) <= 1e-12
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(g=gimbals(), seed=st.integers(0, 2**32 - 1))
+def test_exact_lock_nearest_on_the_whole_family(g, seed):
+    """At exact lock no member of the solution family (sampled densely) inside the limits is
+    nearer the previous state than the solver's answer."""
+    rng = np.random.default_rng(seed)
+    lock = lock_values(g.sequence)[int(rng.integers(2))]
+    th = np.array([rng.uniform(-4, 4), lock, rng.uniform(-4, 4)])
+    qt = np.array(g.zeros) + np.array(g.directions) * th
+    R = g.fk(qt)
+    prev = np.array([rng.uniform(max(lo, -8), min(hi, 8)) for lo, hi in zip(g.lower, g.upper)])
+    # the family: θ0 free, θ2 from S = θ0 + σθ2; middle joint at the lock (2π repetitions)
+    u = so3.axis_rotation(g.axes[1], lock) @ np.eye(3)[g.axes[2]]
+    sigma = 1 if u[g.axes[0]] > 0 else -1
+    S = th[0] + sigma * th[2]
+    s, z = np.array(g.directions, float), np.array(g.zeros)
+    lo_t = np.where(s > 0, np.array(g.lower) - z, z - np.array(g.upper))
+    hi_t = np.where(s > 0, np.array(g.upper) - z, z - np.array(g.lower))
+    lo0, hi0 = max(lo_t[0], -12.0), min(hi_t[0], 12.0)
+    t0 = np.linspace(lo0, hi0, 20001)
+    best = math.inf
+    for m in range(-6, 7):
+        t2 = sigma * (S + 2 * math.pi * m - t0)
+        ok = (t2 >= lo_t[2]) & (t2 <= hi_t[2])
+        for k1 in range(-3, 4):
+            t1 = lock + 2 * math.pi * k1
+            if not lo_t[1] <= t1 <= hi_t[1]:
+                continue
+            qs = z + s * np.stack([t0, np.full_like(t0, t1), t2], 1)
+            d = np.sum((qs - prev) ** 2, axis=1)[ok]
+            if d.size:
+                best = min(best, float(d.min()))
+    try:
+        q = g.solve(R, prev)
+    except UnreachableError:
+        assert best == math.inf
+        return
+    assert _inside(g, q) and geo(g.fk(q), R) <= 1e-12
+    assert float(np.sum((q - prev) ** 2)) <= best + 1e-6
