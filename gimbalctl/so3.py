@@ -677,8 +677,9 @@ def apply(R: ArrayLike, v: ArrayLike, validate: bool = True) -> Array:
 def geodesic_distance(Ra: ArrayLike, Rb: ArrayLike, validate: bool = True) -> Array:
     """Angle (rad, in [0, π]) of ``Raᵀ·Rb``; accurate for tiny angles and near π.
 
-    Uses ``atan2(|axial(M − Mᵀ)|/2, (tr M − 1)/2)`` rather than ``acos`` of the
-    trace, which loses half the digits near 0; near π the quaternion form.
+    Uses ``atan2(|axial(M − Mᵀ)|/2, (tr M − 1)/2)`` = ``atan2(sin θ, cos θ)``
+    rather than ``acos`` of the trace, which loses half the digits near 0 and
+    near π: both parts carry ~1e-16 absolute error, so θ does too.
     """
     a = _rot(Ra, "Ra", validate)
     b = _rot(Rb, "Rb", validate)
@@ -690,15 +691,7 @@ def geodesic_distance(Ra: ArrayLike, Rb: ArrayLike, validate: bool = True) -> Ar
     sz = M[..., 1, 0] - M[..., 0, 1]
     s = 0.5 * np.sqrt(sx * sx + sy * sy + sz * sz)
     c = 0.5 * (M[..., 0, 0] + M[..., 1, 1] + M[..., 2, 2] - 1.0)
-    d = np.arctan2(s, c)
-    # near π the skew part loses its digits; the quaternion form does not
-    near_pi = c < -0.9
-    if np.any(near_pi):
-        qa = matrix_to_quat(np.broadcast_to(a, M.shape)[near_pi], validate=False)
-        qb = matrix_to_quat(np.broadcast_to(b, M.shape)[near_pi], validate=False)
-        d = np.array(d)
-        d[near_pi] = quat_distance(qa, qb)
-    return d
+    return np.arctan2(s, c)
 
 
 def _geodesic_scalar(A: list[list[float]], B: list[list[float]]) -> float:
@@ -715,10 +708,6 @@ def _geodesic_scalar(A: list[list[float]], B: list[list[float]]) -> float:
     m12 = a01 * b02 + a11 * b12 + a21 * b22
     m21 = a02 * b01 + a12 * b11 + a22 * b21
     c = 0.5 * (m00 + m11 + m22 - 1.0)
-    if c < -0.9:
-        qa = matrix_to_quat_scalar(A, False)
-        qb = matrix_to_quat_scalar(B, False)
-        return float(quat_distance(qa, qb))
     sx, sy, sz = m21 - m12, m02 - m20, m10 - m01
     return _atan2(0.5 * _sqrt(sx * sx + sy * sy + sz * sz), c)
 
@@ -842,35 +831,6 @@ def matrix_to_quat_scalar(R: Matrix | Array, validate: bool = True) -> Quat:
     return (w * f, x * f, y * f, z * f)
 
 
-def _euler_scalar(w: float, x: float, y: float, z: float, p: _Seq) -> tuple[float, float, float]:
-    comps = (x, y, z)
-    qi, qj, qk = comps[p.i], comps[p.j], comps[p.k]
-    ks = qk if p.sign > 0 else -qk
-    if p.symmetric:
-        a, b, c, d = w, qi, qj, ks
-    else:
-        a, b, c, d = w - qj, qi + ks, qj + w, ks - qi
-    mid = 2.0 * _atan2(_hypot(c, d), _hypot(a, b))
-    hs = _atan2(b, a)
-    hd = _atan2(d, c)
-    first, third = hs - hd, hs + hd
-    if not p.symmetric:
-        if p.sign < 0:
-            third = -third
-        mid -= 0.5 * PI
-    if p.intrinsic:
-        first, third = third, first
-    if first > PI:
-        first -= TWO_PI
-    elif first < -PI:
-        first += TWO_PI
-    if third > PI:
-        third -= TWO_PI
-    elif third < -PI:
-        third += TWO_PI
-    return (first, mid, third)
-
-
 def _seq_scalar(seq: str) -> _Seq:
     try:
         return _SEQ_TABLE[seq]
@@ -890,7 +850,7 @@ def quat_to_euler_scalar(q: Quat | Array, seq: str) -> tuple[float, float, float
         n = math.nan
     if not _TINY2 <= n < _INF:
         w, x, y, z, n = _unpack_quat(q)  # raises, or rescales a huge quaternion
-    # inlined _euler_scalar: this is the control loop's hot path
+    # Bernardes & Viollet, written out inline: this is the control loop's hot path
     if p.i == 0:
         qi = x
         qj, qk = (y, z) if p.j == 1 else (z, y)
@@ -931,9 +891,8 @@ def quat_to_euler_scalar(q: Quat | Array, seq: str) -> tuple[float, float, float
 
 def matrix_to_euler_scalar(R: Matrix | Array, seq: str, validate: bool = True) -> tuple[float, float, float]:
     """Euler angles (rad) of one rotation matrix (rows); refuses non-rotations."""
-    p = _seq_scalar(seq)
-    w, x, y, z = _shepperd_scalar(*_unpack_matrix(R, validate))
-    return _euler_scalar(w, x, y, z, p)
+    # Shepperd's unnormalised quaternion: the Euler formulas only use ratios
+    return quat_to_euler_scalar(_shepperd_scalar(*_unpack_matrix(R, validate)), seq)
 
 
 class _EulerQuatPlan(NamedTuple):

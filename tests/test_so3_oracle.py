@@ -231,7 +231,7 @@ def test_geodesic_distance_tiny_and_near_pi(M: np.ndarray) -> None:
     rng = np.random.default_rng(10)
     axis = rng.normal(size=(N, 3))
     axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
-    for theta in (1e-10, 1e-7, 1e-4, 1.0, math.pi - 1e-6, math.pi - 1e-9):
+    for theta in (1e-10, 1e-7, 1e-4, 1.0, math.pi - 1e-6, math.pi - 1e-9, math.pi - 1e-12):
         delta = Rotation.from_rotvec(axis * theta)
         M2 = (Rotation.from_matrix(M) * delta).as_matrix()
         d = so3.geodesic_distance(M, M2)

@@ -65,10 +65,13 @@ def test_roundtrip_near_lock(seq: str) -> None:
             err_m, err_q = roundtrip_errors(R, seq)
             assert err_m.max() <= TOL, (seq, lock, delta, err_m.max())
             assert err_q.max() <= TOL, (seq, lock, delta, err_q.max())
-            # the scalar path too
+            # the scalar paths too
             for m in R[:20].tolist():
                 e = so3.matrix_to_euler_scalar(m, seq)
                 assert so3.geodesic_distance(np.array(m), so3.euler_to_matrix(e, seq)) <= TOL
+            for q in so3.matrix_to_quat(R[20:40]).tolist():
+                e = so3.quat_to_euler_scalar(q, seq)
+                assert so3.quat_distance(q, so3.euler_to_quat_scalar(e, seq)) <= TOL
 
 
 def exact_axis_rotation(axis: int, quarter_turns: int) -> np.ndarray:
