@@ -99,11 +99,15 @@ def raw_port(path: str) -> serial.Serial:
     return serial.Serial(path, 1_000_000, timeout=0.05)
 
 
-def raw_reply(s: serial.Serial, wait: float = 0.1) -> bytes:
+def raw_reply(s: serial.Serial, wait: float = 0.3, packets: int | None = 1) -> bytes:
+    """Bytes received within ``wait`` s; returns early once ``packets`` whole packets arrived
+    (``None``: always wait the full time, e.g. to show that nothing comes)."""
     deadline = time.monotonic() + wait
     out = bytearray()
     while time.monotonic() < deadline:
         out += s.read(4096)
+        if packets is not None and len(PacketReader().feed(bytes(out))) >= packets:
+            break
     return bytes(out)
 
 
@@ -196,7 +200,7 @@ def test_bad_crc_gets_no_reply_and_stream_resyncs(emu):
         bad = bytearray(instruction_packet(1, Inst.PING))
         bad[-1] ^= 0x5A
         s.write(bytes(bad))
-        assert raw_reply(s) == b""
+        assert raw_reply(s, 0.15, None) == b""
         s.write(b"\x00\xff" + bytes(bad) + instruction_packet(2, Inst.PING))   # garbage, bad, good
         pkt, _ = read_packet(raw_reply(s))
         assert pkt is not None and pkt.id == 2 and pkt.error == 0
@@ -425,7 +429,7 @@ def test_multiturn_minus_131073_written_unstuffed_and_read_back_stuffed(emu, cli
         assert read_packet(raw_reply(s))[0].error == 0
         s.write(instruction_packet(1, Inst.WRITE, struct.pack("<Hi", GOAL, 0)))
         s.write(instruction_packet(1, Inst.WRITE, struct.pack("<Hi", GOAL, value)))
-        rep = raw_reply(s)
+        rep = raw_reply(s, packets=2)
     with emu.lock:
         assert emu.world.servos[0].read(GOAL, 4) == (0, b"\xff\xff\xfd\xff")
     assert len(PacketReader().feed(rep)) == 2
@@ -526,7 +530,7 @@ def test_fast_read_faults_break_or_corrupt_one_segment(emu):
         assert ei.value.servo_id == 2
         emu.inject("drop:id=2:count=1")
         s.write(req)
-        cut = raw_reply(s)
+        cut = raw_reply(s, 0.15, None)
         assert cut[5] == full[5]                    # LEN still announces three servos ...
         assert len(cut) == 8 + 8                    # ... but the chain stopped after servo 1
         s.write(req)
@@ -670,11 +674,15 @@ def _env() -> dict[str, str]:
     return {**os.environ, "PYTHONUNBUFFERED": "1"}
 
 
-@pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGINT])
-def test_gimbalctl_emulate_subprocess(stop):
+@pytest.mark.parametrize("entry,stop", [("gimbalctl", signal.SIGTERM), ("module", signal.SIGINT)])
+def test_gimbalctl_emulate_subprocess(entry, stop):
+    # `gimbalctl emulate` stopped by SIGTERM, `python -m gimbalctl_sim.emulator` by Ctrl-C
     exe = Path(sys.executable).parent / "gimbalctl"
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "gimbalctl.cli"]
-    p = subprocess.Popen(cmd + ["emulate", "--config", "yaw-pitch-roll", "--faults", "drop:id=3"],
+    if entry == "gimbalctl":
+        cmd = [str(exe), "emulate"] if exe.exists() else [sys.executable, "-m", "gimbalctl.cli", "emulate"]
+    else:
+        cmd = [sys.executable, "-m", "gimbalctl_sim.emulator"]
+    p = subprocess.Popen(cmd + ["--config", "yaw-pitch-roll", "--faults", "drop:id=3"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
     try:
         path = p.stdout.readline().strip()
@@ -694,9 +702,11 @@ def test_gimbalctl_emulate_subprocess(stop):
             p.wait()
 
 
-def test_gimbalctl_emulate_bad_spec_exits_2():
-    r = subprocess.run([sys.executable, "-m", "gimbalctl_sim.emulator", "--faults", "drop:p=7"],
-                       capture_output=True, text=True, timeout=30, env=_env())
-    assert r.returncode == 2
-    assert r.stdout == ""
-    assert "p=7.0 outside 0..1" in r.stderr and "drop:p=7" in r.stderr
+def test_gimbalctl_emulate_bad_spec_exits_2(capsys):
+    from gimbalctl.cli import main
+    assert main(["emulate", "--faults", "drop:p=7"]) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert "p=7.0 outside 0..1" in err and "drop:p=7" in err
+    assert main(["emulate", "--config", "no-such-gimbal"]) == 2
+    assert "no-such-gimbal" in capsys.readouterr().err
