@@ -33,6 +33,7 @@ __all__ = [
 ]
 
 RAD_PER_TICK = 2.0 * math.pi / TICKS_PER_REV
+TICKS_PER_RAD = TICKS_PER_REV / (2.0 * math.pi)
 VELOCITY_UNIT = 0.229 * 2.0 * math.pi / 60.0     # rad/s per Present Velocity unit
 LIMIT_TOL = 1e-9                                 # rad: float noise allowed at a limit
 
@@ -152,6 +153,8 @@ class ServoBus(ABC):
         self.keep_torque_on_close = False
         j = config.joints
         # tick limits: inside the angle limits after rounding
+        self._lo = tuple(x.min - LIMIT_TOL for x in j)
+        self._hi = tuple(x.max + LIMIT_TOL for x in j)
         self._tick_lo = tuple(math.ceil(CENTER_TICK + x.min / RAD_PER_TICK - 1e-9) for x in j)
         self._tick_hi = tuple(math.floor(CENTER_TICK + x.max / RAD_PER_TICK + 1e-9) for x in j)
 
@@ -249,25 +252,32 @@ class ServoBus(ABC):
         Refuses (``LimitError``, nothing sent) any angle outside its joint
         limits or not finite: the last guard before the servos.
         """
-        self._check_open()
+        if not self._is_open:
+            self._check_open()
         if len(q) != 3:
             raise InputError(f"write_goals: expected 3 joint angles, got {len(q)}")
-        ticks = []
-        for x, j, lo, hi in zip(q, self.config.joints, self._tick_lo, self._tick_hi):
-            if not (math.isfinite(x) and j.min - LIMIT_TOL <= x <= j.max + LIMIT_TOL):
+        lo, hi, tlo, thi = self._lo, self._hi, self._tick_lo, self._tick_hi
+        ticks = [0, 0, 0]
+        for i in range(3):
+            x = q[i]
+            if not (lo[i] <= x <= hi[i]):      # also False for NaN
+                j = self.config.joints[i]
                 raise LimitError(f"goal for joint {j.name} = {math.degrees(x):.3f} deg is outside its "
                                  f"limits [{math.degrees(j.min):.3f}, {math.degrees(j.max):.3f}] deg; "
                                  "nothing was sent")
-            ticks.append(min(max(rad_to_ticks(x), lo), hi))
+            t = int(round(CENTER_TICK + x * TICKS_PER_RAD))
+            ticks[i] = tlo[i] if t < tlo[i] else thi[i] if t > thi[i] else t
         self._write_goal_ticks(ticks)
 
     def read_state(self) -> ServoState:
         """Positions, velocities and hardware error bits of all joints in one transaction."""
-        self._check_open()
+        if not self._is_open:
+            self._check_open()
         pos, vel, err, t = self._read_raw()
-        return ServoState(tuple(ticks_to_rad(p) for p in pos),  # type: ignore[arg-type]
-                          tuple(v * VELOCITY_UNIT for v in vel),  # type: ignore[arg-type]
-                          tuple(int(e) for e in err), t)  # type: ignore[arg-type]
+        r, c, u = RAD_PER_TICK, CENTER_TICK, VELOCITY_UNIT
+        return ServoState(((pos[0] - c) * r, (pos[1] - c) * r, (pos[2] - c) * r),
+                          (vel[0] * u, vel[1] * u, vel[2] * u),
+                          (int(err[0]), int(err[1]), int(err[2])), t)
 
     def read_register(self, joint: int | str, address: int, size: int) -> int:
         """Read one control-table item (raw, signed for 4-byte items) of one joint."""

@@ -209,15 +209,21 @@ class Controller:
         self.q_cmd: list[float] = [0.0, 0.0, 0.0]
         self.v_cmd: list[float] = [0.0, 0.0, 0.0]
         self.last_state: ServoState | None = None
+        fk = getattr(gimbal, "fk_quat_scalar", None)
+        self._fk: Callable[[Sequence[float]], Quat] = fk if fk is not None else \
+            (lambda q: fk_quat_scalar(self.config, q))
 
     # ----------------------------------------------------------- helpers
     def _clamp(self, q: Sequence[float]) -> Joints:
-        return tuple(min(max(x, lo), hi) for x, lo, hi in zip(q, self.lo, self.hi))  # type: ignore[return-value]
+        lo, hi = self.lo, self.hi
+        return (min(max(q[0], lo[0]), hi[0]), min(max(q[1], lo[1]), hi[1]), min(max(q[2], lo[2]), hi[2]))
 
     def _check_faults(self, st: ServoState) -> None:
-        for j, e in zip(self.config.joints, st.errors):
-            if e:
-                raise ServoFault(servo_id=j.id, bits=e, joint=j.name)
+        e = st.errors
+        if e[0] or e[1] or e[2]:
+            for j, bits in zip(self.config.joints, e):
+                if bits:
+                    raise ServoFault(servo_id=j.id, bits=bits, joint=j.name)
 
     def _cycle(self, t: float, q_goal: Sequence[float], target: Quat | None, deadline: float,
                res: RunResult, track: bool) -> ServoState:
@@ -228,8 +234,8 @@ class Controller:
         st = self.bus.read_state()
         self.last_state = st
         self._check_faults(st)
-        meas_q = fk_quat_scalar(self.config, st.positions)
-        tgt = target if target is not None else fk_quat_scalar(self.config, q_goal)
+        meas_q = self._fk(st.positions)
+        tgt = target if target is not None else self._fk(q_goal)
         err = quat_angle_scalar(tgt, meas_q)
         if track:
             res.errors.append(err)
@@ -373,35 +379,44 @@ class Controller:
                 res.max_error_deg = math.degrees(max(res.errors))
         return res
 
-    def _goal(self, source: Source, tau: float, prev: Joints) -> tuple[Joints, Joints, Quat]:
-        """Decompose the target at ``tau`` nearest ``prev``; returns (solution, goal with lead, target)."""
-        tgt = source.target(tau)
-        q = tuple(self.gimbal.solve_quat(tgt, prev))
-        if self.lead <= 0.0:
-            return q, q, tgt  # type: ignore[return-value]
-        h = 0.5 * self.dt
-        ta, tb = max(tau - h, 0.0), min(tau + h, source.duration)
-        if tb <= ta:
-            return q, q, tgt  # type: ignore[return-value]
-        qa = self.gimbal.solve_quat(source.target(ta), q)
-        qb = self.gimbal.solve_quat(source.target(tb), q)
-        k = self.lead / (tb - ta)
-        return q, tuple(x + k * (b - a) for x, a, b in zip(q, qa, qb)), tgt  # type: ignore[return-value]
-
     def _play(self, source: Source, start_at: float, res: RunResult) -> None:
+        """The trajectory part. Per cycle: one target, one look-ahead solve, write, read, record.
+
+        The lead needs the joint velocity along the decomposed path. Each cycle solves the
+        look-ahead sample at ``τ + h`` (h = half a cycle of source time) nearest the previous
+        look-ahead solution; the velocity is the difference of the two, which is centred on
+        ``τ``, and the goal is ``q(τ + h) + (lead − h)·q̇``: the lag's inverse, one solve a cycle.
+        """
         dur = source.duration
+        scale = self.opt.rate_scale
         t0 = self.clock.now()
         deadline = t0 + self.dt
-        qd_prev: Joints = tuple(self.q_cmd)  # type: ignore[assignment]
+        lead = self.lead * scale             # servo lag is real time; source time runs `scale`× faster
+        h = 0.5 * self.dt * scale
+        solve, target = self.gimbal.solve_quat, source.target
+        lo, hi = self.lo, self.hi
+        tb = min(start_at + h, dur) if lead > 0 else start_at
+        qb = solve(target(tb), tuple(self.q_cmd))
         progress = self.opt.progress
         while True:
-            tau = start_at + (self.clock.now() - t0) * self.opt.rate_scale
+            tau = start_at + (self.clock.now() - t0) * scale
             if tau > dur:
                 break
-            qd_prev, qd, tgt = self._goal(source, tau, qd_prev)
-            goal = self._clamp(qd)
+            tgt = target(tau)
+            if lead > 0:
+                ta, qa = tb, qb
+                tb = min(tau + h, dur)
+                qb = solve(target(tb), qa)
+                k = (lead - (tb - tau)) / (tb - ta) if tb > ta else 0.0
+                g = [qb[i] + k * (qb[i] - qa[i]) for i in range(3)]
+            else:
+                qb = solve(tgt, qb)
+                g = list(qb)
+            goal = (min(max(g[0], lo[0]), hi[0]), min(max(g[1], lo[1]), hi[1]), min(max(g[2], lo[2]), hi[2]))
             self._cycle(tau, goal, tgt, deadline, res, track=True)
-            self.v_cmd = [(a - b) * self.rate for a, b in zip(goal, self.q_cmd)]
+            qc = self.q_cmd
+            self.v_cmd = [(goal[0] - qc[0]) * self.rate, (goal[1] - qc[1]) * self.rate,
+                          (goal[2] - qc[2]) * self.rate]
             self.q_cmd = list(goal)
             if progress is not None and res.errors:
                 progress(tau, tau / dur if dur and math.isfinite(dur) else 0.0, math.degrees(res.errors[-1]))
