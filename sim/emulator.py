@@ -55,9 +55,26 @@ Example: ``drop:id=2:p=0.5,hwerror:id=3:bits=0x20:at=2.0,disconnect:at=5``. A ma
 raises :class:`gimbalctl.errors.InputError` naming the bad part. Randomness (``p``) uses a
 ``random.Random(seed)``.
 
-Fast reads: a requested servo that is absent, dropped or disconnected breaks the chain — the
-reply stops before its segment (LEN still announces every servo), as on a real bus, so the
-client sees an incomplete packet.
+Protocol choices (where the e-Manual leaves room):
+
+* A status packet carries the ID the instruction was addressed to and obeys the Status Return
+  Level in force when the instruction arrived — so a write of ID (7) or of level (68) is still
+  answered as the client expects.
+* Broadcast (0xFE): Ping is answered by every servo in ID order; Write, Reg Write, Action,
+  Reboot, Clear, Factory Reset are executed without replies (Factory Reset 0xFF to broadcast
+  is ignored). Group instructions (sync/bulk) are only accepted on 0xFE.
+* Reg Write is stored by the emulator (Registered Instruction, 69, reads 1) and checked by the
+  firmware only when Action runs it; Action with nothing registered gets Instruction Error.
+* Control Table Backup (0x20) keeps the stored copy in the emulator (not across restarts);
+  torque must be off (else Result Fail); restore without a store is Result Fail.
+* Fast Sync/Bulk Read: a requested servo that is absent, dropped, disconnected or has firmware
+  older than 45 breaks the chain — the reply stops before its segment (LEN still announces
+  every servo), as on a real bus, so the client sees an incomplete packet. A servo whose read
+  fails sends its error byte with zeros in place of the data, keeping the layout.
+* The servos' Baud Rate register is set from ``bus.baud`` at start (as if commissioned); a
+  client at another baud is not detected (a pty has no baud rate).
+* Malformed packets: a bad CRC or impossible LEN gets no reply (the stream resynchronises on
+  the next header); a partial packet older than 50 ms is discarded.
 """
 from __future__ import annotations
 
