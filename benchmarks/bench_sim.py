@@ -12,7 +12,9 @@ physics and firmware ticked every 1 ms, host goals written at 200 Hz:
   every 5 ms (what the controller does).
 
 Run: ``.venv/bin/python benchmarks/bench_sim.py [--seconds 60] [--repeats 3]``.
-The machine is shared and noisy: figures are medians of ``--repeats`` runs.
+The machine is shared and noisy: figures are medians of ``--repeats`` runs, both
+against the wall clock and against this process's CPU time (``time.process_time``,
+what an idle machine would show), plus each case's ratio to the in-engine ceiling.
 """
 from __future__ import annotations
 
@@ -46,12 +48,12 @@ def run_engine(cfg, seconds: float) -> float:
     d = mujoco.MjData(m)
     n = int(seconds * RATE)
     k = int(round(1.0 / RATE / m.opt.timestep))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(n):
         g = goals(i / RATE)
         d.act[0], d.act[1], d.act[2] = g
         mujoco.mj_step(m, d, nstep=k)
-    return seconds / (time.perf_counter() - t0)
+    return seconds / (time.perf_counter() - t0), seconds / (time.process_time() - c0)
 
 
 def run_world(cfg, seconds: float, fast: bool) -> float:
@@ -60,14 +62,14 @@ def run_world(cfg, seconds: float, fast: bool) -> float:
         fw.write_value(64, 1)
     n = int(seconds * RATE)
     servos = w.servos
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(n):
         t = i / RATE
         for fw, q in zip(servos, goals(t)):
             fw.note_instruction(t)
             fw.write_value(116, rad_to_ticks(q))
         w.advance_to(t + 1.0 / RATE)
-    return seconds / (time.perf_counter() - t0)
+    return seconds / (time.perf_counter() - t0), seconds / (time.process_time() - c0)
 
 
 def run_bus(cfg, seconds: float) -> float:
@@ -77,13 +79,13 @@ def run_bus(cfg, seconds: float) -> float:
         bus.torque(True)
         clock = bus.clock
         n = int(seconds * RATE)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for i in range(n):
             t = i / RATE
             bus.write_goals(goals(t))
             bus.read_state()
             clock.sleep_until(t + 1.0 / RATE)
-        return seconds / (time.perf_counter() - t0)
+        return seconds / (time.perf_counter() - t0), seconds / (time.process_time() - c0)
     finally:
         bus.close()
 
@@ -102,14 +104,17 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{a.seconds:g} s trajectory, 1 ms physics/firmware step, host writes at {RATE:g} Hz, "
           f"median of {a.repeats} ({cfg.name})")
     res = {}
+    print(f"  {'case':18s} {'wall':>8s} {'cpu':>8s}   ratio to in-engine (cpu)")
     for name, fn in cases:
-        rtf = statistics.median(fn() for _ in range(a.repeats))
-        res[name] = rtf
-        print(f"  {name:18s} {rtf:7.1f}x real time")
-    base = res["mujoco in-engine"]
-    print(f"  ratios to in-engine: world fast {res['world fast'] / base:.2f}, per-step "
-          f"{res['world per-step'] / base:.2f}, sim:// bus {res['sim:// bus'] / base:.2f}; "
-          f"target >= 200x: {'met' if res['world fast'] >= 200 else 'NOT met'} (world fast)")
+        runs = [fn() for _ in range(a.repeats)]
+        wall = statistics.median(r[0] for r in runs)
+        cpu = statistics.median(r[1] for r in runs)
+        res[name] = (wall, cpu)
+        base = res["mujoco in-engine"][1]
+        print(f"  {name:18s} {wall:7.1f}x {cpu:7.1f}x   {cpu / base:.2f}")
+    fast_wall, fast_cpu = res["world fast"]
+    print(f"  target >= 200x real time (world fast): wall {'met' if fast_wall >= 200 else 'NOT met'}, "
+          f"cpu {'met' if fast_cpu >= 200 else 'NOT met'}")
     return 0
 
 

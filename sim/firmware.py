@@ -238,6 +238,10 @@ class Firmware:
         self._homing = self._get(20, 4, True)
         self._ulim = float(min(abs(self._get(100, 2, True)), self._get(36, 2)))
         self._torque = r[64] == 1
+        c = self.stall_torque / 885.0
+        self._law_kp = c * self._kpp * PULSES_PER_RAD
+        self._law_kd = c * self._kpd * 0.001 * PULSES_PER_RAD
+        self._law_F = c * self._ulim
         self._pv = self._get(112, 4)
         self._pa = self._get(108, 4)
         self._vl = self._get(44, 4)
@@ -408,6 +412,8 @@ class Firmware:
 
     def horizon(self, t: float, dt: float) -> float:
         """Latest time ≥ t + dt until which :meth:`law` stays exact to 0.25 pulse (and ~0.5 % PWM)."""
+        if not self._torque or (not self._wd_period and not self._segs and not self._sat_time):
+            return INF
         h = INF
         if self._torque:
             if self._wd_period:
@@ -439,20 +445,21 @@ class Firmware:
         """
         if not self._torque:
             return _FREE_LAW
+        r = self._rev
+        if not self._segs or t0 >= self._plan_end:          # holding: the common case
+            qs = r * (self._goal - 2048.0 + self._turn_base - self._homing) * RAD_PER_PULSE
+            return self._law_kp, self._law_kd, 0.0, self._law_F, qs, 0.0
         c = self.stall_torque / 885.0
         p0, _, a = self._traj(t0)
-        if t1 > t0 and self._segs and t0 < self._plan_end:
+        if t1 > t0:
             p1 = self._traj(t1)[0]
             vp = (p1 - p0) / (t1 - t0)
         else:
             vp = 0.0
-        r = self._rev
         qs = self.shaft_angle(p0)
         qds = r * vp * RAD_PER_PULSE
-        kp = c * self._kpp * PULSES_PER_RAD
-        kd = c * self._kpd * 0.001 * PULSES_PER_RAD
         bias = c * r * (self._kff1 * vp / VEL_UNIT_PULSES + self._kff2 * a / ACC_UNIT_PULSES)
-        return kp, kd, bias, c * self._ulim, qs, qds
+        return self._law_kp, self._law_kd, bias, self._law_F, qs, qds
 
     def chunk_law(self, t0: float, dt: float) -> tuple[tuple[float, float, float, float, float, float], float]:
         """(:meth:`law` from ``t0`` up to its :meth:`horizon`, the horizon). The same tuple object is

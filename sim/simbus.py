@@ -19,6 +19,7 @@ not arm the bus watchdog (the host cannot die without the simulation).
 """
 from __future__ import annotations
 
+import struct
 import time
 from typing import Any, Sequence
 
@@ -31,6 +32,7 @@ from .world import World
 
 __all__ = ["SimBus", "SimClock"]
 
+_UNPACK_II = struct.Struct("<ii").unpack
 _OPTIONS = ("timestep", "realtime", "fast", "world", "firmware_version", "max_chunk")
 _ERRNAMES = {1: "Result Fail", 2: "Instruction Error", 3: "CRC Error", 4: "Data Range Error",
              5: "Data Length Error", 6: "Data Limit Error", 7: "Access Error"}
@@ -122,6 +124,8 @@ class SimBus(ServoBus):
         self._clock = SimClock(world, realtime)
         self._goal_sent: tuple[int, ...] | None = None
         self._by_id: dict[int, Firmware] = {}
+        self._fws: list[Firmware] | None = None
+        self._ids = tuple(j.id for j in config.joints)
 
     @property
     def clock(self) -> Clock:
@@ -140,7 +144,13 @@ class SimBus(ServoBus):
                        f"(ids on the bus: {', '.join(str(f.id) for f in self.world.servos)})")
 
     def _joint_fw(self) -> list[Firmware]:
-        return [self._fw(j.id) for j in self.config.joints]
+        """The joints' firmware, base → payload (looked up by the ID register, cached)."""
+        fws = self._fws
+        if fws is not None and fws[0].regs[7] == self._ids[0] and fws[1].regs[7] == self._ids[1] \
+                and fws[2].regs[7] == self._ids[2]:
+            return fws
+        fws = self._fws = [self._fw(i) for i in self._ids]
+        return fws
 
     def _raise(self, fw: Firmware, err: int, what: str) -> None:
         if err == ERR_RESULT_FAIL and fw.hardware_error:
@@ -214,9 +224,10 @@ class SimBus(ServoBus):
             err, data = fw.read(ADDR.PRESENT_VELOCITY, 8)
             if err:
                 self._raise(fw, err, "read present velocity/position")
-            vel.append(int.from_bytes(data[0:4], "little", signed=True))
-            pos.append(int.from_bytes(data[4:8], "little", signed=True))
-            errs.append(fw.hardware_error)
+            v, p = _UNPACK_II(data)
+            vel.append(v)
+            pos.append(p)
+            errs.append(fw.regs[ADDR.HARDWARE_ERROR_STATUS])
         return pos, vel, errs, now
 
     def _read_reg(self, servo_id: int, address: int, size: int) -> int:

@@ -107,6 +107,10 @@ class World:
         self._mode = ""          # "fast" | "slow"
         self._versions: tuple[int, ...] = ()
         self._use_slow = False
+        # numpy views of the arrays the fast path touches (attribute access builds a new view: ~µs)
+        self._views = (m.actuator_gainprm, m.actuator_biasprm, m.actuator_forcerange,
+                       self.data.act, self.data.ctrl, self.data.qpos, self.data.qvel)
+        self._dof_damping = m.dof_damping
         self._quat_sensor = self._sensor_adr(mujoco.mjtSensor.mjSENS_FRAMEQUAT)
         self._gyro_sensor = self._sensor_adr(mujoco.mjtSensor.mjSENS_GYRO)
         for i, fw in enumerate(servos):
@@ -245,7 +249,7 @@ class World:
             self._fast(n)
 
     def _sync_damping(self) -> None:
-        dd = self.model.dof_damping
+        dd = self._dof_damping
         for i, fw in enumerate(self.servos):
             on = fw.torque_enabled
             if self._torque_cache[i] is not on:
@@ -255,8 +259,7 @@ class World:
     def _fast(self, n: int) -> None:
         mj, m, d = self._mj, self.model, self.data
         servos, dt = self.servos, self.dt
-        gain, bias, frange = m.actuator_gainprm, m.actuator_biasprm, m.actuator_forcerange
-        act, ctrl, qpos, qvel = d.act, d.ctrl, d.qpos, d.qvel
+        gain, bias, frange, act, ctrl, qpos, qvel = self._views
         acts, actadr, qadr, dadr, sign, zero = (self._act, self._actadr, self._qadr, self._dadr,
                                                 self._sign, self._zero)
         if self._mode != "fast":
@@ -329,7 +332,7 @@ class World:
                 d.ctrl[a] = 0.0
             self._law_cache = [None, None, None]
             self._mode = "slow"
-        qpos, qvel, qfrc = d.qpos, d.qvel, d.qfrc_applied
+        qpos, qvel, qfrc = self._views[5], self._views[6], d.qfrc_applied
         rows = list(zip(servos, self._qadr, self._dadr, self._sign, self._zero))
         for _ in range(n):
             t = self._nsteps * dt
