@@ -328,25 +328,44 @@ class Controller:
         else:   # "hold": torque stays on at the last goal, also after the bus is closed
             self.bus.keep_torque_on_close = True
 
-    # ----------------------------------------------------------- the main entry
+    # ----------------------------------------------------------- the main entries
     def run(self, source: Source, *, start_at: float = 0.0, loop: bool = False) -> RunResult:
         """Play ``source`` from ``start_at`` (s): smooth start, the loop, a safe stop. Never leaves torque on
         after a fault; returns a :class:`RunResult` (``stopped_by`` says how it ended)."""
+
+        def body(res: RunResult, t_begin: float) -> None:
+            q0 = self.start()
+            first = self.gimbal.solve_quat(source.target(start_at), q0)
+            self.move_joints(first, res)
+            res.start_move_s = self.clock.now() - t_begin
+            self._play(source, start_at, res)
+            while loop:     # back to the start smoothly, then again (until Ctrl-C)
+                self.move_joints(self.gimbal.solve_quat(source.target(start_at), tuple(self.q_cmd)), res)
+                self._play(source, start_at, res)
+            self._settle(source, res)
+
+        return self.guarded(body)
+
+    def run_joints(self, q1: Sequence[float], *, speed_scale: float = 0.5) -> RunResult:
+        """A smooth joint-space move to ``q1`` (rad) from the present pose, then the stop action."""
+
+        def body(res: RunResult, t_begin: float) -> None:
+            self.start()
+            self.move_joints(self._clamp(q1), res, speed_scale=speed_scale)
+
+        return self.guarded(body)
+
+    def guarded(self, body: Callable[[RunResult, float], None]) -> RunResult:
+        """Run ``body(res, t_begin)`` then brake and stop; on every exit path leave the servos safe
+        (brake + stop action on Ctrl-C/SIGTERM, torque off at once on a bus fault or an error)
+        and close the recording."""
         res = RunResult()
         wall0 = time.perf_counter()
         t_begin = self.clock.now()
         restore = self._install_sigterm()
         try:
             try:
-                q0 = self.start()
-                first = self.gimbal.solve_quat(source.target(start_at), q0)
-                self.move_joints(first, res)
-                res.start_move_s = self.clock.now() - t_begin
-                self._play(source, start_at, res)
-                while loop:     # back to the start smoothly, then again (until Ctrl-C)
-                    self.move_joints(self.gimbal.solve_quat(source.target(start_at), tuple(self.q_cmd)), res)
-                    self._play(source, start_at, res)
-                self._settle(source, res)
+                body(res, t_begin)
                 self.decelerate(res)
                 self.finish(res)
             except KeyboardInterrupt:

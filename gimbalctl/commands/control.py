@@ -276,6 +276,8 @@ def run_play(args: argparse.Namespace) -> int:
 
 def _point_source(gimbal: Gimbal, present_q: tuple[float, float, float], target: tuple[float, ...],
                   rate: float, duration: float | None, max_speed_deg: float | None) -> tuple[Any, str]:
+    """The geodesic move as a source (retimed where a joint would exceed its limits), and a note;
+    ``(None, note)`` when no time law makes the geodesic playable: move in joint space then."""
     from ..interpolate import point_to_point
 
     q_now = gimbal.fk_quat_scalar(present_q)
@@ -296,7 +298,12 @@ def _point_source(gimbal: Gimbal, present_q: tuple[float, float, float], target:
     rep = check_path(gimbal, t, J)
     if rep.ok:
         return MoveSource(mv), note
-    r = retime(gimbal, mv.orientation, mv.duration, rate, present_q)
+    try:
+        r = retime(gimbal, mv.orientation, mv.duration, rate, present_q)
+    except InfeasibleError:
+        # the geodesic needs a joint to jump (a limit blocks its continuous solution, e.g. a near
+        # miss of the lock with a limited roll): go there in joint space instead
+        return None, " (geodesic blocked by a joint limit near gimbal lock: moved in joint space)"
     src = RetimedSource(mv, 0.0, r.times, r.tau)
     return src, f" (slowed down near gimbal lock: +{r.time_added:.2f} s)"
 
@@ -331,7 +338,10 @@ def _move_to(args: argparse.Namespace, cfg: GimbalConfig, gimbal: Gimbal, url: s
             source, note = _point_source(gimbal, q, target, rate, getattr(args, "duration", None),
                                          getattr(args, "max_speed", 60.0))
             ctl = Controller(bus, gimbal, options, rec)
-            res = ctl.run(source)
+            if source is None:
+                res = ctl.run_joints(gimbal.solve_quat(target, q))
+            else:
+                res = ctl.run(source)
     finally:
         if rec is not None:
             rec.close()

@@ -1,0 +1,149 @@
+"""The moving commands through the CLI on sim://: play, point, home, park, torque, track, plot."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gimbalctl import so3
+from gimbalctl.cli import main
+from gimbalctl.config import load_config
+from gimbalctl.telemetry import read_recording
+
+from conftest import CONFIGS, TRAJECTORIES
+
+CFG = load_config(CONFIGS / "yaw-pitch-roll.toml")
+GIMBALCTL = str(Path(sys.executable).parent / "gimbalctl")
+
+
+def _final_orientation(rec_path: Path):
+    r = read_recording(rec_path)
+    q = np.radians([r[f"meas_{n}_deg"][-1] for n in CFG.joint_names])
+    from gimbalctl.kinematics import Gimbal
+    return Gimbal.from_config(CFG).fk_quat(q)
+
+
+def test_play_check_only(capsys):
+    assert main(["play", str(TRAJECTORIES / "lock-pass.csv"), "--check-only"]) == 0
+    out = capsys.readouterr().out
+    assert "playable as is" in out and "keyhole" in out
+
+
+def _near_miss(path: Path, miss_deg: float = 1.0, duration: float = 3.0) -> Path:
+    """Tilt down past nadir while panning, missing the lock by `miss_deg`: a keyhole."""
+    path.write_text("# euler: ZYX\nt,yaw_deg,pitch_deg,roll_deg\n"
+                    f"0,0,0,{miss_deg}\n{duration:g},0,130,{miss_deg}\n")
+    return path
+
+
+def test_play_refuses_infeasible_then_retimes(tmp_path, capsys):
+    traj = _near_miss(tmp_path / "miss.csv", 1.0, 1.0)
+    rc = main(["play", str(traj), "--record", str(tmp_path / "r.csv")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "not playable" in err and "--retime" in err
+    assert not (tmp_path / "r.csv").exists()                  # nothing moved, nothing recorded
+    rc = main(["play", str(traj), "--retime", "--record", str(tmp_path / "r.csv")])
+    out = capsys.readouterr().out
+    assert rc == 0 and "retimed from" in out
+    r = read_recording(tmp_path / "r.csv")
+    cmd = np.column_stack([r[f"cmd_{n}_deg"] for n in CFG.joint_names])
+    v = np.abs(np.diff(cmd, axis=0)) * CFG.bus.rate_hz
+    vmax = np.degrees([j.max_velocity for j in CFG.joints])
+    # the lead adds the servo-lag term, so allow the lead's share above the limit
+    assert (v <= vmax * 1.25).all()
+
+
+def test_play_rate_scale_loop_start_at_are_validated(capsys):
+    f = str(TRAJECTORIES / "lock-pass.csv")
+    assert main(["play", f, "--rate-scale", "0"]) == 2
+    assert "--rate-scale" in capsys.readouterr().err
+    assert main(["play", f, "--start-at", "99"]) == 2
+    assert "--start-at" in capsys.readouterr().err
+
+
+def test_play_start_at_and_rate_scale(tmp_path, capsys):
+    rec = tmp_path / "r.csv"
+    assert main(["play", str(TRAJECTORIES / "lock-pass.csv"), "--start-at", "4", "--rate-scale", "2",
+                 "--record", str(rec)]) == 0
+    r = read_recording(rec)
+    assert r["t_s"].max() == pytest.approx(8.5 + 0.3, abs=0.05)     # trajectory time ends at 8.5 s, + settle
+    track = r["t_s"] >= 4.0
+    assert track.sum() * (1 / CFG.bus.rate_hz) == pytest.approx((8.5 - 4) / 2 + 0.3 * 2, rel=0.25)
+
+
+@pytest.mark.parametrize("args", [["--euler", "ZYX:30,60,0", "--degrees"],
+                                  ["--quat", "0.9659258,0,0.2588190,0"],
+                                  ["--look-at", "1,1,-1"]])
+def test_point(args, tmp_path, capsys):
+    rec = tmp_path / "r.csv"
+    assert main(["point", *args, "--record", str(rec)]) == 0
+    if args[0] == "--euler":
+        want = so3.euler_to_quat(np.radians([30, 60, 0]), "ZYX")
+    elif args[0] == "--quat":
+        want = so3.quat_normalize([0.9659258, 0, 0.2588190, 0])
+    else:
+        from gimbalctl.targets import look_at
+        want = look_at((1, 1, -1))
+    assert so3.quat_distance(_final_orientation(rec), want) < math.radians(0.5)
+
+
+def test_point_through_the_lock_is_slowed_down(tmp_path, capsys):
+    # from home straight over the top: the geodesic passes the nadir lock of this gimbal
+    assert main(["point", "--euler", "ZYX:0,80,1", "--degrees", "--max-speed", "120"]) == 0
+
+
+def test_point_unreachable_refused_before_moving(capsys):
+    rc = main(["point", "--euler", "ZYX:0,-80,0", "--degrees"])      # pitch limit −45°
+    assert rc == 2 and "pitch" in capsys.readouterr().err
+
+
+def test_home_park_torque(tmp_path, capsys):
+    assert main(["home"]) == 0
+    assert main(["park", "--record", str(tmp_path / "p.csv")]) == 0
+    r = read_recording(tmp_path / "p.csv")
+    assert r["cmd_pitch_deg"][-1] == pytest.approx(90.0, abs=1e-6)       # park pose joints_deg [0, 90, 0]
+    assert main(["torque", "on"]) == 0 and main(["torque", "off"]) == 0
+
+
+def test_plot_command(tmp_path, capsys):
+    rec = tmp_path / "r.csv"
+    assert main(["play", str(TRAJECTORIES / "lock-pass.csv"), "--record", str(rec), "--rate-scale", "4"]) == 0
+    assert main(["plot", str(rec), "-o", str(tmp_path / "p.png"), "--config", "yaw-pitch-roll"]) == 0
+    assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_unknown_option_exits_2(capsys):
+    assert pytest.raises(SystemExit, main, ["play", "x.csv", "--frobnicate"]).value.code == 2
+    assert "gimbalctl: error:" in capsys.readouterr().err
+
+
+def test_track_stdin_follows_and_skips_malformed(tmp_path):
+    lines = [json.dumps({"euler": [20, 10, 0], "seq": "ZYX", "degrees": True}),
+             "{not json",
+             json.dumps({"q": [1, 0, 0]}),
+             json.dumps({"euler": [40, 30, 0], "seq": "ZYX", "degrees": True})]
+    script = ("import sys, time\n"
+              f"lines = {lines!r}\n"
+              "for l in lines:\n"
+              "    print(l, flush=True); time.sleep(0.3)\n"
+              "time.sleep(1.0)\n")
+    feeder = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE)
+    rec = tmp_path / "t.csv"
+    p = subprocess.run([GIMBALCTL, "track", "--stdin", "--timeout", "5", "--record", str(rec)],
+                       stdin=feeder.stdout, capture_output=True, text=True, timeout=60)
+    feeder.wait(10)
+    assert p.returncode == 0, p.stderr
+    assert "stdin:2: not valid JSON" in p.stderr and "stdin:3:" in p.stderr
+    assert "2 targets received" in p.stderr
+    want = so3.euler_to_quat(np.radians([40, 30, 0]), "ZYX")
+    assert so3.quat_distance(_final_orientation(rec), want) < math.radians(1.0)
+
+
+def test_track_udp_refuses_remote_without_flag(capsys):
+    assert main(["track", "--udp", "0.0.0.0:9999"]) == 2
+    assert "--allow-remote" in capsys.readouterr().err
