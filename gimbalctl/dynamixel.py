@@ -9,13 +9,18 @@ query or keyword arguments to :func:`gimbalctl.bus.open_bus`):
                    ``[bus] latency_timer_ms`` (1)
 ``timeout_ms``     per-attempt reply timeout; default: wire time + Return
                    Delay Time + 2 × latency timer + 2 ms (the SDK's rule)
-``retries``        extra attempts of a read before ``BusTimeoutError`` (2)
+``retries``        extra attempts of a transaction before ``BusTimeoutError``
+                   (2); a cycle's read retries only within the cycle budget
+                   (1 / ``[bus] rate_hz``), but always at least once
 ``read``           ``auto`` (fast sync read if every firmware ≥ 45), ``fast``
                    or ``sync``
 ``configure``      write the EEPROM settings at open (``1``) or not (``0``)
+``watchdog_ms``    bus watchdog; default ``[bus] watchdog_ms`` (100); 0 = off
 ``recover``        ``1``: reboot a servo that latches a hardware error, restore
                    its RAM settings and re-enable its torque from where it is,
-                   at most once per ``recover_interval_s`` (10) per servo
+                   at most once per ``recover_interval_s`` (10) per servo;
+                   ``0`` (default): the error bits are reported in
+                   ``ServoState.errors`` (the controller raises ``ServoFault``)
 =================  ==========================================================
 
 What goes over the wire: the SDK's :class:`PortHandler` opens the port (and
@@ -39,7 +44,13 @@ only with torque off; the bus watchdog (``[bus] watchdog_ms``) is armed;
 present positions are read (``initial_positions``) before torque can go on.
 
 Each cycle is one sync write of Goal Position and one fast sync read of
-Present Velocity + Present Position (plain sync read for firmware < 45).
+Present Velocity + Present Position (plain sync read for firmware < 45). A
+servo whose status carries the Alert bit has its Hardware Error Status (70)
+read once and reported until a reboot clears it. Torque on refuses a latched
+error (``ServoFault``) and a joint outside its limits (``LimitError``); with
+no goal written yet it holds the present position. After the host has been
+silent for most of the watchdog window (the servos may have stopped and would
+refuse goals), the watchdog is re-armed before the next goal goes out.
 
 Safety: torque goes off on :meth:`close`, when a ``with`` block exits by an
 exception, on Ctrl-C, on SIGTERM (turned into :class:`KeyboardInterrupt` when
@@ -62,7 +73,7 @@ import time
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Iterable, Sequence
 
 import dynamixel_sdk as sdk
 from dynamixel_sdk import port_handler as sdk_port_handler
@@ -70,8 +81,8 @@ from dynamixel_sdk import port_handler as sdk_port_handler
 from . import protocol2 as p2
 from .bus import ADDR, Clock, ServoBus, WallClock
 from .config import CENTER_TICK, SERVO_MODELS, GimbalConfig
-from .errors import (BusError, BusTimeoutError, ConfigError, InputError, ProtocolError, ServoFault,
-                     decode_hardware_error)
+from .errors import (BusError, BusTimeoutError, ConfigError, InputError, LimitError, ProtocolError,
+                     ServoFault, decode_hardware_error)
 
 __all__ = [
     "DynamixelBus", "DynamixelPort", "Found", "scan", "model_name", "SDK_BAUDS", "SERVO_BAUDS",
@@ -257,12 +268,6 @@ def _check_status_error(error: int, servo_id: int, what: str) -> None:
     if error & 0x7F:
         raise ProtocolError(f"servo {servo_id}: {what}: {p2.error_name(error)}",
                             servo_id=servo_id, error=error)
-
-
-def _signed(value: int, size: int) -> int:
-    if size == 4 and value & 0x8000_0000:
-        return value - (1 << 32)
-    return value
 
 
 class DynamixelPort:
@@ -716,6 +721,9 @@ def _ping_sweep(dp: DynamixelPort, ids: Sequence[int], timeout: float) -> dict[i
         deadline = time.perf_counter() + timeout
         while i not in out and dp.pump(reader, deadline):
             harvest()
+        # a reply still coming in: let it end before the next ping (the bus is half duplex)
+        while reader.buffer and dp.pump(reader, time.perf_counter() + 0.002):
+            harvest()
     end = time.perf_counter() + 0.02
     while dp.pump(reader, end):
         pass
@@ -966,10 +974,18 @@ class DynamixelBus(ServoBus):
         for j, bits in zip(self.config.joints, err):
             if bits:
                 raise ServoFault(servo_id=j.id, bits=bits, joint=j.name)
-        self._arm_watchdog()
         if self._goal_sent is None:
-            # nobody set a goal yet: hold where the servos are
+            # nobody set a goal yet: hold where the servos are — if that is inside the limits
+            slack = round(math.radians(1.0) * 4096 / (2 * math.pi))
+            for j, p, lo, hi in zip(self.config.joints, pos, self._tick_lo, self._tick_hi):
+                if not lo - slack <= p <= hi + slack:
+                    raise LimitError(f"joint {j.name} (servo {j.id}) is at {(p - CENTER_TICK) * 360 / 4096:.1f} deg, "
+                                     f"outside its limits [{math.degrees(j.min):.1f}, {math.degrees(j.max):.1f}] "
+                                     "deg: move it inside by hand (torque is off) before switching torque on")
+            self._arm_watchdog()
             self._write_goal_ticks([min(max(p, lo), hi) for p, lo, hi in zip(pos, self._tick_lo, self._tick_hi)])
+        else:
+            self._arm_watchdog()
         for sid, want in zip(self._ids, self._goal_sent or ()):
             got = port.read(sid, ADDR.GOAL_POSITION, 4)[0]
             if got != want:

@@ -21,7 +21,7 @@ from gimbalctl import dynamixel as dxl
 from gimbalctl.bus import ADDR, open_bus
 from gimbalctl.cli import main
 from gimbalctl.config import load_config, parse_config, resolve_config
-from gimbalctl.errors import BusError, BusTimeoutError, ConfigError, InputError, ServoFault
+from gimbalctl.errors import BusError, BusTimeoutError, ConfigError, InputError, LimitError, ServoFault
 from gimbalctl.protocol2 import Inst, read_packet
 from gimbalctl_sim.emulator import Emulator
 
@@ -368,7 +368,8 @@ def test_torque_on_holds_where_the_servos_are(emu, config):
             assert abs(reg(emu, k, ADDR.GOAL_POSITION, 4) - bus.initial_positions[k]) <= 20
 
 
-def test_sigterm_switches_torque_off(emu):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_switches_torque_off(emu, sig):
     child = textwrap.dedent(f"""
         import sys, time
         from gimbalctl.bus import open_bus
@@ -384,12 +385,20 @@ def test_sigterm_switches_torque_off(emu):
     try:
         assert p.stdout.readline().strip() == "on", p.stderr.read()
         assert [reg(emu, k, ADDR.TORQUE_ENABLE, 1) for k in range(3)] == [1, 1, 1]
-        p.send_signal(signal.SIGTERM)
+        p.send_signal(sig)
         p.wait(timeout=10)
     finally:
         if p.poll() is None:
             p.kill()
     assert [reg(emu, k, ADDR.TORQUE_ENABLE, 1) for k in range(3)] == [0, 0, 0]
+
+
+def test_torque_on_refuses_a_joint_outside_its_limits(emu, config):
+    with open_bus(url(emu), config) as bus:
+        bus.write_register("roll", ADDR.HOMING_OFFSET, 4, 1400)   # roll now reads ≈ +123°
+        with pytest.raises(LimitError, match="roll"):
+            bus.torque(True)
+        assert [reg(emu, k, ADDR.TORQUE_ENABLE, 1) for k in range(3)] == [0, 0, 0]
 
 
 def test_bus_watchdog_stops_a_silent_host_and_is_rearmed(emu, config):
