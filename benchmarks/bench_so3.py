@@ -169,6 +169,11 @@ def main(argv: list[str] | None = None) -> int:
            lambda: so3.compose(R, R2), lambda: (r * r2).as_matrix(), rep)
     t.bulk("inverse(R)", "obj: r.inv().as_matrix()", n, lambda: so3.inverse(R), lambda: r.inv().as_matrix(), rep)
     t.bulk("apply(R, v)", "obj: r.apply(v)", n, lambda: so3.apply(R, v), lambda: r.apply(v), rep)
+    # scipy's object was validated when it was built; these skip our check too
+    t.bulk("inverse(R, validate=False)", "obj: r.inv().as_matrix()", n,
+           lambda: so3.inverse(R, validate=False), lambda: r.inv().as_matrix(), rep)
+    t.bulk("apply(R, v, validate=False)", "obj: r.apply(v)", n,
+           lambda: so3.apply(R, v, validate=False), lambda: r.apply(v), rep)
 
     print("\nSingle-call latency, one rotation")
     q1, q21 = q[0].copy(), q2[0].copy()

@@ -3,8 +3,11 @@
 Conventions (the same everywhere in gimbalctl):
 
 * Quaternions are scalar first ``(w, x, y, z)``, Hamilton product, unit norm.
-  ``q`` and ``-q`` are the same rotation; functions that return quaternions
-  return ``w >= 0``.
+  ``q`` and ``-q`` are the same rotation; conversions to quaternions
+  (``matrix_to_quat``, ``rotvec_to_quat``, ``euler_to_quat`` and their scalar
+  forms) return ``w >= 0``; the algebra (multiply, conjugate, normalize)
+  keeps the sign it is given. Functions that read a quaternion as a
+  rotation normalise it first.
 * A rotation matrix ``R`` maps payload-frame vectors to base-frame vectors.
 * Rotation vectors ``r = θ·v`` (radians, unit axis ``v``), ``|r| <= π``.
 * Euler sequences use scipy's letters: upper case is intrinsic (``"ZYX"``:
@@ -15,7 +18,20 @@ Conventions (the same everywhere in gimbalctl):
 
 Every array function takes float arrays of shape ``(..., 4)``, ``(..., 3, 3)``
 or ``(..., 3)`` and broadcasts over the leading dimensions. The ``*_scalar``
-functions are plain-``math`` fast paths for one rotation in the control loop.
+functions are plain-``math`` fast paths for one rotation in the control loop
+(tuples in, tuples out); an array function given exactly one rotation uses
+the same code, so both give the same numbers.
+
+Bad input raises :class:`gimbalctl.errors.InputError` (a ``ValueError``)
+naming the argument: wrong shape, NaN/inf, a zero quaternion, an unknown
+sequence, or a matrix that is not a rotation (every entry of ``R·Rᵀ − I``
+within 1e-6 and ``det R > 0``; ``validate=False`` skips that check where the
+caller knows better). In a batch the message gives the index of the first
+offender.
+
+Bulk work runs in blocks of ``_CHUNK`` rows so that the temporaries stay in
+cache: about 1.5× scipy's ``as_euler`` throughput and 4× its
+``from_matrix(R).as_euler`` (see ``benchmarks/bench_so3.py``).
 
 Euler decomposition follows Bernardes & Viollet (2022), "Quaternion to Euler
 angles conversion: a direct, general and computationally efficient method",
@@ -87,10 +103,11 @@ def _where(a: Array, flat_index: int, tail: int) -> str:
     return f" at index {tuple(int(x) for x in np.unravel_index(flat_index, lead))}"
 
 
-def _finite(a: Array, name: str, tail: int = 1) -> None:
+def _finite(a: Array, name: str) -> None:
+    """Raise for the first non-finite row of ``a`` (shape (..., k))."""
     if not np.isfinite(a).all():
-        bad = int(np.argmin(np.isfinite(a.reshape(-1, a.shape[-1])).all(axis=-1))) if tail == 1 else 0
-        raise InputError(f"{name}: contains NaN or infinite values{_where(a, bad, 1) if tail == 1 else ''}")
+        bad = int(np.argmin(np.isfinite(a.reshape(-1, a.shape[-1])).all(axis=-1)))
+        raise InputError(f"{name}: contains NaN or infinite values{_where(a, bad, 1)}")
 
 
 def _quat(q: ArrayLike, name: str = "q") -> Array:
