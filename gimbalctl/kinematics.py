@@ -778,6 +778,7 @@ class Gimbal:
         stops = near + [N]
         si = 0
         a = 0
+        chunk = 256
 
         def step(i: int, P: tuple[float, float, float]) -> tuple[float, float, float]:
             w, x, y, z = Q[i].tolist()
@@ -793,6 +794,9 @@ class Gimbal:
                 P = step(a, P)
                 a += 1
                 continue
+            # chains grow 256, 1024, 4096 … after each sequential step, so that a path that
+            # keeps meeting a limit costs O(N), not O(N²)
+            b = min(b, a + chunk)
             # chain [a, b): first element nearest P among all candidates, then by continuity
             ca = cb = 0.0
             for n in range(3):
@@ -839,6 +843,9 @@ class Gimbal:
                 # a limit interferes at sample a: solve it sequentially, then chain again
                 P = step(a, P)
                 a += 1
+                chunk = 256
+            else:
+                chunk *= 4
         # θ → q, clamped only against last-bit rounding (θ is inside its limits)
         qout = np.empty((N, 3))
         for n in range(3):
