@@ -92,9 +92,15 @@ def test_point(args, tmp_path, capsys):
     assert so3.quat_distance(_final_orientation(rec), want) < math.radians(0.5)
 
 
-def test_point_through_the_lock_is_slowed_down(tmp_path, capsys):
-    # from home straight over the top: the geodesic passes the nadir lock of this gimbal
-    assert main(["point", "--euler", "ZYX:0,80,1", "--degrees", "--max-speed", "120"]) == 0
+def test_point_over_the_top_near_the_lock_moves_in_joint_space(tmp_path, capsys):
+    """From home to pitch 100° at another heading, the geodesic misses the nadir lock by a little: staying
+    on the pitch > 90° side is impossible without the exact lock, and the other branch needs roll ≈ 180°
+    (limit ±90°). No time law fixes that, so the move goes in joint space — and still arrives."""
+    rec = tmp_path / "r.csv"
+    assert main(["point", "--euler", "ZYX:20,100,0", "--degrees", "--record", str(rec)]) == 0
+    assert "moved in joint space" in capsys.readouterr().out
+    want = so3.euler_to_quat(np.radians([20, 100, 0]), "ZYX")
+    assert so3.quat_distance(_final_orientation(rec), want) < math.radians(0.5)
 
 
 def test_point_unreachable_refused_before_moving(capsys):
