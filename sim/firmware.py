@@ -168,6 +168,7 @@ class Firmware:
         self._integ = 0.0
         self._u = 0.0
         self.version = 0              # bumped on every state change the world's fast path must see
+        self.config_version = 0       # bumped when torque, gains, limits or modes may have changed
         self._chunk_cache: tuple | None = None
         self._overload_load = params["overload_load"]
         for it in self.table.items.values():
@@ -248,6 +249,7 @@ class Firmware:
         self._mode = r[11]
         self._pos_lo = self._get(52, 4)
         self._pos_hi = self._get(48, 4)
+        self.config_version += 1
         wd = self._get(98, 1, True)
         self._wd_tripped = wd < 0
         self._wd_period = wd * 0.020 if wd > 0 else 0.0
@@ -304,9 +306,12 @@ class Firmware:
 
     def _plan(self, t: float, goal: float) -> None:
         """Plan a profile from the current trajectory state (position, velocity) to ``goal``."""
+        pv = self._pv
+        if pv == 0:                               # no profile: a step (both profile modes)
+            self._hold(t, goal)
+            return
         p0, v0, _ = self._traj(t)
         d = goal - p0
-        pv = self._pv
         pa = self._pa
         segs: list[tuple[float, float]] = []      # (duration s, acceleration pulse/s²) from v0
         vjump: float | None = None                # rectangular profile: velocity jumps to this
@@ -743,9 +748,11 @@ class Firmware:
             v = int(value) & 0xFFFFFFFF
             if v >= 0x80000000:
                 v -= 0x100000000
-            err = self._check(self._goal_item, v)
-            if err:
-                return err
+            if self._wd_tripped or not (
+                    (self._pos_lo <= v <= self._pos_hi) if self._mode == 3 else (-MULTITURN_MAX <= v <= MULTITURN_MAX)):
+                err = self._check(self._goal_item, v)     # the general path says why
+                if err:
+                    return err
             now = self._clock() if self._clock is not None else self._now()
             _PACK_I(self.regs, 116, v)
             self._goal_written(v, now)

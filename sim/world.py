@@ -238,7 +238,7 @@ class World:
         if n <= 0:
             return
         s0, s1, s2 = self.servos
-        v = (s0.version, s1.version, s2.version)
+        v = (s0.config_version, s1.config_version, s2.config_version)
         if v != self._versions:              # something changed since the last step: re-check
             self._sync_damping()
             self._versions = v
