@@ -37,7 +37,7 @@ from typing import Callable, Protocol, Sequence
 
 from .bus import ServoBus, ServoState
 from .config import GimbalConfig, SERVO_MODELS
-from .errors import BusError, GimbalError, LimitError, ServoFault
+from .errors import BusError, GimbalError, LimitError, ServoFault, decode_hardware_error
 from .so3 import quat_multiply_scalar
 from .telemetry import Recorder
 
@@ -233,7 +233,6 @@ class Controller:
         self.bus.write_goals(q_goal)
         st = self.bus.read_state()
         self.last_state = st
-        self._check_faults(st)
         meas_q = self._fk(st.positions)
         tgt = target if target is not None else self._fk(q_goal)
         err = quat_angle_scalar(tgt, meas_q)
@@ -244,8 +243,15 @@ class Controller:
         res.cycles += 1
         res.overruns += overrun
         res.max_cycle_us = max(res.max_cycle_us, cyc * 1e6)
+        e = st.errors
+        fault = ""
+        if e[0] or e[1] or e[2]:
+            fault = "; ".join(f"servo {j.id} ({j.name}) 0x{b:02X} {'+'.join(decode_hardware_error(b))}"
+                              for j, b in zip(self.config.joints, e) if b)
         if self.recorder is not None:
-            self.recorder.record(t, tgt, q_goal, st.positions, st.velocities, err, cyc, overrun)
+            self.recorder.record(t, tgt, q_goal, st.positions, st.velocities, err, cyc, overrun, fault)
+        if fault:
+            self._check_faults(st)
         return st
 
     def _pace(self, deadline: float) -> float:

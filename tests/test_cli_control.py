@@ -153,3 +153,41 @@ def test_track_stdin_follows_and_skips_malformed(tmp_path):
 def test_track_udp_refuses_remote_without_flag(capsys):
     assert main(["track", "--udp", "0.0.0.0:9999"]) == 2
     assert "--allow-remote" in capsys.readouterr().err
+
+
+def test_play_winding_follow_takes_the_long_way(tmp_path, capsys):
+    rec_s, rec_f = tmp_path / "s.csv", tmp_path / "f.csv"
+    f = str(TRAJECTORIES / "yaw-long-turn.csv")
+    assert main(["play", f, "--record", str(rec_s), "--rate-scale", "2"]) == 0
+    assert main(["play", f, "--winding", "follow", "--record", str(rec_f), "--rate-scale", "2"]) == 0
+    ys, yf = read_recording(rec_s)["cmd_yaw_deg"], read_recording(rec_f)["cmd_yaw_deg"]
+    assert ys[-1] == pytest.approx(-90, abs=0.5) and ys.min() > -91 and ys.max() < 1
+    assert yf[-1] == pytest.approx(270, abs=0.5) and yf.min() > -1
+
+
+def test_track_udp(tmp_path):
+    import socket
+    import threading
+    import time
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    rec = tmp_path / "u.csv"
+    want = so3.euler_to_quat(np.radians([-30, 20, 0]), "ZYX")
+
+    def send():
+        c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for _ in range(20):
+            c.sendto(json.dumps({"q": list(want)}).encode() + b"\n", ("127.0.0.1", port))
+            time.sleep(0.05)
+        c.sendto(b"garbage\n", ("127.0.0.1", port))
+        c.close()
+
+    threading.Timer(0.5, send).start()
+    p = subprocess.run([GIMBALCTL, "track", "--udp", f"127.0.0.1:{port}", "--timeout", "0.3", "--max-time", "3",
+                        "--record", str(rec)], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert "not valid JSON" in p.stderr
+    assert so3.quat_distance(_final_orientation(rec), want) < math.radians(1.0)

@@ -102,6 +102,7 @@ def test_injected_fault_is_reported_and_the_run_stops_safely(tmp_path, capsys):
     rec = read_recording(rec_path)                    # intact and readable
     assert len(rec) > 50 and _within_limits(rec)
     assert "stopped:" in rec_path.read_text()
+    assert any("servo 2" in f and "overload" in f for f in rec.faults)     # the fault column
 
 
 def test_bad_input_never_opens_the_bus(tmp_path, capsys):

@@ -101,6 +101,9 @@ def register(sub: Any) -> None:
     p.add_argument("--start-at", type=float, default=0.0, metavar="T", help="start T seconds into the trajectory")
     p.add_argument("--check-only", action="store_true", help="print the check report and exit (0: playable)")
     p.add_argument("--retime", action="store_true", help="slow an infeasible trajectory down where needed")
+    p.add_argument("--winding", choices=("short", "follow"), default="short",
+                   help="turns over 180° between keyframes: the short way (default) or the way the "
+                        "keyframes wind (e.g. Euler yaw 0, 270)")
     p.set_defaults(func=run_play)
 
     p = sub.add_parser("point", help="a smooth geodesic move to one orientation",
@@ -222,8 +225,9 @@ def _run(args: argparse.Namespace, cfg: GimbalConfig, gimbal: Gimbal, url: str, 
 
 # --------------------------------------------------------------------------- play
 
-def _check(gimbal: Gimbal, traj: Any, rate: float, scale: float, name: str) -> tuple[Report, np.ndarray, np.ndarray]:
-    t, quats = traj.sample(rate * scale)
+def _check(gimbal: Gimbal, traj: Any, rate: float, scale: float, name: str,
+           winding: str = "short") -> tuple[Report, np.ndarray, np.ndarray]:
+    t, quats = traj.sample(rate * scale, winding=winding)
     try:
         J = gimbal.solve_path_quat(quats)
     except UnreachableError as e:
@@ -245,8 +249,8 @@ def run_play(args: argparse.Namespace) -> int:
         raise InputError(f"--start-at: expected 0 to {traj.duration:.3f} s (the trajectory's duration), "
                          f"got {args.start_at}")
     rate = args.rate or cfg.bus.rate_hz
-    rep, tp, J = _check(gimbal, traj, rate, args.rate_scale, args.trajectory)
-    spline = traj.spline(boundary="rest")
+    rep, tp, J = _check(gimbal, traj, rate, args.rate_scale, args.trajectory, args.winding)
+    spline = traj.spline(boundary="rest", winding=args.winding)
     if args.check_only:
         print(f"{args.trajectory}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
               f"config {cfg.name} ({gimbal.sequence})")
