@@ -355,6 +355,7 @@ class DynamixelPort:
 
     def flush_input(self) -> None:
         """Discard stale input (late replies) before a new transaction."""
+        self._need_open()
         try:
             termios.tcflush(self._fd, termios.TCIFLUSH)
         except (OSError, termios.error) as e:
@@ -1072,9 +1073,6 @@ class DynamixelBus(ServoBus):
                     ", ".join(decode_hardware_error(bits)))
         torque_was = self._torque
         self._reboot(sid)
-        for (rid, addr), (size, value) in self._ram.items():
-            if rid == sid:
-                self.port.write(sid, addr, size, value)
         info = next(s for s in self.servos if s.id == sid)
         if self.watchdog_ms and info.firmware >= WATCHDOG_MIN_FIRMWARE:
             self.port.write(sid, ADDR.BUS_WATCHDOG, 1, max(1, min(127, round(self.watchdog_ms / 20))))
@@ -1098,7 +1096,8 @@ class DynamixelBus(ServoBus):
             self._ram[(servo_id, address)] = (size, value)   # restored after a recovery reboot
 
     def _reboot(self, servo_id: int) -> None:
-        """Reboot one servo and wait (≤ 3 s) until it answers again; clears its latched error."""
+        """Reboot one servo, wait (≤ 3 s) until it answers again, restore the RAM settings written
+        through this bus. Clears a latched hardware error; torque is off afterwards."""
         self.port.reboot(servo_id)
         self._hw_bits.pop(servo_id, None)
         self._goal_sent = None          # its Goal Position is gone: torque-on must set one again
@@ -1107,7 +1106,12 @@ class DynamixelBus(ServoBus):
             time.sleep(0.02)
             try:
                 if self.port.ping(servo_id, timeout=0.02) is not None:
-                    return
+                    break
             except ProtocolError:
                 pass
-        raise BusTimeoutError(f"servo {servo_id} did not come back within 3 s of a reboot", servo_id=servo_id)
+        else:
+            raise BusTimeoutError(f"servo {servo_id} did not come back within 3 s of a reboot", servo_id=servo_id)
+        for (rid, addr), (size, value) in self._ram.items():   # RAM settings written through this bus
+            if rid == servo_id:
+                self.port.write(servo_id, addr, size, value)
+

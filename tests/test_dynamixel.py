@@ -185,6 +185,8 @@ def test_startup_pings_configures_arms_watchdog_and_reads_positions(emu, config)
         # the SDK's packet timeouts are sized from the latency timer we asked for (1 ms)
         from dynamixel_sdk import port_handler
         assert port_handler.LATENCY_TIMER == config.bus.latency_timer_ms == 1
+    # closed with torque off: the watchdog is disarmed again (it would trip on the next power-up use)
+    assert [reg(emu, k, ADDR.BUS_WATCHDOG, 1) for k in range(3)] == [0, 0, 0]
 
 
 def test_eeprom_written_only_where_it_differs(emu, config):
