@@ -30,10 +30,19 @@ At gimbal lock (middle joint at ±90° for Tait-Bryan, 0°/180° for proper Eule
 only ``S = θ0 + σθ2`` is determined (σ = ±1 depends on the sequence and the
 side of the lock); ``F = θ0 − σθ2`` is free. The Euclidean-nearest solution
 keeps F at its previous value, so the outer joints move no more than the
-orientation does. Within :data:`NEAR_LOCK` rad of the lock the solver does the
-same with a tolerance: F is the value nearest the previous one among those
-that reproduce R to :data:`FREE_TOL` rad (the window ``FREE_TOL / sin(δ/2)``),
-which also removes the round-off of the stateless split, which grows as 1/δ.
+orientation does (a limit in the way moves F the least needed). Within
+:data:`NEAR_LOCK` rad of the lock the solver does the same with a tolerance: F
+is the value nearest the previous one among those that reproduce R to
+:data:`FREE_TOL` rad (the window ``FREE_TOL / sin(δ/2)``), which also removes
+the round-off of the stateless split (it grows as 1/δ).
+
+The stateless decomposition is Bernardes–Viollet (as :func:`gimbalctl.so3.quat_to_euler`).
+``solve_quat`` is the plain-``math`` path for the control loop; ``solve_path`` /
+``solve_path_quat`` give exactly the results of calling it sample after sample
+(from ``q0``, default :attr:`Gimbal.rest`), vectorised: branch flips and 2π
+offsets between consecutive samples do not depend on the state, so they are
+decided for all samples at once; samples near the lock or where a limit
+interferes are solved one at a time.
 
 No clipping: an orientation without a solution inside the limits raises
 :class:`~gimbalctl.errors.UnreachableError` naming the joint whose limit blocks it.
@@ -61,7 +70,7 @@ from .errors import GimbalError, InfeasibleError, InputError, UnreachableError
 
 __all__ = [
     "Gimbal", "NEAR_LOCK", "FREE_TOL", "LIMIT_SLACK", "Report", "JointPeak", "Violation", "Keyhole",
-    "check_path", "retime", "Retimed", "path_speed",
+    "check_path", "retime", "Retimed", "path_speed", "KEYHOLE_DELTA",
 ]
 
 Array = NDArray[np.float64]

@@ -137,7 +137,7 @@ def _crossing_path(seq: str, rng: np.random.Generator, lock: float, n: int, step
 def test_crossing_the_singularity_never_jumps(seq):
     """Largest joint step ≤ (1 + 1e-9) × orientation step + 1e-12 rad, on paths exactly through
     the lock, both locks, random headings, limits that allow passing; scipy jumps on them."""
-    rng = np.random.default_rng(abs(hash(seq)) % 2**32)
+    rng = np.random.default_rng(ALL_SEQ.index(seq))
     worst_scipy = math.inf
     for lock in lock_values(seq):
         for step in (1e-2, 1e-3, 1e-4):
