@@ -320,14 +320,26 @@ def _euler_block(w: Array, x: Array, y: Array, z: Array, p: _Seq, out: Array,
         qa, qb, qc, qd = w, qi, qj, ks
     else:
         qa, qb, qc, qd = w - qj, qi + ks, qj + w, ks - qi
-    hab = np.hypot(qa, qb)
-    hcd = np.hypot(qc, qd)
-    if check_zero is not None:
-        tot = hab + hcd
-        if not tot.min() >= 1e-12:
-            assert a is not None
-            bad = offset + int(np.flatnonzero(~(tot >= 1e-12))[0])
-            raise InputError(f"{check_zero}: {_ZERO_QUAT_MSG}{_where(a, bad, 1)}")
+    # |(qa, qb)| and |(qc, qd)|: sqrt of squares is 3× faster than np.hypot;
+    # hypot only where the squares overflow (or vanish: a zero quaternion)
+    with np.errstate(over="ignore"):
+        hab = qa * qa
+        hab += qb * qb
+        hcd = qc * qc
+        hcd += qd * qd
+    tot = hab + hcd
+    if tot.min() >= _TINY2 and tot.max() < math.inf:
+        np.sqrt(hab, out=hab)
+        np.sqrt(hcd, out=hcd)
+    else:
+        hab = np.hypot(qa, qb)
+        hcd = np.hypot(qc, qd)
+        if check_zero is not None:
+            tot = hab + hcd
+            if not tot.min() >= 1e-12:
+                assert a is not None
+                bad = offset + int(np.flatnonzero(~(tot >= 1e-12))[0])
+                raise InputError(f"{check_zero}: {_ZERO_QUAT_MSG}{_where(a, bad, 1)}")
     mid = np.arctan2(hcd, hab, out=hab)
     mid *= 2.0
     if not p.symmetric:

@@ -111,6 +111,12 @@ def test_huge_but_finite_quaternion_is_fine() -> None:
     assert np.allclose(so3.quat_to_matrix_scalar(q.tolist()), expected, atol=1e-15)
     assert np.allclose(so3.quat_normalize(q), [math.sqrt(0.5), math.sqrt(0.5), 0, 0])
     assert np.allclose(so3.quat_to_euler_scalar(q.tolist(), "xyz"), [math.pi / 2, 0, 0])
+    for seq in ("xyz", "ZYZ"):
+        ref = so3.quat_to_euler([1.0, 1.0, 0.0, 0.0], seq)
+        assert np.allclose(so3.quat_to_euler(np.tile(q, (3, 1)), seq), ref, atol=1e-15)
+        assert np.allclose(so3.quat_to_euler(q, seq), ref, atol=1e-15)
+    assert np.allclose(so3.quat_to_rotvec(np.tile(q, (3, 1))), [math.pi / 2, 0, 0], atol=1e-15)
+    assert np.allclose(so3.quat_to_rotvec(q), [math.pi / 2, 0, 0], atol=1e-15)
 
 
 # --------------------------------------------------------------------------- matrices
