@@ -558,10 +558,19 @@ def _quat_to_rotvec_scalar(q: list[float]) -> tuple[float, float, float]:
 
 def rotvec_to_matrix(r: ArrayLike) -> Array:
     """Rotation matrices of rotation vectors ``(..., 3)`` (rad; exp map)."""
-    q = rotvec_to_quat(r)
-    if q.ndim == 1:
-        return np.array(quat_to_matrix_scalar(q.tolist()))
-    return quat_to_matrix(q)
+    v = _array(r, "r", (3,))
+    _finite(v, "r")
+    if v.ndim == 1:
+        return np.array(quat_to_matrix_scalar(_rotvec_to_quat_scalar(*v.tolist())))
+    flat = v.reshape(-1, 3)
+    out = np.empty((flat.shape[0], 3, 3))
+    q = np.empty((min(_CHUNK, flat.shape[0]), 4))
+    for s in range(0, flat.shape[0], _CHUNK):
+        blk = flat[s:s + _CHUNK]
+        qb = q[:blk.shape[0]]
+        _rotvec_block(blk, qb)
+        _quat_to_matrix_block(qb, out[s:s + _CHUNK], "r", v, s)
+    return out.reshape(v.shape[:-1] + (3, 3))
 
 
 def matrix_to_rotvec(R: ArrayLike, validate: bool = True) -> Array:
