@@ -675,12 +675,13 @@ class Gimbal:
         checked.__doc__ = Gimbal.solve_quat.__doc__
         return checked
 
-    def solve(self, R: ArrayLike, previous: Sequence[float] | None = None) -> Array:
+    def solve(self, R: ArrayLike, previous: Sequence[float] | None = None, validate: bool = True
+              ) -> Array:
         """Joint angles (3,) rad for rotation matrix ``R`` (3, 3), nearest ``previous``.
 
-        ``R`` is validated (orthonormal, det +1); ``previous`` None means :attr:`rest`.
-        Raises ``UnreachableError`` (naming the blocking joint) when no solution lies
-        inside the limits.
+        ``R`` is validated (orthonormal within 1e-6, det +1) unless ``validate`` is
+        False; ``previous`` None means :attr:`rest`. Raises ``UnreachableError``
+        (naming the blocking joint) when no solution lies inside the limits.
         """
         try:
             rows = R.tolist() if isinstance(R, np.ndarray) else [list(map(float, r)) for r in R]  # type: ignore[union-attr]
@@ -694,10 +695,10 @@ class Gimbal:
                   abs(c * c + f * f + i * i - 1.0), abs(a * b + d * e + g * h),
                   abs(a * c + d * f + g * i), abs(b * c + e * f + h * i))
         det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
-        if not (err <= tol and det > 0):   # also refuses NaN
+        if validate and not (err <= tol and det > 0):   # also refuses NaN
             raise InputError(f"R: not a rotation matrix (expected RᵀR = I within {tol:g} and det R = +1)")
         q = so3.matrix_to_quat_scalar(((a, b, c), (d, e, f), (g, h, i)))
-        if previous is not None:
+        if previous is not None and validate:
             p = self._prev_theta(previous)   # validates
             previous = tuple(self.zeros[n] + self.directions[n] * p[n] for n in range(3))
         return np.array(self._fast(q, previous))

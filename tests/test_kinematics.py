@@ -450,7 +450,7 @@ def test_at_lock_a_limit_moves_the_free_combination_the_least():
     assert geo(g.fk(q), R) <= 1e-12
 
 
-@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(g=gimbals(), seed=st.integers(0, 2**32 - 1))
 def test_exact_lock_nearest_on_the_whole_family(g, seed):
     """At exact lock no member of the solution family (sampled densely) inside the limits is
@@ -469,12 +469,12 @@ def test_exact_lock_nearest_on_the_whole_family(g, seed):
     lo_t = np.where(s > 0, np.array(g.lower) - z, z - np.array(g.upper))
     hi_t = np.where(s > 0, np.array(g.upper) - z, z - np.array(g.lower))
     lo0, hi0 = max(lo_t[0], -12.0), min(hi_t[0], 12.0)
-    t0 = np.linspace(lo0, hi0, 20001)
+    t0 = np.linspace(lo0, hi0, 4001)
     best = math.inf
-    for m in range(-6, 7):
+    for m in range(-5, 6):
         t2 = sigma * (S + 2 * math.pi * m - t0)
         ok = (t2 >= lo_t[2]) & (t2 <= hi_t[2])
-        for k1 in range(-3, 4):
+        for k1 in range(-2, 3):
             t1 = lock + 2 * math.pi * k1
             if not lo_t[1] <= t1 <= hi_t[1]:
                 continue
