@@ -111,6 +111,7 @@ class World:
         self._views = (m.actuator_gainprm, m.actuator_biasprm, m.actuator_forcerange,
                        self.data.act, self.data.ctrl, self.data.qpos, self.data.qvel)
         self._dof_damping = m.dof_damping
+        self._afrc = self.data.actuator_force
         self._quat_sensor = self._sensor_adr(mujoco.mjtSensor.mjSENS_FRAMEQUAT)
         self._gyro_sensor = self._sensor_adr(mujoco.mjtSensor.mjSENS_GYRO)
         for i, fw in enumerate(servos):
@@ -260,6 +261,7 @@ class World:
         mj, m, d = self._mj, self.model, self.data
         servos, dt = self.servos, self.dt
         gain, bias, frange, act, ctrl, qpos, qvel = self._views
+        afrc = self._afrc
         acts, actadr, qadr, dadr, sign, zero = (self._act, self._actadr, self._qadr, self._dadr,
                                                 self._sign, self._zero)
         if self._mode != "fast":
@@ -305,17 +307,17 @@ class World:
                 applied[i] = law
             mj.mj_step(m, d, nstep=k)
             self._nsteps += k
-            qp = qpos.tolist()
-            qv = qvel.tolist()
+            # book-keeping only where something may happen: an event time, or an output at its
+            # limit (MuJoCo's clipped actuator force of the last step) that may start an overload
+            af = afrc.tolist()
             for i in rng:
                 fw = servos[i]
-                law = laws[i]
-                kp, kd, b0, F, qs, qds = law
-                s = sign[i]
-                q = zero[i] + s * qp[qadr[i]]
-                qd = s * qv[dadr[i]]
-                if t1 >= valid[i] - 1e-12 or fw.overloading or (
-                        F > 0.0 and abs(kp * (qs + qds * (t1 - t0) - q) + kd * (qds - qd) + b0) >= F):
+                F = laws[i][3]
+                if t1 >= valid[i] - 1e-12 or fw.overloading or (F > 0.0 and abs(af[acts[i]]) >= F * 0.999999):
+                    s = sign[i]
+                    q = zero[i] + s * float(qpos[qadr[i]])
+                    qd = s * float(qvel[dadr[i]])
+                    law = laws[i]
                     was = fw.torque_enabled
                     fw.after_chunk(t1, k * dt, q, qd, law, t0)
                     if fw.torque_enabled is not was:
