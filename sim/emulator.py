@@ -501,6 +501,12 @@ class Emulator:
             return self._group(pkt, now)
         targets = [fw for fw in self.servos
                    if (pkt.id == BROADCAST_ID or fw.id == pkt.id) and not self._disconnected(fw.id)]
+        followers = [fw for fw in self.servos
+                     if pkt.id <= 252 and fw.id != pkt.id and _secondary_id(fw) == pkt.id
+                     and not self._disconnected(fw.id)]
+        for fw in followers:                    # Secondary ID: execute, never answer
+            fw.note_instruction(now)
+            self._single(fw, pkt)
         if not targets:
             return []
         replies: list[_Reply] = []
@@ -630,21 +636,19 @@ class Emulator:
                 reads = parse_bulk_read_params(p)
             elif inst == Inst.SYNC_WRITE:
                 address, length, items = parse_sync_write_params(p)
-                for sid, data in items:
-                    fw = by_id.get(sid)
-                    if fw is not None:
-                        fw.note_instruction(now)
-                        self._write_fw(fw, address, data)
-                return []
+                writes = [(sid, address, data) for sid, data in items]
             else:  # BULK_WRITE
-                for sid, address, data in parse_bulk_write_params(p):
-                    fw = by_id.get(sid)
-                    if fw is not None:
-                        fw.note_instruction(now)
-                        self._write_fw(fw, address, data)
-                return []
+                writes = parse_bulk_write_params(p)
         except ValueError:
             self.stats["ignored"] += 1           # malformed group parameters: nobody answers
+            return []
+        if inst in (Inst.SYNC_WRITE, Inst.BULK_WRITE):
+            live = [(fw, fw.id, _secondary_id(fw)) for fw in self.servos if not self._disconnected(fw.id)]
+            for sid, address, data in writes:
+                for fw, primary, secondary in live:     # its ID or its Secondary ID
+                    if sid in (primary, secondary):
+                        fw.note_instruction(now)
+                        self._write_fw(fw, address, data)
             return []
         if inst in (Inst.FAST_SYNC_READ, Inst.FAST_BULK_READ):
             return self._fast_read(reads, by_id, now)
@@ -746,6 +750,12 @@ def _sleep_until(t: float) -> None:
     dt = t - time.monotonic()
     if dt > 0:
         time.sleep(dt)
+
+
+def _secondary_id(fw: Any) -> int:
+    """A servo's Secondary ID (address 12; 255 = off)."""
+    err, data = fw.read(12, 1)
+    return data[0] if not err and data else 255
 
 
 def _latch(fw: Any, bits: int) -> None:

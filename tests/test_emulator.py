@@ -333,6 +333,34 @@ def test_fast_reads_need_firmware_45(emu, client):
     assert sr.getData(3, GOAL, 4) == client.ph.read4ByteTxRx(client.port, 3, GOAL)[0]
 
 
+def test_secondary_id_executes_without_answering(emu, client):
+    ph, port = client.ph, client.port
+    assert ph.write1ByteTxRx(port, 2, 12, 1) == (COMM_SUCCESS, 0)     # servo 2 follows id 1
+    assert ph.write1ByteTxRx(port, 3, 12, 1) == (COMM_SUCCESS, 0)     # servo 3 too
+    assert ph.write1ByteTxRx(port, 1, LED, 1) == (COMM_SUCCESS, 0)    # one reply: servo 1's
+    assert [ph.read1ByteTxRx(port, i, LED)[0] for i in (1, 2, 3)] == [1, 1, 1]
+    sw = sdk.GroupSyncWrite(port, ph, RDT, 1)
+    sw.addParam(1, [40])
+    assert sw.txPacket() == COMM_SUCCESS
+    assert [ph.read1ByteTxRx(port, i, RDT)[0] for i in (1, 2, 3)] == [40, 40, 40]
+    client.rx.clear()
+    assert ph.ping(port, 1)[1] == COMM_SUCCESS
+    assert len(PacketReader().feed(bytes(client.rx))) == 1
+
+
+def test_garbage_on_the_line_then_service_resumes(emu):
+    import random
+    rng = random.Random(5)
+    with raw_port(emu.port) as s:
+        junk = bytes(rng.choice([0xFF, 0xFD, 0x00, 0x55, rng.randrange(256)]) for _ in range(3000))
+        s.write(junk)
+        raw_reply(s, 0.3, None)
+        time.sleep(0.06)                                  # let a dangling partial packet expire
+        s.write(instruction_packet(3, Inst.PING))
+        pkt, _ = read_packet(raw_reply(s))
+        assert pkt is not None and pkt.id == 3 and pkt.params[:2] == (1020).to_bytes(2, "little")
+
+
 def test_changing_the_id(emu, client):
     ph, port = client.ph, client.port
     assert ph.write1ByteTxRx(port, 3, 7, 9) == (COMM_SUCCESS, 0)   # answered under the old id
