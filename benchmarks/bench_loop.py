@@ -10,6 +10,8 @@
    Controller on ``dxl://<pty>`` asking for 1 kHz: achieved rate, overruns,
    median and p99 cycle time.
 
+3. Tracking: a 30°, 1 Hz sine per axis on sim://, the naive loop (no lead) vs the lead.
+
 Run: ``.venv/bin/python benchmarks/bench_loop.py`` (about 30 s). Medians of repeats.
 """
 from __future__ import annotations
@@ -151,6 +153,29 @@ def emulator_rate(seconds: float = 5.0, rate: float = 1000.0) -> dict[str, float
         emu.wait(5)
 
 
+def tracking(rate: float = 200.0) -> list[tuple[str, float, float, float, float]]:
+    """RMS/max orientation error on a 30°, 1 Hz sine per joint axis, naive (no lead) vs the lead, sim://."""
+    g = Gimbal.from_config(CFG)
+    out = []
+    for axis, name in enumerate(("yaw", "pitch", "roll")):
+
+        class Sine:
+            duration = 5.0
+
+            def target(self, t, axis=axis):
+                a = [0.0, 0.0, 0.0]
+                a[axis] = math.radians(30) * math.sin(2 * math.pi * t)
+                return so3.euler_to_quat_scalar(tuple(a), "ZYX")
+
+        r = {}
+        for lead in ("off", "auto"):
+            with open_bus("sim://", CFG) as bus:
+                r[lead] = Controller(bus, g, ControllerOptions(rate_hz=rate, lead=lead, settle_s=0)).run(Sine())
+        out.append((name, r["off"].rms_error_deg, r["off"].max_error_deg, r["auto"].rms_error_deg,
+                    r["auto"].max_error_deg))
+    return out
+
+
 def main() -> None:
     warnings.filterwarnings("ignore", message="Gimbal lock detected")
     print("gimbalctl control-loop benchmark (medians of 5 runs)")
@@ -161,6 +186,10 @@ def main() -> None:
           f"   target ≤ 50 µs")
     print(f"  naive scipy loop (stateless as_euler, no limits/continuity/lead): {peer:6.1f} µs"
           f"   ratio gimbalctl/naive = {ours / peer:.2f}")
+    print("  tracking a 30°, 1 Hz sine on sim:// (faithful P-only XM430 firmware), goals at 200 Hz:")
+    for name, a, b, c, d in tracking():
+        print(f"    {name:5s}: naive loop RMS {a:5.2f}° (max {b:5.2f}°)  →  with lead RMS {c:4.2f}° (max {d:4.2f}°)"
+              f"   ratio {a / c:4.1f}×")
     print("  on the emulator (separate process, no wire timing), 1 kHz asked:")
     r = emulator_rate()
     print(f"    achieved {r['rate']:.0f} Hz over {r['cycles']:.0f} cycles, {r['overruns']:.0f} overruns; "

@@ -159,7 +159,7 @@ class RunResult:
     rms_error_deg: float = 0.0      # orientation tracking error over the trajectory part
     max_error_deg: float = 0.0
     max_cycle_us: float = 0.0
-    stopped_by: str = "end"         # end | interrupt | fault | error
+    stopped_by: str = "end"         # end | interrupt (Ctrl-C) | terminated (SIGTERM) | fault | error
     fault: str | None = None
     start_move_s: float = 0.0
     errors: list[float] = field(default_factory=list, repr=False)
@@ -374,11 +374,11 @@ class Controller:
                 body(res, t_begin)
                 self.decelerate(res)
                 self.finish(res)
-            except KeyboardInterrupt:
-                res.stopped_by = "interrupt"
+            except KeyboardInterrupt as e:
+                res.stopped_by = "terminated" if isinstance(e, _Terminate) else "interrupt"
                 self._safe_stop(res, decelerate=True)
                 if self.recorder is not None:
-                    self.recorder.note("stopped: interrupted")
+                    self.recorder.note(f"stopped: {'SIGTERM' if isinstance(e, _Terminate) else 'interrupted'}")
             except (BusError, GimbalError) as e:
                 res.stopped_by = "fault" if isinstance(e, BusError) else "error"
                 res.fault = str(e)
@@ -602,8 +602,8 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
                 deadline = ctl._pace(deadline)
             ctl.decelerate(res)
             ctl.finish(res)
-        except KeyboardInterrupt:
-            res.stopped_by = "interrupt"
+        except KeyboardInterrupt as e:
+            res.stopped_by = "terminated" if isinstance(e, _Terminate) else "interrupt"
             ctl._safe_stop(res, decelerate=True)
         except BaseException as e:
             res.stopped_by = "fault" if isinstance(e, BusError) else "error"

@@ -23,6 +23,12 @@ CFG = load_config(CONFIGS / "yaw-pitch-roll.toml")
 GIMBALCTL = str(Path(sys.executable).parent / "gimbalctl")
 
 
+def _url(emu) -> str:
+    # The emulator serves from a thread of this (busy) test process, not in real time like a servo:
+    # allow it 50 ms a reply instead of the wire-sized default, so a loaded CI machine is no fault.
+    return f"dxl://{emu.port}?timeout_ms=50"
+
+
 def _short_traj(path: Path, duration: float = 2.0) -> Path:
     """Tilt down through the lock and beyond (pitch 0 → 130°, passing nadir at 90°) in `duration` s."""
     rows = ["# euler: ZYX", "t,yaw_deg,pitch_deg,roll_deg", "0,10,0,0", f"{duration:g},10,130,0"]
@@ -43,7 +49,7 @@ def test_play_on_both_backends(backend, tmp_path, capsys):
         rc = main(["play", str(traj), "--record", str(rec_path)])
     else:
         with emulator.Emulator(CFG) as emu:
-            rc = main(["play", str(traj), "--bus", f"dxl://{emu.port}", "--record", str(rec_path)])
+            rc = main(["play", str(traj), "--bus", _url(emu), "--record", str(rec_path)])
             with emu.lock:
                 torque = [fw.regs[64] for fw in emu.world.servos]
         assert torque == [0, 0, 0]          # stop action torque_off reached the servos
@@ -57,11 +63,13 @@ def test_play_on_both_backends(backend, tmp_path, capsys):
     assert "end after" in out
 
 
-def test_sigint_mid_run_leaves_torque_off_on_the_servos(tmp_path):
+@pytest.mark.parametrize("sig,rc,note", [(signal.SIGINT, 130, "stopped: interrupted"),
+                                         (signal.SIGTERM, 143, "stopped: SIGTERM")])
+def test_signal_mid_run_leaves_torque_off_on_the_servos(tmp_path, sig, rc, note):
     traj = _short_traj(tmp_path / "t.csv", duration=8.0)
     rec_path = tmp_path / "rec.csv"
     with emulator.Emulator(CFG) as emu:
-        p = subprocess.Popen([GIMBALCTL, "play", str(traj), "--bus", f"dxl://{emu.port}",
+        p = subprocess.Popen([GIMBALCTL, "play", str(traj), "--bus", _url(emu),
                               "--record", str(rec_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                              text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
         try:
@@ -74,25 +82,24 @@ def test_sigint_mid_run_leaves_torque_off_on_the_servos(tmp_path):
                 time.sleep(0.05)
             assert on, "torque never came on"
             time.sleep(1.0)
-            p.send_signal(signal.SIGINT)
+            p.send_signal(sig)
             out, err = p.communicate(timeout=20)
         finally:
             if p.poll() is None:
                 p.kill()
         with emu.lock:
             torque = [fw.regs[64] for fw in emu.world.servos]
-    assert p.returncode == 130, err
+    assert p.returncode == rc, err
     assert torque == [0, 0, 0]
-    assert "interrupt" in out
     rec = read_recording(rec_path)
-    assert len(rec) > 100 and "stopped: interrupted" in rec_path.read_text()
+    assert len(rec) > 100 and note in rec_path.read_text()
 
 
 def test_injected_fault_is_reported_and_the_run_stops_safely(tmp_path, capsys):
     traj = _short_traj(tmp_path / "t.csv", duration=6.0)
     rec_path = tmp_path / "rec.csv"
     with emulator.Emulator(CFG, faults="hwerror:id=2:bits=0x20:at=2.0") as emu:
-        rc = main(["play", str(traj), "--bus", f"dxl://{emu.port}", "--record", str(rec_path)])
+        rc = main(["play", str(traj), "--bus", _url(emu), "--record", str(rec_path)])
         with emu.lock:
             torque = [fw.regs[64] for fw in emu.world.servos]
     err = capsys.readouterr().err

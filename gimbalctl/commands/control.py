@@ -206,7 +206,7 @@ def _summary(res: RunResult, args: argparse.Namespace, cfg: GimbalConfig, what: 
                              limits_deg_s=[math.degrees(j.max_velocity) for j in cfg.joints],
                              title=what)
         print(f"plot: {out}")
-    return 130 if res.stopped_by == "interrupt" else 0
+    return {"interrupt": 130, "terminated": 143}.get(res.stopped_by, 0)
 
 
 def _run(args: argparse.Namespace, cfg: GimbalConfig, gimbal: Gimbal, url: str, source: Any,
