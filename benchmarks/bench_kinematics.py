@@ -32,13 +32,20 @@ CONFIG = Path(__file__).resolve().parent.parent / "configs" / "yaw-pitch-roll.to
 
 
 def median_time(f, repeat: int, number: int = 1) -> float:
-    ts = []
+    return interleaved({"f": (f, number)}, repeat)["f"]
+
+
+def interleaved(funcs: dict, repeat: int) -> dict:
+    """Median seconds per call of each ``name: (f, number)``, timed round-robin so that every
+    function sees the same machine load."""
+    ts: dict = {k: [] for k in funcs}
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(number):
-            f()
-        ts.append((time.perf_counter() - t0) / number)
-    return statistics.median(ts)
+        for k, (f, number) in funcs.items():
+            t0 = time.perf_counter()
+            for _ in range(number):
+                f()
+            ts[k].append((time.perf_counter() - t0) / number)
+    return {k: statistics.median(v) for k, v in ts.items()}
 
 
 def survey_path(n: int) -> np.ndarray:
@@ -60,13 +67,16 @@ def bench_throughput(repeat: int) -> None:
     J = g.solve_path(R)
     err = float(so3.geodesic_distance(g.fk(J), R).max())
     near = int((g.singularity_distance(J) < 2e-3).sum())
-    t_ours = median_time(lambda: g.solve_path(R), repeat)
-    t_ours_nv = median_time(lambda: g.solve_path(R, validate=False), repeat)
-    t_quat = median_time(lambda: g.solve_path_quat(Q), repeat)
-    t_sc = median_time(lambda: Rotation.from_matrix(R).as_euler("ZYX"), repeat)
-    t_sc_obj = median_time(lambda: rot.as_euler("ZYX"), repeat)
+    m = interleaved({
+        "ours": (lambda: g.solve_path(R), 1),
+        "ours_nv": (lambda: g.solve_path(R, validate=False), 1),
+        "quat": (lambda: g.solve_path_quat(Q), 1),
+        "sc": (lambda: Rotation.from_matrix(R).as_euler("ZYX"), 1),
+        "sc_obj": (lambda: rot.as_euler("ZYX"), 1),
+    }, repeat)
+    t_ours, t_ours_nv, t_quat, t_sc, t_sc_obj = (m[k] for k in ("ours", "ours_nv", "quat", "sc", "sc_obj"))
     print(f"== solve_path: 60 s at 1 kHz ({n} samples, {near} within 2e-3 rad of lock), "
-          f"median of {repeat}")
+          f"median of {repeat}, timed round-robin")
     print(f"  gimbalctl solve_path (matrices, validated)  {t_ours * 1e3:7.2f} ms  {n / t_ours / 1e6:6.2f} M/s")
     print(f"  gimbalctl solve_path (validate=False)       {t_ours_nv * 1e3:7.2f} ms  {n / t_ours_nv / 1e6:6.2f} M/s")
     print(f"  gimbalctl solve_path_quat                   {t_quat * 1e3:7.2f} ms  {n / t_quat / 1e6:6.2f} M/s")
@@ -96,12 +106,10 @@ def bench_latency(repeat: int) -> None:
         ("scipy from_quat(q).as_euler", lambda: Rotation.from_quat(q, scalar_first=True).as_euler("ZYX"),
          num // 4),
     ]
-    print(f"== single step, median of {repeat} × n calls")
-    res = {}
-    for name, f, n in rows:
-        t = median_time(f, repeat, n)
-        res[name] = t
-        print(f"  {name:<48} {t * 1e6:6.2f} µs")
+    print(f"== single step, median of {repeat} rounds × n calls, timed round-robin")
+    res = interleaved({name: (f, n) for name, f, n in rows}, repeat)
+    for name, _, _ in rows:
+        print(f"  {name:<48} {res[name] * 1e6:6.2f} µs")
     ours = res["gimbalctl solve_quat(q, previous)"]
     print(f"  ratio scipy from_quat(q).as_euler / solve_quat: "
           f"{res['scipy from_quat(q).as_euler'] / ours:.2f}; scipy as_euler (object) / solve_quat: "
