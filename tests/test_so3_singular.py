@@ -63,6 +63,13 @@ def test_roundtrip_near_lock(seq: str) -> None:
             a = near_lock_angles(seq, lock, delta, seed=100 * li + di)
             R = Rotation.from_euler(seq, a).as_matrix()
             err_m, err_q = roundtrip_errors(R, seq)
+            if delta >= 1e-6:
+                # outside scipy's 1e-7 band its angles are right: compare them directly
+                q = Rotation.from_euler(seq, a).as_quat(scalar_first=True)
+                ours = so3.quat_to_euler(q, seq)
+                ref = Rotation.from_quat(q, scalar_first=True).as_euler(seq)
+                d = np.abs(np.mod(ours - ref + math.pi, 2 * math.pi) - math.pi)
+                assert d.max() <= TOL, (seq, lock, delta, d.max())
             assert err_m.max() <= TOL, (seq, lock, delta, err_m.max())
             assert err_q.max() <= TOL, (seq, lock, delta, err_q.max())
             # the scalar paths too
