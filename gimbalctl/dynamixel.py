@@ -670,11 +670,13 @@ def scan(port: str, bauds: Iterable[int], ids: Sequence[int] | None = None, *,
          method: str = "auto", timeout_ms: float | None = None, latency_ms: int = 1) -> list[Found]:
     """Find servos on ``port`` at each baud: ``[Found]`` sorted by baud then id.
 
-    ``method``: ``ping`` (each id in turn, short timeout), ``broadcast`` (the SDK's
-    broadcastPing, which always waits its full window, ≈0.8 s), or ``auto``
-    (``broadcast`` for the full id range behind a slow USB latency timer, ``ping``
-    otherwise — individual pings with a 1 ms latency timer are faster, see
-    benchmarks/bench_bus.py).
+    ``method``: ``ping`` (each id in turn with a short timeout, see :func:`_ping_sweep`),
+    ``broadcast`` (the SDK's broadcastPing, which always waits its full window: 14 bytes ×
+    252 ids of wire time + 3 ms × 252 + 16 ms ≈ 0.8 s at 1 Mbps), or ``auto``: whichever
+    is expected to finish first — the sweep costs one timeout per absent id (0.6 ms Return
+    Delay Time + 2 × latency timer + wire time; a pty has no latency timer). Measured on the
+    emulator's pty (benchmarks/bench_bus.py): ids 0–252 by ping ≈ 0.2 s, by broadcast ≈ 0.8 s;
+    behind a 16 ms USB latency timer the sweep would take 8 s and auto picks broadcast.
     """
     if method not in ("auto", "ping", "broadcast"):
         raise InputError(f"scan method {method!r}: expected auto, ping or broadcast")
@@ -684,15 +686,18 @@ def scan(port: str, bauds: Iterable[int], ids: Sequence[int] | None = None, *,
         dp = DynamixelPort(port, baud, latency_ms=latency_ms, timeout_ms=timeout_ms)
         dp.open()
         try:
+            pty = os.path.realpath(port).startswith("/dev/pts/")
+            latency = 0 if pty else dp.latency_ms
+            t = (timeout_ms * 1e-3 if timeout_ms is not None
+                 else 0.6e-3 + 2e-3 * latency + dp.wire_s(24))
             how = method
             if how == "auto":
-                how = "broadcast" if (dp.latency_ms > 4 and len(ids) > 100) else "ping"
+                window = dp.wire_s(14 * 252) + 3e-3 * 252 + 16e-3
+                how = "ping" if len(ids) * t < window else "broadcast"
             if how == "broadcast":
                 data = dp.broadcast_ping()
                 found.extend(Found(baud, i, m, fw) for i, (m, fw) in data.items() if i in ids)
             else:
-                t = (timeout_ms * 1e-3 if timeout_ms is not None
-                     else 0.6e-3 + 2e-3 * dp.latency_ms + dp.wire_s(24))
                 found.extend(Found(baud, i, m, fw) for i, (m, fw) in _ping_sweep(dp, ids, t).items())
         finally:
             dp.close()
@@ -702,7 +707,7 @@ def scan(port: str, bauds: Iterable[int], ids: Sequence[int] | None = None, *,
 def _ping_sweep(dp: DynamixelPort, ids: Sequence[int], timeout: float) -> dict[int, tuple[int, int]]:
     """Ping ``ids`` one after another, each waiting ``timeout`` s (a reply needs the Return Delay
     Time, ≤ 508 µs, plus the latency timer). Input is not flushed between pings, so a reply
-    that comes late is still counted while the next id is pinged; a last 20 ms catches
+    that comes late is still counted while the next id is pinged; a last 50 ms catches
     stragglers. → ``{id: (model number, firmware)}``."""
     wanted = set(ids)
     out: dict[int, tuple[int, int]] = {}
@@ -725,7 +730,7 @@ def _ping_sweep(dp: DynamixelPort, ids: Sequence[int], timeout: float) -> dict[i
         # a reply still coming in: let it end before the next ping (the bus is half duplex)
         while reader.buffer and dp.pump(reader, time.perf_counter() + 0.002):
             harvest()
-    end = time.perf_counter() + 0.02
+    end = time.perf_counter() + 0.05
     while dp.pump(reader, end):
         pass
     harvest()
