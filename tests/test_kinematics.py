@@ -4,7 +4,6 @@ scipy is a test-only oracle here (and the counter-example at gimbal lock).
 """
 from __future__ import annotations
 
-import itertools
 import math
 import warnings
 
