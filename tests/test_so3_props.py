@@ -9,8 +9,8 @@ from scipy.spatial.transform import Rotation
 
 from gimbalctl import so3
 
-settings.register_profile("so3", max_examples=150, deadline=None, derandomize=True)
-settings.load_profile("so3")
+# per test, not a global profile: other test files keep their own settings
+SETTINGS = settings(max_examples=150, deadline=None, derandomize=True)
 
 TOL = 1e-12
 unit = st.floats(-1.0, 1.0, allow_nan=False)
@@ -40,6 +40,7 @@ def close_up_to_sign(a: np.ndarray, b: np.ndarray, tol: float = TOL) -> bool:
     return min(np.abs(a - b).max(), np.abs(a + b).max()) <= tol
 
 
+@SETTINGS
 @given(quats())
 def test_quat_to_matrix_is_rotation(q: np.ndarray) -> None:
     R = so3.quat_to_matrix(q)
@@ -48,12 +49,14 @@ def test_quat_to_matrix_is_rotation(q: np.ndarray) -> None:
     assert so3.is_rotation(R)
 
 
+@SETTINGS
 @given(quats())
 def test_q_and_minus_q_same_matrix(q: np.ndarray) -> None:
     assert np.abs(so3.quat_to_matrix(q) - so3.quat_to_matrix(-q)).max() <= 1e-15
     assert np.abs(so3.quat_to_matrix(q[None]) - so3.quat_to_matrix(-q[None])).max() <= 1e-15
 
 
+@SETTINGS
 @given(quats())
 def test_matrix_quat_round_trip(q: np.ndarray) -> None:
     u = q / np.linalg.norm(q)
@@ -64,6 +67,7 @@ def test_matrix_quat_round_trip(q: np.ndarray) -> None:
     assert close_up_to_sign(np.array(so3.matrix_to_quat_scalar(so3.quat_to_matrix_scalar(tuple(q)))), u)
 
 
+@SETTINGS
 @given(quats())
 def test_exp_log(q: np.ndarray) -> None:
     R = so3.quat_to_matrix(q)
@@ -75,6 +79,7 @@ def test_exp_log(q: np.ndarray) -> None:
     assert np.abs(so3.rotvec_to_matrix(rq) - R).max() <= TOL
 
 
+@SETTINGS
 @given(st.lists(st.floats(-4.0, 4.0, allow_nan=False), min_size=3, max_size=3))
 def test_log_exp(r: list[float]) -> None:
     v = np.array(r)
@@ -85,6 +90,7 @@ def test_log_exp(r: list[float]) -> None:
         assert np.abs(so3.matrix_to_rotvec(R) - v).max() <= 1e-11
 
 
+@SETTINGS
 @given(quats(), st.sampled_from(so3.SEQUENCES))
 def test_euler_round_trip_from_orientation(q: np.ndarray, seq: str) -> None:
     R = so3.quat_to_matrix(q)
@@ -98,6 +104,7 @@ def test_euler_round_trip_from_orientation(q: np.ndarray, seq: str) -> None:
     assert np.abs(np.array(es) - eq).max() <= 1e-15
 
 
+@SETTINGS
 @given(angle, angle, angle, st.sampled_from(so3.SEQUENCES))
 def test_euler_round_trip_from_angles(a0: float, a1: float, a2: float, seq: str) -> None:
     a = np.array([a0, a1, a2])
@@ -110,6 +117,7 @@ def test_euler_round_trip_from_angles(a0: float, a1: float, a2: float, seq: str)
     assert so3.geodesic_distance(R, so3.euler_to_matrix(e, seq)) <= TOL
 
 
+@SETTINGS
 @given(quats(), quats())
 def test_group_laws(a: np.ndarray, b: np.ndarray) -> None:
     Ra, Rb = so3.quat_to_matrix(a), so3.quat_to_matrix(b)
