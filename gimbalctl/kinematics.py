@@ -684,9 +684,10 @@ class Gimbal:
         (naming the blocking joint) when no solution lies inside the limits.
         """
         try:
-            rows = R.tolist() if isinstance(R, np.ndarray) else [list(map(float, r)) for r in R]  # type: ignore[union-attr]
-            (a, b, c), (d, e, f), (g, h, i) = rows
-            a, b, c, d, e, f, g, h, i = (float(x) for x in (a, b, c, d, e, f, g, h, i))
+            if isinstance(R, np.ndarray) and R.dtype == np.float64:
+                (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+            else:
+                (a, b, c), (d, e, f), (g, h, i) = [[float(x) for x in r] for r in R]  # type: ignore[union-attr]
         except (TypeError, ValueError):
             raise InputError(f"R: expected one rotation matrix of shape (3, 3), got "
                              f"{np.shape(R)}") from None
