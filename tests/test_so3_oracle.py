@@ -346,3 +346,18 @@ def test_single_rotation_fast_paths_match_batches(Q: np.ndarray, Q2: np.ndarray,
             single = f(*(x[i] for x in args))
             assert np.shape(single) == batch.shape[1:]
             assert np.abs(single - batch[n]).max() <= 1e-15, f  # a few ulp of values ≤ π
+
+
+def test_empty_and_non_contiguous_inputs(Q: np.ndarray, M: np.ndarray) -> None:
+    assert so3.quat_to_matrix(np.zeros((0, 4))).shape == (0, 3, 3)
+    assert so3.matrix_to_euler(np.zeros((0, 3, 3)), "ZYX").shape == (0, 3)
+    assert so3.quat_to_euler(np.zeros((0, 4)), "zyz").shape == (0, 3)
+    assert so3.rotvec_to_matrix(np.zeros((2, 0, 3))).shape == (2, 0, 3, 3)
+    assert so3.geodesic_distance(np.zeros((0, 3, 3)), np.eye(3)).shape == (0,)
+    # strided and transposed views give the same numbers as contiguous copies
+    Mt = M.transpose(0, 2, 1)  # the inverse rotations, not C-contiguous
+    assert np.abs(so3.matrix_to_quat(Mt) - so3.matrix_to_quat(np.ascontiguousarray(Mt))).max() == 0
+    assert np.abs(Rotation.from_euler("ZYX", so3.matrix_to_euler(Mt, "ZYX")).as_matrix() - Mt).max() <= TOL
+    qf = np.asfortranarray(Q[::3])
+    assert np.abs(so3.quat_to_euler(qf, "xyz") - so3.quat_to_euler(Q[::3].copy(), "xyz")).max() == 0
+    assert np.abs(so3.quat_to_matrix(qf) - sp(Q[::3]).as_matrix()).max() <= TOL
