@@ -2,6 +2,7 @@
 over the pseudo-terminal (plus raw pyserial where the SDK cannot send what is needed)."""
 from __future__ import annotations
 
+import math
 import os
 import signal
 import struct
@@ -270,12 +271,21 @@ def test_reboot_clears_a_latched_hardware_error(emu, client):
     assert ph.read1ByteTxRx(port, 3, HW_ERR) == (0, COMM_SUCCESS, 0)
 
 
-def test_clear_multiturn(client):
+def test_clear_multiturn(emu, client):
     ph, port = client.ph, client.port
-    assert ph.write1ByteTxRx(port, 1, OP_MODE, 4) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 1, OP_MODE, 4) == (COMM_SUCCESS, 0)      # extended position
+    for i in (2, 3):                              # hold pitch and roll (gravity would swing yaw)
+        assert ph.write1ByteTxRx(port, i, TORQUE, 1) == (COMM_SUCCESS, 0)
+    with emu.lock:                                # turn the yaw shaft 1.25 turns by hand
+        q = emu.world.joint_positions()
+        q[0] = 1.25 * 2 * math.pi                 # inside the joint range (±540°)
+        emu.world.set_joint_positions(q)
+    time.sleep(0.05)
+    before = struct.unpack("<i", struct.pack("<I", ph.read4ByteTxRx(port, 1, PRESENT_POS)[0]))[0]
+    assert abs(before - (2048 + 1.25 * 4096)) <= 4                          # multi-turn count
     assert ph.clearMultiTurn(port, 1) == (COMM_SUCCESS, 0)
-    pos = ph.read4ByteTxRx(port, 1, PRESENT_POS)[0]
-    assert 0 <= pos < 4096
+    after = ph.read4ByteTxRx(port, 1, PRESENT_POS)[0]
+    assert 0 <= after < 4096 and abs(after - before % 4096) <= 4            # back within one turn
 
 
 # ------------------------------------------------------------------ group reads and writes
