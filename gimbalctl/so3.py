@@ -30,8 +30,9 @@ caller knows better). In a batch the message gives the index of the first
 offender.
 
 Bulk work runs in blocks of ``_CHUNK`` rows so that the temporaries stay in
-cache: about 1.5× scipy's ``as_euler`` throughput and 4× its
-``from_matrix(R).as_euler`` (see ``benchmarks/bench_so3.py``).
+cache: 1.3–3.4× scipy's ``as_euler`` throughput and 4–6× its
+``from_matrix(R).as_euler`` on a shared 2-core machine (see
+``benchmarks/bench_so3.py``, which measures both in one run).
 
 Euler decomposition follows Bernardes & Viollet (2022), "Quaternion to Euler
 angles conversion: a direct, general and computationally efficient method",
