@@ -63,6 +63,8 @@ Protocol choices (where the e-Manual leaves room):
 * Broadcast (0xFE): Ping is answered by every servo in ID order; Write, Reg Write, Action,
   Reboot, Clear, Factory Reset are executed without replies (Factory Reset 0xFF to broadcast
   is ignored). Group instructions (sync/bulk) are only accepted on 0xFE.
+* Secondary ID (address 12): a servo also executes instructions, sync writes and bulk writes
+  addressed to its Secondary ID, and never answers them.
 * Reg Write is stored by the emulator (Registered Instruction, 69, reads 1) and checked by the
   firmware only when Action runs it; Action with nothing registered gets Instruction Error.
 * Control Table Backup (0x20) keeps the stored copy in the emulator (not across restarts);
