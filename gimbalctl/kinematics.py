@@ -980,12 +980,13 @@ class Violation:
 
 @dataclass(frozen=True)
 class Keyhole:
-    """A passage near gimbal lock: closest sampled approach ``delta`` (rad) at ``time`` (s),
-    the path's angular speed there (rad/s), the outer-joint speed the continuous path needs
-    there, ``predicted_speed`` = |J(q)⁻¹ω| of the outer joints (= path speed / sin δ for a
-    path passing by the lock, ≈ 0 for one heading straight through it), and the peak
-    outer-joint speed between the samples of the passage, ``peak_speed`` (rad/s).
-    ``feasible`` judges the sampled peak (what the servos are sent)."""
+    """A passage near gimbal lock: the continuous path's closest approach ``delta`` (rad) at
+    ``time`` (s) (quadratic fit through the three samples around the nearest one), the path's
+    angular speed there (rad/s), the first joint's speed the continuous path needs there,
+    ``predicted_speed`` (rad/s: path speed / sin δ for a path passing by the lock, small for
+    one heading straight through it), and the peak outer-joint speed between the samples of
+    the passage, ``peak_speed`` (rad/s). ``feasible`` judges the sampled peak (what the
+    servos are sent)."""
 
     time: float
     t_start: float
@@ -994,7 +995,7 @@ class Keyhole:
     path_speed: float
     predicted_speed: float
     peak_speed: float
-    joint: str
+    joint: str          # "<first>/<third>": the outer joints that swing
     speed_limit: float
 
     @property
@@ -1071,7 +1072,7 @@ class Report:
         for k in self.keyholes:
             lines.append(
                 f"keyhole at {k.time:.3f} s: δ = {d(k.delta):.3f} deg from lock, path speed "
-                f"{d(k.path_speed):.1f} deg/s → {k.joint} needs ≈ {d(k.predicted_speed):.0f} deg/s "
+                f"{d(k.path_speed):.1f} deg/s → {k.joint} turn at ≈ {d(k.predicted_speed):.0f} deg/s "
                 f"(sampled peak {d(k.peak_speed):.0f}, limit {d(k.speed_limit):.0f})"
                 + ("" if k.feasible else "  EXCEEDS THE LIMIT"))
         for v in self.violations:
@@ -1092,6 +1093,45 @@ def _runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
     m = np.concatenate(([False], mask, [False]))
     edges = np.flatnonzero(m[1:] != m[:-1])
     return list(zip(edges[0::2].tolist(), edges[1::2].tolist()))
+
+
+def _closest_approach(gimbal: Gimbal, t3: Array, J3: Array) -> tuple[float, float, float]:
+    """Closest approach of the continuous path to the lock around three samples.
+
+    The lock is the third joint axis u = R·e(a2) (fixed in the payload) lining up with the
+    first, e(a0) (fixed in the base). The components p of u across e(a0) (|p| = sin δ) are
+    fitted by a quadratic in t through the three samples; returns the time (s) and angle δ
+    (rad) of the smallest |p| between the outer samples, and the first joint's speed there,
+    |p × ṗ| / |p|² (rad/s: the azimuth rate of u about e(a0), which the first joint must
+    follow; path speed / sin δ for a pass-by, finite for a path straight through).
+    """
+    a0, a2 = gimbal.axes[0], gimbal.axes[2]
+    b, c = [n for n in range(3) if n != a0]
+    U = gimbal.fk(J3)[:, :, a2]
+    P = U[:, [b, c]]
+    ta, tb, tc = (float(x) for x in t3)
+    # Lagrange quadratic through (ta, tb, tc), evaluated densely between ta and tc
+    ts = np.linspace(ta, tc, 2001)
+    la = (ts - tb) * (ts - tc) / ((ta - tb) * (ta - tc))
+    lb = (ts - ta) * (ts - tc) / ((tb - ta) * (tb - tc))
+    lc = (ts - ta) * (ts - tb) / ((tc - ta) * (tc - tb))
+    da = ((ts - tb) + (ts - tc)) / ((ta - tb) * (ta - tc))
+    db = ((ts - ta) + (ts - tc)) / ((tb - ta) * (tb - tc))
+    dc = ((ts - ta) + (ts - tb)) / ((tc - ta) * (tc - tb))
+    p = la[:, None] * P[0] + lb[:, None] * P[1] + lc[:, None] * P[2]
+    pd = da[:, None] * P[0] + db[:, None] * P[1] + dc[:, None] * P[2]
+    r2 = np.einsum("ij,ij->i", p, p)
+    i = int(np.argmin(r2))
+    cross = np.abs(p[:, 0] * pd[:, 1] - p[:, 1] * pd[:, 0])
+    ok = r2 > 1e-18
+    if ok[i]:
+        rate = float(cross[i] / r2[i])
+    elif ok.any():   # straight through the lock: the limit beside it
+        j = np.flatnonzero(ok)
+        rate = float((cross[j] / r2[j])[np.argmin(np.abs(j - i))])
+    else:
+        rate = 0.0
+    return float(ts[i]), float(math.asin(min(1.0, math.sqrt(float(r2[i]))))), rate
 
 
 def _omega(gimbal: Gimbal, qa: Array, qb: Array, dt: float) -> Array:
@@ -1169,13 +1209,11 @@ def check_path(gimbal: Gimbal, times: ArrayLike, joints: ArrayLike) -> Report:
         for s, e in _runs(delta < KEYHOLE_DELTA):
             k = min(max(s + int(np.argmin(delta[s:e])), 1), len(t) - 2)
             ws = 0.5 * float(w[k - 1] + w[k])
-            dk = float(delta[k])
-            need = gimbal.joint_rates(J[k], _omega(gimbal, J[k - 1], J[k + 1], float(t[k + 1] - t[k - 1])))
+            tk, dk, need = _closest_approach(gimbal, t[k - 1:k + 2], J[k - 1:k + 2])
             vs, ve = max(s - 1, 0), min(e, len(V))
             pk = float(outer[vs:ve].max()) if ve > vs else 0.0
-            jn = 0 if abs(need[0]) >= abs(need[2]) else 2
-            keyholes.append(Keyhole(float(t[k]), float(t[s]), float(t[e - 1]), dk, ws,
-                                    float(max(abs(need[0]), abs(need[2]))), pk, names[jn],
+            keyholes.append(Keyhole(tk, float(t[s]), float(t[e - 1]), dk, ws, need, pk,
+                                    f"{names[0]}/{names[2]}",
                                     float(min(gimbal.max_velocity[0], gimbal.max_velocity[2]))))
     viol.sort(key=lambda v: (v.t_start, v.joint))
     return Report(float(t[-1] - t[0]) if len(t) else 0.0, len(t), tuple(peaks), tuple(viol),

@@ -488,3 +488,21 @@ def test_exact_lock_nearest_on_the_whole_family(g, seed):
         return
     assert _inside(g, q) and geo(g.fk(q), R) <= 1e-12
     assert float(np.sum((q - prev) ** 2)) <= best + 1e-6
+
+
+@pytest.mark.parametrize("delta_deg", [5.0, 1.0, 0.1])
+def test_keyhole_speed_is_path_speed_over_sin_delta(delta_deg):
+    """The continuous closest approach and the outer-joint speed it needs, whatever the rate."""
+    g = _wide_roll_gimbal()
+    d = delta_deg * D
+
+    def orient(tau):   # constant 60°/s pitch sweep beside nadir
+        ang = 60 * D * (np.asarray(tau, float) - 0.5)
+        return so3.matrix_to_quat(so3.axis_rotation(0, d) @ so3.axis_rotation(1, math.pi / 2 + ang))
+    for rate in (200.0, 1000.0):
+        t = np.arange(int(rate) + 1) / rate
+        k = check_path(g, t, g.solve_path_quat(orient(t))).keyholes[0]
+        assert k.delta == pytest.approx(d, rel=0.03)
+        assert k.time == pytest.approx(0.5, abs=1e-3)
+        assert k.predicted_speed == pytest.approx(60 * D / math.sin(d), rel=0.05)
+        assert k.joint == "yaw/roll"
