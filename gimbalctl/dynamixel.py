@@ -789,6 +789,43 @@ def _remove_signal_guard() -> None:
         pass
 
 
+class _SignalsDeferred:
+    """Hold Ctrl-C and SIGTERM while torque goes off, so that a second Ctrl-C cannot cut it short;
+    the first one caught is handled (its original handler runs) right after.
+
+    Done with Python-level handlers, not a signal mask: a process-directed signal goes to any
+    thread that does not block it, and Python runs handlers in the main thread anyway.
+    """
+
+    def __enter__(self) -> None:
+        self.saved: dict[int, Any] = {}
+        self.caught: list[int] = []
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self.saved[sig] = signal.signal(sig, self._record)
+            except (ValueError, OSError):
+                pass
+
+    def _record(self, signum: int, frame: Any) -> None:  # noqa: ARG002
+        self.caught.append(signum)
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self.saved.items():
+            signal.signal(sig, handler)
+        if not self.caught:
+            return
+        sig = self.caught[0]
+        handler = self.saved.get(sig, signal.SIG_DFL)
+        if callable(handler):
+            handler(sig, None)                  # e.g. default_int_handler → KeyboardInterrupt
+        elif handler == signal.SIG_DFL:
+            if sig == signal.SIGINT:
+                raise KeyboardInterrupt
+            os.kill(os.getpid(), sig)           # the default action, now that torque is off
+
+
 @atexit.register
 def _close_all() -> None:
     for bus in list(_OPEN_BUSES):
@@ -943,6 +980,13 @@ class DynamixelBus(ServoBus):
     def _close(self) -> None:
         _OPEN_BUSES.discard(self)
         try:
+            with _SignalsDeferred():
+                self._close_port()
+        finally:
+            _remove_signal_guard()
+
+    def _close_port(self) -> None:
+        try:
             if self.port.is_open and self._maybe_torque:
                 for sid in self._ids:       # best effort: whatever the base class believes
                     try:
@@ -958,18 +1002,18 @@ class DynamixelBus(ServoBus):
                         pass
         finally:
             self.port.close()
-            _remove_signal_guard()
 
     # ----------------------------------------------------------- torque
     def _set_torque(self, on: bool) -> None:
         port = self.port
         if not on:
             first: BusError | None = None
-            for sid in self._ids:
-                try:
-                    port.write(sid, ADDR.TORQUE_ENABLE, 1, 0)
-                except BusError as e:
-                    first = first or e
+            with _SignalsDeferred():
+                for sid in self._ids:
+                    try:
+                        port.write(sid, ADDR.TORQUE_ENABLE, 1, 0)
+                    except BusError as e:
+                        first = first or e
             if first is not None:
                 raise first
             self._maybe_torque = False

@@ -395,6 +395,24 @@ def test_signal_switches_torque_off(emu, sig):
     assert [reg(emu, k, ADDR.TORQUE_ENABLE, 1) for k in range(3)] == [0, 0, 0]
 
 
+def test_ctrl_c_during_torque_off_does_not_cut_it_short(emu, config):
+    bus = open_bus(url(emu), config)
+    bus.torque(True)
+    real_write = bus.port.write
+    fired = []
+
+    def write(sid, address, size, value, retries=None):
+        if address == ADDR.TORQUE_ENABLE and value == 0:
+            fired.append(sid)
+            os.kill(os.getpid(), signal.SIGINT)        # Ctrl-C, again and again, while torque goes off
+        return real_write(sid, address, size, value, retries)
+    bus.port.write = write
+    with pytest.raises(KeyboardInterrupt):
+        bus.close()
+    assert fired[:3] == [1, 2, 3]
+    assert [reg(emu, k, ADDR.TORQUE_ENABLE, 1) for k in range(3)] == [0, 0, 0]
+
+
 def test_torque_on_refuses_a_joint_outside_its_limits(emu, config):
     with open_bus(url(emu), config) as bus:
         bus.write_register("roll", ADDR.HOMING_OFFSET, 4, 1400)   # roll now reads ≈ +123°
