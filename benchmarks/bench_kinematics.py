@@ -174,8 +174,9 @@ def bench_retime() -> None:
             el = time.perf_counter() - t0
             k = rep.keyholes[0]
             acc = "no acceleration limit" if math.isinf(amax) else f"{amax:.0f}°/s²"
-            print(f"  δ = {delta_deg:4.1f}° ({acc}): needs {math.degrees(k.peak_speed):7.0f}°/s sampled "
-                  f"(speed/sin δ = {60 / math.sin(d):6.0f}°/s); retimed {T:.3f} s → {r.duration:.3f} s, "
+            print(f"  δ = {delta_deg:4.1f}° ({acc}): check_path δ {math.degrees(k.delta):.3f}°, needs "
+                  f"{math.degrees(k.predicted_speed):6.0f}°/s (60/sin δ = {60 / math.sin(d):6.0f}), "
+                  f"sampled {math.degrees(k.peak_speed):6.0f}°/s; retimed {T:.3f} s → {r.duration:.3f} s, "
                   f"+{100 * r.time_added / T:5.1f} %, feasible at {rate:.0f} Hz: {r.report.ok}  "
                   f"({el * 1e3:.0f} ms)")
     print("  (reference, time-optimal with velocity limits only: +14 %, +38 %, +53 %)")

@@ -36,8 +36,10 @@ def register(subparsers: Any) -> None:
     s = subparsers.add_parser(
         "solve", help="decompose a trajectory into joint angles (CSV, degrees)",
         description="Sample the interpolated trajectory at the control rate and write the joint "
-                    "angles: column t (s) and one <joint>_deg column per joint. Exits 2 on an "
-                    "unreachable or infeasible trajectory unless --retime is given.")
+                    "angles: column t (s) and one <joint>_deg column per joint. Joint angles are "
+                    "continuous, inside the limits, each sample nearest the one before, starting "
+                    "nearest the servo centre (q = 0). Exits 2 on an unreachable or infeasible "
+                    "trajectory unless --retime is given.")
     _common(s)
     s.add_argument("-o", "--output", required=True, metavar="CSV", help="output CSV ('-' = stdout)")
     s.add_argument("--retime", action="store_true",
