@@ -112,6 +112,8 @@ class World:
                        self.data.act, self.data.ctrl, self.data.qpos, self.data.qvel)
         self._dof_damping = m.dof_damping
         self._afrc = self.data.actuator_force
+        self._rows = [(i, fw, self._act[i], self._actadr[i], self._qadr[i], self._dadr[i], self._sign[i],
+                       self._zero[i]) for i, fw in enumerate(servos)]
         self._quat_sensor = self._sensor_adr(mujoco.mjtSensor.mjSENS_FRAMEQUAT)
         self._gyro_sensor = self._sensor_adr(mujoco.mjtSensor.mjSENS_GYRO)
         for i, fw in enumerate(servos):
@@ -259,70 +261,70 @@ class World:
 
     def _fast(self, n: int) -> None:
         mj, m, d = self._mj, self.model, self.data
-        servos, dt = self.servos, self.dt
+        dt = self.dt
         gain, bias, frange, act, ctrl, qpos, qvel = self._views
         afrc = self._afrc
-        acts, actadr, qadr, dadr, sign, zero = (self._act, self._actadr, self._qadr, self._dadr,
-                                                self._sign, self._zero)
         if self._mode != "fast":
             d.qfrc_applied[:] = 0.0
             self._law_cache = [None, None, None]
             self._mode = "fast"
         applied = self._law_cache
+        rows = self._rows
         laws: list[Any] = [None, None, None]
         valid = [0.0, 0.0, 0.0]
-        rng = range(len(servos))
         maxk = self._max_chunk_steps
         while n > 0:
             t0 = self._nsteps * dt
             k = n if n < maxk else maxk
             t1 = t0 + k * dt
-            for i in rng:
-                law, h = servos[i].chunk_law(t0, dt)
+            chords = None
+            for i, fw, a, aa, qa, da, s, z in rows:
+                law, h = fw.chunk_law(t0, dt)
                 if h < t1 - 1e-12:
                     k = max(1, min(k, int((h - t0) / dt + 1e-6)))
                     t1 = t0 + k * dt
                 laws[i] = law
                 valid[i] = h
-            for i in rng:
-                law = laws[i]
-                if law[5] != 0.0:                 # a profile is running: chord over this chunk
-                    law = laws[i] = servos[i].law(t0, t1)
-                elif law is applied[i]:
+                if law[5] != 0.0:                 # a profile is running: chord over the final chunk
+                    chords = (chords or []) + [i]
+                    continue
+                if law is applied[i]:
                     continue                      # unchanged static law: act stays at q*
-                kp, kd, b0, F, qs, qds = law
-                s = sign[i]
-                a = acts[i]
-                old = applied[i]
-                if old is None or old[0] != kp or old[1] != kd or old[2] != b0 or old[3] != F \
-                        or old[5] != qds:
-                    gain[a, 0] = kp
-                    bias[a, 0] = s * (b0 + kd * qds)
-                    bias[a, 1] = -kp
-                    bias[a, 2] = -kd
-                    frange[a, 0] = -F
-                    frange[a, 1] = F
-                    ctrl[a] = s * qds
-                act[actadr[i]] = s * (qs - zero[i]) if kp or kd else 0.0
-                applied[i] = law
+                self._apply(i, law, applied[i])
+            if chords:
+                for i in chords:
+                    law = laws[i] = self.servos[i].law(t0, t1)
+                    self._apply(i, law, applied[i])
             mj.mj_step(m, d, nstep=k)
             self._nsteps += k
             # book-keeping only where something may happen: an event time, or an output at its
             # limit (MuJoCo's clipped actuator force of the last step) that may start an overload
             af = afrc.tolist()
-            for i in rng:
-                fw = servos[i]
+            for i, fw, a, aa, qa, da, s, z in rows:
                 F = laws[i][3]
-                if t1 >= valid[i] - 1e-12 or fw.overloading or (F > 0.0 and abs(af[acts[i]]) >= F * 0.999999):
-                    s = sign[i]
-                    q = zero[i] + s * float(qpos[qadr[i]])
-                    qd = s * float(qvel[dadr[i]])
-                    law = laws[i]
+                if t1 >= valid[i] - 1e-12 or fw._sat_time or (F > 0.0 and abs(af[a]) >= F * 0.999999):
                     was = fw.torque_enabled
-                    fw.after_chunk(t1, k * dt, q, qd, law, t0)
+                    fw.after_chunk(t1, k * dt, z + s * float(qpos[qa]), s * float(qvel[da]), laws[i], t0)
                     if fw.torque_enabled is not was:
                         self._sync_damping()
             n -= k
+
+    def _apply(self, i: int, law: tuple, old: tuple | None) -> None:
+        """Put servo i's law on its MJCF actuator (θ space: direction and zero applied)."""
+        kp, kd, b0, F, qs, qds = law
+        s = self._sign[i]
+        a = self._act[i]
+        gain, bias, frange, act, ctrl = self._views[:5]
+        if old is None or old[0] != kp or old[1] != kd or old[2] != b0 or old[3] != F or old[5] != qds:
+            gain[a, 0] = kp
+            bias[a, 0] = s * (b0 + kd * qds)
+            bias[a, 1] = -kp
+            bias[a, 2] = -kd
+            frange[a, 0] = -F
+            frange[a, 1] = F
+            ctrl[a] = s * qds
+        act[self._actadr[i]] = s * (qs - self._zero[i]) if kp or kd else 0.0
+        self._law_cache[i] = law
 
     def _slow(self, n: int) -> None:
         mj, m, d = self._mj, self.model, self.data
