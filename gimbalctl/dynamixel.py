@@ -87,7 +87,7 @@ from .errors import (BusError, BusTimeoutError, ConfigError, InputError, LimitEr
 __all__ = [
     "DynamixelBus", "DynamixelPort", "Found", "scan", "model_name", "SDK_BAUDS", "SERVO_BAUDS",
     "BAUD_CODES", "latency_timer_path", "set_latency_timer", "FAST_READ_MIN_FIRMWARE",
-    "ServoInfo", "parse_ids",
+    "ServoInfo", "parse_ids", "serial_ports",
 ]
 
 log = logging.getLogger("gimbalctl.dynamixel")
@@ -249,6 +249,13 @@ def set_latency_timer(port: str, ms: int) -> tuple[int | None, str]:
                          f"wait that long. Set it with: {how}")
 
 
+def serial_ports() -> list[str]:
+    """Serial ports a Dynamixel adapter may be on: /dev/serial/by-id/*, ttyUSB*, ttyACM*."""
+    import glob
+    return sorted(glob.glob("/dev/serial/by-id/*")) + sorted(glob.glob("/dev/ttyUSB*")) + \
+        sorted(glob.glob("/dev/ttyACM*"))
+
+
 # --------------------------------------------------------------------------- the port
 
 _SDK_COMM = {
@@ -309,7 +316,10 @@ class DynamixelPort:
         try:
             ok = h.setBaudRate(self.baud)      # opens the port
         except Exception as e:                 # serial.SerialException, OSError
-            raise BusError(f"dxl://{self.path}: cannot open the port: {e}") from None
+            ports = serial_ports()
+            hint = (f"; serial ports here: {', '.join(ports)}" if ports
+                    else "; no USB serial adapter is visible (/dev/ttyUSB*, /dev/ttyACM*)")
+            raise BusError(f"dxl://{self.path}: cannot open the port: {e}{hint}") from None
         if not ok:
             raise BusError(f"dxl://{self.path}: dynamixel-sdk refused baud {self.baud}")
         self.handler = h
@@ -860,6 +870,13 @@ class DynamixelBus(ServoBus):
         self.recover = _opt_bool(opts, "recover", False)
         self.recover_interval = _opt_float(opts, "recover_interval_s", 10.0, 0.0, 3600.0) or 0.0
         self.watchdog_ms = _opt_int(opts, "watchdog_ms", config.bus.watchdog_ms, 0, 2540)
+        period_ms = 1000.0 / config.bus.rate_hz
+        if self.watchdog_ms and self.watchdog_ms < 3 * period_ms:
+            # a watchdog shorter than a few control periods would stop the servos between goals
+            wd = min(2540, 20 * math.ceil(3 * period_ms / 20))
+            log.warning("bus watchdog %d ms is shorter than 3 control periods at %g Hz: using %d ms",
+                        self.watchdog_ms, config.bus.rate_hz, wd)
+            self.watchdog_ms = wd
         if opts:
             raise InputError(f"dxl:// options {', '.join(sorted(opts))} are unknown; known: baud, latency_ms, "
                              "timeout_ms, retries, read, configure, recover, recover_interval_s, watchdog_ms")
@@ -902,6 +919,7 @@ class DynamixelBus(ServoBus):
 
     def _startup(self) -> None:
         port = self.port
+        self._goal_sent = None
         infos = []
         for i, j in enumerate(self.config.joints):
             r = None

@@ -66,7 +66,7 @@ class _MiniWorld:
             self.time += dt
 
 
-def _config_text(**joint_overrides: dict) -> str:
+def _config_data(**joint_overrides: dict) -> dict:
     """The default config's text with per-joint overrides, e.g. ``yaw={"min_deg": -12000}``."""
     import tomllib
     data = tomllib.loads(resolve_config(None).read_text())
@@ -220,7 +220,7 @@ def test_eeprom_is_written_with_torque_off(emu, config):
 
 
 def test_missing_servo_is_named_and_nothing_moves(emu, config):
-    text = _config_text(roll={"id": 9})
+    text = _config_data(roll={"id": 9})
     cfg = parse_config(text, "missing.toml")
     bus = make_bus(emu, cfg, retries=0)
     with pytest.raises(BusTimeoutError) as ei:
@@ -232,7 +232,7 @@ def test_missing_servo_is_named_and_nothing_moves(emu, config):
 
 
 def test_wrong_model_is_a_clear_error(emu):
-    cfg = parse_config(_config_text(pitch={"servo": "XL430-W250"}), "wrong.toml")
+    cfg = parse_config(_config_data(pitch={"servo": "XL430-W250"}), "wrong.toml")
     bus = make_bus(emu, cfg)
     with pytest.raises(ConfigError) as ei:
         bus.open()
@@ -246,7 +246,7 @@ def test_wrong_model_is_a_clear_error(emu):
 
 def test_goal_with_ff_ff_fd_goes_out_stuffed(emu):
     # −131073 = FF FF FD FF: a legal multi-turn goal (−32.5 turns) in extended position mode
-    cfg = parse_config(_config_text(yaw={"min_deg": -12000, "max_deg": 12000}), "wide.toml")
+    cfg = parse_config(_config_data(yaw={"min_deg": -12000, "max_deg": 12000}), "wide.toml")
     q = (-131073 - 2048) * 2 * math.pi / 4096
     with open_bus(url(emu), cfg) as bus:
         assert reg(emu, 0, ADDR.OPERATING_MODE, 1) == 4
@@ -443,8 +443,17 @@ def test_bad_options_are_input_errors(emu, config):
         dxl.DynamixelBus(config, path=emu.port, baud="4500000")
     with pytest.raises(InputError, match="retries"):
         dxl.DynamixelBus(config, path=emu.port, retries="many")
-    with pytest.raises(BusError, match="/dev/no-such-port"):
+    with pytest.raises(BusError, match="/dev/no-such-port") as ei:
         open_bus("dxl:///dev/no-such-port", config)
+    assert "serial ports here" in str(ei.value) or "no USB serial adapter" in str(ei.value)
+
+
+def test_watchdog_outlasts_a_slow_control_period(emu):
+    data = _config_data()
+    data["bus"]["rate_hz"] = 5.0                      # 200 ms between goals: 100 ms would trip
+    with open_bus(url(emu), parse_config(data, "slow.toml")) as bus:
+        assert bus.watchdog_ms == 600
+        assert [reg(emu, k, ADDR.BUS_WATCHDOG, 1) for k in range(3)] == [30, 30, 30]
 
 
 def test_latency_timer_set_via_sysfs(tmp_path, monkeypatch):
