@@ -506,3 +506,37 @@ def test_keyhole_speed_is_path_speed_over_sin_delta(delta_deg):
         assert k.time == pytest.approx(0.5, abs=1e-3)
         assert k.predicted_speed == pytest.approx(60 * D / math.sin(d), rel=0.05)
         assert k.joint == "yaw/roll"
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(g=gimbals(), seed=st.integers(0, 2**32 - 1),
+       miss=st.sampled_from([0.0, 1e-13, 1e-9, 1e-5, 1e-3, 1e-2]))
+def test_paths_near_the_lock_equal_steps(g, seed, miss):
+    """solve_path (vectorised, with sequential steps near the lock and at limits) gives what
+    solve_quat gives sample by sample, on paths through or just beside the lock."""
+    rng = np.random.default_rng(seed)
+    lock = lock_values(g.sequence)[int(rng.integers(2))]
+    n = 120
+    mid = lock + np.linspace(-0.05, 0.05, n) + 0.01 * rng.normal()
+    side = np.linspace(-0.05, 0.05, n) * rng.uniform(-2, 2)
+    ang = np.stack([rng.uniform(-3, 3) + side, mid, np.full(n, rng.uniform(-3, 3))], 1)
+    R = so3.axis_rotation((g.axes[0] + 1) % 3, miss) @ so3.euler_to_matrix(ang, g.sequence)
+    Q = so3.matrix_to_quat(R)
+    q0 = tuple(rng.uniform(max(lo, -5), min(hi, 5)) for lo, hi in zip(g.lower, g.upper))
+    seq_out, err = [], None
+    prev = q0
+    try:
+        for i, q in enumerate(Q):
+            prev = g.solve_quat(tuple(q.tolist()), prev)
+            seq_out.append(prev)
+    except UnreachableError:
+        err = i
+    if err is None:
+        J = g.solve_path_quat(Q, q0)
+        assert np.abs(J - np.array(seq_out)).max() <= 1e-9
+        assert so3.quat_distance(g.fk_quat(J), Q).max() <= 1e-12
+        assert _inside(g, J)
+    else:
+        with pytest.raises(UnreachableError) as ei:
+            g.solve_path_quat(Q, q0)
+        assert ei.value.index == err
