@@ -304,14 +304,6 @@ class DynamixelPort:
     # ----------------------------------------------------------- open / close
     def open(self) -> None:
         """Open the port with the SDK's PortHandler; set the latency timer; size the SDK timeouts."""
-        eff, note = set_latency_timer(self.path, self.latency_ms)
-        if eff is not None:
-            self.latency_ms = eff
-        self.latency_note = note
-        if note:
-            log.warning("%s", note)
-        # the SDK sizes its packet timeouts from this module constant (default 16 ms)
-        sdk_port_handler.LATENCY_TIMER = self.latency_ms
         h = sdk.PortHandler(self.path)
         try:
             ok = h.setBaudRate(self.baud)      # opens the port
@@ -323,6 +315,14 @@ class DynamixelPort:
         if not ok:
             raise BusError(f"dxl://{self.path}: dynamixel-sdk refused baud {self.baud}")
         self.handler = h
+        eff, note = set_latency_timer(self.path, self.latency_ms)
+        if eff is not None:
+            self.latency_ms = eff
+        self.latency_note = note
+        if note:
+            log.warning("%s", note)
+        # the SDK sizes its packet timeouts from this module constant (default 16 ms)
+        sdk_port_handler.LATENCY_TIMER = self.latency_ms
         ser = h.ser
         try:                                   # FTDI ASYNC_LOW_LATENCY; raises on a pty
             ser.set_low_latency_mode(True)
