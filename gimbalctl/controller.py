@@ -567,58 +567,34 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
     ``timeout`` s is dropped: the gimbal brakes to a stop and holds. The run ends when
     the input is closed and the gimbal is at rest, after ``max_time`` s, or on Ctrl-C.
     """
-    res = RunResult()
     if not ctl.clock.realtime:
         ctl.clock = PacedClock(ctl.clock)
-    restore = ctl._install_sigterm()
-    wall0 = time.perf_counter()
-    t_begin = ctl.clock.now()
-    try:
-        try:
-            q0 = ctl.start()
-            fol = JointFollower(ctl.config, q0)
-            q_target: Joints = q0
-            last_q: Quat | None = None
-            deadline = ctl.clock.now() + ctl.dt
-            while ctl.clock.now() - t_begin < max_time:
-                q, age = live.get()
-                if q is not None and age <= timeout:
-                    if q is not last_q:
-                        try:
-                            q_target = tuple(ctl.gimbal.solve_quat(q, q_target))  # type: ignore[assignment]
-                        except GimbalError as e:      # unreachable: report, keep the last target
-                            if on_unreachable is not None:
-                                on_unreachable(e)
-                        last_q = q
-                    tgt: Quat | None = q
-                else:
-                    q_target = tuple(fol.q)  # type: ignore[assignment]  # stale: stop here
-                    tgt = None
-                    if live.closed and all(abs(v) < 1e-6 for v in fol.v):
-                        break
-                goal = fol.step(q_target, ctl.dt)
-                ctl._cycle(ctl.clock.now() - t_begin, goal, tgt, deadline, res, track=tgt is not None)
-                ctl.q_cmd, ctl.v_cmd = list(goal), list(fol.v)
-                deadline = ctl._pace(deadline)
-            ctl.decelerate(res)
-            ctl.finish(res)
-        except KeyboardInterrupt as e:
-            res.stopped_by = "terminated" if isinstance(e, _Terminate) else "interrupt"
-            ctl._safe_stop(res, decelerate=True)
-        except BaseException as e:
-            res.stopped_by = "fault" if isinstance(e, BusError) else "error"
-            res.fault = str(e)
-            if ctl.recorder is not None:
-                ctl.recorder.note(f"stopped: {e}")
-            ctl._safe_stop(res, decelerate=not isinstance(e, BusError))
-            raise
-    finally:
-        restore()
-        if ctl.recorder is not None:
-            ctl.recorder.close()
-        res.duration = ctl.clock.now() - t_begin
-        res.wall_time = time.perf_counter() - wall0
-        if res.errors:
-            res.rms_error_deg = math.degrees(math.sqrt(sum(e * e for e in res.errors) / len(res.errors)))
-            res.max_error_deg = math.degrees(max(res.errors))
-    return res
+
+    def body(res: RunResult, t_begin: float) -> None:
+        q0 = ctl.start()
+        fol = JointFollower(ctl.config, q0)
+        q_target: Joints = q0
+        last_q: Quat | None = None
+        deadline = ctl.clock.now() + ctl.dt
+        while ctl.clock.now() - t_begin < max_time:
+            q, age = live.get()
+            if q is not None and age <= timeout:
+                if q is not last_q:
+                    try:
+                        q_target = tuple(ctl.gimbal.solve_quat(q, q_target))  # type: ignore[assignment]
+                    except GimbalError as e:      # unreachable: report, keep the last target
+                        if on_unreachable is not None:
+                            on_unreachable(e)
+                    last_q = q
+                tgt: Quat | None = q
+            else:
+                q_target = tuple(fol.q)  # type: ignore[assignment]  # stale: stop here
+                tgt = None
+                if live.closed and all(abs(v) < 1e-6 for v in fol.v):
+                    break
+            goal = fol.step(q_target, ctl.dt)
+            ctl._cycle(ctl.clock.now() - t_begin, goal, tgt, deadline, res, track=tgt is not None)
+            ctl.q_cmd, ctl.v_cmd = list(goal), list(fol.v)
+            deadline = ctl._pace(deadline)
+
+    return ctl.guarded(body)
