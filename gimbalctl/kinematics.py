@@ -69,8 +69,8 @@ from .config import GimbalConfig, load_config
 from .errors import GimbalError, InfeasibleError, InputError, UnreachableError
 
 __all__ = [
-    "Gimbal", "NEAR_LOCK", "FREE_TOL", "LIMIT_SLACK", "Report", "JointPeak", "Violation", "Keyhole",
-    "check_path", "retime", "Retimed", "path_speed", "KEYHOLE_DELTA",
+    "Gimbal", "NEAR_LOCK", "FREE_TOL", "LIMIT_SLACK", "Report", "JointPeak", "Violation", "Keyhole", "Jump",
+    "check_path", "retime", "Retimed", "path_speed", "KEYHOLE_DELTA", "find_jumps",
 ]
 
 Array = NDArray[np.float64]
@@ -1004,6 +1004,19 @@ class Keyhole:
 
 
 @dataclass(frozen=True)
+class Jump:
+    """A discontinuity of the joint path between two samples at ``t_from`` and ``t_to`` (s):
+    ``joint`` moves ``step`` rad while the orientation moves only ``orientation_step`` rad
+    (far more than the keyhole law allows): a limit forced another solution branch."""
+
+    t_from: float
+    t_to: float
+    joint: str
+    step: float
+    orientation_step: float
+
+
+@dataclass(frozen=True)
 class Report:
     """Feasibility of a timed joint path (see :func:`check_path`). ``ok``: playable as is."""
 
@@ -1015,11 +1028,12 @@ class Report:
     unreachable: str | None = None
     unreachable_time: float | None = None
     unreachable_joint: str | None = None
+    jumps: tuple[Jump, ...] = ()
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
-        return self.unreachable is None and not self.violations
+        return self.unreachable is None and not self.violations and not self.jumps
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict; angles in degrees (``*_deg``), times in seconds."""
@@ -1046,6 +1060,9 @@ class Report:
                 "peak": d(v.peak), "limit": d(v.limit), "ratio": v.ratio,
                 "unit": {"velocity": "deg/s", "acceleration": "deg/s^2", "position": "deg"}[v.kind],
             } for v in self.violations],
+            "jumps": [{
+                "from_s": j.t_from, "to_s": j.t_to, "joint": j.joint, "step_deg": d(j.step),
+                "orientation_step_deg": d(j.orientation_step)} for j in self.jumps],
             "keyholes": [{
                 "at_s": k.time, "from_s": k.t_start, "to_s": k.t_end, "delta_deg": d(k.delta),
                 "path_speed_deg_s": d(k.path_speed), "predicted_joint_speed_deg_s": d(k.predicted_speed),
@@ -1075,6 +1092,10 @@ class Report:
                 f"{d(k.path_speed):.1f} deg/s → {k.joint} turn at ≈ {d(k.predicted_speed):.0f} deg/s "
                 f"(sampled peak {d(k.peak_speed):.0f}, limit {d(k.speed_limit):.0f})"
                 + ("" if k.feasible else "  EXCEEDS THE LIMIT"))
+        for j in self.jumps:
+            lines.append(f"discontinuity between {j.t_from:.3f} and {j.t_to:.3f} s: {j.joint} jumps "
+                         f"{d(j.step):.1f} deg for an orientation step of {d(j.orientation_step):.3f} deg "
+                         "(a joint limit forces another solution branch; retiming cannot fix this)")
         for v in self.violations:
             unit = {"velocity": "deg/s", "acceleration": "deg/s²", "position": "deg"}[v.kind]
             lines.append(f"infeasible: {v.joint} {v.kind} {d(v.peak):.1f} {unit} > limit "
@@ -1202,8 +1223,8 @@ def check_path(gimbal: Gimbal, times: ArrayLike, joints: ArrayLike) -> Report:
             viol.append(Violation(names[n], "position", float(t[s]), float(t[e - 1]), float(t[k]),
                                   float(J[k, n]), hi if J[k, n] > hi else lo, float(ex)))
     keyholes = []
+    delta = gimbal.singularity_distance(J) if len(t) else np.zeros(0)
     if len(t) >= 3:
-        delta = gimbal.singularity_distance(J)
         w = path_speed(gimbal, t, J)
         outer = np.maximum(np.abs(V[:, 0]), np.abs(V[:, 2]))
         for s, e in _runs(delta < KEYHOLE_DELTA):
@@ -1216,8 +1237,22 @@ def check_path(gimbal: Gimbal, times: ArrayLike, joints: ArrayLike) -> Report:
                                     f"{names[0]}/{names[2]}",
                                     float(min(gimbal.max_velocity[0], gimbal.max_velocity[2]))))
     viol.sort(key=lambda v: (v.t_start, v.joint))
+    jumps = []
+    if len(t) >= 2:
+        # a keyhole swing obeys joint step ≲ orientation step / sin δ; a jump does not
+        steps = np.abs(np.diff(J, axis=0))
+        big = steps.max(axis=1) > JUMP
+        if big.any():
+            Qf = gimbal.fk_quat(J)
+            sd = np.sin(np.maximum(np.maximum(delta[:-1], delta[1:]), 1e-300))
+            for i in np.flatnonzero(big).tolist():
+                ost = float(so3.quat_distance(Qf[i], Qf[i + 1]))
+                n = int(np.argmax(steps[i]))
+                if steps[i, n] > 4.0 * ost / sd[i] + 1e-9:
+                    jumps.append(Jump(float(t[i]), float(t[i + 1]), names[n], float(J[i + 1, n] - J[i, n]),
+                                      ost))
     return Report(float(t[-1] - t[0]) if len(t) else 0.0, len(t), tuple(peaks), tuple(viol),
-                  tuple(keyholes))
+                  tuple(keyholes), jumps=tuple(jumps))
 
 
 # --------------------------------------------------------------------------- retiming
@@ -1245,31 +1280,53 @@ JUMP = 0.5   # rad: a joint step that does not shrink under refinement is a jump
 REFINE_STEP = math.radians(0.25)   # rad: largest joint step between retiming grid points
 
 
-def _refuse_jumps(gimbal: Gimbal, orientation: Callable[[Array], Array], tau: Array, J: Array) -> None:
-    """Raise InfeasibleError where the joint path is discontinuous (a limit forces another
-    solution branch): such a step does not shrink when the interval is bisected."""
+def find_jumps(gimbal: Gimbal, orientation: Callable[[Array], Array], times: ArrayLike,
+               joints: ArrayLike) -> tuple[Jump, ...]:
+    """Discontinuities of a solved path, found with the continuous path ``orientation(t)``
+    (t array in s → quaternions (…, 4)) at the sample ``times`` (N,) of ``joints`` (N, 3).
+
+    A keyhole swing shrinks when its interval is bisected; a jump (a limit forcing another
+    solution branch) does not: each step larger than JUMP rad is bisected up to 40 times.
+    """
+    tau = np.asarray(times, dtype=float)
+    J = np.asarray(joints, dtype=float)
+    out = []
+
+    def at(x: float) -> tuple[float, ...]:
+        return tuple(orientation(np.array([x]))[0].tolist())
+
     steps = np.abs(np.diff(J, axis=0)).max(axis=1)
     for i in np.flatnonzero(steps > JUMP).tolist():
         a, b = float(tau[i]), float(tau[i + 1])
         qa = tuple(J[i].tolist())
         for _ in range(40):
             m = 0.5 * (a + b)
-            qm = gimbal.solve_quat(tuple(orientation(np.array([m]))[0].tolist()), qa)
-            qb = gimbal.solve_quat(tuple(orientation(np.array([b]))[0].tolist()), qm)
+            qm = gimbal.solve_quat(at(m), qa)
+            qb = gimbal.solve_quat(at(b), qm)
             if max(abs(x - y) for x, y in zip(qm, qa)) > max(abs(x - y) for x, y in zip(qb, qm)):
                 b = m
             else:
                 a, qa = m, qm
-            qb = gimbal.solve_quat(tuple(orientation(np.array([b]))[0].tolist()), qa)
-            big = max(abs(x - y) for x, y in zip(qb, qa))
-            if big <= JUMP:
+            qb = gimbal.solve_quat(at(b), qa)
+            if max(abs(x - y) for x, y in zip(qb, qa)) <= JUMP:
                 break
         else:
             n = int(np.argmax(np.abs(np.array(qb) - np.array(qa))))
-            raise InfeasibleError(
-                f"the joint path jumps at t = {a:.6f} s: {gimbal.names[n]} must turn "
-                f"{math.degrees(qb[n] - qa[n]):.1f}° at once because a joint limit blocks the "
-                "continuous solution; no time law can fix that")
+            ost = float(so3.quat_distance(np.array(at(a)), np.array(at(b))))
+            out.append(Jump(a, b, gimbal.names[n], float(qb[n] - qa[n]), ost))
+    return tuple(out)
+
+
+def _refuse_jumps(gimbal: Gimbal, orientation: Callable[[Array], Array], tau: Array, J: Array) -> None:
+    """Raise InfeasibleError where the joint path is discontinuous (see :func:`find_jumps`)."""
+    jumps = find_jumps(gimbal, orientation, tau, J)
+    if jumps:
+        j = jumps[0]
+        raise InfeasibleError(
+            f"the joint path jumps at t = {j.t_from:.6f} s: {j.joint} must turn "
+            f"{math.degrees(j.step):.1f}° at once because a joint limit blocks the "
+            "continuous solution; no time law can fix that"
+            + (f" ({len(jumps) - 1} more jumps)" if len(jumps) > 1 else ""))
 
 
 def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: float, rate_hz: float,

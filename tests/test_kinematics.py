@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 from gimbalctl import so3
 from gimbalctl.config import load_config
 from gimbalctl.errors import InfeasibleError, InputError, UnreachableError
-from gimbalctl.kinematics import (FREE_TOL, NEAR_LOCK, Gimbal, check_path, retime)
+from gimbalctl.kinematics import (FREE_TOL, NEAR_LOCK, Gimbal, check_path, find_jumps, retime)
 
 from pathlib import Path
 
@@ -540,3 +540,24 @@ def test_paths_near_the_lock_equal_steps(g, seed, miss):
         with pytest.raises(UnreachableError) as ei:
             g.solve_path_quat(Q, q0)
         assert ei.value.index == err
+
+
+def test_jumps_forced_by_limits_are_reported():
+    """Passing 5° beside nadir needs a 180° roll swing; with roll limited to ±90° the solution
+    has to change branch: a discontinuity, found both from the samples and by bisection."""
+    g = Gimbal.from_config(CONFIGS / "yaw-pitch-roll.toml")
+    orient, T = _passing(5 * D)
+    t = np.arange(int(T * 200) + 1) / 200
+    J = g.solve_path_quat(orient(t))
+    rep = check_path(g, t, J)
+    assert not rep.ok and rep.jumps
+    j = rep.jumps[0]
+    assert abs(j.step) > math.radians(90) and j.orientation_step < math.radians(2)
+    found = find_jumps(g, orient, t, J)
+    assert found and abs(found[0].t_from - j.t_from) <= 1 / 200 + 1e-9
+    assert found[0].orientation_step < 1e-6          # bisected down to the discontinuity
+    assert "discontinuity" in rep.summary() and rep.to_dict()["jumps"]
+    # the same pass with roll free to swing has no jump
+    gw = _wide_roll_gimbal()
+    Jw = gw.solve_path_quat(orient(t))
+    assert not check_path(gw, t, Jw).jumps and not find_jumps(gw, orient, t, Jw)

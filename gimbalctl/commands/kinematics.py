@@ -17,6 +17,7 @@ it is (2 otherwise). ``--json`` prints the report as JSON.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -27,7 +28,7 @@ import numpy as np
 
 from ..config import GimbalConfig, load_config, resolve_config
 from ..errors import InfeasibleError, InputError, UnreachableError
-from ..kinematics import Gimbal, Report, check_path, retime
+from ..kinematics import Gimbal, Report, check_path, find_jumps, retime
 
 _CONFIG_HELP = "gimbal config: a TOML path or a shipped config name (default: yaw-pitch-roll)"
 
@@ -138,7 +139,8 @@ def run_solve(args: argparse.Namespace) -> int:
 
 
 def _violations_text(rep: Report) -> str:
-    lines = [ln for ln in rep.summary().splitlines() if ln.startswith(("infeasible", "keyhole"))]
+    lines = [ln for ln in rep.summary().splitlines()
+             if ln.startswith(("infeasible", "keyhole", "discontinuity"))]
     return "\n".join("  " + ln for ln in lines[:20]) + \
         (f"\n  … {len(lines) - 20} more" if len(lines) > 20 else "")
 
@@ -152,10 +154,11 @@ def run_check(args: argparse.Namespace) -> int:
         rep = check_path(gimbal, t[:n], _prefix(gimbal, traj, rate, n)) if n >= 1 else \
             check_path(gimbal, t[:0], np.zeros((0, 3)))
         rep = Report(float(t[-1] - t[0]), len(t), rep.peaks, rep.violations, rep.keyholes,
-                     unreachable=str(err), unreachable_time=err.time, unreachable_joint=err.joint)
+                     unreachable=str(err), unreachable_time=err.time, unreachable_joint=err.joint,
+                     jumps=rep.jumps)
     else:
         assert J is not None
-        rep = check_path(gimbal, t, J)
+        rep = _with_jumps(gimbal, traj, t, J, check_path(gimbal, t, J))
     if args.json:
         d = rep.to_dict()
         d = {"trajectory": args.trajectory, "config": cfg.name, "rate_hz": rate, **d}
@@ -165,6 +168,22 @@ def run_check(args: argparse.Namespace) -> int:
               f"config {cfg.name} ({gimbal.sequence})")
         print(rep.summary())
     return 0 if rep.ok else 2
+
+
+def _with_jumps(gimbal: Gimbal, traj: Any, t: np.ndarray, J: np.ndarray, rep: Report) -> Report:
+    """Add the discontinuities found on the continuous spline (those hidden inside a keyhole
+    between samples too)."""
+    spline = traj.spline(boundary="rest")
+    found = find_jumps(gimbal, spline.orientation, t, J)
+    extra = []
+    for j in found:
+        if not any(abs(j.t_from - k.t_from) <= 2 * (t[1] - t[0]) and j.joint == k.joint
+                   for k in rep.jumps):
+            extra.append(j)
+    if not extra:
+        return rep
+    jumps = tuple(sorted(rep.jumps + tuple(extra), key=lambda j: j.t_from))
+    return dataclasses.replace(rep, jumps=jumps)
 
 
 def _prefix(gimbal: Gimbal, traj: Any, rate: float, n: int) -> np.ndarray:
