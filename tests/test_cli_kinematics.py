@@ -158,3 +158,20 @@ def test_bad_config_and_missing_file(capsys):
     assert "absent.csv" in capsys.readouterr().err
     assert main(["solve", "sweep.csv", "--rate", "-5", "-o", "j.csv"]) == 2
     assert "--rate" in capsys.readouterr().err
+
+
+def test_check_reports_a_discontinuity(capsys):
+    """5° beside nadir with roll limited to ±90°: the joints must jump to the other branch."""
+    lines = ["t,qw,qx,qy,qz"]
+    for k, p in enumerate(np.linspace(60, 120, 7)):
+        R = so3.axis_rotation(0, math.radians(5)) @ so3.axis_rotation(1, math.radians(p))
+        q = so3.matrix_to_quat(R)
+        lines.append(f"{k * 0.5},{q[0]!r},{q[1]!r},{q[2]!r},{q[3]!r}")
+    put("side.csv", "\n".join(lines) + "\n")
+    assert main(["check", "side.csv"]) == 2
+    out = capsys.readouterr().out
+    assert "discontinuity" in out and "NOT playable" in out
+    assert main(["check", "side.csv", "--config", wide_roll_config()]) in (0, 2)
+    assert "discontinuity" not in capsys.readouterr().out
+    assert main(["solve", "side.csv", "-o", "j.csv", "--retime"]) == 2
+    assert "jumps" in capsys.readouterr().err
