@@ -166,7 +166,7 @@ def test_check_reports_a_discontinuity(capsys):
     for k, p in enumerate(np.linspace(60, 120, 7)):
         R = so3.axis_rotation(0, math.radians(5)) @ so3.axis_rotation(1, math.radians(p))
         q = so3.matrix_to_quat(R)
-        lines.append(f"{k * 0.5},{q[0]!r},{q[1]!r},{q[2]!r},{q[3]!r}")
+        lines.append(f"{k * 0.5}," + ",".join(repr(float(x)) for x in q))
     put("side.csv", "\n".join(lines) + "\n")
     assert main(["check", "side.csv"]) == 2
     out = capsys.readouterr().out
