@@ -472,6 +472,12 @@ class Firmware:
         c = self._chunk_cache
         if c is not None and c[0] == self.version and t0 < c[1]:
             return c[2], c[1]
+        if self._torque and not self._segs and not self._wd_period and not self._sat_time:
+            # holding a step goal, nothing timed: the common case, inlined (same as law())
+            qs = self._rev * (self._goal - 2048.0 + self._turn_base - self._homing) * RAD_PER_PULSE
+            law = (self._law_kp, self._law_kd, 0.0, self._law_F, qs, 0.0)
+            self._chunk_cache = (self.version, INF, law)
+            return law, INF
         h = self.horizon(t0, dt)
         law = self.law(t0, h if h < INF else t0)
         if law[5] == 0.0 and self._sat_time == 0.0 and not (self._segs and t0 < self._plan_end):
@@ -755,7 +761,14 @@ class Firmware:
                     return err
             now = self._clock() if self._clock is not None else self._now()
             _PACK_I(self.regs, 116, v)
-            self._goal_written(v, now)
+            if self._torque and self._pv == 0:    # no profile: a step to the goal (= _hold)
+                self._plan_t0 = self._plan_end = now
+                self._segs = []
+                self._goal = float(v)
+                self._ptype = 0
+                self.version += 1
+            else:
+                self._goal_written(v, now)
             return ERR_OK
         it = self.table.items.get(address)
         if it is None or INDIRECT_DATA_BASE <= address < INDIRECT_DATA_BASE + INDIRECT_COUNT:
