@@ -50,9 +50,14 @@ No clipping: an orientation without a solution inside the limits raises
 The keyhole
 -----------
 A path passing at δ from the singular direction makes the outer joints turn at
-(path angular speed)/sin δ. :func:`check_path` measures it and every joint's
-velocity and acceleration against its limits; :func:`retime` slows the time
-law down locally until the sampled path respects every limit.
+(path angular speed)/sin δ. :func:`check_path` (times (N,), joints (N, 3) →
+:class:`Report`) measures it (:class:`Keyhole`), every joint's velocity and
+acceleration against its limits (:class:`JointPeak`, :class:`Violation`: where
+and by how much) and discontinuities forced by limits (:class:`Jump`; with the
+continuous path at hand :func:`find_jumps` bisects them). :func:`retime`
+(orientation(τ), duration, rate → :class:`Retimed`) slows the time law down
+locally until the sampled path respects every limit and reports the time added;
+a jump cannot be retimed away and raises ``InfeasibleError``.
 """
 from __future__ import annotations
 
