@@ -353,7 +353,7 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
     orientations = {k: _parse_orientation(k, v, source) for k, v in o_tbl.items()}
     for oname, o in orientations.items():
         if o.joints is not None:
-            for i, (j, v) in enumerate(zip(joints, o.joints)):
+            for j, v in zip(joints, o.joints):
                 if not j.min - 1e-12 <= v <= j.max + 1e-12:
                     d = 180.0 / math.pi
                     raise ConfigError(f"joint {j.name} angle {v * d:g} deg is outside its limits "
