@@ -157,8 +157,10 @@ def compare(pty: str, config, cycles: int, rounds: int, label: str) -> tuple[flo
     return gm, sm
 
 
-def paced(pty: str, config, hz: float, seconds: float) -> None:
-    """A sustained paced loop with torque on, streaming a slow sine on every joint."""
+def paced(pty: str, config, hz: float, seconds: float, rounds: int = 5) -> None:
+    """A sustained paced loop (the bus's WallClock) with torque on, streaming a slow sine on
+    every joint; ``rounds`` runs of ``seconds / rounds`` each, so that one burst of load from
+    elsewhere on the machine shows as one bad round rather than as the whole figure."""
     clock = WallClock()
     with open_bus(f"dxl://{pty}?baud={BAUD}", config) as bus:
         q0 = [(t - 2048) * 2 * math.pi / 4096 for t in bus.initial_positions]
@@ -166,35 +168,43 @@ def paced(pty: str, config, hz: float, seconds: float) -> None:
         bus.write_goals(q0)
         bus.torque(True)
         dt = 1.0 / hz
-        n = int(seconds * hz)
-        cyc, late, failed = [], 0, 0
-        t0 = clock.now()
-        deadline = t0 + dt
-        for k in range(n):
-            t = clock.now()
-            a = 0.05 * math.sin(2 * math.pi * 0.5 * (t - t0))
-            bus.write_goals([q0[0] + a, q0[1] + a, q0[2] + a])
-            try:
-                st = bus.read_state()
-            except OSError:                 # BusTimeoutError: counted, the loop goes on
-                failed += 1
-                st = None
-            done = clock.now()
-            cyc.append(done - t)
-            if st is not None and any(st.errors):
-                raise SystemExit(f"hardware error during the paced run: {st.errors}")
-            if done > deadline:
-                late += 1
-                deadline = done + dt
-            else:
-                clock.sleep_until(deadline)
-                deadline += dt
-        total = clock.now() - t0
-    print(f"paced {hz:.0f} Hz for {seconds:.0f} s (torque on, streaming): {n} cycles in {total:.2f} s "
-          f"= {n / total:.0f} Hz achieved")
-    print(f"  cycle median {statistics.median(cyc) * 1e6:.0f} µs  p99 {pct(cyc, 99) * 1e6:.0f} µs  "
-          f"p99.9 {pct(cyc, 99.9) * 1e6:.0f} µs  max {max(cyc) * 1e6:.0f} µs  "
-          f"overruns {late} ({100 * late / n:.2f} %)  failed reads {failed}   target: p99 ≤ 1000 µs")
+        n = int(seconds * hz / rounds)
+        print(f"paced {hz:.0f} Hz, torque on, streaming: {rounds} rounds × {n} cycles "
+              f"(target: 1 kHz sustained, p99 cycle ≤ 1000 µs)")
+        p99s, rates, all_cyc, all_late, failed = [], [], [], 0, 0
+        for r in range(rounds):
+            cyc, late = [], 0
+            t0 = clock.now()
+            deadline = t0 + dt
+            for k in range(n):
+                t = clock.now()
+                a = 0.05 * math.sin(2 * math.pi * 0.5 * (t - t0))
+                bus.write_goals([q0[0] + a, q0[1] + a, q0[2] + a])
+                try:
+                    st = bus.read_state()
+                except OSError:                 # BusTimeoutError: counted, the loop goes on
+                    failed += 1
+                    st = None
+                done = clock.now()
+                cyc.append(done - t)
+                if st is not None and any(st.errors):
+                    raise SystemExit(f"hardware error during the paced run: {st.errors}")
+                if done > deadline:
+                    late += 1
+                    deadline = done + dt
+                else:
+                    clock.sleep_until(deadline)
+                    deadline += dt
+            total = clock.now() - t0
+            rates.append(n / total)
+            p99s.append(pct(cyc, 99))
+            all_cyc += cyc
+            all_late += late
+            print(f"  round {r + 1}: {n / total:5.0f} Hz achieved  cycle median {statistics.median(cyc) * 1e6:4.0f} µs"
+                  f"  p99 {pct(cyc, 99) * 1e6:5.0f} µs  max {max(cyc) * 1e6:6.0f} µs  overruns {late}")
+    print(f"  median of rounds: {statistics.median(rates):.0f} Hz, p99 {statistics.median(p99s) * 1e6:.0f} µs; "
+          f"all {len(all_cyc)} cycles: p99 {pct(all_cyc, 99) * 1e6:.0f} µs, p99.9 {pct(all_cyc, 99.9) * 1e6:.0f} µs, "
+          f"overruns {all_late} ({100 * all_late / len(all_cyc):.1f} %), failed reads {failed}")
 
 
 def scans(pty: str) -> None:
