@@ -306,6 +306,10 @@ def test_hardware_error_is_reported_with_its_bits(emu, config):
                 if e:
                     raise ServoFault(servo_id=j.id, bits=e, joint=j.name)
         assert ei.value.names == ["overheating", "overload"]
+        with pytest.raises(ServoFault) as ei:                # torque-on refuses a latched servo
+            bus.torque(True)
+        assert (ei.value.servo_id, ei.value.bits, ei.value.joint) == (2, 0x24, "pitch")
+        assert [reg(emu, k, ADDR.TORQUE_ENABLE, 1) for k in range(3)] == [0, 0, 0]
         bus.reboot([1])                                     # the only way to clear it
         assert bus.read_state().errors == (0, 0, 0)
 
