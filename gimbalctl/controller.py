@@ -54,6 +54,9 @@ class Source(Protocol):
     def target(self, t: float) -> Quat: ...
 
 
+START_SLACK = math.radians(10.0)   # rad a joint may start outside its limits (see Controller.start)
+
+
 class _Terminate(KeyboardInterrupt):
     """SIGTERM, delivered like Ctrl-C so the same safe-stop path runs."""
 
@@ -269,8 +272,11 @@ class Controller:
             self.bus.configure()        # operating modes, limits (EEPROM: only with torque off)
         st = self.bus.read_state()
         self._check_faults(st)
+        # A joint left free (torque off) may have sagged a little past a soft limit, e.g. onto a
+        # hard stop: take it back inside (the goal is clamped). Far outside means the gimbal was
+        # moved by hand or the config is wrong: refuse rather than swing a long way blind.
         for j, x in zip(self.config.joints, st.positions):
-            if not (j.min - math.radians(1.0) <= x <= j.max + math.radians(1.0)):
+            if not (j.min - START_SLACK <= x <= j.max + START_SLACK):
                 raise LimitError(f"joint {j.name} is at {math.degrees(x):.1f} deg, outside its limits "
                                  f"[{math.degrees(j.min):.1f}, {math.degrees(j.max):.1f}] deg: move it inside "
                                  "by hand (torque is off) before starting")

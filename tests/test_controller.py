@@ -238,3 +238,19 @@ def test_track_follows_stale_targets_to_a_stop(cfg, gimbal):
         q = bus.read_state().positions
     assert res.cycles > 100
     assert so3.quat_distance(fk_quat_scalar(cfg, q), goal) < math.radians(1.0)
+
+
+def test_start_outside_limits(cfg, gimbal):
+    """Sagged a little past a soft limit (torque off): taken back inside; far outside: refused, unmoved."""
+    from gimbalctl.errors import LimitError
+
+    with open_bus("sim://", cfg) as bus:
+        bus.world.set_joint_positions([0.0, math.radians(139.0), 0.0])     # limit 135°, hard stop 140°
+        q = Controller(bus, gimbal).start()
+        assert q[1] == pytest.approx(cfg.joints[1].max)
+    cfg2 = load_config(CONFIGS / "yaw-roll-pitch.toml")                    # roll limits ±100°
+    with open_bus("sim://", cfg2) as bus:
+        bus.world.set_joint_positions([0.0, math.radians(-125.0), 0.0])
+        with pytest.raises(LimitError, match="roll is at -125"):
+            Controller(bus, Gimbal.from_config(cfg2)).start()
+        assert not bus.torque_enabled
