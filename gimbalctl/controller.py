@@ -38,11 +38,10 @@ from typing import Callable, Protocol, Sequence
 from .bus import ServoBus, ServoState
 from .config import GimbalConfig, SERVO_MODELS
 from .errors import BusError, GimbalError, LimitError, ServoFault, decode_hardware_error
-from .so3 import quat_multiply_scalar
 from .telemetry import Recorder
 
 __all__ = ["Controller", "RunResult", "Source", "JointMove", "min_jerk_duration", "servo_lag_time",
-           "fk_quat_scalar", "quat_angle_scalar", "JointFollower", "ControllerOptions"]
+           "quat_angle_scalar", "JointFollower", "ControllerOptions"]
 
 Quat = tuple[float, float, float, float]
 Joints = tuple[float, float, float]
@@ -62,17 +61,6 @@ class _Terminate(KeyboardInterrupt):
 
 
 # --------------------------------------------------------------------------- small math
-
-def fk_quat_scalar(config: GimbalConfig, q: Sequence[float]) -> Quat:
-    """Payload orientation (w, x, y, z) of joint angles ``q`` (rad), plain math."""
-    out: Quat = (1.0, 0.0, 0.0, 0.0)
-    for j, x in zip(config.joints, q):
-        h = 0.5 * j.direction * (x - j.zero)
-        e = [math.cos(h), 0.0, 0.0, 0.0]
-        e[1 + j.axis_index] = math.sin(h)
-        out = quat_multiply_scalar(out, (e[0], e[1], e[2], e[3]))
-    return out
-
 
 def quat_angle_scalar(a: Quat, b: Quat) -> float:
     """Angle (rad) between two unit quaternions, sign-agnostic, accurate for small angles."""
@@ -212,9 +200,7 @@ class Controller:
         self.q_cmd: list[float] = [0.0, 0.0, 0.0]
         self.v_cmd: list[float] = [0.0, 0.0, 0.0]
         self.last_state: ServoState | None = None
-        fk = getattr(gimbal, "fk_quat_scalar", None)
-        self._fk: Callable[[Sequence[float]], Quat] = fk if fk is not None else \
-            (lambda q: fk_quat_scalar(self.config, q))
+        self._fk: Callable[[Sequence[float]], Quat] = gimbal.fk_quat_scalar
 
     # ----------------------------------------------------------- helpers
     def _clamp(self, q: Sequence[float]) -> Joints:

@@ -9,7 +9,7 @@ import pytest
 from gimbalctl import so3
 from gimbalctl.bus import open_bus
 from gimbalctl.config import load_config
-from gimbalctl.controller import (Controller, ControllerOptions, JointFollower, LiveTarget, fk_quat_scalar,
+from gimbalctl.controller import (Controller, ControllerOptions, JointFollower, LiveTarget,
                                   min_jerk_duration, servo_lag_time, track)
 from gimbalctl.errors import ServoFault, UnreachableError
 from gimbalctl.kinematics import Gimbal
@@ -52,12 +52,6 @@ class Hook:
             self.fired = True
             self.fn(t)
         return self.inner.target(t)
-
-
-def test_fk_quat_scalar_matches_kinematics(cfg, gimbal):
-    rng = np.random.default_rng(3)
-    for q in rng.uniform(-1.5, 1.5, size=(50, 3)):
-        assert so3.quat_distance(fk_quat_scalar(cfg, q), gimbal.fk_quat(q)) < 1e-12
 
 
 def test_servo_lag_time_xm430():
@@ -237,7 +231,7 @@ def test_track_follows_stale_targets_to_a_stop(cfg, gimbal):
         res = track(ctl, live, timeout=10.0, max_time=1.5)
         q = bus.read_state().positions
     assert res.cycles > 100
-    assert so3.quat_distance(fk_quat_scalar(cfg, q), goal) < math.radians(1.0)
+    assert so3.quat_distance(gimbal.fk_quat_scalar(q), goal) < math.radians(1.0)
 
 
 def test_start_outside_limits(cfg, gimbal):
