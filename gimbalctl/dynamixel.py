@@ -87,7 +87,7 @@ from .errors import (BusError, BusTimeoutError, ConfigError, InputError, LimitEr
 __all__ = [
     "DynamixelBus", "DynamixelPort", "Found", "scan", "model_name", "SDK_BAUDS", "SERVO_BAUDS",
     "BAUD_CODES", "latency_timer_path", "set_latency_timer", "FAST_READ_MIN_FIRMWARE",
-    "ServoInfo", "parse_ids", "serial_ports",
+    "ServoInfo", "parse_ids", "serial_ports", "check_baud",
 ]
 
 log = logging.getLogger("gimbalctl.dynamixel")
@@ -171,7 +171,8 @@ def _opt_bool(options: dict[str, Any], key: str, default: bool) -> bool:
     raise InputError(f"dxl:// option {key}={v!r}: expected 1 or 0 (true/false)")
 
 
-def _check_baud(baud: int, where: str) -> int:
+def check_baud(baud: int, where: str) -> int:
+    """``baud`` if dynamixel-sdk can open it and X-series servos speak it; else InputError naming ``where``."""
     if baud not in BAUD_CODES:
         raise InputError(f"{where}: baud {baud} is not an X-series rate; expected one of "
                          f"{', '.join(map(str, BAUD_CODES))}")
@@ -288,7 +289,7 @@ class DynamixelPort:
                  retries: int = 2):
         self.path = path
         self.retries = retries           # extra attempts of a read or write without a reply
-        self.baud = _check_baud(int(baud), f"dxl://{path}")
+        self.baud = check_baud(int(baud), f"dxl://{path}")
         self.latency_ms = latency_ms
         self.latency_note = ""
         self.timeout_ms = timeout_ms

@@ -62,15 +62,15 @@ def _port_and_baud(spec: str) -> tuple[str, int | None]:
 
 
 def cmd_scan(args: argparse.Namespace) -> int:
-    from ..dynamixel import SERVO_BAUDS, _check_baud, parse_ids, scan
+    from ..dynamixel import SERVO_BAUDS, check_baud, parse_ids, scan
 
     port, url_baud = _port_and_baud(args.port)
     if args.all_bauds:
         bauds = list(SERVO_BAUDS)
     elif args.baud is not None:
-        bauds = [_check_baud(args.baud, "--baud")]
+        bauds = [check_baud(args.baud, "--baud")]
     elif url_baud is not None:
-        bauds = [_check_baud(url_baud, "--port")]
+        bauds = [check_baud(url_baud, "--port")]
     else:
         bauds = list(DEFAULT_SCAN_BAUDS)
     ids = parse_ids(args.ids)
