@@ -294,7 +294,8 @@ class ServoBus(ABC):
         self._check_open()
         for j in (joints if joints is not None else range(3)):
             self._reboot(self._joint(j).id)
-        self._torque = False
+        if joints is None or len({self._joint(j).id for j in joints}) == 3:
+            self._torque = False    # a partial reboot leaves the others on: close() still switches them off
 
     def _joint(self, joint: int | str):  # -> JointConfig
         if isinstance(joint, str):

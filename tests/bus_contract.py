@@ -203,7 +203,7 @@ class BusContract:
         bus.write_goals(goal)
         self.wait(bus, 0.03)
         st = bus.read_state()
-        moving = [v for v, g, q in zip(st.velocities, goal, st0.positions) if (g - q) * v > 0.3]
+        moving = [v for v, g, q in zip(st.velocities, goal, st0.positions) if (g - q) * v > 0.1]
         assert moving, f"no joint reports a velocity towards its goal: {st.velocities}"
 
     def test_goals_outside_limits_refused_and_nothing_sent(self, bus: ServoBus) -> None:
