@@ -29,7 +29,7 @@ from .errors import BusError, InputError, LimitError
 
 __all__ = [
     "ServoBus", "ServoState", "Clock", "WallClock", "open_bus", "register_backend", "backends",
-    "rad_to_ticks", "ticks_to_rad", "VELOCITY_UNIT", "parse_bus_url", "ADDR",
+    "rad_to_ticks", "ticks_to_rad", "VELOCITY_UNIT", "parse_bus_url", "ADDR", "pop_float", "pop_bool",
 ]
 
 RAD_PER_TICK = 2.0 * math.pi / TICKS_PER_REV
@@ -342,10 +342,30 @@ def open_bus(url: str, config: GimbalConfig, **options: Any) -> ServoBus:
     return bus.open()
 
 
-def options_float(options: Mapping[str, Any], key: str, default: float) -> float:
-    """A numeric URL/keyword option, with an error naming it."""
-    v = options.get(key, default)
+def pop_float(options: dict[str, Any], key: str, default: float | None, scheme: str,
+              lo: float = -math.inf, hi: float = math.inf) -> float | None:
+    """Remove and return a numeric URL/keyword option (None stays None); errors name it and the range."""
+    v = options.pop(key, default)
+    if v is None:
+        return None
+    rng = "" if (lo, hi) == (-math.inf, math.inf) else f" in {lo:g}..{hi:g}"
     try:
-        return float(v)
+        x = float(v)
     except (TypeError, ValueError):
-        raise InputError(f"bus option {key}={v!r}: expected a number") from None
+        raise InputError(f"{scheme}:// option {key}={v!r}: expected a number{rng}") from None
+    if not (math.isfinite(x) and lo <= x <= hi):
+        raise InputError(f"{scheme}:// option {key}={x:g}: expected a finite number{rng}")
+    return x
+
+
+def pop_bool(options: dict[str, Any], key: str, default: bool, scheme: str) -> bool:
+    """Remove and return a boolean URL/keyword option: 1/0, true/false, yes/no, on/off."""
+    v = options.pop(key, default)
+    if isinstance(v, bool):
+        return v
+    s = str(v).strip().lower()
+    if s in ("1", "true", "yes", "on"):
+        return True
+    if s in ("0", "false", "no", "off"):
+        return False
+    raise InputError(f"{scheme}:// option {key}={v!r}: expected 1 or 0 (true/false)")

@@ -79,7 +79,7 @@ import dynamixel_sdk as sdk
 from dynamixel_sdk import port_handler as sdk_port_handler
 
 from . import protocol2 as p2
-from .bus import ADDR, Clock, ServoBus, WallClock
+from .bus import ADDR, Clock, ServoBus, WallClock, pop_bool, pop_float
 from .config import CENTER_TICK, SERVO_MODELS, GimbalConfig
 from .errors import (BusError, BusTimeoutError, ConfigError, InputError, LimitError, ProtocolError,
                      ServoFault, decode_hardware_error)
@@ -147,28 +147,11 @@ def _opt_int(options: dict[str, Any], key: str, default: int, lo: int, hi: int) 
 
 def _opt_float(options: dict[str, Any], key: str, default: float | None, lo: float,
                hi: float) -> float | None:
-    v = options.pop(key, default)
-    if v is None:
-        return None
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        raise InputError(f"dxl:// option {key}={v!r}: expected a number in {lo}..{hi}") from None
-    if not (math.isfinite(x) and lo <= x <= hi):
-        raise InputError(f"dxl:// option {key}={x}: expected {lo}..{hi}")
-    return x
+    return pop_float(options, key, default, "dxl", lo, hi)
 
 
 def _opt_bool(options: dict[str, Any], key: str, default: bool) -> bool:
-    v = options.pop(key, default)
-    if isinstance(v, bool):
-        return v
-    s = str(v).strip().lower()
-    if s in ("1", "true", "yes", "on"):
-        return True
-    if s in ("0", "false", "no", "off"):
-        return False
-    raise InputError(f"dxl:// option {key}={v!r}: expected 1 or 0 (true/false)")
+    return pop_bool(options, key, default, "dxl")
 
 
 def check_baud(baud: int, where: str) -> int:

@@ -23,7 +23,7 @@ import struct
 import time
 from typing import Any, Sequence
 
-from gimbalctl.bus import ADDR, Clock, ServoBus
+from gimbalctl.bus import ADDR, Clock, ServoBus, pop_bool, pop_float
 from gimbalctl.config import GimbalConfig
 from gimbalctl.errors import BusError, InputError, ProtocolError, ServoFault
 
@@ -73,23 +73,11 @@ class SimClock(Clock):
 
 
 def _opt_bool(options: dict[str, Any], key: str, default: bool) -> bool:
-    v = options.pop(key, default)
-    if isinstance(v, bool):
-        return v
-    s = str(v).strip().lower()
-    if s in ("1", "true", "yes", "on"):
-        return True
-    if s in ("0", "false", "no", "off"):
-        return False
-    raise InputError(f"sim:// option {key}={v!r}: expected 0 or 1")
+    return pop_bool(options, key, default, "sim")
 
 
 def _opt_float(options: dict[str, Any], key: str, default: float) -> float:
-    v = options.pop(key, default)
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        raise InputError(f"sim:// option {key}={v!r}: expected a number") from None
+    return pop_float(options, key, default, "sim")  # type: ignore[return-value]
 
 
 class SimBus(ServoBus):
