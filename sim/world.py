@@ -120,6 +120,15 @@ class World:
             fw.attach(self._sampler(i), self._clock_fn)
         self._sync_damping()
         mujoco.mj_forward(m, self.data)
+        # Nothing reads the sensors while stepping (servos sample qpos/qvel; payload_quat and
+        # payload_rate run mj_forward on demand), so they are not evaluated every step: ~10-30 %
+        # of the step time on this small model.
+        self._sensor_bit = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+        m.opt.disableflags |= self._sensor_bit
+        # Constraint islands pay off for many bodies; for one 3-joint chain the discovery is pure
+        # overhead (~10 % of a step). The constraint problem solved is the same.
+        if hasattr(mujoco.mjtDisableBit, "mjDSBL_ISLAND"):
+            m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ISLAND)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -213,9 +222,17 @@ class World:
         self._mj.mj_forward(self.model, self.data)
         self._law_cache = [None, None, None]
 
+    def _forward_with_sensors(self) -> None:
+        opt = self.model.opt
+        opt.disableflags &= ~self._sensor_bit
+        try:
+            self._mj.mj_forward(self.model, self.data)
+        finally:
+            opt.disableflags |= self._sensor_bit
+
     def payload_quat(self) -> np.ndarray:
         """Payload orientation (w, x, y, z), w ≥ 0, in the base frame (the framequat sensor), now."""
-        self._mj.mj_forward(self.model, self.data)
+        self._forward_with_sensors()
         if self._quat_sensor is None:
             raise ConfigError("the MJCF model has no framequat sensor for the payload", key="gimbal.mjcf")
         q = np.array(self.data.sensordata[self._quat_sensor:self._quat_sensor + 4])
@@ -224,7 +241,7 @@ class World:
 
     def payload_rate(self) -> np.ndarray:
         """Payload angular velocity (rad/s) in the payload frame (the gyro sensor), now."""
-        self._mj.mj_forward(self.model, self.data)
+        self._forward_with_sensors()
         if self._gyro_sensor is None:
             raise ConfigError("the MJCF model has no gyro sensor for the payload", key="gimbal.mjcf")
         return np.array(self.data.sensordata[self._gyro_sensor:self._gyro_sensor + 3])
