@@ -989,7 +989,9 @@ class DynamixelBus(ServoBus):
 
     def _close_port(self) -> None:
         try:
-            if self.port.is_open and self._maybe_torque:
+            # keep_torque_on_close: `gimbalctl torque on`, stop action "hold" — the servos keep holding
+            # their goal after the process ends (the watchdog is disarmed below so it does not trip)
+            if self.port.is_open and self._maybe_torque and not self.keep_torque_on_close:
                 for sid in self._ids:       # best effort: whatever the base class believes
                     try:
                         self.port.write(sid, ADDR.TORQUE_ENABLE, 1, 0)
@@ -997,7 +999,7 @@ class DynamixelBus(ServoBus):
                         pass
                 self._maybe_torque = False
             if self.port.is_open and self.watchdog_ms:
-                for sid in self._ids:       # torque is off: leave the servos with the watchdog off
+                for sid in self._ids:       # leave the servos with the watchdog off
                     try:
                         self.port.write(sid, ADDR.BUS_WATCHDOG, 1, 0, retries=0)
                     except BusError:

@@ -119,3 +119,16 @@ def test_bad_input_never_opens_the_bus(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "pitch" in err
     assert not (tmp_path / "r.csv").exists()
+
+
+@pytest.mark.parametrize("argv", [["torque", "on"], ["point", "--euler", "ZYX:20,30,0", "--degrees", "--stop", "hold"]])
+def test_hold_outlasts_the_command_on_dxl(argv, capsys):
+    """`torque on` and the stop action `hold` leave the servos holding after the process ends."""
+    with emulator.Emulator(CFG) as emu:
+        assert main([*argv, "--bus", _url(emu)]) == 0
+        with emu.lock:
+            torque = [fw.regs[64] for fw in emu.world.servos]
+        assert torque == [1, 1, 1]
+        assert main(["torque", "off", "--bus", _url(emu)]) == 0
+        with emu.lock:
+            assert [fw.regs[64] for fw in emu.world.servos] == [0, 0, 0]
