@@ -314,8 +314,8 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
     if baud not in bauds:
         raise b.err("baud", f"expected one of {', '.join(map(str, bauds))}, got {baud}")
     rate = b.number("rate_hz", 200.0)
-    if not 1.0 <= rate <= 2000.0:
-        raise b.err("rate_hz", f"control rate must be within 1..2000 Hz, got {rate}")
+    if not 10.0 <= rate <= 2000.0:
+        raise b.err("rate_hz", f"control rate must be within 10..2000 Hz, got {rate}")
     latency = b.get("latency_timer_ms", int, 1)
     if not 1 <= latency <= 16:
         raise b.err("latency_timer_ms", f"expected 1..16, got {latency}")

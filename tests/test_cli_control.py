@@ -191,3 +191,34 @@ def test_track_udp(tmp_path):
     assert p.returncode == 0, p.stderr
     assert "not valid JSON" in p.stderr
     assert so3.quat_distance(_final_orientation(rec), want) < math.radians(1.0)
+
+
+def test_feasibility_is_judged_densely_whatever_the_rate(tmp_path, capsys):
+    fast = tmp_path / "fast.csv"
+    fast.write_text("# euler: ZYX\nt,yaw_deg,pitch_deg,roll_deg\n0,0,0,0\n0.3,170,0,0\n")
+    assert main(["check", str(fast), "--rate", "1"]) == 2           # 2 samples would look harmless
+    assert "NOT playable" in capsys.readouterr().out
+    assert main(["play", str(fast), "--rate", "20"]) == 2
+    assert main(["play", str(fast), "--rate", "1"]) == 2
+    assert "control rate of 10 to 2000 Hz" in capsys.readouterr().err
+
+
+def test_too_long_to_check_is_refused_cleanly(tmp_path, capsys):
+    huge = tmp_path / "huge.csv"
+    huge.write_text("t,qw,qx,qy,qz\n0,1,0,0,0\n1e9,1,0,0,0\n")
+    for cmd in ("check", "play", "solve"):
+        extra = ["-o", str(tmp_path / "j.csv")] if cmd == "solve" else []
+        assert main([cmd, str(huge), *extra]) == 2
+        assert "split the trajectory" in capsys.readouterr().err
+
+
+def test_generic_euler_columns_with_degrees(tmp_path, capsys):
+    f = tmp_path / "e.csv"
+    f.write_text("# euler: ZYX\nt,e1,e2,e3\n0,0,0,0\n2,30,20,0\n")
+    assert main(["check", str(f)]) == 2
+    assert "--degrees" in capsys.readouterr().err
+    assert main(["check", str(f), "--degrees"]) == 0
+    rec = tmp_path / "r.csv"
+    assert main(["play", str(f), "--degrees", "--record", str(rec)]) == 0
+    want = so3.euler_to_quat(np.radians([30, 20, 0]), "ZYX")
+    assert so3.quat_distance(_final_orientation(rec), want) < math.radians(0.5)

@@ -181,7 +181,7 @@ CASES: list[tuple[str, Mut, str, str]] = [
     ("dup-id", _set("joints[2].id", 1), "joints[2].id", "duplicate joint id"),
     ("dup-name", _set("joints[2].name", "yaw"), "joints[2].name", "duplicate joint name"),
     ("baud", _set("bus.baud", 12345), "bus.baud", "expected one of 9600"),
-    ("rate", _set("bus.rate_hz", 5000), "bus.rate_hz", "1..2000 Hz"),
+    ("rate", _set("bus.rate_hz", 5000), "bus.rate_hz", "10..2000 Hz"),
     ("latency", _set("bus.latency_timer_ms", 0), "bus.latency_timer_ms", "1..16"),
     ("watchdog", _set("bus.watchdog_ms", 5), "bus.watchdog_ms", "0 (off) or 20..2540"),
     ("stop", _set("stop.on_exit", "explode"), "stop.on_exit", "torque_off, hold, park"),

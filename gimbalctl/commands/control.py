@@ -23,9 +23,11 @@ from ..config import GimbalConfig, load_config, resolve_config
 from ..controller import Controller, ControllerOptions, LiveTarget, RunResult, print_progress, track
 from ..errors import InfeasibleError, InputError, UnreachableError
 from ..kinematics import Gimbal, Report, check_path, retime
+from .kinematics import add_file_options, check_rate
 from ..telemetry import Recorder, plot_recording, read_recording
 
 _CONFIG_HELP = "gimbal config: a TOML path or a shipped config name (default: yaw-pitch-roll)"
+MIN_RATE = 10.0    # Hz: below this the goals become a staircase the servos chase at full speed
 
 
 # --------------------------------------------------------------------------- sources
@@ -95,15 +97,12 @@ def register(sub: Any) -> None:
                                    "with the check report (exit 2) unless --retime.")
     p.add_argument("trajectory", metavar="TRAJ", help="trajectory file (.csv, .tum/.txt, .json)")
     _moving(p)
-    p.add_argument("--euler", metavar="SEQ", default=None, help="Euler sequence of the file's angle columns")
+    add_file_options(p)
     p.add_argument("--rate-scale", type=float, default=1.0, metavar="X", help="play X times faster (default 1)")
     p.add_argument("--loop", action="store_true", help="play again and again until Ctrl-C")
     p.add_argument("--start-at", type=float, default=0.0, metavar="T", help="start T seconds into the trajectory")
     p.add_argument("--check-only", action="store_true", help="print the check report and exit (0: playable)")
     p.add_argument("--retime", action="store_true", help="slow an infeasible trajectory down where needed")
-    p.add_argument("--winding", choices=("short", "follow"), default="short",
-                   help="turns over 180° between keyframes: the short way (default) or the way the "
-                        "keyframes wind (e.g. Euler yaw 0, 270)")
     p.set_defaults(func=run_play)
 
     p = sub.add_parser("point", help="a smooth geodesic move to one orientation",
@@ -176,8 +175,8 @@ def _options(args: argparse.Namespace, cfg: GimbalConfig, **kw: Any) -> Controll
         if not (0.0 <= lead <= 0.5):
             raise InputError(f"--lead: expected 0 to 0.5 s, got {lead}")
     rate = args.rate
-    if rate is not None and not (1.0 <= rate <= 2000.0):
-        raise InputError(f"--rate: expected 1 to 2000 Hz, got {rate}")
+    if rate is not None and not (MIN_RATE <= rate <= 2000.0):
+        raise InputError(f"--rate: expected a control rate of {MIN_RATE:g} to 2000 Hz, got {rate:g}")
     show = args.progress if args.progress is not None else sys.stderr.isatty()
     return ControllerOptions(rate_hz=rate, lead=lead, stop=args.stop,
                              progress=print_progress() if show else None, **kw)
@@ -227,7 +226,9 @@ def _run(args: argparse.Namespace, cfg: GimbalConfig, gimbal: Gimbal, url: str, 
 
 def _check(gimbal: Gimbal, traj: Any, rate: float, scale: float, name: str,
            winding: str = "short") -> tuple[Report, np.ndarray, np.ndarray]:
-    t, quats = traj.sample(rate * scale, winding=winding)
+    """Feasibility of playing ``traj`` at ``scale``× speed, judged on samples at least
+    MIN_CHECK_HZ dense in playback time (whatever the control rate)."""
+    t, quats = traj.sample(check_rate(traj, rate, scale), winding=winding)
     try:
         J = gimbal.solve_path_quat(quats)
     except UnreachableError as e:
@@ -244,7 +245,8 @@ def run_play(args: argparse.Namespace) -> int:
     cfg, gimbal, url = _config(args)
     if not (math.isfinite(args.rate_scale) and 0.01 <= args.rate_scale <= 100):
         raise InputError(f"--rate-scale: expected 0.01 to 100, got {args.rate_scale}")
-    traj = read_trajectory(args.trajectory, euler=args.euler)
+    traj = read_trajectory(args.trajectory, euler=args.euler, degrees=args.degrees)
+    _options(args, cfg)                  # validate the loop options before any work
     if not (0.0 <= args.start_at <= traj.duration):
         raise InputError(f"--start-at: expected 0 to {traj.duration:.3f} s (the trajectory's duration), "
                          f"got {args.start_at}")

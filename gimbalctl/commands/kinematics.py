@@ -63,8 +63,38 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", "-c", metavar="C", default=None, help=_CONFIG_HELP)
     p.add_argument("--rate", type=float, metavar="HZ", default=None,
                    help="sample rate in Hz (default: the config's bus.rate_hz)")
+    add_file_options(p)
+
+
+def add_file_options(p: argparse.ArgumentParser) -> None:
+    """--euler/--degrees/--winding: how to read a trajectory file and join its keyframes."""
     p.add_argument("--euler", metavar="SEQ", default=None,
                    help="Euler sequence of the file's angle columns, when it has no '# euler:' line")
+    p.add_argument("--degrees", action="store_true", default=None,
+                   help="the file's angle columns without a _deg/_rad suffix are in degrees")
+    p.add_argument("--winding", choices=("short", "follow"), default="short",
+                   help="turns over 180° between keyframes: the short way (default) or the way the "
+                        "keyframes wind (e.g. Euler yaw 0, 270)")
+
+
+#: feasibility is judged on samples at least this dense, whatever the output or control rate:
+#: a coarse grid would hide the joint speed between its samples
+MIN_CHECK_HZ = 200.0
+#: at most this many samples per check (memory: about 1 kB each while solving and checking)
+MAX_SAMPLES = 5_000_000
+
+
+def check_rate(traj: Any, rate: float, scale: float = 1.0) -> float:
+    """The sample rate (Hz of trajectory time) to check ``traj`` at, played at ``rate`` Hz × ``scale``.
+
+    Refuses (InputError) a trajectory too long to check, naming the limit."""
+    r = max(rate, MIN_CHECK_HZ) * scale
+    n = traj.duration * r
+    if n > MAX_SAMPLES:
+        raise InputError(f"{traj.source or 'trajectory'}: {traj.duration:g} s at {r:g} Hz is "
+                         f"{n:.3g} samples, more than the {MAX_SAMPLES:,} one check handles; "
+                         "split the trajectory into shorter files")
+    return r
 
 
 def _load(args: argparse.Namespace) -> tuple[GimbalConfig, Gimbal, Any, float]:
@@ -75,13 +105,14 @@ def _load(args: argparse.Namespace) -> tuple[GimbalConfig, Gimbal, Any, float]:
     rate = cfg.bus.rate_hz if args.rate is None else float(args.rate)
     if not (math.isfinite(rate) and 0 < rate <= 100_000):
         raise InputError(f"--rate: expected a rate in Hz within (0, 100000], got {args.rate!r}")
-    traj = read_trajectory(args.trajectory, euler=args.euler)
+    traj = read_trajectory(args.trajectory, euler=args.euler, degrees=args.degrees)
+    check_rate(traj, rate)
     return cfg, gimbal, traj, rate
 
 
-def _solve(gimbal: Gimbal, traj: Any, rate: float, name: str
+def _solve(gimbal: Gimbal, traj: Any, rate: float, name: str, winding: str = "short"
            ) -> tuple[np.ndarray, np.ndarray | None, UnreachableError | None]:
-    t, quats = traj.sample(rate)
+    t, quats = traj.sample(rate, winding=winding)
     try:
         return t, gimbal.solve_path_quat(quats), None
     except UnreachableError as e:
@@ -111,11 +142,18 @@ def _write_csv(path: str, names: tuple[str, ...], t: np.ndarray, J: np.ndarray) 
 def run_solve(args: argparse.Namespace) -> int:
     cfg, gimbal, traj, rate = _load(args)
     name = args.trajectory
-    t, J, err = _solve(gimbal, traj, rate, name)
+    t, J, err = _solve(gimbal, traj, rate, name, args.winding)
     if err is not None:
         raise err   # with or without --retime: no time law reaches an unreachable orientation
     assert J is not None
-    rep = check_path(gimbal, t, J)
+    crate = check_rate(traj, rate)
+    if crate > rate:     # judge feasibility on a dense grid; the output stays at --rate
+        tc, Jc, err = _solve(gimbal, traj, crate, name, args.winding)
+        if err is not None:
+            raise err
+        rep = check_path(gimbal, tc, Jc)
+    else:
+        rep = check_path(gimbal, t, J)
     info = sys.stderr if args.output == "-" else sys.stdout
     if rep.ok:
         _write_csv(args.output, gimbal.names, t, J)
@@ -127,7 +165,7 @@ def run_solve(args: argparse.Namespace) -> int:
             f"{name}: infeasible for {cfg.name}:\n" + _violations_text(rep)
             + "\n(use --retime to slow it down where needed, or gimbalctl check for the full report)",
             report=rep)
-    spline = traj.spline(boundary="rest")
+    spline = traj.spline(boundary="rest", winding=args.winding)
     t0 = float(t[0])
     r = retime(gimbal, lambda tau: spline.orientation(t0 + tau), rep.duration, rate)
     _write_csv(args.output, gimbal.names, t0 + r.times, r.joints)
@@ -147,18 +185,19 @@ def _violations_text(rep: Report) -> str:
 
 def run_check(args: argparse.Namespace) -> int:
     cfg, gimbal, traj, rate = _load(args)
-    t, J, err = _solve(gimbal, traj, rate, args.trajectory)
+    rate = check_rate(traj, rate)        # dense enough to see the joint speeds between samples
+    t, J, err = _solve(gimbal, traj, rate, args.trajectory, args.winding)
     if err is not None:
         # report what can be known: the path up to the unreachable sample
         n = err.index or 0
-        rep = check_path(gimbal, t[:n], _prefix(gimbal, traj, rate, n)) if n >= 1 else \
+        rep = check_path(gimbal, t[:n], _prefix(gimbal, traj, rate, n, args.winding)) if n >= 1 else \
             check_path(gimbal, t[:0], np.zeros((0, 3)))
         rep = Report(float(t[-1] - t[0]), len(t), rep.peaks, rep.violations, rep.keyholes,
                      unreachable=str(err), unreachable_time=err.time, unreachable_joint=err.joint,
                      jumps=rep.jumps)
     else:
         assert J is not None
-        rep = _with_jumps(gimbal, traj, t, J, check_path(gimbal, t, J))
+        rep = _with_jumps(gimbal, traj, t, J, check_path(gimbal, t, J), args.winding)
     if args.json:
         d = rep.to_dict()
         d = {"trajectory": args.trajectory, "config": cfg.name, "rate_hz": rate, **d}
@@ -170,10 +209,11 @@ def run_check(args: argparse.Namespace) -> int:
     return 0 if rep.ok else 2
 
 
-def _with_jumps(gimbal: Gimbal, traj: Any, t: np.ndarray, J: np.ndarray, rep: Report) -> Report:
+def _with_jumps(gimbal: Gimbal, traj: Any, t: np.ndarray, J: np.ndarray, rep: Report,
+                winding: str = "short") -> Report:
     """Add the discontinuities found on the continuous spline (those hidden inside a keyhole
     between samples too)."""
-    spline = traj.spline(boundary="rest")
+    spline = traj.spline(boundary="rest", winding=winding)
     found = find_jumps(gimbal, spline.orientation, t, J)
     extra = []
     for j in found:
@@ -186,8 +226,8 @@ def _with_jumps(gimbal: Gimbal, traj: Any, t: np.ndarray, J: np.ndarray, rep: Re
     return dataclasses.replace(rep, jumps=jumps)
 
 
-def _prefix(gimbal: Gimbal, traj: Any, rate: float, n: int) -> np.ndarray:
-    _, quats = traj.sample(rate)
+def _prefix(gimbal: Gimbal, traj: Any, rate: float, n: int, winding: str = "short") -> np.ndarray:
+    _, quats = traj.sample(rate, winding=winding)
     return gimbal.solve_path_quat(quats[:n])
 
 
