@@ -200,6 +200,7 @@ class Controller:
         self.q_cmd: list[float] = [0.0, 0.0, 0.0]
         self.v_cmd: list[float] = [0.0, 0.0, 0.0]
         self.last_state: ServoState | None = None
+        self._t_run = 0.0          # bus-clock time the current run began (recording time base)
         self._fk: Callable[[Sequence[float]], Quat] = gimbal.fk_quat_scalar
 
     # ----------------------------------------------------------- helpers
@@ -214,9 +215,11 @@ class Controller:
                 if bits:
                     raise ServoFault(servo_id=j.id, bits=bits, joint=j.name)
 
-    def _cycle(self, t: float, q_goal: Sequence[float], target: Quat | None, deadline: float,
+    def _cycle(self, traj_t: float | None, q_goal: Sequence[float], target: Quat | None, deadline: float,
                res: RunResult, track: bool) -> ServoState:
-        """Write, read, record, pace. ``t`` is the time stamp written to the recording."""
+        """Write, read, record. ``traj_t``: source time of this cycle (None outside the trajectory:
+        start move, settling, braking, parking); the recording's ``t_s`` is bus-clock time since the
+        run began, so it always increases."""
         t0 = time.perf_counter()
         q_goal = self._clamp(q_goal)
         self.bus.write_goals(q_goal)
@@ -238,7 +241,8 @@ class Controller:
             fault = "; ".join(f"servo {j.id} ({j.name}) 0x{b:02X} {'+'.join(decode_hardware_error(b))}"
                               for j, b in zip(self.config.joints, e) if b)
         if self.recorder is not None:
-            self.recorder.record(t, tgt, q_goal, st.positions, st.velocities, err, cyc, overrun, fault)
+            self.recorder.record(self.clock.now() - self._t_run, tgt, q_goal, st.positions, st.velocities,
+                                 err, cyc, overrun, fault, traj_t)
         if fault:
             self._check_faults(st)
         return st
@@ -289,12 +293,12 @@ class Controller:
         while True:
             tau = self.clock.now() - t_start
             q = mv.at(tau)
-            self._cycle(t_offset + tau, q, None, deadline, res, track=False)
+            self._cycle(None, q, None, deadline, res, track=False)
             self.v_cmd = [(a - b) * self.rate for a, b in zip(q, prev)]
             self.q_cmd, prev = list(q), q
+            deadline = self._pace(deadline)    # also after the last cycle: the next phase starts dt later
             if tau >= mv.duration:
                 break
-            deadline = self._pace(deadline)
 
     def decelerate(self, res: RunResult) -> None:
         """Bring the commanded joints to rest within the acceleration limits."""
@@ -308,7 +312,7 @@ class Controller:
                 dv = min(abs(v[i]), amax[i] * self.dt)
                 v[i] -= math.copysign(dv, v[i])
                 q[i] = min(max(q[i] + v[i] * self.dt, self.lo[i]), self.hi[i])
-            self._cycle(self.clock.now(), q, None, deadline, res, track=False)
+            self._cycle(None, q, None, deadline, res, track=False)
             self.q_cmd, self.v_cmd = list(q), list(v)
             deadline = self._pace(deadline)
 
@@ -359,7 +363,7 @@ class Controller:
         and close the recording."""
         res = RunResult()
         wall0 = time.perf_counter()
-        t_begin = self.clock.now()
+        t_begin = self._t_run = self.clock.now()
         restore = self._install_sigterm()
         try:
             try:
@@ -448,7 +452,7 @@ class Controller:
         t0 = self.clock.now()
         deadline = t0 + self.dt
         while self.clock.now() - t0 < self.opt.settle_s:
-            self._cycle(source.duration + self.clock.now() - t0, q, tgt, deadline, res, track=False)
+            self._cycle(None, q, tgt, deadline, res, track=False)
             self.v_cmd = [(a - b) * self.rate for a, b in zip(q, self.q_cmd)]
             self.q_cmd = list(q)
             deadline = self._pace(deadline)
@@ -535,10 +539,12 @@ class LiveTarget:
         self._t = -math.inf
         self.closed = False
         self.received = 0
+        self.where = ""
 
-    def set(self, q: Quat) -> None:
+    def set(self, q: Quat, where: str = "") -> None:
+        """A new target; ``where`` (e.g. "stdin:12") names its origin in messages."""
         with self._lock:
-            self._q, self._t = q, time.perf_counter()
+            self._q, self._t, self.where = q, time.perf_counter(), where
             self.received += 1
 
     def get(self) -> tuple[Quat | None, float]:
@@ -551,16 +557,21 @@ class LiveTarget:
 
 
 def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: float = math.inf,
-          on_unreachable: Callable[[Exception], None] | None = None) -> RunResult:
+          on_unreachable: Callable[[Exception, str], None] | None = None) -> RunResult:
     """Follow a live stream of orientations within velocity and acceleration limits.
 
     Each new target is decomposed nearest the previous *target* joints (continuity),
     then a :class:`JointFollower` moves the goal towards it. A target older than
-    ``timeout`` s is dropped: the gimbal brakes to a stop and holds. The run ends when
-    the input is closed and the gimbal is at rest, after ``max_time`` s, or on Ctrl-C.
+    ``timeout`` s is dropped: the gimbal brakes to a stop and holds. An unreachable
+    target is reported through ``on_unreachable(error, where)`` and ignored. The run ends
+    when the input is closed and the gimbal is at rest, after ``max_time`` s, or on Ctrl-C.
+    The recorded orientation and tracking error are the follower's command (which
+    deliberately lags a jumping target within the limits) against the measured pose.
     """
     if not ctl.clock.realtime:
         ctl.clock = PacedClock(ctl.clock)
+
+    lead = ctl.lead       # the same lag compensation as playback, on the follower's velocity
 
     def body(res: RunResult, t_begin: float) -> None:
         q0 = ctl.start()
@@ -576,17 +587,19 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
                         q_target = tuple(ctl.gimbal.solve_quat(q, q_target))  # type: ignore[assignment]
                     except GimbalError as e:      # unreachable: report, keep the last target
                         if on_unreachable is not None:
-                            on_unreachable(e)
+                            on_unreachable(e, live.where)
                     last_q = q
-                tgt: Quat | None = q
+                following = True
             else:
                 q_target = tuple(fol.q)  # type: ignore[assignment]  # stale: stop here
-                tgt = None
+                following = False
                 if live.closed and all(abs(v) < 1e-6 for v in fol.v):
                     break
-            goal = fol.step(q_target, ctl.dt)
-            ctl._cycle(ctl.clock.now() - t_begin, goal, tgt, deadline, res, track=tgt is not None)
-            ctl.q_cmd, ctl.v_cmd = list(goal), list(fol.v)
+            q = fol.step(q_target, ctl.dt)
+            v = fol.v
+            goal = ctl._clamp((q[0] + lead * v[0], q[1] + lead * v[1], q[2] + lead * v[2]))
+            ctl._cycle(None, goal, ctl._fk(q), deadline, res, track=following)
+            ctl.q_cmd, ctl.v_cmd = list(q), list(fol.v)
             deadline = ctl._pace(deadline)
 
     return ctl.guarded(body)

@@ -7,7 +7,9 @@ that fails still leaves every cycle it completed on disk.
 
 Columns (joint names come from the config, e.g. ``yaw``)::
 
-    t_s                     trajectory time, s (sim time on sim://, wall clock otherwise)
+    t_s                     time since the run began, s (bus clock: sim time on sim://, wall clock otherwise)
+    traj_t_s                trajectory (source) time of the cycle, s; empty outside the trajectory
+                            (smooth start, settling, braking, parking)
     target_qw..target_qz    commanded orientation, unit quaternion (w, x, y, z), base frame
     cmd_<joint>_deg         goal position sent to the servo, deg (servo angle, 0 = centre tick)
     meas_<joint>_deg        present position read back, deg
@@ -53,7 +55,7 @@ class Recorder:
             self._file.write("# gimbalctl recording\n")
             for k, v in (meta or {}).items():
                 self._file.write(f"# {k}: {v}\n")
-            self._file.write("# units: t_s s; target_q* unit quaternion w,x,y,z (base frame); *_deg degrees "
+            self._file.write("# units: t_s, traj_t_s s; target_q* unit quaternion w,x,y,z (base frame); *_deg degrees "
                              "(servo angle, 0 = centre tick 2048); vel_*_deg_s deg/s; err_deg degrees between "
                              "target and fk(measured); cycle_us microseconds; overrun 0/1; fault text\n")
             self._writer.writerow(self.header())
@@ -61,18 +63,19 @@ class Recorder:
 
     def header(self) -> list[str]:
         j = self.joint_names
-        return (["t_s", "target_qw", "target_qx", "target_qy", "target_qz"]
+        return (["t_s", "traj_t_s", "target_qw", "target_qx", "target_qy", "target_qz"]
                 + [f"cmd_{n}_deg" for n in j] + [f"meas_{n}_deg" for n in j]
                 + [f"vel_{n}_deg_s" for n in j] + ["err_deg", "cycle_us", "overrun", "fault"])
 
     def record(self, t: float, target: Sequence[float], cmd: Sequence[float], meas: Sequence[float],
-               vel: Sequence[float], err: float, cycle_s: float, overrun: bool, fault: str = "") -> None:
+               vel: Sequence[float], err: float, cycle_s: float, overrun: bool, fault: str = "",
+               traj_t: float | None = None) -> None:
         """One cycle. Angles in radians (written in degrees), times in seconds."""
         self.rows += 1
         if self._file is None:
             return
         self._writer.writerow(
-            [f"{t:.6f}"] + [f"{x:.9f}" for x in target]
+            [f"{t:.6f}", "" if traj_t is None else f"{traj_t:.6f}"] + [f"{x:.9f}" for x in target]
             + [f"{x * DEG:.5f}" for x in cmd] + [f"{x * DEG:.5f}" for x in meas]
             + [f"{x * DEG:.4f}" for x in vel] + [f"{err * DEG:.5f}", f"{cycle_s * 1e6:.1f}",
                                                   "1" if overrun else "0", fault])
@@ -146,7 +149,8 @@ def read_recording(path: str | Path) -> Recording:
         if len(cells) != len(header):
             raise TrajectoryError(f"expected {len(header)} columns, got {len(cells)}", file=str(p), line=lineno)
         try:
-            rows.append([float(c) if h != "fault" else 0.0 for c, h in zip(cells, header)])
+            rows.append([0.0 if h == "fault" else float(c) if c != "" else math.nan
+                         for c, h in zip(cells, header)])
         except ValueError:
             raise TrajectoryError("non-numeric value", file=str(p), line=lineno) from None
         f = cells[header.index("fault")]
@@ -177,16 +181,22 @@ def plot_recording(rec: Recording, out: str | Path, *, limits_deg_s: Sequence[fl
     axes[0].set_ylabel("joint angle [deg]")
     axes[0].legend(ncol=3, fontsize=8, loc="best")
     axes[1].plot(t, rec["err_deg"], color="tab:red", lw=1.0)
-    rms = float(np.sqrt(np.mean(rec["err_deg"] ** 2))) if len(rec) else float("nan")
+    e = rec["err_deg"]
+    if "traj_t_s" in rec.columns and np.isfinite(rec["traj_t_s"]).any():
+        e = e[np.isfinite(rec["traj_t_s"])]     # the trajectory part, as play's summary counts it
+        span = rec["t_s"][np.isfinite(rec["traj_t_s"])]
+        axes[1].axvspan(span.min(), span.max(), color="0.93", zorder=0, label="trajectory")
+    rms = float(np.sqrt(np.mean(e ** 2))) if len(e) else float("nan")
     axes[1].set_ylabel("orientation error [deg]")
-    axes[1].set_title(f"tracking error: RMS {rms:.2f}°, max {np.max(rec['err_deg'], initial=0):.2f}°", fontsize=9)
+    axes[1].set_title(f"tracking error over the trajectory: RMS {rms:.2f}°, max {np.max(e, initial=0):.2f}°",
+                      fontsize=9)
     for i, (n, c) in enumerate(zip(names, colors)):
         axes[2].plot(t, rec[f"vel_{n}_deg_s"], color=c, lw=1.0, label=n)
         if limits_deg_s is not None:
             axes[2].axhline(limits_deg_s[i], color=c, lw=0.8, ls=":")
             axes[2].axhline(-limits_deg_s[i], color=c, lw=0.8, ls=":")
     axes[2].set_ylabel("joint velocity [deg/s]")
-    axes[2].set_xlabel("time [s]")
+    axes[2].set_xlabel("time since the run began [s]")
     axes[2].legend(ncol=3, fontsize=8)
     fig.suptitle(title or rec.meta.get("trajectory", "gimbalctl recording"), fontsize=11)
     fig.tight_layout()

@@ -71,9 +71,10 @@ def test_play_start_at_and_rate_scale(tmp_path, capsys):
     assert main(["play", str(TRAJECTORIES / "lock-pass.csv"), "--start-at", "4", "--rate-scale", "2",
                  "--record", str(rec)]) == 0
     r = read_recording(rec)
-    assert r["t_s"].max() == pytest.approx(8.5 + 0.3, abs=0.05)     # trajectory time ends at 8.5 s, + settle
-    track = r["t_s"] >= 4.0
-    assert track.sum() * (1 / CFG.bus.rate_hz) == pytest.approx((8.5 - 4) / 2 + 0.3 * 2, rel=0.25)
+    tt = r["traj_t_s"][np.isfinite(r["traj_t_s"])]
+    assert tt.min() == pytest.approx(4.0, abs=0.02) and tt.max() == pytest.approx(8.5, abs=0.02)
+    assert len(tt) / CFG.bus.rate_hz == pytest.approx((8.5 - 4) / 2, rel=0.05)     # played 2× faster
+    assert (np.diff(r["t_s"]) > 0).all()
 
 
 @pytest.mark.parametrize("args", [["--euler", "ZYX:30,60,0", "--degrees"],
@@ -222,3 +223,22 @@ def test_generic_euler_columns_with_degrees(tmp_path, capsys):
     assert main(["play", str(f), "--degrees", "--record", str(rec)]) == 0
     want = so3.euler_to_quat(np.radians([30, 20, 0]), "ZYX")
     assert so3.quat_distance(_final_orientation(rec), want) < math.radians(0.5)
+
+
+def test_track_unreachable_target_is_named_and_ignored(tmp_path):
+    lines = [json.dumps({"euler": [10, 0, 0], "seq": "ZYX", "degrees": True}),
+             json.dumps({"euler": [0, 0, 150], "seq": "ZYX", "degrees": True})]     # roll limit ±90°
+    script = ("import sys, time\n"
+              f"for l in {lines!r}:\n"
+              "    print(l, flush=True); time.sleep(0.5)\n"
+              "time.sleep(0.5)\n")
+    feeder = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE)
+    p = subprocess.run([GIMBALCTL, "track", "--stdin", "--timeout", "5", "--record", str(tmp_path / "t.csv")],
+                       stdin=feeder.stdout, capture_output=True, text=True, timeout=60)
+    feeder.wait(10)
+    assert p.returncode == 0, p.stderr
+    assert "stdin:2: unreachable target" in p.stderr and "roll" in p.stderr
+    r = read_recording(tmp_path / "t.csv")
+    assert r["err_deg"].max() < 3.0          # the error is the command's, not the rejected target's (150°)
+    want = so3.euler_to_quat(np.radians([10, 0, 0]), "ZYX")
+    assert so3.quat_distance(_final_orientation(tmp_path / "t.csv"), want) < math.radians(1.0)

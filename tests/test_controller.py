@@ -80,6 +80,8 @@ def test_playback_through_gimbal_lock(cfg, gimbal, tmp_path):
     for j in cfg.joints:
         for col in (f"cmd_{j.name}_deg",):
             assert r[col].min() >= math.degrees(j.min) - 1e-6 and r[col].max() <= math.degrees(j.max) + 1e-6
+    assert (np.diff(r["t_s"]) > 0).all()                  # one time base, start to stop
+    assert np.nanmax(r["traj_t_s"]) == pytest.approx(traj.duration, abs=0.01)
     # it really passed the lock: pitch crossed 90°, with no joint jump
     assert r["cmd_pitch_deg"].max() > 90.0
     assert np.abs(np.diff(np.column_stack([r[f"cmd_{n}_deg"] for n in cfg.joint_names]), axis=0)).max() < 1.0
@@ -134,7 +136,8 @@ def test_interrupt_decelerates_and_switches_torque_off(cfg, gimbal, tmp_path):
     text = (tmp_path / "r.csv").read_text()
     assert "stopped: interrupted" in text
     r = read_recording(tmp_path / "r.csv")
-    assert r["t_s"].max() >= 1.0                          # cycles up to the interrupt are on disk
+    assert np.nanmax(r["traj_t_s"]) >= 0.99              # cycles up to the interrupt are on disk
+    assert (np.diff(r["t_s"]) > 0).all()                  # braking rows continue the time base
     v = np.abs(np.diff(r["cmd_yaw_deg"][-40:]))          # braking, not a jump
     assert v.max() * cfg.bus.rate_hz < 240
 
@@ -148,7 +151,7 @@ def test_servo_fault_mid_run_stops_safely(cfg, gimbal, tmp_path):
         assert e.value.servo_id == cfg.joints[1].id and e.value.bits & 0x20
         assert all(fw.regs[64] == 0 for fw in bus.world.servos)
     r = read_recording(tmp_path / "r.csv")
-    assert 1.1 < r["t_s"].max() < 1.3
+    assert 1.1 < np.nanmax(r["traj_t_s"]) < 1.3
     assert "overload" in (tmp_path / "r.csv").read_text()
 
 

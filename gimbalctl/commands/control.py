@@ -110,9 +110,10 @@ def register(sub: Any) -> None:
                                    "with a minimum-jerk time law; slowed down locally where a joint "
                                    "would exceed its limits (e.g. near gimbal lock).")
     g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--quat", metavar="W,X,Y,Z", help="unit quaternion, scalar first")
+    g.add_argument("--quat", metavar="W,X,Y,Z", help="unit quaternion, scalar first (negative first value: --quat=-1,0,0,0)")
     g.add_argument("--euler", metavar="SEQ:A,B,C", help="Euler angles, e.g. ZYX:30,60,0 (radians unless --degrees)")
-    g.add_argument("--look-at", metavar="X,Y,Z", help="point the optical (x) axis along this base-frame direction")
+    g.add_argument("--look-at", metavar="X,Y,Z", help="point the optical (x) axis along this base-frame direction "
+                   "(a negative first value needs '=': --look-at=-1,0,0)")
     p.add_argument("--degrees", action="store_true", help="--euler angles are in degrees")
     h = p.add_mutually_exclusive_group()
     h.add_argument("--duration", type=float, metavar="S", help="duration of the move in seconds")
@@ -162,6 +163,8 @@ def register(sub: Any) -> None:
 
 def _config(args: argparse.Namespace) -> tuple[GimbalConfig, Gimbal, str]:
     cfg = load_config(resolve_config(args.config))
+    if args.bus is not None and not args.bus.strip():
+        raise InputError("--bus: empty URL; expected e.g. sim:// or dxl:///dev/ttyUSB0?baud=4000000")
     return cfg, Gimbal.from_config(cfg), args.bus or cfg.bus.url
 
 
@@ -196,8 +199,10 @@ def _summary(res: RunResult, args: argparse.Namespace, cfg: GimbalConfig, what: 
     if getattr(args, "progress", None) or (args.progress is None and sys.stderr.isatty()):
         sys.stderr.write("\n")
     speed = res.duration / res.wall_time if res.wall_time > 0 else float("nan")
+    err = (f"tracking error RMS {res.rms_error_deg:.2f}°, max {res.max_error_deg:.2f}°" if res.errors
+           else "no tracking samples")
     print(f"{what}: {res.stopped_by} after {res.duration:.2f} s ({res.cycles} cycles, {res.overruns} overruns, "
-          f"{speed:.1f}× real time); tracking error RMS {res.rms_error_deg:.2f}°, max {res.max_error_deg:.2f}°")
+          f"{speed:.1f}× real time); {err}")
     if args.record:
         print(f"recording: {args.record}")
     if args.plot:
@@ -271,8 +276,10 @@ def run_play(args: argparse.Namespace) -> int:
         args.start_at = float(np.interp(args.start_at / s, r.tau, r.times))
         args.rate_scale = 1.0
     else:
-        raise InfeasibleError(f"{args.trajectory}: not playable on {cfg.name} as it is:\n{rep.summary()}\n"
-                              "(use --retime to slow it down where needed)", report=rep)
+        hint = ("(a joint limit forces a jump: no time law fixes that; change the path or the limits)"
+                if getattr(rep, "jumps", ()) else "(use --retime to slow it down where needed)")
+        raise InfeasibleError(f"{args.trajectory}: not playable on {cfg.name} as it is:\n{rep.summary()}\n{hint}",
+                              report=rep)
     return _run(args, cfg, gimbal, url, source, f"play {args.trajectory}",
                 {"trajectory": str(args.trajectory), "bus": url},
                 rate_scale=args.rate_scale, start_at=args.start_at, loop=args.loop)
@@ -288,11 +295,11 @@ def _point_source(gimbal: Gimbal, present_q: tuple[float, float, float], target:
 
     q_now = gimbal.fk_quat_scalar(present_q)
     gimbal.solve_quat(target, present_q)            # unreachable targets fail here, before moving
-    vmax = math.radians(max_speed_deg) if duration is None and max_speed_deg else None
     if duration is not None and not (math.isfinite(duration) and duration > 0):
-        raise InputError(f"--duration: expected a positive number of seconds, got {duration}")
-    if vmax is not None and not (0 < vmax <= math.radians(1000)):
-        raise InputError(f"--max-speed: expected 0 to 1000 deg/s, got {max_speed_deg}")
+        raise InputError(f"--duration: expected a positive number of seconds, got {duration:g}")
+    if duration is None and not (max_speed_deg is not None and 0 < max_speed_deg <= 1000):
+        raise InputError(f"--max-speed: expected more than 0 and at most 1000 deg/s, got {max_speed_deg}")
+    vmax = math.radians(max_speed_deg) if duration is None else None
     mv = point_to_point(q_now, target, duration=duration, max_velocity=vmax,
                         max_acceleration=None if vmax is None else 4.0 * vmax)
     note = ""
@@ -311,7 +318,7 @@ def _point_source(gimbal: Gimbal, present_q: tuple[float, float, float], target:
         # miss of the lock with a limited roll): go there in joint space instead
         return None, " (geodesic blocked by a joint limit near gimbal lock: moved in joint space)"
     src = RetimedSource(mv, 0.0, r.times, r.tau)
-    return src, f" (slowed down near gimbal lock: +{r.time_added:.2f} s)"
+    return src, f" (slowed down to keep the joints within their limits: +{r.time_added:.2f} s)"
 
 
 def _present(bus: Any) -> tuple[float, float, float]:
@@ -409,7 +416,7 @@ def _reader_stdin(live: LiveTarget, report: Callable[[str], None], current: Call
         if not line.strip():
             continue
         try:
-            live.set(parse_json_target(line, current()))
+            live.set(parse_json_target(line, current()), f"stdin:{n}")
         except InputError as e:
             report(f"stdin:{n}: {e} (skipped)")
     live.close()
@@ -432,7 +439,7 @@ def _reader_udp(sock: socket.socket, live: LiveTarget, report: Callable[[str], N
                 continue
             n += 1
             try:
-                live.set(parse_json_target(line, current()))
+                live.set(parse_json_target(line, current()), f"udp {peer[0]}:{peer[1]} message {n}")
             except InputError as e:
                 report(f"udp {peer[0]}:{peer[1]} message {n}: {e} (skipped)")
 
@@ -464,6 +471,8 @@ def run_track(args: argparse.Namespace) -> int:
     cfg, gimbal, url = _config(args)
     if not (0.01 <= args.timeout <= 60):
         raise InputError(f"--timeout: expected 0.01 to 60 s, got {args.timeout}")
+    if not args.max_time > 0:
+        raise InputError(f"--max-time: expected a positive number of seconds, got {args.max_time}")
     options = _options(args, cfg)
     options.progress = None
     live = LiveTarget()
@@ -485,7 +494,7 @@ def run_track(args: argparse.Namespace) -> int:
                 th = threading.Thread(target=_reader_stdin, args=(live, report, current), daemon=True)
             th.start()
             res = track(ctl, live, timeout=args.timeout, max_time=args.max_time,
-                        on_unreachable=lambda e: report(f"unreachable target: {e} (ignored)"))
+                        on_unreachable=lambda e, where: report(f"{where}: unreachable target: {e} (ignored)"))
     finally:
         stop.set()
         if sock is not None:
