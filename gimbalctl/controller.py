@@ -37,7 +37,8 @@ from typing import Callable, Protocol, Sequence
 
 from .bus import ServoBus, ServoState
 from .config import GimbalConfig, SERVO_MODELS
-from .errors import BusError, GimbalError, LimitError, ServoFault, decode_hardware_error
+from .errors import (BusError, BusTimeoutError, GimbalError, LimitError, ProtocolError, ServoFault,
+                     decode_hardware_error)
 from .telemetry import Recorder
 
 __all__ = ["Controller", "RunResult", "Source", "JointMove", "min_jerk_duration", "servo_lag_time",
@@ -153,6 +154,7 @@ class RunResult:
     stopped_by: str = "end"         # end | interrupt (Ctrl-C) | terminated (SIGTERM) | fault | error
     fault: str | None = None
     start_move_s: float = 0.0
+    missed_reads: int = 0           # replies lost or corrupted (and ridden out) during the run
     errors: list[float] = field(default_factory=list, repr=False)
 
     @property
@@ -170,6 +172,7 @@ class ControllerOptions:
     start_speed_scale: float = 0.5   # fraction of the joint limits used for the smooth start
     stop: str | None = None          # torque_off | hold | park
     settle_s: float = 0.3            # hold the final target this long before stopping
+    max_missed_reads: int = 3        # consecutive lost/corrupt replies tolerated before the run stops
     progress: Callable[[float, float, float], None] | None = None   # (t, fraction, err_deg)
 
 
@@ -201,6 +204,7 @@ class Controller:
         self.v_cmd: list[float] = [0.0, 0.0, 0.0]
         self.last_state: ServoState | None = None
         self._t_run = 0.0          # bus-clock time the current run began (recording time base)
+        self._missed = 0           # consecutive missed reads
         self._fk: Callable[[Sequence[float]], Quat] = gimbal.fk_quat_scalar
 
     # ----------------------------------------------------------- helpers
@@ -223,7 +227,19 @@ class Controller:
         t0 = time.perf_counter()
         q_goal = self._clamp(q_goal)
         self.bus.write_goals(q_goal)
-        st = self.bus.read_state()
+        missed = ""
+        try:
+            st = self.bus.read_state()
+            self._missed = 0
+        except (BusTimeoutError, ProtocolError) as e:
+            # One lost or corrupted reply is noise on a real bus: hold on for a few cycles with the
+            # last state (the goals still go out), then give up and stop safely.
+            self._missed += 1
+            res.missed_reads += 1
+            if self.last_state is None or self._missed > self.opt.max_missed_reads:
+                raise
+            st = self.last_state
+            missed = f"missed read ({e})"
         self.last_state = st
         meas_q = self._fk(st.positions)
         tgt = target if target is not None else self._fk(q_goal)
@@ -236,14 +252,14 @@ class Controller:
         res.overruns += overrun
         res.max_cycle_us = max(res.max_cycle_us, cyc * 1e6)
         e = st.errors
-        fault = ""
+        fault = missed
         if e[0] or e[1] or e[2]:
             fault = "; ".join(f"servo {j.id} ({j.name}) 0x{b:02X} {'+'.join(decode_hardware_error(b))}"
                               for j, b in zip(self.config.joints, e) if b)
         if self.recorder is not None:
             self.recorder.record(self.clock.now() - self._t_run, tgt, q_goal, st.positions, st.velocities,
                                  err, cyc, overrun, fault, traj_t)
-        if fault:
+        if fault and not missed:
             self._check_faults(st)
         return st
 

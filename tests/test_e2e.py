@@ -132,3 +132,23 @@ def test_hold_outlasts_the_command_on_dxl(argv, capsys):
         assert main(["torque", "off", "--bus", _url(emu)]) == 0
         with emu.lock:
             assert [fw.regs[64] for fw in emu.world.servos] == [0, 0, 0]
+
+
+def test_dropped_replies_are_ridden_out(tmp_path, capsys):
+    """10 % of servo 2's replies lost: the run completes, counting the misses; a dead servo still stops it."""
+    traj = _short_traj(tmp_path / "t.csv", duration=2.0)
+    rec_path = tmp_path / "rec.csv"
+    with emulator.Emulator(CFG, faults="drop:id=2:p=0.1", seed=1) as emu:
+        rc = main(["play", str(traj), "--bus", _url(emu).replace("timeout_ms=50", "timeout_ms=20"),
+                   "--record", str(rec_path)])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "missed reads" in out
+    rec = read_recording(rec_path)
+    assert any("missed read" in f for f in rec.faults)
+    with emulator.Emulator(CFG, faults="disconnect:id=2:at=1.5", seed=1) as emu:
+        rc = main(["play", str(traj), "--bus", _url(emu).replace("timeout_ms=50", "timeout_ms=20")])
+        with emu.lock:
+            torque = [fw.regs[64] for fw in emu.world.servos]
+    assert rc == 1 and "servo 2" in capsys.readouterr().err
+    assert torque[0] == 0 and torque[2] == 0          # the servos that still listen were switched off

@@ -201,8 +201,9 @@ def _summary(res: RunResult, args: argparse.Namespace, cfg: GimbalConfig, what: 
     speed = res.duration / res.wall_time if res.wall_time > 0 else float("nan")
     err = (f"tracking error RMS {res.rms_error_deg:.2f}°, max {res.max_error_deg:.2f}°" if res.errors
            else "no tracking samples")
-    print(f"{what}: {res.stopped_by} after {res.duration:.2f} s ({res.cycles} cycles, {res.overruns} overruns, "
-          f"{speed:.1f}× real time); {err}")
+    missed = f", {res.missed_reads} missed reads" if res.missed_reads else ""
+    print(f"{what}: {res.stopped_by} after {res.duration:.2f} s ({res.cycles} cycles, {res.overruns} overruns"
+          f"{missed}, {speed:.1f}× real time); {err}")
     if args.record:
         print(f"recording: {args.record}")
     if args.plot:
