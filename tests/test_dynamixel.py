@@ -454,10 +454,10 @@ def test_bad_options_are_input_errors(emu, config):
 
 def test_watchdog_outlasts_a_slow_control_period(emu):
     data = _config_data()
-    data["bus"]["rate_hz"] = 5.0                      # 200 ms between goals: 100 ms would trip
+    data["bus"]["rate_hz"] = 10.0                     # 100 ms between goals: a 100 ms watchdog would trip
     with open_bus(url(emu), parse_config(data, "slow.toml")) as bus:
-        assert bus.watchdog_ms == 600
-        assert [reg(emu, k, ADDR.BUS_WATCHDOG, 1) for k in range(3)] == [30, 30, 30]
+        assert bus.watchdog_ms == 300
+        assert [reg(emu, k, ADDR.BUS_WATCHDOG, 1) for k in range(3)] == [15, 15, 15]
 
 
 def test_latency_timer_set_via_sysfs(tmp_path, monkeypatch):
