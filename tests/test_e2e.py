@@ -152,3 +152,14 @@ def test_dropped_replies_are_ridden_out(tmp_path, capsys):
             torque = [fw.regs[64] for fw in emu.world.servos]
     assert rc == 1 and "servo 2" in capsys.readouterr().err
     assert torque[0] == 0 and torque[2] == 0          # the servos that still listen were switched off
+
+
+def test_reboot_clears_a_latched_fault(capsys):
+    with emulator.Emulator(CFG, faults="hwerror:id=3:bits=0x20:at=0") as emu:
+        time.sleep(0.1)
+        assert main(["torque", "on", "--bus", _url(emu)]) == 1
+        assert "overload" in capsys.readouterr().err
+        assert main(["reboot", "--joint", "roll", "--bus", _url(emu)]) == 0
+        assert "hardware errors now: none" in capsys.readouterr().out
+        assert main(["torque", "on", "--bus", _url(emu)]) == 0
+        assert main(["torque", "off", "--bus", _url(emu)]) == 0

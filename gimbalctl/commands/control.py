@@ -151,6 +151,14 @@ def register(sub: Any) -> None:
     p.add_argument("--bus", metavar="URL", default=None, help="servo bus (default: the config's)")
     p.set_defaults(func=run_torque)
 
+    p = sub.add_parser("reboot", help="reboot servos: the only way to clear a latched hardware error",
+                       description="Reboot the servos (all, or --joint NAME): clears a latched hardware "
+                                   "error such as an overload. Torque is off afterwards.")
+    p.add_argument("--joint", action="append", metavar="NAME", help="only this joint (repeatable)")
+    p.add_argument("--config", "-c", metavar="C", default=None, help=_CONFIG_HELP)
+    p.add_argument("--bus", metavar="URL", default=None, help="servo bus (default: the config's)")
+    p.set_defaults(func=run_reboot)
+
     p = sub.add_parser("plot", help="plot a recording", description="Commanded vs measured joint angles, "
                        "tracking error, joint velocities against their limits → PNG.")
     p.add_argument("recording", metavar="REC.csv")
@@ -406,6 +414,18 @@ def run_torque(args: argparse.Namespace) -> int:
             bus.torque(False)
     print(f"torque {args.state}")
     return 0
+
+
+def run_reboot(args: argparse.Namespace) -> int:
+    cfg = load_config(resolve_config(args.config))
+    joints = [cfg.joint(n).name for n in args.joint] if args.joint else None
+    with open_bus(args.bus or cfg.bus.url, cfg) as bus:
+        bus.reboot(joints)
+        errors = bus.read_state().errors
+    names = ", ".join(joints) if joints else "all joints"
+    left = [f"{j.name} 0x{e:02X}" for j, e in zip(cfg.joints, errors) if e]
+    print(f"rebooted {names}; hardware errors now: {', '.join(left) or 'none'}")
+    return 1 if left else 0
 
 
 # --------------------------------------------------------------------------- track
