@@ -39,12 +39,16 @@ def build_parser() -> argparse.ArgumentParser:
             register(sub)
     for sp in sub.choices.values():     # --debug also after the command name
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
+    p.set_defaults(_commands=sub.choices)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:      # say it with the sub-command's usage, not the top level's
+        cmd = getattr(args, "command", None)
+        (args._commands.get(cmd) if cmd else parser).error(f"unrecognized arguments: {' '.join(extra)}")
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)
         return 2
