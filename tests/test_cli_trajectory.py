@@ -136,3 +136,14 @@ def test_console_script_subprocess(tmp_path):
     assert bad.returncode == 2
     assert bad.stderr == "gimbalctl: error: bad.json:2: quaternion norm 2.23607 is not within 0.001 of 1\n"
     assert bad.stdout == ""
+
+
+def test_convert_refuses_to_overwrite_its_input(tmp_path, capsys):
+    from gimbalctl.cli import main
+
+    f = tmp_path / "e.csv"
+    f.write_text("# euler: ZYX\nt,yaw_deg,pitch_deg,roll_deg\n0,0,0,0\n1,10,0,0\n")
+    before = f.read_text()
+    assert main(["convert", str(f), str(f)]) == 2
+    assert "is the input file" in capsys.readouterr().err
+    assert f.read_text() == before
