@@ -27,6 +27,7 @@ if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
 
 import numpy as np
 
+from .kinematics import add_file_options, check_rate
 from ..config import load_config, resolve_config
 from ..errors import GimbalError, InputError, UnreachableError
 
@@ -51,8 +52,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--size", default="640x480", metavar="WxH", help="frame size in pixels (default 640x480)")
     p.add_argument("--camera", default="overview",
                    help="MJCF camera: overview (default), payload_cam (the camera's view) or free")
-    p.add_argument("--euler", metavar="SEQ", default=None,
-                   help="Euler sequence of the file's angle columns, when it has no '# euler:' line")
+    add_file_options(p)
     p.set_defaults(func=run_render)
 
 
@@ -73,8 +73,8 @@ def _plan(args: argparse.Namespace) -> tuple[Any, np.ndarray, np.ndarray]:
     from ..trajectory import read_trajectory
 
     cfg = load_config(resolve_config(args.config))
-    traj = read_trajectory(args.trajectory, euler=args.euler)
-    t, quats = traj.sample(cfg.bus.rate_hz)
+    traj = read_trajectory(args.trajectory, euler=args.euler, degrees=args.degrees)
+    t, quats = traj.sample(check_rate(traj, cfg.bus.rate_hz), winding=args.winding)
     try:
         J = Gimbal.from_config(cfg).solve_path_quat(quats)
     except UnreachableError as e:
