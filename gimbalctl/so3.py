@@ -226,7 +226,9 @@ def _cols(block: Array) -> Array:
     return np.ascontiguousarray(block.T)
 
 
-def _quat_to_matrix_block(u: Array, out: Array, name: str, a: Array, offset: int) -> None:
+def _block_norm2(u: Array, name: str, a: Array, offset: int) -> tuple[Array, ...] | None:
+    """Columns w, x, y, z and |q|² of a block; InputError on a zero quaternion; None when |q|²
+    overflows (finite but huge entries: the caller rescales the block and starts again)."""
     w, x, y, z = _cols(u)
     with np.errstate(over="ignore"):
         n2 = w * w
@@ -237,9 +239,16 @@ def _quat_to_matrix_block(u: Array, out: Array, name: str, a: Array, offset: int
         bad = np.flatnonzero(~(n2 >= _TINY2))
         if bad.size:
             raise InputError(f"{name}: {_ZERO_QUAT_MSG}{_where(a, offset + int(bad[0]), 1)}")
-        # finite but so large that |q|² overflows: rescale the block and start again
+        return None
+    return w, x, y, z, n2
+
+
+def _quat_to_matrix_block(u: Array, out: Array, name: str, a: Array, offset: int) -> None:
+    cols = _block_norm2(u, name, a, offset)
+    if cols is None:
         _quat_to_matrix_block(u / np.abs(u).max(axis=-1, keepdims=True), out, name, a, offset)
         return
+    w, x, y, z, n2 = cols
     s = np.divide(2.0, n2, out=n2)
     xs, ys, zs = x * s, y * s, z * s
     xx, yy, zz = x * xs, y * ys, z * zs
@@ -488,18 +497,11 @@ def _rotvec_to_quat_scalar(x: float, y: float, z: float) -> Quat:
 
 def _log_block(u: Array, out: Array, name: str, a: Array, offset: int) -> None:
     """Rotation vectors of a block of quaternions ``u`` (n, 4) into ``out`` (n, 3)."""
-    w, x, y, z = _cols(u)
-    with np.errstate(over="ignore"):
-        n2 = w * w
-        n2 += x * x
-        n2 += y * y
-        n2 += z * z
-    if not n2.min() >= _TINY2 or not n2.max() < math.inf:
-        bad = np.flatnonzero(~(n2 >= _TINY2))
-        if bad.size:
-            raise InputError(f"{name}: {_ZERO_QUAT_MSG}{_where(a, offset + int(bad[0]), 1)}")
+    cols = _block_norm2(u, name, a, offset)
+    if cols is None:
         _log_block(u / np.abs(u).max(axis=-1, keepdims=True), out, name, a, offset)
         return
+    w, x, y, z, n2 = cols
     f = np.sqrt(n2, out=n2)
     np.divide(1.0, f, out=f)
     np.copysign(f, w, out=f)  # to w >= 0
