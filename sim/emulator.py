@@ -267,7 +267,7 @@ class Emulator:
         self.realtime = bool(realtime)
         self.baud = baud
         self.idle_poll = float(idle_poll)
-        self._faults = [_FaultState(f) for f in parse_faults(faults)]
+        self._faults = [_FaultState(f) for f in self._known(parse_faults(faults))]
         self._rng = random.Random(seed)
         if world is None:
             from .world import World
@@ -364,9 +364,18 @@ class Emulator:
             self.world.advance_to(self._t0_world + t)
             self._fire_timed_faults()
 
+    def _known(self, faults: list[Fault]) -> list[Fault]:
+        """Refuse a fault for a servo id the config does not have (a typo would silently do nothing)."""
+        ids = {j.id for j in self.config.joints}
+        for f in faults:
+            if f.id is not None and f.id not in ids:
+                raise InputError(f"fault {f.kind}:id={f.id}: no servo with id {f.id}; the config's ids are "
+                                 f"{', '.join(str(i) for i in sorted(ids))}")
+        return faults
+
     def inject(self, fault: Fault | str) -> None:
         """Add faults at run time (``at`` and ``until`` count from the emulator's start)."""
-        new = [_FaultState(f) for f in parse_faults(fault)]
+        new = [_FaultState(f) for f in self._known(parse_faults(fault))]
         with self.lock:
             self._faults.extend(new)
             self._fire_timed_faults()

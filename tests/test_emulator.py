@@ -748,3 +748,10 @@ def test_gimbalctl_emulate_bad_spec_exits_2(capsys):
     assert "p=7.0 outside 0..1" in err and "drop:p=7" in err
     assert main(["emulate", "--config", "no-such-gimbal"]) == 2
     assert "no-such-gimbal" in capsys.readouterr().err
+
+
+def test_fault_for_an_unknown_servo_id_is_refused(config):
+    from gimbalctl.errors import InputError
+
+    with pytest.raises(InputError, match="no servo with id 9"):
+        Emulator(config, faults="drop:id=9:p=0.5")
