@@ -89,14 +89,16 @@ def ticks_to_rad(t: int) -> float:
 
 # --------------------------------------------------------------------------- clocks
 
-class Clock:
+class Clock(ABC):
     """What the controller paces itself with: ``now()`` in seconds, ``sleep_until(t)``."""
 
-    def now(self) -> float:  # pragma: no cover - interface
-        raise NotImplementedError
+    @abstractmethod
+    def now(self) -> float:
+        """Current time, s."""
 
-    def sleep_until(self, t: float) -> None:  # pragma: no cover - interface
-        raise NotImplementedError
+    @abstractmethod
+    def sleep_until(self, t: float) -> None:
+        """Return once ``now() >= t`` (a sim clock advances the simulation to ``t``)."""
 
     @property
     def realtime(self) -> bool:

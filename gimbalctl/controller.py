@@ -35,7 +35,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Protocol, Sequence
 
-from .bus import ServoBus, ServoState
+from .bus import Clock, ServoBus, ServoState
 from .config import GimbalConfig, SERVO_MODELS
 from .errors import (BusError, BusTimeoutError, GimbalError, LimitError, ProtocolError, ServoFault,
                      decode_hardware_error)
@@ -521,7 +521,7 @@ def print_progress(stream=sys.stderr) -> Callable[[float, float, float], None]:
 
 # --------------------------------------------------------------------------- live tracking
 
-class PacedClock:
+class PacedClock(Clock):
     """Wraps a sim-time clock so it also keeps pace with the wall clock (live input on sim://)."""
 
     def __init__(self, inner):
