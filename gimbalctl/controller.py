@@ -223,10 +223,14 @@ class Controller:
                res: RunResult, track: bool) -> ServoState:
         """Write, read, record. ``traj_t``: source time of this cycle (None outside the trajectory:
         start move, settling, braking, parking); the recording's ``t_s`` is bus-clock time since the
-        run began, so it always increases."""
+        run began, so it always increases. The goal is clamped to the limits here, once, and becomes
+        the commanded state (``q_cmd``, and ``v_cmd`` from the step since the last command)."""
         t0 = time.perf_counter()
         q_goal = self._clamp(q_goal)
         self.bus.write_goals(q_goal)
+        qc, r = self.q_cmd, self.rate
+        self.v_cmd = [(q_goal[0] - qc[0]) * r, (q_goal[1] - qc[1]) * r, (q_goal[2] - qc[2]) * r]
+        self.q_cmd = list(q_goal)
         missed = ""
         try:
             st = self.bus.read_state()
@@ -294,8 +298,7 @@ class Controller:
         self.v_cmd = [0.0, 0.0, 0.0]
         return q
 
-    def move_joints(self, q1: Sequence[float], res: RunResult, *, speed_scale: float | None = None,
-                    t_offset: float = 0.0) -> None:
+    def move_joints(self, q1: Sequence[float], res: RunResult, *, speed_scale: float | None = None) -> None:
         """A smooth synchronised joint-space move from the last command to ``q1``."""
         s = self.opt.start_speed_scale if speed_scale is None else speed_scale
         q0 = list(self.q_cmd)
@@ -305,13 +308,9 @@ class Controller:
         mv = JointMove(q0, self._clamp(q1), T)
         t_start = self.clock.now()
         deadline = t_start + self.dt
-        prev = mv.q0
         while True:
             tau = self.clock.now() - t_start
-            q = mv.at(tau)
-            self._cycle(None, q, None, deadline, res, track=False)
-            self.v_cmd = [(a - b) * self.rate for a, b in zip(q, prev)]
-            self.q_cmd, prev = list(q), q
+            self._cycle(None, mv.at(tau), None, deadline, res, track=False)
             deadline = self._pace(deadline)    # also after the last cycle: the next phase starts dt later
             if tau >= mv.duration:
                 break
@@ -329,7 +328,6 @@ class Controller:
                 v[i] -= math.copysign(dv, v[i])
                 q[i] = min(max(q[i] + v[i] * self.dt, self.lo[i]), self.hi[i])
             self._cycle(None, q, None, deadline, res, track=False)
-            self.q_cmd, self.v_cmd = list(q), list(v)
             deadline = self._pace(deadline)
 
     def finish(self, res: RunResult) -> None:
@@ -431,7 +429,6 @@ class Controller:
         lead = self.lead * scale             # servo lag is real time; source time runs `scale`× faster
         h = 0.5 * self.dt * scale
         solve, target = self.gimbal.solve_quat, source.target
-        lo, hi = self.lo, self.hi
         tb = min(start_at + h, dur) if lead > 0 else start_at
         qb = solve(target(tb), tuple(self.q_cmd))
         progress = self.opt.progress
@@ -449,12 +446,7 @@ class Controller:
             else:
                 qb = solve(tgt, qb)
                 g = list(qb)
-            goal = (min(max(g[0], lo[0]), hi[0]), min(max(g[1], lo[1]), hi[1]), min(max(g[2], lo[2]), hi[2]))
-            self._cycle(tau, goal, tgt, deadline, res, track=True)
-            qc = self.q_cmd
-            self.v_cmd = [(goal[0] - qc[0]) * self.rate, (goal[1] - qc[1]) * self.rate,
-                          (goal[2] - qc[2]) * self.rate]
-            self.q_cmd = list(goal)
+            self._cycle(tau, g, tgt, deadline, res, track=True)
             if progress is not None and res.errors:
                 progress(tau, tau / dur if dur and math.isfinite(dur) else 0.0, math.degrees(res.errors[-1]))
             deadline = self._pace(deadline)
@@ -469,8 +461,6 @@ class Controller:
         deadline = t0 + self.dt
         while self.clock.now() - t0 < self.opt.settle_s:
             self._cycle(None, q, tgt, deadline, res, track=False)
-            self.v_cmd = [(a - b) * self.rate for a, b in zip(q, self.q_cmd)]
-            self.q_cmd = list(q)
             deadline = self._pace(deadline)
 
     def _safe_stop(self, res: RunResult, decelerate: bool) -> None:
@@ -613,9 +603,9 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
                     break
             q = fol.step(q_target, ctl.dt)
             v = fol.v
-            goal = ctl._clamp((q[0] + lead * v[0], q[1] + lead * v[1], q[2] + lead * v[2]))
-            ctl._cycle(None, goal, ctl._fk(q), deadline, res, track=following)
-            ctl.q_cmd, ctl.v_cmd = list(q), list(fol.v)
+            ctl._cycle(None, (q[0] + lead * v[0], q[1] + lead * v[1], q[2] + lead * v[2]), ctl._fk(q),
+                       deadline, res, track=following)
+            ctl.q_cmd, ctl.v_cmd = list(q), list(v)     # brake from the follower's state, not the lead
             deadline = ctl._pace(deadline)
 
     return ctl.guarded(body)
