@@ -30,6 +30,7 @@ import numpy as np
 
 from gimbalctl import so3
 from gimbalctl.bus import Clock, ServoBus, open_bus, rad_to_ticks
+from gimbalctl.commands.control import SplineSource
 from gimbalctl.config import default_config_path, load_config
 from gimbalctl.controller import Controller, ControllerOptions
 from gimbalctl.kinematics import Gimbal
@@ -81,22 +82,13 @@ class NullBus(ServoBus):
         return self._clock
 
 
-class SplineSource:
-    def __init__(self, traj):
-        self._f = traj.spline("rest").orientation_scalar
-        self.t0, self.duration = traj.start, traj.duration
-
-    def target(self, t):
-        return self._f(self.t0 + min(t, self.duration))
-
-
 def loop_cost(record: bool) -> float:
     traj = read_trajectory(REPO / "trajectories" / "lock-pass.csv")
     g = Gimbal.from_config(CFG)
     bus = NullBus(CFG).open()
     rec = Recorder("/tmp/bench_loop_rec.csv" if record else None, CFG.joint_names)
     ctl = Controller(bus, g, ControllerOptions(rate_hz=1000, settle_s=0), rec)
-    src = SplineSource(traj)
+    src = SplineSource(traj.spline("rest"), traj.start, traj.duration)
     t0 = time.perf_counter()
     res = ctl.run(src)
     wall = time.perf_counter() - t0

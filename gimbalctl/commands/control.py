@@ -18,6 +18,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from . import add_config_option
 from ..bus import open_bus
 from ..config import GimbalConfig, load_config, resolve_config
 from ..controller import Controller, ControllerOptions, LiveTarget, RunResult, print_progress, track
@@ -26,7 +27,6 @@ from ..kinematics import Gimbal, Report, check_path, retime
 from .kinematics import add_file_options, check_rate
 from ..telemetry import Recorder, plot_recording, read_recording
 
-_CONFIG_HELP = "gimbal config: a TOML path or a shipped config name (default: yaw-pitch-roll)"
 MIN_RATE = 10.0    # Hz: below this the goals become a staircase the servos chase at full speed
 
 
@@ -74,7 +74,7 @@ class MoveSource:
 # --------------------------------------------------------------------------- registration
 
 def _moving(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", "-c", metavar="C", default=None, help=_CONFIG_HELP)
+    add_config_option(p)
     p.add_argument("--bus", metavar="URL", default=None,
                    help="servo bus: sim:// (default, the simulator) or dxl:///dev/ttyUSB0?baud=4000000")
     p.add_argument("--rate", type=float, metavar="HZ", default=None,
@@ -147,7 +147,7 @@ def register(sub: Any) -> None:
     p = sub.add_parser("torque", help="switch torque on or off", description="Switch every servo's torque "
                        "on (holding the present position) or off.")
     p.add_argument("state", choices=("on", "off"))
-    p.add_argument("--config", "-c", metavar="C", default=None, help=_CONFIG_HELP)
+    add_config_option(p)
     p.add_argument("--bus", metavar="URL", default=None, help="servo bus (default: the config's)")
     p.set_defaults(func=run_torque)
 
@@ -155,7 +155,7 @@ def register(sub: Any) -> None:
                        description="Reboot the servos (all, or --joint NAME): clears a latched hardware "
                                    "error such as an overload. Torque is off afterwards.")
     p.add_argument("--joint", action="append", metavar="NAME", help="only this joint (repeatable)")
-    p.add_argument("--config", "-c", metavar="C", default=None, help=_CONFIG_HELP)
+    add_config_option(p)
     p.add_argument("--bus", metavar="URL", default=None, help="servo bus (default: the config's)")
     p.set_defaults(func=run_reboot)
 
@@ -163,7 +163,7 @@ def register(sub: Any) -> None:
                        "tracking error, joint velocities against their limits → PNG.")
     p.add_argument("recording", metavar="REC.csv")
     p.add_argument("-o", "--output", required=True, metavar="PNG")
-    p.add_argument("--config", "-c", metavar="C", default=None, help="config for the velocity limits")
+    add_config_option(p, help="config for the velocity limits")
     p.set_defaults(func=run_plot)
 
 
@@ -176,7 +176,7 @@ def _config(args: argparse.Namespace) -> tuple[GimbalConfig, Gimbal, str]:
     return cfg, Gimbal.from_config(cfg), args.bus or cfg.bus.url
 
 
-def _options(args: argparse.Namespace, cfg: GimbalConfig, **kw: Any) -> ControllerOptions:
+def _options(args: argparse.Namespace, cfg: GimbalConfig) -> ControllerOptions:
     lead: str | float = args.lead
     if lead not in ("auto", "off"):
         try:
@@ -190,7 +190,7 @@ def _options(args: argparse.Namespace, cfg: GimbalConfig, **kw: Any) -> Controll
         raise InputError(f"--rate: expected a control rate of {MIN_RATE:g} to 2000 Hz, got {rate:g}")
     show = args.progress if args.progress is not None else sys.stderr.isatty()
     return ControllerOptions(rate_hz=rate, lead=lead, stop=args.stop,
-                             progress=print_progress() if show else None, **kw)
+                             progress=print_progress() if show else None)
 
 
 def _recorder(args: argparse.Namespace, cfg: GimbalConfig, meta: dict[str, str]) -> Recorder | None:
@@ -223,13 +223,13 @@ def _summary(res: RunResult, args: argparse.Namespace, cfg: GimbalConfig, what: 
 
 
 def _run(args: argparse.Namespace, cfg: GimbalConfig, gimbal: Gimbal, url: str, source: Any,
-         what: str, meta: dict[str, str], **opts: Any) -> int:
-    options = _options(args, cfg, **{k: v for k, v in opts.items() if k in ("rate_scale",)})
+         options: ControllerOptions, what: str, meta: dict[str, str], *, start_at: float = 0.0,
+         loop: bool = False) -> int:
     rec = _recorder(args, cfg, meta)
     try:
         with open_bus(url, cfg) as bus:
             ctl = Controller(bus, gimbal, options, rec)
-            res = ctl.run(source, start_at=opts.get("start_at", 0.0), loop=opts.get("loop", False))
+            res = ctl.run(source, start_at=start_at, loop=loop)
     finally:
         if rec is not None:
             rec.close()
@@ -260,7 +260,7 @@ def run_play(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.rate_scale) and 0.01 <= args.rate_scale <= 100):
         raise InputError(f"--rate-scale: expected 0.01 to 100, got {args.rate_scale}")
     traj = read_trajectory(args.trajectory, euler=args.euler, degrees=args.degrees)
-    _options(args, cfg)                  # validate the loop options before any work
+    options = _options(args, cfg)        # validate the loop options before any work
     if not (0.0 <= args.start_at <= traj.duration):
         raise InputError(f"--start-at: expected 0 to {traj.duration:.3f} s (the trajectory's duration), "
                          f"got {args.start_at}")
@@ -289,9 +289,9 @@ def run_play(args: argparse.Namespace) -> int:
                 if getattr(rep, "jumps", ()) else "(use --retime to slow it down where needed)")
         raise InfeasibleError(f"{args.trajectory}: not playable on {cfg.name} as it is:\n{rep.summary()}\n{hint}",
                               report=rep)
-    return _run(args, cfg, gimbal, url, source, f"play {args.trajectory}",
-                {"trajectory": str(args.trajectory), "bus": url},
-                rate_scale=args.rate_scale, start_at=args.start_at, loop=args.loop)
+    options.rate_scale = args.rate_scale
+    return _run(args, cfg, gimbal, url, source, options, f"play {args.trajectory}",
+                {"trajectory": str(args.trajectory), "bus": url}, start_at=args.start_at, loop=args.loop)
 
 
 # --------------------------------------------------------------------------- point / home / park
@@ -330,11 +330,6 @@ def _point_source(gimbal: Gimbal, present_q: tuple[float, float, float], target:
     return src, f" (slowed down to keep the joints within their limits: +{r.time_added:.2f} s)"
 
 
-def _present(bus: Any) -> tuple[float, float, float]:
-    st = bus.read_state()
-    return st.positions
-
-
 def run_point(args: argparse.Namespace) -> int:
     from ..targets import look_at, parse_euler, parse_quat, parse_vector
 
@@ -353,7 +348,7 @@ def _move_to(args: argparse.Namespace, cfg: GimbalConfig, gimbal: Gimbal, url: s
     rec = _recorder(args, cfg, {"command": what, "bus": url})
     try:
         with open_bus(url, cfg) as bus:
-            q = _present(bus)
+            q = bus.read_state().positions
             if direction is not None:
                 target = look_at(direction, gimbal.fk_quat_scalar(q))
             assert target is not None

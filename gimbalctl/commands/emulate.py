@@ -12,6 +12,7 @@ import sys
 import threading
 from typing import Any
 
+from . import add_config_option
 from ..config import load_config, resolve_config
 
 FAULT_HELP = ("faults to inject, e.g. 'drop:id=2:p=0.5,hwerror:id=3:bits=0x20:at=2.0,disconnect:at=5'; "
@@ -24,7 +25,7 @@ def register(subparsers: Any) -> None:
                               description="Serve the config's servos (Protocol 2.0, backed by the "
                               "MuJoCo simulator) on a pseudo-terminal. Prints the pty path as the first "
                               "line, then serves until SIGTERM or Ctrl-C (exit 0).")
-    p.add_argument("--config", "-c", default=None, help="config name or TOML path (default: yaw-pitch-roll)")
+    add_config_option(p)
     p.add_argument("--faults", default=None, metavar="SPEC", help=FAULT_HELP)
     p.add_argument("--wire-timing", action="store_true",
                    help="simulate the wire: 10 bits per byte at the servos' baud, plus Return Delay Time")

@@ -14,6 +14,7 @@ import sys
 import time
 from typing import Any
 
+from . import add_config_option
 from ..bus import ADDR, open_bus, parse_bus_url
 from ..config import load_config, resolve_config
 from ..errors import InputError, decode_hardware_error
@@ -44,7 +45,7 @@ def register(subparsers: Any) -> None:
         description="Read each joint's servo: model, firmware, torque, position, velocity, "
                     "temperature, input voltage and Hardware Error Status. Changes nothing.")
     s.add_argument("--bus", default=None, help="bus URL (default: the config's [bus] url)")
-    s.add_argument("--config", default=None, help="config file or shipped name (default yaw-pitch-roll)")
+    add_config_option(s)
     s.set_defaults(func=cmd_status)
 
 

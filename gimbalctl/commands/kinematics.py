@@ -26,11 +26,11 @@ from typing import Any
 
 import numpy as np
 
+from . import add_config_option
 from ..config import GimbalConfig, load_config, resolve_config
 from ..errors import InfeasibleError, InputError, UnreachableError
 from ..kinematics import Gimbal, Report, check_path, find_jumps, retime
 
-_CONFIG_HELP = "gimbal config: a TOML path or a shipped config name (default: yaw-pitch-roll)"
 
 
 def register(subparsers: Any) -> None:
@@ -60,7 +60,7 @@ def register(subparsers: Any) -> None:
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("trajectory", metavar="TRAJ", help="trajectory file (.csv, .tum/.txt, .json)")
-    p.add_argument("--config", "-c", metavar="C", default=None, help=_CONFIG_HELP)
+    add_config_option(p)
     p.add_argument("--rate", type=float, metavar="HZ", default=None,
                    help="sample rate in Hz (default: the config's bus.rate_hz)")
     add_file_options(p)

@@ -28,10 +28,10 @@ if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
 import numpy as np
 
 from .kinematics import add_file_options, check_rate
+from . import add_config_option
 from ..config import load_config, resolve_config
 from ..errors import GimbalError, InputError, UnreachableError
 
-_CONFIG_HELP = "gimbal config: a TOML path or a shipped config name (default: yaw-pitch-roll)"
 
 
 def register(subparsers: Any) -> None:
@@ -43,7 +43,7 @@ def register(subparsers: Any) -> None:
                     "--viewer opens MuJoCo's interactive viewer instead (needs a display).")
     p.add_argument("trajectory", metavar="TRAJ", help="trajectory file (.csv, .tum/.txt, .json)")
     p.add_argument("-o", "--output", metavar="OUT", default=None, help="output file: .mp4 or .png")
-    p.add_argument("--config", "-c", metavar="C", default=None, help=_CONFIG_HELP)
+    add_config_option(p)
     p.add_argument("--viewer", action="store_true", help="open MuJoCo's interactive viewer (needs a display)")
     p.add_argument("--fps", type=float, default=30.0, help="video frame rate (default 30)")
     p.add_argument("--frames", type=int, default=9, help="PNG: frames in the contact sheet (default 9)")
