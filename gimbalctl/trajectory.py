@@ -70,7 +70,7 @@ from .interpolate import Spline, quat_exp
 __all__ = [
     "Trajectory", "read_trajectory", "write_trajectory", "parse_trajectory",
     "format_trajectory", "detect_format", "euler_angles", "euler_to_quat_continuous",
-    "FORMATS", "NORM_TOL", "Peaks",
+    "FORMATS", "NORM_TOL", "Peaks", "write_output",
 ]
 
 Array = NDArray[np.float64]
@@ -912,7 +912,13 @@ def write_trajectory(traj: Trajectory, path: str | os.PathLike, *, fmt: str | No
                 raise InputError(f"{name}: cannot tell the output format from suffix {suffix!r}; "
                                  "use .csv, .tum/.txt or .json, or name it (--to)")
             fmt = _SUFFIX_FMT[suffix]
-    text = format_trajectory(traj, fmt, euler=euler, degrees=degrees, rotvec=rotvec, winding=winding)
+    write_output(name, format_trajectory(traj, fmt, euler=euler, degrees=degrees, rotvec=rotvec,
+                                         winding=winding))
+
+
+def write_output(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` ('-' = standard output); a failure is an InputError naming the path."""
+    name = os.fspath(path)
     if name == "-":
         sys.stdout.write(text)
         return

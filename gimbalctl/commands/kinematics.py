@@ -21,7 +21,6 @@ import dataclasses
 import json
 import math
 import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -129,14 +128,9 @@ def _write_csv(path: str, names: tuple[str, ...], t: np.ndarray, J: np.ndarray) 
     lines = ["t," + ",".join(f"{n}_deg" for n in names)]
     for ti, row in zip(t.tolist(), deg.tolist()):
         lines.append(f"{ti:.6f}," + ",".join(f"{x:.9f}" for x in row))
-    text = "\n".join(lines) + "\n"
-    if path == "-":
-        sys.stdout.write(text)
-        return
-    try:
-        Path(path).write_text(text, encoding="utf-8")
-    except OSError as e:
-        raise InputError(f"{path}: cannot write: {e.strerror or e}") from None
+    from ..trajectory import write_output
+
+    write_output(path, "\n".join(lines) + "\n")
 
 
 def run_solve(args: argparse.Namespace) -> int:
