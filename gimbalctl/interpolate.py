@@ -74,6 +74,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import InputError, LimitError, TrajectoryError
+from .so3 import hamilton
 
 __all__ = [
     "slerp", "Spline", "point_to_point", "PointToPoint", "quat_log", "quat_exp",
@@ -110,18 +111,6 @@ def _as_quats(q: ArrayLike, name: str) -> Array:
         nv = float(np.atleast_1d(n)[tuple(idx)])
         raise InputError(f"{name}: quaternion norm {nv:.6g}{where} is not within {_NORM_TOL:g} of 1")
     return a / n[..., None]
-
-
-def _qmul(a: Array, b: Array) -> Array:
-    """Hamilton product for (..., 4) arrays (no validation)."""
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
-    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
-    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
-    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
-    return out
 
 
 def _conj(q: Array) -> Array:
@@ -191,7 +180,7 @@ def relative_rotvec(q0: ArrayLike, q1: ArrayLike, winding: Winding = "short") ->
     """Step ``r = log(q0⁻¹ q1)`` (rad, in the frame of ``q0``) under the winding policy."""
     a = _as_quats(q0, "q0")
     b = _as_quats(q1, "q1")
-    return quat_log(_qmul(_conj(a), b), winding)
+    return quat_log(hamilton(_conj(a), b), winding)
 
 
 def _check_winding(winding: str) -> None:
@@ -302,11 +291,11 @@ def slerp(q0: ArrayLike, q1: ArrayLike, s: ArrayLike) -> Array:
     b = _as_quats(q1, "q1")
     if a.ndim != 1 or b.ndim != 1:
         raise InputError("slerp: q0 and q1 must each be one quaternion (w, x, y, z)")
-    r = quat_log(_qmul(_conj(a), b))
+    r = quat_log(hamilton(_conj(a), b))
     ss = np.asarray(s, dtype=np.float64)
     if not np.isfinite(ss).all():
         raise InputError("slerp: s contains NaN or infinite values")
-    out = _qmul(a, quat_exp(ss[..., None] * r))
+    out = hamilton(a, quat_exp(ss[..., None] * r))
     return out
 
 
@@ -408,7 +397,7 @@ class Spline:
     # ---------------------------------------------------------------- construction
 
     def _steps(self, qa: Array, qb: Array) -> Array:
-        r = quat_log(_qmul(_conj(qa), qb), self.winding)
+        r = quat_log(hamilton(_conj(qa), qb), self.winding)
         if self.winding == "follow" and len(r):
             ang = np.sqrt(_dot(r, r))
             bad = ang > 2 * math.pi - _FULL_TURN_TOL
@@ -882,7 +871,7 @@ class PointToPoint:
         b = _as_quats(q1, "q1")
         if a.shape != (4,) or b.shape != (4,):
             raise InputError("point_to_point: q0 and q1 must each be one quaternion (w, x, y, z)")
-        r = quat_log(_qmul(_conj(a), b))
+        r = quat_log(hamilton(_conj(a), b))
         angle = float(np.sqrt(_dot(r, r)))
         self.q0: Array = a
         self.q1: Array = b
@@ -908,7 +897,7 @@ class PointToPoint:
         """Quaternions ``t.shape + (4,)`` (w, x, y, z) at times ``t`` (s)."""
         tt = np.asarray(t, dtype=np.float64)
         s, _, _ = self.progress(tt)
-        out = _qmul(self.q0, quat_exp(s[..., None] * self.axis))
+        out = hamilton(self.q0, quat_exp(s[..., None] * self.axis))
         out[tt >= self.duration] = self.q1
         return out
 

@@ -53,7 +53,7 @@ from numpy.typing import ArrayLike, NDArray
 from .errors import InputError
 
 __all__ = [
-    "quat_to_matrix", "matrix_to_quat", "quat_multiply", "quat_conjugate", "quat_normalize",
+    "quat_to_matrix", "matrix_to_quat", "quat_multiply", "hamilton", "quat_conjugate", "quat_normalize",
     "rotvec_to_matrix", "matrix_to_rotvec", "rotvec_to_quat", "quat_to_rotvec",
     "euler_to_matrix", "matrix_to_euler", "euler_to_quat", "quat_to_euler",
     "geodesic_distance", "quat_distance", "compose", "inverse", "apply", "is_rotation", "check_seq",
@@ -395,8 +395,14 @@ def quat_multiply(a: ArrayLike, b: ArrayLike) -> Array:
     p, q = _quat(a, "a"), _quat(b, "b")
     if p.ndim == 1 and q.ndim == 1:
         return np.array(quat_multiply_scalar(p.tolist(), q.tolist()))
-    pw, px, py, pz = np.moveaxis(p, -1, 0)
-    qw, qx, qy, qz = np.moveaxis(q, -1, 0)
+    return hamilton(p, q)
+
+
+def hamilton(p: Array, q: Array) -> Array:
+    """Hamilton product of float arrays (..., 4) without any checks: for callers whose
+    quaternions are already validated (interpolation kernels)."""
+    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     out = np.empty(np.broadcast_shapes(p.shape, q.shape))
     out[..., 0] = pw * qw - px * qx - py * qy - pz * qz
     out[..., 1] = pw * qx + px * qw + py * qz - pz * qy
