@@ -113,6 +113,21 @@ def _as_quats(q: ArrayLike, name: str) -> Array:
     return a / n[..., None]
 
 
+_FALLING = {1: (1.0, 2.0, 3.0, 4.0, 5.0), 2: (2.0, 6.0, 12.0, 20.0)}   # k!/(k−m)!, k = m … 5
+
+
+def _dpoly(G: list, c: int, x: Array, m: int, scale: Array) -> Array:
+    """m-th derivative (m = 1, 2) of the quintic Σ G[3k+c]·xᵏ at x, times ``scale`` (Horner)."""
+    f = _FALLING[m]
+    v = G[15 + c] * (f[-1] * x)
+    for k in range(4, m, -1):
+        v += f[k - m] * G[3 * k + c]
+        v *= x
+    v += f[0] * G[3 * m + c]
+    v *= scale
+    return v
+
+
 def _conj(q: Array) -> Array:
     return q * np.array([1.0, -1.0, -1.0, -1.0])
 
@@ -600,19 +615,7 @@ class Spline:
                 dst[ts >= t_end] = self._q.a[-1]
                 continue
             ih = self._ih.a.take(k)
-            d = []
-            for c in range(3):
-                v = G[15 + c] * (5.0 * x)
-                v += 4.0 * G[12 + c]
-                v *= x
-                v += 3.0 * G[9 + c]
-                v *= x
-                v += 2.0 * G[6 + c]
-                v *= x
-                v += G[3 + c]
-                v *= ih
-                d.append(v)
-            dx, dy, dz = d
+            dx, dy, dz = (_dpoly(G, c, x, 1, ih) for c in range(3))
             th = np.sqrt(px * px + py * py + pz * pz)
             if what == 1:
                 a, b = _coef(th, second=False)
@@ -625,17 +628,7 @@ class Spline:
                 vx, vy, vz = dx + a * cx + b * ccx, dy + a * cy + b * ccy, dz + a * cz + b * ccz
             else:
                 ih2 = ih * ih
-                e = []
-                for c in range(3):
-                    v = G[15 + c] * (20.0 * x)
-                    v += 12.0 * G[12 + c]
-                    v *= x
-                    v += 6.0 * G[9 + c]
-                    v *= x
-                    v += 2.0 * G[6 + c]
-                    v *= ih2
-                    e.append(v)
-                ax_, ay_, az_ = e
+                ax_, ay_, az_ = (_dpoly(G, c, x, 2, ih2) for c in range(3))
                 fx, fy, fz = py * az_ - pz * ay_, pz * ax_ - px * az_, px * ay_ - py * ax_   # p×p̈
                 ffx, ffy, ffz = py * fz - pz * fy, pz * fx - px * fz, px * fy - py * fx
                 pp = px * dx + py * dy + pz * dz
