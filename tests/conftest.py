@@ -9,9 +9,12 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import pytest
+
+from gimbalctl.config import GimbalConfig, load_config
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -47,3 +50,19 @@ def repo() -> Path:
 @pytest.fixture
 def default_config_path() -> Path:
     return CONFIGS / "yaw-pitch-roll.toml"
+
+
+@pytest.fixture
+def config() -> GimbalConfig:
+    """The default config, loaded."""
+    return load_config(CONFIGS / "yaw-pitch-roll.toml")
+
+
+@pytest.fixture
+def fast_thread_switch():
+    """An emulator serving from a thread of the test process (beside a busy-polling client) gets the
+    GIL promptly: switch threads every 0.2 ms instead of 5 ms."""
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(0.0002)
+    yield
+    sys.setswitchinterval(old)

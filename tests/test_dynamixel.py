@@ -75,18 +75,7 @@ def _config_data(**joint_overrides: dict) -> dict:
     return data
 
 
-@pytest.fixture(autouse=True)
-def _fast_thread_switch():
-    # the emulator serves from a thread of this process: let it run promptly
-    old = sys.getswitchinterval()
-    sys.setswitchinterval(0.0002)
-    yield
-    sys.setswitchinterval(old)
-
-
-@pytest.fixture
-def config():
-    return load_config(resolve_config(None))
+pytestmark = pytest.mark.usefixtures("fast_thread_switch")
 
 
 @pytest.fixture

@@ -39,20 +39,11 @@ def _world(config):
 
 
 @pytest.fixture(autouse=True)
-def _fast_thread_switch(monkeypatch):
-    # the SDK busy-polls in this thread while the emulator serves in another: switch often
-    old = sys.getswitchinterval()
-    sys.setswitchinterval(0.0002)
-    # the SDK's packet timeout is 2 × LATENCY_TIMER + 2 ms (its module constant, 16 → 34 ms);
+def _sdk_client(fast_thread_switch, monkeypatch):
+    # the SDK busy-polls in this thread while the emulator serves in another (fast_thread_switch);
+    # its packet timeout is 2 × LATENCY_TIMER + 2 ms (its module constant, 16 → 34 ms):
     # 60 → 122 ms keeps a loaded test machine from turning slow replies into timeouts
     monkeypatch.setattr(sdk.port_handler, "LATENCY_TIMER", SDK_LATENCY_MS)
-    yield
-    sys.setswitchinterval(old)
-
-
-@pytest.fixture
-def config():
-    return load_config(resolve_config(None))
 
 
 @pytest.fixture
