@@ -537,9 +537,15 @@ class PacedClock(Clock):
 
 
 class LiveTarget:
-    """The latest target of a live stream, set from any thread: ``set(quat)``; ``close()`` at end of input."""
+    """The latest target of a live stream, set from any thread: ``set(quat)``; ``close()`` at end of input.
 
-    def __init__(self) -> None:
+    ``accept(q)``, when given, is called by :meth:`set` before the target replaces the previous one and
+    raises (e.g. ``UnreachableError``) to refuse it: a refused target never hides the last good one, so
+    what the loop follows does not depend on how a burst of lines interleaves with its cycles.
+    """
+
+    def __init__(self, accept: Callable[[Quat], object] | None = None) -> None:
+        self._accept = accept
         self._lock = threading.Lock()
         self._q: Quat | None = None
         self._t = -math.inf
@@ -548,7 +554,9 @@ class LiveTarget:
         self.where = ""
 
     def set(self, q: Quat, where: str = "") -> None:
-        """A new target; ``where`` (e.g. "stdin:12") names its origin in messages."""
+        """A new target; ``where`` (e.g. "stdin:12") names its origin in messages. Raises what ``accept`` raises."""
+        if self._accept is not None:
+            self._accept(q)
         with self._lock:
             self._q, self._t, self.where = q, time.perf_counter(), where
             self.received += 1
@@ -570,7 +578,8 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
     then a :class:`JointFollower` moves the goal towards it. A target older than
     ``timeout`` s is dropped: the gimbal brakes to a stop and holds. An unreachable
     target is reported through ``on_unreachable(error, where)`` and ignored. The run ends
-    when the input is closed and the gimbal is at rest, after ``max_time`` s, or on Ctrl-C.
+    when the input is closed and the gimbal has reached the last target (and held it for
+    ``settle_s``), after ``max_time`` s, or on Ctrl-C.
     The recorded orientation and tracking error are the follower's command (which
     deliberately lags a jumping target within the limits) against the measured pose.
     """
@@ -584,6 +593,7 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
         fol = JointFollower(ctl.config, q0)
         q_target: Joints = q0
         last_q: Quat | None = None
+        settle_until = math.inf
         deadline = ctl.clock.now() + ctl.dt
         while ctl.clock.now() - t_begin < max_time:
             q, age = live.get()
@@ -599,8 +609,16 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
             else:
                 q_target = tuple(fol.q)  # type: ignore[assignment]  # stale: stop here
                 following = False
-                if live.closed and all(abs(v) < 1e-6 for v in fol.v):
+            # end of input: reach the last target, come to rest, hold it for the settle time, stop
+            if live.closed and all(abs(v) < 1e-9 for v in fol.v) \
+                    and all(abs(a - b) < 1e-9 for a, b in zip(fol.q, q_target)):
+                now = ctl.clock.now()
+                if settle_until == math.inf:
+                    settle_until = now + ctl.opt.settle_s
+                if now >= settle_until:
                     break
+            else:
+                settle_until = math.inf
             q = fol.step(q_target, ctl.dt)
             v = fol.v
             ctl._cycle(None, (q[0] + lead * v[0], q[1] + lead * v[1], q[2] + lead * v[2]), ctl._fk(q),

@@ -129,26 +129,29 @@ def test_unknown_option_exits_2(capsys):
     assert "gimbalctl: error:" in capsys.readouterr().err
 
 
+def _track_stdin(lines: list[str], rec: Path) -> subprocess.CompletedProcess:
+    """``track --stdin`` fed all ``lines`` at once, then EOF: what it follows must not depend on
+    how the lines interleave with its cycles, and EOF ends the run once the last target is reached."""
+    return subprocess.run([GIMBALCTL, "track", "--stdin", "--timeout", "60", "--max-time", "60",
+                           "--record", str(rec)],
+                          input="".join(line + "\n" for line in lines), capture_output=True, text=True,
+                          timeout=120)
+
+
 def test_track_stdin_follows_and_skips_malformed(tmp_path):
     lines = [json.dumps({"euler": [20, 10, 0], "seq": "ZYX", "degrees": True}),
              "{not json",
              json.dumps({"q": [1, 0, 0]}),
              json.dumps({"euler": [40, 30, 0], "seq": "ZYX", "degrees": True})]
-    script = ("import sys, time\n"
-              f"lines = {lines!r}\n"
-              "for l in lines:\n"
-              "    print(l, flush=True); time.sleep(0.3)\n"
-              "time.sleep(1.0)\n")
-    feeder = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE)
     rec = tmp_path / "t.csv"
-    p = subprocess.run([GIMBALCTL, "track", "--stdin", "--timeout", "5", "--record", str(rec)],
-                       stdin=feeder.stdout, capture_output=True, text=True, timeout=60)
-    feeder.wait(10)
+    p = _track_stdin(lines, rec)
     assert p.returncode == 0, p.stderr
     assert "stdin:2: not valid JSON" in p.stderr and "stdin:3:" in p.stderr
     assert "2 targets received" in p.stderr
     want = so3.euler_to_quat(np.radians([40, 30, 0]), "ZYX")
     assert so3.quat_distance(_final_orientation(rec), want) < math.radians(1.0)
+    r = read_recording(rec)
+    assert r["t_s"][-1] < 10.0               # ended at EOF once there, not at --max-time
 
 
 def test_track_udp_refuses_remote_without_flag(capsys):
@@ -167,9 +170,9 @@ def test_play_winding_follow_takes_the_long_way(tmp_path, capsys):
 
 
 def test_track_udp(tmp_path):
+    """Targets are sent only once the listener says it is up (an event, not a sleep); all at once, so
+    nothing races the run, and the target stays fresh (--timeout) until well after it is reached."""
     import socket
-    import threading
-    import time
 
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
@@ -177,20 +180,22 @@ def test_track_udp(tmp_path):
     s.close()
     rec = tmp_path / "u.csv"
     want = so3.euler_to_quat(np.radians([-30, 20, 0]), "ZYX")
-
-    def send():
+    p = subprocess.Popen([GIMBALCTL, "track", "--udp", f"127.0.0.1:{port}", "--timeout", "2.5",
+                          "--max-time", "3", "--record", str(rec)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = p.stderr.readline()
+        assert first.startswith("listening on udp 127.0.0.1:"), first
         c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        for _ in range(20):
+        for _ in range(3):
             c.sendto(json.dumps({"q": list(want)}).encode() + b"\n", ("127.0.0.1", port))
-            time.sleep(0.05)
         c.sendto(b"garbage\n", ("127.0.0.1", port))
         c.close()
-
-    threading.Timer(0.5, send).start()
-    p = subprocess.run([GIMBALCTL, "track", "--udp", f"127.0.0.1:{port}", "--timeout", "0.3", "--max-time", "3",
-                        "--record", str(rec)], capture_output=True, text=True, timeout=60)
-    assert p.returncode == 0, p.stderr
-    assert "not valid JSON" in p.stderr
+        out, err = p.communicate(timeout=60)
+    finally:
+        p.kill()
+    assert p.returncode == 0, err
+    assert "not valid JSON" in err
     assert so3.quat_distance(_final_orientation(rec), want) < math.radians(1.0)
 
 
@@ -228,16 +233,10 @@ def test_generic_euler_columns_with_degrees(tmp_path, capsys):
 def test_track_unreachable_target_is_named_and_ignored(tmp_path):
     lines = [json.dumps({"euler": [10, 0, 0], "seq": "ZYX", "degrees": True}),
              json.dumps({"euler": [0, 0, 150], "seq": "ZYX", "degrees": True})]     # roll limit ±90°
-    script = ("import sys, time\n"
-              f"for l in {lines!r}:\n"
-              "    print(l, flush=True); time.sleep(0.5)\n"
-              "time.sleep(0.5)\n")
-    feeder = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE)
-    p = subprocess.run([GIMBALCTL, "track", "--stdin", "--timeout", "5", "--record", str(tmp_path / "t.csv")],
-                       stdin=feeder.stdout, capture_output=True, text=True, timeout=60)
-    feeder.wait(10)
+    p = _track_stdin(lines, tmp_path / "t.csv")
     assert p.returncode == 0, p.stderr
     assert "stdin:2: unreachable target" in p.stderr and "roll" in p.stderr
+    assert "1 targets received" in p.stderr
     r = read_recording(tmp_path / "t.csv")
     assert r["err_deg"].max() < 3.0          # the error is the command's, not the rejected target's (150°)
     want = so3.euler_to_quat(np.radians([10, 0, 0]), "ZYX")

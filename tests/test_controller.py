@@ -228,13 +228,36 @@ def test_track_follows_stale_targets_to_a_stop(cfg, gimbal):
     goal = so3.euler_to_quat_scalar((math.radians(40), math.radians(20), 0.0), "ZYX")
     live.set(goal)
     with open_bus("sim://", cfg) as bus:
-        ctl = Controller(bus, gimbal, ControllerOptions(settle_s=0))
-        import threading
-        threading.Timer(0.6, live.close).start()
-        res = track(ctl, live, timeout=10.0, max_time=1.5)
+        ctl = Controller(bus, gimbal, ControllerOptions(settle_s=0.2))
+        live.close()                         # end of input: reach the last target, settle, stop
+        res = track(ctl, live, timeout=10.0, max_time=5.0)
         q = bus.read_state().positions
-    assert res.cycles > 100
+    assert res.stopped_by == "end" and 0.3 < res.duration < 2.0      # stopped at the target, not at max_time
     assert so3.quat_distance(gimbal.fk_quat_scalar(q), goal) < math.radians(1.0)
+
+
+def test_track_stale_target_stops_where_it_is(cfg, gimbal):
+    """A target older than the timeout is not followed: the gimbal stays at rest where it is."""
+    live = LiveTarget()
+    live.set(so3.euler_to_quat_scalar((math.radians(40), 0.0, 0.0), "ZYX"))
+    live.close()
+    with open_bus("sim://", cfg) as bus:
+        ctl = Controller(bus, gimbal, ControllerOptions(settle_s=0))
+        res = track(ctl, live, timeout=1e-9, max_time=5.0)
+        q = bus.read_state().positions
+    assert res.stopped_by == "end" and res.duration < 0.5
+    assert abs(q[0]) < math.radians(0.5)
+
+
+def test_live_target_accept_refuses_without_displacing(gimbal):
+    from gimbalctl.errors import UnreachableError
+
+    live = LiveTarget(accept=gimbal.solve_quat)
+    good = so3.euler_to_quat_scalar((math.radians(10), 0.0, 0.0), "ZYX")
+    live.set(good)
+    with pytest.raises(UnreachableError):
+        live.set(so3.euler_to_quat_scalar((0.0, 0.0, math.radians(150)), "ZYX"))
+    assert live.get()[0] == good and live.received == 1
 
 
 def test_start_outside_limits(cfg, gimbal):

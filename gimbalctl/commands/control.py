@@ -425,23 +425,29 @@ def run_reboot(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- track
 
-def _reader_stdin(live: LiveTarget, report: Callable[[str], None], current: Callable[[], Any]) -> None:
+def _offer(live: LiveTarget, report: Callable[[str], None], line: str, current: Callable[[], Any],
+           where: str) -> None:
+    """Parse one live line and offer it to ``live``; a malformed or unreachable one is reported and skipped."""
     from ..targets import parse_json_target
 
+    try:
+        live.set(parse_json_target(line, current()), where)
+    except UnreachableError as e:
+        report(f"{where}: unreachable target: {e} (ignored)")
+    except InputError as e:
+        report(f"{where}: {e} (skipped)")
+
+
+def _reader_stdin(live: LiveTarget, report: Callable[[str], None], current: Callable[[], Any]) -> None:
     for n, line in enumerate(sys.stdin, start=1):
         if not line.strip():
             continue
-        try:
-            live.set(parse_json_target(line, current()), f"stdin:{n}")
-        except InputError as e:
-            report(f"stdin:{n}: {e} (skipped)")
+        _offer(live, report, line, current, f"stdin:{n}")
     live.close()
 
 
 def _reader_udp(sock: socket.socket, live: LiveTarget, report: Callable[[str], None],
                 current: Callable[[], Any], stop: threading.Event) -> None:
-    from ..targets import parse_json_target
-
     n = 0
     while not stop.is_set():
         try:
@@ -454,10 +460,7 @@ def _reader_udp(sock: socket.socket, live: LiveTarget, report: Callable[[str], N
             if not line.strip():
                 continue
             n += 1
-            try:
-                live.set(parse_json_target(line, current()), f"udp {peer[0]}:{peer[1]} message {n}")
-            except InputError as e:
-                report(f"udp {peer[0]}:{peer[1]} message {n}: {e} (skipped)")
+            _offer(live, report, line, current, f"udp {peer[0]}:{peer[1]} message {n}")
 
 
 def _udp_socket(spec: str, allow_remote: bool) -> socket.socket:
@@ -491,7 +494,8 @@ def run_track(args: argparse.Namespace) -> int:
         raise InputError(f"--max-time: expected a positive number of seconds, got {args.max_time}")
     options = _options(args, cfg)
     options.progress = None
-    live = LiveTarget()
+    # reachability is judged as each line arrives, so a refused line never displaces the last good target
+    live = LiveTarget(accept=lambda q: gimbal.solve_quat(q))
     sock = _udp_socket(args.udp, args.allow_remote) if args.udp else None
     stop = threading.Event()
     rec = _recorder(args, cfg, {"command": "track", "bus": url})
