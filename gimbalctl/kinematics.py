@@ -70,12 +70,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import so3
-from .config import GimbalConfig, load_config
+from .config import GimbalConfig, load_config, resolve_config
 from .errors import GimbalError, InfeasibleError, InputError, UnreachableError
 
 __all__ = [
     "Gimbal", "NEAR_LOCK", "FREE_TOL", "LIMIT_SLACK", "Report", "JointPeak", "Violation", "Keyhole", "Jump",
-    "check_path", "retime", "Retimed", "path_speed", "KEYHOLE_DELTA", "find_jumps",
+    "check_path", "retime", "Retimed", "path_speed", "KEYHOLE_DELTA", "find_jumps", "load_gimbal",
 ]
 
 Array = NDArray[np.float64]
@@ -1423,3 +1423,10 @@ def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: floa
             scale[sel] *= f
     raise InfeasibleError(f"retiming did not converge in {max_iter} passes; "
                           f"{len(last.violations) if last else 0} violations remain", report=last)
+
+
+def load_gimbal(spec: str | Path | GimbalConfig | None = None) -> tuple[GimbalConfig, Gimbal]:
+    """A config (a path, a shipped config's name, None for the default, or a loaded config) and its
+    :class:`Gimbal`, with the named orientations checked reachable. What every command calls."""
+    cfg = spec if isinstance(spec, GimbalConfig) else load_config(resolve_config(spec))
+    return cfg, Gimbal.from_config(cfg)
