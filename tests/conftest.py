@@ -3,12 +3,14 @@
 * MuJoCo appends fatal errors to MUJOCO_LOG.TXT in the working directory: every
   test runs with a temporary working directory so nothing lands in the repo.
 * MUJOCO_GL defaults to egl (headless rendering).
+* SIGINT is made deliverable even when the suite was started with it ignored.
 * Hardware tests are marked ``hardware`` and skipped unless GIMBALCTL_TEST_BUS
   names a port (e.g. ``dxl:///dev/ttyUSB0?baud=4000000``).
 """
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -17,6 +19,13 @@ import pytest
 from gimbalctl.config import GimbalConfig, load_config
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+# A suite started in the background of a non-interactive shell (`make test &`, some CI runners)
+# inherits SIGINT ignored, and so would every child it starts: the Ctrl-C tests would then wait for
+# an interrupt that can never arrive. A Python handler here is reset to the default on exec, so
+# children get a deliverable SIGINT too.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIGS = REPO / "configs"
