@@ -30,7 +30,7 @@ import numpy as np
 
 from gimbalctl import so3
 from gimbalctl.bus import Clock, ServoBus, open_bus, rad_to_ticks
-from gimbalctl.commands.control import SplineSource
+from gimbalctl.sources import SplineSource
 from gimbalctl.config import default_config_path, load_config
 from gimbalctl.controller import Controller, ControllerOptions
 from gimbalctl.kinematics import Gimbal

@@ -65,7 +65,7 @@ def test_min_jerk_duration_respects_limits():
 
 
 def test_playback_through_gimbal_lock(cfg, gimbal, tmp_path):
-    from gimbalctl.commands.control import SplineSource
+    from gimbalctl.sources import SplineSource
     from gimbalctl.trajectory import read_trajectory
 
     traj = read_trajectory(TRAJECTORIES / "lock-pass.csv")

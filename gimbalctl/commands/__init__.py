@@ -1,10 +1,8 @@
-"""Sub-commands of ``gimbalctl``: one module per area, each with ``register(subparsers)``."""
-from __future__ import annotations
+"""Sub-commands of ``gimbalctl``: one module per area.
 
-import argparse
-
-
-def add_config_option(p: argparse.ArgumentParser, help: str | None = None) -> None:
-    """``--config/-c C``: a TOML path or the name of a shipped config."""
-    p.add_argument("--config", "-c", metavar="C", default=None,
-                   help=help or "gimbal config: a TOML path or a shipped config name (default: yaw-pitch-roll)")
+Each module that defines commands exposes ``register(sub)`` (``sub``: the sub-parsers of the
+top-level parser) and one handler per command, ``cmd_<name>(args) -> int`` (the exit code).
+The options several commands share are declared and read in :mod:`.options`; what is not
+CLI-specific (playback sources, sampling and solving a trajectory) lives outside this package,
+in :mod:`gimbalctl.sources`.
+"""

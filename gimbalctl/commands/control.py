@@ -8,102 +8,45 @@ or an infeasible trajectory exits 2 without opening the bus.
 from __future__ import annotations
 
 import argparse
-import bisect
 import math
 import socket
 import sys
 import threading
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from . import add_config_option
+from .options import (add_bus_option, add_config_option, add_file_options, add_moving_options, bus_url,
+                      config_of, controller_options, show_progress)
 from ..bus import open_bus
-from ..config import GimbalConfig, load_config, resolve_config
-from ..controller import Controller, ControllerOptions, LiveTarget, RunResult, print_progress, track
+from ..config import GimbalConfig
+from ..controller import Controller, ControllerOptions, LiveTarget, RunResult, track
 from ..errors import InfeasibleError, InputError, UnreachableError
-from ..kinematics import Gimbal, Report, check_path, retime
-from .kinematics import add_file_options, check_rate
+from ..kinematics import Gimbal, load_gimbal
+from ..sources import SplineSource, check_playback, point_source, retimed_source
 from ..telemetry import Recorder, plot_recording, read_recording
-
-MIN_RATE = 10.0    # Hz: below this the goals become a staircase the servos chase at full speed
-
-
-# --------------------------------------------------------------------------- sources
-
-class SplineSource:
-    """A trajectory's spline as a controller source; source time 0 = the first keyframe."""
-
-    def __init__(self, spline: Any, t0: float, duration: float):
-        self._f = spline.orientation_scalar
-        self.t0 = t0
-        self.duration = duration
-
-    def target(self, t: float) -> tuple[float, float, float, float]:
-        return self._f(self.t0 + min(max(t, 0.0), self.duration))
-
-
-class RetimedSource(SplineSource):
-    """The same path under a retimed time law: new time → original time by linear interpolation."""
-
-    def __init__(self, spline: Any, t0: float, new_times: np.ndarray, tau: np.ndarray):
-        super().__init__(spline, t0, float(new_times[-1]))
-        self._ts = new_times.tolist()
-        self._tau = tau.tolist()
-
-    def target(self, t: float) -> tuple[float, float, float, float]:
-        ts, tau = self._ts, self._tau
-        t = min(max(t, 0.0), ts[-1])
-        i = min(max(bisect.bisect_right(ts, t) - 1, 0), len(ts) - 2)
-        a = (t - ts[i]) / (ts[i + 1] - ts[i])
-        return self._f(self.t0 + tau[i] + a * (tau[i + 1] - tau[i]))
-
-
-class MoveSource:
-    """A point-to-point move (interpolate.PointToPoint) as a source."""
-
-    def __init__(self, move: Any):
-        self._f = move.orientation_scalar
-        self.duration = float(move.duration)
-
-    def target(self, t: float) -> tuple[float, float, float, float]:
-        return self._f(min(max(t, 0.0), self.duration))
 
 
 # --------------------------------------------------------------------------- registration
 
-def _moving(p: argparse.ArgumentParser) -> None:
-    add_config_option(p)
-    p.add_argument("--bus", metavar="URL", default=None,
-                   help="servo bus: sim:// (default, the simulator) or dxl:///dev/ttyUSB0?baud=4000000")
-    p.add_argument("--rate", type=float, metavar="HZ", default=None,
-                   help="control rate in Hz (default: the config's bus.rate_hz)")
-    p.add_argument("--record", metavar="CSV", default=None, help="write a recording of every cycle")
-    p.add_argument("--plot", metavar="PNG", default=None, help="plot the recording (needs --record or makes one)")
-    p.add_argument("--lead", default="auto", metavar="auto|off|SECONDS",
-                   help="host-side lead that cancels the servo's lag (default auto: from the servo model)")
-    p.add_argument("--stop", choices=("torque_off", "hold", "park"), default=None,
-                   help="what to do at the end (default: the config's stop.on_exit)")
-    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                   help="progress bar (default: when stderr is a terminal)")
-
-
 def register(sub: Any) -> None:
+    """The moving commands, ``torque``, ``reboot`` and ``plot``."""
     p = sub.add_parser("play", help="check a trajectory, then play it on the gimbal",
                        description="Check a trajectory against the gimbal (reach, limits, joint speeds), "
                                    "then play it: a smooth start from the present pose, the trajectory "
                                    "at the control rate, a safe stop. Refuses an infeasible trajectory "
                                    "with the check report (exit 2) unless --retime.")
     p.add_argument("trajectory", metavar="TRAJ", help="trajectory file (.csv, .tum/.txt, .json)")
-    _moving(p)
+    add_moving_options(p)
     add_file_options(p)
     p.add_argument("--rate-scale", type=float, default=1.0, metavar="X", help="play X times faster (default 1)")
     p.add_argument("--loop", action="store_true", help="play again and again until Ctrl-C")
     p.add_argument("--start-at", type=float, default=0.0, metavar="T", help="start T seconds into the trajectory")
     p.add_argument("--check-only", action="store_true", help="print the check report and exit (0: playable)")
     p.add_argument("--retime", action="store_true", help="slow an infeasible trajectory down where needed")
-    p.set_defaults(func=run_play)
+    p.set_defaults(func=cmd_play)
 
     p = sub.add_parser("point", help="a smooth geodesic move to one orientation",
                        description="Move from the present orientation to a target along the geodesic, "
@@ -119,8 +62,8 @@ def register(sub: Any) -> None:
     h.add_argument("--duration", type=float, metavar="S", help="duration of the move in seconds")
     h.add_argument("--max-speed", type=float, metavar="DEG_PER_S", default=60.0,
                    help="peak angular speed of the move (default 60 deg/s)")
-    _moving(p)
-    p.set_defaults(func=run_point)
+    add_moving_options(p)
+    p.set_defaults(func=cmd_point)
 
     p = sub.add_parser("track", help="live control from a stream of JSON targets",
                        description="Follow targets that arrive as JSON lines: {\"q\": [w,x,y,z]}, "
@@ -135,62 +78,44 @@ def register(sub: Any) -> None:
                    help="allow --udp on an address other than loopback")
     p.add_argument("--timeout", type=float, default=0.5, metavar="S", help="target timeout (default 0.5 s)")
     p.add_argument("--max-time", type=float, default=math.inf, metavar="S", help="stop after S seconds")
-    _moving(p)
-    p.set_defaults(func=run_track)
+    add_moving_options(p)
+    p.set_defaults(func=cmd_track)
 
     for name, what in (("home", "move to the config's home orientation"),
                        ("park", "move to the park pose, then switch torque off")):
         p = sub.add_parser(name, help=what, description=what.capitalize() + ".")
-        _moving(p)
-        p.set_defaults(func=run_home if name == "home" else run_park)
+        add_moving_options(p)
+        p.set_defaults(func=cmd_home if name == "home" else cmd_park)
 
     p = sub.add_parser("torque", help="switch torque on or off", description="Switch every servo's torque "
                        "on (holding the present position) or off.")
     p.add_argument("state", choices=("on", "off"))
     add_config_option(p)
-    p.add_argument("--bus", metavar="URL", default=None, help="servo bus (default: the config's)")
-    p.set_defaults(func=run_torque)
+    add_bus_option(p)
+    p.set_defaults(func=cmd_torque)
 
     p = sub.add_parser("reboot", help="reboot servos: the only way to clear a latched hardware error",
                        description="Reboot the servos (all, or --joint NAME): clears a latched hardware "
                                    "error such as an overload. Torque is off afterwards.")
     p.add_argument("--joint", action="append", metavar="NAME", help="only this joint (repeatable)")
     add_config_option(p)
-    p.add_argument("--bus", metavar="URL", default=None, help="servo bus (default: the config's)")
-    p.set_defaults(func=run_reboot)
+    add_bus_option(p)
+    p.set_defaults(func=cmd_reboot)
 
     p = sub.add_parser("plot", help="plot a recording", description="Commanded vs measured joint angles, "
                        "tracking error, joint velocities against their limits → PNG.")
     p.add_argument("recording", metavar="REC.csv")
     p.add_argument("-o", "--output", required=True, metavar="PNG")
     add_config_option(p, help="config for the velocity limits")
-    p.set_defaults(func=run_plot)
+    p.set_defaults(func=cmd_plot)
 
 
 # --------------------------------------------------------------------------- shared
 
-def _config(args: argparse.Namespace) -> tuple[GimbalConfig, Gimbal, str]:
-    cfg = load_config(resolve_config(args.config))
-    if args.bus is not None and not args.bus.strip():
-        raise InputError("--bus: empty URL; expected e.g. sim:// or dxl:///dev/ttyUSB0?baud=4000000")
-    return cfg, Gimbal.from_config(cfg), args.bus or cfg.bus.url
-
-
-def _options(args: argparse.Namespace, cfg: GimbalConfig) -> ControllerOptions:
-    lead: str | float = args.lead
-    if lead not in ("auto", "off"):
-        try:
-            lead = float(lead)
-        except ValueError:
-            raise InputError(f"--lead: expected auto, off or seconds, got {args.lead!r}") from None
-        if not (0.0 <= lead <= 0.5):
-            raise InputError(f"--lead: expected 0 to 0.5 s, got {lead}")
-    rate = args.rate
-    if rate is not None and not (MIN_RATE <= rate <= 2000.0):
-        raise InputError(f"--rate: expected a control rate of {MIN_RATE:g} to 2000 Hz, got {rate:g}")
-    show = args.progress if args.progress is not None else sys.stderr.isatty()
-    return ControllerOptions(rate_hz=rate, lead=lead, stop=args.stop,
-                             progress=print_progress() if show else None)
+def _load(args: argparse.Namespace) -> tuple[GimbalConfig, Gimbal, str]:
+    """The config, its gimbal and the bus URL of a moving command."""
+    cfg, gimbal = load_gimbal(args.config)
+    return cfg, gimbal, bus_url(args, cfg)
 
 
 def _recorder(args: argparse.Namespace, cfg: GimbalConfig, meta: dict[str, str]) -> Recorder | None:
@@ -203,8 +128,22 @@ def _recorder(args: argparse.Namespace, cfg: GimbalConfig, meta: dict[str, str])
     return Recorder(path, cfg.joint_names, meta={"config": cfg.name, **meta})
 
 
+@contextmanager
+def _controller(args: argparse.Namespace, cfg: GimbalConfig, gimbal: Gimbal, url: str,
+                options: ControllerOptions, meta: dict[str, str]) -> Iterator[Controller]:
+    """A controller on the open bus, recording when ``--record``/``--plot`` ask; the bus and the
+    recording are closed on every way out."""
+    rec = _recorder(args, cfg, meta)
+    try:
+        with open_bus(url, cfg) as bus:
+            yield Controller(bus, gimbal, options, rec)
+    finally:
+        if rec is not None:
+            rec.close()
+
+
 def _summary(res: RunResult, args: argparse.Namespace, cfg: GimbalConfig, what: str) -> int:
-    if getattr(args, "progress", None) or (args.progress is None and sys.stderr.isatty()):
+    if show_progress(args):
         sys.stderr.write("\n")
     speed = res.duration / res.wall_time if res.wall_time > 0 else float("nan")
     err = (f"tracking error RMS {res.rms_error_deg:.2f}°, max {res.max_error_deg:.2f}°" if res.errors
@@ -222,50 +161,22 @@ def _summary(res: RunResult, args: argparse.Namespace, cfg: GimbalConfig, what: 
     return {"interrupt": 130, "terminated": 143}.get(res.stopped_by, 0)
 
 
-def _run(args: argparse.Namespace, cfg: GimbalConfig, gimbal: Gimbal, url: str, source: Any,
-         options: ControllerOptions, what: str, meta: dict[str, str], *, start_at: float = 0.0,
-         loop: bool = False) -> int:
-    rec = _recorder(args, cfg, meta)
-    try:
-        with open_bus(url, cfg) as bus:
-            ctl = Controller(bus, gimbal, options, rec)
-            res = ctl.run(source, start_at=start_at, loop=loop)
-    finally:
-        if rec is not None:
-            rec.close()
-    return _summary(res, args, cfg, what)
-
-
 # --------------------------------------------------------------------------- play
 
-def _check(gimbal: Gimbal, traj: Any, rate: float, scale: float, name: str,
-           winding: str = "short") -> tuple[Report, np.ndarray, np.ndarray]:
-    """Feasibility of playing ``traj`` at ``scale``× speed, judged on samples at least
-    MIN_CHECK_HZ dense in playback time (whatever the control rate)."""
-    t, quats = traj.sample(check_rate(traj, rate, scale), winding=winding)
-    try:
-        J = gimbal.solve_path_quat(quats)
-    except UnreachableError as e:
-        at = float(t[e.index]) if e.index is not None else None
-        raise UnreachableError(f"{name}: at t = {at:.3f} s: {e}" if at is not None else f"{name}: {e}",
-                               joint=e.joint, index=e.index, time=at) from None
-    tp = (t - t[0]) / scale        # playback time
-    return check_path(gimbal, tp, J), tp, J
-
-
-def run_play(args: argparse.Namespace) -> int:
+def cmd_play(args: argparse.Namespace) -> int:
+    """Check a trajectory, then play it (or only print the check with ``--check-only``)."""
     from ..trajectory import read_trajectory
 
-    cfg, gimbal, url = _config(args)
+    cfg, gimbal, url = _load(args)
     if not (math.isfinite(args.rate_scale) and 0.01 <= args.rate_scale <= 100):
         raise InputError(f"--rate-scale: expected 0.01 to 100, got {args.rate_scale}")
     traj = read_trajectory(args.trajectory, euler=args.euler, degrees=args.degrees)
-    options = _options(args, cfg)        # validate the loop options before any work
+    options = controller_options(args)        # validate the loop options before any work
     if not (0.0 <= args.start_at <= traj.duration):
         raise InputError(f"--start-at: expected 0 to {traj.duration:.3f} s (the trajectory's duration), "
                          f"got {args.start_at}")
     rate = args.rate or cfg.bus.rate_hz
-    rep, tp, J = _check(gimbal, traj, rate, args.rate_scale, args.trajectory, args.winding)
+    rep = check_playback(gimbal, traj, rate, args.rate_scale, args.trajectory, args.winding)
     spline = traj.spline(boundary="rest", winding=args.winding)
     if args.check_only:
         print(f"{args.trajectory}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
@@ -278,8 +189,7 @@ def run_play(args: argparse.Namespace) -> int:
     elif args.retime:
         # retime in playback time (trajectory time / rate-scale); the source then runs at scale 1
         s = args.rate_scale
-        r = retime(gimbal, lambda tau: spline.orientation(traj.start + tau * s), traj.duration / s, rate)
-        source = RetimedSource(spline, traj.start, r.times, r.tau * s)
+        source, r = retimed_source(gimbal, spline, traj.start, traj.duration, rate, scale=s)
         print(f"{args.trajectory}: retimed from {r.original_duration:.3f} s to {r.duration:.3f} s "
               f"(+{r.time_added:.3f} s)")
         args.start_at = float(np.interp(args.start_at / s, r.tau, r.times))
@@ -290,83 +200,51 @@ def run_play(args: argparse.Namespace) -> int:
         raise InfeasibleError(f"{args.trajectory}: not playable on {cfg.name} as it is:\n{rep.summary()}\n{hint}",
                               report=rep)
     options.rate_scale = args.rate_scale
-    return _run(args, cfg, gimbal, url, source, options, f"play {args.trajectory}",
-                {"trajectory": str(args.trajectory), "bus": url}, start_at=args.start_at, loop=args.loop)
+    with _controller(args, cfg, gimbal, url, options, {"trajectory": str(args.trajectory), "bus": url}) as ctl:
+        res = ctl.run(source, start_at=args.start_at, loop=args.loop)
+    return _summary(res, args, cfg, f"play {args.trajectory}")
 
 
 # --------------------------------------------------------------------------- point / home / park
 
-def _point_source(gimbal: Gimbal, present_q: tuple[float, float, float], target: tuple[float, ...],
-                  rate: float, duration: float | None, max_speed_deg: float | None) -> tuple[Any, str]:
-    """The geodesic move as a source (retimed where a joint would exceed its limits), and a note;
-    ``(None, note)`` when no time law makes the geodesic playable: move in joint space then."""
-    from ..interpolate import point_to_point
-
-    q_now = gimbal.fk_quat_scalar(present_q)
-    gimbal.solve_quat(target, present_q)            # unreachable targets fail here, before moving
+def _check_move(duration: float | None, max_speed_deg: float | None) -> None:
     if duration is not None and not (math.isfinite(duration) and duration > 0):
         raise InputError(f"--duration: expected a positive number of seconds, got {duration:g}")
     if duration is None and not (max_speed_deg is not None and 0 < max_speed_deg <= 1000):
         raise InputError(f"--max-speed: expected more than 0 and at most 1000 deg/s, got {max_speed_deg}")
-    vmax = math.radians(max_speed_deg) if duration is None else None
-    mv = point_to_point(q_now, target, duration=duration, max_velocity=vmax,
-                        max_acceleration=None if vmax is None else 4.0 * vmax)
-    note = ""
-    if mv.duration <= 0:
-        return MoveSource(mv), note
-    n = max(int(math.ceil(mv.duration * rate)), 2)
-    t = np.linspace(0.0, mv.duration, n + 1)
-    J = gimbal.solve_path_quat(mv.orientation(t), present_q)
-    rep = check_path(gimbal, t, J)
-    if rep.ok:
-        return MoveSource(mv), note
-    try:
-        r = retime(gimbal, mv.orientation, mv.duration, rate, present_q)
-    except InfeasibleError:
-        # the geodesic needs a joint to jump (a limit blocks its continuous solution, e.g. a near
-        # miss of the lock with a limited roll): go there in joint space instead
-        return None, " (geodesic blocked by a joint limit near gimbal lock: moved in joint space)"
-    src = RetimedSource(mv, 0.0, r.times, r.tau)
-    return src, f" (slowed down to keep the joints within their limits: +{r.time_added:.2f} s)"
-
-
-def run_point(args: argparse.Namespace) -> int:
-    from ..targets import look_at, parse_euler, parse_quat, parse_vector
-
-    cfg, gimbal, url = _config(args)
-    direction = parse_vector(args.look_at) if args.look_at else None
-    target = parse_quat(args.quat) if args.quat else parse_euler(args.euler, args.degrees) if args.euler else None
-    return _move_to(args, cfg, gimbal, url, target, direction, "point")
 
 
 def _move_to(args: argparse.Namespace, cfg: GimbalConfig, gimbal: Gimbal, url: str,
-             target: tuple[float, ...] | None, direction: tuple[float, float, float] | None, what: str) -> int:
+             target: tuple[float, ...] | None, direction: tuple[float, float, float] | None, what: str,
+             duration: float | None = None, max_speed_deg: float | None = 60.0) -> int:
     from ..targets import look_at
 
-    options = _options(args, cfg)
+    options = controller_options(args)
+    _check_move(duration, max_speed_deg)
     rate = args.rate or cfg.bus.rate_hz
-    rec = _recorder(args, cfg, {"command": what, "bus": url})
-    try:
-        with open_bus(url, cfg) as bus:
-            q = bus.read_state().positions
-            if direction is not None:
-                target = look_at(direction, gimbal.fk_quat_scalar(q))
-            assert target is not None
-            source, note = _point_source(gimbal, q, target, rate, getattr(args, "duration", None),
-                                         getattr(args, "max_speed", 60.0))
-            ctl = Controller(bus, gimbal, options, rec)
-            if source is None:
-                res = ctl.run_joints(gimbal.solve_quat(target, q))
-            else:
-                res = ctl.run(source)
-    finally:
-        if rec is not None:
-            rec.close()
+    with _controller(args, cfg, gimbal, url, options, {"command": what, "bus": url}) as ctl:
+        q = ctl.bus.read_state().positions
+        if direction is not None:
+            target = look_at(direction, gimbal.fk_quat_scalar(q))
+        assert target is not None
+        source, note = point_source(gimbal, q, target, rate, duration, max_speed_deg)
+        res = ctl.run_joints(gimbal.solve_quat(target, q)) if source is None else ctl.run(source)
     return _summary(res, args, cfg, what + note)
 
 
-def run_home(args: argparse.Namespace) -> int:
-    cfg, gimbal, url = _config(args)
+def cmd_point(args: argparse.Namespace) -> int:
+    """A smooth geodesic move to ``--quat``, ``--euler`` or ``--look-at``."""
+    from ..targets import parse_euler, parse_quat, parse_vector
+
+    cfg, gimbal, url = _load(args)
+    direction = parse_vector(args.look_at) if args.look_at else None
+    target = parse_quat(args.quat) if args.quat else parse_euler(args.euler, args.degrees) if args.euler else None
+    return _move_to(args, cfg, gimbal, url, target, direction, "point", args.duration, args.max_speed)
+
+
+def cmd_home(args: argparse.Namespace) -> int:
+    """Move to the config's home orientation."""
+    cfg, gimbal, url = _load(args)
     home = cfg.orientations.get("home")
     if home is None:
         raise InputError(f"{cfg.source}: no [orientations.home] in the config")
@@ -374,36 +252,31 @@ def run_home(args: argparse.Namespace) -> int:
         target = gimbal.fk_quat_scalar(home.joints)
     else:
         target = home.quat
-    args.duration, args.max_speed = None, 60.0
     return _move_to(args, cfg, gimbal, url, target, None, "home")
 
 
-def run_park(args: argparse.Namespace) -> int:
-    cfg, gimbal, url = _config(args)
+def cmd_park(args: argparse.Namespace) -> int:
+    """Move to the park pose, then switch torque off."""
+    cfg, gimbal, url = _load(args)
     if "park" not in cfg.orientations:
         raise InputError(f"{cfg.source}: no [orientations.park] in the config")
-    options = _options(args, cfg)
+    options = controller_options(args)
     options.stop = "park"
-    rec = _recorder(args, cfg, {"command": "park", "bus": url})
     res = RunResult()
-    try:
-        with open_bus(url, cfg) as bus:
-            ctl = Controller(bus, gimbal, options, rec)
-            ctl.start()
-            ctl.finish(res)
-    finally:
-        if rec is not None:
-            rec.close()
+    with _controller(args, cfg, gimbal, url, options, {"command": "park", "bus": url}) as ctl:
+        ctl.start()
+        ctl.finish(res)
     print(f"park: done after {res.cycles} cycles; torque off")
     return 0
 
 
-def run_torque(args: argparse.Namespace) -> int:
-    cfg = load_config(resolve_config(args.config))
+def cmd_torque(args: argparse.Namespace) -> int:
+    """Torque on (holding the present position) or off."""
+    cfg, gimbal = load_gimbal(args.config)
     url = args.bus or cfg.bus.url
     with open_bus(url, cfg) as bus:
         if args.state == "on":
-            Controller(bus, Gimbal.from_config(cfg)).start()   # holds the present position
+            Controller(bus, gimbal).start()   # holds the present position
             bus.keep_torque_on_close = True
         else:
             bus.torque(False)
@@ -411,8 +284,9 @@ def run_torque(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_reboot(args: argparse.Namespace) -> int:
-    cfg = load_config(resolve_config(args.config))
+def cmd_reboot(args: argparse.Namespace) -> int:
+    """Reboot the servos; exit 1 if a hardware error is still latched afterwards."""
+    cfg = config_of(args)
     joints = [cfg.joint(n).name for n in args.joint] if args.joint else None
     with open_bus(args.bus or cfg.bus.url, cfg) as bus:
         bus.reboot(joints)
@@ -486,26 +360,25 @@ def _udp_socket(spec: str, allow_remote: bool) -> socket.socket:
     return s
 
 
-def run_track(args: argparse.Namespace) -> int:
-    cfg, gimbal, url = _config(args)
+def cmd_track(args: argparse.Namespace) -> int:
+    """Follow JSON targets from stdin or UDP until EOF, ``--max-time`` or Ctrl-C."""
+    cfg, gimbal, url = _load(args)
     if not (0.01 <= args.timeout <= 60):
         raise InputError(f"--timeout: expected 0.01 to 60 s, got {args.timeout}")
     if not args.max_time > 0:
         raise InputError(f"--max-time: expected a positive number of seconds, got {args.max_time}")
-    options = _options(args, cfg)
+    options = controller_options(args)
     options.progress = None
     # reachability is judged as each line arrives, so a refused line never displaces the last good target
     live = LiveTarget(accept=lambda q: gimbal.solve_quat(q))
     sock = _udp_socket(args.udp, args.allow_remote) if args.udp else None
     stop = threading.Event()
-    rec = _recorder(args, cfg, {"command": "track", "bus": url})
 
     def report(msg: str) -> None:
         print(f"gimbalctl: warning: {msg}", file=sys.stderr, flush=True)
 
     try:
-        with open_bus(url, cfg) as bus:
-            ctl = Controller(bus, gimbal, options, rec)
+        with _controller(args, cfg, gimbal, url, options, {"command": "track", "bus": url}) as ctl:
             current = lambda: gimbal.fk_quat_scalar(tuple(ctl.q_cmd))  # noqa: E731
             if sock is not None:
                 th = threading.Thread(target=_reader_udp, args=(sock, live, report, current, stop), daemon=True)
@@ -519,20 +392,18 @@ def run_track(args: argparse.Namespace) -> int:
         stop.set()
         if sock is not None:
             sock.close()
-        if rec is not None:
-            rec.close()
     print(f"track: {live.received} targets received", file=sys.stderr)
     return _summary(res, args, cfg, "track")
 
 
 # --------------------------------------------------------------------------- plot
 
-def run_plot(args: argparse.Namespace) -> int:
+def cmd_plot(args: argparse.Namespace) -> int:
+    """Plot a recording; ``--config`` adds the joint velocity limits."""
     rec = read_recording(args.recording)
     limits = None
     if args.config is not None:
-        cfg = load_config(resolve_config(args.config))
-        limits = [math.degrees(j.max_velocity) for j in cfg.joints]
+        limits = [math.degrees(j.max_velocity) for j in config_of(args).joints]
     out = plot_recording(rec, args.output, limits_deg_s=limits, title=str(args.recording))
     print(f"plot: {out}")
     return 0

@@ -12,7 +12,7 @@ import sys
 import threading
 from typing import Any
 
-from . import add_config_option
+from .options import add_config_option
 from ..config import load_config, resolve_config
 
 FAULT_HELP = ("faults to inject, e.g. 'drop:id=2:p=0.5,hwerror:id=3:bits=0x20:at=2.0,disconnect:at=5'; "
@@ -20,11 +20,12 @@ FAULT_HELP = ("faults to inject, e.g. 'drop:id=2:p=0.5,hwerror:id=3:bits=0x20:at
               "bits (hwerror); times in seconds after start")
 
 
-def register(subparsers: Any) -> None:
-    p = subparsers.add_parser("emulate", help="serve emulated Dynamixel servos on a pseudo-terminal",
-                              description="Serve the config's servos (Protocol 2.0, backed by the "
-                              "MuJoCo simulator) on a pseudo-terminal. Prints the pty path as the first "
-                              "line, then serves until SIGTERM or Ctrl-C (exit 0).")
+def register(sub: Any) -> None:
+    """``emulate``."""
+    p = sub.add_parser("emulate", help="serve emulated Dynamixel servos on a pseudo-terminal",
+                       description="Serve the config's servos (Protocol 2.0, backed by the "
+                       "MuJoCo simulator) on a pseudo-terminal. Prints the pty path as the first "
+                       "line, then serves until SIGTERM or Ctrl-C (exit 0).")
     add_config_option(p)
     p.add_argument("--faults", default=None, metavar="SPEC", help=FAULT_HELP)
     p.add_argument("--wire-timing", action="store_true",
@@ -32,10 +33,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--baud", type=int, default=None,
                    help="baud for --wire-timing (default: the config's bus.baud, via the servos' Baud Rate)")
     p.add_argument("--seed", type=int, default=0, help="seed for probabilistic faults (default 0)")
-    p.set_defaults(func=run)
+    p.set_defaults(func=cmd_emulate)
 
 
-def run(args: argparse.Namespace) -> int:
+def cmd_emulate(args: argparse.Namespace) -> int:
     """Serve until SIGTERM/SIGINT; return 0."""
     from gimbalctl_sim.emulator import Emulator, parse_faults
 

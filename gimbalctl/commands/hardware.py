@@ -14,17 +14,17 @@ import sys
 import time
 from typing import Any
 
-from . import add_config_option
+from .options import add_bus_option, add_config_option, config_of
 from ..bus import ADDR, open_bus, parse_bus_url
-from ..config import load_config, resolve_config
 from ..errors import InputError, decode_hardware_error
 
 DEFAULT_PORT = "/dev/ttyUSB0"
 DEFAULT_SCAN_BAUDS = (4_000_000, 1_000_000, 57_600)   # the config default, a common rate, the factory rate
 
 
-def register(subparsers: Any) -> None:
-    p = subparsers.add_parser(
+def register(sub: Any) -> None:
+    """``scan`` and ``status``."""
+    p = sub.add_parser(
         "scan", help="find Dynamixel servos on a serial port (id, model, firmware)",
         description="Ping servo ids on a serial port and print id, model and firmware as a table. "
                     f"Without --baud/--all-bauds it tries {', '.join(map(str, DEFAULT_SCAN_BAUDS))} baud.")
@@ -40,11 +40,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--timeout-ms", type=float, default=None, help="per-id ping timeout, ms")
     p.set_defaults(func=cmd_scan)
 
-    s = subparsers.add_parser(
+    s = sub.add_parser(
         "status", help="positions, temperatures, voltages and hardware errors per joint",
         description="Read each joint's servo: model, firmware, torque, position, velocity, "
                     "temperature, input voltage and Hardware Error Status. Changes nothing.")
-    s.add_argument("--bus", default=None, help="bus URL (default: the config's [bus] url)")
+    add_bus_option(s, help="bus URL (default: the config's [bus] url)", metavar=None)
     add_config_option(s)
     s.set_defaults(func=cmd_status)
 
@@ -63,6 +63,7 @@ def _port_and_baud(spec: str) -> tuple[str, int | None]:
 
 
 def cmd_scan(args: argparse.Namespace) -> int:
+    """Print the servos that answer on a port; exit 1 if none does."""
     from ..dynamixel import SERVO_BAUDS, check_baud, parse_ids, scan
 
     port, url_baud = _port_and_baud(args.port)
@@ -92,7 +93,8 @@ def cmd_scan(args: argparse.Namespace) -> int:
 
 
 def cmd_status(args: argparse.Namespace) -> int:
-    config = load_config(resolve_config(args.config))
+    """Print each joint's servo health; exit 1 if one reports a hardware error."""
+    config = config_of(args)
     url = args.bus or config.bus.url
     scheme, _path, query = parse_bus_url(url)
     options: dict[str, Any] = {}

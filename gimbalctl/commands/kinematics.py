@@ -25,15 +25,16 @@ from typing import Any
 
 import numpy as np
 
-from . import add_config_option
-from ..config import GimbalConfig, load_config, resolve_config
+from .options import add_config_option, add_file_options
+from ..config import GimbalConfig
 from ..errors import InfeasibleError, InputError, UnreachableError
-from ..kinematics import Gimbal, Report, check_path, find_jumps, retime
+from ..kinematics import Gimbal, Report, check_path, find_jumps, load_gimbal, retime
+from ..sources import check_rate, sample_and_solve, solve_samples
 
 
-
-def register(subparsers: Any) -> None:
-    s = subparsers.add_parser(
+def register(sub: Any) -> None:
+    """``solve`` and ``check``."""
+    s = sub.add_parser(
         "solve", help="decompose a trajectory into joint angles (CSV, degrees)",
         description="Sample the interpolated trajectory at the control rate and write the joint "
                     "angles: column t (s) and one <joint>_deg column per joint. Joint angles are "
@@ -45,16 +46,16 @@ def register(subparsers: Any) -> None:
     s.add_argument("--retime", action="store_true",
                    help="slow the trajectory down where a joint would exceed its velocity or "
                         "acceleration limit, and report the time added")
-    s.set_defaults(func=run_solve)
+    s.set_defaults(func=cmd_solve)
 
-    c = subparsers.add_parser(
+    c = sub.add_parser(
         "check", help="is a trajectory playable? reach, limits, joint speeds, keyholes",
         description="Check a trajectory against the gimbal: reachability, joint limits, peak joint "
                     "velocity and acceleration against their limits, keyhole passages near gimbal "
                     "lock, and a verdict. Exit 0 only if it is playable as it is, else 2.")
     _common(c)
     c.add_argument("--json", action="store_true", help="print the report as JSON")
-    c.set_defaults(func=run_check)
+    c.set_defaults(func=cmd_check)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -65,62 +66,16 @@ def _common(p: argparse.ArgumentParser) -> None:
     add_file_options(p)
 
 
-def add_file_options(p: argparse.ArgumentParser) -> None:
-    """--euler/--degrees/--winding: how to read a trajectory file and join its keyframes."""
-    p.add_argument("--euler", metavar="SEQ", default=None,
-                   help="Euler sequence of the file's angle columns, when it has no '# euler:' line")
-    p.add_argument("--degrees", action="store_true", default=None,
-                   help="the file's angle columns without a _deg/_rad suffix are in degrees")
-    p.add_argument("--winding", choices=("short", "follow"), default="short",
-                   help="turns over 180° between keyframes: the short way (default) or the way the "
-                        "keyframes wind (e.g. Euler yaw 0, 270)")
-
-
-#: feasibility is judged on samples at least this dense, whatever the output or control rate:
-#: a coarse grid would hide the joint speed between its samples
-MIN_CHECK_HZ = 200.0
-#: at most this many samples per check (memory: about 1 kB each while solving and checking)
-MAX_SAMPLES = 5_000_000
-
-
-def check_rate(traj: Any, rate: float, scale: float = 1.0) -> float:
-    """The sample rate (Hz of trajectory time) to check ``traj`` at, played at ``rate`` Hz × ``scale``.
-
-    Refuses (InputError) a trajectory too long to check, naming the limit."""
-    r = max(rate, MIN_CHECK_HZ) * scale
-    n = traj.duration * r
-    if n > MAX_SAMPLES:
-        raise InputError(f"{traj.source or 'trajectory'}: {traj.duration:g} s at {r:g} Hz is "
-                         f"{n:.3g} samples, more than the {MAX_SAMPLES:,} one check handles; "
-                         "split the trajectory into shorter files")
-    return r
-
-
 def _load(args: argparse.Namespace) -> tuple[GimbalConfig, Gimbal, Any, float]:
     from ..trajectory import read_trajectory   # imported late: only these commands need it
 
-    cfg = load_config(resolve_config(args.config))
-    gimbal = Gimbal.from_config(cfg)
+    cfg, gimbal = load_gimbal(args.config)
     rate = cfg.bus.rate_hz if args.rate is None else float(args.rate)
     if not (math.isfinite(rate) and 0 < rate <= 100_000):
         raise InputError(f"--rate: expected a rate in Hz within (0, 100000], got {args.rate!r}")
     traj = read_trajectory(args.trajectory, euler=args.euler, degrees=args.degrees)
     check_rate(traj, rate)
     return cfg, gimbal, traj, rate
-
-
-def _solve(gimbal: Gimbal, traj: Any, rate: float, name: str, winding: str = "short"
-           ) -> tuple[np.ndarray, np.ndarray | None, UnreachableError | None]:
-    t, quats = traj.sample(rate, winding=winding)
-    try:
-        return t, gimbal.solve_path_quat(quats), None
-    except UnreachableError as e:
-        i = e.index
-        at = float(t[i]) if i is not None else None
-        msg = str(e)
-        if i is not None:
-            msg = msg.replace(f"sample {i}: ", f"t = {at:.4f} s (sample {i}): ", 1)
-        return t, None, UnreachableError(f"{name}: {msg}", joint=e.joint, index=i, time=at)
 
 
 def _write_csv(path: str, names: tuple[str, ...], t: np.ndarray, J: np.ndarray) -> None:
@@ -133,18 +88,15 @@ def _write_csv(path: str, names: tuple[str, ...], t: np.ndarray, J: np.ndarray) 
     write_output(path, "\n".join(lines) + "\n")
 
 
-def run_solve(args: argparse.Namespace) -> int:
+def cmd_solve(args: argparse.Namespace) -> int:
+    """Write the joint angles of a trajectory (retimed with ``--retime`` when infeasible)."""
     cfg, gimbal, traj, rate = _load(args)
     name = args.trajectory
-    t, J, err = _solve(gimbal, traj, rate, name, args.winding)
-    if err is not None:
-        raise err   # with or without --retime: no time law reaches an unreachable orientation
-    assert J is not None
+    # unreachable raises, with or without --retime: no time law reaches an unreachable orientation
+    t, J = sample_and_solve(gimbal, traj, rate, name, args.winding)
     crate = check_rate(traj, rate)
     if crate > rate:     # judge feasibility on a dense grid; the output stays at --rate
-        tc, Jc, err = _solve(gimbal, traj, crate, name, args.winding)
-        if err is not None:
-            raise err
+        tc, Jc = sample_and_solve(gimbal, traj, crate, name, args.winding)
         rep = check_path(gimbal, tc, Jc)
     else:
         rep = check_path(gimbal, t, J)
@@ -177,20 +129,22 @@ def _violations_text(rep: Report) -> str:
         (f"\n  … {len(lines) - 20} more" if len(lines) > 20 else "")
 
 
-def run_check(args: argparse.Namespace) -> int:
+def cmd_check(args: argparse.Namespace) -> int:
+    """Print the check report of a trajectory; exit 0 only if it is playable as it is."""
     cfg, gimbal, traj, rate = _load(args)
     rate = check_rate(traj, rate)        # dense enough to see the joint speeds between samples
-    t, J, err = _solve(gimbal, traj, rate, args.trajectory, args.winding)
-    if err is not None:
+    t, quats = traj.sample(rate, winding=args.winding)
+    try:
+        J = solve_samples(gimbal, t, quats, args.trajectory)
+    except UnreachableError as err:
         # report what can be known: the path up to the unreachable sample
         n = err.index or 0
-        rep = check_path(gimbal, t[:n], _prefix(gimbal, traj, rate, n, args.winding)) if n >= 1 else \
+        rep = check_path(gimbal, t[:n], gimbal.solve_path_quat(quats[:n])) if n >= 1 else \
             check_path(gimbal, t[:0], np.zeros((0, 3)))
         rep = Report(float(t[-1] - t[0]), len(t), rep.peaks, rep.violations, rep.keyholes,
                      unreachable=str(err), unreachable_time=err.time, unreachable_joint=err.joint,
                      jumps=rep.jumps)
     else:
-        assert J is not None
         rep = _with_jumps(gimbal, traj, t, J, check_path(gimbal, t, J), args.winding)
     if args.json:
         d = rep.to_dict()
@@ -218,11 +172,6 @@ def _with_jumps(gimbal: Gimbal, traj: Any, t: np.ndarray, J: np.ndarray, rep: Re
         return rep
     jumps = tuple(sorted(rep.jumps + tuple(extra), key=lambda j: j.t_from))
     return dataclasses.replace(rep, jumps=jumps)
-
-
-def _prefix(gimbal: Gimbal, traj: Any, rate: float, n: int, winding: str = "short") -> np.ndarray:
-    _, quats = traj.sample(rate, winding=winding)
-    return gimbal.solve_path_quat(quats[:n])
 
 
 def _finite(x: Any) -> Any:

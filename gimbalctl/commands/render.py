@@ -27,15 +27,15 @@ if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
 
 import numpy as np
 
-from .kinematics import add_file_options, check_rate
-from . import add_config_option
-from ..config import load_config, resolve_config
-from ..errors import GimbalError, InputError, UnreachableError
+from .options import add_config_option, add_file_options
+from ..errors import GimbalError, InputError
+from ..kinematics import load_gimbal
+from ..sources import check_rate, sample_and_solve
 
 
-
-def register(subparsers: Any) -> None:
-    p = subparsers.add_parser(
+def register(sub: Any) -> None:
+    """``render``."""
+    p = sub.add_parser(
         "render", help="render the simulated gimbal following a trajectory (MP4 or PNG)",
         description="Stream a trajectory to the simulated gimbal (sim://, sim time) and render it "
                     "offscreen: out.mp4 (needs the 'video' extra: imageio, imageio-ffmpeg) or "
@@ -53,7 +53,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--camera", default="overview",
                    help="MJCF camera: overview (default), payload_cam (the camera's view) or free")
     add_file_options(p)
-    p.set_defaults(func=run_render)
+    p.set_defaults(func=cmd_render)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -69,17 +69,11 @@ def _size(text: str) -> tuple[int, int]:
 
 def _plan(args: argparse.Namespace) -> tuple[Any, np.ndarray, np.ndarray]:
     """(config, sample times from 0 s, joint goals (N, 3) rad) at the config's control rate."""
-    from ..kinematics import Gimbal
     from ..trajectory import read_trajectory
 
-    cfg = load_config(resolve_config(args.config))
+    cfg, gimbal = load_gimbal(args.config)
     traj = read_trajectory(args.trajectory, euler=args.euler, degrees=args.degrees)
-    t, quats = traj.sample(check_rate(traj, cfg.bus.rate_hz), winding=args.winding)
-    try:
-        J = Gimbal.from_config(cfg).solve_path_quat(quats)
-    except UnreachableError as e:
-        at = f" at t = {float(t[e.index]) - float(t[0]):.3f} s" if e.index is not None else ""
-        raise UnreachableError(f"{args.trajectory}: {e}{at}", joint=e.joint, index=e.index) from None
+    t, J = sample_and_solve(gimbal, traj, check_rate(traj, cfg.bus.rate_hz), args.trajectory, args.winding)
     return cfg, t - t[0], J
 
 
@@ -134,7 +128,8 @@ def _camera(model: Any, name: str) -> Any:
     return name
 
 
-def run_render(args: argparse.Namespace) -> int:
+def cmd_render(args: argparse.Namespace) -> int:
+    """Render to ``-o`` (.mp4 or .png), or play in MuJoCo's viewer with ``--viewer``."""
     if args.viewer:
         return _run_viewer(args)
     if not args.output:

@@ -28,8 +28,9 @@ def _units(value: str | None) -> bool | None:
     return None if value is None else value == "deg"
 
 
-def register(subparsers: Any) -> None:
-    c = subparsers.add_parser(
+def register(sub: Any) -> None:
+    """``convert`` and ``info``."""
+    c = sub.add_parser(
         "convert", help="convert a trajectory file between formats (csv, tum, json) and representations",
         description="Convert a trajectory between csv, tum and json, and between quaternions, Euler "
                     "angles and rotation vectors. Euler output is continuous from row to row "
@@ -50,9 +51,9 @@ def register(subparsers: Any) -> None:
                    help="Euler sequence of IN's angle columns, when IN has no '# euler:' line")
     c.add_argument("--in-units", choices=("deg", "rad"), default=None,
                    help="unit of IN's angle columns that have no _deg/_rad suffix")
-    c.set_defaults(func=run_convert)
+    c.set_defaults(func=cmd_convert)
 
-    i = subparsers.add_parser(
+    i = sub.add_parser(
         "info", help="duration, keyframes and peak angular speed/acceleration of a trajectory",
         description="Summarise a trajectory file: duration, number of keyframes, and the peak angular "
                     "speed and acceleration of the interpolated C2 spline (rest boundary by default).")
@@ -68,10 +69,10 @@ def register(subparsers: Any) -> None:
     i.add_argument("--winding", choices=("short", "follow"), default="short",
                    help="turns over 180°: the short way (default) or the way the keyframes wind")
     i.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    i.set_defaults(func=run_info)
+    i.set_defaults(func=cmd_info)
 
 
-def run_convert(args: argparse.Namespace) -> int:
+def cmd_convert(args: argparse.Namespace) -> int:
     """Read IN, write OUT; a one-line summary on stderr."""
     if args.output != "-" and args.input != "-" and os.path.exists(args.output) \
             and os.path.exists(args.input) and os.path.samefile(args.input, args.output):
@@ -89,7 +90,7 @@ def run_convert(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_info(args: argparse.Namespace) -> int:
+def cmd_info(args: argparse.Namespace) -> int:
     """Print the summary of FILE."""
     traj = read_trajectory(args.file, fmt=args.from_fmt, euler=args.euler, degrees=_units(args.units))
     pk = traj.peaks(boundary=args.boundary, winding=args.winding)

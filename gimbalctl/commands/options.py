@@ -1,0 +1,103 @@
+"""The options several sub-commands share: declaring them, and turning their values into objects.
+
+Declaring: :func:`add_config_option` (``--config``), :func:`add_bus_option` (``--bus``),
+:func:`add_file_options` (how a trajectory file is read), :func:`add_moving_options` (every
+command that moves the gimbal). Reading: :func:`config_of` (only the config),
+:func:`bus_url`, :func:`controller_options`. Where both the config and the :class:`Gimbal` are
+needed, commands call :func:`gimbalctl.kinematics.load_gimbal` with ``args.config``.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..config import GimbalConfig
+from ..controller import ControllerOptions, print_progress
+from ..errors import InputError
+from ..kinematics import load_gimbal
+
+__all__ = ["MIN_RATE", "add_config_option", "add_bus_option", "add_file_options", "add_moving_options",
+           "config_of", "bus_url", "show_progress", "controller_options"]
+
+MIN_RATE = 10.0    # Hz: below this the goals become a staircase the servos chase at full speed
+MAX_RATE = 2000.0  # Hz
+
+_BUS_HELP = "servo bus: sim:// (default, the simulator) or dxl:///dev/ttyUSB0?baud=4000000"
+
+
+# --------------------------------------------------------------------------- declaring
+
+def add_config_option(p: argparse.ArgumentParser, help: str | None = None) -> None:
+    """``--config/-c C``: a TOML path or the name of a shipped config."""
+    p.add_argument("--config", "-c", metavar="C", default=None,
+                   help=help or "gimbal config: a TOML path or a shipped config name (default: yaw-pitch-roll)")
+
+
+def add_bus_option(p: argparse.ArgumentParser, help: str = "servo bus (default: the config's)",
+                   metavar: str | None = "URL") -> None:
+    """``--bus URL``: the servo bus; None (the default) means the config's ``[bus] url``."""
+    p.add_argument("--bus", metavar=metavar, default=None, help=help)
+
+
+def add_file_options(p: argparse.ArgumentParser) -> None:
+    """--euler/--degrees/--winding: how to read a trajectory file and join its keyframes."""
+    p.add_argument("--euler", metavar="SEQ", default=None,
+                   help="Euler sequence of the file's angle columns, when it has no '# euler:' line")
+    p.add_argument("--degrees", action="store_true", default=None,
+                   help="the file's angle columns without a _deg/_rad suffix are in degrees")
+    p.add_argument("--winding", choices=("short", "follow"), default="short",
+                   help="turns over 180° between keyframes: the short way (default) or the way the "
+                        "keyframes wind (e.g. Euler yaw 0, 270)")
+
+
+def add_moving_options(p: argparse.ArgumentParser) -> None:
+    """The options of every command that moves the gimbal: config, bus, rate, recording, lead, stop."""
+    add_config_option(p)
+    add_bus_option(p, help=_BUS_HELP)
+    p.add_argument("--rate", type=float, metavar="HZ", default=None,
+                   help="control rate in Hz (default: the config's bus.rate_hz)")
+    p.add_argument("--record", metavar="CSV", default=None, help="write a recording of every cycle")
+    p.add_argument("--plot", metavar="PNG", default=None, help="plot the recording (needs --record or makes one)")
+    p.add_argument("--lead", default="auto", metavar="auto|off|SECONDS",
+                   help="host-side lead that cancels the servo's lag (default auto: from the servo model)")
+    p.add_argument("--stop", choices=("torque_off", "hold", "park"), default=None,
+                   help="what to do at the end (default: the config's stop.on_exit)")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar (default: when stderr is a terminal)")
+
+
+# --------------------------------------------------------------------------- reading
+
+def config_of(args: argparse.Namespace) -> GimbalConfig:
+    """The config ``--config`` names, validated exactly as :func:`load_gimbal` validates it."""
+    return load_gimbal(args.config)[0]
+
+
+def bus_url(args: argparse.Namespace, cfg: GimbalConfig) -> str:
+    """``--bus``, or the config's bus URL when it is not given; an empty ``--bus`` is refused."""
+    if args.bus is not None and not args.bus.strip():
+        raise InputError("--bus: empty URL; expected e.g. sim:// or dxl:///dev/ttyUSB0?baud=4000000")
+    return args.bus or cfg.bus.url
+
+
+def show_progress(args: argparse.Namespace) -> bool:
+    """``--progress`` / ``--no-progress``, else whether stderr is a terminal."""
+    return args.progress if args.progress is not None else sys.stderr.isatty()
+
+
+def controller_options(args: argparse.Namespace) -> ControllerOptions:
+    """The controller options of :func:`add_moving_options` (``--rate``, ``--lead``, ``--stop``,
+    ``--progress``), checked."""
+    lead: str | float = args.lead
+    if lead not in ("auto", "off"):
+        try:
+            lead = float(lead)
+        except ValueError:
+            raise InputError(f"--lead: expected auto, off or seconds, got {args.lead!r}") from None
+        if not (0.0 <= lead <= 0.5):
+            raise InputError(f"--lead: expected 0 to 0.5 s, got {lead}")
+    rate = args.rate
+    if rate is not None and not (MIN_RATE <= rate <= MAX_RATE):
+        raise InputError(f"--rate: expected a control rate of {MIN_RATE:g} to {MAX_RATE:g} Hz, got {rate:g}")
+    return ControllerOptions(rate_hz=rate, lead=lead, stop=args.stop,
+                             progress=print_progress() if show_progress(args) else None)
