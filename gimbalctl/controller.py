@@ -37,7 +37,7 @@ from typing import Callable, Protocol, Sequence
 
 from .bus import Clock, ServoBus, ServoState
 from .config import GimbalConfig, SERVO_MODELS
-from .errors import (BusError, BusTimeoutError, GimbalError, LimitError, ProtocolError, ServoFault,
+from .errors import (BusError, BusTimeoutError, GimbalError, PoseLimitError, ProtocolError, ServoFault,
                      decode_hardware_error)
 from .telemetry import Recorder
 
@@ -287,9 +287,9 @@ class Controller:
         # moved by hand or the config is wrong: refuse rather than swing a long way blind.
         for j, x in zip(self.config.joints, st.positions):
             if not (j.min - START_SLACK <= x <= j.max + START_SLACK):
-                raise LimitError(f"joint {j.name} is at {math.degrees(x):.1f} deg, outside its limits "
-                                 f"[{math.degrees(j.min):.1f}, {math.degrees(j.max):.1f}] deg: move it inside "
-                                 "by hand (torque is off) before starting")
+                raise PoseLimitError(f"joint {j.name} is at {math.degrees(x):.1f} deg, outside its limits "
+                                     f"[{math.degrees(j.min):.1f}, {math.degrees(j.max):.1f}] deg: move it "
+                                     "inside by hand (torque is off) before starting", joint=j.name, position=x)
         q = self._clamp(st.positions)
         self.bus.write_goals(q)
         if not self.bus.torque_enabled:

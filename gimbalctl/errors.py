@@ -64,7 +64,20 @@ class UnreachableError(InputError):
 
 
 class LimitError(InputError):
-    """A commanded value lies outside a configured limit (angle, velocity, acceleration)."""
+    """A commanded value lies outside a configured limit (angle, velocity, acceleration).
+
+    Bad input, found before anything moves. A joint *found* outside its limits at run time
+    is a :class:`PoseLimitError`."""
+
+
+class PoseLimitError(GimbalError, ValueError):
+    """A joint was found outside its limits at run time (e.g. moved by hand while torque was off):
+    a runtime fault (CLI exit 1), not bad input. ``joint`` names it, ``position`` is in rad."""
+
+    def __init__(self, message: str, *, joint: str | None = None, position: float | None = None):
+        self.joint = joint
+        self.position = position
+        super().__init__(message)
 
 
 class InfeasibleError(LimitError):

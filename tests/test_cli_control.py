@@ -117,6 +117,21 @@ def test_home_park_torque(tmp_path, capsys):
     assert main(["torque", "on"]) == 0 and main(["torque", "off"]) == 0
 
 
+def test_joint_found_outside_its_limits_is_a_runtime_fault(tmp_path, capsys):
+    """The simulated gimbal starts at roll 0°, outside a config's roll limits [20°, 100°]: exit 1
+    (a runtime fault, not bad input), naming the joint (that torque stays off: test_controller)."""
+    text = (CONFIGS / "yaw-roll-pitch.toml").read_text()
+    roll = text.index('name = "roll"')
+    text = text[:roll] + text[roll:].replace("min_deg = -100", "min_deg = 20", 1)
+    text = text.replace("deg = [0, 0, 0]", "deg = [0, 30, 0]").replace("joints_deg = [0, 0, 90]",
+                                                                      "joints_deg = [0, 30, 90]")
+    (tmp_path / "off.toml").write_text(text)
+    for cmd in (["torque", "on"], ["park"]):
+        assert main([*cmd, "--config", str(tmp_path / "off.toml")]) == 1
+        err = capsys.readouterr().err
+        assert err.startswith("gimbalctl: error: joint roll is at 0.0 deg, outside its limits [20.0, 100.0] deg")
+
+
 def test_plot_command(tmp_path, capsys):
     rec = tmp_path / "r.csv"
     assert main(["play", str(TRAJECTORIES / "lock-pass.csv"), "--record", str(rec), "--rate-scale", "4"]) == 0

@@ -262,7 +262,7 @@ def test_live_target_accept_refuses_without_displacing(gimbal):
 
 def test_start_outside_limits(cfg, gimbal):
     """Sagged a little past a soft limit (torque off): taken back inside; far outside: refused, unmoved."""
-    from gimbalctl.errors import LimitError
+    from gimbalctl.errors import GimbalError, InputError, PoseLimitError
 
     with open_bus("sim://", cfg) as bus:
         bus.world.set_joint_positions([0.0, math.radians(139.0), 0.0])     # limit 135°, hard stop 140°
@@ -271,6 +271,9 @@ def test_start_outside_limits(cfg, gimbal):
     cfg2 = load_config(CONFIGS / "yaw-roll-pitch.toml")                    # roll limits ±100°
     with open_bus("sim://", cfg2) as bus:
         bus.world.set_joint_positions([0.0, math.radians(-125.0), 0.0])
-        with pytest.raises(LimitError, match="roll is at -125"):
+        with pytest.raises(PoseLimitError, match="roll is at -125") as e:
             Controller(bus, Gimbal.from_config(cfg2)).start()
         assert not bus.torque_enabled
+    # a runtime fault (exit 1), not bad input (exit 2)
+    assert isinstance(e.value, GimbalError) and not isinstance(e.value, InputError)
+    assert e.value.joint == "roll" and math.degrees(e.value.position) == pytest.approx(-125.0, abs=0.5)
