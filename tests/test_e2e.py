@@ -59,7 +59,11 @@ def test_play_on_both_backends(backend, tmp_path, capsys):
     assert _within_limits(rec)
     assert rec["cmd_pitch_deg"].max() > 89.0       # passed through the lock
     rms = float(np.sqrt(np.mean(rec["err_deg"] ** 2)))
-    assert rms < 1.0, f"{backend}: RMS tracking error {rms:.2f}°"
+    # sim:// runs in sim time (deterministic: 0.67° over all rows here). The emulator is paced to the wall clock, so
+    # a loaded machine costs it cycles (0.5° quiet, up to 1.04° seen on 2 busy cores); without the lead
+    # this trajectory tracks at 3.75° RMS (trajectory part), so 2° still fails when the lag compensation breaks.
+    bound = 1.0 if backend == "sim" else 2.0
+    assert rms < bound, f"{backend}: RMS tracking error {rms:.2f}°"
     assert "end after" in out
 
 

@@ -89,10 +89,14 @@ def test_realtime_paces_to_the_wall_clock(cfg):
     with open_bus("sim://?realtime=1", cfg) as bus:
         assert bus.clock.realtime is True
         c = bus.clock
-        c.sleep_until(c.now() + 0.01)          # anchors sim to wall
-        w0 = time.perf_counter()
+        w0 = time.perf_counter()               # before the anchor: the anchor's wall time is ≥ w0
+        s0 = c.now()
+        c.sleep_until(s0 + 0.01)               # anchors sim to wall
         c.sleep_until(c.now() + 0.2)
-        assert time.perf_counter() - w0 >= 0.19
+        # paced to an absolute schedule (a late wake-up is caught up, not added), so the invariant is
+        # wall time since before the anchor ≥ sim time since the anchor, whatever the load
+        assert time.perf_counter() - w0 >= (c.now() - s0) - 1e-6
+        assert c.now() - s0 == pytest.approx(0.21, abs=1e-9)
 
 
 def test_goals_are_held_between_writes(cfg):
