@@ -303,6 +303,7 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
     top = _Reader(data, "", source)
     g = _Reader(top.get("gimbal", dict, what="a [gimbal] table"), "gimbal", source)
     name = g.get("name", str)
+    _check_name(name, source, "gimbal.name")
     mjcf = g.get("mjcf", str, None)
     description = g.get("description", str, "")
     g.finish()
@@ -335,6 +336,8 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
     if len(jl) != 3:
         raise top.err("joints", f"a gimbal has exactly 3 joints (base → payload), got {len(jl)}")
     joints = tuple(_parse_joint(t, i, source) for i, t in enumerate(jl))
+    for i, j in enumerate(joints):
+        _check_name(j.name, source, f"joints[{i}].name")
     for i in range(1, 3):
         if joints[i].axis == joints[i - 1].axis:
             raise ConfigError(f"consecutive joints cannot share an axis ({joints[i].axis}): "
@@ -350,6 +353,8 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
             seen[(attr, v)] = i
 
     o_tbl = top.get("orientations", dict, {}, "an [orientations] table")
+    for oname in o_tbl:
+        _check_name(oname, source, "orientations")
     orientations = {k: _parse_orientation(k, v, source) for k, v in o_tbl.items()}
     for oname, o in orientations.items():
         if o.joints is not None:
@@ -385,18 +390,87 @@ def _check_reachable(cfg: GimbalConfig) -> None:
                               file=cfg.source, key=f"orientations.{oname}") from None
 
 
+#: TOML integers are 64-bit signed (toml.io, "Integer"); tomllib accepts any length
+_TOML_INT = (-(1 << 63), (1 << 63) - 1)
+#: deepest nesting of arrays and inline tables read (a config needs 2)
+_MAX_TOML_DEPTH = 32
+
+
+def _toml_line(text: str, pos: int) -> int:
+    return text.count("\n", 0, pos) + 1
+
+
+def _toml_too_deep(text: str) -> int:
+    """The line where ``[``/``{`` first nest deeper than :data:`_MAX_TOML_DEPTH` (a rough scan:
+    strings and comments are not told apart; only used to say where a document goes too deep)."""
+    import re
+    depth = 0
+    for m in re.finditer(r"[\[{]|[\]}]", text):
+        depth = depth + 1 if m.group() in "[{" else max(0, depth - 1)
+        if depth > _MAX_TOML_DEPTH:
+            return _toml_line(text, m.start())
+    return 1
+
+
+def _check_toml_values(data: Mapping[str, Any], file: str) -> None:
+    """Refuse integers outside TOML's 64-bit range and nesting deeper than
+    :data:`_MAX_TOML_DEPTH`, naming the key (an iterative walk: no recursion)."""
+    stack: list[tuple[str, Any, int]] = [("", data, 0)]
+    while stack:
+        key, v, depth = stack.pop()
+        if isinstance(v, (dict, list)):
+            if depth > _MAX_TOML_DEPTH:
+                raise ConfigError(f"arrays and tables nested deeper than {_MAX_TOML_DEPTH} levels",
+                                  file=file, key=key)
+            items = v.items() if isinstance(v, dict) else enumerate(v)
+            stack.extend((f"{key}.{k}" if key and isinstance(v, dict) else
+                          str(k) if isinstance(v, dict) else f"{key}[{k}]", x, depth + 1) for k, x in items)
+        elif isinstance(v, int) and not isinstance(v, bool) and not _TOML_INT[0] <= v <= _TOML_INT[1]:
+            raise ConfigError(f"integer of {len(str(abs(v)))} digits is out of range: TOML integers "
+                              f"are 64-bit, {_TOML_INT[0]} .. {_TOML_INT[1]}", file=file, key=key)
+
+
+def _check_name(name: str, file: str | None, key: str) -> None:
+    """Refuse a name with a control character: names end up in one-line messages and recording headers."""
+    from .files import control_char, excerpt
+    i = control_char(name)
+    if i >= 0:
+        raise ConfigError(f"name {excerpt(name)} has a control character (U+{ord(name[i]):04X}) at position "
+                          f"{i + 1}; a name is printed on one line, in messages and recordings",
+                          file=file, key=key)
+
+
 def load_config(path: str | Path) -> GimbalConfig:
-    """Read and validate a TOML config file. Errors name the file and key."""
-    p = Path(path)
+    """Read and validate a TOML config file. Errors name the file and key (or line).
+
+    Only a regular UTF-8 file of at most :data:`~gimbalctl.files.MAX_CONFIG_BYTES`
+    bytes is read; integers must fit TOML's 64 bits, nesting at most 32 levels deep.
+    """
+    from .files import MAX_CONFIG_BYTES, decode_utf8, read_user_bytes
+
+    name = str(path)
+
+    def error(message: str, *, line: int | None = None) -> ConfigError:
+        return ConfigError(f"line {line}: {message}" if line else f"cannot read config: {message}",
+                           file=name)
+
+    data = read_user_bytes(name, what="config file", limit=MAX_CONFIG_BYTES, error=error)
+    text = decode_utf8(data, what="config file", error=error)
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise ConfigError(f"cannot read config: {e.strerror}", file=str(p)) from None
-    try:
-        data = tomllib.loads(text)
+        doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"not valid TOML: {e}", file=str(p)) from None
-    return parse_config(data, str(p))
+        raise ConfigError(f"not valid TOML: {e}", file=name) from None
+    except RecursionError:
+        raise ConfigError(f"line {_toml_too_deep(text)}: not valid TOML: arrays or inline tables nested "
+                          f"deeper than {_MAX_TOML_DEPTH} levels", file=name) from None
+    except ValueError:               # an integer longer than Python's int-from-text limit (4300 digits)
+        import re
+        m = re.search(r"[0-9][0-9_]{300,}", text)
+        where = f"line {_toml_line(text, m.start())}: " if m else ""
+        raise ConfigError(f"{where}not valid TOML: a number is too long; TOML integers are 64-bit, "
+                          f"{_TOML_INT[0]} .. {_TOML_INT[1]}", file=name) from None
+    _check_toml_values(doc, name)
+    return parse_config(doc, name)
 
 
 def default_config_path() -> Path:

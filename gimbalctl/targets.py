@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from typing import Any, Sequence
 
 from . import so3
 from .errors import InputError
 
-__all__ = ["parse_quat", "parse_euler", "parse_vector", "look_at", "parse_json_target"]
+__all__ = ["parse_quat", "parse_euler", "parse_vector", "look_at", "parse_json_target",
+           "MAX_LINE_BYTES", "MAX_LINE_DEPTH"]
 
 Quat = tuple[float, float, float, float]
 
@@ -73,8 +75,12 @@ def parse_vector(text: str, what: str = "--look-at") -> tuple[float, float, floa
 def look_at(direction: Sequence[float], current: Quat | None = None) -> Quat:
     """Orientation whose x axis points along ``direction`` (base frame) with its y axis horizontal."""
     dx, dy, dz = direction
+    m = max(abs(dx), abs(dy), abs(dz))        # scaled first: no overflow or underflow in the squares
+    if not m > 0:
+        raise InputError("look-at: direction must not be zero")
+    dx, dy, dz = dx / m, dy / m, dz / m
     n = math.sqrt(dx * dx + dy * dy + dz * dz)
-    if n < 1e-9:
+    if n * m < 1e-9:
         raise InputError("look-at: direction must not be zero")
     x = (dx / n, dy / n, dz / n)
     # y = z_world × x, normalised; straight up/down: keep the current heading
@@ -94,12 +100,49 @@ def look_at(direction: Sequence[float], current: Quat | None = None) -> Quat:
     return so3.matrix_to_quat_scalar(R)
 
 
+#: the longest live line parsed, bytes (a target is under 200)
+MAX_LINE_BYTES = 4096
+#: the deepest nesting of JSON arrays/objects in a live line (a target needs 2)
+MAX_LINE_DEPTH = 8
+_STRINGS = re.compile(r'"(?:[^"\\]|\\.)*"?')
+
+
+def _json_depth(line: str) -> int:
+    """How deeply JSON arrays and objects nest in ``line`` (brackets inside strings ignored)."""
+    depth = deepest = 0
+    for ch in _STRINGS.sub("", line):
+        if ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth -= 1
+    return deepest
+
+
+def _json_int(s: str) -> int | float:
+    # longer integers go through float: no digit limit (ValueError), no overflow (they become inf)
+    return int(s) if len(s) <= 18 else float(s)
+
+
 def parse_json_target(line: str, current: Quat | None = None) -> Quat:
-    """One JSON line of ``track``'s input → unit quaternion. Raises InputError saying what is wrong."""
+    """One JSON line of ``track``'s input → unit quaternion. Raises InputError saying what is wrong.
+
+    Lines longer than :data:`MAX_LINE_BYTES` or nested deeper than
+    :data:`MAX_LINE_DEPTH` are refused before they are parsed.
+    """
+    size = len(line) if line.isascii() else len(line.encode("utf-8", "surrogatepass"))
+    if size > MAX_LINE_BYTES:
+        raise InputError(f"line of {size} bytes is longer than {MAX_LINE_BYTES} bytes, the most a "
+                         "live target line may have")
+    if line.count("[") + line.count("{") > MAX_LINE_DEPTH and _json_depth(line) > MAX_LINE_DEPTH:
+        raise InputError(f"JSON nested deeper than {MAX_LINE_DEPTH} levels "
+                         "(a target is {\"q\": [w, x, y, z]})")
     try:
-        obj: Any = json.loads(line)
+        obj: Any = json.loads(line, parse_int=_json_int)
     except json.JSONDecodeError as e:
         raise InputError(f"not valid JSON ({e.msg} at column {e.colno})") from None
+    except RecursionError:
+        raise InputError(f"JSON nested deeper than {MAX_LINE_DEPTH} levels") from None
     if not isinstance(obj, dict):
         raise InputError("expected a JSON object such as {\"q\": [w, x, y, z]}")
     keys = [k for k in ("q", "euler", "look_at") if k in obj]

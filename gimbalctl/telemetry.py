@@ -3,7 +3,10 @@
 A recording is a CSV file whose leading ``#`` lines say what each column
 holds and in which unit, followed by one header line and one row per control
 cycle. It is flushed every ``flush_every`` rows and always on close, so a run
-that fails still leaves every cycle it completed on disk.
+that fails still leaves every cycle it completed on disk. Text written into
+it (header values, notes, joint names, fault messages) is escaped
+(:func:`gimbalctl.files.escape_line`: a newline becomes ``\\n``), so no value
+can add a line; the reader unescapes it.
 
 Columns (joint names come from the config, e.g. ``yaw``)::
 
@@ -22,7 +25,6 @@ Columns (joint names come from the config, e.g. ``yaw``)::
 from __future__ import annotations
 
 import csv
-import io
 import math
 from pathlib import Path
 from typing import IO, Sequence
@@ -30,6 +32,7 @@ from typing import IO, Sequence
 import numpy as np
 
 from .errors import InputError, TrajectoryError
+from .files import MAX_RECORDING_BYTES, decode_utf8, escape_line, iter_lines, read_user_bytes, unescape_line
 
 __all__ = ["Recorder", "read_recording", "Recording", "plot_recording"]
 
@@ -54,7 +57,8 @@ class Recorder:
             self._writer = csv.writer(self._file, lineterminator="\n")
             self._file.write("# gimbalctl recording\n")
             for k, v in (meta or {}).items():
-                self._file.write(f"# {k}: {v}\n")
+                key = escape_line(str(k)).replace(":", "\\x3a")    # the first ':' ends the key
+                self._file.write(f"# {key}: {escape_line(str(v))}\n")
             self._file.write("# units: t_s, traj_t_s s; target_q* unit quaternion w,x,y,z (base frame); *_deg degrees "
                              "(servo angle, 0 = centre tick 2048); vel_*_deg_s deg/s; err_deg degrees between "
                              "target and fk(measured); cycle_us microseconds; overrun 0/1; fault text\n")
@@ -62,7 +66,7 @@ class Recorder:
             self._file.flush()
 
     def header(self) -> list[str]:
-        j = self.joint_names
+        j = [escape_line(n) for n in self.joint_names]
         return (["t_s", "traj_t_s", "target_qw", "target_qx", "target_qy", "target_qz"]
                 + [f"cmd_{n}_deg" for n in j] + [f"meas_{n}_deg" for n in j]
                 + [f"vel_{n}_deg_s" for n in j] + ["err_deg", "cycle_us", "overrun", "fault"])
@@ -78,14 +82,14 @@ class Recorder:
             [f"{t:.6f}", "" if traj_t is None else f"{traj_t:.6f}"] + [f"{x:.9f}" for x in target]
             + [f"{x * DEG:.5f}" for x in cmd] + [f"{x * DEG:.5f}" for x in meas]
             + [f"{x * DEG:.4f}" for x in vel] + [f"{err * DEG:.5f}", f"{cycle_s * 1e6:.1f}",
-                                                  "1" if overrun else "0", fault])
+                                                  "1" if overrun else "0", escape_line(fault)])
         if self.rows % self._flush_every == 0:
             self._file.flush()
 
     def note(self, text: str) -> None:
         """A comment line (e.g. the fault that stopped the run)."""
         if self._file is not None:
-            self._file.write(f"# {text}\n")
+            self._file.write(f"# {escape_line(text)}\n")
             self._file.flush()
 
     def close(self) -> None:
@@ -120,26 +124,33 @@ class Recording:
 
 
 def read_recording(path: str | Path) -> Recording:
-    """Read a recording written by :class:`Recorder`. Malformed lines raise TrajectoryError(file, line)."""
+    """Read a recording written by :class:`Recorder`. Malformed lines raise TrajectoryError(file, line).
+
+    Only a regular file of at most :data:`~gimbalctl.files.MAX_RECORDING_BYTES` bytes is read.
+    """
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise InputError(f"{p}: cannot read recording: {e.strerror}") from None
+
+    def error(message: str, *, line: int | None = None) -> TrajectoryError:
+        return TrajectoryError(message if line else f"cannot read recording: {message}", file=str(p), line=line)
+
+    text = decode_utf8(read_user_bytes(str(p), what="recording", limit=MAX_RECORDING_BYTES, error=error),
+                       what="recording", error=error)
     meta: dict[str, str] = {}
     header: list[str] | None = None
     rows: list[list[float]] = []
     faults: list[str] = []
-    for lineno, line in enumerate(io.StringIO(text), start=1):
-        line = line.rstrip("\n")
+    for lineno, line in enumerate(iter_lines(text), start=1):
         if not line.strip():
             continue
         if line.startswith("#"):
             k, sep, v = line[1:].strip().partition(":")
             if sep:
-                meta[k.strip()] = v.strip()
+                meta[unescape_line(k.strip())] = unescape_line(v.strip())
             continue
-        cells = next(csv.reader([line]))
+        try:
+            cells = next(csv.reader([line]))
+        except csv.Error as e:
+            raise TrajectoryError(f"malformed CSV: {e}", file=str(p), line=lineno) from None
         if header is None:
             header = cells
             if "t_s" not in header or "err_deg" not in header:
@@ -153,9 +164,9 @@ def read_recording(path: str | Path) -> Recording:
                          for c, h in zip(cells, header)])
         except ValueError:
             raise TrajectoryError("non-numeric value", file=str(p), line=lineno) from None
-        f = cells[header.index("fault")]
+        f = cells[header.index("fault")] if "fault" in header else ""
         if f:
-            faults.append(f)
+            faults.append(unescape_line(f))
     if header is None:
         raise TrajectoryError("empty recording", file=str(p), line=1)
     a = np.array(rows, dtype=float).reshape(-1, len(header))

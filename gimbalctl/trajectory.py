@@ -53,8 +53,8 @@ import json
 import math
 import os
 import re
+import reprlib
 import sys
-from bisect import bisect_right
 from json.decoder import JSONArray, JSONObject
 from json.scanner import py_make_scanner
 from pathlib import Path
@@ -65,12 +65,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import so3
 from .errors import InputError, TrajectoryError
+from .files import MAX_TRAJECTORY_BYTES, decode_utf8, excerpt, iter_lines, read_user_bytes
 from .interpolate import Spline, quat_exp
 
 __all__ = [
     "Trajectory", "read_trajectory", "write_trajectory", "parse_trajectory",
     "format_trajectory", "detect_format", "euler_angles", "euler_to_quat_continuous",
-    "FORMATS", "NORM_TOL", "Peaks", "write_output",
+    "FORMATS", "NORM_TOL", "Peaks", "write_output", "MAX_KEYFRAMES", "MAX_JSON_DEPTH",
 ]
 
 Array = NDArray[np.float64]
@@ -349,13 +350,19 @@ class Trajectory:
 
 # --------------------------------------------------------------------------- reading
 
+#: the most keyframes a trajectory file may have (memory and time of ``check`` grow with it)
+MAX_KEYFRAMES = 200_000
+#: the deepest nesting of JSON arrays/objects read (a trajectory needs 3)
+MAX_JSON_DEPTH = 32
+
+
 def detect_format(path: str | os.PathLike, text: str | None = None) -> str:
     """``csv``, ``tum`` or ``json`` from the file suffix, else from the content."""
     suffix = Path(path).suffix.lower()
     if suffix in _SUFFIX_FMT:
         return _SUFFIX_FMT[suffix]
     if text is not None:
-        for raw in text.splitlines():
+        for raw in iter_lines(text):
             line = raw.strip()
             if not line:
                 continue
@@ -364,7 +371,7 @@ def detect_format(path: str | os.PathLike, text: str | None = None) -> str:
             if line.startswith("#"):
                 continue
             return "csv" if "," in line else "tum"
-    raise TrajectoryError(f"cannot tell the format from suffix {suffix!r} or the content; "
+    raise TrajectoryError(f"cannot tell the format from suffix {excerpt(suffix)} or the content; "
                           "use .csv, .tum/.txt or .json, or name it (fmt=/--from)", file=os.fspath(path))
 
 
@@ -381,25 +388,17 @@ def read_trajectory(path: str | os.PathLike, *, fmt: str | None = None, euler: s
     ``euler``: Euler sequence for Euler-angle columns (when the file has no
     ``# euler:`` line; a different one is refused). ``degrees``: unit of angle
     columns without a ``_deg``/``_rad`` suffix. ``path`` ``"-"`` reads stdin.
+    Only regular files of at most :data:`~gimbalctl.files.MAX_TRAJECTORY_BYTES`
+    bytes and :data:`MAX_KEYFRAMES` keyframes are read.
     """
     name = os.fspath(path)
-    if name == "-":
-        text = sys.stdin.read()
-    else:
-        try:
-            data = Path(name).read_bytes()
-        except FileNotFoundError:
-            raise TrajectoryError("no such file", file=name) from None
-        except IsADirectoryError:
-            raise TrajectoryError("is a directory, not a trajectory file", file=name) from None
-        except OSError as e:
-            raise TrajectoryError(f"cannot read: {e.strerror or e}", file=name) from None
-        try:
-            text = data.decode("utf-8-sig")
-        except UnicodeDecodeError as e:
-            line = data[:e.start].count(b"\n") + 1
-            raise TrajectoryError(f"not UTF-8 text (byte 0x{data[e.start]:02x}); a trajectory file "
-                                  "is text", file=name, line=line) from None
+
+    def error(message: str, *, line: int | None = None) -> TrajectoryError:
+        return TrajectoryError(message, file=name, line=line)
+
+    data = read_user_bytes(name, what="trajectory file", limit=MAX_TRAJECTORY_BYTES, error=error)
+    text = decode_utf8(data, what="trajectory file", error=error)
+    del data
     if fmt is None:
         fmt = detect_format(name, text) if name != "-" else detect_format("x", text)
     return parse_trajectory(text, fmt=fmt, name=name, euler=euler, degrees=degrees)
@@ -421,6 +420,12 @@ def parse_trajectory(text: str, *, fmt: str, name: str = "<string>", euler: str 
     return _read_json(text, name, euler, degrees)
 
 
+def _too_many(text: str, name: str, line: int) -> TrajectoryError:
+    return TrajectoryError(f"more than {MAX_KEYFRAMES} keyframes, the most a trajectory may have "
+                           f"(this file has {text.count(chr(10)) + 1} lines); thin it out or split it",
+                           file=name, line=line)
+
+
 def _num(s: str, name: str, line: int, what: str) -> float:
     s = s.strip()
     if s == "":
@@ -428,9 +433,9 @@ def _num(s: str, name: str, line: int, what: str) -> float:
     try:
         v = float(s)
     except ValueError:
-        raise TrajectoryError(f"{what}: {s!r} is not a number", file=name, line=line) from None
+        raise TrajectoryError(f"{what}: {excerpt(s)} is not a number", file=name, line=line) from None
     if not math.isfinite(v):
-        raise TrajectoryError(f"{what}: {s} is not a finite number", file=name, line=line)
+        raise TrajectoryError(f"{what}: {excerpt(s)} is not a finite number", file=name, line=line)
     return v
 
 
@@ -461,53 +466,23 @@ def _is_numeric_row(fields: list[str]) -> bool:
         return False
 
 
-def _read_csv(text: str, name: str, euler: str | None, degrees: bool | None) -> Trajectory:
-    lines = text.splitlines()
-    seq_decl: tuple[str, int] | None = None
-    header: list[str] | None = None
-    hline = 0
-    rows: list[tuple[int, list[str]]] = []
-    for i, raw in enumerate(lines, start=1):
-        s = raw.strip()
-        if not s:
-            continue
-        if s.startswith("#"):
-            m = _EULER_RE.match(s)
-            if m:
-                seq = m.group(1)
-                try:
-                    so3.check_seq(seq)
-                except InputError:
-                    raise TrajectoryError(
-                        f"unknown Euler sequence {seq!r} in '# euler:' line; expected 3 axis letters "
-                        "like ZYX (upper case intrinsic) or zyx (lower case extrinsic)",
-                        file=name, line=i) from None
-                if seq_decl is not None and seq_decl[0] != seq:
-                    raise TrajectoryError(f"second '# euler:' line says {seq} but line {seq_decl[1]} "
-                                          f"said {seq_decl[0]}", file=name, line=i)
-                seq_decl = (seq, i)
-            continue
-        fields = [f.strip() for f in s.split(",")]
-        if header is None:
-            if _is_numeric_row(fields):
-                raise TrajectoryError(
-                    "no header: the first line is numbers, so the column order (and the "
-                    "quaternion order) cannot be known; add a header such as 't,qw,qx,qy,qz'",
-                    file=name, line=i)
-            header, hline = fields, i
-        else:
-            rows.append((i, fields))
-    if header is None:
-        raise TrajectoryError("empty: no header and no keyframes; expected a header such as "
-                              "'t,qw,qx,qy,qz'", file=name, line=max(1, len(lines)))
+class _CsvColumns(NamedTuple):
+    """What a CSV header says: the time column, the orientation columns (in ``want`` order), units."""
+    kind: str
+    time: int                 # index of the time column
+    idx: list[int]            # indices of the orientation columns, in ``want`` order
+    want: tuple[str, ...]     # base names in value order (qw,qx,qy,qz | rx,ry,rz | yaw,pitch,roll | e1,e2,e3)
+    scale: list[float]        # radians per unit of each value column
 
-    # ---- the header
+
+def _csv_header(header: list[str], hline: int, name: str, degrees: bool | None) -> _CsvColumns:
+    """Validate a CSV header (everything but the Euler sequence)."""
     seen: dict[str, int] = {}
     for j, col in enumerate(header):
         if col == "":
             raise TrajectoryError(f"header column {j + 1} is empty", file=name, line=hline)
         if col in seen:
-            raise TrajectoryError(f"header names column {col!r} twice", file=name, line=hline)
+            raise TrajectoryError(f"header names column {excerpt(col)} twice", file=name, line=hline)
         seen[col] = j
     tcols = [c for c in header if c in _TIME_NAMES]
     qcols = [c for c in header if c in ("qw", "qx", "qy", "qz")]
@@ -517,7 +492,7 @@ def _read_csv(text: str, name: str, euler: str | None, degrees: bool | None) -> 
         sep = next((c for c in (";", "\t", " ") if c in unknown[0]), None)
         hint = f" (columns are separated by commas, not {sep!r})" if sep else ""
         raise TrajectoryError(
-            f"unknown column {unknown[0]!r}{hint}; expected t and one of: qw,qx,qy,qz | rx,ry,rz | "
+            f"unknown column {excerpt(unknown[0])}{hint}; expected t and one of: qw,qx,qy,qz | rx,ry,rz | "
             "yaw,pitch,roll (with _deg/_rad and '# euler: SEQ') | e1,e2,e3", file=name, line=hline)
     if len(tcols) != 1:
         raise TrajectoryError("header needs exactly one time column 't' (seconds)" if not tcols else
@@ -533,85 +508,129 @@ def _read_csv(text: str, name: str, euler: str | None, degrees: bool | None) -> 
                               f"{', '.join(_KIND_NAMES[k] for k in sorted(kinds))}); use exactly one",
                               file=name, line=hline)
     kind = kinds.pop()
-    base_names = {c: c.split("_")[0] for c in other}
     ti = seen[tcols[0]]
-    lines_out: list[int] = []
-    times: list[float] = []
-    values: list[list[float]] = []
-    ncol = len(header)
     if kind == "quat":
         missing = [c for c in ("qw", "qx", "qy", "qz") if c not in seen]
         if missing:
             raise TrajectoryError(f"quaternion columns incomplete: missing {', '.join(missing)}",
                                   file=name, line=hline)
-        idx = [seen[c] for c in ("qw", "qx", "qy", "qz")]
-        names = ["qw", "qx", "qy", "qz"]
-    else:
-        want = {"rotvec": ("rx", "ry", "rz"), "tb": ("yaw", "pitch", "roll"), "e123": ("e1", "e2", "e3")}[kind]
-        have = {base_names[c]: c for c in other}
-        if len(have) != len(other):
-            raise TrajectoryError("header names the same angle twice (with different units)",
+        want: tuple[str, ...] = ("qw", "qx", "qy", "qz")
+        return _CsvColumns(kind, ti, [seen[c] for c in want], want, [1.0] * 4)
+    want = {"rotvec": ("rx", "ry", "rz"), "tb": ("yaw", "pitch", "roll"), "e123": ("e1", "e2", "e3")}[kind]
+    have = {c.split("_")[0]: c for c in other}
+    if len(have) != len(other):
+        raise TrajectoryError("header names the same angle twice (with different units)",
+                              file=name, line=hline)
+    missing = [w for w in want if w not in have]
+    if missing:
+        raise TrajectoryError(f"{'rotation vector' if kind == 'rotvec' else 'Euler angle'} columns "
+                              f"incomplete: missing {', '.join(missing)}", file=name, line=hline)
+    scale = []
+    for w in want:
+        col = have[w]
+        unit = col.split("_")[1] if "_" in col else None
+        if unit is None:
+            if kind == "rotvec":
+                unit = "deg" if degrees else "rad"   # rotation vectors default to radians
+            elif degrees is None:
+                raise TrajectoryError(f"unit of column {col!r} not declared: name it {col}_deg or "
+                                      f"{col}_rad, or pass degrees (--degrees)", file=name, line=hline)
+            else:
+                unit = "deg" if degrees else "rad"
+        elif degrees is not None and (unit == "deg") != bool(degrees):
+            raise TrajectoryError(f"column {col!r} says {unit} but degrees={degrees} was given",
                                   file=name, line=hline)
-        missing = [w for w in want if w not in have]
-        if missing:
-            raise TrajectoryError(f"{'rotation vector' if kind == 'rotvec' else 'Euler angle'} columns "
-                                  f"incomplete: missing {', '.join(missing)}", file=name, line=hline)
-        # units
-        scale = []
-        for w in want:
-            col = have[w]
-            unit = col.split("_")[1] if "_" in col else None
-            if unit is None:
-                if kind == "rotvec":
-                    unit = "deg" if degrees else "rad"   # rotation vectors default to radians
-                elif degrees is None:
-                    raise TrajectoryError(f"unit of column {col!r} not declared: name it {col}_deg or "
-                                          f"{col}_rad, or pass degrees (--degrees)", file=name, line=hline)
-                else:
-                    unit = "deg" if degrees else "rad"
-            elif degrees is not None and (unit == "deg") != bool(degrees):
-                raise TrajectoryError(f"column {col!r} says {unit} but degrees={degrees} was given",
-                                      file=name, line=hline)
-            scale.append(math.pi / 180.0 if unit == "deg" else 1.0)
-        if kind != "rotvec":
-            if seq_decl is None and euler is None:
-                raise TrajectoryError("Euler angle columns need the sequence: add a line '# euler: ZYX' "
-                                      "(or the right sequence) or pass euler (--euler)",
-                                      file=name, line=hline)
-            if seq_decl is not None and euler is not None and seq_decl[0] != euler:
-                raise TrajectoryError(f"the file declares '# euler: {seq_decl[0]}' but euler={euler!r} "
-                                      "was given", file=name, line=seq_decl[1])
-            seq = seq_decl[0] if seq_decl is not None else euler
-            assert seq is not None
-            if kind == "tb":
-                axes = ["xyz".index(c) for c in seq.lower()]
-                if len(set(axes)) != 3:
-                    raise TrajectoryError(f"yaw,pitch,roll columns need a Tait-Bryan sequence (three "
-                                          f"different axes), not {seq}; use columns e1,e2,e3",
-                                          file=name, line=hline)
-                order = [_TB_AXIS_NAME[a] for a in axes]
-                scale = [scale[want.index(o)] for o in order]
-                want = tuple(order)
-        idx = [seen[have[w]] for w in want]
-        names = [have[w] for w in want]
-    for ln, fields in rows:
-        if len(fields) != ncol:
-            raise TrajectoryError(f"expected {ncol} fields as in the header (line {hline}), got "
-                                  f"{len(fields)}", file=name, line=ln)
-        t = _num(fields[ti], name, ln, f"column {tcols[0]!r}")
-        v = [_num(fields[j], name, ln, f"column {names[n]!r}") for n, j in enumerate(idx)]
-        times.append(t)
-        values.append(v)
-        lines_out.append(ln)
-    if not rows:
+        scale.append(math.pi / 180.0 if unit == "deg" else 1.0)
+    return _CsvColumns(kind, ti, [seen[have[w]] for w in want], want, scale)
+
+
+def _csv_sequence(cols: _CsvColumns, seq_decl: tuple[str, int] | None, euler: str | None,
+                  name: str, hline: int) -> tuple[str, list[int]]:
+    """The Euler sequence of Euler columns and the permutation of the value columns it implies."""
+    if seq_decl is None and euler is None:
+        raise TrajectoryError("Euler angle columns need the sequence: add a line '# euler: ZYX' "
+                              "(or the right sequence) or pass euler (--euler)", file=name, line=hline)
+    if seq_decl is not None and euler is not None and seq_decl[0] != euler:
+        raise TrajectoryError(f"the file declares '# euler: {seq_decl[0]}' but euler={euler!r} "
+                              "was given", file=name, line=seq_decl[1])
+    seq = seq_decl[0] if seq_decl is not None else euler
+    assert seq is not None
+    if cols.kind != "tb":
+        return seq, [0, 1, 2]
+    axes = ["xyz".index(c) for c in seq.lower()]
+    if len(set(axes)) != 3:
+        raise TrajectoryError(f"yaw,pitch,roll columns need a Tait-Bryan sequence (three "
+                              f"different axes), not {seq}; use columns e1,e2,e3", file=name, line=hline)
+    return seq, [cols.want.index(_TB_AXIS_NAME[a]) for a in axes]
+
+
+def _read_csv(text: str, name: str, euler: str | None, degrees: bool | None) -> Trajectory:
+    seq_decl: tuple[str, int] | None = None
+    header: list[str] | None = None
+    cols: _CsvColumns | None = None
+    order: tuple[str, list[int]] | None = None     # Euler sequence and column permutation, once known
+    hline = last = 0
+    times: list[float] = []
+    values: list[list[float]] = []
+    lines_out: list[int] = []
+    for i, raw in enumerate(iter_lines(text), start=1):
+        last = i
+        s = raw.strip()
+        if not s:
+            continue
+        if s.startswith("#"):
+            m = _EULER_RE.match(s)
+            if m:
+                seq = m.group(1)
+                try:
+                    so3.check_seq(seq)
+                except InputError:
+                    raise TrajectoryError(
+                        f"unknown Euler sequence {excerpt(seq)} in '# euler:' line; expected 3 axis "
+                        "letters like ZYX (upper case intrinsic) or zyx (lower case extrinsic)",
+                        file=name, line=i) from None
+                if seq_decl is not None and seq_decl[0] != seq:
+                    raise TrajectoryError(f"second '# euler:' line says {seq} but line {seq_decl[1]} "
+                                          f"said {seq_decl[0]}", file=name, line=i)
+                seq_decl = (seq, i)
+            continue
+        fields = [f.strip() for f in s.split(",")]
+        if header is None:
+            if _is_numeric_row(fields):
+                raise TrajectoryError(
+                    "no header: the first line is numbers, so the column order (and the "
+                    "quaternion order) cannot be known; add a header such as 't,qw,qx,qy,qz'",
+                    file=name, line=i)
+            header, hline = fields, i
+            cols = _csv_header(header, hline, name, degrees)
+            if cols.kind in ("tb", "e123") and (seq_decl is not None or euler is not None):
+                order = _csv_sequence(cols, seq_decl, euler, name, hline)
+            continue
+        assert cols is not None
+        if len(fields) != len(header):
+            raise TrajectoryError(f"expected {len(header)} fields as in the header (line {hline}), got "
+                                  f"{len(fields)}", file=name, line=i)
+        if len(times) >= MAX_KEYFRAMES:
+            raise _too_many(text, name, i)
+        times.append(_num(fields[cols.time], name, i, f"column {header[cols.time]!r}"))
+        values.append([_num(fields[j], name, i, f"column {header[j]!r}") for j in cols.idx])
+        lines_out.append(i)
+    if header is None or cols is None:
+        raise TrajectoryError("empty: no header and no keyframes; expected a header such as "
+                              "'t,qw,qx,qy,qz'", file=name, line=max(1, last))
+    if cols.kind in ("tb", "e123") and order is None:
+        order = _csv_sequence(cols, seq_decl, euler, name, hline)
+    if not times:
         raise TrajectoryError("header but no keyframes", file=name, line=hline)
     arr = np.array(values)
-    if kind == "quat":
+    if cols.kind == "quat":
         quats = arr
-    elif kind == "rotvec":
-        quats = quat_exp(arr * np.array(scale))
+    elif cols.kind == "rotvec":
+        quats = quat_exp(arr * np.array(cols.scale))
     else:
-        quats = euler_to_quat_continuous(arr * np.array(scale), seq)
+        assert order is not None
+        seq, perm = order
+        quats = euler_to_quat_continuous(arr[:, perm] * np.array(cols.scale)[perm], seq)
     return _make(times, quats, name, lines_out, "csv")
 
 
@@ -634,7 +653,8 @@ def _read_tum(text: str, name: str) -> Trajectory:
     quats: list[list[float]] = []
     lines: list[int] = []
     last = 0
-    for i, raw in enumerate(text.splitlines(), start=1):
+    labels = ("timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
+    for i, raw in enumerate(iter_lines(text), start=1):
         last = i
         s = raw.strip()
         if not s or s.startswith("#"):
@@ -644,7 +664,8 @@ def _read_tum(text: str, name: str) -> Trajectory:
             extra = " (commas: is this a CSV file? name it .csv)" if "," in s else ""
             raise TrajectoryError(f"expected 8 fields 'timestamp tx ty tz qx qy qz qw', got {len(f)}{extra}",
                                   file=name, line=i)
-        labels = ("timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
+        if len(times) >= MAX_KEYFRAMES:
+            raise _too_many(text, name, i)
         v = [_num(x, name, i, labels[n]) for n, x in enumerate(f)]
         times.append(v[0])
         quats.append([v[7], v[4], v[5], v[6]])
@@ -665,38 +686,111 @@ class _JList(list):  # type: ignore[type-arg]
     line: int = 0
 
 
+class _OutOfRange(float):
+    """A JSON number beyond a double's range (its value ±inf); ``literal`` is its text."""
+    literal: str = ""
+
+
 class _LineDecoder(json.JSONDecoder):
-    """A JSON decoder whose objects and arrays remember the line they start on."""
+    """A JSON decoder whose objects and arrays remember the line they start on.
 
-    def __init__(self, text: str):
-        super().__init__()
-        self._nl = [i for i, ch in enumerate(text) if ch == "\n"]
+    It refuses, as a TrajectoryError naming the line, nesting deeper than
+    :data:`MAX_JSON_DEPTH` and more arrays, objects or numbers than
+    :data:`MAX_KEYFRAMES` keyframes need; numbers beyond a double's range
+    become :class:`_OutOfRange` (never an int too long to convert).
+    """
 
-        def line_of(pos: int) -> int:
-            return bisect_right(self._nl, pos - 1) + 1
+    def __init__(self, text: str, name: str):
+        super().__init__(parse_int=self._int, parse_float=self._float)
+        self._text, self._name = text, name
+        self._pos, self._line = 0, 1     # the last position looked up and its line (lookups move forward)
+        self._depth = 0
+        self._nodes = 0                  # arrays and objects
+        self._numbers = 0
+
+        def enter(end: int) -> int:
+            line = self._line_of(end - 1)
+            self._depth += 1
+            self._nodes += 1
+            if self._depth > MAX_JSON_DEPTH:
+                raise TrajectoryError(f"invalid JSON: nested deeper than {MAX_JSON_DEPTH} levels",
+                                      file=name, line=line)
+            if self._nodes > 2 * MAX_KEYFRAMES + 2:
+                raise TrajectoryError(f"more than {2 * MAX_KEYFRAMES + 2} JSON arrays and objects: "
+                                      f"a trajectory has at most {MAX_KEYFRAMES} keyframes",
+                                      file=name, line=line)
+            return line
 
         def parse_object(s_and_end: Any, *args: Any, **kw: Any) -> Any:
-            s, end = s_and_end
-            obj, new_end = JSONObject(s_and_end, *args, **kw)
+            line = enter(s_and_end[1])
+            try:
+                obj, new_end = JSONObject(s_and_end, *args, **kw)
+            finally:
+                self._depth -= 1
             o = _JObj(obj)
-            o.line = line_of(end - 1)
+            o.line = line
             return o, new_end
 
         def parse_array(s_and_end: Any, scan_once: Any) -> Any:
-            s, end = s_and_end
-            arr, new_end = JSONArray(s_and_end, scan_once)
+            line = enter(s_and_end[1])
+            try:
+                arr, new_end = JSONArray(s_and_end, scan_once)
+            finally:
+                self._depth -= 1
             a = _JList(arr)
-            a.line = line_of(end - 1)
+            a.line = line
             return a, new_end
 
         self.parse_object = parse_object
         self.parse_array = parse_array
         self.scan_once = py_make_scanner(self)
 
+    def _line_of(self, pos: int) -> int:
+        if pos >= self._pos:
+            self._line += self._text.count("\n", self._pos, pos)
+            self._pos = pos
+            return self._line
+        return self._text.count("\n", 0, pos) + 1
+
+    def _count_number(self) -> None:
+        self._numbers += 1
+        if self._numbers > 8 * MAX_KEYFRAMES + 16:
+            raise TrajectoryError(f"more than {8 * MAX_KEYFRAMES + 16} numbers: a trajectory has at "
+                                  f"most {MAX_KEYFRAMES} keyframes", file=self._name, line=self._line)
+
+    def _float(self, s: str) -> float:
+        self._count_number()
+        f = float(s)
+        if math.isinf(f):
+            big = _OutOfRange(f)
+            big.literal = s
+            return big
+        return f
+
+    def _int(self, s: str) -> int | float:
+        if len(s) <= 18:                 # exact as an int; longer ones go through float (no digit limit)
+            self._count_number()
+            return int(s)
+        return self._float(s)
+
+
+def _jquote(v: Any) -> str:
+    """A short quote of a JSON value for a message."""
+    if isinstance(v, _OutOfRange):
+        return excerpt(v.literal)
+    if isinstance(v, str):
+        return excerpt(v)
+    if v is None or isinstance(v, bool):
+        return json.dumps(v)
+    return reprlib.repr(v)
+
 
 def _jnum(v: Any, name: str, line: int, what: str) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise TrajectoryError(f"{what}: expected a number, got {json.dumps(v)[:40]}", file=name, line=line)
+        raise TrajectoryError(f"{what}: expected a number, got {_jquote(v)}", file=name, line=line)
+    if isinstance(v, _OutOfRange):
+        raise TrajectoryError(f"{what}: {_jquote(v)} is out of range (not a finite number)",
+                              file=name, line=line)
     f = float(v)
     if not math.isfinite(f):
         raise TrajectoryError(f"{what}: {v} is not a finite number", file=name, line=line)
@@ -709,7 +803,7 @@ def _read_json(text: str, name: str, euler: str | None, degrees: bool | None) ->
                               file=name, line=1)
     lead = len(text) - len(text.lstrip())
     try:
-        doc, end = _LineDecoder(text).raw_decode(text, lead)
+        doc, end = _LineDecoder(text, name).raw_decode(text, lead)
     except json.JSONDecodeError as e:
         raise TrajectoryError(f"invalid JSON: {e.msg}", file=name, line=e.lineno) from None
     except RecursionError:
@@ -726,20 +820,21 @@ def _read_json(text: str, name: str, euler: str | None, degrees: bool | None) ->
         allowed = {"format", "version", "description", "euler", "degrees", "keyframes"}
         for k in doc:
             if k not in allowed:
-                raise TrajectoryError(f"unknown key {k!r} at the top level; allowed: "
+                raise TrajectoryError(f"unknown key {excerpt(k)} at the top level; allowed: "
                                       f"{', '.join(sorted(allowed))}", file=name, line=top_line)
         if "format" in doc and doc["format"] != "gimbalctl-trajectory":
-            raise TrajectoryError(f"format {doc['format']!r} is not 'gimbalctl-trajectory'",
+            raise TrajectoryError(f"format {_jquote(doc['format'])} is not 'gimbalctl-trajectory'",
                                   file=name, line=top_line)
         if "version" in doc and doc["version"] != 1:
-            raise TrajectoryError(f"version {doc['version']!r} is not supported (expected 1)",
+            raise TrajectoryError(f"version {_jquote(doc['version'])} is not supported (expected 1)",
                                   file=name, line=top_line)
         if "euler" in doc:
             fs = doc["euler"]
             try:
                 so3.check_seq(fs)
             except InputError:
-                raise TrajectoryError(f"unknown Euler sequence {fs!r}", file=name, line=top_line) from None
+                raise TrajectoryError(f"unknown Euler sequence {_jquote(fs)}", file=name,
+                                      line=top_line) from None
             if euler is not None and euler != fs:
                 raise TrajectoryError(f"the file declares euler {fs!r} but euler={euler!r} was given",
                                       file=name, line=top_line)
@@ -763,6 +858,8 @@ def _read_json(text: str, name: str, euler: str | None, degrees: bool | None) ->
                               file=name, line=1)
     if not frames:
         raise TrajectoryError("no keyframes", file=name, line=getattr(frames, "line", top_line))
+    if len(frames) > MAX_KEYFRAMES:
+        raise _too_many(text, name, getattr(frames[MAX_KEYFRAMES], "line", top_line))
     times: list[float] = []
     quats: list[Any] = []
     lines: list[int] = []
@@ -774,7 +871,7 @@ def _read_json(text: str, name: str, euler: str | None, degrees: bool | None) ->
                                   file=name, line=ln)
         for k in kf:
             if k not in ("t", "q", "rotvec", "angles"):
-                raise TrajectoryError(f"keyframe {n}: unknown key {k!r} (expected t and one of q, "
+                raise TrajectoryError(f"keyframe {n}: unknown key {excerpt(k)} (expected t and one of q, "
                                       "rotvec, angles)", file=name, line=ln)
         if "t" not in kf:
             raise TrajectoryError(f"keyframe {n}: missing 't'", file=name, line=ln)
