@@ -336,8 +336,6 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
     if len(jl) != 3:
         raise top.err("joints", f"a gimbal has exactly 3 joints (base → payload), got {len(jl)}")
     joints = tuple(_parse_joint(t, i, source) for i, t in enumerate(jl))
-    for i, j in enumerate(joints):
-        _check_name(j.name, source, f"joints[{i}].name")
     for i in range(1, 3):
         if joints[i].axis == joints[i - 1].axis:
             raise ConfigError(f"consecutive joints cannot share an axis ({joints[i].axis}): "
@@ -415,6 +413,7 @@ def _toml_too_deep(text: str) -> int:
 def _check_toml_values(data: Mapping[str, Any], file: str) -> None:
     """Refuse integers outside TOML's 64-bit range and nesting deeper than
     :data:`_MAX_TOML_DEPTH`, naming the key (an iterative walk: no recursion)."""
+    from .files import excerpt
     stack: list[tuple[str, Any, int]] = [("", data, 0)]
     while stack:
         key, v, depth = stack.pop()
@@ -422,9 +421,12 @@ def _check_toml_values(data: Mapping[str, Any], file: str) -> None:
             if depth > _MAX_TOML_DEPTH:
                 raise ConfigError(f"arrays and tables nested deeper than {_MAX_TOML_DEPTH} levels",
                                   file=file, key=key)
-            items = v.items() if isinstance(v, dict) else enumerate(v)
-            stack.extend((f"{key}.{k}" if key and isinstance(v, dict) else
-                          str(k) if isinstance(v, dict) else f"{key}[{k}]", x, depth + 1) for k, x in items)
+            if isinstance(v, dict):
+                names = (k if len(k) <= 60 and k.isprintable() else excerpt(k) for k in v)
+                children = [(f"{key}.{k}" if key else k, x) for k, x in zip(names, v.values())]
+            else:
+                children = [(f"{key}[{n}]", x) for n, x in enumerate(v)]
+            stack.extend((k, x, depth + 1) for k, x in children)
         elif isinstance(v, int) and not isinstance(v, bool) and not _TOML_INT[0] <= v <= _TOML_INT[1]:
             raise ConfigError(f"integer of {len(str(abs(v)))} digits is out of range: TOML integers "
                               f"are 64-bit, {_TOML_INT[0]} .. {_TOML_INT[1]}", file=file, key=key)
