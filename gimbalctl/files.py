@@ -29,7 +29,7 @@ MiB = 1 << 20
 #: the largest trajectory file read (a 200 000-keyframe CSV at full precision is about 20 MiB)
 MAX_TRAJECTORY_BYTES = 64 * MiB
 #: the largest config file read (the shipped ones are about 2 KiB)
-MAX_CONFIG_BYTES = 1 * MiB
+MAX_CONFIG_BYTES = 64 * 1024
 #: the largest recording read (an hour at 200 Hz is about 110 MiB)
 MAX_RECORDING_BYTES = 512 * MiB
 #: characters of input quoted in an error message
@@ -43,16 +43,20 @@ class ErrorFactory(Protocol):
 
 
 def _size(n: int) -> str:
-    return f"{n / MiB:g} MiB" if n >= MiB else f"{n} bytes"
+    for unit, name in ((MiB, "MiB"), (1024, "KiB")):
+        if n >= unit and n % unit == 0:
+            return f"{n // unit} {name} ({n} bytes)"
+    return f"{n} bytes"
 
 
-def _kind(mode: int) -> str:
+def _not_regular(mode: int, what: str) -> str:
+    kind = "a special file"
     for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a named pipe (FIFO)"),
                        (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
                        (stat.S_ISSOCK, "a socket")):
         if test(mode):
-            return name
-    return "not a regular file"
+            kind = name
+    return f"is {kind}, not a regular file; a {what} must be a regular file"
 
 
 def read_user_bytes(name: str, *, what: str, limit: int, error: ErrorFactory) -> bytes:
@@ -64,8 +68,7 @@ def read_user_bytes(name: str, *, what: str, limit: int, error: ErrorFactory) ->
     ``limit`` — before reading it. Standard input is read up to ``limit`` + 1
     bytes, so an endless stream is refused too.
     """
-    too_big = (f"larger than {_size(limit)}, the most a {what} may have"
-               f" (limit {limit} bytes)")
+    too_big = f"larger than {_size(limit)}, the most a {what} may have"
     if name == "-":
         stream = getattr(sys.stdin, "buffer", None)
         if stream is None:                      # a text stream (tests, embedding)
@@ -82,7 +85,7 @@ def read_user_bytes(name: str, *, what: str, limit: int, error: ErrorFactory) ->
     except OSError as e:
         raise error(f"cannot read: {e.strerror or e}") from None
     if not stat.S_ISREG(st.st_mode):
-        raise error(f"is {_kind(st.st_mode)}, not a regular file; a {what} must be a regular file")
+        raise error(_not_regular(st.st_mode, what))
     if st.st_size > limit:
         raise error(f"{st.st_size} bytes is {too_big}")
     try:
@@ -92,7 +95,7 @@ def read_user_bytes(name: str, *, what: str, limit: int, error: ErrorFactory) ->
     with os.fdopen(fd, "rb") as f:
         mode = os.fstat(f.fileno()).st_mode
         if not stat.S_ISREG(mode):              # replaced between stat and open
-            raise error(f"is {_kind(mode)}, not a regular file; a {what} must be a regular file")
+            raise error(_not_regular(mode, what))
         try:
             data = f.read(limit + 1)
         except OSError as e:
@@ -126,26 +129,25 @@ def excerpt(text: str, limit: int = EXCERPT_CHARS) -> str:
     return f"{text[:limit]!r}…({size} bytes)"
 
 
-def iter_lines(text: str) -> Iterator[str]:
+def iter_lines(text: str, chunk: int = 1 << 20) -> Iterator[str]:
     """The lines of ``text`` one at a time, without their ends (``\\n``, ``\\r\\n`` or ``\\r``).
 
-    Unlike ``str.splitlines`` it builds no list, so a large file costs no more
+    Unlike ``str.splitlines`` it never holds every line at once: it splits
+    about ``chunk`` characters at a time, so a large file costs little more
     than its text.
     """
     pos, n = 0, len(text)
     while pos < n:
-        end = text.find("\n", pos)
-        if end < 0:
-            end = n
-        line = text[pos:end]
-        pos = end + 1
-        if "\r" in line:
-            parts = line.split("\r")
-            if parts[-1] == "" and len(parts) > 1:
-                parts.pop()                     # a CRLF ending
-            yield from parts
-        else:
-            yield line
+        end = text.find("\n", pos + chunk)
+        end = n if end < 0 else end + 1          # a piece ends just after a newline (or at the end)
+        piece = text[pos:end]
+        pos = end
+        if "\r" in piece:
+            piece = piece.replace("\r\n", "\n").replace("\r", "\n")
+        lines = piece.split("\n")
+        if lines[-1] == "":
+            lines.pop()                             # the piece ended with its newline
+        yield from lines
 
 
 #: Unicode categories that are not text to show: controls, format characters (bidi overrides,

@@ -421,9 +421,9 @@ def parse_trajectory(text: str, *, fmt: str, name: str = "<string>", euler: str 
 
 
 def _too_many(text: str, name: str, line: int) -> TrajectoryError:
+    lines = text.count("\n") + 1
     return TrajectoryError(f"more than {MAX_KEYFRAMES} keyframes, the most a trajectory may have "
-                           f"(this file has {text.count(chr(10)) + 1} lines); thin it out or split it",
-                           file=name, line=line)
+                           f"(this file has {lines} lines); thin it out or split it", file=name, line=line)
 
 
 def _num(s: str, name: str, line: int, what: str) -> float:

@@ -92,10 +92,16 @@ def test_config_not_utf8_is_a_config_error(tmp_path, data, fragment):
     assert fragment in str(ei.value)
 
 
-@pytest.mark.parametrize("depth", [100_000, 200])
+@pytest.mark.parametrize("depth", [20_000, 200])          # past the recursion limit / parsed, then walked
 def test_config_deep_nesting_is_a_config_error(tmp_path, depth):
     p = _cfg(tmp_path, DEFAULT + "\nx = " + "[" * depth + "]" * depth + "\n")
     with pytest.raises(ConfigError, match="nested deeper than 32"):
+        load_config(p)
+
+
+def test_config_of_100k_nested_levels_is_refused_by_its_size(tmp_path):
+    p = _cfg(tmp_path, DEFAULT + "\nx = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    with pytest.raises(ConfigError, match=r"larger than 64 KiB \(65536 bytes\), the most a config file may have"):
         load_config(p)
 
 
