@@ -28,7 +28,6 @@ the zero-order hold; ``q̇`` is a central difference of the decomposed path.
 from __future__ import annotations
 
 import math
-import signal
 import sys
 import threading
 import time
@@ -39,6 +38,7 @@ from .bus import Clock, ServoBus, ServoState
 from .config import GimbalConfig, SERVO_MODELS
 from .errors import (BusError, BusTimeoutError, GimbalError, LimitError, ProtocolError, ServoFault,
                      decode_hardware_error)
+from .signals import Terminated, interrupt_on
 from .telemetry import Recorder
 
 __all__ = ["Controller", "RunResult", "Source", "JointMove", "min_jerk_duration", "servo_lag_time",
@@ -55,10 +55,6 @@ class Source(Protocol):
 
 
 START_SLACK = math.radians(10.0)   # rad a joint may start outside its limits (see Controller.start)
-
-
-class _Terminate(KeyboardInterrupt):
-    """SIGTERM, delivered like Ctrl-C so the same safe-stop path runs."""
 
 
 # --------------------------------------------------------------------------- small math
@@ -378,17 +374,17 @@ class Controller:
         res = RunResult()
         wall0 = time.perf_counter()
         t_begin = self._t_run = self.clock.now()
-        restore = self._install_sigterm()
+        restore = interrupt_on()            # SIGTERM → Terminated, the same safe stop as Ctrl-C
         try:
             try:
                 body(res, t_begin)
                 self.decelerate(res)
                 self.finish(res)
             except KeyboardInterrupt as e:
-                res.stopped_by = "terminated" if isinstance(e, _Terminate) else "interrupt"
+                res.stopped_by = "terminated" if isinstance(e, Terminated) else "interrupt"
                 self._safe_stop(res, decelerate=True)
                 if self.recorder is not None:
-                    self.recorder.note(f"stopped: {'SIGTERM' if isinstance(e, _Terminate) else 'interrupted'}")
+                    self.recorder.note(f"stopped: {'SIGTERM' if isinstance(e, Terminated) else 'interrupted'}")
             except (BusError, GimbalError) as e:
                 res.stopped_by = "fault" if isinstance(e, BusError) else "error"
                 res.fault = str(e)
@@ -477,20 +473,6 @@ class Controller:
                 self.bus.torque(False)
         except BaseException:
             pass
-
-    @staticmethod
-    def _install_sigterm() -> Callable[[], None]:
-        if threading.current_thread() is not threading.main_thread():
-            return lambda: None
-
-        def handler(signum, frame):  # noqa: ARG001
-            raise _Terminate()
-
-        try:
-            old = signal.signal(signal.SIGTERM, handler)
-        except (ValueError, OSError):
-            return lambda: None
-        return lambda: signal.signal(signal.SIGTERM, old)
 
 
 def print_progress(stream=sys.stderr) -> Callable[[float, float, float], None]:

@@ -9,10 +9,11 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
-import threading
+import time
 from typing import Any
 
 from . import add_config_option
+from .. import signals
 from ..config import load_config, resolve_config
 
 FAULT_HELP = ("faults to inject, e.g. 'drop:id=2:p=0.5,hwerror:id=3:bits=0x20:at=2.0,disconnect:at=5'; "
@@ -42,24 +43,22 @@ def run(args: argparse.Namespace) -> int:
     faults = parse_faults(args.faults)          # InputError before anything opens
     config = load_config(resolve_config(args.config))
     emu = Emulator(config, faults=faults, wire_timing=args.wire_timing, baud=args.baud, seed=args.seed)
-    done = threading.Event()
-
-    def _on_signal(signum: int, frame: object) -> None:
-        done.set()
-
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    restore = signals.interrupt_on(signal.SIGTERM, signal.SIGINT)   # both raise KeyboardInterrupt
     try:
-        emu.start()
-        print(emu.port, flush=True)
-        ids = ", ".join(f"{j.id} {j.servo} ({j.name})" for j in config.joints)
-        print(f"gimbalctl emulate: {config.name}: servos {ids} on {emu.port}; "
-              "SIGTERM or Ctrl-C stops", file=sys.stderr, flush=True)
-        while not done.wait(0.2):
-            if emu.error is not None:
-                print(f"gimbalctl: error: emulator stopped: {emu.error}", file=sys.stderr)
-                return 1
+        try:
+            emu.start()
+            print(emu.port, flush=True)
+            ids = ", ".join(f"{j.id} {j.servo} ({j.name})" for j in config.joints)
+            print(f"gimbalctl emulate: {config.name}: servos {ids} on {emu.port}; "
+                  "SIGTERM or Ctrl-C stops", file=sys.stderr, flush=True)
+            while emu.error is None:
+                time.sleep(0.2)
+            print(f"gimbalctl: error: emulator stopped: {emu.error}", file=sys.stderr)
+            return 1
+        finally:
+            with signals.DeferSignals():        # a second signal must not cut the pty's close short
+                emu.stop()
+    except KeyboardInterrupt:                   # SIGTERM or Ctrl-C (also one during the close): done
+        return 0
     finally:
-        emu.stop()
-        for s, h in old.items():
-            signal.signal(s, h)
-    return 0
+        restore()
