@@ -28,8 +28,9 @@ sys.path.insert(0, str(REPO))
 
 import dynamixel_sdk as sdk  # noqa: E402
 
-from gimbalctl import dynamixel as dxl  # noqa: E402
-from gimbalctl.bus import ADDR, WallClock, open_bus  # noqa: E402
+from gimbalctl.dxl import scan as dxl  # noqa: E402
+from gimbalctl import control_table as ct  # noqa: E402
+from gimbalctl.bus import WallClock, open_bus  # noqa: E402
 from gimbalctl.config import load_config, resolve_config  # noqa: E402
 
 BAUD = 4_000_000
@@ -64,8 +65,8 @@ class RawSDK:
         assert self.port.openPort() and self.port.setBaudRate(BAUD)
         self.ph = sdk.PacketHandler(2.0)
         self.ids = ids
-        self.gsw = sdk.GroupSyncWrite(self.port, self.ph, ADDR.GOAL_POSITION, 4)
-        self.gsr = sdk.GroupSyncRead(self.port, self.ph, ADDR.PRESENT_VELOCITY, 8)
+        self.gsw = sdk.GroupSyncWrite(self.port, self.ph, ct.GOAL_POSITION.address, 4)
+        self.gsr = sdk.GroupSyncRead(self.port, self.ph, ct.PRESENT_VELOCITY.address, 8)
         for i in ids:
             self.gsw.addParam(i, [0, 8, 0, 0])
             self.gsr.addParam(i)
@@ -79,8 +80,8 @@ class RawSDK:
         r = self.gsr.fastSyncRead()
         if r != sdk.COMM_SUCCESS:
             raise RuntimeError(self.ph.getTxRxResult(r))
-        pos = [self.gsr.getData(i, ADDR.PRESENT_POSITION, 4) for i in self.ids]
-        vel = [self.gsr.getData(i, ADDR.PRESENT_VELOCITY, 4) for i in self.ids]
+        pos = [self.gsr.getData(i, ct.PRESENT_POSITION.address, 4) for i in self.ids]
+        vel = [self.gsr.getData(i, ct.PRESENT_VELOCITY.address, 4) for i in self.ids]
         return pos, vel
 
     def close(self) -> None:

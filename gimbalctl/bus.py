@@ -24,57 +24,18 @@ from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 from urllib.parse import parse_qsl, urlsplit
 
-from .config import CENTER_TICK, TICKS_PER_REV, GimbalConfig
+from .config import GimbalConfig
+from .control_table import CENTER_TICK, TICKS_PER_REV, VELOCITY_UNIT, Item
 from .errors import BusError, InputError, LimitError
 
 __all__ = [
     "ServoBus", "ServoState", "Clock", "WallClock", "open_bus", "register_backend", "backends",
-    "rad_to_ticks", "ticks_to_rad", "VELOCITY_UNIT", "parse_bus_url", "ADDR", "pop_float", "pop_bool",
+    "rad_to_ticks", "ticks_to_rad", "VELOCITY_UNIT", "parse_bus_url", "pop_float", "pop_bool",
 ]
 
 RAD_PER_TICK = 2.0 * math.pi / TICKS_PER_REV
 TICKS_PER_RAD = TICKS_PER_REV / (2.0 * math.pi)
-VELOCITY_UNIT = 0.229 * 2.0 * math.pi / 60.0     # rad/s per Present Velocity unit
 LIMIT_TOL = 1e-9                                 # rad: float noise allowed at a limit
-
-
-class ADDR:
-    """X-series control-table addresses used above the backends (size in the comment)."""
-
-    MODEL_NUMBER = 0            # 2
-    FIRMWARE_VERSION = 6        # 1
-    ID = 7                      # 1
-    BAUD_RATE = 8               # 1
-    RETURN_DELAY_TIME = 9       # 1
-    DRIVE_MODE = 10             # 1
-    OPERATING_MODE = 11         # 1
-    HOMING_OFFSET = 20          # 4
-    PWM_LIMIT = 36              # 2
-    VELOCITY_LIMIT = 44         # 4
-    MAX_POSITION_LIMIT = 48     # 4
-    MIN_POSITION_LIMIT = 52     # 4
-    SHUTDOWN = 63               # 1
-    TORQUE_ENABLE = 64          # 1
-    LED = 65                    # 1
-    STATUS_RETURN_LEVEL = 68    # 1
-    HARDWARE_ERROR_STATUS = 70  # 1
-    POSITION_D_GAIN = 80        # 2
-    POSITION_I_GAIN = 82        # 2
-    POSITION_P_GAIN = 84        # 2
-    FEEDFORWARD_2ND_GAIN = 88   # 2
-    FEEDFORWARD_1ST_GAIN = 90   # 2
-    BUS_WATCHDOG = 98           # 1
-    GOAL_PWM = 100              # 2
-    PROFILE_ACCELERATION = 108  # 4
-    PROFILE_VELOCITY = 112      # 4
-    GOAL_POSITION = 116         # 4
-    MOVING = 122                # 1
-    MOVING_STATUS = 123         # 1
-    PRESENT_CURRENT = 126       # 2
-    PRESENT_VELOCITY = 128      # 4
-    PRESENT_POSITION = 132      # 4
-    PRESENT_INPUT_VOLTAGE = 144  # 2
-    PRESENT_TEMPERATURE = 146   # 1
 
 
 def rad_to_ticks(q: float) -> int:
@@ -178,10 +139,10 @@ class ServoBus(ABC):
         """(position ticks, velocity units, hardware error bits, time) for every joint."""
 
     @abstractmethod
-    def _read_reg(self, servo_id: int, address: int, size: int) -> int: ...
+    def _read_reg(self, servo_id: int, item: Item) -> int: ...
 
     @abstractmethod
-    def _write_reg(self, servo_id: int, address: int, size: int, value: int) -> None: ...
+    def _write_reg(self, servo_id: int, item: Item, value: int) -> None: ...
 
     @abstractmethod
     def _reboot(self, servo_id: int) -> None: ...
@@ -281,15 +242,16 @@ class ServoBus(ABC):
                           (vel[0] * u, vel[1] * u, vel[2] * u),
                           (int(err[0]), int(err[1]), int(err[2])), t)
 
-    def read_register(self, joint: int | str, address: int, size: int) -> int:
-        """Read one control-table item (raw, signed for 4-byte items) of one joint."""
+    def read_register(self, joint: int | str, item: Item) -> int:
+        """Read one control-table item (raw register units, signed as the item is) of one joint,
+        e.g. ``bus.read_register("pitch", control_table.PRESENT_TEMPERATURE)``."""
         self._check_open()
-        return self._read_reg(self._joint(joint).id, address, size)
+        return self._read_reg(self._joint(joint).id, item)
 
-    def write_register(self, joint: int | str, address: int, size: int, value: int) -> None:
-        """Write one control-table item (raw) of one joint."""
+    def write_register(self, joint: int | str, item: Item, value: int) -> None:
+        """Write one control-table item (raw register units) of one joint."""
         self._check_open()
-        self._write_reg(self._joint(joint).id, address, size, int(value))
+        self._write_reg(self._joint(joint).id, item, int(value))
 
     def reboot(self, joints: Sequence[int | str] | None = None) -> None:
         """Reboot servos (all by default): the only way to clear a latched hardware error."""
@@ -309,7 +271,7 @@ class ServoBus(ABC):
 
 _BACKENDS: dict[str, str] = {
     "sim": "gimbalctl_sim.simbus:SimBus",
-    "dxl": "gimbalctl.dynamixel:DynamixelBus",
+    "dxl": "gimbalctl.dxl.bus:DynamixelBus",
 }
 
 

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+from .control_table import BAUD_CODES, CENTER_TICK, MULTITURN_MAX, SERVO_MODELS, TICKS_PER_REV, ServoModel
 from .errors import ConfigError
 
 __all__ = [
@@ -38,34 +39,12 @@ __all__ = [
     "CONFIG_DIR", "DEFAULT_CONFIG", "POSITION_RANGE_DEG", "EXTENDED_RANGE_DEG",
 ]
 
-TICKS_PER_REV = 4096
-CENTER_TICK = 2048
-EXTENDED_MAX_TICK = 1_048_575
+# servo-model facts (model numbers, speeds, gains, …) and the tick scale: gimbalctl.control_table
+EXTENDED_MAX_TICK = MULTITURN_MAX
 #: servo angle range (deg) of position mode (ticks 0..4095) and extended position mode
-POSITION_RANGE_DEG = (-CENTER_TICK * 360.0 / TICKS_PER_REV, (4095 - CENTER_TICK) * 360.0 / TICKS_PER_REV)
+POSITION_RANGE_DEG = (-CENTER_TICK * 360.0 / TICKS_PER_REV, (TICKS_PER_REV - 1 - CENTER_TICK) * 360.0 / TICKS_PER_REV)
 EXTENDED_RANGE_DEG = ((-EXTENDED_MAX_TICK - CENTER_TICK) * 360.0 / TICKS_PER_REV,
                       (EXTENDED_MAX_TICK - CENTER_TICK) * 360.0 / TICKS_PER_REV)
-
-
-@dataclass(frozen=True)
-class ServoModel:
-    """Datasheet facts of one Dynamixel model (12 V unless stated)."""
-
-    name: str
-    model_number: int
-    stall_torque: float          # N·m
-    no_load_speed: float         # rad/s
-    modes: tuple[int, ...]       # supported operating modes
-    velocity_limit_default: int  # 0.229 rpm units
-    position_p_gain: int
-    position_d_gain: int
-
-
-SERVO_MODELS: dict[str, ServoModel] = {
-    "XM430-W350": ServoModel("XM430-W350", 1020, 4.1, 46 * 2 * math.pi / 60, (0, 1, 3, 4, 5, 16), 200, 800, 0),
-    "XL430-W250": ServoModel("XL430-W250", 1060, 1.4, 57 * 2 * math.pi / 60, (1, 3, 4, 16), 265, 640, 4000),
-    "XM540-W270": ServoModel("XM540-W270", 1120, 10.6, 30 * 2 * math.pi / 60, (0, 1, 3, 4, 5, 16), 128, 800, 0),
-}
 
 AXES = ("x", "y", "z")
 STOP_ACTIONS = ("torque_off", "hold", "park")
@@ -310,7 +289,7 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
     b = _Reader(top.get("bus", dict, {}, "a [bus] table"), "bus", source)
     url = b.get("url", str, "sim://")
     baud = b.get("baud", int, 4_000_000)
-    bauds = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000)
+    bauds = tuple(BAUD_CODES)
     if baud not in bauds:
         raise b.err("baud", f"expected one of {', '.join(map(str, bauds))}, got {baud}")
     rate = b.number("rate_hz", 200.0)

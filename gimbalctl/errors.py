@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Sequence
 
+from .control_table import decode_hardware_error   # the bits of Hardware Error Status (address 70)
+
 
 class GimbalError(Exception):
     """Base of every gimbalctl error."""
@@ -90,27 +92,9 @@ class BusTimeoutError(BusError, TimeoutError):
         super().__init__(message)
 
 
-# Hardware Error Status (address 70) bits.
-HARDWARE_ERROR_BITS = {
-    0: "input voltage",
-    2: "overheating",
-    3: "motor encoder",
-    4: "electrical shock",
-    5: "overload",
-}
-
-
-def decode_hardware_error(bits: int) -> list[str]:
-    """Names of the Hardware Error Status bits set in ``bits``."""
-    names = [name for bit, name in HARDWARE_ERROR_BITS.items() if bits & (1 << bit)]
-    unknown = bits & ~sum(1 << b for b in HARDWARE_ERROR_BITS)
-    if unknown:
-        names.append(f"unknown bits 0x{unknown:02X}")
-    return names
-
-
 class ServoFault(BusError):
-    """A servo latched a hardware error. ``servo_id`` and ``bits`` (address 70) say which."""
+    """A servo latched a hardware error. ``servo_id`` and ``bits`` (address 70, see
+    :class:`gimbalctl.control_table.HardwareError`) say which."""
 
     def __init__(self, message: str | None = None, *, servo_id: int, bits: int,
                  joint: str | None = None):

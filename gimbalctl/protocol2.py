@@ -2,7 +2,7 @@
 
 Written from the ROBOTIS e-Manual (see ``/work/shared/reference/dynamixel-protocol2.md``),
 independently of dynamixel-sdk, so that the SDK can be tested against it and so that
-:mod:`gimbalctl.dynamixel` can send what the SDK gets wrong (it does not stuff what it
+:mod:`gimbalctl.dxl` can send what the SDK gets wrong (it does not stuff what it
 sends) and parse what the SDK throws away (the per-servo error bytes of group reads).
 
 Wire layout::

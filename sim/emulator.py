@@ -28,32 +28,7 @@ Wire timing (``wire_timing=True``): every byte costs 10 bit-times at the servo's
 units) first. The bus is half duplex: a request cannot start before the previous reply has
 ended. Without wire timing, replies go out as soon as they are computed.
 
-Fault SPEC grammar (``--faults`` and the ``faults=`` argument)::
-
-    SPEC   := FAULT ("," FAULT)*
-    FAULT  := KIND (":" KEY "=" VALUE)*
-    KIND   := drop | crc | delay | hwerror | disconnect
-    KEY    := id     servo id it applies to (default: every servo)
-            | p      probability per reply, 0..1 (default 1)
-            | at     start, seconds after the emulator started (default 0)
-            | until  end, seconds after start (default: never)   | for  duration (s), = until - at
-            | count  at most this many times (default: unlimited)
-            | ms     delay: extra milliseconds before the reply (required for delay)
-            | bits   hwerror: Hardware Error Status bits to latch, e.g. 0x20 (default 0x20, overload)
-
-* ``drop``       — the servo executes the instruction but its reply is lost.
-* ``crc``        — the reply goes out with a corrupted CRC (in a fast-read reply: that servo's
-                   segment CRC).
-* ``delay``      — the reply goes out ``ms`` milliseconds late.
-* ``hwerror``    — at time ``at`` the servo latches Hardware Error Status ``bits`` (once):
-                   Alert bit on every reply, torque off for bits in Shutdown; only Reboot clears.
-* ``disconnect`` — the servo (every servo without ``id``) neither hears nor answers while
-                   active: instructions are not executed. The world keeps running, so an armed
-                   bus watchdog fires.
-
-Example: ``drop:id=2:p=0.5,hwerror:id=3:bits=0x20:at=2.0,disconnect:at=5``. A malformed SPEC
-raises :class:`gimbalctl.errors.InputError` naming the bad part. Randomness (``p``) uses a
-``random.Random(seed)``.
+Faults (``--faults SPEC``: drop, crc, delay, hwerror, disconnect): :mod:`gimbalctl_sim.faults`.
 
 Protocol choices (where the e-Manual leaves room):
 
@@ -82,7 +57,6 @@ from __future__ import annotations
 
 import errno
 import os
-import random
 import select
 import sys
 import threading
@@ -91,152 +65,32 @@ import tty
 from dataclasses import dataclass
 from typing import Any, Sequence
 
+from gimbalctl import control_table as ct
 from gimbalctl.config import GimbalConfig
-from gimbalctl.errors import BusError, InputError
+from gimbalctl.errors import BusError
 from gimbalctl.protocol2 import (
     BROADCAST_ID, CLEAR_MULTITURN_PARAMS, BACKUP_RESTORE_PARAMS, BACKUP_STORE_PARAMS, Err, Inst,
     Packet, PacketReader, fast_read_reply, parse_bulk_read_params, parse_bulk_write_params,
     parse_sync_read_params, parse_sync_write_params, status_packet,
 )
 
+from .faults import FAULT_KINDS, Fault, FaultSet, parse_faults
+
 __all__ = ["Emulator", "Fault", "parse_faults", "FAULT_KINDS", "BAUD_CODES", "main"]
 
 #: Baud Rate register (address 8) value → bits per second.
-BAUD_CODES = {0: 9600, 1: 57600, 2: 115200, 3: 1_000_000, 4: 2_000_000, 5: 3_000_000,
-              6: 4_000_000, 7: 4_500_000}
+BAUD_CODES = {code: baud for baud, code in ct.BAUD_CODES.items()}
 
-FAULT_KINDS = ("drop", "crc", "delay", "hwerror", "disconnect")
-
-#: Fast Sync/Bulk Read need this firmware version (X430/X540); older servos do not answer them.
-FAST_READ_MIN_FIRMWARE = 45
-
-ADDR_BAUD = 8
-ADDR_RETURN_DELAY = 9
-ADDR_TORQUE = 64
-ADDR_STATUS_RETURN = 68
-ADDR_REGISTERED = 69
+ADDR_BAUD = ct.BAUD_RATE.address
+ADDR_RETURN_DELAY = ct.RETURN_DELAY_TIME.address
+ADDR_TORQUE = ct.TORQUE_ENABLE.address
+ADDR_STATUS_RETURN = ct.STATUS_RETURN_LEVEL.address
+ADDR_REGISTERED = ct.REGISTERED_INSTRUCTION.address
+ADDR_SECONDARY_ID = ct.SECONDARY_ID.address
 
 _READ_INSTS = (Inst.READ, Inst.SYNC_READ, Inst.FAST_SYNC_READ, Inst.BULK_READ, Inst.FAST_BULK_READ)
 _GROUP_INSTS = (Inst.SYNC_READ, Inst.SYNC_WRITE, Inst.FAST_SYNC_READ, Inst.BULK_READ,
                 Inst.BULK_WRITE, Inst.FAST_BULK_READ)
-
-
-# --------------------------------------------------------------------------- faults
-
-@dataclass(frozen=True)
-class Fault:
-    """One injected fault; see the module docstring for what each kind does."""
-
-    kind: str
-    id: int | None = None
-    p: float = 1.0
-    at: float = 0.0
-    until: float | None = None
-    count: int | None = None
-    ms: float = 0.0
-    bits: int = 0x20
-
-    def __post_init__(self) -> None:
-        if self.kind not in FAULT_KINDS:
-            raise InputError(f"fault kind {self.kind!r}: expected one of {', '.join(FAULT_KINDS)}")
-        if self.id is not None and not 0 <= self.id <= 252:
-            raise InputError(f"fault {self.kind}: id={self.id} outside 0..252")
-        if not 0.0 <= self.p <= 1.0:
-            raise InputError(f"fault {self.kind}: p={self.p} outside 0..1")
-        if self.at < 0:
-            raise InputError(f"fault {self.kind}: at={self.at} is negative")
-        if self.until is not None and self.until < self.at:
-            raise InputError(f"fault {self.kind}: until={self.until} is before at={self.at}")
-        if self.count is not None and self.count < 1:
-            raise InputError(f"fault {self.kind}: count={self.count}: expected at least 1")
-        if self.kind == "delay" and not self.ms > 0:
-            raise InputError("fault delay: needs ms=MILLISECONDS > 0")
-        if self.kind == "hwerror" and not 0 < self.bits <= 0xFF:
-            raise InputError(f"fault hwerror: bits=0x{self.bits:X}: expected 0x01..0xFF")
-
-    @classmethod
-    def parse(cls, text: str) -> "Fault":
-        """One FAULT of the SPEC grammar, e.g. ``"drop:id=2:p=0.5"``."""
-        return _parse_fault(text, text)
-
-    def active(self, t: float) -> bool:
-        """Whether the fault's time window contains ``t`` (seconds after start)."""
-        return t >= self.at and (self.until is None or t < self.until)
-
-    def applies(self, servo_id: int) -> bool:
-        return self.id is None or self.id == servo_id
-
-
-_FAULT_KEYS = {"id": int, "p": float, "at": float, "until": float, "for": float, "count": int,
-               "ms": float, "bits": int}
-_KEYS_FOR = {"drop": {"id", "p", "at", "until", "for", "count"},
-             "crc": {"id", "p", "at", "until", "for", "count"},
-             "delay": {"id", "p", "at", "until", "for", "count", "ms"},
-             "hwerror": {"id", "at", "bits"},
-             "disconnect": {"id", "at", "until", "for"}}
-
-
-def _parse_fault(part: str, where: str) -> Fault:
-    fields = part.strip().split(":")
-    kind = fields[0].strip().lower()
-    if kind not in FAULT_KINDS:
-        raise InputError(f"fault {where!r}: unknown kind {kind!r}; expected one of {', '.join(FAULT_KINDS)}")
-    kw: dict[str, Any] = {}
-    for f in fields[1:]:
-        key, eq, value = f.partition("=")
-        key, value = key.strip().lower(), value.strip()
-        if not eq or not key or not value:
-            raise InputError(f"fault {where!r}: {f!r} is not KEY=VALUE")
-        if key not in _FAULT_KEYS:
-            raise InputError(f"fault {where!r}: unknown key {key!r}; "
-                             f"{kind} takes {', '.join(sorted(_KEYS_FOR[kind]))}")
-        if key not in _KEYS_FOR[kind]:
-            raise InputError(f"fault {where!r}: {kind} does not take {key!r}; "
-                             f"it takes {', '.join(sorted(_KEYS_FOR[kind]))}")
-        if key in kw or (key in ("until", "for") and ("until" in kw or "for" in kw)):
-            raise InputError(f"fault {where!r}: {key!r} given twice (or both until and for)")
-        try:
-            kw[key] = int(value, 0) if _FAULT_KEYS[key] is int else float(value)
-        except ValueError:
-            what = "an integer" if _FAULT_KEYS[key] is int else "a number"
-            raise InputError(f"fault {where!r}: {key}={value!r} is not {what}") from None
-        if _FAULT_KEYS[key] is float and kw[key] != kw[key]:
-            raise InputError(f"fault {where!r}: {key}={value!r} is not a number")
-    if "for" in kw:
-        kw["until"] = kw.get("at", 0.0) + kw.pop("for")
-    try:
-        return Fault(kind, **kw)
-    except InputError as e:
-        raise InputError(f"fault {where!r}: {e}") from None
-
-
-def parse_faults(spec: str | Fault | Sequence[Fault | str] | None) -> list[Fault]:
-    """The SPEC grammar (module docstring) → faults. Also takes Fault objects or a list."""
-    if spec is None:
-        return []
-    if isinstance(spec, Fault):
-        return [spec]
-    if isinstance(spec, str):
-        parts = [p for p in spec.split(",")]
-        if not spec.strip():
-            return []
-        out = []
-        for i, p in enumerate(parts, 1):
-            if not p.strip():
-                raise InputError(f"fault SPEC {spec!r}: part {i} is empty")
-            out.append(_parse_fault(p, p.strip()))
-        return out
-    out = []
-    for f in spec:
-        out.extend(parse_faults(f))
-    return out
-
-
-@dataclass
-class _FaultState:
-    fault: Fault
-    used: int = 0
-    fired: bool = False
 
 
 # --------------------------------------------------------------------------- emulator
@@ -267,8 +121,8 @@ class Emulator:
         self.realtime = bool(realtime)
         self.baud = baud
         self.idle_poll = float(idle_poll)
-        self._faults = [_FaultState(f) for f in self._known(parse_faults(faults))]
-        self._rng = random.Random(seed)
+        self._faults = FaultSet((j.id for j in config.joints), seed)
+        self._faults.add(faults)
         if world is None:
             from .world import World
             world = World.from_config(config)
@@ -364,20 +218,10 @@ class Emulator:
             self.world.advance_to(self._t0_world + t)
             self._fire_timed_faults()
 
-    def _known(self, faults: list[Fault]) -> list[Fault]:
-        """Refuse a fault for a servo id the config does not have (a typo would silently do nothing)."""
-        ids = {j.id for j in self.config.joints}
-        for f in faults:
-            if f.id is not None and f.id not in ids:
-                raise InputError(f"fault {f.kind}:id={f.id}: no servo with id {f.id}; the config's ids are "
-                                 f"{', '.join(str(i) for i in sorted(ids))}")
-        return faults
-
     def inject(self, fault: Fault | str) -> None:
         """Add faults at run time (``at`` and ``until`` count from the emulator's start)."""
-        new = [_FaultState(f) for f in self._known(parse_faults(fault))]
         with self.lock:
-            self._faults.extend(new)
+            self._faults.add(fault)
             self._fire_timed_faults()
 
     def clear_faults(self) -> None:
@@ -386,34 +230,14 @@ class Emulator:
             self._faults.clear()
 
     def _fire_timed_faults(self) -> None:
-        t = self.elapsed()
-        for st in self._faults:
-            f = st.fault
-            if f.kind == "hwerror" and not st.fired and t >= f.at:
-                st.fired = True
-                for fw in self.servos:
-                    if f.applies(fw.id):
-                        _latch(fw, f.bits)
+        self._faults.fire_timed(self.elapsed(), self.servos)
 
-    def _hit(self, kind: str, servo_id: int) -> _FaultState | None:
+    def _hit(self, kind: str, servo_id: int) -> Fault | None:
         """The first active fault of ``kind`` for ``servo_id`` that fires now (counts it)."""
-        t = self.elapsed()
-        for st in self._faults:
-            f = st.fault
-            if f.kind != kind or not f.applies(servo_id) or not f.active(t):
-                continue
-            if f.count is not None and st.used >= f.count:
-                continue
-            if f.p < 1.0 and self._rng.random() >= f.p:
-                continue
-            st.used += 1
-            return st
-        return None
+        return self._faults.hit(kind, servo_id, self.elapsed())
 
     def _disconnected(self, servo_id: int) -> bool:
-        t = self.elapsed()
-        return any(st.fault.kind == "disconnect" and st.fault.applies(servo_id) and st.fault.active(t)
-                   for st in self._faults)
+        return self._faults.disconnected(servo_id, self.elapsed())
 
     # ----------------------------------------------------------- serving loop
     def _serve(self) -> None:
@@ -544,8 +368,8 @@ class Emulator:
         if inst == Inst.PING:
             if p:
                 return Err.DATA_LENGTH, b""
-            err, data = fw.read(0, 2)
-            err2, ver = fw.read(6, 1)
+            err, data = fw.read(ct.MODEL_NUMBER.address, ct.MODEL_NUMBER.size)
+            err2, ver = fw.read(ct.FIRMWARE_VERSION.address, ct.FIRMWARE_VERSION.size)
             return 0, bytes(data) + bytes(ver)
         if inst == Inst.READ:
             if len(p) != 4:
@@ -689,7 +513,7 @@ class Emulator:
                 fw.note_instruction(now)
             if broken:
                 continue
-            if fw is None or getattr(fw, "firmware_version", 52) < FAST_READ_MIN_FIRMWARE \
+            if fw is None or getattr(fw, "firmware_version", 52) < ct.FAST_READ_MIN_FIRMWARE \
                     or not self._returns_status(fw, Inst.FAST_SYNC_READ) \
                     or self._hit("drop", sid) is not None:
                 broken = True
@@ -703,7 +527,7 @@ class Emulator:
                 corrupt.append(k)
             d = self._hit("delay", sid)
             if d is not None:
-                delay += d.fault.ms / 1000.0
+                delay += d.ms / 1000.0
         if not segments:
             return []
         full = [(0, sid, bytes(length)) for sid, _, length in reads]
@@ -751,7 +575,7 @@ class Emulator:
             data = data[:-1] + bytes((data[-1] ^ 0xFF,))
         d = self._hit("delay", sid)
         rdt, baud = self._timing(fw)
-        return _Reply(sid, data, d.fault.ms / 1000.0 if d else 0.0, rdt, baud)
+        return _Reply(sid, data, d.ms / 1000.0 if d else 0.0, rdt, baud)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -765,23 +589,17 @@ def _sleep_until(t: float) -> None:
 
 def _secondary_id(fw: Any) -> int:
     """A servo's Secondary ID (address 12; 255 = off)."""
-    err, data = fw.read(12, 1)
+    err, data = fw.read(ADDR_SECONDARY_ID, 1)
     return data[0] if not err and data else 255
-
-
-def _latch(fw: Any, bits: int) -> None:
-    """Latch Hardware Error Status bits in a firmware model."""
-    fw.latch_error(bits)
 
 
 def _rw_items(fw: Any) -> list[tuple[int, int]]:
     """(address, size) of the writable control-table items of a firmware model."""
-    from .control_table import BY_NUMBER
-    err, data = fw.read(0, 2)
-    table = BY_NUMBER.get(int.from_bytes(bytes(data), "little")) if not err else None
-    if table is None:
+    err, data = fw.read(ct.MODEL_NUMBER.address, ct.MODEL_NUMBER.size)
+    model = ct.BY_NUMBER.get(int.from_bytes(bytes(data), "little")) if not err else None
+    if model is None:
         return []
-    return [(it.address, it.size) for it in table.items.values() if it.writable]
+    return [(it.address, it.size) for it in model.items.values() if it.writable]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -39,55 +39,38 @@ import math
 import struct
 from typing import Callable
 
+from gimbalctl.control_table import (
+    BAUD_RATE, BUS_WATCHDOG, CENTER_TICK, CURRENT_LIMIT, DRIVE_MODE,
+    FEEDFORWARD_1ST_GAIN, FEEDFORWARD_2ND_GAIN, FIRMWARE_VERSION, GOAL_CURRENT, GOAL_POSITION, GOAL_PWM,
+    GOAL_VELOCITY, HARDWARE_ERROR_STATUS, HOMING_OFFSET, ID, INDIRECT_ADDRESSES, INDIRECT_COUNT,
+    INDIRECT_DATA_BASE, MAX_POSITION_LIMIT, MIN_POSITION_LIMIT, MOVING, MOVING_STATUS, MOVING_THRESHOLD,
+    MULTITURN_MAX, OPERATING_MODE, OPERATING_MODES, POSITION_D_GAIN, POSITION_I_GAIN, POSITION_P_GAIN,
+    POSITION_TRAJECTORY, PRESENT_CURRENT, PRESENT_INPUT_VOLTAGE, PRESENT_PWM,
+    PRESENT_TEMPERATURE, PRESENT_VELOCITY, PROFILE_ACCELERATION, PROFILE_VELOCITY, PWM_LIMIT, PWM_MAX,
+    REALTIME_TICK, SECONDARY_ID, SERVO_MODELS, SHUTDOWN, STARTUP_CONFIGURATION, TABLE_SIZE, TICKS_PER_REV,
+    TIME_PROFILE_MIN_FIRMWARE, TORQUE_BY_GOAL_MIN_FIRMWARE, TORQUE_ENABLE, VELOCITY_I_GAIN, VELOCITY_LIMIT,
+    VELOCITY_P_GAIN, VELOCITY_TRAJECTORY, VELOCITY_UNIT, WATCHDOG_UNIT, HardwareError,
+    Item, ServoModel)
 from gimbalctl.errors import InputError
+from gimbalctl.protocol2 import Err
 
-from .control_table import (BY_NUMBER, EEPROM_END, INDIRECT_ADDRESS_BASE, INDIRECT_COUNT,
-                            INDIRECT_DATA_BASE, MODELS, TABLE_SIZE, Item, ModelTable)
+from .profile import ACC_UNIT_PULSES, VEL_UNIT_PULSES, plan_profile
 
-__all__ = ["Firmware", "PHYSICS", "SIMULATED_MODES", "ERR_OK", "ERR_RESULT_FAIL",
-           "ERR_INSTRUCTION", "ERR_DATA_RANGE", "ERR_DATA_LENGTH", "ERR_ACCESS",
-           "HWERR_INPUT_VOLTAGE", "HWERR_OVERHEATING", "HWERR_ENCODER", "HWERR_SHOCK",
-           "HWERR_OVERLOAD", "PULSES_PER_RAD", "VELOCITY_UNIT", "ACCEL_UNIT"]
-
-# Protocol 2.0 status error numbers
-ERR_OK = 0
-ERR_RESULT_FAIL = 1
-ERR_INSTRUCTION = 2
-ERR_DATA_RANGE = 4
-ERR_DATA_LENGTH = 5
-ERR_ACCESS = 7
-
-# Hardware Error Status bits (address 70)
-HWERR_INPUT_VOLTAGE = 0x01
-HWERR_OVERHEATING = 0x04
-HWERR_ENCODER = 0x08
-HWERR_SHOCK = 0x10
-HWERR_OVERLOAD = 0x20
+__all__ = ["Firmware", "PHYSICS", "SIMULATED_MODES", "PULSES_PER_RAD"]
 
 SIMULATED_MODES = (3, 4)
-MODE_NAMES = {0: "current", 1: "velocity", 3: "position", 4: "extended position",
-              5: "current-based position", 16: "PWM"}
 
-PULSES_PER_RAD = 4096 / (2 * math.pi)
-RAD_PER_PULSE = 2 * math.pi / 4096
-VELOCITY_UNIT = 0.229 * 2 * math.pi / 60           # rad/s per 0.229 rpm
-ACCEL_UNIT = 214.577 * 2 * math.pi / 3600          # rad/s² per 214.577 rev/min²
-VEL_UNIT_PULSES = 0.229 / 60 * 4096                # pulse/s per velocity unit
-ACC_UNIT_PULSES = 214.577 / 3600 * 4096            # pulse/s² per acceleration unit
-CURRENT_UNIT = 0.00269                             # A per Present Current unit
-MULTITURN_MAX = 1_048_575
+PULSES_PER_RAD = TICKS_PER_REV / (2 * math.pi)
+RAD_PER_PULSE = 2 * math.pi / TICKS_PER_REV
+_CENTER = float(CENTER_TICK)
 INF = math.inf
 
 #: Physics parameters per model (SI): stall torque N·m, no-load speed rad/s, stall current A,
-#: input voltage in 0.1 V. Override any of them with Firmware(..., **physics).
+#: input voltage in 0.1 V — the model's facts (gimbalctl.control_table). Override any of them
+#: with Firmware(..., **physics).
 PHYSICS: dict[str, dict[str, float]] = {
-    "XM430-W350": dict(stall_torque=4.1, no_load_speed=46 * 2 * math.pi / 60, stall_current=2.3,
-                       voltage=120),
-    "XL430-W250": dict(stall_torque=1.4, no_load_speed=57 * 2 * math.pi / 60, stall_current=1.3,
-                       voltage=111),
-    "XM540-W270": dict(stall_torque=10.6, no_load_speed=30 * 2 * math.pi / 60, stall_current=4.4,
-                       voltage=120),
-}
+    name: dict(stall_torque=m.stall_torque, no_load_speed=m.no_load_speed, stall_current=m.stall_current,
+               voltage=m.rated_voltage) for name, m in SERVO_MODELS.items()}
 _COMMON_PHYSICS: dict[str, float] = dict(
     p_divisor=128.0,          # Position P Gain divisor (BAM found 256 on one XL330)
     overload_time=1.0,        # s of saturated, loaded output before the overload latch
@@ -97,32 +80,39 @@ _COMMON_PHYSICS: dict[str, float] = dict(
     temperature=30,           # °C reported
 )
 
-_GAIN_ADDRS = (76, 78, 80, 82, 84, 88, 90)
-_LIVE_LO, _LIVE_HI = 120, 147       # registers computed from the physics on read
-_GOAL_ADDRS = (100, 102, 104, 116)
+# one-byte registers read on hot paths (addresses)
+_ID, _DRIVE, _MODE, _STARTUP = ID.address, DRIVE_MODE.address, OPERATING_MODE.address, STARTUP_CONFIGURATION.address
+_SHUTDOWN, _TORQUE, _HWERR = SHUTDOWN.address, TORQUE_ENABLE.address, HARDWARE_ERROR_STATUS.address
+_GOAL = GOAL_POSITION.address
+_VEL_POS = PRESENT_VELOCITY.address                   # Present Velocity + Present Position, 8 bytes
+_GAINS = (VELOCITY_I_GAIN, VELOCITY_P_GAIN, POSITION_D_GAIN, POSITION_I_GAIN, POSITION_P_GAIN,
+          FEEDFORWARD_2ND_GAIN, FEEDFORWARD_1ST_GAIN)
+# registers computed from the physics on read: Realtime Tick .. Present Temperature
+_LIVE_LO, _LIVE_HI = REALTIME_TICK.address, PRESENT_TEMPERATURE.address + PRESENT_TEMPERATURE.size
+_GOAL_ADDRS = (GOAL_PWM.address, GOAL_CURRENT.address, GOAL_VELOCITY.address, _GOAL)
 _FREE_LAW = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 _PACK_II = struct.Struct("<ii").pack_into
 _PACK_I = struct.Struct("<i").pack_into
 _PACK_H = struct.Struct("<H").pack_into
-_RELOAD_ADDRS = frozenset((10, 11, 20, 36, 44, 48, 52, 64, 80, 82, 84, 88, 90, 98, 100, 108, 112))
-
-
-def _sign(x: float) -> float:
-    return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
+# items whose value the cached controller state (_reload) depends on
+_RELOAD_ADDRS = frozenset(it.address for it in (
+    DRIVE_MODE, OPERATING_MODE, HOMING_OFFSET, PWM_LIMIT, VELOCITY_LIMIT, MAX_POSITION_LIMIT, MIN_POSITION_LIMIT,
+    TORQUE_ENABLE, POSITION_D_GAIN, POSITION_I_GAIN, POSITION_P_GAIN, FEEDFORWARD_2ND_GAIN, FEEDFORWARD_1ST_GAIN,
+    BUS_WATCHDOG, GOAL_PWM, PROFILE_ACCELERATION, PROFILE_VELOCITY))
 
 
 class Firmware:
     """One X-series servo: control-table memory, profile generator, PID → PWM, errors.
 
-    ``model`` names a table in :data:`gimbalctl_sim.control_table.MODELS`;
+    ``model`` names a model of :data:`gimbalctl.control_table.SERVO_MODELS`;
     ``physics`` overrides :data:`PHYSICS` / the common parameters (see the
     module docstring). The servo starts powered on, torque off, at shaft angle 0.
     """
 
     def __init__(self, model: str, servo_id: int, *, firmware_version: int = 52,
                  **physics: float):
-        if model not in MODELS:
-            raise InputError(f"unknown servo model {model!r}; simulated models: {', '.join(MODELS)}")
+        if model not in SERVO_MODELS:
+            raise InputError(f"unknown servo model {model!r}; simulated models: {', '.join(SERVO_MODELS)}")
         if not (isinstance(servo_id, int) and 0 <= servo_id <= 252):
             raise InputError(f"servo id must be an integer 0..252, got {servo_id!r}")
         if not 0 <= int(firmware_version) <= 255:
@@ -141,7 +131,7 @@ class Firmware:
                                                                         "p_divisor")):
                 raise InputError(f"firmware physics parameter {k}={v!r}: expected a positive number")
             params[k] = fv
-        self.table: ModelTable = MODELS[model]
+        self.table: ServoModel = SERVO_MODELS[model]     # the model's facts and control table
         self.model = model
         self.physics = params
         self.firmware_version = int(firmware_version)
@@ -149,8 +139,8 @@ class Firmware:
         self.no_load_speed = params["no_load_speed"]
         self.stall_current = params["stall_current"]
         self.regs = bytearray(TABLE_SIZE)
-        self._has_current = self.table.has("Present Current")
-        self._goal_item = self.table.item_at(116)
+        self._has_current = self.table.has_current
+        self._goal_item = self.table.item_at(_GOAL)
         self._gaps = [0]                         # prefix count of addresses holding no item
         for o in self.table.owner:
             self._gaps.append(self._gaps[-1] + (o < 0))
@@ -174,21 +164,21 @@ class Firmware:
         for it in self.table.items.values():
             if it.default is not None:
                 self._set(it, it.default)
-        self._set(self.table.item_at(6), self.firmware_version)  # type: ignore[arg-type]
-        self._set(self.table.item_at(7), servo_id)  # type: ignore[arg-type]
-        self._set(self.table.item_at(144), int(params["voltage"]))  # type: ignore[arg-type]
-        self._set(self.table.item_at(146), int(params["temperature"]))  # type: ignore[arg-type]
+        self._set(FIRMWARE_VERSION, self.firmware_version)
+        self._set(ID, servo_id)
+        self._set(PRESENT_INPUT_VOLTAGE, int(params["voltage"]))
+        self._set(PRESENT_TEMPERATURE, int(params["temperature"]))
         self._power_on(0.0)
 
     # ------------------------------------------------------------------ raw register helpers
-    def _get(self, address: int, size: int, signed: bool = False) -> int:
-        return int.from_bytes(self.regs[address:address + size], "little", signed=signed)
+    def _get(self, item: Item) -> int:
+        """The register value of ``item`` (as stored: live items are not refreshed)."""
+        a = item.address
+        return int.from_bytes(self.regs[a:a + item.size], "little", signed=item.signed)
 
     def _set(self, item: Item, value: int) -> None:
+        """Store ``value`` (wrapped to the item's size), no checks, no side effects."""
         self.regs[item.address:item.address + item.size] = item.encode(int(value))
-
-    def _setv(self, address: int, size: int, value: int) -> None:
-        self.regs[address:address + size] = (int(value) & ((1 << (8 * size)) - 1)).to_bytes(size, "little")
 
     def reg(self, name: str) -> int:
         """Value of the item called ``name`` (refreshed from the physics if it is live)."""
@@ -200,25 +190,25 @@ class Firmware:
     @property
     def id(self) -> int:
         """Current ID register (address 7): the emulator addresses the servo by it."""
-        return self.regs[7]
+        return self.regs[_ID]
 
     @property
     def hardware_error(self) -> int:
         """Hardware Error Status (address 70) bits."""
-        return self.regs[70]
+        return self.regs[_HWERR]
 
     @property
     def alert(self) -> bool:
         """True while a hardware error is latched: the Alert bit (0x80) of every status packet."""
-        return self.regs[70] != 0
+        return self.regs[_HWERR] != 0
 
     @property
     def torque_enabled(self) -> bool:
-        return self.regs[64] == 1
+        return self.regs[_TORQUE] == 1
 
     @property
     def operating_mode(self) -> int:
-        return self.regs[11]
+        return self.regs[_MODE]
 
     @property
     def back_emf_damping(self) -> float:
@@ -229,30 +219,30 @@ class Firmware:
     def _reload(self) -> None:
         """Recompute the cached controller values from the registers."""
         r = self.regs
-        self._rev = -1.0 if r[10] & 1 else 1.0
-        self._time_based = bool(r[10] & 4) and self.firmware_version >= 42
-        self._kpp = self._get(84, 2) / self.physics["p_divisor"]
-        self._kpi = self._get(82, 2) / 65536.0
-        self._kpd = self._get(80, 2) / 16.0
-        self._kff1 = self._get(90, 2) / 4.0
-        self._kff2 = self._get(88, 2) / 4.0
-        self._homing = self._get(20, 4, True)
-        self._ulim = float(min(abs(self._get(100, 2, True)), self._get(36, 2)))
-        self._torque = r[64] == 1
-        c = self.stall_torque / 885.0
+        self._rev = -1.0 if r[_DRIVE] & 1 else 1.0
+        self._time_based = bool(r[_DRIVE] & 4) and self.firmware_version >= TIME_PROFILE_MIN_FIRMWARE
+        self._kpp = self._get(POSITION_P_GAIN) / self.physics["p_divisor"]
+        self._kpi = self._get(POSITION_I_GAIN) / 65536.0
+        self._kpd = self._get(POSITION_D_GAIN) / 16.0
+        self._kff1 = self._get(FEEDFORWARD_1ST_GAIN) / 4.0
+        self._kff2 = self._get(FEEDFORWARD_2ND_GAIN) / 4.0
+        self._homing = self._get(HOMING_OFFSET)
+        self._ulim = float(min(abs(self._get(GOAL_PWM)), self._get(PWM_LIMIT)))
+        self._torque = r[_TORQUE] == 1
+        c = self.stall_torque / PWM_MAX
         self._law_kp = c * self._kpp * PULSES_PER_RAD
         self._law_kd = c * self._kpd * 0.001 * PULSES_PER_RAD
         self._law_F = c * self._ulim
-        self._pv = self._get(112, 4)
-        self._pa = self._get(108, 4)
-        self._vl = self._get(44, 4)
-        self._mode = r[11]
-        self._pos_lo = self._get(52, 4)
-        self._pos_hi = self._get(48, 4)
+        self._pv = self._get(PROFILE_VELOCITY)
+        self._pa = self._get(PROFILE_ACCELERATION)
+        self._vl = self._get(VELOCITY_LIMIT)
+        self._mode = r[_MODE]
+        self._pos_lo = self._get(MIN_POSITION_LIMIT)
+        self._pos_hi = self._get(MAX_POSITION_LIMIT)
         self.config_version += 1
-        wd = self._get(98, 1, True)
+        wd = self._get(BUS_WATCHDOG)
         self._wd_tripped = wd < 0
-        self._wd_period = wd * 0.020 if wd > 0 else 0.0
+        self._wd_period = wd * WATCHDOG_UNIT if wd > 0 else 0.0
         self.version += 1
 
     # ------------------------------------------------------------------ time and state
@@ -271,14 +261,14 @@ class Firmware:
 
     def _present_f(self, q: float) -> float:
         """Present Position (float pulses, before rounding) at shaft angle ``q``."""
-        return 2048.0 + self._rev * q * PULSES_PER_RAD - self._turn_base + self._homing
+        return _CENTER + self._rev * q * PULSES_PER_RAD - self._turn_base + self._homing
 
     def _present(self, q: float) -> int:
         return int(math.floor(self._present_f(q) + 0.5))
 
     def shaft_angle(self, pulses: float) -> float:
         """Shaft angle (rad) at which Present Position reads ``pulses``."""
-        return self._rev * (pulses - 2048.0 + self._turn_base - self._homing) * RAD_PER_PULSE
+        return self._rev * (pulses - _CENTER + self._turn_base - self._homing) * RAD_PER_PULSE
 
     # ------------------------------------------------------------------ profile generator
     def _hold(self, t: float, p: float) -> None:
@@ -306,59 +296,14 @@ class Firmware:
 
     def _plan(self, t: float, goal: float) -> None:
         """Plan a profile from the current trajectory state (position, velocity) to ``goal``."""
-        pv = self._pv
-        if pv == 0:                               # no profile: a step (both profile modes)
+        if self._pv == 0:                         # no profile: a step (both profile modes)
             self._hold(t, goal)
             return
         p0, v0, _ = self._traj(t)
-        d = goal - p0
-        pa = self._pa
-        segs: list[tuple[float, float]] = []      # (duration s, acceleration pulse/s²) from v0
-        vjump: float | None = None                # rectangular profile: velocity jumps to this
-        if self._time_based:
-            if pv == 0:
-                self._hold(t, goal)
-                return
-            T = pv / 1000.0
-            ta = min(pa, pv // 2) / 1000.0
-            if ta <= 0:
-                vjump = d / T
-                segs = [(T, 0.0)]
-                self._ptype = 0x10
-            else:
-                vp = (d - v0 * ta / 2) / (T - ta)
-                segs = [(ta, (vp - v0) / ta), (T - 2 * ta, 0.0), (ta, -vp / ta)]
-                self._ptype = 0x20 if 2 * ta >= T - 1e-12 else 0x30
-        else:
-            if pv == 0:
-                self._hold(t, goal)
-                return
-            vl = self._vl
-            vm = (min(pv, vl) if vl > 0 else pv) * VEL_UNIT_PULSES
-            if pa == 0:
-                vjump = _sign(d) * vm
-                segs = [(abs(d) / vm, 0.0)] if d else []
-                self._ptype = 0x10
-            else:
-                am = pa * ACC_UNIT_PULSES
-                segs, reached = _trapezoid(d, v0, vm, am)
-                self._ptype = 0x30 if reached else 0x20
-        t0 = t
-        p, v = p0, (vjump if vjump is not None else v0)
-        out = []
-        for dur, a in segs:
-            if dur <= 0:
-                continue
-            out.append((t0, p, v, a))
-            p += v * dur + 0.5 * a * dur * dur
-            v += a * dur
-            t0 += dur
-        self._segs = out
+        self._segs, self._plan_end, self._ptype = plan_profile(t, p0, v0, goal, self._pv, self._pa, self._vl,
+                                                               self._time_based)
         self._plan_t0 = t
-        self._plan_end = t0
         self._goal = goal
-        if not out:
-            self._ptype = 0
         self.version += 1
 
     # ------------------------------------------------------------------ controller
@@ -377,13 +322,13 @@ class Firmware:
         return u, e, False
 
     def _overload_check(self, dt: float, u: float, sat: bool, qdot: float) -> None:
-        load = abs(u / 885.0 - self._rev * qdot / self.no_load_speed)
+        load = abs(u / PWM_MAX - self._rev * qdot / self.no_load_speed)
         if sat and load >= self._overload_load:
             if self._sat_time == 0.0:
                 self.version += 1
             self._sat_time += dt
             if self._sat_time >= self.physics["overload_time"] - 1e-9:
-                self.latch_error(HWERR_OVERLOAD)
+                self.latch_error(HardwareError.OVERLOAD)
         elif self._sat_time:
             self._sat_time = 0.0
             self.version += 1
@@ -408,7 +353,7 @@ class Firmware:
         if not self._torque:     # the overload latch just switched it off
             self._u = 0.0
             return 0.0
-        return self._rev * self.stall_torque * u / 885.0
+        return self._rev * self.stall_torque * u / PWM_MAX
 
     # ------------------------------------------------------------------ fast path (used by World)
     def python_only(self) -> bool:
@@ -452,9 +397,9 @@ class Firmware:
             return _FREE_LAW
         r = self._rev
         if not self._segs or t0 >= self._plan_end:          # holding: the common case
-            qs = r * (self._goal - 2048.0 + self._turn_base - self._homing) * RAD_PER_PULSE
+            qs = r * (self._goal - _CENTER + self._turn_base - self._homing) * RAD_PER_PULSE
             return self._law_kp, self._law_kd, 0.0, self._law_F, qs, 0.0
-        c = self.stall_torque / 885.0
+        c = self.stall_torque / PWM_MAX
         p0, _, a = self._traj(t0)
         if t1 > t0:
             p1 = self._traj(t1)[0]
@@ -474,7 +419,7 @@ class Firmware:
             return c[2], c[1]
         if self._torque and not self._segs and not self._wd_period and not self._sat_time:
             # holding a step goal, nothing timed: the common case, inlined (same as law())
-            qs = self._rev * (self._goal - 2048.0 + self._turn_base - self._homing) * RAD_PER_PULSE
+            qs = self._rev * (self._goal - _CENTER + self._turn_base - self._homing) * RAD_PER_PULSE
             law = (self._law_kp, self._law_kd, 0.0, self._law_F, qs, 0.0)
             self._chunk_cache = (self.version, INF, law)
             return law, INF
@@ -500,7 +445,7 @@ class Firmware:
             f = kp * (qs + qds * (t - t0) - q) + kd * (qds - qdot) + bias
             sat = abs(f) >= F
             f = max(-F, min(F, f))
-            u = self._rev * f / (self.stall_torque / 885.0)
+            u = self._rev * f / (self.stall_torque / PWM_MAX)
             self._u = u
             self._overload_check(dt, u, sat, qdot)
         if self._wd_period and self._torque and t - self._last_instruction >= self._wd_period - 1e-9:
@@ -512,9 +457,9 @@ class Firmware:
         bits &= 0xFF
         if not bits:
             return
-        self.regs[70] |= bits
-        if bits & self.regs[63] and self.regs[64]:
-            self.regs[64] = 0
+        self.regs[_HWERR] |= bits
+        if bits & self.regs[_SHUTDOWN] and self.regs[_TORQUE]:
+            self.regs[_TORQUE] = 0
             self._torque_off()
         self._reload()
 
@@ -524,7 +469,7 @@ class Firmware:
         self._u = 0.0
 
     def _watchdog_trip(self, t: float) -> None:
-        self._setv(98, 1, -1)
+        self._set(BUS_WATCHDOG, -1)
         self._hold(t, float(self._present(self._q)))
         self._reload()
 
@@ -542,35 +487,35 @@ class Firmware:
         r = self.regs
         pres = self._present(q)
         vel = int(round(self._rev * qdot / VELOCITY_UNIT))
-        _PACK_II(r, 128, vel, pres)
+        _PACK_II(r, _VEL_POS, vel, pres)
         if lo >= 128 and hi <= 135:
             return
-        _PACK_H(r, 120, int(t * 1000.0 + 1e-6) % 32768)
+        _PACK_H(r, _LIVE_LO, int(t * 1000.0 + 1e-6) % 32768)     # Realtime Tick
         p, v, _ = self._traj(t)
         if self._torque:
             u, _, _ = self._pwm(t, q, qdot)
         else:
             u = 0.0
-        duty = u / 885.0
+        duty = u / PWM_MAX
         load = (duty - self._rev * qdot / self.no_load_speed) if self._torque else 0.0
-        self._setv(124, 2, int(round(u)))
+        self._set(PRESENT_PWM, int(round(u)))
         if self._has_current:
-            self._setv(126, 2, int(round(load * self.stall_current / CURRENT_UNIT)))
-        else:
-            self._setv(126, 2, int(round(load * 1000)))
-        self._setv(136, 4, int(round(v / VEL_UNIT_PULSES)))
-        self._setv(140, 4, int(round(p)))
+            self._set(PRESENT_CURRENT, int(round(load * self.stall_current / self.table.current_unit)))
+        else:                                   # Present Load, 0.1 %
+            self._set(PRESENT_CURRENT, int(round(load * 1000)))
+        self._set(VELOCITY_TRAJECTORY, int(round(v / VEL_UNIT_PULSES)))
+        self._set(POSITION_TRAJECTORY, int(round(p)))
         ongoing = bool(self._segs) and t < self._plan_end
-        moving = ongoing or abs(vel) > self._get(24, 4)
-        r[122] = 1 if moving else 0
+        moving = ongoing or abs(vel) > self._get(MOVING_THRESHOLD)
+        r[MOVING.address] = 1 if moving else 0
         status = self._ptype if ongoing else 0
         if ongoing:
             status |= 0x02
         if self._torque and abs(p - pres) > self.physics["following_error_pulses"]:
             status |= 0x08
-        if not ongoing and abs(self._get(116, 4, True) - pres) <= self.physics["in_position_pulses"]:
+        if not ongoing and abs(self._get(GOAL_POSITION) - pres) <= self.physics["in_position_pulses"]:
             status |= 0x01
-        r[123] = status
+        r[MOVING_STATUS.address] = status
 
     # ------------------------------------------------------------------ register access
     def read(self, address: int, length: int) -> tuple[int, bytes]:
@@ -581,23 +526,23 @@ class Firmware:
         """
         if length <= 0 or address < 0 or address + length > TABLE_SIZE:
             self.last_error_message = f"read of {length} byte(s) at address {address} is outside the control table"
-            return ERR_ACCESS, b""
+            return Err.ACCESS, b""
         end = address + length
-        if address == 128 and length == 8:      # the hot path: Present Velocity + Present Position
-            self._refresh(128, 135)
-            return ERR_OK, bytes(self.regs[128:136])
+        if address == _VEL_POS and length == 8:  # the hot path: Present Velocity + Present Position
+            self._refresh(_VEL_POS, _VEL_POS + 7)
+            return Err.NONE, bytes(self.regs[_VEL_POS:_VEL_POS + 8])
         gaps = self._gaps[end] - self._gaps[address]
         if gaps == length:
             self.last_error_message = f"no control-table item at addresses {address}..{end - 1}"
-            return ERR_ACCESS, b""
+            return Err.ACCESS, b""
         if address <= _LIVE_HI and end > _LIVE_LO:
             self._refresh(address, end - 1)
         if end <= INDIRECT_DATA_BASE and not gaps:
-            return ERR_OK, bytes(self.regs[address:end])
+            return Err.NONE, bytes(self.regs[address:end])
         data = bytearray(self.regs[address:end])
         for a in range(max(address, INDIRECT_DATA_BASE), min(end, INDIRECT_DATA_BASE + INDIRECT_COUNT)):
             n = a - INDIRECT_DATA_BASE
-            target = self._get(INDIRECT_ADDRESS_BASE + 2 * n, 2)
+            target = self._get(INDIRECT_ADDRESSES[n])
             if _LIVE_LO <= target <= _LIVE_HI:
                 self._refresh()
             data[a - address] = self.regs[target] if 0 <= target < TABLE_SIZE else 0
@@ -605,7 +550,7 @@ class Firmware:
         for i in range(length):
             if owner[address + i] < 0:
                 data[i] = 0
-        return ERR_OK, bytes(data)
+        return Err.NONE, bytes(data)
 
     def write(self, address: int, data: bytes) -> int:
         """Write ``data`` at ``address``: error number (0 ok, 4 Data Range, 5 Data Length, 7 Access).
@@ -617,7 +562,7 @@ class Firmware:
         n = len(data)
         if n == 0 or address < 0 or address + n > TABLE_SIZE:
             self.last_error_message = f"write of {n} byte(s) at address {address} is outside the control table"
-            return ERR_ACCESS
+            return Err.ACCESS
         pairs: list[tuple[Item, int]] = []
         items = self.table.items
         owner = self.table.owner
@@ -628,14 +573,14 @@ class Firmware:
             o = owner[a]
             if o < 0:
                 self.last_error_message = f"no control-table item at address {a}"
-                return ERR_ACCESS
+                return Err.ACCESS
             it = items[o]
             if o != a or a + it.size > end:
                 self.last_error_message = (f"write covers part of {it.name!r} (address {it.address}, "
                                            f"{it.size} bytes); write whole items")
-                return ERR_DATA_LENGTH
+                return Err.DATA_LENGTH
             if INDIRECT_DATA_BASE <= a < INDIRECT_DATA_BASE + INDIRECT_COUNT:
-                tgt = self._get(INDIRECT_ADDRESS_BASE + 2 * (a - INDIRECT_DATA_BASE), 2)
+                tgt = self._get(INDIRECT_ADDRESSES[a - INDIRECT_DATA_BASE])
                 indirect[tgt] = data[a - address]
             else:
                 pairs.append((it, it.decode(bytes(data[a - address:a - address + it.size]))))
@@ -652,7 +597,7 @@ class Firmware:
             it = self.table.item_covering(tgt)
             if it is None:
                 self.last_error_message = f"indirect data maps to address {tgt}, which holds no item"
-                return ERR_ACCESS
+                return Err.ACCESS
             if it.address in done:
                 continue
             raw = bytearray(self.regs[it.address:it.address + it.size])
@@ -660,78 +605,77 @@ class Firmware:
                 if it.address + b not in indirect:
                     self.last_error_message = (f"indirect write covers part of {it.name!r}; map all "
                                                f"{it.size} bytes")
-                    return ERR_DATA_LENGTH
+                    return Err.DATA_LENGTH
                 raw[b] = indirect[it.address + b]
             pairs.append((it, it.decode(bytes(raw))))
             done.add(it.address)
-        return ERR_OK
+        return Err.NONE
 
     def _check(self, it: Item, v: int) -> int:
         if not it.writable:
             self.last_error_message = f"{it.name!r} (address {it.address}) is read-only"
-            return ERR_ACCESS
-        if it.eeprom and self.regs[64]:
+            return Err.ACCESS
+        if it.eeprom and self.regs[_TORQUE]:
             self.last_error_message = (f"{it.name!r} (address {it.address}) is EEPROM, locked while "
                                        "Torque Enable is 1")
-            return ERR_ACCESS
+            return Err.ACCESS
         lo, hi = it.lo, it.hi
         a = it.address
-        if a == 116:
+        if a == _GOAL:
             if self._wd_tripped:
                 self.last_error_message = ("'Goal Position' refused: the Bus Watchdog expired; write 0 to "
                                            "Bus Watchdog (98) to accept goals again")
-                return ERR_DATA_RANGE
+                return Err.DATA_RANGE
             if self._mode == 3:
                 lo, hi = self._pos_lo, self._pos_hi
             else:
                 lo, hi = -MULTITURN_MAX, MULTITURN_MAX
             if v < lo or v > hi:
                 self.last_error_message = f"'Goal Position' = {v} is outside {lo}..{hi}"
-                return ERR_DATA_RANGE
-            return ERR_OK
-        elif a == 100:
-            lim = self._get(36, 2)
+                return Err.DATA_RANGE
+            return Err.NONE
+        elif a == GOAL_PWM.address:
+            lim = self._get(PWM_LIMIT)
             lo, hi = -lim, lim
-        elif a == 102 and self.table.has("Current Limit"):
-            lim = self._get(38, 2)
+        elif a == GOAL_CURRENT.address and self._has_current:
+            lim = self._get(CURRENT_LIMIT)
             lo, hi = -lim, lim
-        elif a == 104:
-            lim = self._get(44, 4)
+        elif a == GOAL_VELOCITY.address:
+            lim = self._get(VELOCITY_LIMIT)
             lo, hi = -lim, lim
-        elif a == 11:
+        elif a == _MODE:
             if v not in self.table.modes:
                 self.last_error_message = (f"operating mode {v} does not exist on the {self.model} "
                                            f"(modes {', '.join(map(str, self.table.modes))})")
-                return ERR_DATA_RANGE
+                return Err.DATA_RANGE
             if v not in SIMULATED_MODES:
-                self.last_error_message = (f"operating mode {v} ({MODE_NAMES.get(v, '?')}) is not simulated; "
+                self.last_error_message = (f"operating mode {v} ({OPERATING_MODES.get(v, '?')}) is not simulated; "
                                            "the simulated firmware runs modes 3 (position) and 4 "
                                            "(extended position)")
-                return ERR_DATA_RANGE
-        elif a == 12 and 252 < v < 255:
+                return Err.DATA_RANGE
+        elif a == SECONDARY_ID.address and 252 < v < 255:
             self.last_error_message = f"Secondary ID must be 0..252 or 255 (off), got {v}"
-            return ERR_DATA_RANGE
-        elif a == 10:
-            allowed = 0b1111 if self.model.startswith("XM540") else 0b1101
-            if v & ~allowed:
+            return Err.DATA_RANGE
+        elif a == _DRIVE:
+            if v & ~self.table.drive_mode_bits:
                 self.last_error_message = f"Drive Mode 0x{v:02X} sets bits the {self.model} does not have"
-                return ERR_DATA_RANGE
-        elif a == 98:
-            if self._get(98, 1, True) < 0 and v != 0:
+                return Err.DATA_RANGE
+        elif a == BUS_WATCHDOG.address:
+            if self._get(BUS_WATCHDOG) < 0 and v != 0:
                 self.last_error_message = "Bus Watchdog has expired (-1): write 0 to clear it first"
-                return ERR_DATA_RANGE
-        if a in _GOAL_ADDRS and self._get(98, 1, True) < 0:
+                return Err.DATA_RANGE
+        if a in _GOAL_ADDRS and self._get(BUS_WATCHDOG) < 0:
             self.last_error_message = (f"{it.name!r} refused: the Bus Watchdog expired; write 0 to "
                                        "Bus Watchdog (98) to accept goals again")
-            return ERR_DATA_RANGE
-        if a == 64 and v == 1 and self.regs[70] & self.regs[63]:
-            self.last_error_message = (f"torque cannot be enabled: Hardware Error Status 0x{self.regs[70]:02X} "
+            return Err.DATA_RANGE
+        if a == _TORQUE and v == 1 and self.regs[_HWERR] & self.regs[_SHUTDOWN]:
+            self.last_error_message = (f"torque cannot be enabled: Hardware Error Status 0x{self.regs[_HWERR]:02X} "
                                        "is latched (Shutdown); only a reboot clears it")
-            return ERR_RESULT_FAIL
+            return Err.RESULT_FAIL
         if (lo is not None and v < lo) or (hi is not None and v > hi):
             self.last_error_message = f"{it.name!r} = {v} is outside {lo}..{hi}"
-            return ERR_DATA_RANGE
-        return ERR_OK
+            return Err.DATA_RANGE
+        return Err.NONE
 
     def _write_items(self, pairs: list[tuple[Item, int]]) -> int:
         for it, v in pairs:
@@ -745,12 +689,12 @@ class Firmware:
             reload = reload or it.address in _RELOAD_ADDRS
         if reload:
             self._reload()
-        return ERR_OK
+        return Err.NONE
 
     def write_value(self, address: int, value: int) -> int:
         """Write one whole item starting at ``address`` as an integer: same checks and effects as
         :meth:`write` (the value wraps to the item's size, as the bytes on the wire would)."""
-        if address == 116:                      # the hot path: Goal Position
+        if address == _GOAL:                    # the hot path: Goal Position
             v = int(value) & 0xFFFFFFFF
             if v >= 0x80000000:
                 v -= 0x100000000
@@ -760,7 +704,7 @@ class Firmware:
                 if err:
                     return err
             now = self._clock() if self._clock is not None else self._now()
-            _PACK_I(self.regs, 116, v)
+            _PACK_I(self.regs, _GOAL, v)
             if self._torque and self._pv == 0:    # no profile: a step to the goal (= _hold)
                 self._plan_t0 = self._plan_end = now
                 self._segs = []
@@ -769,7 +713,7 @@ class Firmware:
                 self.version += 1
             else:
                 self._goal_written(v, now)
-            return ERR_OK
+            return Err.NONE
         it = self.table.items.get(address)
         if it is None or INDIRECT_DATA_BASE <= address < INDIRECT_DATA_BASE + INDIRECT_COUNT:
             size = it.size if it is not None else 1
@@ -780,34 +724,34 @@ class Firmware:
         a = it.address
         old = it.decode(bytes(self.regs[a:a + it.size]))
         self._set(it, v)
-        if a == 64:
+        if a == _TORQUE:
             if v and not old:
                 self._reload()
                 self._torque_on(now)
             elif not v and old:
                 self._torque_off()
                 self._hold(now, float(self._present(self._q)))
-        elif a == 116:
+        elif a == _GOAL:
             self._goal_written(v, now)
-        elif a == 11 and v != old:
-            for ga in _GAIN_ADDRS:
-                gi = self.table.item_at(ga)
+        elif a == _MODE and v != old:            # a mode change resets the gains and the profile
+            for g in _GAINS:
+                gi = self.table.items[g.address]
                 self._set(gi, gi.default)  # type: ignore[arg-type]
-            self._setv(108, 4, 0)
-            self._setv(112, 4, 0)
-        elif a == 98:
+            self._set(PROFILE_ACCELERATION, 0)
+            self._set(PROFILE_VELOCITY, 0)
+        elif a == BUS_WATCHDOG.address:
             self._last_instruction = now
-        elif a in (20, 10):
+        elif a in (HOMING_OFFSET.address, _DRIVE):
             # homing offset / direction change the present-position scale: hold where the shaft is
             self._reload()
             self._hold(now, float(self._present(self._q)))
 
     def _goal_written(self, v: int, now: float) -> None:
         """Goal Position became ``v``: re-plan (torque on), or torque on by goal update (Drive Mode bit 3)."""
-        if not self._torque and self.regs[10] & 8 and self.firmware_version >= 45 \
-                and not (self.regs[70] & self.regs[63]):
+        if not self._torque and self.regs[_DRIVE] & 8 and self.firmware_version >= TORQUE_BY_GOAL_MIN_FIRMWARE \
+                and not (self.regs[_HWERR] & self.regs[_SHUTDOWN]):
             self._now()
-            self.regs[64] = 1
+            self.regs[_TORQUE] = 1
             self._reload()
             self._hold(now, float(self._present(self._q)))
             self._integ = 0.0
@@ -824,7 +768,7 @@ class Firmware:
         self._integ = 0.0
         self._sat_time = 0.0
         self._hold(now, float(pres))
-        self._plan(now, float(self._get(116, 4, True)))
+        self._plan(now, float(self._get(GOAL_POSITION)))
         self._last_instruction = now
 
     # ------------------------------------------------------------------ instructions
@@ -833,16 +777,16 @@ class Firmware:
         self._reload()
         raw = self._present(self._q)
         # the absolute encoder knows one turn only: Present Position comes back within 0..4095
-        self._turn_base = ((raw - self._homing) // 4096) * 4096
+        self._turn_base = ((raw - self._homing) // TICKS_PER_REV) * TICKS_PER_REV
         self._reload()
         pres = self._present(self._q)
-        self._setv(116, 4, pres)
+        self._set(GOAL_POSITION, pres)
         self._integ = 0.0
         self._sat_time = 0.0
         self._u = 0.0
         self._hold(now, float(pres))
-        if self.regs[60] & 1:        # Startup Configuration: torque on at startup
-            self.regs[64] = 1
+        if self.regs[_STARTUP] & 1:  # Startup Configuration: torque on at startup
+            self.regs[_TORQUE] = 1
             self._reload()
             self._torque_on(now)
         self._last_instruction = now
@@ -853,93 +797,45 @@ class Firmware:
         for it in self.table.items.values():
             if not it.eeprom and it.default is not None and it.access == "RW":
                 self._set(it, it.default)
-        self.regs[70] = 0
-        self.regs[64] = 0
-        self._setv(100, 2, self._get(36, 2))        # Goal PWM = PWM Limit
-        if self.table.has("Goal Current"):
-            self._setv(102, 2, self._get(38, 2))
+        self.regs[_HWERR] = 0
+        self.regs[_TORQUE] = 0
+        self._set(GOAL_PWM, self._get(PWM_LIMIT))
+        if self._has_current:
+            self._set(GOAL_CURRENT, self._get(CURRENT_LIMIT))
         self._power_on(now)
 
     def factory_reset(self, level: int) -> None:
         """Factory Reset: 0xFF everything, 0x01 all but ID, 0x02 all but ID and Baud Rate; then reboot."""
         if level not in (0xFF, 0x01, 0x02):
             raise InputError(f"factory reset level must be 0xFF, 0x01 or 0x02, got {level!r}")
-        keep_id, keep_baud = self.regs[7], self.regs[8]
+        keep_id, keep_baud = self.regs[_ID], self.regs[BAUD_RATE.address]
         for it in self.table.items.values():
             if it.eeprom and it.access == "RW" and it.default is not None:
                 self._set(it, it.default)
         if level in (0x01, 0x02):
-            self.regs[7] = keep_id
+            self.regs[_ID] = keep_id
         if level == 0x02:
-            self.regs[8] = keep_baud
-        self.regs[64] = 0
+            self.regs[BAUD_RATE.address] = keep_baud
+        self.regs[_TORQUE] = 0
         self.reboot()
 
     def clear_multiturn(self) -> int:
         """Clear instruction: bring Present Position back into one turn. Result Fail (1) while moving."""
-        if self.firmware_version < 42:
+        if self.firmware_version < TIME_PROFILE_MIN_FIRMWARE:
             self.last_error_message = "Clear needs firmware 42 or newer"
-            return ERR_INSTRUCTION
+            return Err.INSTRUCTION
         now = self._now()
         moving = (self._segs and now < self._plan_end) or \
-            abs(self._qdot / VELOCITY_UNIT) > self._get(24, 4)
+            abs(self._qdot / VELOCITY_UNIT) > self._get(MOVING_THRESHOLD)
         if moving:
             self.last_error_message = "Clear refused while the servo is moving"
-            return ERR_RESULT_FAIL
+            return Err.RESULT_FAIL
         pres = self._present(self._q)
-        shift = ((pres - self._homing) // 4096) * 4096
+        shift = ((pres - self._homing) // TICKS_PER_REV) * TICKS_PER_REV
         if shift:
             self._turn_base += shift
-            self._setv(116, 4, self._get(116, 4, True) - shift)
+            self._set(GOAL_POSITION, self._get(GOAL_POSITION) - shift)
             self._goal -= shift
             self._segs = [(ts, ps - shift, vs, a) for ts, ps, vs, a in self._segs]
             self.version += 1
-        return ERR_OK
-
-
-def _trapezoid(d: float, v0: float, vm: float, am: float) -> tuple[list[tuple[float, float]], bool]:
-    """Velocity-based profile from velocity ``v0`` covering ``d`` pulses and stopping.
-
-    Returns ([(duration s, acceleration)], reached cruise velocity). Brakes first when moving
-    away from the goal or when it cannot stop in time (overshoot, then comes back).
-    """
-    segs: list[tuple[float, float]] = []
-    reached = False
-    for _ in range(3):
-        s = _sign(d) if d != 0 else -_sign(v0)
-        if s == 0:
-            return segs, reached
-        D, V = s * d, s * v0                     # frame where the goal is ahead
-        if V < 0:                                # moving away: brake to 0 first
-            tb = -V / am
-            segs.append((tb, s * am))
-            d -= s * (-V * V / (2 * am))         # displacement (negative in frame) shifts remaining
-            v0 = 0.0
-            continue
-        ds = V * V / (2 * am)
-        if ds > D + 1e-9:                        # cannot stop before the goal: brake, come back
-            tb = V / am
-            segs.append((tb, -s * am))
-            d -= s * ds
-            v0 = 0.0
-            continue
-        vp = math.sqrt(am * D + V * V / 2)
-        if vp >= vm:
-            vp = vm
-            reached = True
-        a1 = am if vp >= V else -am
-        t1 = abs(vp - V) / am
-        d1 = (vp * vp - V * V) / (2 * a1) if t1 > 0 else 0.0
-        t3 = vp / am
-        d3 = vp * vp / (2 * am)
-        d2 = max(D - d1 - d3, 0.0)
-        t2 = d2 / vp if vp > 0 else 0.0
-        segs += [(t1, s * a1), (t2, 0.0), (t3, -s * am)]
-        return segs, reached
-    return segs, reached  # pragma: no cover - at most two braking phases are ever needed
-
-
-# a lookup helper for protocol layers
-def table_for_model_number(number: int) -> ModelTable | None:
-    """The control table of a model number (e.g. 1020), or None."""
-    return BY_NUMBER.get(number)
+        return Err.NONE

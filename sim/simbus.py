@@ -23,19 +23,22 @@ import struct
 import time
 from typing import Any, Sequence
 
-from gimbalctl.bus import ADDR, Clock, ServoBus, pop_bool, pop_float
+from gimbalctl.bus import Clock, ServoBus, pop_bool, pop_float
 from gimbalctl.config import GimbalConfig
+from gimbalctl.control_table import (DRIVE_MODE, GOAL_POSITION, HARDWARE_ERROR_STATUS, ID, MAX_POSITION_LIMIT,
+                                     MIN_POSITION_LIMIT, OPERATING_MODE, PRESENT_POSITION, PRESENT_VELOCITY,
+                                     TORQUE_ENABLE, Item)
 from gimbalctl.errors import BusError, InputError, ProtocolError, ServoFault
+from gimbalctl.protocol2 import Err, error_name
 
-from .firmware import ERR_RESULT_FAIL, Firmware, PHYSICS, _COMMON_PHYSICS
+from .firmware import Firmware, PHYSICS, _COMMON_PHYSICS
 from .world import World
 
 __all__ = ["SimBus", "SimClock"]
 
 _UNPACK_II = struct.Struct("<ii").unpack
 _OPTIONS = ("timestep", "realtime", "fast", "world", "firmware_version", "max_chunk")
-_ERRNAMES = {1: "Result Fail", 2: "Instruction Error", 3: "CRC Error", 4: "Data Range Error",
-             5: "Data Length Error", 6: "Data Limit Error", 7: "Access Error"}
+_ID, _HWERR = ID.address, HARDWARE_ERROR_STATUS.address   # one-byte registers read every cycle
 
 
 class SimClock(Clock):
@@ -114,6 +117,8 @@ class SimBus(ServoBus):
         self._by_id: dict[int, Firmware] = {}
         self._fws: list[Firmware] | None = None
         self._ids = tuple(j.id for j in config.joints)
+        self._goal_address = GOAL_POSITION.address
+        self._state_address = PRESENT_VELOCITY.address
 
     @property
     def clock(self) -> Clock:
@@ -134,17 +139,17 @@ class SimBus(ServoBus):
     def _joint_fw(self) -> list[Firmware]:
         """The joints' firmware, base → payload (looked up by the ID register, cached)."""
         fws = self._fws
-        if fws is not None and fws[0].regs[7] == self._ids[0] and fws[1].regs[7] == self._ids[1] \
-                and fws[2].regs[7] == self._ids[2]:
+        if fws is not None and fws[0].regs[_ID] == self._ids[0] and fws[1].regs[_ID] == self._ids[1] \
+                and fws[2].regs[_ID] == self._ids[2]:
             return fws
         fws = self._fws = [self._fw(i) for i in self._ids]
         return fws
 
     def _raise(self, fw: Firmware, err: int, what: str) -> None:
-        if err == ERR_RESULT_FAIL and fw.hardware_error:
+        if err == Err.RESULT_FAIL and fw.hardware_error:
             raise ServoFault(f"servo {fw.id}: {what}: {fw.last_error_message}",
                              servo_id=fw.id, bits=fw.hardware_error)
-        raise ProtocolError(f"servo {fw.id}: {what}: {_ERRNAMES.get(err, err)} ({fw.last_error_message})",
+        raise ProtocolError(f"servo {fw.id}: {what}: {error_name(err)} ({fw.last_error_message})",
                             servo_id=fw.id, error=err)
 
     # ------------------------------------------------------------------ hooks
@@ -162,28 +167,27 @@ class SimBus(ServoBus):
         now = self.world.time
         for i, j in enumerate(self.config.joints):
             fw = self._fw(j.id)
-            want = [(ADDR.OPERATING_MODE, 1, j.mode), (ADDR.DRIVE_MODE, 1, 0)]
+            want: list[tuple[Item, int]] = [(OPERATING_MODE, j.mode), (DRIVE_MODE, 0)]
             if j.mode == 3:
-                want += [(ADDR.MIN_POSITION_LIMIT, 4, self._tick_lo[i]),
-                         (ADDR.MAX_POSITION_LIMIT, 4, self._tick_hi[i])]
-            for a, n, v in want:
+                want += [(MIN_POSITION_LIMIT, self._tick_lo[i]), (MAX_POSITION_LIMIT, self._tick_hi[i])]
+            for it, v in want:
                 fw.note_instruction(now)
-                if fw.reg(fw.table.item_at(a).name) != v:  # type: ignore[union-attr]
-                    err = fw.write_value(a, v)
+                if fw.reg(it.name) != v:
+                    err = fw.write_value(it.address, v)
                     if err:
-                        self._raise(fw, err, f"configure address {a}")
+                        self._raise(fw, err, f"configure address {it.address}")
 
     def _set_torque(self, on: bool) -> None:
         now = self.world.time
         fws = self._joint_fw()
         if on and self._goal_sent is None:
             # nobody set a goal yet: hold where the servos are (as the dxl:// backend does)
-            pos = [fw.reg("Present Position") for fw in fws]
+            pos = [fw.reg(PRESENT_POSITION.name) for fw in fws]
             self._write_goal_ticks([min(max(p, lo), hi) for p, lo, hi in zip(pos, self._tick_lo, self._tick_hi)])
         first: BusError | None = None
         for fw in fws:
             fw.note_instruction(now)
-            err = fw.write_value(ADDR.TORQUE_ENABLE, 1 if on else 0)
+            err = fw.write_value(TORQUE_ENABLE.address, 1 if on else 0)
             if err:
                 try:
                     self._raise(fw, err, f"torque {'on' if on else 'off'}")
@@ -192,14 +196,15 @@ class SimBus(ServoBus):
         if first is not None:
             if on:
                 for fw in fws:
-                    fw.write_value(ADDR.TORQUE_ENABLE, 0)
+                    fw.write_value(TORQUE_ENABLE.address, 0)
             raise first
 
     def _write_goal_ticks(self, ticks: Sequence[int]) -> None:
         now = self.world.time
+        goal = self._goal_address
         for fw, tk in zip(self._joint_fw(), ticks):
             fw.note_instruction(now)
-            err = fw.write_value(ADDR.GOAL_POSITION, tk)
+            err = fw.write_value(goal, tk)
             if err:
                 self._raise(fw, err, f"goal position {tk}")
         self._goal_sent = tuple(ticks)
@@ -207,38 +212,36 @@ class SimBus(ServoBus):
     def _read_raw(self) -> tuple[Sequence[int], Sequence[int], Sequence[int], float]:
         now = self.world.time
         pos, vel, errs = [], [], []
+        at = self._state_address
         for fw in self._joint_fw():
             fw.note_instruction(now)
-            err, data = fw.read(ADDR.PRESENT_VELOCITY, 8)
+            err, data = fw.read(at, 8)           # Present Velocity + Present Position
             if err:
                 self._raise(fw, err, "read present velocity/position")
             v, p = _UNPACK_II(data)
             vel.append(v)
             pos.append(p)
-            errs.append(fw.regs[ADDR.HARDWARE_ERROR_STATUS])
+            errs.append(fw.regs[_HWERR])
         return pos, vel, errs, now
 
-    def _read_reg(self, servo_id: int, address: int, size: int) -> int:
+    def _read_reg(self, servo_id: int, item: Item) -> int:
         fw = self._fw(servo_id)
         fw.note_instruction(self.world.time)
-        err, data = fw.read(address, size)
+        err, data = fw.read(item.address, item.size)
         if err:
-            self._raise(fw, err, f"read {size} byte(s) at {address}")
-        it = fw.table.item_at(address)
-        signed = it.signed if it is not None and it.size == size else size == 4
-        return int.from_bytes(data, "little", signed=signed)
+            self._raise(fw, err, f"read {item.name} ({item.size} byte(s) at {item.address})")
+        return item.decode(data)
 
-    def _write_reg(self, servo_id: int, address: int, size: int, value: int) -> None:
-        if size not in (1, 2, 4):
-            raise InputError(f"register size must be 1, 2 or 4 bytes, got {size}")
+    def _write_reg(self, servo_id: int, item: Item, value: int) -> None:
+        size = item.size
         if not -(1 << (8 * size - 1)) <= value < (1 << (8 * size)):
-            raise InputError(f"value {value} does not fit in {size} byte(s)")
+            raise InputError(f"value {value} does not fit {item.name} ({size} byte(s))")
         fw = self._fw(servo_id)
         fw.note_instruction(self.world.time)
-        err = fw.write(address, (value & ((1 << (8 * size)) - 1)).to_bytes(size, "little"))
+        err = fw.write(item.address, item.encode(value))
         if err:
-            self._raise(fw, err, f"write {value} at {address}")
-        if address == ADDR.GOAL_POSITION and self._goal_sent is None:
+            self._raise(fw, err, f"write {value} to {item.name} (address {item.address})")
+        if item.address == GOAL_POSITION.address and self._goal_sent is None:
             self._goal_sent = ()          # the user set a goal: torque on must not replace it
 
     def _reboot(self, servo_id: int) -> None:

@@ -27,7 +27,8 @@ import math
 
 import pytest
 
-from gimbalctl.bus import ADDR, ServoBus, ServoState, rad_to_ticks
+from gimbalctl import control_table as ct
+from gimbalctl.bus import ServoBus, ServoState, rad_to_ticks
 from gimbalctl.errors import BusError, InputError, LimitError
 
 __all__ = ["BusContract"]
@@ -93,7 +94,7 @@ class BusContract:
     def test_closed_bus_refuses_operations(self, bus: ServoBus) -> None:
         bus.close()
         for op in (bus.read_state, lambda: bus.torque(True), lambda: bus.write_goals([0.0, 0.0, 0.0]),
-                   lambda: bus.read_register(0, ADDR.MODEL_NUMBER, 2)):
+                   lambda: bus.read_register(0, ct.MODEL_NUMBER)):
             with pytest.raises(BusError, match="not open"):
                 op()
 
@@ -106,7 +107,7 @@ class BusContract:
         assert not bus.torque_enabled
         bus.open()
         for j in range(3):
-            assert bus.read_register(j, ADDR.TORQUE_ENABLE, 1) == 0
+            assert bus.read_register(j, ct.TORQUE_ENABLE) == 0
 
     def test_context_manager_closes_on_error(self, bus: ServoBus) -> None:
         with pytest.raises(RuntimeError, match="boom"):
@@ -115,18 +116,18 @@ class BusContract:
                 raise RuntimeError("boom")
         assert not bus.is_open
         bus.open()
-        assert [bus.read_register(j, ADDR.TORQUE_ENABLE, 1) for j in range(3)] == [0, 0, 0]
+        assert [bus.read_register(j, ct.TORQUE_ENABLE) for j in range(3)] == [0, 0, 0]
 
     # ------------------------------------------------------------------ identity and configuration
     def test_model_numbers_match_config(self, bus: ServoBus) -> None:
         for i, j in enumerate(bus.config.joints):
-            assert bus.read_register(i, ADDR.MODEL_NUMBER, 2) == j.model.model_number
-            assert bus.read_register(j.name, ADDR.ID, 1) == j.id
+            assert bus.read_register(i, ct.MODEL_NUMBER) == j.model.model_number
+            assert bus.read_register(j.name, ct.ID) == j.id
 
     def test_configure_writes_operating_modes(self, bus: ServoBus) -> None:
         bus.configure()
         for i, j in enumerate(bus.config.joints):
-            assert bus.read_register(i, ADDR.OPERATING_MODE, 1) == j.mode
+            assert bus.read_register(i, ct.OPERATING_MODE) == j.mode
 
     def test_configure_refused_with_torque_on(self, bus: ServoBus) -> None:
         bus.torque(True)
@@ -137,10 +138,10 @@ class BusContract:
     def test_torque_on_off(self, bus: ServoBus) -> None:
         bus.torque(True)
         assert bus.torque_enabled
-        assert [bus.read_register(j, ADDR.TORQUE_ENABLE, 1) for j in range(3)] == [1, 1, 1]
+        assert [bus.read_register(j, ct.TORQUE_ENABLE) for j in range(3)] == [1, 1, 1]
         bus.torque(False)
         assert not bus.torque_enabled
-        assert [bus.read_register(j, ADDR.TORQUE_ENABLE, 1) for j in range(3)] == [0, 0, 0]
+        assert [bus.read_register(j, ct.TORQUE_ENABLE) for j in range(3)] == [0, 0, 0]
 
     def test_torque_on_holds_present_position(self, bus: ServoBus) -> None:
         before = bus.read_state().positions
@@ -152,10 +153,10 @@ class BusContract:
 
     def test_eeprom_locked_while_torque_on(self, bus: ServoBus) -> None:
         bus.torque(True)
-        mode = bus.read_register(0, ADDR.OPERATING_MODE, 1)
+        mode = bus.read_register(0, ct.OPERATING_MODE)
         with pytest.raises(BusError):
-            bus.write_register(0, ADDR.OPERATING_MODE, 1, 4 if mode == 3 else 3)
-        assert bus.read_register(0, ADDR.OPERATING_MODE, 1) == mode
+            bus.write_register(0, ct.OPERATING_MODE, 4 if mode == 3 else 3)
+        assert bus.read_register(0, ct.OPERATING_MODE) == mode
 
     # ------------------------------------------------------------------ goals and state
     def test_read_state(self, bus: ServoBus) -> None:
@@ -194,7 +195,7 @@ class BusContract:
         goal = self.targets(bus, bus.read_state())
         bus.write_goals(goal)
         for i, g in enumerate(goal):
-            assert bus.read_register(i, ADDR.GOAL_POSITION, 4) == rad_to_ticks(g)
+            assert bus.read_register(i, ct.GOAL_POSITION) == rad_to_ticks(g)
 
     def test_velocity_reported_while_moving(self, bus: ServoBus) -> None:
         bus.torque(True)
@@ -211,36 +212,36 @@ class BusContract:
         st0 = bus.read_state()
         hold = list(st0.positions)
         bus.write_goals(hold)
-        before = [bus.read_register(i, ADDR.GOAL_POSITION, 4) for i in range(3)]
+        before = [bus.read_register(i, ct.GOAL_POSITION) for i in range(3)]
         j2 = bus.config.joints[2]
         for bad in ([hold[0], hold[1], j2.max + 0.05], [hold[0], hold[1], j2.min - 0.05],
                     [float("nan"), hold[1], hold[2]], [hold[0], float("inf"), hold[2]]):
             with pytest.raises(LimitError):
                 bus.write_goals(bad)
-            assert [bus.read_register(i, ADDR.GOAL_POSITION, 4) for i in range(3)] == before
+            assert [bus.read_register(i, ct.GOAL_POSITION) for i in range(3)] == before
         with pytest.raises(InputError):
             bus.write_goals([0.0, 0.0])
 
     # ------------------------------------------------------------------ registers
     def test_register_write_read_roundtrip(self, bus: ServoBus) -> None:
-        bus.write_register(1, ADDR.LED, 1, 1)
-        assert bus.read_register(1, ADDR.LED, 1) == 1
-        bus.write_register(1, ADDR.LED, 1, 0)
-        assert bus.read_register(1, ADDR.LED, 1) == 0
-        bus.write_register(2, ADDR.PROFILE_VELOCITY, 4, 123)
-        assert bus.read_register(2, ADDR.PROFILE_VELOCITY, 4) == 123
-        bus.write_register(2, ADDR.PROFILE_VELOCITY, 4, 0)
+        bus.write_register(1, ct.LED, 1)
+        assert bus.read_register(1, ct.LED) == 1
+        bus.write_register(1, ct.LED, 0)
+        assert bus.read_register(1, ct.LED) == 0
+        bus.write_register(2, ct.PROFILE_VELOCITY, 123)
+        assert bus.read_register(2, ct.PROFILE_VELOCITY) == 123
+        bus.write_register(2, ct.PROFILE_VELOCITY, 0)
 
     def test_read_only_register_write_refused(self, bus: ServoBus) -> None:
-        number = bus.read_register(0, ADDR.MODEL_NUMBER, 2)
+        number = bus.read_register(0, ct.MODEL_NUMBER)
         with pytest.raises(BusError):
-            bus.write_register(0, ADDR.MODEL_NUMBER, 2, 1234)
-        assert bus.read_register(0, ADDR.MODEL_NUMBER, 2) == number
+            bus.write_register(0, ct.MODEL_NUMBER, 1234)
+        assert bus.read_register(0, ct.MODEL_NUMBER) == number
 
     def test_out_of_range_register_write_refused(self, bus: ServoBus) -> None:
         with pytest.raises(BusError):
-            bus.write_register(0, ADDR.TORQUE_ENABLE, 1, 7)
-        assert bus.read_register(0, ADDR.TORQUE_ENABLE, 1) == 0
+            bus.write_register(0, ct.TORQUE_ENABLE, 7)
+        assert bus.read_register(0, ct.TORQUE_ENABLE) == 0
 
     # ------------------------------------------------------------------ faults and reboot
     def test_fault_is_reported_and_only_reboot_clears_it(self, bus: ServoBus) -> None:
@@ -250,8 +251,8 @@ class BusContract:
         st = bus.read_state()
         assert st.errors[1] & 0x20
         assert st.errors[0] == 0 and st.errors[2] == 0
-        assert bus.read_register(1, ADDR.HARDWARE_ERROR_STATUS, 1) & 0x20
-        assert bus.read_register(1, ADDR.TORQUE_ENABLE, 1) == 0      # Shutdown switched it off
+        assert bus.read_register(1, ct.HARDWARE_ERROR_STATUS) & 0x20
+        assert bus.read_register(1, ct.TORQUE_ENABLE) == 0      # Shutdown switched it off
         bus.torque(False)
         with pytest.raises(BusError):
             bus.torque(True)                                          # latched: torque refused
@@ -262,14 +263,14 @@ class BusContract:
         st = bus.read_state()
         assert st.errors == (0, 0, 0)
         bus.torque(True)
-        assert bus.read_register(1, ADDR.TORQUE_ENABLE, 1) == 1
+        assert bus.read_register(1, ct.TORQUE_ENABLE) == 1
 
     def test_reboot_all_switches_torque_off(self, bus: ServoBus) -> None:
         bus.torque(True)
         bus.reboot()
         self.wait(bus, 0.1)
         assert not bus.torque_enabled
-        assert [bus.read_register(j, ADDR.TORQUE_ENABLE, 1) for j in range(3)] == [0, 0, 0]
+        assert [bus.read_register(j, ct.TORQUE_ENABLE) for j in range(3)] == [0, 0, 0]
 
     # ------------------------------------------------------------------ clock
     def test_clock_sleep_until(self, bus: ServoBus) -> None:

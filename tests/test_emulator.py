@@ -452,7 +452,7 @@ def test_multiturn_minus_131073_written_unstuffed_and_read_back_stuffed(emu, cli
     # the reply was stuffed on the wire (the SDK removed it)
     assert b"\xff\xff\xfd\xfd\xff" in bytes(client.rx)
     assert client.rx[5] == 9            # LEN = 0x55 + ERR + 4 data + 1 stuffing byte + 2 CRC
-    # a correctly stuffed write (as gimbalctl.dynamixel sends it) works the same
+    # a correctly stuffed write (as gimbalctl.dxl sends it) works the same
     with raw_port(emu.port) as s:
         s.write(instruction_packet(1, Inst.WRITE, struct.pack("<Hi", HOMING, 0)))
         assert read_packet(raw_reply(s))[0].error == 0

@@ -9,9 +9,9 @@ import pytest
 
 from gimbalctl.config import load_config
 from gimbalctl.errors import InputError
-from gimbalctl_sim.control_table import BY_NUMBER, MODELS
-from gimbalctl_sim.firmware import (ERR_ACCESS, ERR_DATA_LENGTH, ERR_DATA_RANGE, ERR_OK,
-                                    ERR_RESULT_FAIL, Firmware)
+from gimbalctl.control_table import BY_NUMBER, SERVO_MODELS as MODELS
+from gimbalctl.protocol2 import Err
+from gimbalctl_sim.firmware import Firmware
 from gimbalctl_sim.world import World
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
@@ -30,7 +30,7 @@ def u32(v: int) -> bytes:
 
 def fw_on(model: str = "XM430-W350", **kw) -> Firmware:
     fw = Firmware(model, 1, **kw)
-    assert fw.write(64, b"\x01") == ERR_OK
+    assert fw.write(64, b"\x01") == Err.NONE
     return fw
 
 
@@ -91,47 +91,47 @@ def test_bad_construction_is_named():
 
 def test_read_errors_and_gaps():
     fw = Firmware("XM430-W350", 1)
-    assert fw.read(14, 4)[0] == ERR_ACCESS           # 14..17: no item
-    assert fw.read(250, 4)[0] == ERR_ACCESS          # past the table
+    assert fw.read(14, 4)[0] == Err.ACCESS           # 14..17: no item
+    assert fw.read(250, 4)[0] == Err.ACCESS          # past the table
     err, data = fw.read(10, 8)                        # Drive Mode .. (gap 14..19) .. Homing Offset
-    assert err == ERR_OK and data[0:4] == bytes([0, 3, 255, 2]) and data[4:] == b"\0\0\0\0"
+    assert err == Err.NONE and data[0:4] == bytes([0, 3, 255, 2]) and data[4:] == b"\0\0\0\0"
     err, data = fw.read(116, 2)                       # part of an item is fine for reads
-    assert err == ERR_OK and int.from_bytes(data, "little") == 2048
+    assert err == Err.NONE and int.from_bytes(data, "little") == 2048
 
 
 def test_write_checks():
     fw = Firmware("XM430-W350", 1)
-    assert fw.write(0, b"\x01\x00") == ERR_ACCESS                 # Model Number is read-only
+    assert fw.write(0, b"\x01\x00") == Err.ACCESS                 # Model Number is read-only
     assert "read-only" in fw.last_error_message
-    assert fw.write(14, b"\x00") == ERR_ACCESS                    # undefined
-    assert fw.write(116, b"\x00\x08") == ERR_DATA_LENGTH          # half of Goal Position
-    assert fw.write(64, b"\x02") == ERR_DATA_RANGE
-    assert fw.write(7, b"\xfd") == ERR_DATA_RANGE                 # ID 253
-    assert fw.write(116, u32(4096)) == ERR_DATA_RANGE             # mode 3: Max Position Limit 4095
-    assert fw.write(116, u32(4095)) == ERR_OK
-    assert fw.write(100, (886).to_bytes(2, "little")) == ERR_DATA_RANGE   # Goal PWM > PWM Limit
-    assert fw.write(36, (300).to_bytes(2, "little")) == ERR_OK
-    assert fw.write(100, (301).to_bytes(2, "little")) == ERR_DATA_RANGE   # now PWM Limit is 300
-    assert fw.write(104, u32(201)) == ERR_DATA_RANGE              # Goal Velocity > Velocity Limit
-    assert fw.write(10, b"\x02") == ERR_DATA_RANGE                # dual-joint bit: X540 only
+    assert fw.write(14, b"\x00") == Err.ACCESS                    # undefined
+    assert fw.write(116, b"\x00\x08") == Err.DATA_LENGTH          # half of Goal Position
+    assert fw.write(64, b"\x02") == Err.DATA_RANGE
+    assert fw.write(7, b"\xfd") == Err.DATA_RANGE                 # ID 253
+    assert fw.write(116, u32(4096)) == Err.DATA_RANGE             # mode 3: Max Position Limit 4095
+    assert fw.write(116, u32(4095)) == Err.NONE
+    assert fw.write(100, (886).to_bytes(2, "little")) == Err.DATA_RANGE   # Goal PWM > PWM Limit
+    assert fw.write(36, (300).to_bytes(2, "little")) == Err.NONE
+    assert fw.write(100, (301).to_bytes(2, "little")) == Err.DATA_RANGE   # now PWM Limit is 300
+    assert fw.write(104, u32(201)) == Err.DATA_RANGE              # Goal Velocity > Velocity Limit
+    assert fw.write(10, b"\x02") == Err.DATA_RANGE                # dual-joint bit: X540 only
 
 
 def test_eeprom_locked_while_torque_on():
     fw = fw_on()
-    assert fw.write(11, b"\x04") == ERR_ACCESS
+    assert fw.write(11, b"\x04") == Err.ACCESS
     assert "EEPROM" in fw.last_error_message
     assert fw.reg("Operating Mode") == 3
-    assert fw.write(65, b"\x01") == ERR_OK                        # RAM is fine
-    assert fw.write(64, b"\x00") == ERR_OK
-    assert fw.write(11, b"\x04") == ERR_OK
+    assert fw.write(65, b"\x01") == Err.NONE                        # RAM is fine
+    assert fw.write(64, b"\x00") == Err.NONE
+    assert fw.write(11, b"\x04") == Err.NONE
 
 
 def test_multi_item_write_is_atomic():
     fw = Firmware("XM430-W350", 1)
     # Profile Acceleration 50, Profile Velocity 40000 (out of range): nothing may change
-    assert fw.write(108, u32(50) + u32(40000)) == ERR_DATA_RANGE
+    assert fw.write(108, u32(50) + u32(40000)) == Err.DATA_RANGE
     assert fw.reg("Profile Acceleration") == 0 and fw.reg("Profile Velocity") == 0
-    assert fw.write(108, u32(50) + u32(100)) == ERR_OK
+    assert fw.write(108, u32(50) + u32(100)) == Err.NONE
     assert fw.reg("Profile Acceleration") == 50 and fw.reg("Profile Velocity") == 100
 
 
@@ -139,31 +139,31 @@ def test_operating_modes():
     fw = Firmware("XM430-W350", 1)
     fw.write(84, (1200).to_bytes(2, "little"))
     fw.write(112, u32(100))
-    assert fw.write(11, b"\x01") == ERR_DATA_RANGE                # velocity mode: not simulated
+    assert fw.write(11, b"\x01") == Err.DATA_RANGE                # velocity mode: not simulated
     assert "not simulated" in fw.last_error_message and "3" in fw.last_error_message
-    assert fw.write(11, b"\x02") == ERR_DATA_RANGE                # no such mode
+    assert fw.write(11, b"\x02") == Err.DATA_RANGE                # no such mode
     assert fw.reg("Position P Gain") == 1200                      # refused write changed nothing
-    assert fw.write(11, b"\x04") == ERR_OK
+    assert fw.write(11, b"\x04") == Err.NONE
     assert fw.reg("Position P Gain") == 800                       # mode change resets gains
     assert fw.reg("Profile Velocity") == 0                        # and zeroes the profile
-    assert fw.write(64, b"\x01") == ERR_OK
-    assert fw.write(116, u32(-100_000)) == ERR_OK                 # multi-turn goal in mode 4
-    assert fw.write(116, u32(1_048_576)) == ERR_DATA_RANGE
+    assert fw.write(64, b"\x01") == Err.NONE
+    assert fw.write(116, u32(-100_000)) == Err.NONE                 # multi-turn goal in mode 4
+    assert fw.write(116, u32(1_048_576)) == Err.DATA_RANGE
     xl = Firmware("XL430-W250", 1)
-    assert xl.write(11, b"\x00") == ERR_DATA_RANGE                # XL430 has no current mode
+    assert xl.write(11, b"\x00") == Err.DATA_RANGE                # XL430 has no current mode
     assert "does not exist" in xl.last_error_message
 
 
 def test_indirect_address():
     fw = Firmware("XM430-W350", 3)
     for n, addr in enumerate(range(132, 136)):                     # Present Position → Indirect Data 1..4
-        assert fw.write(168 + 2 * n, addr.to_bytes(2, "little")) == ERR_OK
+        assert fw.write(168 + 2 * n, addr.to_bytes(2, "little")) == Err.NONE
     fw.write(176, (65).to_bytes(2, "little"))                     # LED → Indirect Data 5
     err, data = fw.read(224, 5)
-    assert err == ERR_OK and int.from_bytes(data[:4], "little") == 2048 and data[4] == 0
-    assert fw.write(228, b"\x01") == ERR_OK                        # write LED through Indirect Data 5
+    assert err == Err.NONE and int.from_bytes(data[:4], "little") == 2048 and data[4] == 0
+    assert fw.write(228, b"\x01") == Err.NONE                        # write LED through Indirect Data 5
     assert fw.reg("LED") == 1
-    assert fw.write(224, b"\x00") == ERR_DATA_LENGTH               # one byte of Present Position
+    assert fw.write(224, b"\x00") == Err.DATA_LENGTH               # one byte of Present Position
 
 
 # ---------------------------------------------------------------------------- profile generator
@@ -370,14 +370,14 @@ def test_overload_latch_and_reboot(cfg, fast):
     assert fw.hardware_error == 0x20 and fw.alert
     assert 0.45 <= w.time - t_sat <= 0.6                  # saturated for overload_time
     assert not fw.torque_enabled
-    assert fw.write(64, b"\x01") == ERR_RESULT_FAIL         # cannot re-enable
+    assert fw.write(64, b"\x01") == Err.RESULT_FAIL         # cannot re-enable
     w.step(300)
     assert fw.hardware_error == 0x20                        # latched
     q_free = w.joint_positions()[1]
     assert q_free < 139 * DEG                               # torque off: it falls back from the stop
     fw.reboot()
     assert fw.hardware_error == 0 and not fw.alert
-    assert fw.write(64, b"\x01") == ERR_OK
+    assert fw.write(64, b"\x01") == Err.NONE
 
 
 def test_free_fast_move_is_not_an_overload(cfg):
@@ -454,10 +454,10 @@ def test_clear_multiturn():
     fw.write(108, u32(10) + u32(50))
     fw.write(116, u32(3000))
     fw.tick(0.1, 0.001, 0.0, 0.0)
-    assert fw.clear_multiturn() == ERR_RESULT_FAIL          # profile still running
+    assert fw.clear_multiturn() == Err.RESULT_FAIL          # profile still running
     fw = Firmware("XM430-W350", 1)
     fw.tick(0.001, 0.001, 4 * math.pi + 0.2, 0.0)
-    assert fw.clear_multiturn() == ERR_OK
+    assert fw.clear_multiturn() == Err.NONE
     assert fw.reg("Present Position") == round(2048 + 0.2 / PULSE)
 
 
@@ -487,10 +487,10 @@ def test_bus_watchdog():
         fw.tick(k * 0.001, 0.001, 0.0, 0.0)
     assert fw.reg("Bus Watchdog") == -1                        # expired at 0.19 s
     assert fw.reg("Position Trajectory") == fw.reg("Present Position")   # stopped where it is
-    assert fw.write(116, u32(2600)) == ERR_DATA_RANGE
-    assert fw.write(98, b"\x03") == ERR_DATA_RANGE
-    assert fw.write(98, b"\x00") == ERR_OK
-    assert fw.write(116, u32(2600)) == ERR_OK
+    assert fw.write(116, u32(2600)) == Err.DATA_RANGE
+    assert fw.write(98, b"\x03") == Err.DATA_RANGE
+    assert fw.write(98, b"\x00") == Err.NONE
+    assert fw.write(116, u32(2600)) == Err.NONE
 
 
 def test_torque_on_by_goal_update():

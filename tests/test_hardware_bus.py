@@ -13,7 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from gimbalctl.bus import ADDR, open_bus, parse_bus_url
+from gimbalctl import control_table as ct
+from gimbalctl.bus import open_bus, parse_bus_url
 from gimbalctl.config import load_config, resolve_config
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -54,17 +55,17 @@ def test_startup_found_the_configured_servos(hw_config):
             assert [s.model_number for s in bus.servos] == [j.model.model_number for j in hw_config.joints]
             assert bus.initial_positions is not None
         for k, j in enumerate(hw_config.joints):
-            assert bus.read_register(k, ADDR.OPERATING_MODE, 1) == j.mode
-            assert bus.read_register(k, ADDR.RETURN_DELAY_TIME, 1) == 0
+            assert bus.read_register(k, ct.OPERATING_MODE) == j.mode
+            assert bus.read_register(k, ct.RETURN_DELAY_TIME) == 0
 
 
 def test_stuffed_value_written_and_read_back(hw_config):
     """−131073 (bytes FF FF FD FF) into Homing Offset with torque off, read back, restored."""
     with open_bus(_url(), hw_config) as bus:
-        old = bus.read_register(0, ADDR.HOMING_OFFSET, 4)
+        old = bus.read_register(0, ct.HOMING_OFFSET)
         try:
-            bus.write_register(0, ADDR.HOMING_OFFSET, 4, -131073)
-            assert bus.read_register(0, ADDR.HOMING_OFFSET, 4) == -131073
+            bus.write_register(0, ct.HOMING_OFFSET, -131073)
+            assert bus.read_register(0, ct.HOMING_OFFSET) == -131073
         finally:
-            bus.write_register(0, ADDR.HOMING_OFFSET, 4, old)
-        assert bus.read_register(0, ADDR.HOMING_OFFSET, 4) == old
+            bus.write_register(0, ct.HOMING_OFFSET, old)
+        assert bus.read_register(0, ct.HOMING_OFFSET) == old

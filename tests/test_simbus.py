@@ -12,7 +12,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bus_contract import BusContract  # noqa: E402
 
-from gimbalctl.bus import ADDR, VELOCITY_UNIT, open_bus  # noqa: E402
+from gimbalctl import control_table as ct  # noqa: E402
+from gimbalctl.bus import VELOCITY_UNIT, open_bus  # noqa: E402
 from gimbalctl.config import load_config  # noqa: E402
 from gimbalctl.errors import BusError, InputError, ServoFault  # noqa: E402
 from gimbalctl_sim.simbus import SimBus  # noqa: E402
@@ -125,7 +126,7 @@ def test_reads_go_through_the_registers(cfg):
     """Homing Offset shifts Present Position: the bus must read the register, not the physics."""
     with open_bus("sim://", cfg) as bus:
         p0 = bus.read_state().positions[2]
-        bus.write_register(2, 20, 4, 100)      # Homing Offset +100 pulses (torque off)
+        bus.write_register(2, ct.HOMING_OFFSET, 100)      # Homing Offset +100 pulses (torque off)
         p1 = bus.read_state().positions[2]
         assert p1 - p0 == pytest.approx(100 * 2 * math.pi / 4096)
 
@@ -135,9 +136,9 @@ def test_configure_sets_position_limits_in_mode_3(cfg):
         bus.configure()
         j = cfg.joints[1]
         assert j.mode == 3
-        assert bus.read_register(1, ADDR.MIN_POSITION_LIMIT, 4) == bus._tick_lo[1]
-        assert bus.read_register(1, ADDR.MAX_POSITION_LIMIT, 4) == bus._tick_hi[1]
-        assert bus.read_register(0, ADDR.OPERATING_MODE, 1) == 4      # yaw is multi-turn
+        assert bus.read_register(1, ct.MIN_POSITION_LIMIT) == bus._tick_lo[1]
+        assert bus.read_register(1, ct.MAX_POSITION_LIMIT) == bus._tick_hi[1]
+        assert bus.read_register(0, ct.OPERATING_MODE) == 4      # yaw is multi-turn
 
 
 def test_torque_on_with_latched_fault_raises_servo_fault(cfg):
@@ -153,35 +154,35 @@ def test_torque_on_with_latched_fault_raises_servo_fault(cfg):
 def test_refused_register_write_names_the_reason(cfg):
     with open_bus("sim://", cfg) as bus:
         with pytest.raises(BusError, match="not simulated"):
-            bus.write_register(0, ADDR.OPERATING_MODE, 1, 1)
+            bus.write_register(0, ct.OPERATING_MODE, 1)
         with pytest.raises(InputError, match="does not fit"):
-            bus.write_register(0, ADDR.LED, 1, 300)
+            bus.write_register(0, ct.LED, 300)
 
 
 def test_watchdog_expiry_refuses_goals(cfg):
     with open_bus("sim://", cfg) as bus:
-        bus.write_register(0, ADDR.BUS_WATCHDOG, 1, 5)      # 100 ms
+        bus.write_register(0, ct.BUS_WATCHDOG, 5)      # 100 ms
         bus.torque(True)
         bus.clock.sleep_until(bus.clock.now() + 0.3)        # no packet for 300 ms
         assert bus.world.servos[0].reg("Bus Watchdog") == -1
         with pytest.raises(BusError, match="Watchdog"):
             bus.write_goals([0.2, 0.0, 0.0])
-        bus.write_register(0, ADDR.BUS_WATCHDOG, 1, 0)
+        bus.write_register(0, ct.BUS_WATCHDOG, 0)
         bus.write_goals([0.2, 0.0, 0.0])
 
 
 def test_overload_latch_through_the_bus(cfg):
     """A goal behind the hard stop stalls the servo: overload after overload_time, torque off."""
     with open_bus("sim://?overload_time=0.3", cfg) as bus:
-        bus.write_register(1, ADDR.MAX_POSITION_LIMIT, 4, 4095)   # allow 180° (hard stop at 140°)
+        bus.write_register(1, ct.MAX_POSITION_LIMIT, 4095)   # allow 180° (hard stop at 140°)
         bus.torque(True)
-        bus.write_register(1, ADDR.GOAL_POSITION, 4, 2048 + 1900)
+        bus.write_register(1, ct.GOAL_POSITION, 2048 + 1900)
         bus.clock.sleep_until(0.5)
         assert bus.read_state().errors[1] == 0
         bus.clock.sleep_until(1.5)
         st = bus.read_state()
         assert st.errors[1] == 0x20
-        assert bus.read_register(1, ADDR.TORQUE_ENABLE, 1) == 0
+        assert bus.read_register(1, ct.TORQUE_ENABLE) == 0
 
 
 def test_world_option_shares_a_world(cfg):

@@ -15,7 +15,8 @@ import time
 from typing import Any
 
 from . import add_config_option
-from ..bus import ADDR, open_bus, parse_bus_url
+from .. import control_table as ct
+from ..bus import open_bus, parse_bus_url
 from ..config import load_config, resolve_config
 from ..errors import InputError, decode_hardware_error
 
@@ -63,7 +64,8 @@ def _port_and_baud(spec: str) -> tuple[str, int | None]:
 
 
 def cmd_scan(args: argparse.Namespace) -> int:
-    from ..dynamixel import SERVO_BAUDS, check_baud, parse_ids, scan
+    from ..dxl.port import SERVO_BAUDS, check_baud
+    from ..dxl.scan import parse_ids, scan
 
     port, url_baud = _port_and_baud(args.port)
     if args.all_bauds:
@@ -99,20 +101,18 @@ def cmd_status(args: argparse.Namespace) -> int:
     if scheme == "dxl":
         # look, don't touch: no EEPROM writes, no watchdog
         options = {k: v for k, v in (("configure", "0"), ("watchdog_ms", "0")) if k not in query}
-    from ..dynamixel import model_name   # the table of model numbers (any backend answers register 0)
-
     rows = []
     with open_bus(url, config, **options) as bus:
         st = bus.read_state()
         for k, j in enumerate(config.joints):
-            def rd(addr: int, size: int) -> int:
-                return bus.read_register(k, addr, size)
-            model_number = rd(ADDR.MODEL_NUMBER, 2)
-            bits = rd(ADDR.HARDWARE_ERROR_STATUS, 1)
-            rows.append((j.name, j.id, model_name(model_number), rd(ADDR.FIRMWARE_VERSION, 1),
-                         "on" if rd(ADDR.TORQUE_ENABLE, 1) else "off",
+            def rd(item: ct.Item) -> int:
+                return bus.read_register(k, item)
+            model_number = rd(ct.MODEL_NUMBER)      # any backend answers register 0
+            bits = rd(ct.HARDWARE_ERROR_STATUS)
+            rows.append((j.name, j.id, ct.model_name(model_number), rd(ct.FIRMWARE_VERSION),
+                         "on" if rd(ct.TORQUE_ENABLE) else "off",
                          math.degrees(st.positions[k]), math.degrees(st.velocities[k]),
-                         rd(ADDR.PRESENT_TEMPERATURE, 1), rd(ADDR.PRESENT_INPUT_VOLTAGE, 2) / 10.0,
+                         rd(ct.PRESENT_TEMPERATURE), rd(ct.PRESENT_INPUT_VOLTAGE) / 10.0,
                          bits))
     print(f"bus {url}  config {config.name}")
     print(f"{'joint':<8} {'id':>3}  {'model':<12} {'fw':>3}  {'torque':<6} {'position_deg':>12} "

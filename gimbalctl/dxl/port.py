@@ -1,0 +1,460 @@
+"""One serial port speaking Protocol 2.0: packets, sync write, (fast) sync read, status parsing.
+
+The SDK's :class:`PortHandler` opens the port (its ``LATENCY_TIMER`` constant, which
+sizes every SDK packet timeout, is set to the adapter's latency timer) and the SDK's
+broadcastPing serves ``scan --method broadcast``. Every other packet is framed and
+parsed by :mod:`gimbalctl.protocol2`, because dynamixel-sdk 4.1.0 does not byte-stuff
+what it sends (a goal of −131073 = ``FF FF FD FF`` would go out corrupt) and its group
+reads throw each servo's error byte, Alert bit included, away. Replies are awaited
+with ``poll()`` rather than the SDK's busy loop, which starves an emulator sharing the
+process (measured over the pty: p99 2.8 ms and 8 timeouts in 3000 reads with the
+SDK's readTxRx, p99 0.19 ms and none this way).
+
+A read or a write names a control-table item (:mod:`gimbalctl.control_table`):
+``port.read_item(sid, TORQUE_ENABLE)``; a group read names adjacent items.
+"""
+from __future__ import annotations
+
+import errno
+import logging
+import os
+import select
+import struct
+import termios
+import time
+from typing import Any, Sequence
+
+import dynamixel_sdk as sdk
+from dynamixel_sdk import port_handler as sdk_port_handler
+
+from .. import protocol2 as p2
+from ..control_table import BAUD_CODES, RETURN_DELAY_TIME, RETURN_DELAY_UNIT, Item, span
+from ..errors import BusError, BusTimeoutError, InputError, ProtocolError
+from .usb import serial_ports, set_latency_timer
+
+__all__ = ["DynamixelPort", "GroupReader", "StatusReader", "check_status", "check_baud",
+           "SDK_BAUDS", "SERVO_BAUDS"]
+
+log = logging.getLogger("gimbalctl.dxl")
+
+#: Baud rates dynamixel-sdk 4.1.0's PortHandler accepts (it refuses 4 500 000).
+SDK_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600, 1000000,
+             1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
+#: What ``scan --all-bauds`` tries: X-series rates the SDK can open, fastest first.
+SERVO_BAUDS = tuple(sorted((b for b in BAUD_CODES if b in SDK_BAUDS), reverse=True))
+
+
+def check_baud(baud: int, where: str) -> int:
+    """``baud`` if dynamixel-sdk can open it and X-series servos speak it; else InputError naming ``where``."""
+    if baud not in BAUD_CODES:
+        raise InputError(f"{where}: baud {baud} is not an X-series rate; expected one of "
+                         f"{', '.join(map(str, BAUD_CODES))}")
+    if baud not in SDK_BAUDS:
+        raise InputError(f"{where}: baud {baud} is refused by dynamixel-sdk's PortHandler; "
+                         f"the fastest it opens is 4000000")
+    return baud
+
+
+_SDK_COMM = {
+    sdk.COMM_PORT_BUSY: "port busy",
+    sdk.COMM_TX_FAIL: "failed to transmit",
+    sdk.COMM_RX_FAIL: "no status packet",
+    sdk.COMM_TX_ERROR: "incorrect instruction packet",
+    sdk.COMM_RX_WAITING: "still receiving",
+    sdk.COMM_RX_TIMEOUT: "no status packet (timeout)",
+    sdk.COMM_RX_CORRUPT: "corrupt status packet",
+    sdk.COMM_NOT_AVAILABLE: "not available",
+}
+
+
+def check_status(error: int, servo_id: int, what: str) -> None:
+    """Raise :class:`ProtocolError` for a status error number (bits 0–6); the Alert bit passes."""
+    if error & 0x7F:
+        raise ProtocolError(f"servo {servo_id}: {what}: {p2.error_name(error)}",
+                            servo_id=servo_id, error=error)
+
+
+class DynamixelPort:
+    """One serial port speaking Protocol 2.0: the SDK's PortHandler plus the codec.
+
+    Timeouts are in seconds. Every method raises (``BusTimeoutError``,
+    ``ProtocolError``, ``BusError``); none returns a placeholder value.
+    """
+
+    def __init__(self, path: str, baud: int, *, latency_ms: int = 1, timeout_ms: float | None = None,
+                 retries: int = 2):
+        self.path = path
+        self.retries = retries           # extra attempts of a read or write without a reply
+        self.baud = check_baud(int(baud), f"dxl://{path}")
+        self.latency_ms = latency_ms
+        self.latency_note = ""
+        self.timeout_ms = timeout_ms
+        self.return_delay_s = RETURN_DELAY_TIME.default * RETURN_DELAY_UNIT  # factory value
+        self.handler: sdk.PortHandler | None = None
+        self.packet = sdk.PacketHandler(2.0)
+        self._fd = -1
+        self._poll: Any = None
+        self.tx_count = 0          # instruction packets sent (for tests and benchmarks)
+        self.last_tx = 0.0         # perf_counter s of the last packet sent
+        self.tx_log: list[bytes] | None = None   # set to a list to record every packet sent
+
+    # ----------------------------------------------------------- open / close
+    def open(self) -> None:
+        """Open the port with the SDK's PortHandler; set the latency timer; size the SDK timeouts."""
+        h = sdk.PortHandler(self.path)
+        try:
+            ok = h.setBaudRate(self.baud)      # opens the port
+        except Exception as e:                 # serial.SerialException, OSError
+            ports = serial_ports()
+            hint = (f"; serial ports here: {', '.join(ports)}" if ports
+                    else "; no USB serial adapter is visible (/dev/ttyUSB*, /dev/ttyACM*)")
+            raise BusError(f"dxl://{self.path}: cannot open the port: {e}{hint}") from None
+        if not ok:
+            raise BusError(f"dxl://{self.path}: dynamixel-sdk refused baud {self.baud}")
+        self.handler = h
+        eff, note = set_latency_timer(self.path, self.latency_ms)
+        if eff is not None:
+            self.latency_ms = eff
+        self.latency_note = note
+        if note:
+            log.warning("%s", note)
+        # the SDK sizes its packet timeouts from this module constant (default 16 ms)
+        sdk_port_handler.LATENCY_TIMER = self.latency_ms
+        ser = h.ser
+        try:                                   # FTDI ASYNC_LOW_LATENCY; raises on a pty
+            ser.set_low_latency_mode(True)
+        except Exception:                      # noqa: BLE001 - ValueError/OSError/NotImplementedError
+            pass
+        self._fd = ser.fileno()
+        self._poll = select.poll()
+        self._poll.register(self._fd, select.POLLIN)
+
+    def close(self) -> None:
+        """Close the port. Idempotent."""
+        h, self.handler = self.handler, None
+        self._fd = -1
+        if h is not None and h.is_open:
+            try:
+                h.closePort()
+            except Exception:   # noqa: BLE001 - a vanished device must not stop the close
+                pass
+
+    @property
+    def is_open(self) -> bool:
+        return self.handler is not None
+
+    # ----------------------------------------------------------- timing
+    def wire_s(self, nbytes: int) -> float:
+        """Time on the wire for ``nbytes`` bytes (10 bit-times each), s."""
+        return nbytes * 10.0 / self.baud
+
+    def reply_timeout(self, tx_bytes: int, rx_bytes: int, replies: int = 1) -> float:
+        """Per-attempt timeout, s: wire time + Return Delay Time + 2 × latency timer + 2 ms."""
+        if self.timeout_ms is not None:
+            return self.timeout_ms * 1e-3
+        return (self.wire_s(tx_bytes + rx_bytes) + replies * self.return_delay_s
+                + 2e-3 * self.latency_ms + 2e-3)
+
+    # ----------------------------------------------------------- raw I/O
+    def _need_open(self) -> None:
+        if self.handler is None:
+            raise BusError(f"dxl://{self.path}: port is not open")
+
+    def flush_input(self) -> None:
+        """Discard stale input (late replies) before a new transaction."""
+        self._need_open()
+        try:
+            termios.tcflush(self._fd, termios.TCIFLUSH)
+        except (OSError, termios.error) as e:
+            raise BusError(f"dxl://{self.path}: port lost ({e})") from None
+
+    def send(self, packet: bytes) -> None:
+        """Write one complete instruction packet."""
+        self._need_open()
+        if self.tx_log is not None:
+            self.tx_log.append(bytes(packet))
+        view = memoryview(packet)
+        try:
+            while view:
+                n = os.write(self._fd, view)
+                view = view[n:]
+        except BlockingIOError:
+            raise BusError(f"dxl://{self.path}: output buffer full") from None
+        except OSError as e:
+            raise BusError(f"dxl://{self.path}: write failed: {e.strerror or e}") from None
+        self.tx_count += 1
+        self.last_tx = time.perf_counter()
+
+    def recv_into(self, buf: bytearray, n: int, deadline: float) -> bool:
+        """Append input to ``buf`` until it holds ``n`` bytes (True) or ``deadline`` (perf_counter s)
+        has passed with nothing more to read (False)."""
+        while len(buf) < n:
+            chunk = self._read_chunk(deadline)
+            if chunk is None:
+                return False
+            buf += chunk
+        return True
+
+    def pump(self, reader: "StatusReader", deadline: float) -> bool:
+        """Feed one chunk of input into ``reader``; False once ``deadline`` (perf_counter s) has
+        passed with nothing more to read (input that arrived meanwhile still counts: a host
+        that was descheduled past the deadline does not time out a reply that is there)."""
+        chunk = self._read_chunk(deadline)
+        if chunk is None:
+            return False
+        reader.feed(chunk)
+        return True
+
+    def _read_chunk(self, deadline: float) -> bytes | None:
+        poll, fd = self._poll, self._fd
+        while True:
+            rem = deadline - time.perf_counter()
+            if not poll.poll(rem * 1e3 if rem > 0 else 0):
+                if rem <= 0:
+                    return None
+                continue
+            try:
+                chunk = os.read(fd, 4096)
+            except BlockingIOError:
+                if rem <= 0:
+                    return None
+                continue
+            except OSError as e:
+                if e.errno == errno.EINTR:
+                    continue
+                raise BusError(f"dxl://{self.path}: read failed ({e.strerror or e}); "
+                               "was the adapter unplugged?") from None
+            if not chunk:
+                raise BusError(f"dxl://{self.path}: device disconnected")
+            return chunk
+
+    def recv_status(self, servo_id: int, deadline: float, reader: "StatusReader | None" = None,
+                    nparams: int | None = None) -> p2.Packet | None:
+        """The next status packet from ``servo_id`` before ``deadline``, or None.
+
+        Packets from other ids are skipped; so are error-free ones whose parameter count is
+        not ``nparams`` (a late reply to an earlier instruction). Pass one ``reader`` to
+        several calls to keep packets that arrived together (the replies of a sync read).
+        """
+        reader = reader or StatusReader()
+        while True:
+            pkt = reader.take(servo_id)
+            if pkt is not None:
+                if nparams is None or len(pkt.params) == nparams or pkt.error & 0x7F:
+                    return pkt
+                continue
+            if not self.pump(reader, deadline):
+                return None
+
+    # ----------------------------------------------------------- the SDK, in one place
+    def sdk_result(self, result: int, error: int, servo_id: int, what: str) -> None:
+        """An SDK ``(result, error)`` pair becomes an exception here and only here."""
+        if result != sdk.COMM_SUCCESS:
+            msg = f"servo {servo_id}: {what}: {_SDK_COMM.get(result, f'SDK result {result}')}"
+            if result in (sdk.COMM_RX_TIMEOUT, sdk.COMM_RX_FAIL):
+                raise BusTimeoutError(msg, servo_id=servo_id)
+            if result == sdk.COMM_RX_CORRUPT:
+                raise ProtocolError(msg, servo_id=servo_id)
+            raise BusError(f"dxl://{self.path}: {msg}")
+        check_status(error, servo_id, what)
+
+    def broadcast_ping(self) -> dict[int, tuple[int, int]]:
+        """The SDK's broadcastPing (waits its full window): ``{id: (model number, firmware)}``."""
+        self._need_open()
+        self.handler.is_using = False   # a call interrupted by Ctrl-C must not leave the port "busy"
+        data, result = self.packet.broadcastPing(self.handler)
+        if result == sdk.COMM_RX_TIMEOUT and not data:
+            return {}                   # nobody there: not an error for a scan
+        self.sdk_result(result, 0, p2.BROADCAST_ID, "broadcast ping")
+        return {int(i): (int(m), int(fw)) for i, (m, fw) in data.items()}
+
+    # ----------------------------------------------------------- transactions
+    def ping(self, servo_id: int, timeout: float | None = None) -> tuple[int, int, int] | None:
+        """Ping one id: ``(model number, firmware version, error byte)``, or None if nothing answered."""
+        self._need_open()
+        pkt = p2.instruction_packet(servo_id, p2.Inst.PING)
+        self.flush_input()
+        self.send(pkt)
+        t = self.reply_timeout(len(pkt), 14) if timeout is None else timeout
+        st = self.recv_status(servo_id, time.perf_counter() + t, nparams=3)
+        if st is None:
+            return None
+        check_status(st.error, servo_id, "ping")
+        if len(st.params) < 3:
+            raise ProtocolError(f"servo {servo_id}: ping reply has {len(st.params)} parameters, expected 3",
+                                servo_id=servo_id)
+        return st.params[0] | st.params[1] << 8, st.params[2], st.error
+
+    def read_item(self, servo_id: int, item: Item, retries: int | None = None) -> tuple[int, int]:
+        """Read one item: ``(value, error byte)``, signed as the item is. Never a placeholder:
+        no answer → :class:`BusTimeoutError`, an error status → :class:`ProtocolError`."""
+        address, size = item.address, item.size
+        pkt = p2.instruction_packet(servo_id, p2.Inst.READ, struct.pack("<HH", address, size))
+        what = f"read of {item.name} (address {address}, {size} bytes)"
+        timeout = self.reply_timeout(len(pkt), 11 + size)
+        for _attempt in range((self.retries if retries is None else retries) + 1):
+            self.flush_input()
+            self.send(pkt)
+            st = self.recv_status(servo_id, time.perf_counter() + timeout, nparams=size)
+            if st is None:
+                continue
+            check_status(st.error, servo_id, what)
+            if len(st.params) != size:
+                raise ProtocolError(f"servo {servo_id}: {what}: {len(st.params)} bytes came back",
+                                    servo_id=servo_id)
+            return item.decode(st.params), st.error
+        raise BusTimeoutError(f"servo {servo_id}: {what}: no status packet", servo_id=servo_id)
+
+    def write_item(self, servo_id: int, item: Item, value: int, retries: int | None = None) -> int:
+        """Write one item and wait for its status (framed and stuffed by the codec). Returns ERR.
+
+        The value must fit the item's bytes (signed or not); its range is the servo's to check."""
+        address, size = item.address, item.size
+        lo, hi = -(1 << (8 * size - 1)), (1 << (8 * size)) - 1
+        if not lo <= value <= hi:
+            raise InputError(f"write of {item.name} (address {address}): value {value} does not fit "
+                             f"{size} bytes")
+        pkt = p2.instruction_packet(servo_id, p2.Inst.WRITE, struct.pack("<H", address) + item.encode(value))
+        what = f"write of {item.name} (address {address}) = {value}"
+        for _attempt in range((self.retries if retries is None else retries) + 1):
+            self.flush_input()
+            self.send(pkt)
+            st = self.recv_status(servo_id, time.perf_counter() + self.reply_timeout(len(pkt), 11), nparams=0)
+            if st is not None:
+                check_status(st.error, servo_id, what)
+                return st.error
+        raise BusTimeoutError(f"servo {servo_id}: {what}: no status packet", servo_id=servo_id)
+
+    def reboot(self, servo_id: int) -> bool:
+        """Send Reboot to one servo; True if its status came back (it restarts either way)."""
+        pkt = p2.instruction_packet(servo_id, p2.Inst.REBOOT)
+        self.flush_input()
+        self.send(pkt)
+        st = self.recv_status(servo_id, time.perf_counter() + self.reply_timeout(len(pkt), 11), nparams=0)
+        if st is not None:
+            check_status(st.error, servo_id, "reboot")
+        return st is not None
+
+    def sync_write(self, item: Item, values: Sequence[tuple[int, int]]) -> None:
+        """One Sync Write of ``item`` (no reply), correctly stuffed: ``values`` = ``[(id, value)]``."""
+        self.send(p2.instruction_packet(p2.BROADCAST_ID, p2.Inst.SYNC_WRITE, p2.sync_write_params(
+            item.address, item.size, [(sid, item.encode(v)) for sid, v in values])))
+
+    def group_read(self, items: Sequence[Item], ids: Sequence[int], *, fast: bool,
+                   retries: int = 2, budget: float = 0.0) -> list[tuple[int, int, bytes]]:
+        """Fast Sync Read (one reply) or Sync Read (one reply per id) of adjacent ``items`` →
+        ``[(id, ERR, data)]`` in id order.
+
+        Retries up to ``retries`` times while within ``budget`` s (at least once); then
+        :class:`BusTimeoutError` names the first servo that did not answer.
+        """
+        return GroupReader(self, items, ids, fast=fast).read(retries=retries, budget=budget)
+
+
+class StatusReader(p2.PacketReader):
+    """A PacketReader that keeps decoded status packets until they are taken by id."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.queue: list[p2.Packet] = []
+
+    def feed(self, data: bytes) -> list[p2.Packet]:  # type: ignore[override]
+        pkts = super().feed(data)
+        self.queue.extend(p for p in pkts if p.instruction == p2.Inst.STATUS)
+        return pkts
+
+    def take(self, servo_id: int) -> p2.Packet | None:
+        """The first queued status from ``servo_id`` (earlier ones from other ids are dropped)."""
+        for i, pkt in enumerate(self.queue):
+            if pkt.id == servo_id:
+                del self.queue[:i + 1]
+                return pkt
+        return None
+
+
+class GroupReader:
+    """A prepared group read of the same adjacent items every cycle (the instruction is built once)."""
+
+    def __init__(self, port: DynamixelPort, items: Sequence[Item], ids: Sequence[int], *, fast: bool):
+        address, size = span(*items)
+        self.port, self.address, self.size, self.ids, self.fast = port, address, size, tuple(ids), fast
+        inst = p2.Inst.FAST_SYNC_READ if fast else p2.Inst.SYNC_READ
+        self.packet = p2.instruction_packet(p2.BROADCAST_ID, inst, p2.sync_read_params(address, size, ids))
+        self.expected = [(i, size) for i in ids]
+        self.reply_len = 8 + len(ids) * (size + 4) if fast else len(ids) * (11 + size)
+        self.timeout = port.reply_timeout(len(self.packet), self.reply_len, 1 if fast else len(ids))
+        self._buf = bytearray()
+
+    def read(self, *, retries: int = 2, budget: float = 0.0) -> list[tuple[int, int, bytes]]:
+        port = self.port
+        port._need_open()
+        t0 = time.perf_counter()
+        attempt = 0
+        last: BusError | None = None
+        while True:
+            port.flush_input()
+            port.send(self.packet)
+            try:
+                return self._fast() if self.fast else self._plain()
+            except (BusTimeoutError, ProtocolError) as e:
+                last = e
+            attempt += 1
+            if attempt > retries or (attempt >= 2 and time.perf_counter() - t0 + self.timeout > budget):
+                break
+        if isinstance(last, BusTimeoutError):
+            raise self._name_missing(last)
+        assert last is not None
+        raise last
+
+    def _fast(self) -> list[tuple[int, int, bytes]]:
+        buf = self._buf
+        buf.clear()
+        port = self.port
+        deadline = time.perf_counter() + self.timeout
+        need = self.reply_len
+        while True:
+            got = port.recv_into(buf, need, deadline)
+            start = buf.find(p2.HEADER)
+            if start > 0:
+                del buf[:start]
+                continue
+            if not got:
+                break
+            if start == 0:
+                break
+            del buf[:max(len(buf) - 3, 0)]     # no header yet: keep a possible partial one
+        if len(buf) < need or buf.find(p2.HEADER) != 0:
+            seg = self.size + 4
+            k = max(0, (len(buf) - 8) // seg) if buf.find(p2.HEADER) == 0 else 0
+            sid = self.ids[min(k, len(self.ids) - 1)]
+            raise BusTimeoutError(f"fast sync read: got {len(buf)} of {need} bytes; no data from servo {sid}",
+                                  servo_id=sid)
+        segs = p2.parse_fast_read_reply(bytes(buf[:need]), self.expected)
+        return segs
+
+    def _plain(self) -> list[tuple[int, int, bytes]]:
+        port = self.port
+        reader = StatusReader()
+        deadline = time.perf_counter() + self.timeout
+        out = []
+        for sid in self.ids:
+            st = port.recv_status(sid, deadline, reader, nparams=self.size)
+            if st is None:
+                raise BusTimeoutError(f"sync read: no status packet from servo {sid}", servo_id=sid)
+            if len(st.params) != self.size and not st.error & 0x7F:
+                raise ProtocolError(f"sync read: servo {sid} sent {len(st.params)} bytes, expected {self.size}",
+                                    servo_id=sid)
+            out.append((sid, st.error, st.params))
+        return out
+
+    def _name_missing(self, e: BusTimeoutError) -> BusTimeoutError:
+        """After a failed group read: ping each servo to name the one that is gone."""
+        for sid in self.ids:
+            try:
+                if self.port.ping(sid) is None:
+                    return BusTimeoutError(f"servo {sid} does not answer (ping): {e}", servo_id=sid)
+            except BusError:
+                return BusTimeoutError(f"servo {sid} does not answer (ping): {e}", servo_id=sid)
+        return e
+
+
