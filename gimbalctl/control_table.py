@@ -32,7 +32,7 @@ from typing import NamedTuple
 
 __all__ = [
     "Item", "ServoModel", "Gains", "SERVO_MODELS", "BY_NUMBER", "LAYOUT", "model_name", "span",
-    "HardwareError", "decode_hardware_error",
+    "HardwareError", "decode_hardware_error", "NamedModel",
     "EEPROM_END", "TABLE_SIZE", "INDIRECT_ADDRESS_BASE", "INDIRECT_DATA_BASE", "INDIRECT_COUNT",
     "TICKS_PER_REV", "CENTER_TICK", "MULTITURN_MAX", "VELOCITY_UNIT", "ACCEL_UNIT", "VELOCITY_UNIT_RPM",
     "ACCEL_UNIT_RPM2", "PWM_MAX",
@@ -379,3 +379,13 @@ def model_name(number: int) -> str:
         names.update({m.model_number: m.name for m in SERVO_MODELS.values()})
         _model_names = names
     return _model_names.get(number, f"model {number}")
+
+
+class NamedModel:
+    """Mixin of records that carry a ``model_number``: ``model`` is its name (:func:`model_name`)."""
+
+    model_number: int
+
+    @property
+    def model(self) -> str:
+        return model_name(self.model_number)

@@ -37,16 +37,17 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-def interrupt_on(*signums: int, only_if_default: bool = False) -> Callable[[], None]:
+def interrupt_on(*signums: int, only_if_default: bool = False) -> Callable[[], bool]:
     """Make each of ``signums`` (default: SIGTERM) raise in the main thread: SIGTERM →
     :class:`Terminated`, SIGINT → :class:`KeyboardInterrupt`.
 
     With ``only_if_default`` a signal that already has a handler (someone else's, or
     this one) is left alone. Returns ``restore()``, which puts back each replaced
-    handler if this one is still installed; a no-op outside the main thread.
+    handler if this one is still installed and returns True — or, outside the main
+    thread, does nothing and returns False (call it again from the main thread).
     """
     if not _main_thread():
-        return lambda: None
+        return lambda: True
     saved: dict[int, Any] = {}
     for sig in signums or (signal.SIGTERM,):
         try:
@@ -58,9 +59,9 @@ def interrupt_on(*signums: int, only_if_default: bool = False) -> Callable[[], N
         except (ValueError, OSError):
             pass
 
-    def restore() -> None:
+    def restore() -> bool:
         if not _main_thread():
-            return
+            return False
         for sig, old in saved.items():
             try:
                 if signal.getsignal(sig) is _raise_interrupt:
@@ -68,6 +69,7 @@ def interrupt_on(*signums: int, only_if_default: bool = False) -> Callable[[], N
             except (ValueError, OSError):
                 pass
         saved.clear()
+        return True
 
     return restore
 

@@ -67,7 +67,7 @@ from ..control_table import (BUS_WATCHDOG, CENTER_TICK, DRIVE_MODE, FAST_READ_MI
                              GOAL_POSITION, HARDWARE_ERROR_STATUS, MAX_POSITION_LIMIT, MIN_POSITION_LIMIT,
                              OPERATING_MODE, PRESENT_POSITION, PRESENT_VELOCITY, RETURN_DELAY_TIME,
                              RETURN_DELAY_UNIT, TICKS_PER_REV, TORQUE_ENABLE, WATCHDOG_MIN_FIRMWARE,
-                             WATCHDOG_UNIT, Item, decode_hardware_error, model_name)
+                             WATCHDOG_UNIT, Item, NamedModel, decode_hardware_error, model_name)
 from ..errors import BusError, BusTimeoutError, ConfigError, InputError, LimitError, ProtocolError, ServoFault
 from .port import DynamixelPort, GroupReader, check_status
 
@@ -97,31 +97,30 @@ def _opt_bool(options: dict[str, Any], key: str, default: bool) -> bool:
 
 
 @dataclass(frozen=True)
-class ServoInfo:
-    """What start-up learnt about one servo."""
+class ServoInfo(NamedModel):
+    """What start-up learnt about one servo (``model``: its name)."""
 
     id: int
     joint: str
     model_number: int
     firmware: int
 
-    @property
-    def model(self) -> str:
-        return model_name(self.model_number)
 
-
-#: Open buses: closed at interpreter exit; SIGTERM raises while there is one.
+#: Open buses: closed at interpreter exit; while there is one, SIGTERM raises KeyboardInterrupt.
 _OPEN_BUSES: "weakref.WeakSet[DynamixelBus]" = weakref.WeakSet()
-_restore_sigterm: list[Callable[[], None]] = []   # signals.interrupt_on's restore() while a bus is open
+_restore_sigterm: Callable[[], bool] | None = None    # from signals.interrupt_on, while a bus is open
 
 
 @atexit.register
 def _close_all() -> None:
-    for bus in list(_OPEN_BUSES):
-        try:
-            bus.close()
-        except Exception:  # noqa: BLE001 - best effort at exit
-            pass
+    """At interpreter exit: torque off and close every open bus; a Ctrl-C or SIGTERM that comes
+    meanwhile is held until all of them are closed (then handled), not let out of the first."""
+    with signals.DeferSignals():
+        for bus in list(_OPEN_BUSES):
+            try:
+                bus.close()
+            except Exception:  # noqa: BLE001 - best effort at exit
+                pass
 
 
 class DynamixelBus(ServoBus):
@@ -194,9 +193,10 @@ class DynamixelBus(ServoBus):
         except BaseException:
             self.port.close()
             raise
+        global _restore_sigterm
         _OPEN_BUSES.add(self)
-        if not _restore_sigterm:        # SIGTERM → KeyboardInterrupt while a bus is open
-            _restore_sigterm.append(signals.interrupt_on(only_if_default=True))
+        if _restore_sigterm is None:    # SIGTERM → KeyboardInterrupt (unless someone handles it)
+            _restore_sigterm = signals.interrupt_on(only_if_default=True)
 
     def _startup(self) -> None:
         port = self.port
@@ -280,13 +280,14 @@ class DynamixelBus(ServoBus):
             self.port.write_item(info.id, BUS_WATCHDOG, units)
 
     def _close(self) -> None:
+        global _restore_sigterm
         _OPEN_BUSES.discard(self)
         try:
             with signals.DeferSignals():
                 self._close_port()
         finally:
-            if not _OPEN_BUSES and _restore_sigterm:
-                _restore_sigterm.pop()()
+            if not _OPEN_BUSES and _restore_sigterm is not None and _restore_sigterm():
+                _restore_sigterm = None
 
     def _close_port(self) -> None:
         try:

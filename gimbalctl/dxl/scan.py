@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Iterable, Sequence
 
 from .. import protocol2 as p2
-from ..control_table import model_name
+from ..control_table import NamedModel
 from ..errors import InputError
 from .port import DynamixelPort, StatusReader
 
@@ -36,17 +36,13 @@ def parse_ids(spec: str) -> list[int]:
 
 
 @dataclass(frozen=True)
-class Found:
-    """A servo found by :func:`scan`."""
+class Found(NamedModel):
+    """A servo found by :func:`scan` (``model``: its name)."""
 
     baud: int
     id: int
     model_number: int
     firmware: int
-
-    @property
-    def model(self) -> str:
-        return model_name(self.model_number)
 
 
 def scan(port: str, bauds: Iterable[int], ids: Sequence[int] | None = None, *,
