@@ -9,6 +9,15 @@ import pytest
 from gimbalctl.signals import DeferSignals, Terminated, interrupt_on
 
 
+@pytest.fixture(autouse=True)
+def _deliverable_sigint():
+    """Python's own Ctrl-C handler for each test, whatever the suite was started with (a background
+    job of a non-interactive shell starts with SIGINT ignored); put back afterwards."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
 def _kill(sig: int) -> None:
     """``sig`` to this process's main thread: its Python handler runs before this returns."""
     signal.pthread_kill(threading.main_thread().ident, sig)
