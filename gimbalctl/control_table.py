@@ -113,7 +113,7 @@ def span(*items: Item) -> tuple[int, int]:
 
 
 # --------------------------------------------------------------------------- the X-series layout
-# (defaults and ranges of the reference model XM430-W350; ServoModel.table has a model's own)
+# (defaults and ranges of the reference model XM430-W350; a ServoModel's items are its own)
 
 I = Item
 # EEPROM
@@ -176,7 +176,7 @@ INDIRECT_DATA = tuple(I(INDIRECT_DATA_BASE + n, 1, f"Indirect Data {n + 1}", "RW
                       for n in range(INDIRECT_COUNT))
 del I
 
-#: Every item of the layout, by address.
+#: Every item of the layout, by address (the constants above, then the indirect items).
 LAYOUT: tuple[Item, ...] = tuple(sorted(
     (v for k, v in globals().items() if k.isupper() and isinstance(v, Item)),
     key=lambda it: it.address)) + INDIRECT_ADDRESSES + INDIRECT_DATA
