@@ -101,7 +101,7 @@ def bench_latency(repeat: int) -> None:
         ("gimbalctl solve_quat near lock (δ = 1e-4)", lambda: g.solve_quat(qn, prev), num),
         ("gimbalctl solve(R, previous) (validated)", lambda: g.solve(Rm, prev), num // 4),
         ("gimbalctl solve(R, previous, validate=False)", lambda: g.solve(Rm, prev, validate=False), num // 4),
-        ("gimbalctl so3.quat_to_euler_scalar (stateless)", lambda: so3.quat_to_euler_scalar(q, "ZYX"), num),
+        ("gimbalctl so3.scalar.quat_to_euler (stateless)", lambda: so3.scalar.quat_to_euler(q, "ZYX"), num),
         ("scipy rot.as_euler (existing object)", lambda: rot.as_euler("ZYX"), num // 4),
         ("scipy from_quat(q).as_euler", lambda: Rotation.from_quat(q, scalar_first=True).as_euler("ZYX"),
          num // 4),

@@ -123,7 +123,7 @@ def emulator_rate(seconds: float = 5.0, rate: float = 1000.0) -> dict[str, float
             duration = seconds
 
             def target(self, t):
-                return so3.euler_to_quat_scalar((0.3 * math.sin(2 * math.pi * 0.5 * t), 0.0, 0.0), "ZYX")
+                return so3.scalar.euler_to_quat((0.3 * math.sin(2 * math.pi * 0.5 * t), 0.0, 0.0), "ZYX")
 
         g = Gimbal.from_config(CFG)
         with open_bus(f"dxl://{port}", CFG) as bus:
@@ -157,7 +157,7 @@ def tracking(rate: float = 200.0) -> list[tuple[str, float, float, float, float]
             def target(self, t, axis=axis):
                 a = [0.0, 0.0, 0.0]
                 a[axis] = math.radians(30) * math.sin(2 * math.pi * t)
-                return so3.euler_to_quat_scalar(tuple(a), "ZYX")
+                return so3.scalar.euler_to_quat(tuple(a), "ZYX")
 
         r = {}
         for lead in ("off", "auto"):

@@ -17,7 +17,7 @@ hits both. What each scipy side does is written next to it:
 
 Targets of issue 2 checked at the end:
 * vectorized Euler decomposition ≥ 1.0× scipy ``as_euler`` throughput;
-* ``quat_to_euler_scalar`` ≤ 1/3 of the time of ``Rotation.from_quat(q).as_euler(seq)``.
+* ``scalar.quat_to_euler`` ≤ 1/3 of the time of ``Rotation.from_quat(q).as_euler(seq)``.
 """
 from __future__ import annotations
 
@@ -183,21 +183,21 @@ def main(argv: list[str] | None = None) -> int:
     tq2 = tuple(q21.tolist())
     L = Table()
     for s in seqs:
-        res[f"sc_{s}"] = L.latency(f"quat_to_euler_scalar(q, {s!r})", f"arrays: from_quat(q).as_euler({s!r})",
-                                   lambda s=s: so3.quat_to_euler_scalar(tq, s),
+        res[f"sc_{s}"] = L.latency(f"scalar.quat_to_euler(q, {s!r})", f"arrays: from_quat(q).as_euler({s!r})",
+                                   lambda s=s: so3.scalar.quat_to_euler(tq, s),
                                    lambda s=s: Rotation.from_quat(q1, **sf).as_euler(s), rep)
-    L.latency("quat_to_euler_scalar(q, 'ZYX')", "obj: r.as_euler('ZYX')",
-              lambda: so3.quat_to_euler_scalar(tq, "ZYX"), lambda: r1.as_euler("ZYX"), rep)
-    L.latency("matrix_to_euler_scalar(R, 'ZYX')", "arrays: from_matrix(R).as_euler('ZYX')",
-              lambda: so3.matrix_to_euler_scalar(tR, "ZYX"), lambda: Rotation.from_matrix(R1).as_euler("ZYX"), rep)
-    L.latency("quat_to_matrix_scalar(q)", "arrays: from_quat(q).as_matrix()",
-              lambda: so3.quat_to_matrix_scalar(tq), lambda: Rotation.from_quat(q1, **sf).as_matrix(), rep)
-    L.latency("matrix_to_quat_scalar(R)", "arrays: from_matrix(R).as_quat()",
-              lambda: so3.matrix_to_quat_scalar(tR), lambda: Rotation.from_matrix(R1).as_quat(**sf), rep)
-    L.latency("euler_to_quat_scalar(a, 'ZYX')", "arrays: from_euler('ZYX', a).as_quat()",
-              lambda: so3.euler_to_quat_scalar(ta, "ZYX"), lambda: Rotation.from_euler("ZYX", a1).as_quat(**sf), rep)
-    L.latency("quat_multiply_scalar(a, b)", "obj: ra * rb",
-              lambda: so3.quat_multiply_scalar(tq, tq2), lambda: r1 * r21, rep)
+    L.latency("scalar.quat_to_euler(q, 'ZYX')", "obj: r.as_euler('ZYX')",
+              lambda: so3.scalar.quat_to_euler(tq, "ZYX"), lambda: r1.as_euler("ZYX"), rep)
+    L.latency("scalar.matrix_to_euler(R, 'ZYX')", "arrays: from_matrix(R).as_euler('ZYX')",
+              lambda: so3.scalar.matrix_to_euler(tR, "ZYX"), lambda: Rotation.from_matrix(R1).as_euler("ZYX"), rep)
+    L.latency("scalar.quat_to_matrix(q)", "arrays: from_quat(q).as_matrix()",
+              lambda: so3.scalar.quat_to_matrix(tq), lambda: Rotation.from_quat(q1, **sf).as_matrix(), rep)
+    L.latency("scalar.matrix_to_quat(R)", "arrays: from_matrix(R).as_quat()",
+              lambda: so3.scalar.matrix_to_quat(tR), lambda: Rotation.from_matrix(R1).as_quat(**sf), rep)
+    L.latency("scalar.euler_to_quat(a, 'ZYX')", "arrays: from_euler('ZYX', a).as_quat()",
+              lambda: so3.scalar.euler_to_quat(ta, "ZYX"), lambda: Rotation.from_euler("ZYX", a1).as_quat(**sf), rep)
+    L.latency("scalar.quat_multiply(a, b)", "obj: ra * rb",
+              lambda: so3.scalar.quat_multiply(tq, tq2), lambda: r1 * r21, rep)
     L.latency("quat_to_euler(q, 'ZYX')  [array fn]", "obj: r.as_euler('ZYX')",
               lambda: so3.quat_to_euler(q1, "ZYX"), lambda: r1.as_euler("ZYX"), rep)
     L.latency("matrix_to_euler(R, 'ZYX')  [array fn]", "arrays: from_matrix(R).as_euler('ZYX')",
@@ -228,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
         frac = 1.0 / res[f"sc_{s}"]
         good = frac <= 1 / 3
         ok &= good
-        print(f"  scalar quat_to_euler_scalar vs from_quat(q).as_euler({s!r}):   "
+        print(f"  scalar.quat_to_euler vs from_quat(q).as_euler({s!r}):   "
               f"{frac:5.3f} of scipy's time (target ≤ 0.333)  {'met' if good else 'MISSED'}")
     print(f"\ntotal benchmark time {time.perf_counter() - t_start:.1f} s")
     return 0 if ok else 1

@@ -39,6 +39,7 @@ from .bus import Clock, ServoBus, ServoState
 from .config import GimbalConfig, SERVO_MODELS
 from .errors import (BusError, BusTimeoutError, GimbalError, LimitError, ProtocolError, ServoFault,
                      decode_hardware_error)
+from .so3 import _kernels as _k
 from .telemetry import Recorder
 
 __all__ = ["Controller", "RunResult", "Source", "JointMove", "min_jerk_duration", "servo_lag_time",
@@ -66,13 +67,7 @@ class _Terminate(KeyboardInterrupt):
 def quat_angle_scalar(a: Quat, b: Quat) -> float:
     """Angle (rad) between two unit quaternions, sign-agnostic, accurate for small angles."""
     aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    # d = conj(a) ⊗ b
-    dw = aw * bw + ax * bx + ay * by + az * bz
-    dx = aw * bx - ax * bw - ay * bz + az * by
-    dy = aw * by + ax * bz - ay * bw - az * bx
-    dz = aw * bz - ax * by + ay * bx - az * bw
-    return 2.0 * math.atan2(math.sqrt(dx * dx + dy * dy + dz * dz), abs(dw))
+    return _k.quat_angle(*_k.hamilton((aw, -ax, -ay, -az), b))   # angle of conj(a) ⊗ b
 
 
 def servo_lag_time(servo: str, p_gain: int | None = None) -> float:

@@ -74,7 +74,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import InputError, LimitError, TrajectoryError
-from .so3 import hamilton
+from .so3 import _kernels as _K
 
 __all__ = [
     "slerp", "Spline", "point_to_point", "PointToPoint", "quat_log", "quat_exp",
@@ -90,6 +90,7 @@ _NORM_TOL = 1e-3          # keyframe quaternion norms within this of 1 are norma
 _FULL_TURN_TOL = 1e-6     # "follow" steps this close to 2π have no axis
 _SERIES = 0.2             # below this angle (rad) the Jacobian coefficients use series
 _CHUNK = 1 << 15          # samples per vectorised chunk (keeps temporaries in cache)
+_exp, _hamilton = _K.exp_coeffs, _K.hamilton
 
 
 # --------------------------------------------------------------------------- helpers
@@ -128,10 +129,6 @@ def _dpoly(G: list, c: int, x: Array, m: int, scale: Array) -> Array:
     return v
 
 
-def _conj(q: Array) -> Array:
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
-
-
 def _cross(a: Array, b: Array) -> Array:
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
@@ -146,9 +143,9 @@ def _dot(a: Array, b: Array) -> Array:
 
 def _rotate(q: Array, v: Array) -> Array:
     """``R(q)·v`` for unit quaternions (..., 4) and vectors (..., 3)."""
-    u = q[..., 1:]
-    t = 2.0 * _cross(u, v)
-    return v + q[..., 0:1] * t + _cross(u, t)
+    out = np.empty(np.broadcast_shapes(q.shape[:-1], v.shape[:-1]) + (3,))
+    out[..., 0], out[..., 1], out[..., 2] = _K.rotate(np.moveaxis(q, -1, 0), np.moveaxis(v, -1, 0))
+    return out
 
 
 def quat_exp(r: ArrayLike) -> Array:
@@ -158,15 +155,12 @@ def quat_exp(r: ArrayLike) -> Array:
     for ``|r| > π`` the result has ``w < 0``, which keeps winding information.
     """
     v = np.asarray(r, dtype=np.float64)
-    th2 = _dot(v, v)
-    th = np.sqrt(th2)
-    small = th < 1e-3
-    k = np.where(small, 0.5 - th2 / 48.0 + th2 * th2 / 3840.0,
-                 np.sin(0.5 * th) / np.where(small, 1.0, th))
-    out = np.empty(v.shape[:-1] + (4,))
-    out[..., 0] = np.cos(0.5 * th)
-    out[..., 1:] = v * k[..., None]
-    return out
+    flat = v.reshape(-1, 3)
+    w, k = _K.exp_coeffs_block(_dot(flat, flat))
+    out = np.empty((flat.shape[0], 4))
+    out[:, 0] = w
+    np.multiply(flat, k[:, None], out=out[:, 1:])
+    return out.reshape(v.shape[:-1] + (4,))
 
 
 def quat_log(q: ArrayLike, winding: Winding = "short") -> Array:
@@ -180,22 +174,17 @@ def quat_log(q: ArrayLike, winding: Winding = "short") -> Array:
     u = np.asarray(q, dtype=np.float64)
     if winding == "short":
         u = u * np.where(u[..., 0] < 0, -1.0, 1.0)[..., None]
-    w = u[..., 0]
-    v = u[..., 1:]
-    s = np.sqrt(_dot(v, v))
-    small = (s < 1e-3) & (w > 0)
-    ws = np.where(small, w, 1.0)
-    x2 = (s / ws) ** 2
-    series = (2.0 / ws) * (1 - x2 / 3 + x2 * x2 / 5 - x2 * x2 * x2 / 7)
-    k = np.where(small, series, 2.0 * np.arctan2(s, w) / np.where(small | (s == 0), 1.0, s))
-    return v * k[..., None]
+    flat = u.reshape(-1, 4)
+    v = flat[:, 1:]
+    k = _K.log_coeff_block(flat[:, 0], np.sqrt(_dot(v, v)))
+    return (v * k[:, None]).reshape(u.shape[:-1] + (3,))
 
 
 def relative_rotvec(q0: ArrayLike, q1: ArrayLike, winding: Winding = "short") -> Array:
     """Step ``r = log(q0⁻¹ q1)`` (rad, in the frame of ``q0``) under the winding policy."""
     a = _as_quats(q0, "q0")
     b = _as_quats(q1, "q1")
-    return quat_log(hamilton(_conj(a), b), winding)
+    return quat_log(_K.hamilton_rows(_K.conj_rows(a), b), winding)
 
 
 def _check_winding(winding: str) -> None:
@@ -306,11 +295,11 @@ def slerp(q0: ArrayLike, q1: ArrayLike, s: ArrayLike) -> Array:
     b = _as_quats(q1, "q1")
     if a.ndim != 1 or b.ndim != 1:
         raise InputError("slerp: q0 and q1 must each be one quaternion (w, x, y, z)")
-    r = quat_log(hamilton(_conj(a), b))
+    r = quat_log(_K.hamilton_rows(_K.conj_rows(a), b))
     ss = np.asarray(s, dtype=np.float64)
     if not np.isfinite(ss).all():
         raise InputError("slerp: s contains NaN or infinite values")
-    out = hamilton(a, quat_exp(ss[..., None] * r))
+    out = _K.hamilton_rows(a, quat_exp(ss[..., None] * r))
     return out
 
 
@@ -412,7 +401,7 @@ class Spline:
     # ---------------------------------------------------------------- construction
 
     def _steps(self, qa: Array, qb: Array) -> Array:
-        r = quat_log(hamilton(_conj(qa), qb), self.winding)
+        r = quat_log(_K.hamilton_rows(_K.conj_rows(qa), qb), self.winding)
         if self.winding == "follow" and len(r):
             ang = np.sqrt(_dot(r, r))
             bad = ang > 2 * math.pi - _FULL_TURN_TOL
@@ -599,18 +588,10 @@ class Spline:
                 p.append(v)
             px, py, pz = p
             dst = out[lo:lo + len(ts)]
-            if what == 0:
-                th = np.sqrt(px * px + py * py + pz * pz)
-                half = 0.5 * th
-                w = np.cos(half)
-                sn = np.sin(half)
-                th[th == 0.0] = 1.0
-                sn /= th
-                ex, ey, ez = px * sn, py * sn, pz * sn
-                dst[:, 0] = qw * w - qx * ex - qy * ey - qz * ez
-                dst[:, 1] = qw * ex + qx * w + qy * ez - qz * ey
-                dst[:, 2] = qw * ey - qx * ez + qy * w + qz * ex
-                dst[:, 3] = qw * ez + qx * ey - qy * ex + qz * w
+            if what == 0:   # R_k · exp(p)
+                w, k = _K.exp_coeffs_block(px * px + py * py + pz * pz)
+                dst[:, 0], dst[:, 1], dst[:, 2], dst[:, 3] = _K.hamilton(
+                    (qw, qx, qy, qz), (w, px * k, py * k, pz * k))
                 # exactly the end keyframe at and beyond the end
                 dst[ts >= t_end] = self._q.a[-1]
                 continue
@@ -639,11 +620,8 @@ class Spline:
                 vx = ax_ + a * fx + b * ffx + A2 * cx + B2 * ccx + b * gx
                 vy = ay_ + a * fy + b * ffy + A2 * cy + B2 * ccy + b * gy
                 vz = az_ + a * fz + b * ffz + A2 * cz + B2 * ccz + b * gz
-            # rotate into the base frame by the segment's start keyframe: v + w·t + u×t, t = 2u×v
-            tx, ty, tz = 2 * (qy * vz - qz * vy), 2 * (qz * vx - qx * vz), 2 * (qx * vy - qy * vx)
-            dst[:, 0] = vx + qw * tx + (qy * tz - qz * ty)
-            dst[:, 1] = vy + qw * ty + (qz * tx - qx * tz)
-            dst[:, 2] = vz + qw * tz + (qx * ty - qy * tx)
+            # rotate into the base frame by the segment's start keyframe
+            dst[:, 0], dst[:, 1], dst[:, 2] = _K.rotate((qw, qx, qy, qz), (vx, vy, vz))
             dst[(ts < t_start) | (ts > t_end)] = 0.0
             end = ts == t_end
             if np.any(end):  # the knot value itself, not the polynomial's rounding of it
@@ -684,19 +662,8 @@ class Spline:
         px = ((((c5x * x + c4x) * x + c3x) * x + c2x) * x + c1x) * x
         py = ((((c5y * x + c4y) * x + c3y) * x + c2y) * x + c1y) * x
         pz = ((((c5z * x + c4z) * x + c3z) * x + c2z) * x + c1z) * x
-        th2 = px * px + py * py + pz * pz
-        if th2 < 1e-6:
-            s = 0.5 - th2 / 48.0 + th2 * th2 / 3840.0
-            w = 1.0 - th2 / 8.0 + th2 * th2 / 384.0
-        else:
-            th = math.sqrt(th2)
-            s = math.sin(0.5 * th) / th
-            w = math.cos(0.5 * th)
-        x, y, z = px * s, py * s, pz * s
-        return (qw * w - qx * x - qy * y - qz * z,
-                qw * x + qx * w + qy * z - qz * y,
-                qw * y - qx * z + qy * w + qz * x,
-                qw * z + qx * y - qy * x + qz * w)
+        w, k = _exp(px * px + py * py + pz * pz)
+        return _hamilton((qw, qx, qy, qz), (w, px * k, py * k, pz * k))  # type: ignore[no-any-return]
 
 
 # --------------------------------------------------------------------------- time laws
@@ -864,7 +831,7 @@ class PointToPoint:
         b = _as_quats(q1, "q1")
         if a.shape != (4,) or b.shape != (4,):
             raise InputError("point_to_point: q0 and q1 must each be one quaternion (w, x, y, z)")
-        r = quat_log(hamilton(_conj(a), b))
+        r = quat_log(_K.hamilton_rows(_K.conj_rows(a), b))
         angle = float(np.sqrt(_dot(r, r)))
         self.q0: Array = a
         self.q1: Array = b
@@ -890,7 +857,7 @@ class PointToPoint:
         """Quaternions ``t.shape + (4,)`` (w, x, y, z) at times ``t`` (s)."""
         tt = np.asarray(t, dtype=np.float64)
         s, _, _ = self.progress(tt)
-        out = hamilton(self.q0, quat_exp(s[..., None] * self.axis))
+        out = _K.hamilton_rows(self.q0, quat_exp(s[..., None] * self.axis))
         out[tt >= self.duration] = self.q1
         return out
 
@@ -910,14 +877,10 @@ class PointToPoint:
         if t >= self.duration:
             return self._q1t  # type: ignore[return-value]
         s = self._law.s_scalar(t)
-        h = 0.5 * s
-        sn = math.sin(h)
-        w, x, y, z = math.cos(h), self._axt[0] * sn, self._axt[1] * sn, self._axt[2] * sn
-        qw, qx, qy, qz = self._q0t
-        return (qw * w - qx * x - qy * y - qz * z,
-                qw * x + qx * w + qy * z - qz * y,
-                qw * y - qx * z + qy * w + qz * x,
-                qw * z + qx * y - qy * x + qz * w)
+        ax, ay, az = self._axt
+        x, y, z = s * ax, s * ay, s * az
+        w, k = _exp(x * x + y * y + z * z)
+        return _hamilton(self._q0t, (w, x * k, y * k, z * k))  # type: ignore[no-any-return]
 
     def __call__(self, t: ArrayLike) -> Array:
         return self.orientation(t)

@@ -290,7 +290,7 @@ class Gimbal:
             h = 0.5 * self.directions[n] * (q[n] - self.zeros[n])
             e = [math.cos(h), 0.0, 0.0, 0.0]
             e[1 + self.axes[n]] = math.sin(h)
-            out = list(so3.quat_multiply_scalar(tuple(out), tuple(e)))  # type: ignore[arg-type]
+            out = list(so3.scalar.quat_multiply(tuple(out), tuple(e)))  # type: ignore[arg-type]
         if out[0] < 0:
             out = [-x for x in out]
         return tuple(out)  # type: ignore[return-value]
@@ -703,7 +703,7 @@ class Gimbal:
         det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
         if validate and not (err <= tol and det > 0):   # also refuses NaN
             raise InputError(f"R: not a rotation matrix (expected RᵀR = I within {tol:g} and det R = +1)")
-        q = so3.matrix_to_quat_scalar(((a, b, c), (d, e, f), (g, h, i)))
+        q = so3.scalar.matrix_to_quat(((a, b, c), (d, e, f), (g, h, i)))
         if previous is not None and validate:
             p = self._prev_theta(previous)   # validates
             previous = tuple(self.zeros[n] + self.directions[n] * p[n] for n in range(3))

@@ -62,7 +62,7 @@ def parse_euler(text: str, degrees: bool = False) -> Quat:
     a = _numbers(rest, 3, "--euler")
     if degrees:
         a = [math.radians(x) for x in a]
-    return tuple(float(x) for x in so3.euler_to_quat_scalar((a[0], a[1], a[2]), seq))  # type: ignore[return-value]
+    return tuple(float(x) for x in so3.scalar.euler_to_quat((a[0], a[1], a[2]), seq))  # type: ignore[return-value]
 
 
 def parse_vector(text: str, what: str = "--look-at") -> tuple[float, float, float]:
@@ -81,7 +81,7 @@ def look_at(direction: Sequence[float], current: Quat | None = None) -> Quat:
     y = (-x[1], x[0], 0.0)
     ny = math.hypot(y[0], y[1])
     if ny < 1e-6:
-        R = so3.quat_to_matrix_scalar(current or (1.0, 0.0, 0.0, 0.0))
+        R = so3.scalar.quat_to_matrix(current or (1.0, 0.0, 0.0, 0.0))
         yc = (R[0][1], R[1][1], R[2][1])
         d = sum(a * b for a, b in zip(yc, x))
         y = tuple(a - d * b for a, b in zip(yc, x))  # type: ignore[assignment]
@@ -91,7 +91,7 @@ def look_at(direction: Sequence[float], current: Quat | None = None) -> Quat:
     y = (y[0] / ny, y[1] / ny, y[2] / ny)
     z = (x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0])
     R = ((x[0], y[0], z[0]), (x[1], y[1], z[1]), (x[2], y[2], z[2]))
-    return so3.matrix_to_quat_scalar(R)
+    return so3.scalar.matrix_to_quat(R)
 
 
 def parse_json_target(line: str, current: Quat | None = None) -> Quat:
@@ -127,4 +127,4 @@ def parse_json_target(line: str, current: Quat | None = None) -> Quat:
     if not isinstance(deg, bool):
         raise InputError("\"degrees\" must be true or false")
     a = [math.radians(x) for x in v] if deg else [float(x) for x in v]
-    return so3.euler_to_quat_scalar((a[0], a[1], a[2]), seq)
+    return so3.scalar.euler_to_quat((a[0], a[1], a[2]), seq)

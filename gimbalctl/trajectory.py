@@ -110,7 +110,7 @@ def euler_to_quat_continuous(angles: ArrayLike, seq: str) -> Array:
 def _nearest_euler(prev: tuple[float, float, float] | None, q: Sequence[float], seq: str,
                    proper: bool) -> tuple[float, float, float]:
     """The Euler triple of ``q`` nearest ``prev`` (both branches, 2π shifts, lock split)."""
-    a, b, c = so3.quat_to_euler_scalar(tuple(float(x) for x in q), seq)  # type: ignore[arg-type]
+    a, b, c = so3.scalar.quat_to_euler(tuple(float(x) for x in q), seq)  # type: ignore[arg-type]
     if prev is None:
         return (a, b, c)
     pi, two_pi = math.pi, 2.0 * math.pi
@@ -121,7 +121,7 @@ def _nearest_euler(prev: tuple[float, float, float] | None, q: Sequence[float], 
         qn = tuple(float(x) for x in q)
         for sgn in (1.0, -1.0):
             trial = (prev[0], b, c + sgn * (prev[0] - a))
-            qt = so3.euler_to_quat_scalar(trial, seq)
+            qt = so3.scalar.euler_to_quat(trial, seq)
             dot = abs(qt[0] * qn[0] + qt[1] * qn[1] + qt[2] * qn[2] + qt[3] * qn[3])
             if dot > 1.0 - 1e-15:
                 cands.insert(0, trial)

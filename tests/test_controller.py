@@ -37,7 +37,7 @@ class Sine:
     def target(self, t):
         a = [0.0, 0.0, 0.0]
         a[self.axis] = self.amp * math.sin(self.w * t)
-        return so3.euler_to_quat_scalar(tuple(a), "ZYX")
+        return so3.scalar.euler_to_quat(tuple(a), "ZYX")
 
 
 class Hook:
@@ -101,7 +101,7 @@ def test_lead_cuts_the_servo_lag(cfg, gimbal, axis):
 def test_smooth_start_from_a_distant_pose(cfg, gimbal):
     """The first target is far from the present pose: the start move is smooth and within the limits."""
     src = Sine(0, duration=0.5, amp_deg=0.0)
-    far = so3.euler_to_quat_scalar((math.radians(120), math.radians(60), 0.0), "ZYX")
+    far = so3.scalar.euler_to_quat((math.radians(120), math.radians(60), 0.0), "ZYX")
     src.target = lambda t: far
     with open_bus("sim://", cfg) as bus:
         ctl = Controller(bus, gimbal)
@@ -166,7 +166,7 @@ def test_exception_in_source_switches_torque_off(cfg, gimbal):
 
 
 def test_unreachable_target_mid_run_never_commands_it(cfg, gimbal):
-    bad = so3.euler_to_quat_scalar((0.0, math.radians(-80), 0.0), "ZYX")     # pitch limit is −45°
+    bad = so3.scalar.euler_to_quat((0.0, math.radians(-80), 0.0), "ZYX")     # pitch limit is −45°
     sent = []
 
     class Src(Sine):
@@ -195,7 +195,7 @@ def test_goals_never_leave_limits_with_lead_near_a_limit(gimbal):
 
         def target(self, t):     # yaw ramps to its 170° limit at full speed, then holds
             y = min(math.radians(100) * t, math.radians(170))
-            return so3.euler_to_quat_scalar((y, 0.0, 0.0), "ZXY")
+            return so3.scalar.euler_to_quat((y, 0.0, 0.0), "ZXY")
 
     with open_bus("sim://", cfg) as bus:
         orig = bus.write_goals
@@ -225,7 +225,7 @@ def test_joint_follower_stays_within_limits_and_brakes(cfg):
 
 def test_track_follows_stale_targets_to_a_stop(cfg, gimbal):
     live = LiveTarget()
-    goal = so3.euler_to_quat_scalar((math.radians(40), math.radians(20), 0.0), "ZYX")
+    goal = so3.scalar.euler_to_quat((math.radians(40), math.radians(20), 0.0), "ZYX")
     live.set(goal)
     with open_bus("sim://", cfg) as bus:
         ctl = Controller(bus, gimbal, ControllerOptions(settle_s=0.2))
@@ -239,7 +239,7 @@ def test_track_follows_stale_targets_to_a_stop(cfg, gimbal):
 def test_track_stale_target_stops_where_it_is(cfg, gimbal):
     """A target older than the timeout is not followed: the gimbal stays at rest where it is."""
     live = LiveTarget()
-    live.set(so3.euler_to_quat_scalar((math.radians(40), 0.0, 0.0), "ZYX"))
+    live.set(so3.scalar.euler_to_quat((math.radians(40), 0.0, 0.0), "ZYX"))
     live.close()
     with open_bus("sim://", cfg) as bus:
         ctl = Controller(bus, gimbal, ControllerOptions(settle_s=0))
@@ -253,10 +253,10 @@ def test_live_target_accept_refuses_without_displacing(gimbal):
     from gimbalctl.errors import UnreachableError
 
     live = LiveTarget(accept=gimbal.solve_quat)
-    good = so3.euler_to_quat_scalar((math.radians(10), 0.0, 0.0), "ZYX")
+    good = so3.scalar.euler_to_quat((math.radians(10), 0.0, 0.0), "ZYX")
     live.set(good)
     with pytest.raises(UnreachableError):
-        live.set(so3.euler_to_quat_scalar((0.0, 0.0, math.radians(150)), "ZYX"))
+        live.set(so3.scalar.euler_to_quat((0.0, 0.0, math.radians(150)), "ZYX"))
     assert live.get()[0] == good and live.received == 1
 
 

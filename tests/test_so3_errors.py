@@ -34,9 +34,9 @@ QUAT_FUNCS = [
     lambda q: so3.quat_distance(q, [1, 0, 0, 0]),
 ]
 SCALAR_QUAT_FUNCS = [
-    so3.quat_to_matrix_scalar,
-    lambda q: so3.quat_to_euler_scalar(q, "ZYX"),
-    lambda q: so3.quat_to_euler_scalar(q, "XYX"),
+    so3.scalar.quat_to_matrix,
+    lambda q: so3.scalar.quat_to_euler(q, "ZYX"),
+    lambda q: so3.scalar.quat_to_euler(q, "XYX"),
 ]
 
 
@@ -108,9 +108,9 @@ def test_huge_but_finite_quaternion_is_fine() -> None:
     expected = so3.quat_to_matrix([1.0, 1.0, 0.0, 0.0])
     assert np.allclose(so3.quat_to_matrix(q), expected, atol=1e-15)
     assert np.allclose(so3.quat_to_matrix(np.tile(q, (3, 1))), expected, atol=1e-15)
-    assert np.allclose(so3.quat_to_matrix_scalar(q.tolist()), expected, atol=1e-15)
+    assert np.allclose(so3.scalar.quat_to_matrix(q.tolist()), expected, atol=1e-15)
     assert np.allclose(so3.quat_normalize(q), [math.sqrt(0.5), math.sqrt(0.5), 0, 0])
-    assert np.allclose(so3.quat_to_euler_scalar(q.tolist(), "xyz"), [math.pi / 2, 0, 0])
+    assert np.allclose(so3.scalar.quat_to_euler(q.tolist(), "xyz"), [math.pi / 2, 0, 0])
     for seq in ("xyz", "ZYZ"):
         ref = so3.quat_to_euler([1.0, 1.0, 0.0, 0.0], seq)
         assert np.allclose(so3.quat_to_euler(np.tile(q, (3, 1)), seq), ref, atol=1e-15)
@@ -134,8 +134,8 @@ MATRIX_FUNCS = [
     lambda R: so3.apply(R, [1.0, 0.0, 0.0]),
 ]
 SCALAR_MATRIX_FUNCS = [
-    so3.matrix_to_quat_scalar,
-    lambda R: so3.matrix_to_euler_scalar(R, "ZYX"),
+    so3.scalar.matrix_to_quat,
+    lambda R: so3.scalar.matrix_to_euler(R, "ZYX"),
 ]
 
 
@@ -212,7 +212,7 @@ def test_validate_false_skips_the_check() -> None:
     M = rot_z(0.3) * 1.01
     assert np.isfinite(so3.matrix_to_quat(M, validate=False)).all()
     assert np.isfinite(so3.matrix_to_euler(M, "ZYX", validate=False)).all()
-    assert np.isfinite(so3.matrix_to_euler_scalar(M, "ZYX", validate=False)).all()
+    assert np.isfinite(so3.scalar.matrix_to_euler(M, "ZYX", validate=False)).all()
 
 
 def test_is_rotation() -> None:
@@ -244,7 +244,7 @@ def test_bad_vector_for_apply() -> None:
         so3.apply(np.eye(3), [1.0, NAN, 0.0])
 
 
-@pytest.mark.parametrize("f", [so3.euler_to_matrix, so3.euler_to_quat, so3.euler_to_quat_scalar])
+@pytest.mark.parametrize("f", [so3.euler_to_matrix, so3.euler_to_quat, so3.scalar.euler_to_quat])
 def test_bad_angles(f) -> None:
     with raises(r"^angles: contains NaN or infinite"):
         f([0.1, NAN, 0.3], "ZYX")
@@ -265,9 +265,9 @@ SEQ_FUNCS = [
     lambda s: so3.matrix_to_euler(np.eye(3), s),
     lambda s: so3.quat_to_euler([1.0, 0.0, 0.0, 0.0], s),
     lambda s: so3.quat_to_euler(np.tile([1.0, 0, 0, 0], (4, 1)), s),
-    lambda s: so3.quat_to_euler_scalar((1.0, 0.0, 0.0, 0.0), s),
-    lambda s: so3.matrix_to_euler_scalar(np.eye(3), s),
-    lambda s: so3.euler_to_quat_scalar((0.1, 0.2, 0.3), s),
+    lambda s: so3.scalar.quat_to_euler((1.0, 0.0, 0.0, 0.0), s),
+    lambda s: so3.scalar.matrix_to_euler(np.eye(3), s),
+    lambda s: so3.scalar.euler_to_quat((0.1, 0.2, 0.3), s),
 ]
 
 

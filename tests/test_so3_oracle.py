@@ -287,19 +287,19 @@ def test_broadcast_leading_dims(Q: np.ndarray) -> None:
 # --------------------------------------------------------------------------- scalar fast paths
 
 def test_quat_to_matrix_scalar(Q: np.ndarray, M: np.ndarray) -> None:
-    got = np.array([so3.quat_to_matrix_scalar(q) for q in Q.tolist()])
+    got = np.array([so3.scalar.quat_to_matrix(q) for q in Q.tolist()])
     assert np.abs(got - M).max() <= TOL
 
 
 def test_matrix_to_quat_scalar(Q: np.ndarray, M: np.ndarray) -> None:
-    got = np.array([so3.matrix_to_quat_scalar(m) for m in M.tolist()])
+    got = np.array([so3.scalar.matrix_to_quat(m) for m in M.tolist()])
     assert (got[:, 0] >= 0).all()
     assert_quat_close(got, Q)
     assert np.abs(got - so3.matrix_to_quat(M)).max() <= 1e-15 * 4
 
 
 def test_quat_multiply_scalar(Q: np.ndarray, Q2: np.ndarray) -> None:
-    got = np.array([so3.quat_multiply_scalar(a, b) for a, b in zip(Q.tolist(), Q2.tolist())])
+    got = np.array([so3.scalar.quat_multiply(a, b) for a, b in zip(Q.tolist(), Q2.tolist())])
     assert_quat_close(got, (sp(Q) * sp(Q2)).as_quat(scalar_first=True))
 
 
@@ -308,15 +308,15 @@ def test_euler_scalar(Q: np.ndarray, M: np.ndarray, seq: str) -> None:
     ql, ml = Q.tolist(), M.tolist()
     ref = _scipy_euler(sp(Q), seq)
     far = lock_distance(ref, seq) > 1e-6
-    from_q = np.array([so3.quat_to_euler_scalar(q, seq) for q in ql])
-    from_m = np.array([so3.matrix_to_euler_scalar(m, seq) for m in ml])
+    from_q = np.array([so3.scalar.quat_to_euler(q, seq) for q in ql])
+    from_m = np.array([so3.scalar.matrix_to_euler(m, seq) for m in ml])
     for got in (from_q, from_m):
         assert angle_diff(got[far], ref[far]).max() <= TOL
         assert np.abs(Rotation.from_euler(seq, got).as_matrix() - M).max() <= TOL
     # the scalar path is the vector path, number for number
     assert np.abs(from_q - so3.quat_to_euler(Q, seq)).max() <= 1e-15
     a = random_angles(N, seq, 12)
-    back = np.array([so3.euler_to_quat_scalar(x, seq) for x in a.tolist()])
+    back = np.array([so3.scalar.euler_to_quat(x, seq) for x in a.tolist()])
     assert (back[:, 0] >= 0).all()
     assert_quat_close(back, Rotation.from_euler(seq, a).as_quat(scalar_first=True))
 

@@ -45,7 +45,7 @@ def close_up_to_sign(a: np.ndarray, b: np.ndarray, tol: float = TOL) -> bool:
 def test_quat_to_matrix_is_rotation(q: np.ndarray) -> None:
     R = so3.quat_to_matrix(q)
     assert_rotation(R)
-    assert_rotation(np.array(so3.quat_to_matrix_scalar(tuple(q.tolist()))))
+    assert_rotation(np.array(so3.scalar.quat_to_matrix(tuple(q.tolist()))))
     assert so3.is_rotation(R)
 
 
@@ -64,7 +64,7 @@ def test_matrix_quat_round_trip(q: np.ndarray) -> None:
     assert back[0] >= 0
     assert abs(np.linalg.norm(back) - 1) <= 1e-15
     assert close_up_to_sign(back, u)
-    assert close_up_to_sign(np.array(so3.matrix_to_quat_scalar(so3.quat_to_matrix_scalar(tuple(q)))), u)
+    assert close_up_to_sign(np.array(so3.scalar.matrix_to_quat(so3.scalar.quat_to_matrix(tuple(q)))), u)
 
 
 @SETTINGS
@@ -99,8 +99,8 @@ def test_euler_round_trip_from_orientation(q: np.ndarray, seq: str) -> None:
     assert so3.geodesic_distance(R, so3.euler_to_matrix(e, seq)) <= TOL
     eq = so3.quat_to_euler(q, seq)
     assert so3.quat_distance(q, so3.euler_to_quat(eq, seq)) <= TOL
-    es = so3.quat_to_euler_scalar(tuple(q.tolist()), seq)
-    assert so3.quat_distance(q, so3.euler_to_quat_scalar(es, seq)) <= TOL
+    es = so3.scalar.quat_to_euler(tuple(q.tolist()), seq)
+    assert so3.quat_distance(q, so3.scalar.euler_to_quat(es, seq)) <= TOL
     assert np.abs(np.array(es) - eq).max() <= 1e-15
 
 
@@ -112,7 +112,7 @@ def test_euler_round_trip_from_angles(a0: float, a1: float, a2: float, seq: str)
     assert_rotation(R)
     assert np.abs(R - Rotation.from_euler(seq, a).as_matrix()).max() <= TOL
     assert np.abs(so3.quat_to_matrix(so3.euler_to_quat(a, seq)) - R).max() <= TOL
-    assert close_up_to_sign(np.array(so3.euler_to_quat_scalar(tuple(a), seq)), so3.euler_to_quat(a, seq))
+    assert close_up_to_sign(np.array(so3.scalar.euler_to_quat(tuple(a), seq)), so3.euler_to_quat(a, seq))
     e = so3.matrix_to_euler(R, seq)
     assert so3.geodesic_distance(R, so3.euler_to_matrix(e, seq)) <= TOL
 

@@ -74,11 +74,11 @@ def test_roundtrip_near_lock(seq: str) -> None:
             assert err_q.max() <= TOL, (seq, lock, delta, err_q.max())
             # the scalar paths too
             for m in R[:20].tolist():
-                e = so3.matrix_to_euler_scalar(m, seq)
+                e = so3.scalar.matrix_to_euler(m, seq)
                 assert so3.geodesic_distance(np.array(m), so3.euler_to_matrix(e, seq)) <= TOL
             for q in so3.matrix_to_quat(R[20:40]).tolist():
-                e = so3.quat_to_euler_scalar(q, seq)
-                assert so3.quat_distance(q, so3.euler_to_quat_scalar(e, seq)) <= TOL
+                e = so3.scalar.quat_to_euler(q, seq)
+                assert so3.quat_distance(q, so3.scalar.euler_to_quat(e, seq)) <= TOL
 
 
 def exact_axis_rotation(axis: int, quarter_turns: int) -> np.ndarray:
@@ -110,7 +110,7 @@ def test_exactly_at_lock(seq: str) -> None:
         assert np.abs(e[:, 1] - expected_mid).max() <= 1e-15 * 8
         assert so3.geodesic_distance(R, so3.euler_to_matrix(e, seq)).max() <= TOL
         for m in R[:10].tolist():
-            es = so3.matrix_to_euler_scalar(m, seq)
+            es = so3.scalar.matrix_to_euler(m, seq)
             assert all(math.isfinite(x) for x in es)
             assert so3.geodesic_distance(np.array(m), so3.euler_to_matrix(es, seq)) <= TOL
     # quaternions exactly at lock: identity (proper) / 90° about the middle axis (Tait-Bryan)
@@ -123,10 +123,10 @@ def test_exactly_at_lock(seq: str) -> None:
         q[1 + axes[1]] = h
     for qq in (q, -q):
         e = so3.quat_to_euler(qq, seq)
-        es = so3.quat_to_euler_scalar(tuple(qq), seq)
+        es = so3.scalar.quat_to_euler(tuple(qq), seq)
         assert np.isfinite(e).all() and all(math.isfinite(x) for x in es)
         assert so3.quat_distance(qq, so3.euler_to_quat(e, seq)) <= TOL
-        assert so3.quat_distance(qq, so3.euler_to_quat_scalar(es, seq)) <= TOL
+        assert so3.quat_distance(qq, so3.scalar.euler_to_quat(es, seq)) <= TOL
 
 
 def scipy_roundtrip_error(seq: str, lock: float, delta: float) -> float:
