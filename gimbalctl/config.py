@@ -20,7 +20,9 @@ The file layout (see configs/*.toml for complete examples)::
     [orientations.park]           ... | joints_deg = [q0, q1, q2]
 
 Everything is validated once, at load; an error names the file, the key and
-what is allowed.
+what is allowed. This module is data only: whether the named orientations are
+reachable within the joint limits needs the kinematics, and is checked where the
+gimbal is built (:func:`gimbalctl.kinematics.load_gimbal`, ``Gimbal.from_config``).
 """
 from __future__ import annotations
 
@@ -363,26 +365,7 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
         raise ConfigError("stop.on_exit = \"park\" needs an [orientations.park] entry",
                           file=source, key="stop.on_exit")
     top.finish()
-    cfg = GimbalConfig(name, joints, bus, orientations, stop, mjcf, description, source)  # type: ignore[arg-type]
-    _check_reachable(cfg)
-    return cfg
-
-
-def _check_reachable(cfg: GimbalConfig) -> None:
-    """Every named orientation given as a rotation must have a solution inside the limits."""
-    from .errors import UnreachableError
-    from .kinematics import Gimbal   # late: kinematics builds on this module
-
-    g = None
-    for oname, o in cfg.orientations.items():
-        if o.quat is None:
-            continue
-        g = g or Gimbal.from_config(cfg)
-        try:
-            g.solve_quat(o.quat)
-        except UnreachableError as e:
-            raise ConfigError(f"orientation is out of reach of the joint limits: {e}",
-                              file=cfg.source, key=f"orientations.{oname}") from None
+    return GimbalConfig(name, joints, bus, orientations, stop, mjcf, description, source)  # type: ignore[arg-type]
 
 
 def load_config(path: str | Path) -> GimbalConfig:

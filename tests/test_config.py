@@ -196,8 +196,6 @@ CASES: list[tuple[str, Mut, str, str]] = [
     ("orientation-seq", _set("orientations.home.euler", "ZZY"), "orientations.home.euler", "Euler sequence"),
     ("park-limits", _set("orientations.park.joints_deg", [0, 150, 0]), "orientations.park.joints_deg",
      "outside its limits"),
-    ("orientation-unreachable", lambda d: d["orientations"].update(
-        home={"euler": "ZYX", "deg": [0, -80, 0]}), "orientations.home", "out of reach"),
 ]
 
 
@@ -216,6 +214,29 @@ def test_every_error_names_the_key_and_what_is_allowed(mutate, key, allowed):
 
 def test_the_base_document_is_valid():   # the cases above fail only for their mutation
     parse_config(copy.deepcopy(base()), "my.toml")
+
+
+def test_unreachable_named_orientation_is_refused_by_load_gimbal(tmp_path):
+    """Reachability needs the kinematics: load_config is data only, load_gimbal checks it."""
+    from gimbalctl.kinematics import Gimbal, load_gimbal
+    d = copy.deepcopy(base())
+    d["orientations"].update(home={"euler": "ZYX", "deg": [0, -80, 0]})   # pitch limit is −45°
+    cfg = parse_config(d, "my.toml")                                     # the data is well formed
+    for build in (lambda: load_gimbal(cfg), lambda: Gimbal.from_config(cfg)):
+        with pytest.raises(ConfigError) as ei:
+            build()
+        e = ei.value
+        assert e.key == "orientations.home" and e.file == "my.toml", str(e)
+        assert str(e).startswith("my.toml: orientations.home: "), str(e)
+        assert "out of reach" in str(e) and "pitch" in str(e), str(e)
+    p = tmp_path / "far.toml"
+    p.write_text((CONFIGS / "yaw-pitch-roll.toml").read_text().replace(
+        "[orientations.home]", "[orientations.far]\neuler = \"ZYX\"\ndeg = [0, -80, 0]\n\n[orientations.home]", 1))
+    assert "far" in load_config(p).orientations
+    with pytest.raises(ConfigError, match=r"orientations\.far: orientation is out of reach"):
+        load_gimbal(p)
+    cfg, g = load_gimbal(None)
+    assert cfg.source == str(default_config_path()) and g.config is cfg
 
 
 def test_multi_turn_and_modes():
