@@ -282,8 +282,6 @@ def _euler_block(w: Array, x: Array, y: Array, z: Array, p: K.SeqPlan, out: Arra
     """Euler angles of a block of (any scale, either sign) quaternions into ``out`` (n, 3)."""
     check = None if name is None else (lambda tot: zero_in_block(tot, name, a, offset))  # type: ignore[arg-type]
     first, mid, third = K.quat_to_euler_block(w, x, y, z, p, check)
-    K.wrap_block(first)
-    K.wrap_block(third)
     out[:, 0] = first
     out[:, 1] = mid
     out[:, 2] = third

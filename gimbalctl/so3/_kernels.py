@@ -275,8 +275,9 @@ def quat_to_euler(q: tuple[float, float, float, float] | list[float],
     """Euler angles ``(a0, a1, a2)`` of quaternion ``q`` for the sequence whose ``SeqPlan.bv``
     is ``bv``, then ``|(a, b)|`` and ``|(c, d)|`` (the lock is where one of them vanishes).
 
-    Outer angles in [-2π, 2π] (not wrapped: see :func:`wrap`); the middle one in
-    [-π/2, π/2] (Tait-Bryan) or [0, π] (proper Euler).
+    Outer angles in [-π, π]; the middle one in [-π/2, π/2] (Tait-Bryan) or [0, π]
+    (proper Euler). A zero quaternion gives ``|(a, b)| + |(c, d)| = 0``, NaN or inf entries
+    a non-finite sum: callers check that sum rather than the input.
     """
     I, J, K, sign, symmetric, intrinsic = bv
     w = q[0]
@@ -298,7 +299,16 @@ def quat_to_euler(q: tuple[float, float, float, float] | list[float],
         if sign < 0:
             third = -third
     if intrinsic:
-        return third, mid, first, hab, hcd
+        first, third = third, first
+    # hs, hd ∈ [-π, π]: wrap the outer angles from [-2π, 2π] into [-π, π]
+    if first > PI:
+        first -= TWO_PI
+    elif first < -PI:
+        first += TWO_PI
+    if third > PI:
+        third -= TWO_PI
+    elif third < -PI:
+        third += TWO_PI
     return first, mid, third, hab, hcd
 
 
@@ -341,24 +351,12 @@ def quat_to_euler_block(w: Array, x: Array, y: Array, z: Array, p: SeqPlan,
     third = np.add(hs, hd, out=hs)
     if not p.symmetric and p.sign < 0:
         np.negative(third, out=third)
+    for a in (first, third):   # from [-2π, 2π] into [-π, π]
+        np.subtract(a, TWO_PI, out=a, where=a > PI)
+        np.add(a, TWO_PI, out=a, where=a < -PI)
     if p.intrinsic:
         return third, mid, first
     return first, mid, third
-
-
-def wrap(a: float) -> float:
-    """An angle in [-2π, 2π] wrapped into [-π, π]."""
-    if a > PI:
-        return a - TWO_PI
-    if a < -PI:
-        return a + TWO_PI
-    return a
-
-
-def wrap_block(a: Array) -> None:
-    """Block form of :func:`wrap`, in place."""
-    np.subtract(a, TWO_PI, out=a, where=a > PI)
-    np.add(a, TWO_PI, out=a, where=a < -PI)
 
 
 # --------------------------------------------------------------------------- Euler → quaternion

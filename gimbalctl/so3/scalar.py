@@ -30,10 +30,9 @@ Matrix = tuple[tuple[float, float, float], tuple[float, float, float], tuple[flo
 Angles = tuple[float, float, float]
 
 _sqrt = math.sqrt
+_isfinite = math.isfinite
 _INF = math.inf
 _NAN = math.nan
-_isfinite = math.isfinite
-_wrap = K.wrap
 
 
 #: Hamilton product ``a ⊗ b`` of two (w, x, y, z) tuples (``b`` applied first); as given,
@@ -69,18 +68,19 @@ def quat_to_euler(q: Quat | NDArray[np.float64], seq: str) -> Angles:
     First and third in [-π, π], the middle one in [-π/2, π/2] (Tait-Bryan) or [0, π]
     (proper Euler); at gimbal lock one valid split whose round trip is exact.
     """
-    p = seq_fast(seq)
+    bv = seq_fast(seq).bv
     if type(q) is not tuple:
         q = q.tolist() if isinstance(q, np.ndarray) else q
-    try:
+    try:   # the fast path computes first and judges the result: see _kernels.quat_to_euler
         w, x, y, z = q  # type: ignore[misc]
-        n = w * w + x * x + y * y + z * z
+        a0, a1, a2, hab, hcd = K.quat_to_euler(q, bv)  # type: ignore[arg-type]
+        if 2e-12 <= hab + hcd < _INF:   # then |q|² >= 1e-24, all finite: a usable quaternion
+            return (a0, a1, a2)
     except (TypeError, ValueError):
-        n = _NAN
-    if not TINY2 <= n < _INF:
-        q = unpack_quat(q)  # raises, or rescales a huge quaternion  # type: ignore[assignment]
-    a0, a1, a2, _, _ = K.quat_to_euler(q, p.bv)  # type: ignore[arg-type]
-    return (_wrap(a0), a1, _wrap(a2))
+        pass
+    # refuses a malformed, non-finite or zero quaternion, or rescales a huge one
+    a0, a1, a2, _, _ = K.quat_to_euler(unpack_quat(q), bv)
+    return (a0, a1, a2)
 
 
 def matrix_to_euler(R: Matrix | NDArray[np.float64], seq: str, validate: bool = True) -> Angles:
