@@ -71,7 +71,6 @@ LIMIT_SLACK = 1e-12
 
 _floor = math.floor
 _ceil = math.ceil
-_atan2 = math.atan2
 _sin = math.sin
 
 

@@ -24,12 +24,14 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, Sequence, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
+#: a component: a float (the plain form) or an array (the block form)
+F = TypeVar("F", float, Array)
 
 PI = math.pi
 TWO_PI = 2.0 * math.pi
@@ -90,7 +92,7 @@ def seq_plan(seq: str) -> SeqPlan:
 
 # --------------------------------------------------------------------------- quaternion algebra
 
-def hamilton(p, q):  # type: ignore[no-untyped-def]
+def hamilton(p: Sequence[F], q: Sequence[F]) -> tuple[F, F, F, F]:
     """Hamilton product ``p ⊗ q`` (apply ``q`` first, then ``p``) of two quaternions given as
     (w, x, y, z) sequences: tuples of floats, or of arrays (an array (4, ...) unpacks so)."""
     pw, px, py, pz = p
@@ -114,7 +116,7 @@ def conj_rows(q: Array) -> Array:
     return q * CONJ
 
 
-def rotate(q, v):  # type: ignore[no-untyped-def]
+def rotate(q: Sequence[F], v: Sequence[F]) -> tuple[F, F, F]:
     """``R(q)·v`` for a unit quaternion ``q`` = (w, x, y, z) and a vector ``v`` = (x, y, z)
     (tuples of floats or of arrays): ``v + w·t + u×t`` with ``t = 2·u×v``, ``u = (x, y, z)``."""
     qw, qx, qy, qz = q
