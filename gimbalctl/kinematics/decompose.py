@@ -439,7 +439,7 @@ class Decomposition:
 
     def _chain(self, Qt: Array, q0: Sequence[float] | None) -> Array:
         """The path solver on quaternion components ``Qt`` (4, N) (any scale and sign)."""
-        n2 = Qt[0] * Qt[0] + Qt[1] * Qt[1] + Qt[2] * Qt[2] + Qt[3] * Qt[3]
+        n2 = _K.sumsq_block(*Qt)
         bad = ~((n2 > 1e-12) & (n2 < 1e12))
         if bad.any():
             i = int(np.argmax(bad))

@@ -110,13 +110,7 @@ def _matrix_to_quat_block(m: Array, out: Array, validate: bool, name: str, a: Ar
     if validate:
         rotation_block(c, name, a, offset)
     w, x, y, z = K.shepperd_block(c)
-    n2 = w * w
-    n2 += x * x
-    n2 += y * y
-    n2 += z * z
-    f = np.sqrt(n2, out=n2)
-    np.divide(1.0, f, out=f)
-    np.copysign(f, w, out=f)  # w >= 0
+    f = K.unit_factor_block(w, K.sumsq_block(w, x, y, z))  # to w >= 0
     np.multiply(w, f, out=out[:, 0])
     np.multiply(x, f, out=out[:, 1])
     np.multiply(y, f, out=out[:, 2])
@@ -144,10 +138,7 @@ def matrix_to_quat(R: ArrayLike, validate: bool = True) -> Array:
 def _rotvec_block(v: Array, out: Array) -> None:
     """Unit quaternions (w >= 0) of a block of rotation vectors ``v`` (n, 3) into ``out`` (n, 4)."""
     x, y, z = _cols(v)
-    th2 = x * x
-    th2 += y * y
-    th2 += z * z
-    w, k = K.exp_coeffs_block(th2)
+    w, k = K.exp_coeffs_block(K.sumsq_block(x, y, z))
     # cos(θ/2) < 0 beyond π (and by rounding at |r| = π): take -q, the same rotation
     neg = w < 0
     if neg.any():
@@ -182,18 +173,13 @@ def _log_block(u: Array, out: Array, name: str, a: Array, offset: int) -> None:
         _log_block(u / np.abs(u).max(axis=-1, keepdims=True), out, name, a, offset)
         return
     w, x, y, z, n2 = cols
-    f = np.sqrt(n2, out=n2)
-    np.divide(1.0, f, out=f)
-    np.copysign(f, w, out=f)  # to w >= 0
+    f = K.unit_factor_block(w, n2)  # to w >= 0
     w *= f
     x *= f
     y *= f
     z *= f
-    sn = x * x
-    sn += y * y
-    sn += z * z
-    np.sqrt(sn, out=sn)
-    k = K.log_coeff_block(w, sn)
+    sn = K.sumsq_block(x, y, z)
+    k = K.log_coeff_block(w, np.sqrt(sn, out=sn))
     np.multiply(x, k, out=out[:, 0])
     np.multiply(y, k, out=out[:, 1])
     np.multiply(z, k, out=out[:, 2])

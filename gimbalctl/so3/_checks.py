@@ -116,10 +116,7 @@ def block_norm2(u: Array, name: str, a: Array, offset: int) -> tuple[Array, ...]
     overflows (finite but huge entries: the caller rescales the block and starts again)."""
     w, x, y, z = np.ascontiguousarray(u.T)
     with np.errstate(over="ignore"):
-        n2 = w * w
-        n2 += x * x
-        n2 += y * y
-        n2 += z * z
+        n2 = K.sumsq_block(w, x, y, z)
     if not n2.min() >= TINY2 or not n2.max() < _INF:
         bad = np.flatnonzero(~(n2 >= TINY2))
         if bad.size:

@@ -137,6 +137,27 @@ def quat_angle_block(w: Array, x: Array, y: Array, z: Array) -> Array:
     return 2.0 * np.arctan2(np.sqrt(x * x + y * y + z * z), np.abs(w))
 
 
+def sumsq_block(*cols: Array) -> Array:
+    """Σ c² of component arrays (a new array): |q|² of (w, x, y, z), |r|² of (x, y, z)."""
+    n2 = cols[0] * cols[0]
+    for c in cols[1:]:
+        n2 += c * c
+    return n2
+
+
+def unit_factor(w: float, n2: float) -> float:
+    """The factor ±1/|q| that makes a quaternion of squared norm ``n2`` unit with w >= 0."""
+    f = 1.0 / _sqrt(n2)
+    return -f if w < 0 else f
+
+
+def unit_factor_block(w: Array, n2: Array) -> Array:
+    """Block form of :func:`unit_factor` (in ``n2``'s memory; w = −0.0 counts as negative)."""
+    f = np.sqrt(n2, out=n2)
+    np.divide(1.0, f, out=f)
+    return np.copysign(f, w, out=f)
+
+
 # --------------------------------------------------------------------------- quaternion → matrix
 
 def quat_to_matrix(w: float, x: float, y: float, z: float, n: float

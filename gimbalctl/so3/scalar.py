@@ -56,9 +56,7 @@ def matrix_to_quat(R: Matrix | NDArray[np.float64], validate: bool = True) -> Qu
     """Unit quaternion (w >= 0) of one rotation matrix (rows); refuses non-rotations
     (within 1e-6) unless ``validate`` is False."""
     w, x, y, z = K.shepperd(*unpack_matrix(R, validate))
-    f = 1.0 / _sqrt(w * w + x * x + y * y + z * z)
-    if w < 0:
-        f = -f
+    f = K.unit_factor(w, w * w + x * x + y * y + z * z)
     return (w * f, x * f, y * f, z * f)
 
 
@@ -120,9 +118,7 @@ def _rotvec_to_quat(x: float, y: float, z: float) -> Quat:
 
 def _quat_to_rotvec(q: object) -> Angles:
     w, x, y, z, n = unpack_quat(q)
-    f = 1.0 / _sqrt(n)
-    if w < 0:
-        f = -f
+    f = K.unit_factor(w, n)
     w, x, y, z = w * f, x * f, y * f, z * f
     k = K.log_coeff(w, _sqrt(x * x + y * y + z * z))
     return (x * k, y * k, z * k)
