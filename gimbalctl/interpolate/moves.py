@@ -29,7 +29,7 @@ __all__ = ["PointToPoint", "point_to_point", "Law"]
 Array = NDArray[np.float64]
 Law = Literal["min_jerk", "trapezoid", "scurve"]
 
-_exp, _hamilton = _K.exp_coeffs, _K.hamilton
+_exp, _hamilton = _K.exp_quat, _K.hamilton
 
 
 # --------------------------------------------------------------------------- time laws
@@ -244,9 +244,7 @@ class PointToPoint:
             return self._q1t  # type: ignore[return-value]
         s = self._law.s_scalar(t)
         ax, ay, az = self._axt
-        x, y, z = s * ax, s * ay, s * az
-        w, k = _exp(x * x + y * y + z * z)
-        return _hamilton(self._q0t, (w, x * k, y * k, z * k))  # type: ignore[no-any-return]
+        return _hamilton(self._q0t, _exp(s * ax, s * ay, s * az))  # type: ignore[no-any-return]
 
     def __call__(self, t: ArrayLike) -> Array:
         return self.orientation(t)

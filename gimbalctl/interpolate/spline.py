@@ -68,7 +68,7 @@ Boundary = Literal["rest", "natural"]
 
 _FULL_TURN_TOL = 1e-6     # "follow" steps this close to 2π have no axis
 _CHUNK = 1 << 15          # samples per vectorised chunk (keeps temporaries in cache)
-_exp, _hamilton = _K.exp_coeffs, _K.hamilton
+_exp, _hamilton = _K.exp_quat, _K.hamilton
 
 
 # --------------------------------------------------------------------------- the spline
@@ -256,7 +256,7 @@ class Spline:
         self._Qs.a[:, ks] = q[ks].T
         self._ih.a[ks] = 1.0 / self._h.a[ks]
         for j, k in enumerate(ks.tolist()):
-            row = (float(t[k]), 1.0 / float(self._h.a[k])) + tuple(float(x) for x in q[k]) \
+            row = (float(t[k]), 1.0 / float(self._h.a[k]), tuple(float(x) for x in q[k])) \
                 + tuple(float(x) for x in C[j, 3:])
             if k < len(self._seg):
                 self._seg[k] = row
@@ -437,13 +437,12 @@ class Spline:
         k = bisect_right(tl, t) - 1
         if k < 0:
             k = 0
-        (tk, ih, qw, qx, qy, qz, c1x, c1y, c1z, c2x, c2y, c2z, c3x, c3y, c3z,
+        (tk, ih, qk, c1x, c1y, c1z, c2x, c2y, c2z, c3x, c3y, c3z,
          c4x, c4y, c4z, c5x, c5y, c5z) = self._seg[k]
         x = (t - tk) * ih
         if x < 0.0:
             x = 0.0
-        px = ((((c5x * x + c4x) * x + c3x) * x + c2x) * x + c1x) * x
-        py = ((((c5y * x + c4y) * x + c3y) * x + c2y) * x + c1y) * x
-        pz = ((((c5z * x + c4z) * x + c3z) * x + c2z) * x + c1z) * x
-        w, k = _exp(px * px + py * py + pz * pz)
-        return _hamilton((qw, qx, qy, qz), (w, px * k, py * k, pz * k))  # type: ignore[no-any-return]
+        # R_k · exp(p(τ)), p by Horner
+        return _hamilton(qk, _exp(((((c5x * x + c4x) * x + c3x) * x + c2x) * x + c1x) * x,  # type: ignore[no-any-return]
+                                  ((((c5y * x + c4y) * x + c3y) * x + c2y) * x + c1y) * x,
+                                  ((((c5z * x + c4z) * x + c3z) * x + c2z) * x + c1z) * x))

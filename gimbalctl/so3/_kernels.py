@@ -441,18 +441,20 @@ def euler_to_quat_block(angles: Array, p: SeqPlan) -> Array:
 # beyond π keeps winding information). log of a unit quaternion (w, v), s = |v|: r = k·v with
 # k = θ/s = 2·atan2(s, w)/s, near s = 0 (w > 0) (2/w)(1 − t²/3 + t⁴/5 − t⁶/7), t = s/w.
 
-def exp_coeffs(th2: float) -> tuple[float, float]:
-    """``(w, k)`` of ``exp(r) = (w, k·r)`` for a rotation vector of squared length ``th2``."""
+def exp_quat(x: float, y: float, z: float) -> tuple[float, float, float, float]:
+    """``exp(r)`` of rotation vector ``r = (x, y, z)`` (rad): the quaternion ``(w, k·r)``."""
+    th2 = x * x + y * y + z * z
     th = _sqrt(th2)
     if th < EXP_SERIES:
         k = 0.5 - th2 / 48.0 + th2 * th2 / 3840.0
     else:
         k = _sin(0.5 * th) / th
-    return _cos(0.5 * th), k
+    return (_cos(0.5 * th), x * k, y * k, z * k)
 
 
 def exp_coeffs_block(th2: Array) -> tuple[Array, Array]:
-    """Block form of :func:`exp_coeffs`."""
+    """Block form of :func:`exp_quat` for squared lengths ``th2``: the coefficients ``(w, k)``
+    (callers write ``k·r`` where they need it)."""
     th = np.sqrt(th2)
     h = 0.5 * th
     w = np.cos(h)

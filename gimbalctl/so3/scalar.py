@@ -110,10 +110,8 @@ def euler_to_quat(angles: Angles, seq: str) -> Quat:
 # checked the input already)
 
 def _rotvec_to_quat(x: float, y: float, z: float) -> Quat:
-    w, k = K.exp_coeffs(x * x + y * y + z * z)
-    if w < 0:
-        w, k = -w, -k
-    return (w, x * k, y * k, z * k)
+    q = K.exp_quat(x, y, z)
+    return q if q[0] >= 0 else (-q[0], -q[1], -q[2], -q[3])
 
 
 def _quat_to_rotvec(q: object) -> Angles:
