@@ -292,15 +292,15 @@ def matrix_angle_block(M: Array) -> Array:
 # keeping it exact keeps the round trip exact everywhere. The angles depend only on ratios of
 # the components: neither the scale nor the sign of the quaternion matters.
 
-def quat_to_euler(q: tuple[float, float, float, float] | list[float],
-                  bv: tuple[int, int, int, int, bool, bool]
+def quat_to_euler(q: Sequence[float], bv: tuple[int, int, int, int, bool, bool]
                   ) -> tuple[float, float, float, float, float]:
-    """Euler angles ``(a0, a1, a2)`` of quaternion ``q`` for the sequence whose ``SeqPlan.bv``
-    is ``bv``, then ``|(a, b)|`` and ``|(c, d)|`` (the lock is where one of them vanishes).
+    """Euler angles ``(a0, a1, a2)`` of quaternion ``q`` = (w, x, y, z, …) (only the first four
+    are read) for the sequence whose ``SeqPlan.bv`` is ``bv``, then ``|(a, b)|`` and
+    ``|(c, d)|`` (the lock is where one of them vanishes).
 
     Outer angles in [-π, π]; the middle one in [-π/2, π/2] (Tait-Bryan) or [0, π]
     (proper Euler). A zero quaternion gives ``|(a, b)| + |(c, d)| = 0``, NaN or inf entries
-    a non-finite sum: callers check that sum rather than the input.
+    a non-finite sum: a caller may check that sum instead of the input.
     """
     I, J, K, sign, symmetric, intrinsic = bv
     w = q[0]
