@@ -22,15 +22,16 @@ the round-off of the stateless split (it grows as 1/δ).
 
 One kernel
 ----------
-:meth:`Decomposition.solve_theta` is the one nearest-solution kernel (branch choice,
-limit-aware 2π representative, the free angle at the lock), in geometric angles θ. The
-stateless split it starts from is Bernardes–Viollet (``so3._kernels.quat_to_euler``).
-``solve_quat`` (the control loop's plain-``math`` path) and ``solve`` call it for one
-sample; ``solve_path_quat`` / ``solve_path`` give exactly the results of calling it
-sample after sample (from ``q0``, default the rest state), vectorised: branch flips and
-2π offsets between consecutive samples do not depend on the state, so they are decided
-for all samples at once (``so3._kernels.quat_to_euler_block``); samples near the lock or
-where a limit interferes go through the kernel one at a time.
+``Decomposition._make_kernel`` writes the one nearest-solution kernel (branch choice,
+limit-aware 2π representative, the free angle at the lock, via ``_solve_near``); the
+stateless split it starts from is Bernardes–Viollet (``so3._kernels.quat_to_euler``). It is
+bound twice from that one source: ``solve_quat`` in servo angles (the control loop's
+plain-``math`` path, also behind ``solve``) and ``solve_theta`` in geometric angles θ.
+``solve_path_quat`` / ``solve_path`` give the results of calling it sample after sample
+(from ``q0``, default the rest state), vectorised: branch flips and 2π offsets between
+consecutive samples do not depend on the state, so they are decided for all samples at
+once (``so3._kernels.quat_to_euler_block``); samples near the lock or where a limit
+interferes go through ``solve_theta`` one at a time.
 
 No clipping: an orientation without a solution inside the limits raises
 :class:`~gimbalctl.errors.UnreachableError` naming the joint whose limit blocks it.
@@ -95,7 +96,7 @@ def _rep_out(y: float, lo: float, hi: float) -> float | None:
 
 def _rep(x: float, p: float, lo: float, hi: float) -> float | None:
     """The 2π repetition of angle ``x`` inside [lo, hi] (limits widened by LIMIT_SLACK) nearest
-    ``p``; None if there is none. (:meth:`Decomposition.solve_theta` inlines the first line.)"""
+    ``p``; None if there is none. (The kernel inlines the first line.)"""
     y = x + TWO_PI * _floor((p - x) * INV_TWO_PI + 0.5)
     return y if lo <= y <= hi else _rep_out(y, lo, hi)
 
@@ -130,76 +131,118 @@ class Decomposition:
         a0, a1, a2 = axes
         # parity a0·(a1 × a2) of a Tait-Bryan sequence: the sign of the lock σ
         self._eps = (a0 - a1) * (a1 - a2) * (a2 - a0) // 2 if not self.symmetric else 0
-        self.solve_theta = self._make_kernel()
-        self.solve_quat = self._make_solve_quat()
+        #: the kernel in servo angles: ``solve_quat(q, previous=None, index=None)`` → q (rad)
+        self.solve_quat = self._make_kernel(joint_space=True)
+        #: the same kernel in geometric angles θ (the path solver's sequential steps)
+        self.solve_theta = self._make_kernel(joint_space=False)
 
     # ------------------------------------------------------------------ the kernel
 
-    def _make_kernel(self) -> Callable[..., Theta]:
-        """:meth:`solve_theta` with every constant bound in a closure (no attribute look-ups:
-        this is the control loop's hot path)."""
+    def _make_kernel(self, joint_space: bool) -> Callable[..., Theta]:
+        """The nearest-solution kernel with every constant bound in a closure (no attribute
+        look-ups: this is the control loop's hot path).
+
+        One source, two bindings: ``joint_space`` takes and returns servo angles q
+        (θ = s·(q − z), the result clamped to the limits against last-bit rounding), the
+        other geometric angles θ unchanged (s = 1, z = 0, no clamp) for the path solver.
+        """
         bv, symmetric, eps = self._plan.bv, self.symmetric, self._eps
         L0, L1, L2 = self._L
         H0, H1, H2 = self._H
+        if joint_space:
+            s0, s1, s2 = (float(x) for x in self.directions)
+            z0, z1, z2 = self.zeros
+            ql0, ql1, ql2 = self.lower
+            qh0, qh1, qh2 = self.upper
+            rest = self.rest
+        else:
+            s0 = s1 = s2 = 1.0
+            z0 = z1 = z2 = 0.0
+            ql0 = ql1 = ql2 = -INF
+            qh0 = qh1 = qh2 = INF
+            rest = self._prev_theta(None)
         near, unreachable, euler = self._solve_near, self._unreachable, _K.quat_to_euler
         atan2, floor, rep_out = math.atan2, math.floor, _rep_out
         tp, itp, pi, hp = TWO_PI, INV_TWO_PI, PI, HALF_PI
         near_lock = NEAR_LOCK
 
-        def solve_theta(q: Sequence[float], p0: float, p1: float, p2: float,
-                        index: int | None = None) -> Theta:
-            """Geometric angles θ for quaternion ``q`` (any scale), nearest the previous θ
-            (p0, p1, p2), inside the limits. ``index`` goes into an UnreachableError."""
-            e0, e1, e2, hab, hcd = euler(q, bv)   # type: ignore[arg-type]
-            if symmetric:
-                e1b = -e1
-                delta = e1 if e1 < hp else pi - e1
-            else:
-                e1b = pi - e1
-                delta = hp - (e1 if e1 >= 0.0 else -e1)
-            if delta < near_lock:
-                # δ accurate to ~1e-16 relative, and the side of the lock
-                delta = 2.0 * atan2(hab, hcd) if hab < hcd else 2.0 * atan2(hcd, hab)
-                sigma = (1 if hcd < hab else -1) if symmetric else (eps if hcd > hab else -eps)
-                return near(e0, e1, e2, delta, sigma, p0, p1, p2, index)
-            # branch A: (e0, e1, e2); each joint the repetition nearest its previous angle
-            best = None
-            m = e1 + tp * floor((p1 - e1) * itp + 0.5)
-            if not (L1 <= m <= H1):
-                m = rep_out(m, L1, H1)
-            if m is not None:
-                a0 = e0 + tp * floor((p0 - e0) * itp + 0.5)
-                if not (L0 <= a0 <= H0):
-                    a0 = rep_out(a0, L0, H0)
-                if a0 is not None:
-                    a2 = e2 + tp * floor((p2 - e2) * itp + 0.5)
-                    if not (L2 <= a2 <= H2):
-                        a2 = rep_out(a2, L2, H2)
-                    if a2 is not None:
-                        best = (a0, m, a2)
-                        cost = (a0 - p0) ** 2 + (m - p1) ** 2 + (a2 - p2) ** 2
-            # branch B: (e0 + π, e1b, e2 + π), skipped when its middle joint alone costs more
-            m = e1b + tp * floor((p1 - e1b) * itp + 0.5)
-            if not (L1 <= m <= H1):
-                m = rep_out(m, L1, H1)
-            if m is not None and (best is None or (m - p1) ** 2 < cost):
-                b0 = e0 + pi
-                b0 += tp * floor((p0 - b0) * itp + 0.5)
-                if not (L0 <= b0 <= H0):
-                    b0 = rep_out(b0, L0, H0)
-                if b0 is not None:
-                    b2 = e2 + pi
-                    b2 += tp * floor((p2 - b2) * itp + 0.5)
-                    if not (L2 <= b2 <= H2):
-                        b2 = rep_out(b2, L2, H2)
-                    if b2 is not None:
-                        if best is None or (b0 - p0) ** 2 + (m - p1) ** 2 + (b2 - p2) ** 2 < cost:
-                            best = (b0, m, b2)
-            if best is None:
-                raise unreachable(e0, e1, e2, (p0, p1, p2), index)
-            return best
+        def solve(q: Sequence[float], previous: Sequence[float] | None = None,
+                  index: int | None = None) -> Theta:
+            """Joint angles (rad) for orientation ``q`` = (w, x, y, z) (any scale), nearest
+            ``previous`` (rad; None: the rest state), inside the limits; ``index`` goes into
+            an UnreachableError."""
+            try:
+                qw, qx, qy, qz = q
+                n = qw * qw + qx * qx + qy * qy + qz * qz
+                if not 1e-12 < n < 1e12:
+                    raise InputError(f"q: expected a non-zero finite quaternion (w, x, y, z), got {tuple(q)!r}")
+                p0, p1, p2 = rest if previous is None else previous
+                p0 = s0 * (p0 - z0)
+                p1 = s1 * (p1 - z1)
+                p2 = s2 * (p2 - z2)
+                e0, e1, e2, hab, hcd = euler((qw, qx, qy, qz), bv)
+                if symmetric:
+                    e1b = -e1
+                    delta = e1 if e1 < hp else pi - e1
+                else:
+                    e1b = pi - e1
+                    delta = hp - (e1 if e1 >= 0.0 else -e1)
+                if delta < near_lock:
+                    # δ accurate to ~1e-16 relative, and the side of the lock
+                    delta = 2.0 * atan2(hab, hcd) if hab < hcd else 2.0 * atan2(hcd, hab)
+                    sigma = (1 if hcd < hab else -1) if symmetric else (eps if hcd > hab else -eps)
+                    t0, t1, t2 = near(e0, e1, e2, delta, sigma, p0, p1, p2, index)
+                else:
+                    # branch A: (e0, e1, e2); each joint the repetition nearest its previous angle
+                    best = None
+                    m = e1 + tp * floor((p1 - e1) * itp + 0.5)
+                    if not (L1 <= m <= H1):
+                        m = rep_out(m, L1, H1)
+                    if m is not None:
+                        a0 = e0 + tp * floor((p0 - e0) * itp + 0.5)
+                        if not (L0 <= a0 <= H0):
+                            a0 = rep_out(a0, L0, H0)
+                        if a0 is not None:
+                            a2 = e2 + tp * floor((p2 - e2) * itp + 0.5)
+                            if not (L2 <= a2 <= H2):
+                                a2 = rep_out(a2, L2, H2)
+                            if a2 is not None:
+                                best = (a0, m, a2)
+                                cost = (a0 - p0) ** 2 + (m - p1) ** 2 + (a2 - p2) ** 2
+                    # branch B: (e0 + π, e1b, e2 + π), skipped when its middle joint alone costs more
+                    m = e1b + tp * floor((p1 - e1b) * itp + 0.5)
+                    if not (L1 <= m <= H1):
+                        m = rep_out(m, L1, H1)
+                    if m is not None and (best is None or (m - p1) ** 2 < cost):
+                        b0 = e0 + pi
+                        b0 += tp * floor((p0 - b0) * itp + 0.5)
+                        if not (L0 <= b0 <= H0):
+                            b0 = rep_out(b0, L0, H0)
+                        if b0 is not None:
+                            b2 = e2 + pi
+                            b2 += tp * floor((p2 - b2) * itp + 0.5)
+                            if not (L2 <= b2 <= H2):
+                                b2 = rep_out(b2, L2, H2)
+                            if b2 is not None:
+                                if best is None or (b0 - p0) ** 2 + (m - p1) ** 2 + (b2 - p2) ** 2 < cost:
+                                    best = (b0, m, b2)
+                    if best is None:
+                        raise unreachable(e0, e1, e2, (p0, p1, p2), index)
+                    t0, t1, t2 = best
+            except GimbalError:
+                raise
+            except (TypeError, ValueError, OverflowError):   # NaN/inf/short previous or q
+                raise InputError(f"solve_quat: expected q = (w, x, y, z) and previous = 3 finite joint "
+                                 f"angles (rad), got {q!r}, {previous!r}") from None
+            # θ is inside its limits; the clamp only removes the last-bit rounding of z + sθ
+            r0 = z0 + s0 * t0
+            r1 = z1 + s1 * t1
+            r2 = z2 + s2 * t2
+            return (ql0 if r0 < ql0 else qh0 if r0 > qh0 else r0,
+                    ql1 if r1 < ql1 else qh1 if r1 > qh1 else r1,
+                    ql2 if r2 < ql2 else qh2 if r2 > qh2 else r2)
 
-        return solve_theta
+        return solve
 
     def _branches(self, e0: float, e1: float, e2: float) -> tuple[Theta, Theta]:
         b1 = -e1 if self.symmetric else PI - e1
@@ -360,39 +403,6 @@ class Decomposition:
         s, z = self.directions, self.zeros
         return s[0] * (p0 - z[0]), s[1] * (p1 - z[1]), s[2] * (p2 - z[2])
 
-    def _make_solve_quat(self) -> Callable[..., Theta]:
-        kernel = self.solve_theta
-        s0, s1, s2 = (float(x) for x in self.directions)
-        z0, z1, z2 = self.zeros
-        ql0, ql1, ql2 = self.lower
-        qh0, qh1, qh2 = self.upper
-        rest = self.rest
-
-        def solve_quat(q: Sequence[float], previous: Sequence[float] | None = None) -> Theta:
-            """Joint angles (rad) for orientation ``q`` = (w, x, y, z), nearest ``previous``
-            (rad; None: the rest state); ``q`` need not be exactly unit."""
-            try:
-                w, x, y, z = q
-                n = w * w + x * x + y * y + z * z
-                if not 1e-12 < n < 1e12:
-                    raise InputError(f"q: expected a non-zero finite quaternion (w, x, y, z), got {tuple(q)!r}")
-                p0, p1, p2 = rest if previous is None else previous
-                t0, t1, t2 = kernel((w, x, y, z), s0 * (p0 - z0), s1 * (p1 - z1), s2 * (p2 - z2))
-            except GimbalError:
-                raise
-            except (TypeError, ValueError, OverflowError):   # NaN/inf/short previous or q
-                raise InputError(f"solve_quat: expected q = (w, x, y, z) and previous = 3 finite joint "
-                                 f"angles (rad), got {q!r}, {previous!r}") from None
-            # θ is inside its limits; the clamp only removes the last-bit rounding of z + sθ
-            r0 = z0 + s0 * t0
-            r1 = z1 + s1 * t1
-            r2 = z2 + s2 * t2
-            return (ql0 if r0 < ql0 else qh0 if r0 > qh0 else r0,
-                    ql1 if r1 < ql1 else qh1 if r1 > qh1 else r1,
-                    ql2 if r2 < ql2 else qh2 if r2 > qh2 else r2)
-
-        return solve_quat
-
     def solve(self, R: ArrayLike, previous: Sequence[float] | None = None, validate: bool = True
               ) -> Array:
         """Joint angles (3,) rad for one rotation matrix (see ``Gimbal.solve``)."""
@@ -487,7 +497,7 @@ class Decomposition:
         kernel = self.solve_theta
 
         def step(i: int, P: Theta) -> Theta:
-            t = kernel((float(Qt[0, i]), float(Qt[1, i]), float(Qt[2, i]), float(Qt[3, i])), *P, i)
+            t = kernel((float(Qt[0, i]), float(Qt[1, i]), float(Qt[2, i]), float(Qt[3, i])), P, i)
             out[0][i], out[1][i], out[2][i] = t
             return t
 
