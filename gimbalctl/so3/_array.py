@@ -351,5 +351,4 @@ def geodesic_distance(Ra: ArrayLike, Rb: ArrayLike, validate: bool = True) -> Ar
 def quat_distance(qa: ArrayLike, qb: ArrayLike) -> Array:
     """Angle (rad, in [0, π]) between the rotations of two quaternions; sign-agnostic."""
     a, b = quat_normalize(qa), quat_normalize(qb)
-    d = K.hamilton_rows(K.conj_rows(a), b)
-    return K.quat_angle_block(*np.moveaxis(d, -1, 0))
+    return K.quat_angle_block(*K.hamilton(np.moveaxis(K.conj_rows(a), -1, 0), np.moveaxis(b, -1, 0)))
