@@ -195,6 +195,8 @@ class Controller:
         self.v_cmd: list[float] = [0.0, 0.0, 0.0]
         self.last_state: ServoState | None = None
         self._t_run = 0.0          # bus-clock time the current run began (recording time base)
+        self.time_base: float | None = None   # a fixed recording time base (a session of several runs)
+        self.close_recorder = True            # False: the recording outlives each run (a session's)
         self._missed = 0           # consecutive missed reads
         self._fk: Callable[[Sequence[float]], Quat] = gimbal.fk_quat_scalar
 
@@ -368,7 +370,8 @@ class Controller:
         and close the recording."""
         res = RunResult()
         wall0 = time.perf_counter()
-        t_begin = self._t_run = self.clock.now()
+        t_begin = self.clock.now()
+        self._t_run = t_begin if self.time_base is None else self.time_base
         restore = interrupt_on()            # SIGTERM → Terminated, the same safe stop as Ctrl-C
         try:
             try:
@@ -396,7 +399,7 @@ class Controller:
                 raise
         finally:
             restore()
-            if self.recorder is not None:
+            if self.recorder is not None and self.close_recorder:
                 self.recorder.close()
             res.duration = self.clock.now() - t_begin
             res.wall_time = time.perf_counter() - wall0

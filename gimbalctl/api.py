@@ -1,0 +1,439 @@
+"""The Python API: a gimbal session, the one place where sources, controller and bus are put together.
+
+```python
+import gimbalctl
+
+with gimbalctl.connect(bus="sim://", config="yaw-pitch-roll", record="shoot.csv") as g:
+    g.point(euler=(30, 60, 0), seq="ZYX", degrees=True)
+    print(g.read().euler_deg)
+    g.play("trajectories/lock-pass.csv", rate_scale=2)
+    g.home()
+```
+
+Conventions are the project's: radians unless ``degrees=True``, quaternions scalar first
+``(w, x, y, z)`` in the base frame, Euler sequences with scipy's letters, joints base → payload.
+
+Safety is the CLI's: every move starts smoothly from the present pose and stays inside the limits;
+between moves the gimbal holds its pose (torque on). Leaving the ``with`` block — normally, through
+an exception or Ctrl-C — performs the config's stop action (``torque_off``, ``hold`` or ``park``;
+override with ``stop=``); a bus or servo fault switches torque off at once. A Ctrl-C (or SIGTERM)
+during a move brakes within the limits and raises :class:`Interrupted` (a ``KeyboardInterrupt``)
+carrying the move's result. The recording, when asked for, is flushed on every exit path.
+
+MuJoCo is imported only when ``sim://`` is used.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from . import so3
+from .bus import ServoBus, open_bus
+from .config import GimbalConfig
+from .controller import Controller, ControllerOptions, RunResult, Source
+from .errors import InfeasibleError, InputError
+from .kinematics import Gimbal, Report, load_gimbal
+from .sources import SplineSource, check_playback, point_source, retimed_source
+from .telemetry import Recorder
+
+__all__ = ["connect", "Session", "State", "Move", "Plan", "Cycle", "Interrupted", "plan_play", "check",
+           "STOP_ACTIONS"]
+
+Quat = tuple[float, float, float, float]
+Joints = tuple[float, float, float]
+STOP_ACTIONS = ("torque_off", "hold", "park")
+
+
+# --------------------------------------------------------------------------- plain data
+
+@dataclass(frozen=True)
+class State:
+    """One read of the gimbal. Angles in rad (``*_deg`` properties in degrees), velocities rad/s,
+    ``errors`` the Hardware Error Status bits per servo (0 = healthy), ``time`` the bus clock (s)."""
+
+    time: float
+    joints: Joints
+    velocities: Joints
+    errors: tuple[int, int, int]
+    quat: Quat
+    euler: Joints
+    sequence: str
+
+    @property
+    def joints_deg(self) -> Joints:
+        return tuple(math.degrees(x) for x in self.joints)  # type: ignore[return-value]
+
+    @property
+    def euler_deg(self) -> Joints:
+        return tuple(math.degrees(x) for x in self.euler)  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class Move:
+    """What one move did. ``stopped_by``: end | interrupt | terminated | fault | error; ``reached`` the
+    measured state after it; errors in degrees (over the trajectory part), times in seconds."""
+
+    what: str
+    stopped_by: str
+    duration: float
+    cycles: int
+    overruns: int
+    missed_reads: int
+    rms_error_deg: float
+    max_error_deg: float
+    fault: str | None
+    note: str
+    reached: State | None
+    result: RunResult = field(repr=False)
+
+    @property
+    def ok(self) -> bool:
+        return self.stopped_by == "end"
+
+
+@dataclass(frozen=True)
+class Cycle:
+    """One control cycle, as handed to ``on_cycle``: times in s, angles in rad, ``err`` in rad."""
+
+    t: float
+    traj_t: float | None
+    target: Quat
+    commanded: Joints
+    measured: Joints
+    velocities: Joints
+    err: float
+    cycle_s: float
+    overrun: bool
+    fault: str
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A checked playback, ready to run: the source, where to start (source time), its speed, the check
+    report and a note (e.g. how much retiming added). Made by :func:`plan_play`, needs no bus."""
+
+    what: str
+    source: Source
+    start_at: float
+    rate_scale: float
+    report: Report
+    note: str = ""
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C (``signal == "interrupt"``) or SIGTERM (``"terminated"``) during a move, after braking.
+    ``move`` holds what the move did up to there."""
+
+    def __init__(self, move: Move):
+        super().__init__(move.stopped_by)
+        self.move = move
+        self.signal = move.stopped_by
+
+
+# --------------------------------------------------------------------------- planning (no bus)
+
+def _trajectory(trajectory: Any, euler: str | None, degrees: bool) -> Any:
+    from .trajectory import Trajectory, read_trajectory
+
+    if isinstance(trajectory, Trajectory):
+        return trajectory
+    if isinstance(trajectory, (str, os.PathLike)):
+        return read_trajectory(trajectory, euler=euler, degrees=degrees)
+    raise InputError(f"trajectory: expected a path or a Trajectory, got {type(trajectory).__name__}")
+
+
+def check(gimbal: Gimbal, trajectory: Any, *, rate_hz: float, rate_scale: float = 1.0, winding: str = "short",
+          euler: str | None = None, degrees: bool = False) -> Report:
+    """The feasibility report of playing ``trajectory`` (a path or a :class:`Trajectory`) on ``gimbal``."""
+    traj = _trajectory(trajectory, euler, degrees)
+    return check_playback(gimbal, traj, rate_hz, rate_scale, traj.source, winding)
+
+
+def plan_play(gimbal: Gimbal, trajectory: Any, *, rate_hz: float, rate_scale: float = 1.0,
+              start_at: float = 0.0, winding: str = "short", retime: bool = False, euler: str | None = None,
+              degrees: bool = False, config_name: str = "the gimbal") -> Plan:
+    """Read and check a trajectory and make it playable: refuses (``InfeasibleError``, with the report)
+    an infeasible one unless ``retime``, which slows it down where needed. Touches no bus."""
+    if not (math.isfinite(rate_scale) and 0.01 <= rate_scale <= 100):
+        raise InputError(f"--rate-scale: expected 0.01 to 100, got {rate_scale}")
+    traj = _trajectory(trajectory, euler, degrees)
+    name = str(traj.source or "trajectory")
+    if not (0.0 <= start_at <= traj.duration):
+        raise InputError(f"--start-at: expected 0 to {traj.duration:.3f} s (the trajectory's duration), "
+                         f"got {start_at}")
+    rep = check_playback(gimbal, traj, rate_hz, rate_scale, name, winding)
+    spline = traj.spline(boundary="rest", winding=winding)
+    if rep.ok:
+        return Plan(f"play {name}", SplineSource(spline, traj.start, traj.duration), start_at, rate_scale, rep)
+    if retime:
+        # retimed in playback time (trajectory time / rate-scale); the source then runs at scale 1
+        src, r = retimed_source(gimbal, spline, traj.start, traj.duration, rate_hz, scale=rate_scale)
+        note = f"{name}: retimed from {r.original_duration:.3f} s to {r.duration:.3f} s (+{r.time_added:.3f} s)"
+        return Plan(f"play {name}", src, float(np.interp(start_at / rate_scale, r.tau, r.times)), 1.0, rep, note)
+    hint = ("(a joint limit forces a jump: no time law fixes that; change the path or the limits)"
+            if rep.jumps else "(use --retime to slow it down where needed)")
+    raise InfeasibleError(f"{name}: not playable on {config_name} as it is:\n{rep.summary()}\n{hint}", report=rep)
+
+
+def _target(quat: Sequence[float] | None, euler: Sequence[float] | None, seq: str | None, degrees: bool,
+            look_at: Sequence[float] | None, current: Quat) -> Quat:
+    from .targets import look_at as _look_at
+
+    given = [k for k, v in (("quat", quat), ("euler", euler), ("look_at", look_at)) if v is not None]
+    if len(given) != 1:
+        raise InputError("point: give exactly one of quat=, euler= (with seq=), look_at= or joints=")
+    if quat is not None:
+        q = so3.quat_normalize(np.asarray(quat, dtype=float))
+        return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+    if euler is not None:
+        if seq is None:
+            raise InputError("point: euler= needs seq=, e.g. seq=\"ZYX\"")
+        a = [math.radians(x) for x in euler] if degrees else [float(x) for x in euler]
+        return so3.scalar.euler_to_quat((a[0], a[1], a[2]), so3.check_seq(seq))
+    assert look_at is not None
+    return _look_at(tuple(float(x) for x in look_at), current)
+
+
+# --------------------------------------------------------------------------- the session
+
+class _Sinks:
+    """The controller's recorder interface fanned out to a recording and an ``on_cycle`` callback."""
+
+    def __init__(self, recorder: Recorder | None, on_cycle: Callable[[Cycle], None] | None):
+        self.recorder, self.on_cycle = recorder, on_cycle
+
+    def record(self, t: float, target: Sequence[float], cmd: Sequence[float], meas: Sequence[float],
+               vel: Sequence[float], err: float, cyc: float, overrun: bool, fault: str,
+               traj_t: float | None) -> None:
+        if self.recorder is not None:
+            self.recorder.record(t, target, cmd, meas, vel, err, cyc, overrun, fault, traj_t)
+        if self.on_cycle is not None:
+            self.on_cycle(Cycle(t, traj_t, tuple(target), tuple(cmd), tuple(meas), tuple(vel),  # type: ignore[arg-type]
+                                err, cyc, bool(overrun), fault))
+
+    def note(self, text: str) -> None:
+        if self.recorder is not None:
+            self.recorder.note(text)
+
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+
+
+class Session:
+    """An open gimbal: moves, state, checks. Make one with :func:`connect`; close it (or leave its
+    ``with`` block) to run the stop action."""
+
+    def __init__(self, bus: ServoBus, config: GimbalConfig, gimbal: Gimbal, url: str, *,
+                 options: ControllerOptions, stop: str, recorder: Recorder | None,
+                 on_cycle: Callable[[Cycle], None] | None):
+        self.bus, self.config, self.gimbal, self.url = bus, config, gimbal, url
+        self.stop = stop
+        self.recorder = recorder
+        self._sinks = _Sinks(recorder, on_cycle) if (recorder is not None or on_cycle is not None) else None
+        self._ctl = Controller(bus, gimbal, options, self._sinks)   # type: ignore[arg-type]
+        self._ctl.close_recorder = False          # one recording for the whole session
+        self._ctl.time_base = bus.clock.now()     # its t_s counts from the session's start
+        self._closed = False
+
+    # ----------------------------------------------------------- context
+    def __enter__(self) -> "Session":
+        return self
+
+    def __exit__(self, exc_type: Any, exc: BaseException | None, tb: Any) -> None:
+        self.close(exc)
+
+    @property
+    def rate_hz(self) -> float:
+        return self._ctl.rate
+
+    @property
+    def controller(self) -> Controller:
+        """The loop this session drives (for telemetry users; moves go through the session)."""
+        return self._ctl
+
+    # ----------------------------------------------------------- state
+    def read(self) -> State:
+        """Read the servos now: joints, velocities, errors, orientation (quaternion and Euler angles in
+        the gimbal's own sequence)."""
+        self._open()
+        st = self.bus.read_state()
+        q = self.gimbal.fk_quat_scalar(st.positions)
+        e = so3.scalar.quat_to_euler(q, self.gimbal.sequence)
+        return State(st.time, tuple(st.positions), tuple(st.velocities), tuple(st.errors),  # type: ignore[arg-type]
+                     tuple(q), tuple(e), self.gimbal.sequence)   # type: ignore[arg-type]
+
+    @property
+    def state(self) -> State:
+        """Same as :meth:`read`."""
+        return self.read()
+
+    def check(self, trajectory: Any, *, rate_scale: float = 1.0, winding: str = "short",
+              euler: str | None = None, degrees: bool = False) -> Report:
+        """The feasibility report of ``trajectory`` on this gimbal (``report.to_dict()`` is what
+        ``gimbalctl check --json`` prints). Moves nothing."""
+        return check(self.gimbal, trajectory, rate_hz=self.rate_hz, rate_scale=rate_scale, winding=winding,
+                     euler=euler, degrees=degrees)
+
+    # ----------------------------------------------------------- moves (blocking)
+    def run(self, plan: Plan, *, loop: bool = False) -> Move:
+        """Play a :class:`Plan` (from :func:`plan_play`)."""
+        self._open()
+        self._ctl.opt.rate_scale = plan.rate_scale
+        return self._moved(plan.what, self._ctl.run(plan.source, start_at=plan.start_at, loop=loop), plan.note)
+
+    def play(self, trajectory: Any, *, retime: bool = False, rate_scale: float = 1.0, start_at: float = 0.0,
+             winding: str = "short", euler: str | None = None, degrees: bool = False, loop: bool = False) -> Move:
+        """Check, then play a trajectory (a file path or a :class:`~gimbalctl.trajectory.Trajectory`):
+        a smooth start from the present pose, the trajectory, a stop at rest (holding). Raises
+        ``InfeasibleError`` (with the report) for an infeasible one unless ``retime``."""
+        plan = plan_play(self.gimbal, trajectory, rate_hz=self.rate_hz, rate_scale=rate_scale,
+                         start_at=start_at, winding=winding, retime=retime, euler=euler, degrees=degrees,
+                         config_name=self.config.name)
+        return self.run(plan, loop=loop)
+
+    def point(self, quat: Sequence[float] | None = None, *, euler: Sequence[float] | None = None,
+              seq: str | None = None, degrees: bool = False, look_at: Sequence[float] | None = None,
+              joints: Sequence[float] | None = None, duration: float | None = None,
+              max_speed_deg: float | None = 60.0, what: str = "point") -> Move:
+        """A smooth move to one orientation — ``quat`` (w, x, y, z), ``euler`` angles with ``seq``
+        (radians unless ``degrees``), a ``look_at`` direction (base frame), or ``joints`` (rad, or
+        degrees with ``degrees``) — along the geodesic with a minimum-jerk time law over ``duration`` s
+        or at ``max_speed_deg``; in joint space where a limit blocks the geodesic."""
+        if duration is not None and not (math.isfinite(duration) and duration > 0):
+            raise InputError(f"--duration: expected a positive number of seconds, got {duration:g}")
+        if duration is None and not (max_speed_deg is not None and 0 < max_speed_deg <= 1000):
+            raise InputError(f"--max-speed: expected more than 0 and at most 1000 deg/s, got {max_speed_deg}")
+        self._open()
+        present = self.bus.read_state().positions
+        if joints is not None:
+            q1 = tuple(math.radians(x) if degrees else float(x) for x in joints)
+            for j, x in zip(self.config.joints, q1):
+                if not j.min <= x <= j.max:
+                    raise InputError(f"joints: {j.name} {math.degrees(x):.2f} deg is outside its limits "
+                                     f"[{math.degrees(j.min):.2f}, {math.degrees(j.max):.2f}] deg")
+            return self._moved(what, self._ctl.run_joints(q1), "")
+        target = _target(quat, euler, seq, degrees, look_at, self.gimbal.fk_quat_scalar(present))
+        source, note = point_source(self.gimbal, present, target, self.rate_hz, duration, max_speed_deg)
+        res = (self._ctl.run_joints(self.gimbal.solve_quat(target, present)) if source is None
+               else self._ctl.run(source))
+        return self._moved(what, res, note)
+
+    def home(self) -> Move:
+        """Move to the config's ``home`` orientation."""
+        home = self.config.orientations.get("home")
+        if home is None:
+            raise InputError(f"{self.config.source}: no [orientations.home] in the config")
+        if home.joints is not None:
+            return self.point(joints=home.joints, what="home")
+        return self.point(home.quat, what="home")
+
+    def park(self) -> Move:
+        """Move to the park pose and switch torque off (the session stays open: the next move
+        switches torque on again)."""
+        if "park" not in self.config.orientations:
+            raise InputError(f"{self.config.source}: no [orientations.park] in the config")
+        self._open()
+        res = self._ctl.guarded(lambda res, t0: self._stop_now("park", res))
+        return self._moved("park", res, "")
+
+    def torque(self, on: bool) -> None:
+        """Torque on (holding the present position) or off."""
+        self._open()
+        if on:
+            self._ctl.start()
+        else:
+            self.bus.torque(False)
+
+    # ----------------------------------------------------------- closing
+    def close(self, exc: BaseException | None = None) -> None:
+        """Perform the stop action (the config's, or ``stop=`` given to :func:`connect`), close the
+        bus and the recording. Idempotent. After a bus fault torque is already off: nothing moves."""
+        if self._closed:
+            return
+        self._closed = True
+        from .errors import BusError
+
+        try:
+            if self.bus.is_open and not isinstance(exc, BusError):
+                res = RunResult()
+                try:
+                    self._stop_now(self.stop, res)
+                except BaseException:
+                    self.bus.keep_torque_on_close = False      # the bus's close switches torque off
+                    raise
+        finally:
+            try:
+                self.bus.close()
+            finally:
+                if self._sinks is not None:
+                    self._sinks.close()
+
+    # ----------------------------------------------------------- internals
+    def _open(self) -> None:
+        if self._closed:
+            raise InputError("this gimbal session is closed; connect() again")
+        self._ctl.stop_action = "hold"     # between moves the gimbal holds; the stop action is for close()
+
+    def _stop_now(self, action: str, res: RunResult) -> None:
+        ctl = self._ctl
+        if action == "hold":
+            ctl.stop_action = "hold"
+            ctl.finish(res)
+            return
+        if action == "park" and not self.bus.torque_enabled:
+            ctl.start()
+        if self.bus.torque_enabled or action == "park":
+            ctl.stop_action = action
+            ctl.finish(res)
+        self.bus.keep_torque_on_close = False
+        ctl.stop_action = "hold"
+
+    def _moved(self, what: str, res: RunResult, note: str) -> Move:
+        reached = None
+        if self.bus.is_open and res.stopped_by in ("end", "interrupt", "terminated"):
+            try:
+                reached = self.read()
+            except Exception:       # noqa: BLE001 - the move's result matters more than this read
+                reached = None
+        mv = Move(what, res.stopped_by, res.duration, res.cycles, res.overruns, res.missed_reads,
+                  res.rms_error_deg, res.max_error_deg, res.fault, note, reached, res)
+        if res.stopped_by in ("interrupt", "terminated"):
+            raise Interrupted(mv)
+        return mv
+
+
+def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = None, *,
+            record: str | Path | None = None, stop: str | None = None, lead: str | float = "auto",
+            rate_hz: float | None = None, on_cycle: Callable[[Cycle], None] | None = None,
+            meta: dict[str, str] | None = None) -> Session:
+    """Open a gimbal: ``bus`` a URL (default: the config's, ``sim://``; ``GIMBALCTL_BUS`` is not read
+    here), ``config`` a path, a shipped config's name or a loaded config (default: the shipped default).
+
+    ``record`` writes one row per control cycle (CSV) for the whole session; ``on_cycle(Cycle)`` is
+    called every cycle from the control loop (keep it short). ``stop`` overrides the config's stop
+    action on close; ``lead`` ("auto", "off" or seconds) and ``rate_hz`` as the CLI's ``--lead`` and
+    ``--rate``. Nothing moves until the first move; reading the state needs no torque."""
+    cfg, gimbal = load_gimbal(config)
+    stop = stop or cfg.stop
+    if stop not in STOP_ACTIONS:
+        raise InputError(f"stop: expected one of {', '.join(STOP_ACTIONS)}, got {stop!r}")
+    if stop == "park" and "park" not in cfg.orientations:
+        raise InputError(f"stop: park needs [orientations.park] in {cfg.source}")
+    url = bus or cfg.bus.url
+    options = ControllerOptions(rate_hz=rate_hz, lead=lead)
+    rec = None
+    if record is not None:
+        rec = Recorder(record, cfg.joint_names, meta={"config": cfg.name, "bus": url, **(meta or {})})
+    try:
+        b = open_bus(url, cfg)
+    except BaseException:
+        if rec is not None:
+            rec.close()
+        raise
+    return Session(b, cfg, gimbal, url, options=options, stop=stop, recorder=rec, on_cycle=on_cycle)
