@@ -1,4 +1,4 @@
-"""Recording of control runs (CSV) and plots of recordings.
+"""Recording of control runs (CSV; MCAP in :mod:`gimbalctl.mcap_log`) and plots of recordings.
 
 A recording is a CSV file whose leading ``#`` lines say what each column
 holds and in which unit, followed by one header line and one row per control
@@ -27,14 +27,18 @@ from __future__ import annotations
 import csv
 import math
 from pathlib import Path
-from typing import IO, Sequence
+from typing import IO, TYPE_CHECKING, Sequence
 
 import numpy as np
 
 from .errors import InputError, TrajectoryError
 from .files import MAX_RECORDING_BYTES, decode_utf8, escape_line, iter_lines, read_user_bytes, unescape_line
 
-__all__ = ["Recorder", "read_recording", "Recording", "plot_recording"]
+if TYPE_CHECKING:
+    from .config import GimbalConfig
+    from .mcap_log import McapRecorder
+
+__all__ = ["Recorder", "read_recording", "Recording", "plot_recording", "open_recorder", "Tee"]
 
 DEG = 180.0 / math.pi
 
@@ -104,6 +108,45 @@ class Recorder:
         self.close()
 
 
+def open_recorder(path: str | Path, config: "GimbalConfig", *, rate_hz: float, meta: dict[str, str] | None = None,
+                  options: dict[str, object] | None = None) -> "Recorder | McapRecorder":
+    """The recorder the suffix asks for: ``.mcap`` → :class:`~gimbalctl.mcap_log.McapRecorder` (needs the
+    ``view`` extra; ``options`` go into its metadata), anything else → CSV :class:`Recorder`."""
+    if Path(path).suffix.lower() == ".mcap":
+        from .mcap_log import McapRecorder
+        return McapRecorder(path, config, rate_hz=rate_hz, meta=meta, options=options)
+    return Recorder(path, config.joint_names, meta=meta)
+
+
+class Tee:
+    """Several recorders (e.g. a file and the live view) behind the one Recorder interface."""
+
+    def __init__(self, *sinks: object):
+        self.sinks = [s for s in sinks if s is not None]
+        self.rows = 0
+
+    def record(self, t: float, target: Sequence[float], cmd: Sequence[float], meas: Sequence[float],
+               vel: Sequence[float], err: float, cycle_s: float, overrun: bool, fault: str = "",
+               traj_t: float | None = None) -> None:
+        self.rows += 1
+        for s in self.sinks:
+            s.record(t, target, cmd, meas, vel, err, cycle_s, overrun, fault, traj_t)  # type: ignore[attr-defined]
+
+    def note(self, text: str) -> None:
+        for s in self.sinks:
+            s.note(text)  # type: ignore[attr-defined]
+
+    def close(self) -> None:
+        for s in self.sinks:
+            s.close()  # type: ignore[attr-defined]
+
+    def __enter__(self) -> "Tee":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 class Recording:
     """A recording read back: ``columns`` (name → float array), ``meta`` (comment key: value)."""
 
@@ -133,8 +176,13 @@ def read_recording(path: str | Path) -> Recording:
     def error(message: str, *, line: int | None = None) -> TrajectoryError:
         return TrajectoryError(message if line else f"cannot read recording: {message}", file=str(p), line=line)
 
-    text = decode_utf8(read_user_bytes(str(p), what="recording", limit=MAX_RECORDING_BYTES, error=error),
-                       what="recording", error=error)
+    data = read_user_bytes(str(p), what="recording", limit=MAX_RECORDING_BYTES, error=error)
+    if data[:8] == b"\x89MCAP0\r\n":      # an MCAP recording (gimbalctl.mcap_log), whatever its name
+        from .channels import require
+        from .mcap_log import read_mcap
+        require(("mcap",), f"{p}: reading an MCAP recording")
+        return read_mcap(data, str(p))
+    text = decode_utf8(data, what="recording", error=error)
     meta: dict[str, str] = {}
     header: list[str] | None = None
     rows: list[list[float]] = []

@@ -19,14 +19,14 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from .options import (add_bus_option, add_config_option, add_file_options, add_moving_options, bus_url,
-                      config_of, controller_options, show_progress)
+                      config_of, controller_options, show_progress, view_options)
 from ..bus import open_bus
 from ..config import GimbalConfig
-from ..controller import Controller, ControllerOptions, LiveTarget, RunResult, track
+from ..controller import Controller, ControllerOptions, LiveTarget, PacedClock, RunResult, track
 from ..errors import InfeasibleError, InputError, UnreachableError
 from ..kinematics import Gimbal, load_gimbal
 from ..sources import SplineSource, check_playback, point_source, retimed_source
-from ..telemetry import Recorder, plot_recording, read_recording
+from ..telemetry import Tee, open_recorder, plot_recording, read_recording
 
 
 # --------------------------------------------------------------------------- registration
@@ -118,28 +118,47 @@ def _load(args: argparse.Namespace) -> tuple[GimbalConfig, Gimbal, str]:
     return cfg, gimbal, bus_url(args, cfg)
 
 
-def _recorder(args: argparse.Namespace, cfg: GimbalConfig, meta: dict[str, str]) -> Recorder | None:
+def _recorder(args: argparse.Namespace, cfg: GimbalConfig, meta: dict[str, str]) -> Any:
+    """The CSV or MCAP (``.mcap``) recorder ``--record``/``--plot`` ask for, or None."""
     path = args.record
     if path is None and args.plot:
         path = str(Path(args.plot).with_suffix(".csv"))
         args.record = path
     if path is None:
         return None
-    return Recorder(path, cfg.joint_names, meta={"config": cfg.name, **meta})
+    options = {k: v for k, v in vars(args).items()
+               if not k.startswith("_") and k != "func" and (v is None or isinstance(v, (str, int, float, bool)))}
+    return open_recorder(path, cfg, rate_hz=args.rate or cfg.bus.rate_hz, meta={"config": cfg.name, **meta},
+                         options=options)
 
 
 @contextmanager
 def _controller(args: argparse.Namespace, cfg: GimbalConfig, gimbal: Gimbal, url: str,
                 options: ControllerOptions, meta: dict[str, str]) -> Iterator[Controller]:
-    """A controller on the open bus, recording when ``--record``/``--plot`` ask; the bus and the
-    recording are closed on every way out."""
+    """A controller on the open bus, recording when ``--record``/``--plot`` ask and serving the live view
+    with ``--view`` (which keeps a sim:// run to real time); the bus, the recording and the view are
+    closed on every way out. Missing packages and bad view options fail here, before the bus opens."""
+    view_opt = view_options(args)
     rec = _recorder(args, cfg, meta)
+    view = None
     try:
+        if view_opt is not None:
+            from ..view import LiveView
+            view = LiveView(cfg, view_opt, rate_hz=args.rate or cfg.bus.rate_hz, meta={"config": cfg.name, **meta})
+            print(f"view: {view.url} (Foxglove: Open connection → Foxglove WebSocket)", file=sys.stderr, flush=True)
+            if view_opt.wait:
+                print("view: waiting for a client before moving (Ctrl-C to give up)", file=sys.stderr, flush=True)
+                view.wait_for_client()
         with open_bus(url, cfg) as bus:
-            yield Controller(bus, gimbal, options, rec)
+            sink = view if rec is None else rec if view is None else Tee(rec, view)
+            ctl = Controller(bus, gimbal, options, sink)
+            if view is not None and not ctl.clock.realtime:
+                ctl.clock = PacedClock(ctl.clock)
+            yield ctl
     finally:
-        if rec is not None:
-            rec.close()
+        for sink in (rec, view):
+            if sink is not None:
+                sink.close()
 
 
 def _summary(res: RunResult, args: argparse.Namespace, cfg: GimbalConfig, what: str) -> int:

@@ -2,8 +2,8 @@
 
 Declaring: :func:`add_config_option` (``--config``), :func:`add_bus_option` (``--bus``),
 :func:`add_file_options` (how a trajectory file is read), :func:`add_moving_options` (every
-command that moves the gimbal). Reading: :func:`config_of` (only the config),
-:func:`bus_url`, :func:`controller_options`. Where both the config and the :class:`Gimbal` are
+command that moves the gimbal, with the live view's ``--view*``). Reading: :func:`config_of` (only the
+config), :func:`bus_url`, :func:`controller_options`, :func:`view_options`. Where both the config and the :class:`Gimbal` are
 needed, commands call :func:`gimbalctl.kinematics.load_gimbal` with ``args.config``.
 """
 from __future__ import annotations
@@ -15,9 +15,10 @@ from ..config import GimbalConfig
 from ..controller import ControllerOptions, print_progress
 from ..errors import InputError
 from ..kinematics import load_gimbal
+from ..view import DEFAULT_PORT, ViewOptions, view_settings
 
 __all__ = ["MIN_RATE", "add_config_option", "add_bus_option", "add_file_options", "add_moving_options",
-           "config_of", "bus_url", "show_progress", "controller_options"]
+           "config_of", "bus_url", "show_progress", "controller_options", "view_options"]
 
 MIN_RATE = 10.0    # Hz: below this the goals become a staircase the servos chase at full speed
 MAX_RATE = 2000.0  # Hz
@@ -56,7 +57,8 @@ def add_moving_options(p: argparse.ArgumentParser) -> None:
     add_bus_option(p, help=_BUS_HELP)
     p.add_argument("--rate", type=float, metavar="HZ", default=None,
                    help="control rate in Hz (default: the config's bus.rate_hz)")
-    p.add_argument("--record", metavar="CSV", default=None, help="write a recording of every cycle")
+    p.add_argument("--record", metavar="FILE", default=None,
+                   help="write a recording of every cycle: CSV, or MCAP when FILE ends in .mcap (gimbalctl[view])")
     p.add_argument("--plot", metavar="PNG", default=None, help="plot the recording (needs --record or makes one)")
     p.add_argument("--lead", default="auto", metavar="auto|off|SECONDS",
                    help="host-side lead that cancels the servo's lag (default auto: from the servo model)")
@@ -64,6 +66,15 @@ def add_moving_options(p: argparse.ArgumentParser) -> None:
                    help="what to do at the end (default: the config's stop.on_exit)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar (default: when stderr is a terminal)")
+    g = p.add_argument_group("live view (Foxglove WebSocket; needs gimbalctl[view])")
+    g.add_argument("--view", action="store_true",
+                   help="serve the run live to Foxglove (a sim:// run then keeps to real time)")
+    g.add_argument("--view-port", type=int, metavar="PORT", default=None,
+                   help=f"port of the view (default {DEFAULT_PORT}; 0: any free port, printed)")
+    g.add_argument("--view-host", metavar="HOST", default=None,
+                   help="address the view listens on (default 127.0.0.1: this machine only)")
+    g.add_argument("--view-allow-remote", action="store_true", help="allow a --view-host other than loopback")
+    g.add_argument("--view-wait", action="store_true", help="wait for a Foxglove client before moving")
 
 
 # --------------------------------------------------------------------------- reading
@@ -101,3 +112,16 @@ def controller_options(args: argparse.Namespace) -> ControllerOptions:
         raise InputError(f"--rate: expected a control rate of {MIN_RATE:g} to {MAX_RATE:g} Hz, got {rate:g}")
     return ControllerOptions(rate_hz=rate, lead=lead, stop=args.stop,
                              progress=print_progress() if show_progress(args) else None)
+
+
+def view_options(args: argparse.Namespace) -> ViewOptions | None:
+    """``--view`` and its ``--view-*`` options, checked (and foxglove-sdk installed); None without ``--view``."""
+    if not getattr(args, "view", False):
+        given = [o for o, v in (("--view-port", args.view_port), ("--view-host", args.view_host),
+                                ("--view-allow-remote", args.view_allow_remote), ("--view-wait", args.view_wait))
+                 if v not in (None, False)]
+        if given:
+            raise InputError(f"{given[0]}: only with --view")
+        return None
+    port = DEFAULT_PORT if args.view_port is None else args.view_port
+    return view_settings(args.view_host or "127.0.0.1", port, args.view_allow_remote, args.view_wait)
