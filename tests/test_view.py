@@ -70,8 +70,14 @@ def test_live_view_tf_is_the_fk_of_the_published_joints(tmp_path):
     by_time: dict[int, dict[str, bytes]] = {}
     for topic, ts, data in got:
         by_time.setdefault(ts, {})[topic] = data
-    pairs = [(ts, m) for ts, m in sorted(by_time.items()) if TF in m and STATE in m]
-    assert len(pairs) >= 10
+    # The run starts at the first subscription; the others of the same request land a moment later,
+    # and stopping the server may cut the last frame: from the first complete frame to the one before
+    # the last, every frame carries all three per-cycle channels.
+    per_cycle = (TF, STATE, "/gimbal/target")
+    frames = sorted(by_time.items())
+    first = next(i for i, (_, m) in enumerate(frames) if all(t in m for t in per_cycle))
+    pairs = frames[first:-1]
+    assert len(pairs) >= 10 and all(all(t in m for t in per_cycle) for _, m in pairs)
     for ts, m in pairs:
         state = dec[STATE](m[STATE])
         tf = dec[TF](m[TF])
