@@ -153,6 +153,7 @@ class LiveView:
         period = 1.0 / self.options.publish_hz
         last: tuple | None = None
         next_scene = 0.0
+        scene: tuple[int, bytes] | None = None
         try:
             while True:
                 stopping = self._stop.wait(period)
@@ -161,8 +162,10 @@ class LiveView:
                     self._resend_scene.clear()
                     next_scene = now + SCENE_PERIOD_S
                     if self._ch.scene.has_sinks():
-                        ns = self._anchor if self._anchor is not None else time.time_ns()
-                        self._ch.scene.log(scene_update(self._fg, self._config, ns), log_time=ns)
+                        if scene is None:       # built once: the entities are locked to their frames
+                            ns = self._anchor if self._anchor is not None else time.time_ns()
+                            scene = (ns, scene_update(self._fg, self._config, ns))
+                        self._ch.scene.log(scene[1], log_time=scene[0])
                 frame = self._slot
                 if frame is not None and frame is not last:
                     last = frame

@@ -103,8 +103,9 @@ def register(sub: Any) -> None:
     p.set_defaults(func=cmd_reboot)
 
     p = sub.add_parser("plot", help="plot a recording", description="Commanded vs measured joint angles, "
-                       "tracking error, joint velocities against their limits → PNG.")
-    p.add_argument("recording", metavar="REC.csv")
+                       "tracking error, joint velocities against their limits → PNG. REC: a CSV or MCAP "
+                       "recording of --record.")
+    p.add_argument("recording", metavar="REC")
     p.add_argument("-o", "--output", required=True, metavar="PNG")
     add_config_option(p, help="config for the velocity limits")
     p.set_defaults(func=cmd_plot)
@@ -144,8 +145,10 @@ def _controller(args: argparse.Namespace, cfg: GimbalConfig, gimbal: Gimbal, url
     try:
         if view_opt is not None:
             from ..view import LiveView
-            view = LiveView(cfg, view_opt, rate_hz=args.rate or cfg.bus.rate_hz, meta={"config": cfg.name, **meta})
-            print(f"view: {view.url} (Foxglove: Open connection → Foxglove WebSocket)", file=sys.stderr, flush=True)
+            view = LiveView(cfg, view_opt, rate_hz=args.rate or cfg.bus.rate_hz,
+                            meta={"config": cfg.name, **meta})
+            print(f"view: {view.url} (Foxglove: Open connection → Foxglove WebSocket)", file=sys.stderr,
+                  flush=True)
             if view_opt.wait:
                 print("view: waiting for a client before moving (Ctrl-C to give up)", file=sys.stderr, flush=True)
                 view.wait_for_client()

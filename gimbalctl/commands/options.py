@@ -2,9 +2,10 @@
 
 Declaring: :func:`add_config_option` (``--config``), :func:`add_bus_option` (``--bus``),
 :func:`add_file_options` (how a trajectory file is read), :func:`add_moving_options` (every
-command that moves the gimbal, with the live view's ``--view*``). Reading: :func:`config_of` (only the
-config), :func:`bus_url`, :func:`controller_options`, :func:`view_options`. Where both the config and the :class:`Gimbal` are
-needed, commands call :func:`gimbalctl.kinematics.load_gimbal` with ``args.config``.
+command that moves the gimbal, with the live view's ``--view*``). Reading: :func:`config_of` (only
+the config), :func:`bus_url`, :func:`controller_options`, :func:`view_options`. Where both the config
+and the :class:`Gimbal` are needed, commands call :func:`gimbalctl.kinematics.load_gimbal` with
+``args.config``.
 """
 from __future__ import annotations
 
