@@ -142,7 +142,6 @@ def _string(number: int, s: str) -> bytes:
 
 # Quaternion {x = 1, y = 2, z = 3, w = 4}: tagged doubles (proto3 leaves zeros out: one axis and w for a joint)
 _QUAT4 = struct.Struct("<BdBdBdBd")
-_QUAT2 = struct.Struct("<BdBd")
 
 
 def _quat_fields(q: Quat) -> bytes:
@@ -193,7 +192,7 @@ class CycleEncoder:
         self._base = _string(2, "base")
         self._sec = -1
         self._sec_field = b""
-        self._heads: dict[int, tuple[bytes, ...]] = {}
+        self._heads: dict[int, tuple[struct.Struct, tuple[bytes, ...], tuple[bytes, ...]]] = {}
 
     @staticmethod
     def _names(parent: str, child: str) -> bytes:
@@ -208,29 +207,29 @@ class CycleEncoder:
         body = self._sec_field + (b"\x10" + _varint(nsec) if nsec else b"")
         return b"\x0a" + bytes((len(body),)) + body
 
-    def _head(self, n: int) -> tuple[bytes, ...]:
-        """Per transform, field 1 of FrameTransforms up to the stamp (which goes last), for an ``n``-byte stamp:
-        the three links (then their rotation's two doubles), the fixed ones (complete), the target."""
-        out = [b"\x0a" + _varint(len(p) + 18 + n) + p for p in self._links]
-        out += [b"\x0a" + _varint(len(p) + n) + p for p in self._fixed]
-        out.append(b"\x0a" + _varint(len(self._target) + 36 + n) + self._target)
-        self._heads[n] = h = tuple(out)
+    def _head(self, n: int) -> tuple[struct.Struct, tuple[bytes, ...], tuple[bytes, ...]]:
+        """For an ``n``-byte stamp: one Struct packing the three links and the target (each FrameTransform:
+        field 1 of FrameTransforms, its fixed bytes, the rotation's doubles, the stamp last), their fixed
+        bytes, and the transforms that do not move (complete but for the stamp)."""
+        links = tuple(b"\x0a" + _varint(len(p) + 18 + n) + p for p in self._links)
+        target = b"\x0a" + _varint(len(self._target) + 36 + n) + self._target
+        fixed = tuple(b"\x0a" + _varint(len(p) + n) + p for p in self._fixed)
+        fmt = "<" + "".join(f"{len(h)}sBdBd{n}s" for h in links) + f"{len(target)}sBdBdBdBd{n}s"
+        self._heads[n] = h = (struct.Struct(fmt), links + (target,), fixed)
         return h
 
     def tf(self, ns: int, meas: Sequence[float], target: Quat) -> bytes:
         """foxglove.FrameTransforms of the measured joints ``meas`` (rad) and the ``target`` frame."""
         st = self.stamp(ns)
-        h = self._heads.get(len(st)) or self._head(len(st))
+        packer, (h0, h1, h2, ht), fixed = self._heads.get(len(st)) or self._head(len(st))
         (s0, z0), (s1, z1), (s2, z2) = self._sz
         a0, a1, a2 = s0 * (meas[0] - z0), s1 * (meas[1] - z1), s2 * (meas[2] - z2)
         t0, t1, t2 = self._tags
-        parts = [h[0], _QUAT2.pack(t0, math.sin(a0), 0x21, math.cos(a0)), st,
-                 h[1], _QUAT2.pack(t1, math.sin(a1), 0x21, math.cos(a1)), st,
-                 h[2], _QUAT2.pack(t2, math.sin(a2), 0x21, math.cos(a2)), st]
-        for fixed in h[3:-1]:
-            parts += (fixed, st)
-        parts += (h[-1], _quat_fields(target), st)
-        return b"".join(parts)
+        sin, cos = math.sin, math.cos
+        out = packer.pack(h0, t0, sin(a0), 0x21, cos(a0), st, h1, t1, sin(a1), 0x21, cos(a1), st,
+                          h2, t2, sin(a2), 0x21, cos(a2), st,
+                          ht, 0x09, target[1], 0x11, target[2], 0x19, target[3], 0x21, target[0], st)
+        return out + fixed[0] + st if len(fixed) == 1 else out + b"".join(f + st for f in fixed)
 
     def target(self, ns: int, target: Quat) -> bytes:
         """foxglove.PoseInFrame {timestamp 1, frame_id 2, pose 3 {position 1, orientation 2}} in base."""

@@ -23,8 +23,8 @@ from gimbalctl.config import load_config  # noqa: E402
 from gimbalctl.kinematics import Gimbal  # noqa: E402
 
 from conftest import CONFIGS, REPO  # noqa: E402
-from foxglove_client import (channel_decoder, chain_quat, protobuf_decoder, receive_all,  # noqa: E402
-                             ros2_decoder, same_rotation)
+from foxglove_client import (channel_decoder, chain_quat, protobuf_decoder, quat_mul,  # noqa: E402
+                             receive_all, ros2_decoder, same_rotation)
 
 CFG = load_config(CONFIGS / "yaw-pitch-roll.toml")
 GIMBAL = Gimbal.from_config(CFG)
@@ -190,9 +190,9 @@ def test_encoders_decode_with_the_schemas():
         target = tuple(GIMBAL.fk_quat(np.array(q) + 0.01))
         ns = int(rng.integers(0, 2**62)) if k else 1_700_000_000_000_000_000    # nanos 0: field left out
         tf = tf_dec(enc.tf(ns, q, target))
-        assert [(t.parent_frame_id, t.child_frame_id) for t in tf.transforms] == [
+        assert sorted((t.parent_frame_id, t.child_frame_id) for t in tf.transforms) == sorted([
             ("base", "yaw_link"), ("yaw_link", "pitch_link"), ("pitch_link", "roll_link"),
-            ("roll_link", "payload"), ("base", "target")]
+            ("roll_link", "payload"), ("base", "target")])
         assert all(t.timestamp.seconds * 10**9 + t.timestamp.nanos == ns for t in tf.transforms)
         assert same_rotation(chain_quat(list(tf.transforms)), GIMBAL.fk_quat(q))
         assert same_rotation(chain_quat(list(tf.transforms), "target"), np.array(target))
@@ -243,3 +243,17 @@ def test_layout_file_is_the_generated_one_and_uses_published_topics():
     walk(json.loads(text))
     assert topics and topics <= {TF, STATE, "/gimbal/target", "/gimbal/scene", "/gimbal/log"}
     assert "payload" in text and (REPO / "README.md").read_text().count("layouts/gimbalctl.json") >= 1
+
+
+def test_camera_frame_when_the_config_has_a_mount():
+    """A config with a camera mount (R_PC, here the optical convention) adds payload → camera to /tf."""
+    from types import SimpleNamespace
+
+    from foxglove.messages import FrameTransforms
+
+    r_pc = (0.5, -0.5, 0.5, -0.5)          # columns of [[0,0,1],[-1,0,0],[0,-1,0]]: z forward, x right, y down
+    cfg = SimpleNamespace(joints=CFG.joints, joint_names=CFG.joint_names, camera=SimpleNamespace(quat=r_pc))
+    tf = protobuf_decoder("foxglove.FrameTransforms", FrameTransforms.get_schema().data)(
+        CycleEncoder(cfg, 200.0).tf(123, (0.2, 0.3, -0.1), (1.0, 0.0, 0.0, 0.0)))
+    q = chain_quat(list(tf.transforms), "camera")
+    assert same_rotation(q, quat_mul(GIMBAL.fk_quat((0.2, 0.3, -0.1)), np.array(r_pc)))
