@@ -35,11 +35,11 @@ import numpy as np
 from . import so3
 from .bus import ServoBus, open_bus
 from .config import GimbalConfig
-from .controller import Controller, ControllerOptions, RunResult, Source
+from .controller import Controller, ControllerOptions, PacedClock, RunResult, Source
 from .errors import InfeasibleError, InputError
 from .kinematics import Gimbal, Report, load_gimbal
 from .sources import SplineSource, check_playback, point_source, retimed_source
-from .telemetry import Recorder
+from .telemetry import Tee, open_recorder
 
 __all__ = ["connect", "Session", "State", "Move", "Plan", "Cycle", "Interrupted", "plan_play", "check",
            "STOP_ACTIONS"]
@@ -137,7 +137,7 @@ class Interrupted(KeyboardInterrupt):
 
 # --------------------------------------------------------------------------- planning (no bus)
 
-def _trajectory(trajectory: Any, euler: str | None, degrees: bool) -> Any:
+def _trajectory(trajectory: Any, euler: str | None, degrees: bool | None) -> Any:
     from .trajectory import Trajectory, read_trajectory
 
     if isinstance(trajectory, Trajectory):
@@ -148,7 +148,7 @@ def _trajectory(trajectory: Any, euler: str | None, degrees: bool) -> Any:
 
 
 def check(gimbal: Gimbal, trajectory: Any, *, rate_hz: float, rate_scale: float = 1.0, winding: str = "short",
-          euler: str | None = None, degrees: bool = False) -> Report:
+          euler: str | None = None, degrees: bool | None = None) -> Report:
     """The feasibility report of playing ``trajectory`` (a path or a :class:`Trajectory`) on ``gimbal``."""
     traj = _trajectory(trajectory, euler, degrees)
     return check_playback(gimbal, traj, rate_hz, rate_scale, traj.source, winding)
@@ -156,7 +156,7 @@ def check(gimbal: Gimbal, trajectory: Any, *, rate_hz: float, rate_scale: float 
 
 def plan_play(gimbal: Gimbal, trajectory: Any, *, rate_hz: float, rate_scale: float = 1.0,
               start_at: float = 0.0, winding: str = "short", retime: bool = False, euler: str | None = None,
-              degrees: bool = False, config_name: str = "the gimbal") -> Plan:
+              degrees: bool | None = None, config_name: str = "the gimbal") -> Plan:
     """Read and check a trajectory and make it playable: refuses (``InfeasibleError``, with the report)
     an infeasible one unless ``retime``, which slows it down where needed. Touches no bus."""
     if not (math.isfinite(rate_scale) and 0.01 <= rate_scale <= 100):
@@ -201,28 +201,23 @@ def _target(quat: Sequence[float] | None, euler: Sequence[float] | None, seq: st
 
 # --------------------------------------------------------------------------- the session
 
-class _Sinks:
-    """The controller's recorder interface fanned out to a recording and an ``on_cycle`` callback."""
+class _CallbackSink:
+    """The controller's recorder interface calling ``on_cycle(Cycle)`` every cycle."""
 
-    def __init__(self, recorder: Recorder | None, on_cycle: Callable[[Cycle], None] | None):
-        self.recorder, self.on_cycle = recorder, on_cycle
+    def __init__(self, on_cycle: Callable[[Cycle], None]):
+        self.on_cycle = on_cycle
 
     def record(self, t: float, target: Sequence[float], cmd: Sequence[float], meas: Sequence[float],
-               vel: Sequence[float], err: float, cyc: float, overrun: bool, fault: str,
-               traj_t: float | None) -> None:
-        if self.recorder is not None:
-            self.recorder.record(t, target, cmd, meas, vel, err, cyc, overrun, fault, traj_t)
-        if self.on_cycle is not None:
-            self.on_cycle(Cycle(t, traj_t, tuple(target), tuple(cmd), tuple(meas), tuple(vel),  # type: ignore[arg-type]
-                                err, cyc, bool(overrun), fault))
+               vel: Sequence[float], err: float, cyc: float, overrun: bool, fault: str = "",
+               traj_t: float | None = None) -> None:
+        self.on_cycle(Cycle(t, traj_t, tuple(target), tuple(cmd), tuple(meas), tuple(vel),  # type: ignore[arg-type]
+                            err, cyc, bool(overrun), fault))
 
     def note(self, text: str) -> None:
-        if self.recorder is not None:
-            self.recorder.note(text)
+        pass
 
     def close(self) -> None:
-        if self.recorder is not None:
-            self.recorder.close()
+        pass
 
 
 class Session:
@@ -230,15 +225,16 @@ class Session:
     ``with`` block) to run the stop action."""
 
     def __init__(self, bus: ServoBus, config: GimbalConfig, gimbal: Gimbal, url: str, *,
-                 options: ControllerOptions, stop: str, recorder: Recorder | None,
-                 on_cycle: Callable[[Cycle], None] | None):
+                 options: ControllerOptions, stop: str, sinks: Sequence[Any] = (), paced: bool = False):
         self.bus, self.config, self.gimbal, self.url = bus, config, gimbal, url
         self.stop = stop
-        self.recorder = recorder
-        self._sinks = _Sinks(recorder, on_cycle) if (recorder is not None or on_cycle is not None) else None
-        self._ctl = Controller(bus, gimbal, options, self._sinks)   # type: ignore[arg-type]
+        self._sinks = list(sinks)
+        sink = None if not sinks else sinks[0] if len(sinks) == 1 else Tee(*sinks)
+        self._ctl = Controller(bus, gimbal, options, sink)   # type: ignore[arg-type]
+        if paced and not self._ctl.clock.realtime:
+            self._ctl.clock = PacedClock(self._ctl.clock)    # a live view of sim:// runs in real time
         self._ctl.close_recorder = False          # one recording for the whole session
-        self._ctl.time_base = bus.clock.now()     # its t_s counts from the session's start
+        self._ctl.time_base = self._ctl.clock.now()   # its t_s counts from the session's start
         self._closed = False
 
     # ----------------------------------------------------------- context
@@ -251,6 +247,11 @@ class Session:
     @property
     def rate_hz(self) -> float:
         return self._ctl.rate
+
+    @property
+    def view_url(self) -> str | None:
+        """The live view's ``ws://`` address, when ``view=`` was given."""
+        return next((s.url for s in self._sinks if hasattr(s, "url")), None)
 
     @property
     def controller(self) -> Controller:
@@ -274,7 +275,7 @@ class Session:
         return self.read()
 
     def check(self, trajectory: Any, *, rate_scale: float = 1.0, winding: str = "short",
-              euler: str | None = None, degrees: bool = False) -> Report:
+              euler: str | None = None, degrees: bool | None = None) -> Report:
         """The feasibility report of ``trajectory`` on this gimbal (``report.to_dict()`` is what
         ``gimbalctl check --json`` prints). Moves nothing."""
         return check(self.gimbal, trajectory, rate_hz=self.rate_hz, rate_scale=rate_scale, winding=winding,
@@ -288,7 +289,8 @@ class Session:
         return self._moved(plan.what, self._ctl.run(plan.source, start_at=plan.start_at, loop=loop), plan.note)
 
     def play(self, trajectory: Any, *, retime: bool = False, rate_scale: float = 1.0, start_at: float = 0.0,
-             winding: str = "short", euler: str | None = None, degrees: bool = False, loop: bool = False) -> Move:
+             winding: str = "short", euler: str | None = None, degrees: bool | None = None,
+             loop: bool = False) -> Move:
         """Check, then play a trajectory (a file path or a :class:`~gimbalctl.trajectory.Trajectory`):
         a smooth start from the present pose, the trajectory, a stop at rest (holding). Raises
         ``InfeasibleError`` (with the report) for an infeasible one unless ``retime``."""
@@ -371,8 +373,7 @@ class Session:
             try:
                 self.bus.close()
             finally:
-                if self._sinks is not None:
-                    self._sinks.close()
+                _close_all(self._sinks)
 
     # ----------------------------------------------------------- internals
     def _open(self) -> None:
@@ -408,17 +409,31 @@ class Session:
         return mv
 
 
-def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = None, *,
-            record: str | Path | None = None, stop: str | None = None, lead: str | float = "auto",
-            rate_hz: float | None = None, on_cycle: Callable[[Cycle], None] | None = None,
-            meta: dict[str, str] | None = None) -> Session:
-    """Open a gimbal: ``bus`` a URL (default: the config's, ``sim://``; ``GIMBALCTL_BUS`` is not read
-    here), ``config`` a path, a shipped config's name or a loaded config (default: the shipped default).
+def _close_all(sinks: Sequence[Any]) -> None:
+    """Close every sink, the later ones even when an earlier one fails."""
+    errors = []
+    for s in sinks:
+        try:
+            s.close()
+        except Exception as e:      # noqa: BLE001 - re-raised below, after the others are closed
+            errors.append(e)
+    if errors:
+        raise errors[0]
 
-    ``record`` writes one row per control cycle (CSV) for the whole session; ``on_cycle(Cycle)`` is
-    called every cycle from the control loop (keep it short). ``stop`` overrides the config's stop
-    action on close; ``lead`` ("auto", "off" or seconds) and ``rate_hz`` as the CLI's ``--lead`` and
-    ``--rate``. Nothing moves until the first move; reading the state needs no torque."""
+
+def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = None, *,
+            record: str | Path | None = None, view: bool | int = False, stop: str | None = None,
+            lead: str | float = "auto", rate_hz: float | None = None,
+            on_cycle: Callable[[Cycle], None] | None = None, meta: dict[str, str] | None = None) -> Session:
+    """Open a gimbal: ``bus`` a URL (default: the config's, ``sim://``), ``config`` a path, a shipped
+    config's name or a loaded config (default: the shipped default).
+
+    ``record`` writes one row per control cycle for the whole session (CSV, or MCAP for ``.mcap``);
+    ``view`` serves the live Foxglove view on 127.0.0.1 (``True``: port 8765, or a port number; it
+    keeps a ``sim://`` session to real time); ``on_cycle(Cycle)`` is called every cycle from the control
+    loop (keep it short). ``stop`` overrides the config's stop action on close; ``lead`` ("auto", "off"
+    or seconds) and ``rate_hz`` as the CLI's ``--lead`` and ``--rate``. Nothing moves until the first
+    move; reading the state needs no torque. Bad options raise before the bus opens."""
     cfg, gimbal = load_gimbal(config)
     stop = stop or cfg.stop
     if stop not in STOP_ACTIONS:
@@ -427,13 +442,23 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
         raise InputError(f"stop: park needs [orientations.park] in {cfg.source}")
     url = bus or cfg.bus.url
     options = ControllerOptions(rate_hz=rate_hz, lead=lead)
-    rec = None
-    if record is not None:
-        rec = Recorder(record, cfg.joint_names, meta={"config": cfg.name, "bus": url, **(meta or {})})
+    rate = rate_hz or cfg.bus.rate_hz
+    view_opt = None
+    if view is not False:
+        from .view import DEFAULT_PORT, view_settings
+        view_opt = view_settings("127.0.0.1", DEFAULT_PORT if view is True else int(view), False)
+    info = {"config": cfg.name, "bus": url, **(meta or {})}
+    sinks: list[Any] = []
     try:
+        if record is not None:
+            sinks.append(open_recorder(record, cfg, rate_hz=rate, meta=info))
+        if view_opt is not None:
+            from .view import LiveView
+            sinks.append(LiveView(cfg, view_opt, rate_hz=rate, meta=info))
+        if on_cycle is not None:
+            sinks.append(_CallbackSink(on_cycle))
         b = open_bus(url, cfg)
     except BaseException:
-        if rec is not None:
-            rec.close()
+        _close_all(sinks)
         raise
-    return Session(b, cfg, gimbal, url, options=options, stop=stop, recorder=rec, on_cycle=on_cycle)
+    return Session(b, cfg, gimbal, url, options=options, stop=stop, sinks=sinks, paced=view_opt is not None)

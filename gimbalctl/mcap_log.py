@@ -9,7 +9,7 @@ Metadata records: ``gimbalctl`` (version, config name, trajectory or command, bu
 ``config`` (name, path and the TOML text), ``options`` (the command's options), and one ``note`` per note
 (``text``: e.g. "stopped: interrupted"), also published as a /gimbal/log message.
 
-:func:`read_mcap` turns a file back into a :class:`~gimbalctl.telemetry.Recording` with the CSV's column
+:func:`read_mcap` turns a file back into a :class:`~gimbalctl.recording.Recording` with the CSV's column
 names (``gimbalctl plot run.mcap``), using the ``mcap`` package's reader; a file cut short (the process was
 killed) gives the cycles it holds.
 """
@@ -27,7 +27,7 @@ from .channels import (STATE, STATE_MSG, STATE_SCHEMA_NAME, CycleEncoder, decode
                        log_message, open_channels, require, scene_update)
 from .config import GimbalConfig
 from .errors import InputError, TrajectoryError
-from .telemetry import Recording
+from .recording import Recording
 
 __all__ = ["McapRecorder", "read_mcap", "MCAP_MAGIC", "CHUNK_BYTES", "MAX_CYCLES"]
 

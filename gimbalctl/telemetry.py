@@ -32,6 +32,7 @@ from typing import IO, TYPE_CHECKING, Sequence
 import numpy as np
 
 from .errors import InputError, TrajectoryError
+from .recording import Recording
 from .files import MAX_RECORDING_BYTES, decode_utf8, escape_line, iter_lines, read_user_bytes, unescape_line
 
 if TYPE_CHECKING:
@@ -145,25 +146,6 @@ class Tee:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-class Recording:
-    """A recording read back: ``columns`` (name → float array), ``meta`` (comment key: value)."""
-
-    def __init__(self, columns: dict[str, np.ndarray], meta: dict[str, str], faults: list[str]):
-        self.columns = columns
-        self.meta = meta
-        self.faults = faults
-
-    @property
-    def joint_names(self) -> list[str]:
-        return [c[4:-4] for c in self.columns if c.startswith("cmd_") and c.endswith("_deg")]
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        return self.columns[name]
-
-    def __len__(self) -> int:
-        return len(self.columns.get("t_s", ()))
 
 
 def read_recording(path: str | Path) -> Recording:

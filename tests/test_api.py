@@ -1,0 +1,183 @@
+"""The Python API (gimbalctl.connect) on sim:// and on the emulator: moves, state, checks, recording,
+callbacks, and the stop action on every way out of the ``with`` block."""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import gimbalctl
+from gimbalctl import so3
+from gimbalctl.api import Cycle, Interrupted, Move, State
+from gimbalctl.errors import InfeasibleError, InputError, UnreachableError
+from gimbalctl.telemetry import read_recording
+from gimbalctl_sim import emulator
+
+from conftest import CONFIGS, REPO, TRAJECTORIES
+
+LOCK_PASS = str(TRAJECTORIES / "lock-pass.csv")
+
+
+def _torque(bus) -> list[bool]:
+    """Each simulated servo's torque, read from the firmware behind the bus (also after close)."""
+    return [bool(fw.torque_enabled) for fw in bus.world.servos]
+
+
+def test_point_read_play_home_check_on_sim(tmp_path):
+    rec = tmp_path / "s.csv"
+    with gimbalctl.connect(bus="sim://", config="yaw-pitch-roll", record=rec) as g:
+        m = g.point(euler=(30, 60, 0), seq="ZYX", degrees=True)
+        assert isinstance(m, Move) and m.ok and m.cycles > 10
+        want = so3.euler_to_quat(np.radians([30, 60, 0]), "ZYX")
+        assert so3.quat_distance(m.reached.quat, want) < math.radians(0.5)
+        st = g.read()
+        assert isinstance(st, State) and st.sequence == "ZYX"
+        assert st.euler_deg == pytest.approx((30, 60, 0), abs=0.5)
+        assert _torque(g.bus) == [True, True, True]            # holds between moves
+        rep = g.check(LOCK_PASS)
+        assert rep.ok and rep.to_dict()["verdict"]
+        p = g.play(LOCK_PASS, rate_scale=2)
+        assert p.ok and p.rms_error_deg < 1.0
+        h = g.home()
+        assert h.ok and max(abs(x) for x in h.reached.joints_deg) < 1.0
+        j = g.point(joints=(10, 20, 0), degrees=True)
+        assert j.reached.joints_deg == pytest.approx((10, 20, 0), abs=0.5)
+        total = m.cycles + p.cycles + h.cycles + j.cycles
+    assert _torque(g.bus) == [False, False, False]             # the config's stop action: torque_off
+    r = read_recording(rec)
+    assert len(r) == total                                     # one recording for the whole session
+    assert (np.diff(r["t_s"]) > 0).all()                       # one time base across the moves
+
+
+def test_point_forms_and_bad_arguments():
+    with gimbalctl.connect() as g:
+        g.point(quat=(0.9659258, 0, 0.2588190, 0), duration=0.5)
+        assert so3.quat_distance(g.read().quat, (0.9659258, 0, 0.2588190, 0)) < math.radians(0.5)
+        g.point(look_at=(1, 1, -1))
+        with pytest.raises(InputError, match="exactly one"):
+            g.point(quat=(1, 0, 0, 0), euler=(0, 0, 0), seq="ZYX")
+        with pytest.raises(InputError, match="seq="):
+            g.point(euler=(0, 0, 0))
+        with pytest.raises(InputError, match="--duration"):
+            g.point(quat=(1, 0, 0, 0), duration=0)
+        with pytest.raises(UnreachableError, match="pitch"):
+            g.point(euler=(0, -80, 0), seq="ZYX", degrees=True)       # pitch limit −45°
+        with pytest.raises(InputError, match="outside its limits"):
+            g.point(joints=(0, 0, 150), degrees=True)
+        st = g.read()
+    assert max(abs(x) for x in st.velocities) < 1.0                   # refused moves did not move
+
+
+def test_infeasible_play_is_refused_unless_retimed(tmp_path):
+    fast = tmp_path / "fast.csv"
+    fast.write_text("# euler: ZYX\nt,yaw_deg,pitch_deg,roll_deg\n0,0,0,0\n0.3,170,0,0\n")
+    with gimbalctl.connect() as g:
+        with pytest.raises(InfeasibleError, match="--retime") as e:
+            g.play(fast)
+        assert not e.value.report.ok
+        assert g.read().joints == pytest.approx((0, 0, 0), abs=1e-3)     # nothing moved
+        m = g.play(fast, retime=True)
+        assert m.ok and "retimed" in m.note
+        assert g.read().joints_deg[0] == pytest.approx(170, abs=1.0)
+
+
+def test_exception_inside_with_runs_the_stop_action_and_flushes(tmp_path):
+    rec = tmp_path / "e.csv"
+    with pytest.raises(RuntimeError, match="user code"):
+        with gimbalctl.connect(record=rec) as g:
+            g.point(euler=(20, 10, 0), seq="ZYX", degrees=True)
+            raise RuntimeError("user code failed")
+    assert _torque(g.bus) == [False, False, False]
+    assert len(read_recording(rec)) > 10
+
+
+def test_keyboard_interrupt_inside_with_block(tmp_path):
+    with pytest.raises(KeyboardInterrupt):
+        with gimbalctl.connect(stop="hold") as g:
+            g.point(euler=(20, 10, 0), seq="ZYX", degrees=True)
+            raise KeyboardInterrupt
+    assert _torque(g.bus) == [True, True, True]           # stop="hold": the pose stays held
+    assert g.bus.keep_torque_on_close
+
+
+def test_ctrl_c_during_a_move_brakes_and_raises_interrupted(tmp_path):
+    """Ctrl-C lands in the loop (here: from the per-cycle callback, at a known cycle): the move brakes
+    within the limits, Interrupted carries its result, and leaving the block parks the gimbal."""
+    n = [0]
+
+    def on_cycle(c: Cycle) -> None:
+        n[0] += 1
+        if n[0] == 150:
+            raise KeyboardInterrupt
+
+    rec = tmp_path / "i.csv"
+    with pytest.raises(Interrupted) as e:
+        with gimbalctl.connect(stop="park", on_cycle=on_cycle, record=rec) as g:
+            g.play(LOCK_PASS)
+    mv = e.value.move
+    assert e.value.signal == "interrupt" and mv.stopped_by == "interrupt" and mv.cycles >= 150
+    assert _torque(g.bus) == [False, False, False]
+    r = read_recording(rec)
+    assert r["cmd_pitch_deg"][-1] == pytest.approx(90.0, abs=1e-6)         # the park pose [0, 90, 0]
+    assert "stopped: interrupted" in rec.read_text()
+
+
+def test_on_cycle_sees_every_cycle():
+    seen: list[Cycle] = []
+    with gimbalctl.connect(on_cycle=seen.append) as g:
+        m = g.point(euler=(10, 0, 0), seq="ZYX", degrees=True)
+    assert len(seen) >= m.cycles and all(isinstance(c, Cycle) for c in seen)
+    assert all(b.t > a.t for a, b in zip(seen, seen[1:]))
+
+
+def test_park_then_move_again_and_closed_session():
+    with gimbalctl.connect() as g:
+        p = g.park()
+        assert p.ok and g.read().joints_deg[1] == pytest.approx(90, abs=1.0)
+        assert _torque(g.bus) == [False, False, False]
+        g.point(euler=(0, 30, 0), seq="ZYX", degrees=True)      # torque comes on again
+        assert _torque(g.bus) == [True, True, True]
+    with pytest.raises(InputError, match="closed"):
+        g.point(quat=(1, 0, 0, 0))
+
+
+def test_bad_connect_options_raise_before_the_bus_opens(tmp_path):
+    with pytest.raises(InputError, match="stop"):
+        gimbalctl.connect(stop="fly")
+    with pytest.raises(InputError, match="unknown scheme"):
+        gimbalctl.connect(bus="can://x")
+    with pytest.raises(InputError, match="no such config"):
+        gimbalctl.connect(config=tmp_path / "nope.toml")
+
+
+def test_on_the_emulator(tmp_path, config):
+    """The same calls over dxl:// against the Protocol 2.0 emulator (wall-clock paced)."""
+    with emulator.Emulator(config) as emu:
+        url = f"dxl://{emu.port}?baud=4000000"
+        with pytest.raises(RuntimeError):
+            with gimbalctl.connect(bus=url, config=config) as g:
+                m = g.point(euler=(-20, 15, 0), seq="ZYX", degrees=True, duration=0.5)
+                assert m.ok
+                assert g.read().euler_deg == pytest.approx((-20, 15, 0), abs=1.5)
+                raise RuntimeError("stop here")
+        with emu.lock:
+            torque = [fw.regs[64] for fw in emu.world.servos]
+    assert torque == [0, 0, 0]
+
+
+def test_import_does_not_load_mujoco():
+    code = ("import sys, gimbalctl, gimbalctl.api; "
+            "assert 'mujoco' not in sys.modules and 'gimbalctl_sim' not in sys.modules, 'loaded'; "
+            "gimbalctl.connect; print('ok')")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and "ok" in p.stdout, p.stderr
+
+
+def test_example_script_runs(tmp_path):
+    p = subprocess.run([sys.executable, str(REPO / "examples" / "scripted_shoot.py"), "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "sweep done" in p.stdout and (tmp_path / "shoot.csv").exists()
