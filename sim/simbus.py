@@ -41,7 +41,8 @@ _ERRNAMES = {1: "Result Fail", 2: "Instruction Error", 3: "CRC Error", 4: "Data 
 class SimClock(Clock):
     """Sim time of a :class:`World`: ``sleep_until(t)`` steps the world to ``t`` (s).
 
-    With ``realtime=True`` it also waits for the wall clock (interactive use).
+    With ``realtime=True`` it also waits for the wall clock (interactive use), and a cycle late on
+    the wall clock is an overrun (:meth:`overran`).
     """
 
     def __init__(self, world: World, realtime: bool = False):
@@ -52,6 +53,15 @@ class SimClock(Clock):
     def now(self) -> float:
         return self.world.time
 
+    def overran(self, deadline: float) -> bool:
+        """Past ``deadline`` in sim time, or (``realtime``) on the wall clock: a late cycle."""
+        if self.world.time > deadline:
+            return True
+        if not self._realtime or self._anchor is None:
+            return False
+        s0, w0 = self._anchor
+        return time.perf_counter() > w0 + (deadline - s0)
+
     def sleep_until(self, t: float) -> None:
         if self._realtime:
             if self._anchor is None:
@@ -59,6 +69,9 @@ class SimClock(Clock):
             s0, w0 = self._anchor
             self.world.advance_to(t)
             wall = w0 + (t - s0)
+            if time.perf_counter() > wall:      # late on the wall clock: pace from here (no catch-up burst)
+                self._anchor = (t, time.perf_counter())
+                return
             while True:
                 d = wall - time.perf_counter()
                 if d <= 0:

@@ -8,10 +8,15 @@ or an infeasible trajectory exits 2 without opening the bus.
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import math
+import os
+import select
 import socket
 import sys
 import threading
+import time
+from collections import deque
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -19,11 +24,12 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from .options import (add_bus_option, add_config_option, add_file_options, add_moving_options, bus_url,
-                      config_of, controller_options, show_progress)
-from ..bus import open_bus
+                      check_outputs, config_of, controller_options, show_progress)
+from ..bus import ADDR, open_bus
 from ..config import GimbalConfig
 from ..controller import Controller, ControllerOptions, LiveTarget, RunResult, track
-from ..errors import InfeasibleError, InputError, UnreachableError
+from ..errors import (BusError, BusTimeoutError, GimbalError, InfeasibleError, InputError, ProtocolError,
+                      ServoFault, UnreachableError)
 from ..kinematics import Gimbal, load_gimbal
 from ..sources import SplineSource, check_playback, point_source, retimed_source
 from ..telemetry import Recorder, plot_recording, read_recording
@@ -118,31 +124,89 @@ def _load(args: argparse.Namespace) -> tuple[GimbalConfig, Gimbal, str]:
     return cfg, gimbal, bus_url(args, cfg)
 
 
+def _check_plotting(path: str) -> None:
+    """``--plot PATH`` can be written after the run: matplotlib is there and knows PATH's format."""
+    try:
+        from matplotlib.backend_bases import FigureCanvasBase
+    except ImportError:
+        raise InputError(f"--plot {path}: plotting needs matplotlib: pip install 'gimbalctl[plot]'") from None
+    ext = Path(path).suffix.lower().lstrip(".")
+    kinds = FigureCanvasBase.get_supported_filetypes()
+    if ext and ext not in kinds:
+        raise InputError(f"--plot {path}: matplotlib cannot write .{ext} files; use one of "
+                         f"{', '.join('.' + k for k in sorted(kinds))}")
+
+
+def _check_outputs(args: argparse.Namespace, cfg: GimbalConfig, inputs: dict[str, str | None]) -> None:
+    """Before anything is created or moved: ``--record``, ``--plot`` and the recording ``--plot`` makes
+    (``<plot>.csv``, which becomes ``args.record``) are no input (``inputs``, the config) and can be
+    written; matplotlib is there for ``--plot``."""
+    what = "--record"
+    if args.record is None and args.plot:
+        args.record = str(Path(args.plot).with_suffix(".csv"))
+        what = "the recording --plot makes"
+    check_outputs({what: args.record, "--plot": args.plot}, {"the config": cfg.source, **inputs})
+    if args.plot:
+        _check_plotting(args.plot)
+
+
 def _recorder(args: argparse.Namespace, cfg: GimbalConfig, meta: dict[str, str]) -> Recorder | None:
-    path = args.record
-    if path is None and args.plot:
-        path = str(Path(args.plot).with_suffix(".csv"))
-        args.record = path
-    if path is None:
+    if args.record is None:
         return None
-    return Recorder(path, cfg.joint_names, meta={"config": cfg.name, **meta})
+    try:
+        return Recorder(args.record, cfg.joint_names, meta={"config": cfg.name, **meta})
+    except OSError as e:      # e.g. the header does not fit on the device
+        raise InputError(f"--record {args.record}: cannot write recording: {e.strerror or e}") from None
+
+
+def _left_to_watchdog(bus: Any, cfg: GimbalConfig, err: BusError) -> BusError:
+    """``err`` (a lost bus or servo), saying which servos do not answer a torque-off afterwards: an
+    unreachable servo is left to its bus watchdog, which stops it with torque on, holding its position."""
+    lost = []
+    for j in cfg.joints:
+        try:
+            bus.write_register(j.name, ADDR.TORQUE_ENABLE, 1, 0)
+        except (ProtocolError, ServoFault):
+            pass                # it answered (garbled, or with an error status): it heard the write
+        except BusError:
+            lost.append(f"servo {j.id} ({j.name})")
+    if not lost:
+        return err
+    watchdog = getattr(bus, "watchdog_ms", cfg.bus.watchdog_ms)
+    one = len(lost) == 1
+    who = f"{', '.join(lost)} {'does' if one else 'do'} not answer"
+    it, its = ("it", "its") if one else ("them", "their")
+    how = (f"left to {its} bus watchdog, which stops {it} within {watchdog} ms with torque on, holding {its} "
+           "position" if watchdog else f"left holding {its} last goal with torque on (the bus watchdog is off)")
+    msg = (f"{err}; {who}, so torque off cannot be confirmed there: "
+           f"{'an unreachable servo is' if one else 'unreachable servos are'} {how}; "
+           f"switch torque off (gimbalctl torque off) or power down once {'it answers' if one else 'they answer'} "
+           "again")
+    return BusTimeoutError(msg, servo_id=getattr(err, "servo_id", None))
 
 
 @contextmanager
 def _controller(args: argparse.Namespace, cfg: GimbalConfig, gimbal: Gimbal, url: str,
                 options: ControllerOptions, meta: dict[str, str]) -> Iterator[Controller]:
     """A controller on the open bus, recording when ``--record``/``--plot`` ask; the bus and the
-    recording are closed on every way out."""
-    rec = _recorder(args, cfg, meta)
-    try:
-        with open_bus(url, cfg) as bus:
+    recording are closed on every way out. The bus opens first: a bad URL or model never creates
+    (or truncates) the recording."""
+    with open_bus(url, cfg) as bus:
+        rec = _recorder(args, cfg, meta)
+        try:
             yield Controller(bus, gimbal, options, rec)
-    finally:
-        if rec is not None:
-            rec.close()
+        except ServoFault:      # the servo answers: the safe stop switched it off
+            raise
+        except BusError as e:
+            raise _left_to_watchdog(bus, cfg, e) from e
+        finally:
+            if rec is not None:
+                rec.close()
 
 
 def _summary(res: RunResult, args: argparse.Namespace, cfg: GimbalConfig, what: str) -> int:
+    """Print what the run did, then the plot (``--plot``); exit code of the run. A plot that fails
+    now, after the gimbal moved, is a runtime fault (exit 1), never bad input (exit 2)."""
     if show_progress(args):
         sys.stderr.write("\n")
     speed = res.duration / res.wall_time if res.wall_time > 0 else float("nan")
@@ -150,13 +214,16 @@ def _summary(res: RunResult, args: argparse.Namespace, cfg: GimbalConfig, what: 
            else "no tracking samples")
     missed = f", {res.missed_reads} missed reads" if res.missed_reads else ""
     print(f"{what}: {res.stopped_by} after {res.duration:.2f} s ({res.cycles} cycles, {res.overruns} overruns"
-          f"{missed}, {speed:.1f}× real time); {err}")
+          f"{missed}, {speed:.1f}× real time); {err}", flush=True)
     if args.record:
-        print(f"recording: {args.record}")
+        print(f"recording: {args.record}", flush=True)
     if args.plot:
-        out = plot_recording(read_recording(args.record), args.plot,
-                             limits_deg_s=[math.degrees(j.max_velocity) for j in cfg.joints],
-                             title=what)
+        try:
+            out = plot_recording(read_recording(args.record), args.plot,
+                                 limits_deg_s=[math.degrees(j.max_velocity) for j in cfg.joints],
+                                 title=what)
+        except (GimbalError, OSError, ValueError) as e:
+            raise GimbalError(f"--plot {args.plot}: the run is done, the plot failed: {e}") from e
         print(f"plot: {out}")
     return {"interrupt": 130, "terminated": 143}.get(res.stopped_by, 0)
 
@@ -168,6 +235,7 @@ def cmd_play(args: argparse.Namespace) -> int:
     from ..trajectory import read_trajectory
 
     cfg, gimbal, url = _load(args)
+    _check_outputs(args, cfg, {"the trajectory": args.trajectory})
     if not (math.isfinite(args.rate_scale) and 0.01 <= args.rate_scale <= 100):
         raise InputError(f"--rate-scale: expected 0.01 to 100, got {args.rate_scale}")
     traj = read_trajectory(args.trajectory, euler=args.euler, degrees=args.degrees)
@@ -219,6 +287,7 @@ def _move_to(args: argparse.Namespace, cfg: GimbalConfig, gimbal: Gimbal, url: s
              duration: float | None = None, max_speed_deg: float | None = 60.0) -> int:
     from ..targets import look_at
 
+    _check_outputs(args, cfg, {})
     options = controller_options(args)
     _check_move(duration, max_speed_deg)
     rate = args.rate or cfg.bus.rate_hz
@@ -260,6 +329,7 @@ def cmd_park(args: argparse.Namespace) -> int:
     cfg, gimbal, url = _load(args)
     if "park" not in cfg.orientations:
         raise InputError(f"{cfg.source}: no [orientations.park] in the config")
+    _check_outputs(args, cfg, {})
     options = controller_options(args)
     options.stop = "park"
     res = RunResult()
@@ -299,70 +369,312 @@ def cmd_reboot(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- track
 
-def _offer(live: LiveTarget, report: Callable[[str], None], line: str, current: Callable[[], Any],
-           where: str) -> None:
-    """Parse one live line and offer it to ``live``; a malformed or unreachable one is reported and skipped."""
+#: the longest live line read, bytes (a target is under 200): a longer line or datagram is skipped
+#: without being kept whole or quoted
+MAX_LINE = 4096
+#: lines parsed per wakeup of a reader at most: the newest of a burst (older ones are superseded:
+#: only the latest target counts), so a flood cannot keep the reader busy
+BURST_LINES = 8
+#: the pause of a reader after a wakeup that found input: the control loop gets the interpreter
+#: lock whenever it needs it, whatever the rate of the input (a flood is read in batches)
+READER_PAUSE_S = 0.002
+#: drained per wakeup at most: stdin bytes, UDP datagrams
+DRAIN_BYTES = 1 << 18
+DRAIN_DATAGRAMS = 256
+#: warnings printed in full before they are counted; then one line per interval with the count
+WARN_FIRST = 10
+WARN_INTERVAL_S = 1.0
+#: the longest warning printed, characters
+WARN_CHARS = 300
+
+_Report = Callable[[str], None]
+
+
+class _Warnings:
+    """Rate-limited warnings from any thread: the first ``first`` in full, then one line per
+    ``interval`` s saying how many more there were (and the latest); :meth:`flush` says the rest."""
+
+    def __init__(self, write: Callable[[str], None], first: int = WARN_FIRST, interval: float = WARN_INTERVAL_S,
+                 clock: Callable[[], float] = time.monotonic):
+        self._write, self._first, self._interval, self._clock = write, first, interval, clock
+        self._lock = threading.Lock()
+        self.count = 0              # every warning, printed or not
+        self._held = 0              # counted, not printed yet
+        self._latest = ""
+        self._since = 0.0
+
+    def __call__(self, msg: str) -> None:
+        if len(msg) > WARN_CHARS:
+            msg = msg[:WARN_CHARS - 1] + "…"
+        with self._lock:
+            self.count += 1
+            if self.count <= self._first:
+                self._write(f"gimbalctl: warning: {msg}")
+                if self.count == self._first:
+                    self._since = self._clock()
+                return
+            self._held += 1
+            self._latest = msg
+            if self._clock() - self._since >= self._interval:
+                self._say()
+
+    def _say(self) -> None:
+        if self._held:
+            self._write(f"gimbalctl: warning: {self._held} more warning{'s' if self._held > 1 else ''} "
+                        f"(repeated warnings are counted, not printed); the latest: {self._latest}")
+        self._held = 0
+        self._since = self._clock()
+
+    def flush(self) -> None:
+        """Say how many warnings are still held back."""
+        with self._lock:
+            self._say()
+
+
+def _offer(live: LiveTarget, report: _Report, line: bytes | str, current: Callable[[], Any], where: str) -> bool:
+    """Parse one live line and offer it to ``live``: True if it became the target. A line that is
+    malformed, unreachable or makes the parser fail in any way is reported and skipped."""
     from ..targets import parse_json_target
 
     try:
-        live.set(parse_json_target(line, current()), where)
+        text = line.decode("utf-8", "replace") if isinstance(line, bytes) else line
+        live.set(parse_json_target(text, current()), where)
+        return True
     except UnreachableError as e:
         report(f"{where}: unreachable target: {e} (ignored)")
     except InputError as e:
         report(f"{where}: {e} (skipped)")
+    except Exception as e:          # noqa: BLE001 — one line must never end the reader
+        report(f"{where}: cannot read this line: {type(e).__name__}: {e} (skipped)")
+    return False
 
 
-def _reader_stdin(live: LiveTarget, report: Callable[[str], None], current: Callable[[], Any]) -> None:
-    for n, line in enumerate(sys.stdin, start=1):
-        if not line.strip():
-            continue
-        _offer(live, report, line, current, f"stdin:{n}")
-    live.close()
+#: one line read: (where it came from, for messages; its bytes, or None: longer than MAX_LINE)
+_Line = tuple[str, "bytes | None"]
 
 
-def _reader_udp(sock: socket.socket, live: LiveTarget, report: Callable[[str], None],
-                current: Callable[[], Any], stop: threading.Event) -> None:
+class _Batch:
+    """The lines of one wakeup of a reader: the newest ``keep`` non-empty ones, oldest first;
+    :attr:`skipped` counts the older ones, never looked at."""
+
+    def __init__(self, keep: int = BURST_LINES):
+        self.keep = keep
+        self.lines: list[_Line] = []
+        self.skipped = 0
+
+    def add(self, where: str, line: bytes | None) -> None:
+        self.lines.append((where, line))
+        if len(self.lines) > 2 * self.keep:
+            self._trim()
+
+    def skip(self, n: int) -> None:
+        self.skipped += n
+
+    def _trim(self) -> None:
+        drop = len(self.lines) - self.keep
+        if drop > 0:
+            self.skipped += drop
+            del self.lines[:drop]
+
+    def parse(self, live: LiveTarget, report: _Report, current: Callable[[], Any]) -> int:
+        """Offer the lines to ``live``; returns how many lines were superseded unparsed.
+
+        Every line in order when none was skipped (each one reported if refused); in a flood (lines
+        skipped) only the newest that is a target: from the newest back, until one is accepted."""
+        self._trim()
+        flood = self.skipped > 0
+        order = range(len(self.lines) - 1, -1, -1) if flood else range(len(self.lines))
+        for k in order:
+            where, line = self.lines[k]
+            if line is None:
+                report(f"{where}: line longer than {MAX_LINE} bytes (skipped)")
+            elif _offer(live, report, line, current, where) and flood:
+                return self.skipped + k
+        return self.skipped
+
+
+class _Stream:
+    """Splits a byte stream into numbered lines (``stdin:N``), keeping at most :data:`MAX_LINE`
+    bytes of a line: a longer one is skipped, never kept whole."""
+
+    def __init__(self, name: str = "stdin", cap: int = MAX_LINE):
+        self.name, self.cap = name, cap
+        self.n = 0                          # lines so far (the number of the last complete one)
+        self._tail = bytearray()            # the line not ended yet
+        self._long = False                  # ... is longer than the cap (its bytes are dropped)
+
+    def _add_tail(self, data: bytes) -> None:
+        if not self._long:
+            self._tail += data
+            if len(self._tail) > self.cap:
+                self._tail.clear()
+                self._long = True
+
+    def _end_tail(self, batch: _Batch) -> None:
+        self.n += 1
+        if self._long:
+            batch.add(f"{self.name}:{self.n}", None)
+        elif self._tail.strip():
+            batch.add(f"{self.name}:{self.n}", bytes(self._tail))
+        self._tail.clear()
+        self._long = False
+
+    def feed(self, data: bytes, batch: _Batch) -> None:
+        """Bytes read; the lines they complete go to ``batch``; ``b""`` (end of input) ends the last line."""
+        if not data:
+            if self._tail or self._long:
+                self._end_tail(batch)
+            return
+        parts = data.split(b"\n")
+        self._add_tail(parts[0])
+        if len(parts) == 1:
+            return
+        self._end_tail(batch)
+        whole = parts[1:-1]
+        if len(whole) > batch.keep:       # only the newest can be parsed: skip the others unseen
+            skip = len(whole) - batch.keep
+            batch.skip(skip - whole[:skip].count(b""))
+            self.n += skip
+            whole = whole[skip:]
+        for line in whole:
+            self.n += 1
+            if line.strip():
+                batch.add(f"{self.name}:{self.n}", line if len(line) <= self.cap else None)
+        self._add_tail(parts[-1])
+
+
+class _Counts:
+    """What the readers did, for the closing line: lines superseded unparsed by newer ones."""
+
+    superseded = 0
+
+
+def _readable(fd: Any) -> bool:
+    """Whether ``fd`` (a descriptor or socket) has input now; False where that cannot be known."""
+    try:
+        return bool(select.select([fd], [], [], 0)[0])
+    except (OSError, ValueError):
+        return False
+
+
+def _reader_stdin(live: LiveTarget, report: _Report, current: Callable[[], Any], fd: int,
+                  counts: _Counts | None = None) -> None:
+    """Read JSON lines from the descriptor ``fd`` until end of input, then close ``live``.
+
+    Per wakeup: what is there (up to :data:`DRAIN_BYTES`), of which at most :data:`BURST_LINES`
+    (the newest) are parsed (:meth:`_Batch.parse`); then a pause (:data:`READER_PAUSE_S`): a flood
+    is read in batches and cannot starve the control loop of the interpreter lock."""
+    counts = counts if counts is not None else _Counts()
+    stream = _Stream()
+    try:
+        while True:
+            batch = _Batch()
+            try:
+                data = os.read(fd, 65536)
+            except InterruptedError:
+                continue
+            except OSError as e:
+                report(f"stdin: cannot read: {e.strerror or e} (input ends here)")
+                data = b""
+            got = len(data)
+            while data and got < DRAIN_BYTES and _readable(fd):
+                stream.feed(data, batch)
+                data = os.read(fd, 65536)
+                got += len(data)
+            stream.feed(data, batch)
+            counts.superseded += batch.parse(live, report, current)
+            if not data:
+                return
+            time.sleep(READER_PAUSE_S)
+    finally:
+        live.close()
+
+
+def _reader_udp(sock: socket.socket, live: LiveTarget, report: _Report, current: Callable[[], Any],
+                stop: threading.Event, counts: _Counts | None = None) -> None:
+    """Read JSON lines from UDP datagrams until ``stop``.
+
+    Per wakeup: the datagrams there (up to :data:`DRAIN_DATAGRAMS`), of which only the newest are
+    kept and parsed, as for stdin; a datagram over :data:`MAX_LINE` bytes is dropped and reported."""
+    counts = counts if counts is not None else _Counts()
+    buf = bytearray(65536)
+    view = memoryview(buf)
+    sock.setblocking(False)
     n = 0
     while not stop.is_set():
         try:
-            data, peer = sock.recvfrom(65536)
-        except socket.timeout:
-            continue
-        except OSError:
-            break
-        for line in data.decode("utf-8", "replace").splitlines():
-            if not line.strip():
+            if not select.select([sock], [], [], 0.1)[0]:
                 continue
+        except (OSError, ValueError):
+            return              # closed
+        recent: deque[tuple[int, Any, bytes]] = deque(maxlen=BURST_LINES)
+        older = 0                   # datagrams pushed out of `recent` by newer ones: never parsed
+        for _ in range(DRAIN_DATAGRAMS):
+            try:
+                size, peer = sock.recvfrom_into(buf)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                return
             n += 1
-            _offer(live, report, line, current, f"udp {peer[0]}:{peer[1]} message {n}")
+            if size > MAX_LINE:
+                report(f"udp {peer[0]}:{peer[1]} datagram {n}: {size} bytes, longer than {MAX_LINE} bytes "
+                       "(dropped)")
+            else:
+                older += len(recent) == BURST_LINES
+                recent.append((n, peer, bytes(view[:size])))
+        batch = _Batch()
+        batch.skip(older)
+        for d, peer, data in recent:
+            parts = [p for p in data.split(b"\n") if p.strip()]
+            for i, line in enumerate(parts, start=1):
+                batch.add(f"udp {peer[0]}:{peer[1]} datagram {d}" + (f" line {i}" if len(parts) > 1 else ""), line)
+        counts.superseded += batch.parse(live, report, current)
+        time.sleep(READER_PAUSE_S)
 
 
-def _udp_socket(spec: str, allow_remote: bool) -> socket.socket:
-    host, sep, port_s = spec.rpartition(":")
-    if not sep:
-        host, port_s = "127.0.0.1", spec
-    host = host or "127.0.0.1"
+def _udp_address(spec: str, allow_remote: bool) -> tuple[str, int]:
+    """``HOST:PORT``, ``[IPV6]:PORT`` (e.g. ``[::1]:5005``) or ``PORT`` (on 127.0.0.1) → (host, port);
+    a host other than loopback is refused unless ``allow_remote``."""
+    host, port_s = "127.0.0.1", spec
+    if spec.startswith("["):
+        host, sep, port_s = spec[1:].partition("]:")
+        if not sep:
+            raise InputError(f"--udp: expected [IPV6]:PORT, e.g. [::1]:5005, got {spec!r}")
+    elif ":" in spec:
+        host, _, port_s = spec.rpartition(":")
+        host = host or "127.0.0.1"
     try:
         port = int(port_s)
         if not 0 < port < 65536:
             raise ValueError
     except ValueError:
         raise InputError(f"--udp: expected HOST:PORT with a port 1-65535, got {spec!r}") from None
-    if host not in ("127.0.0.1", "localhost", "::1") and not allow_remote:
+    try:
+        loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loopback = False
+    if not loopback and not allow_remote:
         raise InputError(f"--udp: {host} is not loopback; pass --allow-remote to listen there")
+    return host, port
+
+
+def _udp_socket(spec: str, allow_remote: bool) -> socket.socket:
+    """A UDP socket bound to the address of ``--udp`` (see :func:`_udp_address`)."""
+    host, port = _udp_address(spec, allow_remote)
     s = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
     try:
         s.bind((host, port))
     except OSError as e:
         s.close()
         raise InputError(f"--udp: cannot listen on {host}:{port}: {e.strerror}") from None
-    s.settimeout(0.1)
     return s
 
 
 def cmd_track(args: argparse.Namespace) -> int:
     """Follow JSON targets from stdin or UDP until EOF, ``--max-time`` or Ctrl-C."""
     cfg, gimbal, url = _load(args)
+    _check_outputs(args, cfg, {})
     if not (0.01 <= args.timeout <= 60):
         raise InputError(f"--timeout: expected 0.01 to 60 s, got {args.timeout}")
     if not args.max_time > 0:
@@ -372,19 +684,28 @@ def cmd_track(args: argparse.Namespace) -> int:
     # reachability is judged as each line arrives, so a refused line never displaces the last good target
     live = LiveTarget(accept=lambda q: gimbal.solve_quat(q))
     sock = _udp_socket(args.udp, args.allow_remote) if args.udp else None
+    fd = -1
+    if sock is None:
+        try:
+            fd = sys.stdin.fileno()
+        except (AttributeError, OSError, ValueError):
+            raise InputError("--stdin: standard input cannot be read here (closed, or not a file)") from None
     stop = threading.Event()
-
-    def report(msg: str) -> None:
-        print(f"gimbalctl: warning: {msg}", file=sys.stderr, flush=True)
+    report = _Warnings(lambda text: print(text, file=sys.stderr, flush=True))
+    counts = _Counts()
 
     try:
         with _controller(args, cfg, gimbal, url, options, {"command": "track", "bus": url}) as ctl:
             current = lambda: gimbal.fk_quat_scalar(tuple(ctl.q_cmd))  # noqa: E731
             if sock is not None:
-                th = threading.Thread(target=_reader_udp, args=(sock, live, report, current, stop), daemon=True)
-                print(f"listening on udp {sock.getsockname()[0]}:{sock.getsockname()[1]}", file=sys.stderr)
+                th = threading.Thread(target=_reader_udp, args=(sock, live, report, current, stop, counts),
+                                      daemon=True)
+                host, port = sock.getsockname()[:2]
+                print(f"listening on udp {f'[{host}]' if ':' in host else host}:{port}", file=sys.stderr,
+                      flush=True)
             else:
-                th = threading.Thread(target=_reader_stdin, args=(live, report, current), daemon=True)
+                th = threading.Thread(target=_reader_stdin,
+                                      args=(live, report, current, fd, counts), daemon=True)
             th.start()
             res = track(ctl, live, timeout=args.timeout, max_time=args.max_time,
                         on_unreachable=lambda e, where: report(f"{where}: unreachable target: {e} (ignored)"))
@@ -392,7 +713,10 @@ def cmd_track(args: argparse.Namespace) -> int:
         stop.set()
         if sock is not None:
             sock.close()
-    print(f"track: {live.received} targets received", file=sys.stderr)
+        report.flush()
+    skipped = (f"; {counts.superseded} lines superseded unparsed by newer ones (input faster than the loop)"
+               if counts.superseded else "")
+    print(f"track: {live.received} targets received{skipped}", file=sys.stderr)
     return _summary(res, args, cfg, "track")
 
 
@@ -400,10 +724,13 @@ def cmd_track(args: argparse.Namespace) -> int:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     """Plot a recording; ``--config`` adds the joint velocity limits."""
+    cfg = config_of(args) if args.config is not None else None
+    check_outputs({"--output": args.output}, {"the recording": args.recording,
+                                              "the config": cfg.source if cfg else None})
     rec = read_recording(args.recording)
     limits = None
-    if args.config is not None:
-        limits = [math.degrees(j.max_velocity) for j in config_of(args).joints]
+    if cfg is not None:
+        limits = [math.degrees(j.max_velocity) for j in cfg.joints]
     out = plot_recording(rec, args.output, limits_deg_s=limits, title=str(args.recording))
     print(f"plot: {out}")
     return 0

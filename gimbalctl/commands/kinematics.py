@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .options import add_config_option, add_file_options
+from .options import add_config_option, add_file_options, check_outputs
 from ..config import GimbalConfig
 from ..errors import InfeasibleError, InputError, UnreachableError
 from ..kinematics import Gimbal, Report, check_path, find_jumps, load_gimbal, retime
@@ -91,6 +91,7 @@ def _write_csv(path: str, names: tuple[str, ...], t: np.ndarray, J: np.ndarray) 
 def cmd_solve(args: argparse.Namespace) -> int:
     """Write the joint angles of a trajectory (retimed with ``--retime`` when infeasible)."""
     cfg, gimbal, traj, rate = _load(args)
+    check_outputs({"--output": args.output}, {"the trajectory": args.trajectory, "the config": cfg.source})
     name = args.trajectory
     # unreachable raises, with or without --retime: no time law reaches an unreachable orientation
     t, J = sample_and_solve(gimbal, traj, rate, name, args.winding)

@@ -5,11 +5,15 @@ Declaring: :func:`add_config_option` (``--config``), :func:`add_bus_option` (``-
 command that moves the gimbal). Reading: :func:`config_of` (only the config),
 :func:`bus_url`, :func:`controller_options`. Where both the config and the :class:`Gimbal` are
 needed, commands call :func:`gimbalctl.kinematics.load_gimbal` with ``args.config``.
+Outputs: :func:`check_outputs` refuses, before anything is created or moved, an output that is an
+input or cannot be written where it is asked.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from typing import Mapping
 
 from ..config import GimbalConfig
 from ..controller import ControllerOptions, print_progress
@@ -17,7 +21,7 @@ from ..errors import InputError
 from ..kinematics import load_gimbal
 
 __all__ = ["MIN_RATE", "add_config_option", "add_bus_option", "add_file_options", "add_moving_options",
-           "config_of", "bus_url", "show_progress", "controller_options"]
+           "config_of", "bus_url", "show_progress", "controller_options", "check_outputs"]
 
 MIN_RATE = 10.0    # Hz: below this the goals become a staircase the servos chase at full speed
 MAX_RATE = 2000.0  # Hz
@@ -101,3 +105,53 @@ def controller_options(args: argparse.Namespace) -> ControllerOptions:
         raise InputError(f"--rate: expected a control rate of {MIN_RATE:g} to {MAX_RATE:g} Hz, got {rate:g}")
     return ControllerOptions(rate_hz=rate, lead=lead, stop=args.stop,
                              progress=print_progress() if show_progress(args) else None)
+
+
+# --------------------------------------------------------------------------- outputs
+
+def _same_file(a: str, b: str) -> bool:
+    """Whether the paths ``a`` and ``b`` name one file: the same inode when both exist (so also
+    through a hard or symbolic link), else the same resolved path."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.realpath(a) == os.path.realpath(b)
+
+
+def _unwritable(path: str) -> str | None:
+    """Why ``path`` cannot be written as an output file (None: it can). Creates nothing."""
+    if os.path.isdir(path):
+        return "is a directory"
+    parent = os.path.dirname(os.path.abspath(path))
+    if not os.path.exists(parent):
+        return f"directory {parent} does not exist"
+    if not os.path.isdir(parent):
+        return f"{parent} is not a directory"
+    if os.path.exists(path):
+        return None if os.access(path, os.W_OK) else "is not writable (permission denied)"
+    return None if os.access(parent, os.W_OK | os.X_OK) else \
+        f"cannot create a file in {parent} (permission denied)"
+
+
+def check_outputs(outputs: Mapping[str, str | None], inputs: Mapping[str, str | None]) -> None:
+    """Refuse (InputError) what would destroy data or fail late: an output that is one of the
+    ``inputs`` (the same file, not only the same name), two outputs that are one file, an output
+    whose directory does not exist or is not writable. Both map what names a path in messages
+    (e.g. ``"--record"``, ``"the trajectory"``) to the path; None and ``-`` (standard input or
+    output) are skipped. Call it before anything is created, opened for writing or moved."""
+    ins = [(what, p) for what, p in inputs.items() if p and p != "-" and os.path.exists(p)]
+    seen: list[tuple[str, str]] = []
+    for what, out in outputs.items():
+        if not out or out == "-":
+            continue
+        for iwhat, inp in ins:
+            if _same_file(out, inp):
+                raise InputError(f"{what} {out}: is {iwhat} ({inp}); writing it would overwrite the input "
+                                 "(write to another file)")
+        for owhat, other in seen:
+            if _same_file(out, other):
+                raise InputError(f"{what} {out}: is also {owhat}'s file; give each output its own file")
+        why = _unwritable(out)
+        if why is not None:
+            raise InputError(f"{what} {out}: cannot write there: {why}")
+        seen.append((what, out))

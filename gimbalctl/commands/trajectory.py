@@ -10,7 +10,6 @@ json (see :mod:`gimbalctl.trajectory`). Bad input exits 2 with one line
 from __future__ import annotations
 
 import argparse
-import os
 import json
 import math
 import sys
@@ -18,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from .options import check_outputs
 from ..errors import InputError
 from ..trajectory import FORMATS, read_trajectory, write_trajectory
 
@@ -74,10 +74,7 @@ def register(sub: Any) -> None:
 
 def cmd_convert(args: argparse.Namespace) -> int:
     """Read IN, write OUT; a one-line summary on stderr."""
-    if args.output != "-" and args.input != "-" and os.path.exists(args.output) \
-            and os.path.exists(args.input) and os.path.samefile(args.input, args.output):
-        raise InputError(f"{args.output}: is the input file; converting in place would overwrite it "
-                         "(write to another file)")
+    check_outputs({"OUT": args.output}, {"the input file": args.input})
     traj = read_trajectory(args.input, fmt=args.from_fmt, euler=args.in_euler,
                            degrees=_units(args.in_units))
     write_trajectory(traj, args.output, fmt=args.to, euler=args.euler, degrees=args.degrees,
