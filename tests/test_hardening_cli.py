@@ -288,9 +288,10 @@ def _flood(port: int, n: int, line: bytes, rate: float, last: bytes | None = Non
             d = t0 + (i + 1) / rate - time.perf_counter()
             if d > 0:
                 time.sleep(d)
-    for _ in range(3):
-        if last is not None:
+    if last is not None:    # the flood may have filled the socket's buffer (the kernel drops what does
+        for _ in range(20):  # not fit): the last target comes again until the reader has drained it
             c.sendto(last, ("127.0.0.1", port))
+            time.sleep(0.01)
     c.close()
 
 
@@ -316,50 +317,42 @@ def test_a_flood_of_targets_leaves_the_loop_its_rate(tmp_path):
     assert _near(rec, -25, 10)
 
 
-def test_paced_sim_counts_overruns_on_the_wall_clock(monkeypatch):
-    """A cycle that takes 20 ms of wall time at 200 Hz is an overrun on sim:// too (track paces sim
-    time to the wall clock), whatever the sim time says."""
+@pytest.fixture
+def slow_reads(monkeypatch) -> list[int]:
+    """Every 10th state read of sim:// takes 20 ms of wall time (4 control periods at 200 Hz);
+    yields the number of reads so far (a one-item list)."""
+    import time
+
     from gimbalctl_sim.simbus import SimBus
 
     real = SimBus._read_raw
     calls = [0]
 
     def slow(self):
-        import time
-
         calls[0] += 1
         if calls[0] % 10 == 0:
             time.sleep(0.02)
         return real(self)
 
     monkeypatch.setattr(SimBus, "_read_raw", slow)
+    return calls
+
+
+def test_paced_sim_counts_overruns_on_the_wall_clock(slow_reads):
+    """A cycle that takes 20 ms of wall time at 200 Hz is an overrun on sim:// too (track paces sim
+    time to the wall clock), whatever the sim time says."""
     live = LiveTarget()
     live.set((1.0, 0.0, 0.0, 0.0))
     with open_bus("sim://", CFG) as bus:
         res = track(Controller(bus, GIMBAL, ControllerOptions()), live, timeout=60, max_time=0.5)
-    slow_cycles = calls[0] // 10 - 1                  # one slow read may fall outside the loop
     assert res.cycles >= 90
-    assert res.overruns >= slow_cycles, (res.overruns, slow_cycles)
+    assert res.overruns >= slow_reads[0] // 10 - 1, res      # one slow read may fall before the loop
 
 
-def test_realtime_sim_counts_overruns_on_the_wall_clock(flight, capsys, monkeypatch):
-    from gimbalctl_sim.simbus import SimBus
-
-    real = SimBus._read_raw
-    calls = [0]
-
-    def slow(self):
-        import time
-
-        calls[0] += 1
-        if calls[0] % 10 == 0:
-            time.sleep(0.02)
-        return real(self)
-
-    monkeypatch.setattr(SimBus, "_read_raw", slow)
+def test_realtime_sim_counts_overruns_on_the_wall_clock(slow_reads, flight, capsys):
     assert main(["play", str(flight), "--bus", "sim://?realtime=1"]) == 0
     cycles, overruns = _summary_counts(capsys.readouterr().out)
-    assert overruns >= calls[0] // 10 - 2, (overruns, calls[0])
+    assert overruns >= slow_reads[0] // 10 - 2, (overruns, slow_reads[0])
 
 
 # --------------------------------------------------------------------------- item 8: warnings are rate-limited

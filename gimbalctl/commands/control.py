@@ -3,7 +3,15 @@
 Every moving command takes ``--bus URL`` (default: the config's, ``sim://``)
 and ``--config C`` (a path or a shipped config name). Nothing moves before the
 input has been read and checked: a malformed file, an unreachable orientation
-or an infeasible trajectory exits 2 without opening the bus.
+or an infeasible trajectory exits 2 without opening the bus, and so does an
+output (``--record``, ``--plot``) that is an input or cannot be written there.
+The recording is created only once the bus is open; a failure after the gimbal
+moved (e.g. the plot) exits 1 after the run's summary.
+
+``track`` reads its input in a thread that parses a bounded number of lines per
+wakeup (only the newest target counts, so a flood is skimmed, never parsed line by
+line), skips any line it cannot use with a warning (rate-limited), and never keeps
+more than :data:`MAX_LINE` bytes of a line.
 """
 from __future__ import annotations
 
@@ -18,6 +26,7 @@ import threading
 import time
 from collections import deque
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
@@ -76,7 +85,8 @@ def register(sub: Any) -> None:
                                    "{\"euler\": [a,b,c], \"seq\": \"ZYX\", \"degrees\": true} or "
                                    "{\"look_at\": [x,y,z]}, within the joint velocity and acceleration "
                                    "limits. A target older than --timeout brings the gimbal to a stop. "
-                                   "Malformed lines are reported and skipped.")
+                                   "Malformed lines are reported and skipped; of input faster than the "
+                                   "loop, only the newest lines are parsed.")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--stdin", action="store_true", help="read JSON lines from standard input")
     src.add_argument("--udp", metavar="HOST:PORT", help="listen for JSON lines on UDP (default host 127.0.0.1)")
@@ -450,7 +460,7 @@ def _offer(live: LiveTarget, report: _Report, line: bytes | str, current: Callab
 
 
 #: one line read: (where it came from, for messages; its bytes, or None: longer than MAX_LINE)
-_Line = tuple[str, "bytes | None"]
+_Line = tuple[str, bytes | None]
 
 
 class _Batch:
@@ -543,10 +553,11 @@ class _Stream:
         self._add_tail(parts[-1])
 
 
+@dataclass
 class _Counts:
     """What the readers did, for the closing line: lines superseded unparsed by newer ones."""
 
-    superseded = 0
+    superseded: int = 0
 
 
 def _readable(fd: Any) -> bool:
