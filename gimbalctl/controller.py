@@ -536,7 +536,8 @@ class PacedClock(Clock):
         return self.inner.now()
 
     def _wall(self, t: float) -> float:
-        """The wall-clock time (perf_counter) of sim time ``t``."""
+        """The wall-clock time (perf_counter) of sim time ``t``; infinity before the first sleep (the
+        pace starts there: nothing is late before it)."""
         s0, w0 = self._anchor or (t, math.inf)
         return w0 + (t - s0)
 

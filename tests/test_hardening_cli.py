@@ -317,6 +317,33 @@ def test_a_flood_of_targets_leaves_the_loop_its_rate(tmp_path):
     assert _near(rec, -25, 10)
 
 
+def test_the_stdin_reader_skims_a_flood(tmp_path, monkeypatch):
+    """100 000 targets at once: a bounded number of lines parsed per wakeup (without the fix: every
+    line), and the newest still wins."""
+    import gimbalctl.targets as targets
+
+    real, parsed = targets.parse_json_target, [0]
+
+    def parse(line, current=None):
+        parsed[0] += 1
+        return real(line, current)
+
+    monkeypatch.setattr(targets, "parse_json_target", parse)
+    n = 100_000
+    data = _target(12) * (n - 1) + _target(-7, 4)
+    fd = _read_fd(tmp_path, data)
+    live, counts = LiveTarget(), control._Counts()
+    try:
+        control._reader_stdin(live, pytest.fail, lambda: (1.0, 0.0, 0.0, 0.0), fd, counts)
+    finally:
+        os.close(fd)
+    wakeups = len(data) // control.DRAIN_BYTES + 2
+    assert parsed[0] <= wakeups * control.BURST_LINES, parsed[0]
+    assert counts.superseded + parsed[0] == n
+    q, _ = live.get()
+    assert so3.quat_distance(np.array(q), so3.euler_to_quat(np.radians([-7, 4, 0]), "ZYX")) < 1e-9
+
+
 @pytest.fixture
 def slow_reads(monkeypatch) -> list[int]:
     """Every 10th state read of sim:// takes 20 ms of wall time (4 control periods at 200 Hz);
