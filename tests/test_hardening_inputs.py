@@ -9,12 +9,13 @@ from pathlib import Path
 
 import pytest
 
-from gimbalctl import files, targets, trajectory
+from gimbalctl import files, targets
 from gimbalctl.cli import main
 from gimbalctl.config import load_config
 from gimbalctl.errors import ConfigError, InputError, TrajectoryError
 from gimbalctl.telemetry import Recorder, read_recording
-from gimbalctl.trajectory import parse_trajectory, read_trajectory
+from gimbalctl.trajectory import formats as trajectory_formats, parse_trajectory, read_trajectory
+from gimbalctl.trajectory import reading as trajectory_reading
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT = (CONFIGS / "yaw-pitch-roll.toml").read_text()
@@ -106,7 +107,7 @@ def test_config_of_100k_nested_levels_is_refused_by_its_size(tmp_path):
 
 
 def test_keyframe_count_is_bounded_and_refused_early(monkeypatch):
-    monkeypatch.setattr(trajectory, "MAX_KEYFRAMES", 5)
+    monkeypatch.setattr(trajectory_reading, "MAX_KEYFRAMES", 5)
     ok = Q + "".join(f"{i},1,0,0,0\n" for i in range(5))
     assert len(parse_trajectory(ok, fmt="csv")) == 5
     with pytest.raises(TrajectoryError, match="more than 5 keyframes") as ei:
@@ -123,7 +124,7 @@ def test_keyframe_count_is_bounded_and_refused_early(monkeypatch):
 
 
 def test_file_size_is_refused_before_reading(tmp_path, monkeypatch):
-    monkeypatch.setattr(trajectory, "MAX_TRAJECTORY_BYTES", 1000)
+    monkeypatch.setattr(trajectory_formats, "MAX_TRAJECTORY_BYTES", 1000)
     p = tmp_path / "big.csv"
     p.write_text(Q + "0,1,0,0,0\n" * 200)
     with pytest.raises(TrajectoryError, match=r"2014 bytes is larger than 1000 bytes, the most a "
@@ -299,7 +300,7 @@ def test_directory_and_missing_file(tmp_path):
 def test_endless_stdin_is_refused(monkeypatch):
     import io
     import sys
-    monkeypatch.setattr(trajectory, "MAX_TRAJECTORY_BYTES", 100)
+    monkeypatch.setattr(trajectory_formats, "MAX_TRAJECTORY_BYTES", 100)
     monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(b"\0" * 10_000)))
     with pytest.raises(TrajectoryError, match="standard input is larger than 100 bytes"):
         read_trajectory("-")
