@@ -27,6 +27,7 @@ gimbal is built (:func:`gimbalctl.kinematics.load_gimbal`, ``Gimbal.from_config`
 from __future__ import annotations
 
 import math
+import reprlib
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +35,7 @@ from typing import Any, Mapping
 
 from .control_table import BAUD_CODES, CENTER_TICK, MULTITURN_MAX, SERVO_MODELS, TICKS_PER_REV, ServoModel
 from .errors import ConfigError
+from .files import EXCERPT_CHARS, excerpt
 
 __all__ = [
     "SERVO_MODELS", "ServoModel", "JointConfig", "BusConfig", "NamedOrientation",
@@ -125,7 +127,7 @@ class GimbalConfig:
         for j in self.joints:
             if j.name == name:
                 return j
-        raise ConfigError(f"no joint named {name!r}; joints are {', '.join(self.joint_names)}",
+        raise ConfigError(f"no joint named {_quote(name)}; joints are {', '.join(self.joint_names)}",
                           file=self.source)
 
 
@@ -154,22 +156,35 @@ class _Reader:
             return default
         v = self.table[k]
         if isinstance(v, bool) and bool not in _as_tuple(types):
-            raise self.err(k, f"expected {what or _typename(types)}, got {v!r}")
+            raise self.err(k, f"expected {what or _typename(types)}, got {_quote(v)}")
         if not isinstance(v, types):
-            raise self.err(k, f"expected {what or _typename(types)}, got {type(v).__name__} {v!r}")
+            raise self.err(k, f"expected {what or _typename(types)}, got {type(v).__name__} {_quote(v)}")
         return v
 
     def number(self, k: str, default: Any = ...) -> float:
         v = self.get(k, (int, float), default, "a number")
         if v is not None and v is not ... and not math.isfinite(v):
-            raise self.err(k, f"expected a finite number, got {v!r}")
+            raise self.err(k, f"expected a finite number, got {_quote(v)}")
         return float(v) if v is not None else v
 
     def finish(self, allowed_extra: tuple[str, ...] = ()) -> None:
         unknown = [k for k in self.table if k not in self.used and k not in allowed_extra]
         if unknown:
             allowed = ", ".join(sorted(self.used | set(allowed_extra)))
-            raise self.err(unknown[0], f"unknown key; allowed here: {allowed}")
+            raise self.err(_key_name(unknown[0]), f"unknown key; allowed here: {allowed}")
+
+
+def _quote(v: Any) -> str:
+    """A user's value quoted briefly for a message: a string as :func:`~gimbalctl.files.excerpt`
+    quotes it (escaped, a short prefix and the whole size), any other value as its ``repr``,
+    with long arrays, tables and strings inside them cut short (:mod:`reprlib`)."""
+    return excerpt(v) if isinstance(v, str) else reprlib.repr(v)
+
+
+def _key_name(k: str) -> str:
+    """A key of the user's document as a message names it: itself when short and printable, else
+    its excerpt."""
+    return k if len(k) <= EXCERPT_CHARS and k.isprintable() else excerpt(k)
 
 
 def _as_tuple(t: type | tuple[type, ...]) -> tuple[type, ...]:
@@ -186,16 +201,16 @@ def _parse_joint(tbl: Mapping[str, Any], i: int, file: str | None) -> JointConfi
     r = _Reader(tbl, f"joints[{i}]", file)
     name = r.get("name", str)
     if not name.isidentifier():
-        raise r.err("name", f"expected an identifier (letters, digits, _), got {name!r}")
+        raise r.err("name", f"expected an identifier (letters, digits, _), got {_quote(name)}")
     sid = r.get("id", int)
     if not 0 <= sid <= 252:
         raise r.err("id", f"servo id must be 0..252, got {sid}")
     servo = r.get("servo", str)
     if servo not in SERVO_MODELS:
-        raise r.err("servo", f"unknown servo model {servo!r}; known: {', '.join(SERVO_MODELS)}")
+        raise r.err("servo", f"unknown servo model {_quote(servo)}; known: {', '.join(SERVO_MODELS)}")
     axis = r.get("axis", str)
     if axis not in AXES:
-        raise r.err("axis", f"expected one of x, y, z, got {axis!r}")
+        raise r.err("axis", f"expected one of x, y, z, got {_quote(axis)}")
     direction = r.get("direction", int, 1)
     if direction not in (1, -1):
         raise r.err("direction", f"expected 1 or -1, got {direction}")
@@ -214,7 +229,7 @@ def _parse_joint(tbl: Mapping[str, Any], i: int, file: str | None) -> JointConfi
     elif mode_name in ("position", "extended"):
         mode = 3 if mode_name == "position" else 4
     else:
-        raise r.err("mode", f"expected \"position\" or \"extended\", got {mode_name!r}")
+        raise r.err("mode", f"expected \"position\" or \"extended\", got {_quote(mode_name)}")
     if mode not in model.modes:
         raise r.err("mode", f"{servo} does not support operating mode {mode}")
     if mode == 3 and (lo < pos_lo or hi > pos_hi):
@@ -241,7 +256,7 @@ def _parse_joint(tbl: Mapping[str, Any], i: int, file: str | None) -> JointConfi
 
 
 def _parse_orientation(name: str, tbl: Any, file: str | None) -> NamedOrientation:
-    r = _Reader(tbl, f"orientations.{name}", file)
+    r = _Reader(tbl, f"orientations.{_key_name(name)}", file)
     kinds = [k for k in ("quat", "euler", "joints_deg") if k in tbl]
     if len(kinds) != 1:
         raise r.err("quat", "give exactly one of quat = [w, x, y, z], euler = \"SEQ\" with deg = [a, b, c], "
@@ -273,9 +288,9 @@ def _parse_orientation(name: str, tbl: Any, file: str | None) -> NamedOrientatio
 def _numbers(r: _Reader, k: str, n: int) -> list[float]:
     v = r.get(k, list, what=f"an array of {n} numbers")
     if len(v) != n or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
-        raise r.err(k, f"expected an array of {n} numbers, got {v!r}")
+        raise r.err(k, f"expected an array of {n} numbers, got {_quote(v)}")
     if not all(math.isfinite(x) for x in v):
-        raise r.err(k, f"expected finite numbers, got {v!r}")
+        raise r.err(k, f"expected finite numbers, got {_quote(v)}")
     return [float(x) for x in v]
 
 
@@ -310,7 +325,7 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
     s = _Reader(top.get("stop", dict, {}, "a [stop] table"), "stop", source)
     stop = s.get("on_exit", str, "torque_off")
     if stop not in STOP_ACTIONS:
-        raise s.err("on_exit", f"expected one of {', '.join(STOP_ACTIONS)}, got {stop!r}")
+        raise s.err("on_exit", f"expected one of {', '.join(STOP_ACTIONS)}, got {_quote(stop)}")
     s.finish()
 
     jl = top.get("joints", list, what="an array of three [[joints]] tables")
@@ -327,7 +342,7 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
         for attr in ("id", "name"):
             v = getattr(j, attr)
             if (attr, v) in seen:
-                raise ConfigError(f"duplicate joint {attr} {v!r} (also joints[{seen[(attr, v)]}])",
+                raise ConfigError(f"duplicate joint {attr} {_quote(v)} (also joints[{seen[(attr, v)]}])",
                                   file=source, key=f"joints[{i}].{attr}")
             seen[(attr, v)] = i
 
@@ -342,7 +357,7 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
                     d = 180.0 / math.pi
                     raise ConfigError(f"joint {j.name} angle {v * d:g} deg is outside its limits "
                                       f"{j.min * d:g} .. {j.max * d:g} deg", file=source,
-                                      key=f"orientations.{oname}.joints_deg")
+                                      key=f"orientations.{_key_name(oname)}.joints_deg")
     if stop == "park" and "park" not in orientations:
         raise ConfigError("stop.on_exit = \"park\" needs an [orientations.park] entry",
                           file=source, key="stop.on_exit")
@@ -375,7 +390,6 @@ def _toml_too_deep(text: str) -> int:
 def _check_toml_values(data: Mapping[str, Any], file: str) -> None:
     """Refuse integers outside TOML's 64-bit range and nesting deeper than
     :data:`_MAX_TOML_DEPTH`, naming the key (an iterative walk: no recursion)."""
-    from .files import excerpt
     stack: list[tuple[str, Any, int]] = [("", data, 0)]
     while stack:
         key, v, depth = stack.pop()
@@ -384,7 +398,7 @@ def _check_toml_values(data: Mapping[str, Any], file: str) -> None:
                 raise ConfigError(f"arrays and tables nested deeper than {_MAX_TOML_DEPTH} levels",
                                   file=file, key=key)
             if isinstance(v, dict):
-                names = (k if len(k) <= 60 and k.isprintable() else excerpt(k) for k in v)
+                names = (_key_name(k) for k in v)
                 children = [(f"{key}.{k}" if key else k, x) for k, x in zip(names, v.values())]
             else:
                 children = [(f"{key}[{n}]", x) for n, x in enumerate(v)]
@@ -396,7 +410,7 @@ def _check_toml_values(data: Mapping[str, Any], file: str) -> None:
 
 def _check_name(name: str, file: str | None, key: str) -> None:
     """Refuse a name with a control character: names end up in one-line messages and recording headers."""
-    from .files import control_char, excerpt
+    from .files import control_char
     i = control_char(name)
     if i >= 0:
         raise ConfigError(f"name {excerpt(name)} has a control character (U+{ord(name[i]):04X}) at position "

@@ -276,3 +276,57 @@ def test_direction_and_zero_offset_reach_the_kinematics():
     # servo angle q1 = 10° − pitch: a 30° pitch is q1 = −20°
     q = g.solve(so3.euler_to_matrix([0, 30 * D, 0], "ZYX"), [0, 0, 0])
     assert np.allclose(q, [0, -20 * D, 0], atol=1e-12)
+
+
+# --------------------------------------------------------------------------- long values are quoted briefly
+
+HUGE = "x" * 500_000
+
+LONG_VALUES: list[tuple[str, Mut, str, str]] = [
+    # (id, mutation, key in the error, text that says what is wrong)
+    ("axis", _set("joints[0].axis", HUGE), "joints[0].axis", "expected one of x, y, z, got 'xxx"),
+    ("servo", _set("joints[0].servo", HUGE), "joints[0].servo", "unknown servo model 'xxx"),
+    ("name", _set("joints[0].name", "a b" + HUGE), "joints[0].name", "expected an identifier"),
+    ("mode", _set("joints[0].mode", HUGE), "joints[0].mode", 'expected "position" or "extended"'),
+    ("stop", _set("stop.on_exit", HUGE), "stop.on_exit", "expected one of torque_off"),
+    ("type-str", _set("joints[0].id", HUGE), "joints[0].id", "expected an integer, got str 'xxx"),
+    ("type-list", _set("joints[0].axis", [HUGE] * 1000), "joints[0].axis", "expected a string, got list"),
+    ("type-number", _set("bus.rate_hz", HUGE), "bus.rate_hz", "expected a number, got str"),
+    ("numbers-len", _set("orientations.park.joints_deg", list(range(100_000))), "orientations.park.joints_deg",
+     "expected an array of 3 numbers, got [0, 1, 2"),
+    ("numbers-type", _set("orientations.park.joints_deg", [0, 0, HUGE]), "orientations.park.joints_deg",
+     "expected an array of 3 numbers"),
+    ("euler", lambda d: d["orientations"].update(home={"euler": HUGE, "deg": [0, 0, 0]}),
+     "orientations.home.euler", "unknown Euler sequence 'xxx"),
+    ("unknown-key", _set("bus." + HUGE, 1), f"bus.{HUGE[:60]!r}…(500000 bytes)", "unknown key"),
+    ("dup-name", lambda d: [j.update(name="n" * 100_000) for j in d["joints"][1:]], "joints[2].name",
+     "duplicate joint name 'nnn"),
+]
+
+
+@pytest.mark.parametrize("mutate,key,fragment", [c[1:] for c in LONG_VALUES], ids=[c[0] for c in LONG_VALUES])
+def test_a_huge_value_is_quoted_by_an_excerpt(mutate, key, fragment):
+    """A 500 KB value comes back as a message of a few hundred characters: the key, what is wrong,
+    and a short excerpt of the value (with its size)."""
+    d = copy.deepcopy(base())
+    mutate(d)
+    with pytest.raises(ConfigError) as ei:
+        parse_config(d, "my.toml")
+    e = ei.value
+    assert e.key == key, str(e)[:300]
+    assert fragment in str(e), str(e)[:300]
+    assert len(str(e)) < 400, str(e)[:300]
+
+
+def test_short_values_are_quoted_as_before():
+    d = copy.deepcopy(base())
+    d["joints"][0]["axis"] = "w\n"
+    with pytest.raises(ConfigError, match=r"joints\[0\].axis: expected one of x, y, z, got 'w\\n'$"):
+        parse_config(d, "my.toml")
+    d = copy.deepcopy(base())
+    d["joints"][0]["id"] = True
+    with pytest.raises(ConfigError, match=r"expected an integer, got True$"):
+        parse_config(d, "my.toml")
+    with pytest.raises(ConfigError) as ei:
+        parse_config(copy.deepcopy(base()), "my.toml").joint("t" * 100_000)
+    assert len(str(ei.value)) < 200 and "(100000 bytes)" in str(ei.value)

@@ -8,12 +8,14 @@ batch the message gives the index of the first offender.
 from __future__ import annotations
 
 import math
+import reprlib
 from functools import lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
+from ..files import excerpt
 from . import _kernels as K
 from ._kernels import TINY2, SeqPlan
 
@@ -40,7 +42,7 @@ def _parse_seq_cached(seq: str) -> SeqPlan:
             or any(c not in "xyzXYZ" for c in seq) or seq[0].lower() == seq[1].lower() \
             or seq[1].lower() == seq[2].lower():
         raise InputError(
-            f"seq: unknown Euler sequence {seq!r}; expected 3 axis letters from x, y, z with no "
+            f"seq: unknown Euler sequence {excerpt(seq)}; expected 3 axis letters from x, y, z with no "
             "axis twice in a row, all upper case (intrinsic, e.g. 'ZYX') or all lower case "
             "(extrinsic, e.g. 'xyz')")
     return K.seq_plan(seq)
@@ -50,7 +52,7 @@ def parse_seq(seq: str) -> SeqPlan:
     """The plan of sequence ``seq``; InputError for anything that is not a sequence name."""
     if not isinstance(seq, str):
         raise InputError(f"seq: expected an Euler sequence name such as 'ZYX' or 'xyz', "
-                         f"got {type(seq).__name__} {seq!r}")
+                         f"got {type(seq).__name__} {reprlib.repr(seq)}")
     return _parse_seq_cached(seq)
 
 
