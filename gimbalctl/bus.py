@@ -11,6 +11,10 @@ Backends are chosen by URL scheme and imported lazily::
     sim://?config=configs/yaw-pitch-roll.toml       in-process MuJoCo, sim time
     dxl:///dev/ttyUSB0?baud=4000000                 real servos (or the emulator's pty)
 
+A distribution declares its backends as entry points in the ``gimbalctl.buses`` group
+(``scheme = "module:Class"``, :mod:`gimbalctl.plugins`): gimbalctl its ``dxl`` backend, the
+simulated hardware its ``sim`` one. :func:`register_backend` adds one at run time.
+
 Units: joint angles in radians measured from the servo's centre tick 2048
 (``ticks = 2048 + q·4096/2π``); velocities in rad/s (register unit 0.229 rpm).
 """
@@ -27,6 +31,7 @@ from urllib.parse import parse_qsl, urlsplit
 from .config import GimbalConfig
 from .control_table import CENTER_TICK, TICKS_PER_REV, VELOCITY_UNIT, Item
 from .errors import BusError, InputError, LimitError
+from .plugins import BUSES, entry_points
 
 __all__ = [
     "ServoBus", "ServoState", "Clock", "WallClock", "open_bus", "register_backend", "backends",
@@ -269,19 +274,18 @@ class ServoBus(ABC):
 
 # --------------------------------------------------------------------------- registry
 
-_BACKENDS: dict[str, str] = {
-    "sim": "gimbalctl_sim.simbus:SimBus",
-    "dxl": "gimbalctl.dxl.bus:DynamixelBus",
-}
+#: backends registered at run time (they take precedence over the installed entry points)
+_REGISTERED: dict[str, str | Callable[..., ServoBus]] = {}
 
 
 def register_backend(scheme: str, target: str | Callable[..., ServoBus]) -> None:
     """Register a backend class (or ``"module:Class"``, imported on first use) for a URL scheme."""
-    _BACKENDS[scheme] = target  # type: ignore[assignment]
+    _REGISTERED[scheme] = target
 
 
 def backends() -> tuple[str, ...]:
-    return tuple(sorted(_BACKENDS))
+    """The known URL schemes: the installed ``gimbalctl.buses`` entry points and registered ones."""
+    return tuple(sorted({**entry_points(BUSES), **_REGISTERED}))
 
 
 def parse_bus_url(url: str) -> tuple[str, str, dict[str, str]]:
@@ -296,10 +300,13 @@ def parse_bus_url(url: str) -> tuple[str, str, dict[str, str]]:
 def open_bus(url: str, config: GimbalConfig, **options: Any) -> ServoBus:
     """Create the backend for ``url`` and open it. Unknown schemes name the known ones."""
     scheme, path, query = parse_bus_url(url)
-    target: Any = _BACKENDS.get(scheme)
+    target: Any = _REGISTERED.get(scheme)
     if target is None:
-        raise InputError(f"bus URL {url!r}: unknown scheme {scheme!r}; known: {', '.join(backends())}")
-    if isinstance(target, str):
+        installed = entry_points(BUSES).get(scheme)
+        if installed is None:
+            raise InputError(f"bus URL {url!r}: unknown scheme {scheme!r}; known: {', '.join(backends())}")
+        target = installed.load()
+    elif isinstance(target, str):
         mod, _, cls = target.partition(":")
         target = getattr(importlib.import_module(mod), cls)
     bus: ServoBus = target(config, path=path, **{**query, **options})

@@ -1,7 +1,7 @@
 """The Dynamixel X-series control table and the servo models, each fact once.
 
 Shared by the ``dxl://`` driver (:mod:`gimbalctl.dxl`), the firmware model and
-the Protocol 2.0 emulator (:mod:`gimbalctl_sim`). Source: the ROBOTIS e-Manual
+the Protocol 2.0 emulator (the simulated hardware, ``sim/``). Source: the ROBOTIS e-Manual
 pages of XM430-W350, XL430-W250 and XM540-W270 (summarised in
 ``shared/reference/x-series-control-table.md``).
 

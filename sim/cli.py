@@ -3,6 +3,10 @@
 Prints the pty path as the first line of standard output, then serves until SIGTERM or
 Ctrl-C (exit 0). Point dynamixel-sdk or ``dxl://<path>`` at it. The fault SPEC grammar is
 documented in :mod:`gimbalctl_sim.emulator`.
+
+The simulated hardware adds this command to ``gimbalctl`` itself, through the entry point
+``emulate = "gimbalctl_sim.cli"`` in the ``gimbalctl.commands`` group (gimbalctl never imports
+the simulator). The emulator, and with it MuJoCo, is imported only when the command runs.
 """
 from __future__ import annotations
 
@@ -12,8 +16,8 @@ import sys
 import time
 from typing import Any
 
-from .options import add_config_option, config_of
-from .. import signals
+from gimbalctl import signals
+from gimbalctl.commands.options import add_config_option, config_of
 
 FAULT_HELP = ("faults to inject, e.g. 'drop:id=2:p=0.5,hwerror:id=3:bits=0x20:at=2.0,disconnect:at=5'; "
               "kinds drop|crc|delay|hwerror|disconnect, keys id, p, at, until|for, count, ms (delay), "
@@ -38,7 +42,7 @@ def register(sub: Any) -> None:
 
 def cmd_emulate(args: argparse.Namespace) -> int:
     """Serve until SIGTERM/SIGINT; return 0."""
-    from gimbalctl_sim.emulator import Emulator, parse_faults
+    from .emulator import Emulator, parse_faults
 
     faults = parse_faults(args.faults)          # InputError before anything opens
     config = config_of(args)
