@@ -1,17 +1,10 @@
-"""The JSON trajectory reader: a list of keyframes, or an object with a schema and ``keyframes``.
+"""The JSON trajectory reader: a list of keyframes, or a ``gimbalctl-trajectory`` object.
 
-::
-
-    {"format": "gimbalctl-trajectory", "version": 1,
-     "description": "optional text",
-     "euler": "ZYX", "degrees": true,          # only for "angles" keyframes
-     "keyframes": [{"t": 0.0, "q": [w, x, y, z]}, ...]}
-
-Each keyframe has ``"t"`` (s) and exactly one of ``"q"`` (scalar first), ``"rotvec"`` (rad)
-or ``"angles"`` (Euler, needs ``"euler"`` and the unit). The decoder remembers the line each
-object and array starts on, so every refusal names its line; it refuses nesting deeper than
-:data:`MAX_JSON_DEPTH` and more values than :data:`~.reading.MAX_KEYFRAMES` keyframes need
-while it parses, and numbers beyond a double's range are quoted briefly, never converted.
+The schema (the top-level keys, keyframes with ``"t"`` and one of ``"q"``, ``"rotvec"`` or
+``"angles"``) is in :mod:`gimbalctl.trajectory`. The decoder remembers the line each object
+and array starts on, so every refusal names its line; while it parses it refuses nesting
+deeper than :data:`MAX_JSON_DEPTH` and more values than :data:`~.reading.MAX_KEYFRAMES`
+keyframes need, and numbers beyond a double's range are quoted briefly, never converted.
 """
 from __future__ import annotations
 
