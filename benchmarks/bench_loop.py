@@ -286,7 +286,7 @@ def paced_with_client(seconds: float = 3.0, rate: float = 1000.0) -> dict[str, f
             duration = seconds
 
             def target(self, t):
-                return so3.euler_to_quat_scalar((0.3 * math.sin(2 * math.pi * 0.5 * t), 0.0, 0.0), "ZYX")
+                return so3.scalar.euler_to_quat((0.3 * math.sin(2 * math.pi * 0.5 * t), 0.0, 0.0), "ZYX")
 
         bus = NullBus(CFG).open()
         bus._clock = WallClock()
