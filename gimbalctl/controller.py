@@ -541,7 +541,8 @@ class PacedClock(Clock):
 
 
 class LiveTarget:
-    """The latest target of a live stream, set from any thread: ``set(quat)``; ``close()`` at end of input.
+    """The latest target of a live stream, set from any thread: ``set(quat)``; ``close()`` at end of input;
+    ``stop()`` to end the run now (braking), as does the end of the ``owner`` thread when one is set.
 
     ``accept(q)``, when given, is called by :meth:`set` before the target replaces the previous one and
     raises (e.g. ``UnreachableError``) to refuse it: a refused target never hides the last good one, so
@@ -554,6 +555,8 @@ class LiveTarget:
         self._q: Quat | None = None
         self._t = -math.inf
         self.closed = False
+        self.stopped = False
+        self.owner: threading.Thread | None = None
         self.received = 0
         self.where = ""
 
@@ -573,6 +576,15 @@ class LiveTarget:
     def close(self) -> None:
         self.closed = True
 
+    def stop(self) -> None:
+        """End the run now: the loop brakes and stops (``close`` lets it reach the last target first)."""
+        self.stopped = True
+
+    @property
+    def halted(self) -> bool:
+        """Stopped, or the owner thread (the one giving targets) is gone."""
+        return self.stopped or (self.owner is not None and not self.owner.is_alive())
+
 
 def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: float = math.inf,
           on_unreachable: Callable[[Exception, str], None] | None = None) -> RunResult:
@@ -583,7 +595,7 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
     ``timeout`` s is dropped: the gimbal brakes to a stop and holds. An unreachable
     target is reported through ``on_unreachable(error, where)`` and ignored. The run ends
     when the input is closed and the gimbal has reached the last target (and held it for
-    ``settle_s``), after ``max_time`` s, or on Ctrl-C.
+    ``settle_s``), after ``max_time`` s, when ``live`` is halted (:meth:`LiveTarget.stop`), or on Ctrl-C.
     The recorded orientation and tracking error are the follower's command (which
     deliberately lags a jumping target within the limits) against the measured pose.
     """
@@ -599,7 +611,7 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
         last_q: Quat | None = None
         settle_until = math.inf
         deadline = ctl.clock.now() + ctl.dt
-        while ctl.clock.now() - t_begin < max_time:
+        while ctl.clock.now() - t_begin < max_time and not live.halted:
             q, age = live.get()
             if q is not None and age <= timeout:
                 if q is not last_q:
