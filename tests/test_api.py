@@ -3,8 +3,11 @@ callbacks, and the stop action on every way out of the ``with`` block."""
 from __future__ import annotations
 
 import math
+import os
+import signal
 import subprocess
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -181,3 +184,167 @@ def test_example_script_runs(tmp_path):
                        capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert "sweep done" in p.stdout and (tmp_path / "shoot.csv").exists()
+
+
+# --------------------------------------------------------------------------- live control (non-blocking)
+
+class _Watch:
+    """An ``on_cycle`` that lets a test wait (on an event, never a sleep) until a cycle meets a condition."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self._cond = None
+        self._ev = threading.Event()
+
+    def __call__(self, c: Cycle) -> None:
+        self.n += 1
+        cond = self._cond
+        if cond is not None and cond(c):
+            self._ev.set()
+
+    def wait_for(self, cond, timeout: float = 60.0) -> None:
+        self._ev.clear()
+        self._cond = cond
+        try:
+            assert self._ev.wait(timeout), "the loop never met the condition"
+        finally:
+            self._cond = None
+
+
+def _near(g, quat, tol_deg: float):
+    """A condition: the measured orientation within ``tol_deg`` of ``quat``, the joints at rest."""
+    fk = g.gimbal.fk_quat_scalar
+    return lambda c: (so3.quat_distance(fk(c.measured), quat) < math.radians(tol_deg)
+                      and max(abs(v) for v in c.velocities) < 0.05)
+
+
+def _ezyx(*deg):
+    return tuple(so3.euler_to_quat(np.radians(deg), "ZYX"))
+
+
+def test_live_handle_follows_targets_on_sim(tmp_path):
+    w = _Watch()
+    with gimbalctl.connect(on_cycle=w, record=tmp_path / "l.csv") as g:
+        with g.live(timeout=5) as h:
+            assert isinstance(h, gimbalctl.LiveHandle) and h.running
+            h.set(_ezyx(30, 20, 0))
+            w.wait_for(_near(g, _ezyx(30, 20, 0), 0.5))
+            h.set_euler((-20, 10, 0), "ZYX", degrees=True)
+            w.wait_for(_near(g, _ezyx(-20, 10, 0), 0.5))
+            assert h.read().euler_deg == pytest.approx((-20, 10, 0), abs=1.0)
+            h.look_at((1, 0, -1))                                   # 45° down
+            w.wait_for(lambda c: abs(c.measured[1] - math.radians(45)) < math.radians(0.5)
+                       and max(abs(v) for v in c.velocities) < 0.05)
+            with pytest.raises(UnreachableError):
+                h.set_euler((0, -80, 0), "ZYX", degrees=True)       # pitch limit −45°: refused on arrival
+            with pytest.raises(InputError, match="live control is running"):
+                g.point(quat=(1, 0, 0, 0))                          # one user of the bus at a time
+            m = h.stop()
+            assert m.ok and m.what == "live" and h.received == 3 and not h.running
+            assert not h._thread.is_alive()
+            assert m.reached.joints_deg[1] == pytest.approx(45, abs=1.0)
+        assert h.move is m
+        assert g.point(euler=(0, 0, 0), seq="ZYX", degrees=True).ok      # the session goes on
+    assert _torque(g.bus) == [False, False, False]
+    assert len(read_recording(tmp_path / "l.csv")) == w.n
+
+
+def test_live_stale_target_brakes_and_holds():
+    """A target not renewed within the timeout: the gimbal brakes to a stop short of it and holds
+    (the loop keeps running); a fresh target moves it again."""
+    w = _Watch()
+    with gimbalctl.connect(on_cycle=w, stop="hold") as g, g.live(timeout=0.1) as h:
+        h.set_euler((170, 0, 0), "ZYX", degrees=True)
+        w.wait_for(lambda c: c.commanded[0] > math.radians(2))                     # it moves ...
+        w.wait_for(lambda c: c.commanded[0] > math.radians(2) and max(abs(v) for v in c.velocities) < 0.01)
+        assert h.running                                                          # ... stops, holds
+        yaw = h.read().joints_deg[0]
+        assert 2 < yaw < 120                                                      # far short of 170°
+        h.set_euler((yaw + 10, 0, 0), "ZYX", degrees=True)
+        w.wait_for(lambda c: c.commanded[0] > math.radians(yaw + 5))
+        m = h.stop()
+    assert m.ok and _torque(g.bus) == [True, True, True]                           # stop="hold"
+
+
+def test_live_exception_in_the_users_thread_stops_the_loop(tmp_path):
+    rec = tmp_path / "x.csv"
+    w = _Watch()
+    with pytest.raises(RuntimeError, match="user loop"):
+        with gimbalctl.connect(record=rec, on_cycle=w) as g, g.live(timeout=5) as h:
+            h.set_euler((60, 0, 0), "ZYX", degrees=True)
+            w.wait_for(lambda c: c.commanded[0] > math.radians(5))                 # moving
+            raise RuntimeError("user loop failed")
+    assert not h.running and not h._thread.is_alive()                             # the loop ended
+    assert _torque(g.bus) == [False, False, False]                                # the stop action
+    r = read_recording(rec)
+    assert len(r) == w.n and abs(r["cmd_yaw_deg"][-1] - r["cmd_yaw_deg"][-2]) < 1e-6   # braked to rest
+    with pytest.raises(InputError, match="ended"):
+        h.set((1, 0, 0, 0))
+
+
+def test_live_ctrl_c_and_sigterm_in_the_users_thread(tmp_path):
+    """Ctrl-C in the block raises Interrupted with the live move; SIGTERM (main thread: the handle
+    makes it raise there) does the same as "terminated"."""
+    w = _Watch()
+    with pytest.raises(Interrupted) as e:
+        with gimbalctl.connect(stop="hold", on_cycle=w) as g, g.live(timeout=5) as h:
+            h.set_euler((40, 0, 0), "ZYX", degrees=True)
+            w.wait_for(lambda c: c.commanded[0] > math.radians(5))
+            raise KeyboardInterrupt
+    assert e.value.signal == "interrupt" and e.value.move.what == "live" and not h._thread.is_alive()
+    assert _torque(g.bus) == [True, True, True]
+
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(Interrupted) as e:
+        with gimbalctl.connect(on_cycle=w) as g, g.live(timeout=5) as h:
+            h.set_euler((40, 0, 0), "ZYX", degrees=True)
+            w.wait_for(lambda c: c.commanded[0] > math.radians(5))
+            os.kill(os.getpid(), signal.SIGTERM)
+            h.wait(timeout=30)                          # the handler raises here, in the main thread
+            pytest.fail("SIGTERM did not arrive")
+    assert e.value.signal == "terminated" and not h._thread.is_alive()
+    assert _torque(g.bus) == [False, False, False]
+    assert signal.getsignal(signal.SIGTERM) is before                   # the handler is put back
+
+
+def test_live_stops_by_itself_when_its_thread_ends():
+    """A handle made in a worker thread that ends without stopping it: the loop brakes and ends."""
+    with gimbalctl.connect() as g:
+        made = []
+        t = threading.Thread(target=lambda: made.append(g.live(timeout=5)))
+        t.start()
+        t.join()
+        m = made[0].wait(timeout=60)
+        assert m is not None and m.ok and not made[0].running
+
+
+def test_live_end_of_input_reaches_the_last_target():
+    with gimbalctl.connect() as g, g.live(timeout=30) as h:
+        h.set_euler((25, -10, 0), "ZYX", degrees=True)
+        h.end()
+        m = h.wait(timeout=60)
+        assert m is not None and m.ok
+        assert m.reached.euler_deg == pytest.approx((25, -10, 0), abs=0.5)
+
+
+def test_live_on_the_emulator(config):
+    w = _Watch()
+    with emulator.Emulator(config) as emu:
+        url = f"dxl://{emu.port}?baud=4000000"
+        with pytest.raises(RuntimeError):
+            with gimbalctl.connect(bus=url, config=config, on_cycle=w) as g, g.live(timeout=5) as h:
+                h.set_euler((-20, 15, 0), "ZYX", degrees=True)
+                w.wait_for(_near(g, _ezyx(-20, 15, 0), 1.5))
+                assert h.read().euler_deg == pytest.approx((-20, 15, 0), abs=1.5)
+                raise RuntimeError("stop here")
+        assert not h._thread.is_alive()
+        with emu.lock:
+            torque = [fw.regs[64] for fw in emu.world.servos]
+    assert torque == [0, 0, 0]
+
+
+def test_live_asyncio_example_runs(tmp_path):
+    p = subprocess.run([sys.executable, str(REPO / "examples" / "live_asyncio.py"), "--seconds", "1.5"],
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "live done:" in p.stdout and "stopped by end" in p.stdout
