@@ -20,6 +20,11 @@ override with ``stop=``); a bus or servo fault switches torque off at once. A Ct
 during a move brakes within the limits and raises :class:`Interrupted` (a ``KeyboardInterrupt``)
 carrying the move's result. The recording, when asked for, is flushed on every exit path.
 
+Live control: ``with g.live(timeout=0.5) as h:`` runs the tracking loop in a background thread while
+the caller's own loop gives targets (``h.set(quat)``, ``h.set_euler(...)``, ``h.look_at(...)``); see
+:class:`LiveHandle` for how it ends and what signals do. The CLI's moving commands are one-move
+sessions of this module.
+
 MuJoCo is imported only when ``sim://`` is used.
 """
 from __future__ import annotations
