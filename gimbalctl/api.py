@@ -410,10 +410,12 @@ class Session:
         A live loop still running is stopped (braked) first."""
         if self._closed:
             return
+        live_error = None
         if self._live is not None:
             try:
                 self._live.stop()
-            except BaseException as e:       # noqa: BLE001 - reported by the live handle's user
+            except BaseException as e:       # noqa: BLE001 - raised below, after the stop action
+                live_error = e
                 exc = exc or e
         self._closed = True
         try:
@@ -430,6 +432,8 @@ class Session:
                 self.bus.close()
             finally:
                 _close_all(self._sinks)
+        if live_error is not None and exc is live_error:
+            raise live_error        # the live loop's fault, not seen by anyone yet
 
     # ----------------------------------------------------------- internals
     def _open(self) -> None:

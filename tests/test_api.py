@@ -348,3 +348,11 @@ def test_live_asyncio_example_runs(tmp_path):
                        capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert "live done:" in p.stdout and "stopped by end" in p.stdout
+
+
+def test_closing_the_session_stops_a_live_loop_left_running():
+    with gimbalctl.connect() as g:
+        h = g.live(timeout=5)                       # no with block for the handle
+        h.set_euler((30, 0, 0), "ZYX", degrees=True)
+    assert not h.running and not h._thread.is_alive() and h.move is not None
+    assert _torque(g.bus) == [False, False, False]
