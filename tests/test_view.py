@@ -119,11 +119,13 @@ def test_view_without_a_client_runs_and_says_where(tmp_path):
 
 @pytest.fixture
 def no_bus(monkeypatch):
-    """Fail the test if a command opens the bus."""
-    from gimbalctl.commands import control
+    """Fail the test if a command opens the bus (the commands open it through the API)."""
+    from gimbalctl import api, bus
 
     opened = []
-    monkeypatch.setattr(control, "open_bus", lambda *a, **k: opened.append(a) or pytest.fail("bus opened"))
+    fail = lambda *a, **k: opened.append(a) or pytest.fail("bus opened")  # noqa: E731
+    monkeypatch.setattr(api, "open_bus", fail)
+    monkeypatch.setattr(bus, "open_bus", fail)
     return opened
 
 
