@@ -1,0 +1,191 @@
+"""What a session plans and returns: plain data (:class:`State`, :class:`Move`, :class:`Cycle`,
+:class:`Plan`, :class:`Interrupted`) and the planning that needs no bus (checks, playback plans,
+targets). Conventions: :mod:`gimbalctl.api`."""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from . import so3
+from .controller import RunResult, Source
+from .errors import InfeasibleError, InputError
+from .kinematics import Gimbal, Report
+from .sources import SplineSource, check_playback, retimed_source
+
+__all__ = ["State", "Move", "Cycle", "Plan", "Interrupted", "STOP_ACTIONS", "check", "read_play", "plan_play",
+           "check_move"]
+
+Quat = tuple[float, float, float, float]
+Joints = tuple[float, float, float]
+STOP_ACTIONS = ("torque_off", "hold", "park")
+
+
+# --------------------------------------------------------------------------- plain data
+
+@dataclass(frozen=True)
+class State:
+    """One read of the gimbal. Angles in rad (``*_deg`` properties in degrees), velocities rad/s,
+    ``errors`` the Hardware Error Status bits per servo (0 = healthy), ``time`` the bus clock (s)."""
+
+    time: float
+    joints: Joints
+    velocities: Joints
+    errors: tuple[int, int, int]
+    quat: Quat
+    euler: Joints
+    sequence: str
+
+    @property
+    def joints_deg(self) -> Joints:
+        return tuple(math.degrees(x) for x in self.joints)  # type: ignore[return-value]
+
+    @property
+    def euler_deg(self) -> Joints:
+        return tuple(math.degrees(x) for x in self.euler)  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class Move:
+    """What one move did. ``stopped_by``: end | interrupt | terminated | fault | error; ``reached`` the
+    measured state after it; errors in degrees (over the trajectory part), times in seconds."""
+
+    what: str
+    stopped_by: str
+    duration: float
+    cycles: int
+    overruns: int
+    missed_reads: int
+    rms_error_deg: float
+    max_error_deg: float
+    fault: str | None
+    note: str
+    reached: State | None
+    result: RunResult = field(repr=False)
+
+    @property
+    def ok(self) -> bool:
+        return self.stopped_by == "end"
+
+
+@dataclass(frozen=True)
+class Cycle:
+    """One control cycle, as handed to ``on_cycle``: times in s, angles in rad, ``err`` in rad."""
+
+    t: float
+    traj_t: float | None
+    target: Quat
+    commanded: Joints
+    measured: Joints
+    velocities: Joints
+    err: float
+    cycle_s: float
+    overrun: bool
+    fault: str
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A checked playback, ready to run: the source, where to start (source time), its speed, the check
+    report and a note (e.g. how much retiming added). Made by :func:`plan_play`, needs no bus."""
+
+    what: str
+    source: Source
+    start_at: float
+    rate_scale: float
+    report: Report
+    note: str = ""
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C (``signal == "interrupt"``) or SIGTERM (``"terminated"``) during a move, after braking.
+    ``move`` holds what the move did up to there."""
+
+    def __init__(self, move: Move):
+        super().__init__(move.stopped_by)
+        self.move = move
+        self.signal = move.stopped_by
+
+
+# --------------------------------------------------------------------------- planning (no bus)
+
+def _trajectory(trajectory: Any, euler: str | None, degrees: bool | None) -> Any:
+    from .trajectory import Trajectory, read_trajectory
+
+    if isinstance(trajectory, Trajectory):
+        return trajectory
+    if isinstance(trajectory, (str, os.PathLike)):
+        return read_trajectory(trajectory, euler=euler, degrees=degrees)
+    raise InputError(f"trajectory: expected a path or a Trajectory, got {type(trajectory).__name__}")
+
+
+def check(gimbal: Gimbal, trajectory: Any, *, rate_hz: float, rate_scale: float = 1.0, winding: str = "short",
+          euler: str | None = None, degrees: bool | None = None) -> Report:
+    """The feasibility report of playing ``trajectory`` (a path or a :class:`Trajectory`) on ``gimbal``."""
+    traj = _trajectory(trajectory, euler, degrees)
+    return check_playback(gimbal, traj, rate_hz, rate_scale, traj.source, winding)
+
+
+def read_play(trajectory: Any, *, rate_scale: float = 1.0, start_at: float = 0.0, euler: str | None = None,
+              degrees: bool | None = None) -> Any:
+    """The checks of a playback's options and the trajectory they apply to: ``rate_scale`` in range, the
+    trajectory read (a path or a :class:`Trajectory`), ``start_at`` inside it. Returns the trajectory."""
+    if not (math.isfinite(rate_scale) and 0.01 <= rate_scale <= 100):
+        raise InputError(f"--rate-scale: expected 0.01 to 100, got {rate_scale}")
+    traj = _trajectory(trajectory, euler, degrees)
+    if not (0.0 <= start_at <= traj.duration):
+        raise InputError(f"--start-at: expected 0 to {traj.duration:.3f} s (the trajectory's duration), "
+                         f"got {start_at}")
+    return traj
+
+
+def plan_play(gimbal: Gimbal, trajectory: Any, *, rate_hz: float, rate_scale: float = 1.0,
+              start_at: float = 0.0, winding: str = "short", retime: bool = False, euler: str | None = None,
+              degrees: bool | None = None, config_name: str = "the gimbal", name: str | None = None) -> Plan:
+    """Read and check a trajectory and make it playable: refuses (``InfeasibleError``, with the report)
+    an infeasible one unless ``retime``, which slows it down where needed. Touches no bus. ``name``
+    names the trajectory in messages (default: its source)."""
+    traj = read_play(trajectory, rate_scale=rate_scale, start_at=start_at, euler=euler, degrees=degrees)
+    name = name or str(traj.source or "trajectory")
+    rep = check_playback(gimbal, traj, rate_hz, rate_scale, name, winding)
+    spline = traj.spline(boundary="rest", winding=winding)
+    if rep.ok:
+        return Plan(f"play {name}", SplineSource(spline, traj.start, traj.duration), start_at, rate_scale, rep)
+    if retime:
+        # retimed in playback time (trajectory time / rate-scale); the source then runs at scale 1
+        src, r = retimed_source(gimbal, spline, traj.start, traj.duration, rate_hz, scale=rate_scale)
+        note = f"{name}: retimed from {r.original_duration:.3f} s to {r.duration:.3f} s (+{r.time_added:.3f} s)"
+        return Plan(f"play {name}", src, float(np.interp(start_at / rate_scale, r.tau, r.times)), 1.0, rep, note)
+    hint = ("(a joint limit forces a jump: no time law fixes that; change the path or the limits)"
+            if rep.jumps else "(use --retime to slow it down where needed)")
+    raise InfeasibleError(f"{name}: not playable on {config_name} as it is:\n{rep.summary()}\n{hint}", report=rep)
+
+
+def check_move(duration: float | None, max_speed_deg: float | None) -> None:
+    """The time law of a point move: a positive ``duration`` (s), or else a peak speed in (0, 1000] deg/s."""
+    if duration is not None and not (math.isfinite(duration) and duration > 0):
+        raise InputError(f"--duration: expected a positive number of seconds, got {duration:g}")
+    if duration is None and not (max_speed_deg is not None and 0 < max_speed_deg <= 1000):
+        raise InputError(f"--max-speed: expected more than 0 and at most 1000 deg/s, got {max_speed_deg}")
+
+
+def _target(quat: Sequence[float] | None, euler: Sequence[float] | None, seq: str | None, degrees: bool,
+            look_at: Sequence[float] | None, current: Quat) -> Quat:
+    from .targets import look_at as _look_at
+
+    given = [k for k, v in (("quat", quat), ("euler", euler), ("look_at", look_at)) if v is not None]
+    if len(given) != 1:
+        raise InputError("point: give exactly one of quat=, euler= (with seq=), look_at= or joints=")
+    if quat is not None:
+        q = so3.quat_normalize(np.asarray(quat, dtype=float))
+        return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+    if euler is not None:
+        if seq is None:
+            raise InputError("point: euler= needs seq=, e.g. seq=\"ZYX\"")
+        a = [math.radians(x) for x in euler] if degrees else [float(x) for x in euler]
+        return so3.scalar.euler_to_quat((a[0], a[1], a[2]), so3.check_seq(seq))
+    assert look_at is not None
+    return _look_at(tuple(float(x) for x in look_at), current)
