@@ -36,9 +36,9 @@ from typing import Any, Callable, Iterator, Sequence
 
 from . import so3
 from . import control_table as ct
-from .bus import ServoBus, open_bus
 from .config import GimbalConfig
-from .controller import Controller, ControllerOptions, PacedClock, RunResult
+from .bus import PacedClock, ServoBus, open_bus
+from .controller import Controller, ControllerOptions, RunResult
 from .errors import BusError, BusTimeoutError, InputError, ProtocolError, ServoFault
 from .kinematics import Gimbal, Report, load_gimbal
 from .sources import point_source

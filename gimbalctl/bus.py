@@ -25,7 +25,7 @@ import math
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Sequence
 from urllib.parse import parse_qsl, urlsplit
 
 from .config import GimbalConfig
@@ -34,7 +34,7 @@ from .errors import BusError, InputError, LimitError
 from .plugins import BUSES, entry_points
 
 __all__ = [
-    "ServoBus", "ServoState", "Clock", "WallClock", "open_bus", "register_backend", "backends",
+    "ServoBus", "ServoState", "Clock", "WallClock", "PacedClock", "open_bus", "register_backend", "backends",
     "rad_to_ticks", "ticks_to_rad", "VELOCITY_UNIT", "parse_bus_url", "pop_float", "pop_bool",
 ]
 
@@ -70,6 +70,11 @@ class Clock(ABC):
     def realtime(self) -> bool:
         return True
 
+    def overran(self, deadline: float) -> bool:
+        """Whether the cycle due at ``deadline`` (s) ended late. A clock that also keeps pace with the
+        wall clock (:class:`PacedClock`) counts a cycle late on the wall clock too."""
+        return self.now() > deadline
+
 
 class WallClock(Clock):
     """Monotonic wall clock; ``sleep_until`` sleeps, then spins the last 0.3 ms for accuracy."""
@@ -84,6 +89,49 @@ class WallClock(Clock):
                 return
             if d > 0.0006:
                 time.sleep(d - 0.0003)
+
+
+class PacedClock(Clock):
+    """Wraps a sim-time clock so it also keeps pace with the wall clock (``sim://?realtime=1``, live
+    input or the live view on sim://).
+
+    A cycle late on the wall clock is an overrun (:meth:`overran`), as on real servos; after it
+    the pace starts again from there (no catch-up burst)."""
+
+    def __init__(self, inner: Clock):
+        self.inner = inner
+        self._anchor: tuple[float, float] | None = None     # (sim, wall) the pace counts from
+
+    @property
+    def realtime(self) -> bool:
+        return True
+
+    def now(self) -> float:
+        return self.inner.now()
+
+    def _wall(self, t: float) -> float:
+        """The wall-clock time (perf_counter) of sim time ``t``; infinity before the first sleep (the
+        pace starts there: nothing is late before it)."""
+        s0, w0 = self._anchor or (t, math.inf)
+        return w0 + (t - s0)
+
+    def overran(self, deadline: float) -> bool:
+        """The sim clock is past ``deadline``, or the wall clock is past its pace for it."""
+        return self.inner.now() > deadline or time.perf_counter() > self._wall(deadline)
+
+    def sleep_until(self, t: float) -> None:
+        if self._anchor is None:
+            self._anchor = (self.inner.now(), time.perf_counter())
+        self.inner.sleep_until(t)
+        wall_target = self._wall(t)
+        if time.perf_counter() > wall_target:      # late: pace from here on
+            self._anchor = (t, time.perf_counter())
+            return
+        while True:
+            d = wall_target - time.perf_counter()
+            if d <= 0:
+                return
+            time.sleep(d if d < 0.002 else d - 0.0005)
 
 
 # --------------------------------------------------------------------------- the protocol

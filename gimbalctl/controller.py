@@ -34,7 +34,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Protocol, Sequence
 
-from .bus import Clock, ServoBus, ServoState
+from .bus import PacedClock, ServoBus, ServoState
 from .config import GimbalConfig, SERVO_MODELS
 from .errors import (BusError, BusTimeoutError, GimbalError, PoseLimitError, ProtocolError, ServoFault,
                      decode_hardware_error)
@@ -244,7 +244,7 @@ class Controller:
         if track:
             res.errors.append(err)
         cyc = time.perf_counter() - t0
-        overrun = _overran(self.clock, deadline)
+        overrun = self.clock.overran(deadline)
         res.cycles += 1
         res.overruns += overrun
         res.max_cycle_us = max(res.max_cycle_us, cyc * 1e6)
@@ -490,55 +490,6 @@ def print_progress(stream=sys.stderr) -> Callable[[float, float, float], None]:
 
 
 # --------------------------------------------------------------------------- live tracking
-
-def _overran(clock: Clock, deadline: float) -> bool:
-    """Whether the cycle due at ``deadline`` ended late: on the clock, and on the wall clock too
-    for a clock that keeps pace with it (one with ``overran(deadline)``, e.g. :class:`PacedClock`)."""
-    f = getattr(clock, "overran", None)
-    return f(deadline) if f is not None else clock.now() > deadline
-
-
-class PacedClock(Clock):
-    """Wraps a sim-time clock so it also keeps pace with the wall clock (live input on sim://).
-
-    A cycle late on the wall clock is an overrun (:meth:`overran`), as on real servos; after it
-    the pace starts again from there (no catch-up burst)."""
-
-    def __init__(self, inner):
-        self.inner = inner
-        self._anchor: tuple[float, float] | None = None     # (sim, wall) the pace counts from
-
-    @property
-    def realtime(self) -> bool:
-        return True
-
-    def now(self) -> float:
-        return self.inner.now()
-
-    def _wall(self, t: float) -> float:
-        """The wall-clock time (perf_counter) of sim time ``t``; infinity before the first sleep (the
-        pace starts there: nothing is late before it)."""
-        s0, w0 = self._anchor or (t, math.inf)
-        return w0 + (t - s0)
-
-    def overran(self, deadline: float) -> bool:
-        """The sim clock is past ``deadline``, or the wall clock is past its pace for it."""
-        return self.inner.now() > deadline or time.perf_counter() > self._wall(deadline)
-
-    def sleep_until(self, t: float) -> None:
-        if self._anchor is None:
-            self._anchor = (self.inner.now(), time.perf_counter())
-        self.inner.sleep_until(t)
-        wall_target = self._wall(t)
-        if time.perf_counter() > wall_target:      # late: pace from here on
-            self._anchor = (t, time.perf_counter())
-            return
-        while True:
-            d = wall_target - time.perf_counter()
-            if d <= 0:
-                return
-            time.sleep(d if d < 0.002 else d - 0.0005)
-
 
 class LiveTarget:
     """The latest target of a live stream, set from any thread: ``set(quat)``; ``close()`` at end of input;

@@ -20,10 +20,9 @@ not arm the bus watchdog (the host cannot die without the simulation).
 from __future__ import annotations
 
 import struct
-import time
 from typing import Any, Sequence
 
-from gimbalctl.bus import Clock, ServoBus, pop_bool, pop_float
+from gimbalctl.bus import Clock, PacedClock, ServoBus, pop_bool, pop_float
 from gimbalctl.config import GimbalConfig
 from gimbalctl.control_table import (DRIVE_MODE, GOAL_POSITION, HARDWARE_ERROR_STATUS, ID, MAX_POSITION_LIMIT,
                                      MIN_POSITION_LIMIT, OPERATING_MODE, PRESENT_POSITION, PRESENT_VELOCITY,
@@ -42,50 +41,21 @@ _ID, _HWERR = ID.address, HARDWARE_ERROR_STATUS.address   # one-byte registers r
 
 
 class SimClock(Clock):
-    """Sim time of a :class:`World`: ``sleep_until(t)`` steps the world to ``t`` (s).
+    """Sim time of a :class:`World`: ``sleep_until(t)`` steps the world to ``t`` (s), as fast as it can.
+    ``sim://?realtime=1`` wraps it in :class:`gimbalctl.bus.PacedClock` to keep pace with the wall clock."""
 
-    With ``realtime=True`` it also waits for the wall clock (interactive use), and a cycle late on
-    the wall clock is an overrun (:meth:`overran`).
-    """
-
-    def __init__(self, world: World, realtime: bool = False):
+    def __init__(self, world: World):
         self.world = world
-        self._realtime = bool(realtime)
-        self._anchor: tuple[float, float] | None = None   # (sim, wall) at the first sleep
 
     def now(self) -> float:
         return self.world.time
 
-    def overran(self, deadline: float) -> bool:
-        """Past ``deadline`` in sim time, or (``realtime``) on the wall clock: a late cycle."""
-        if self.world.time > deadline:
-            return True
-        if not self._realtime or self._anchor is None:
-            return False
-        s0, w0 = self._anchor
-        return time.perf_counter() > w0 + (deadline - s0)
-
     def sleep_until(self, t: float) -> None:
-        if self._realtime:
-            if self._anchor is None:
-                self._anchor = (self.world.time, time.perf_counter())
-            s0, w0 = self._anchor
-            self.world.advance_to(t)
-            wall = w0 + (t - s0)
-            if time.perf_counter() > wall:      # late on the wall clock: pace from here (no catch-up burst)
-                self._anchor = (t, time.perf_counter())
-                return
-            while True:
-                d = wall - time.perf_counter()
-                if d <= 0:
-                    break
-                time.sleep(d - 0.0003 if d > 0.0006 else 0)
-        else:
-            self.world.advance_to(t)
+        self.world.advance_to(t)
 
     @property
     def realtime(self) -> bool:
-        return self._realtime
+        return False
 
 
 def _opt_bool(options: dict[str, Any], key: str, default: bool) -> bool:
@@ -125,7 +95,7 @@ class SimBus(ServoBus):
         elif not isinstance(world, World):
             raise InputError(f"sim:// option world: expected a gimbalctl_sim.world.World, got {type(world).__name__}")
         self.world: World = world
-        self._clock = SimClock(world, realtime)
+        self._clock: Clock = PacedClock(SimClock(world)) if realtime else SimClock(world)
         self._goal_sent: tuple[int, ...] | None = None
         self._by_id: dict[int, Firmware] = {}
         self._fws: list[Firmware] | None = None
