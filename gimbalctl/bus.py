@@ -8,7 +8,7 @@ lives here, in :class:`ServoBus`, so each backend stays small.
 
 Backends are chosen by URL scheme and imported lazily::
 
-    sim://?config=configs/yaw-pitch-roll.toml       in-process MuJoCo, sim time
+    sim://?realtime=1                               in-process MuJoCo, sim time (realtime=1: paced)
     dxl:///dev/ttyUSB0?baud=4000000                 real servos (or the emulator's pty)
 
 A distribution declares its backends as entry points in the ``gimbalctl.buses`` group
@@ -357,6 +357,10 @@ def open_bus(url: str, config: GimbalConfig, **options: Any) -> ServoBus:
     elif isinstance(target, str):
         mod, _, cls = target.partition(":")
         target = getattr(importlib.import_module(mod), cls)
+    for key in ("config", "path"):          # the arguments every backend takes, never URL options
+        if key in query:
+            raise InputError(f"bus URL {url!r}: {key!r} is not an option of the bus; the config is given "
+                             "separately (--config NAME, or config= in gimbalctl.connect)")
     bus: ServoBus = target(config, path=path, **{**query, **options})
     return bus.open()
 

@@ -71,6 +71,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; returns the exit code (0 done, 2 bad input, 1 runtime fault, 130 Ctrl-C)."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:       # also while the command modules (numpy, …) are still importing
+        print("gimbalctl: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     if extra:      # say it with the sub-command's usage, not the top level's
@@ -91,9 +100,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             traceback.print_exc()
         print(f"gimbalctl: error: {e}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("gimbalctl: interrupted", file=sys.stderr)
-        return 130
     except BrokenPipeError:
         return 0
 

@@ -22,6 +22,7 @@ __all__ = ["State", "Move", "Cycle", "Plan", "Interrupted", "STOP_ACTIONS", "che
 Quat = tuple[float, float, float, float]
 Joints = tuple[float, float, float]
 STOP_ACTIONS = ("torque_off", "hold", "park")
+MIN_MOVE_S, MAX_MOVE_S = 0.01, 3600.0   # s: a point move's duration (shorter is one jump; the time law divides by it)
 
 
 # --------------------------------------------------------------------------- plain data
@@ -165,9 +166,9 @@ def plan_play(gimbal: Gimbal, trajectory: Any, *, rate_hz: float, rate_scale: fl
 
 
 def check_move(duration: float | None, max_speed_deg: float | None) -> None:
-    """The time law of a point move: a positive ``duration`` (s), or else a peak speed in (0, 1000] deg/s."""
-    if duration is not None and not (math.isfinite(duration) and duration > 0):
-        raise InputError(f"--duration: expected a positive number of seconds, got {duration:g}")
+    """The time law of a point move: ``duration`` 0.01 to 3600 s, or else a peak speed in (0, 1000] deg/s."""
+    if duration is not None and not (math.isfinite(duration) and MIN_MOVE_S <= duration <= MAX_MOVE_S):
+        raise InputError(f"--duration: expected {MIN_MOVE_S:g} to {MAX_MOVE_S:g} s, got {duration:g}")
     if duration is None and not (max_speed_deg is not None and 0 < max_speed_deg <= 1000):
         raise InputError(f"--max-speed: expected more than 0 and at most 1000 deg/s, got {max_speed_deg}")
 

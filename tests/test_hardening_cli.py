@@ -434,3 +434,32 @@ def test_udp_ipv6_loopback_in_brackets(capsys):
         control._udp_address("[fe80::1]:5005", False)
     with pytest.raises(InputError, match=r"\[IPV6\]:PORT"):
         control._udp_address("[::1]5005", False)
+
+
+# ------------------------------------------------------------------ item 6: the rest of the tracebacks
+
+def test_config_in_the_bus_url_is_refused_with_the_option_to_use(capsys):
+    """bus.py's docstring once showed sim://?config=…: it reached SimBus as a second config (TypeError)."""
+    assert main(["point", "--euler", "ZYX:10,0,0", "--degrees", "--bus", "sim://?config=yaw-pitch-roll"]) == 2
+    err = capsys.readouterr().err
+    assert "gimbalctl: error:" in err and "--config" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("duration", ["1e-300", "0.001", "1e9"])
+def test_point_duration_outside_its_range_is_refused(duration, capsys):
+    """1e-300 s underflowed the min-jerk law's T² to 0 (ZeroDivisionError with the bus open)."""
+    assert main(["point", "--euler", "ZYX:10,0,0", "--degrees", "--duration", duration]) == 2
+    err = capsys.readouterr().err
+    assert "--duration: expected 0.01 to 3600 s" in err
+
+
+def test_ctrl_c_while_the_commands_are_still_importing(monkeypatch, capsys):
+    """Ctrl-C during start-up (the command modules import numpy and more) is a clean exit 130."""
+    from gimbalctl import cli
+
+    def interrupted():
+        raise KeyboardInterrupt
+    monkeypatch.setattr(cli, "build_parser", interrupted)
+    assert main(["check", "x.csv"]) == 130
+    err = capsys.readouterr().err
+    assert err.strip() == "gimbalctl: interrupted"
