@@ -30,6 +30,14 @@ ended. Without wire timing, replies go out as soon as they are computed.
 
 Faults (``--faults SPEC``: drop, crc, delay, hwerror, disconnect): :mod:`gimbalctl_sim.faults`.
 
+Service time: :attr:`Emulator.service` keeps, per instruction, how long the emulator itself
+took to answer (from the read that brought the packet to the end of its reply's write, the
+deliberate wire-timing wait excluded), how long the world advance before it took (``advance``),
+and with wire timing how late each reply went out against the wire model (``wire_late``: the
+host's sleep overshoot, or service slower than the wire)
+— so that a limit of the emulator is not mistaken for one of the client.
+``emu.service.summary()`` gives medians and p99 in µs; ``emu.service.reset()`` starts afresh.
+
 Protocol choices (where the e-Manual leaves room):
 
 * A status packet carries the ID the instruction was addressed to and obeys the Status Return
@@ -95,6 +103,45 @@ _GROUP_INSTS = (Inst.SYNC_READ, Inst.SYNC_WRITE, Inst.FAST_SYNC_READ, Inst.BULK_
 
 # --------------------------------------------------------------------------- emulator
 
+class ServiceTimes:
+    """Durations (s) by name, e.g. ``"FAST_SYNC_READ"``: the latest ``keep`` of each are kept."""
+
+    def __init__(self, keep: int = 50_000):
+        self.keep = keep
+        self._samples: dict[str, list[float]] = {}
+        self._counts: dict[str, int] = {}
+
+    def add(self, name: str, seconds: float) -> None:
+        xs = self._samples.get(name)
+        if xs is None:
+            xs = self._samples[name] = []
+        n = self._counts.get(name, 0)
+        if len(xs) < self.keep:
+            xs.append(seconds)
+        else:
+            xs[n % self.keep] = seconds         # a ring once full
+        self._counts[name] = n + 1
+
+    def reset(self) -> None:
+        self._samples.clear()
+        self._counts.clear()
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        """``{name: {"n", "median_us", "p99_us", "mean_us"}}`` over the kept samples."""
+        out = {}
+        for name, xs in list(self._samples.items()):
+            s = sorted(xs)
+            if not s:
+                continue
+            out[name] = {"n": self._counts.get(name, len(s)), "median_us": s[len(s) // 2] * 1e6,
+                         "p99_us": s[min(len(s) - 1, int(0.99 * len(s)))] * 1e6,
+                         "mean_us": sum(s) / len(s) * 1e6}
+        return out
+
+
+_INST_NAMES = {v: k for k, v in vars(Inst).items() if not k.startswith("_") and isinstance(v, int)}
+
+
 @dataclass
 class _Reply:
     servo_id: int
@@ -145,6 +192,8 @@ class Emulator:
         self.stats = {"packets": 0, "replies": 0, "crc_errors": 0, "ignored": 0, "dropped": 0,
                       "internal_errors": 0}
         self.last_internal_error: BaseException | None = None
+        #: service time per instruction (see the module docstring)
+        self.service = ServiceTimes()
         self._init_baud()
 
     # ----------------------------------------------------------- lifecycle
@@ -257,6 +306,7 @@ class Emulator:
                             continue
                         raise
                     now = time.monotonic()
+                    t_read = time.perf_counter()
                     if data:
                         if self._reader.buffer and now - self._last_rx > 0.05:
                             self._reader.clear()    # stale partial packet: inter-byte gap exceeded
@@ -265,7 +315,8 @@ class Emulator:
                         packets = self._reader.feed(data)
                         self.stats["crc_errors"] += self._reader.errors - errors_before
                         for pkt in packets:
-                            self._handle(pkt, now)
+                            self._handle(pkt, now, t_read)
+                            t_read = time.perf_counter()   # the next packet's wait is not its own
                         continue
                 with self.lock:
                     self._advance_wall()
@@ -278,9 +329,14 @@ class Emulator:
             self.world.advance_to(self._t0_world + (time.monotonic() - self._t0_wall))
         self._fire_timed_faults()
 
-    def _handle(self, pkt: Packet, arrival: float) -> None:
+    def _handle(self, pkt: Packet, arrival: float, t_read: float | None = None) -> None:
+        """Execute one packet that arrived at monotonic ``arrival`` (read at perf_counter ``t_read``)
+        and send its replies; the time it took goes into :attr:`service`."""
         with self.lock:
+            t_adv = time.perf_counter()
             self._advance_wall()
+            if t_read is not None:
+                self.service.add("advance", time.perf_counter() - t_adv)
             self.stats["packets"] += 1
             try:
                 replies = self.process(pkt)
@@ -293,22 +349,33 @@ class Emulator:
                 # the request occupies the wire first (header 7 + INST + CRC 2; stuffing not counted)
                 baud = replies[0].baud if replies else self._timing(self.servos[0])[1]
                 self._bus_free = max(arrival, self._bus_free) + (10 + len(pkt.params)) * 10.0 / baud
-        if replies:
-            self._send(replies)
+        waited = self._send(replies) if replies else 0.0
+        if t_read is not None:
+            self.service.add(_INST_NAMES.get(pkt.instruction, f"0x{pkt.instruction:02X}"),
+                             time.perf_counter() - t_read - waited)
 
-    def _send(self, replies: list[_Reply]) -> None:
+    def _send(self, replies: list[_Reply]) -> float:
+        """Write the replies (after their wire time, with wire timing); returns the seconds spent
+        waiting for the wire model or a delay fault (not service time)."""
         if self._master is None:
-            return
+            return 0.0
         t = self._bus_free if self.wire_timing else time.monotonic()
+        waited = 0.0
         for rep in replies:
             if self.wire_timing:
                 t += rep.rdt
                 t += len(rep.data) * 10.0 / rep.baud
             t += rep.delay
-            _sleep_until(t)
+            if t > time.monotonic():
+                w0 = time.perf_counter()
+                _sleep_until(t)
+                waited += time.perf_counter() - w0
+            if self.wire_timing:        # behind the wire model: sleep overshoot or slow service
+                self.service.add("wire_late", max(0.0, time.monotonic() - t))
             self._write(rep.data)
         if self.wire_timing:
             self._bus_free = t
+        return waited
 
     def _write(self, data: bytes) -> None:
         assert self._master is not None
