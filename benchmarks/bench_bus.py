@@ -63,6 +63,17 @@ def loadavg() -> str:
 
 # --------------------------------------------------------------------------- the emulator process
 
+def set_timer_slack(ns: int) -> bool:
+    """prctl(PR_SET_TIMERSLACK) for this thread and the threads it starts (Linux): how much
+    later than asked a sleep may end (default 50 µs). True if it took."""
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(29, ctypes.c_ulong(ns), 0, 0, 0) == 0      # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        return False
+
+
 def serve_emulator(a: argparse.Namespace) -> int:
     """``--serve-emulator``: the emulator in this process; the pty path on the first line of
     stdout, then one command per stdin line: ``stats`` (a JSON line of its service times),
@@ -70,6 +81,8 @@ def serve_emulator(a: argparse.Namespace) -> int:
     from gimbalctl_sim.emulator import Emulator
     config = load_config(resolve_config(a.config))
     emu = Emulator(config, wire_timing=a.wire_timing, baud=BAUD if a.wire_timing else None)
+    if a.timer_slack_ns is not None:          # inherited by the serving thread started below
+        set_timer_slack(a.timer_slack_ns)
     emu.start()
     print(emu.port, flush=True)
     try:
@@ -88,12 +101,14 @@ def serve_emulator(a: argparse.Namespace) -> int:
 class EmulatorProcess:
     """The emulator serving from its own process (this script with ``--serve-emulator``)."""
 
-    def __init__(self, config_path: str | None, wire_timing: bool):
+    def __init__(self, config_path: str | None, wire_timing: bool, timer_slack_ns: int | None = None):
         cmd = [sys.executable, __file__, "--serve-emulator"]
         if config_path:
             cmd += ["--config", config_path]
         if wire_timing:
             cmd.append("--wire-timing")
+        if timer_slack_ns is not None:
+            cmd += ["--timer-slack-ns", str(timer_slack_ns)]
         self.p = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=REPO)
         line = self.p.stdout.readline().strip()
         if not line.startswith("/dev/"):
@@ -251,20 +266,25 @@ def compare(emu: EmulatorProcess, config, cycles: int, rounds: int, label: str) 
     time_cycles(theirs, 200)            # warm-up
     emu.reset()
     io0 = getattr(bus.port, "io_calls", None)
-    for _ in range(rounds):
-        ts, c, f = time_cycles(theirs, cycles)
-        s_all += ts
-        s_cpu.append(c)
-        s_fail += f
-        sm = statistics.median(ts)
-        ts, c, f = time_cycles(ours, cycles)
-        g_all += ts
-        g_cpu.append(c)
-        g_fail += f
-        ratios.append(sm / statistics.median(ts))
+    spun0 = getattr(bus._reader, "spun", None)
+    for r in range(rounds):
+        meds = {}
+        for who in (("sdk", "ours") if r % 2 == 0 else ("ours", "sdk")):    # SDK first in every other round
+            ts, c, f = time_cycles(theirs if who == "sdk" else ours, cycles)
+            meds[who] = statistics.median(ts)
+            if who == "sdk":
+                s_all += ts
+                s_cpu.append(c)
+                s_fail += f
+            else:
+                g_all += ts
+                g_cpu.append(c)
+                g_fail += f
+        ratios.append(meds["sdk"] / meds["ours"])
         cpu_ratios.append(g_cpu[-1] / s_cpu[-1])
     io1 = getattr(bus.port, "io_calls", None)
-    print(f"{label}: {rounds} interleaved rounds × {cycles} cycles each (SDK, gimbalctl, SDK, …)")
+    print(f"{label}: {rounds} rounds × {cycles} cycles of each loop, interleaved "
+          "(SDK then gimbalctl, then gimbalctl then SDK, …)")
     print(row("raw dynamixel-sdk", s_all, statistics.median(s_cpu), s_fail))
     print(row("gimbalctl DynamixelBus", g_all, statistics.median(g_cpu), g_fail))
     print(f"  rate ratio gimbalctl/SDK per round: {spread(ratios)}")
@@ -272,8 +292,13 @@ def compare(emu: EmulatorProcess, config, cycles: int, rounds: int, label: str) 
     print(f"  cpu ratio gimbalctl/SDK per round:  {spread(cpu_ratios)}   "
           f"p99 ratio (pooled) {pct(s_all, 99) / pct(g_all, 99):.2f}×")
     if io0 is not None:
+        rd = bus._reader
+        est = (f"; reply latency estimate blocking {rd.latency * 1e6:.0f} µs"
+               + (f", spinning {rd.latency_spin * 1e6:.0f} µs" if rd.latency_spin else "")
+               + f"; spun first for {100 * (rd.spun - spun0) / (rounds * cycles):.1f} % of the replies"
+               if getattr(rd, "latency", None) else "")
         print(f"  gimbalctl port calls per cycle (its own count, untraced): "
-              f"{(io1 - io0) / (rounds * cycles):.2f}")
+              f"{(io1 - io0) / (rounds * cycles):.2f}{est}")
     gm, sm = statistics.median(g_all), statistics.median(s_all)
     print_service(emu, gm)
     raw.close()
@@ -284,8 +309,9 @@ def compare(emu: EmulatorProcess, config, cycles: int, rounds: int, label: str) 
 _STRACE_LINE = re.compile(r"^\s*[\d.]+\s+[\d.]+\s+\d+\s+(\d+)\s+(?:(\d+)\s+)?(\w+)\s*$")
 
 
-def strace_counts(fn, n: int) -> dict[str, int] | None:
-    """System calls made by ``n`` calls of ``fn(k)`` in this process, by name (strace -c -p)."""
+def strace_counts(fn, n: int) -> tuple[dict[str, int], int] | None:
+    """System calls made by ``n`` calls of ``fn(k)`` in this process, by name (strace -c -p),
+    and how many of the calls failed."""
     exe = shutil.which("strace")
     if exe is None:
         return None
@@ -294,8 +320,12 @@ def strace_counts(fn, n: int) -> dict[str, int] | None:
     if "attached" not in line:
         p.kill()
         return None
+    failed = 0
     for k in range(n):
-        fn(k)
+        try:
+            fn(k)
+        except (RuntimeError, OSError):       # e.g. the SDK's timeout when strace stalls it
+            failed += 1
     p.send_signal(2)
     out = p.stderr.read()
     p.wait()
@@ -304,7 +334,7 @@ def strace_counts(fn, n: int) -> dict[str, int] | None:
         m = _STRACE_LINE.match(ln)
         if m and m.group(3) != "total":
             counts[m.group(3)] = int(m.group(1))
-    return counts
+    return counts, failed
 
 
 def syscalls(emu: EmulatorProcess, config, n: int = 500) -> None:
@@ -313,20 +343,25 @@ def syscalls(emu: EmulatorProcess, config, n: int = 500) -> None:
     raw = RawSDK(emu.pty, bus.config.ids)
     ours, theirs = loops(bus, raw)
     try:
-        base = strace_counts(lambda k: None, 0)
-        if base is None:
+        b = strace_counts(lambda k: None, 0)
+        if b is None:
             print("system calls per cycle: strace is not available (apt-get install strace)")
             return
+        base = b[0]
         print(f"system calls per cycle (strace -c attached to this process for {n} cycles of each; "
               "under strace the SDK spins fewer times than untraced):")
         for name, fn in (("raw dynamixel-sdk", theirs), ("gimbalctl DynamixelBus", ours)):
-            fn(0)
-            c = strace_counts(fn, n) or {}
+            time_cycles(fn, 20)
+            io0 = getattr(bus.port, "io_calls", 0)
+            c, failed = strace_counts(fn, n) or ({}, 0)
+            io = (getattr(bus.port, "io_calls", 0) - io0) / n
             per = {k: (v - base.get(k, 0)) / n for k, v in c.items()}
             per = {k: v for k, v in per.items() if v >= 0.005}
             total = sum(per.values())
             detail = ", ".join(f"{k} {v:.2f}" for k, v in sorted(per.items(), key=lambda kv: -kv[1]))
-            print(f"  {name:<24} {total:6.2f} per cycle: {detail}")
+            own = f"; its own count {io:.2f}" if fn is ours and hasattr(bus.port, "io_calls") else ""
+            print(f"  {name:<24} {total:6.2f} per cycle: {detail}{own}"
+                  + (f"  ({failed} cycles failed)" if failed else ""))
     finally:
         raw.close()
         bus.close()
@@ -334,54 +369,75 @@ def syscalls(emu: EmulatorProcess, config, n: int = 500) -> None:
 
 def paced(pty: str, config, hz: float, seconds: float, rounds: int = 5) -> None:
     """A sustained paced loop (the bus's WallClock) with torque on, streaming a slow sine on
-    every joint; ``rounds`` runs of ``seconds / rounds`` each, so that one burst of load from
-    elsewhere on the machine shows as one bad round rather than as the whole figure."""
+    every joint; ``rounds`` rounds of ``seconds / rounds`` each, so that one burst of load from
+    elsewhere on the machine shows as one bad round rather than as the whole figure. The raw
+    SDK loop runs the same pacing in alternate rounds (same goals, as ticks), so that what the
+    machine allows at the moment is measured beside gimbalctl."""
     clock = WallClock()
     with open_dxl(pty, config) as bus:
+        raw = RawSDK(pty, bus.config.ids)
         q0 = [(t - 2048) * 2 * math.pi / 4096 for t in bus.initial_positions]
         q0 = [min(max(q, j.min + 0.1), j.max - 0.1) for q, j in zip(q0, config.joints)]
         bus.write_goals(q0)
         bus.torque(True)
         dt = 1.0 / hz
         n = int(seconds * hz / rounds)
-        print(f"paced {hz:.0f} Hz, torque on, streaming: {rounds} rounds × {n} cycles "
-              f"(goal: ≥ 995 Hz, p99 cycle ≤ 1000 µs, overruns < 1 %); load average {loadavg()}")
-        p99s, rates, all_cyc, all_late, failed = [], [], [], 0, 0
+        tick = 4096 / (2 * math.pi)
+
+        def ours(a: float) -> bool:
+            bus.write_goals([q0[0] + a, q0[1] + a, q0[2] + a])
+            st = bus.read_state()
+            if any(st.errors):
+                raise SystemExit(f"hardware error during the paced run: {st.errors}")
+            return True
+
+        def theirs(a: float) -> bool:
+            raw.cycle([round(2048 + (q + a) * tick) for q in q0])
+            return True
+
+        print(f"paced {hz:.0f} Hz, torque on, streaming: {rounds} rounds × {n} cycles of each loop, "
+              f"alternating (goal for gimbalctl: ≥ 995 Hz, p99 cycle ≤ 1000 µs, overruns < 1 %); "
+              f"load average {loadavg()}")
+        stats: dict[str, dict[str, list]] = {w: {"rate": [], "p99": [], "cyc": [], "late": [0], "failed": [0]}
+                                              for w in ("gimbalctl", "sdk")}
         for r in range(rounds):
-            cyc, late = [], 0
-            t0 = clock.now()
-            deadline = t0 + dt
-            for k in range(n):
-                t = clock.now()
-                a = 0.05 * math.sin(2 * math.pi * 0.5 * (t - t0))
-                bus.write_goals([q0[0] + a, q0[1] + a, q0[2] + a])
-                try:
-                    st = bus.read_state()
-                except OSError:                 # BusTimeoutError: counted, the loop goes on
-                    failed += 1
-                    st = None
-                done = clock.now()
-                cyc.append(done - t)
-                if st is not None and any(st.errors):
-                    raise SystemExit(f"hardware error during the paced run: {st.errors}")
-                if done > deadline:
-                    late += 1
-                    deadline = done + dt
-                else:
-                    clock.sleep_until(deadline)
-                    deadline += dt
-            total = clock.now() - t0
-            rates.append(n / total)
-            p99s.append(pct(cyc, 99))
-            all_cyc += cyc
-            all_late += late
-            print(f"  round {r + 1}: {n / total:5.0f} Hz achieved  cycle median {statistics.median(cyc) * 1e6:4.0f} µs"
-                  f"  p99 {pct(cyc, 99) * 1e6:5.0f} µs  max {max(cyc) * 1e6:6.0f} µs  overruns {late}")
-    print(f"  median of rounds: {statistics.median(rates):.0f} Hz, p99 {statistics.median(p99s) * 1e6:.0f} µs; "
-          f"all {len(all_cyc)} cycles: p99 {pct(all_cyc, 99) * 1e6:.0f} µs, p99.9 {pct(all_cyc, 99.9) * 1e6:.0f} µs, "
-          f"overruns {all_late} ({100 * all_late / len(all_cyc):.1f} %), failed reads {failed}")
-    print(f"  achievable on this machine now: {1 / statistics.median(all_cyc):.0f} Hz unpaced (1/median cycle), "
-          f"{1 / pct(all_cyc, 99):.0f} Hz with 99 % of cycles inside the period (1/p99)")
+            for who, fn in (("gimbalctl", ours), ("sdk", theirs)):
+                cyc, late = [], 0
+                t0 = clock.now()
+                deadline = t0 + dt
+                for k in range(n):
+                    t = clock.now()
+                    try:
+                        fn(0.05 * math.sin(2 * math.pi * 0.5 * (t - t0)))
+                    except (OSError, RuntimeError):     # a failed read: counted, the loop goes on
+                        stats[who]["failed"][0] += 1
+                    done = clock.now()
+                    cyc.append(done - t)
+                    if done > deadline:
+                        late += 1
+                        deadline = done + dt
+                    else:
+                        clock.sleep_until(deadline)
+                        deadline += dt
+                total = clock.now() - t0
+                st = stats[who]
+                st["rate"].append(n / total)
+                st["p99"].append(pct(cyc, 99))
+                st["cyc"] += cyc
+                st["late"][0] += late
+                print(f"  round {r + 1} {who:<9}: {n / total:5.0f} Hz achieved  cycle median "
+                      f"{statistics.median(cyc) * 1e6:4.0f} µs  p99 {pct(cyc, 99) * 1e6:5.0f} µs  "
+                      f"max {max(cyc) * 1e6:6.0f} µs  overruns {late}")
+        raw.close()
+    for who in ("gimbalctl", "sdk"):
+        st = stats[who]
+        cyc, late = st["cyc"], st["late"][0]
+        print(f"  {who:<9} median of rounds: {statistics.median(st['rate']):.0f} Hz, p99 "
+              f"{statistics.median(st['p99']) * 1e6:.0f} µs; all {len(cyc)} cycles: p99 {pct(cyc, 99) * 1e6:.0f} µs, "
+              f"p99.9 {pct(cyc, 99.9) * 1e6:.0f} µs, overruns {late} ({100 * late / len(cyc):.1f} %), "
+              f"failed reads {st['failed'][0]}")
+        print(f"  {'':<9} achievable on this machine now: {1 / statistics.median(cyc):.0f} Hz unpaced "
+              f"(1/median cycle), {1 / pct(cyc, 99):.0f} Hz with 99 % of cycles inside the period (1/p99)")
 
 
 def scans(pty: str) -> None:
@@ -396,16 +452,44 @@ def scans(pty: str) -> None:
     print(f"  scan ids 0-20  by ping     : {time.perf_counter() - t:.2f} s, found {[f.id for f in found]}")
 
 
+def wire_run(config_path: str, config, a: argparse.Namespace, slack_ns: int | None, label: str) -> None:
+    """Both loops against the emulator with 4 Mbps wire timing; the fraction of the wire limit
+    each reaches, and where a gimbalctl cycle's time goes."""
+    emu = EmulatorProcess(config_path, wire_timing=True, timer_slack_ns=slack_ns)
+    try:
+        gm, sm = compare(emu, config, max(100, a.cycles // 2), a.rounds, label)
+        limit = BAUD / (10 * WIRE_BYTES)
+        wire = WIRE_BYTES * 10 / BAUD
+        print(f"  wire limit for {WIRE_BYTES} bytes at 4 Mbps: {limit:.0f} Hz ({wire * 1e6:.0f} µs); gimbalctl "
+              f"reaches {1 / gm:.0f} Hz = {1 / gm / limit:.0%} of it, the SDK {1 / sm:.0f} Hz = {1 / sm / limit:.0%}")
+        st = emu.stats()["service"]
+        late = st.get("wire_late", {}).get("median_us", 0.0)
+        sw = st.get("SYNC_WRITE", {}).get("median_us", 0.0)
+        fsr = st.get("FAST_SYNC_READ", {}).get("median_us", 0.0)
+        rest = gm * 1e6 - wire * 1e6 - late
+        print(f"  where a gimbalctl cycle of {gm * 1e6:.0f} µs goes (medians): the wire {wire * 1e6:.0f} µs; "
+              f"the emulator's reply later than its wire model {late:.0f} µs (its sleep overshoot, or "
+              f"service slower than the wire); the rest {max(0.0, rest):.0f} µs: hand-offs through the pty "
+              f"and wake-ups of the emulator and the client, the client's own work, and the emulator's "
+              f"service ({sw:.0f} µs sync write + {fsr:.0f} µs fast sync read) where it does not overlap "
+              f"the modelled wire time. (No USB latency is modelled: a pty has none.)")
+    finally:
+        emu.stop()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cycles", type=int, default=1000, help="cycles per round and loop")
-    ap.add_argument("--rounds", type=int, default=10, help="rounds per loop (interleaved)")
+    ap.add_argument("--cycles", type=int, default=500, help="cycles per round and loop")
+    ap.add_argument("--rounds", type=int, default=20, help="rounds (each: both loops, in turn)")
     ap.add_argument("--seconds", type=float, default=5.0, help="length of the paced 1 kHz run")
     ap.add_argument("--config", default=None)
     ap.add_argument("--no-scan", action="store_true", help="skip the scans")
     ap.add_argument("--no-strace", action="store_true", help="skip the system call count")
     ap.add_argument("--serve-emulator", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--wire-timing", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--timer-slack-ns", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--no-precise", action="store_true",
+                    help="skip the wire-timing run with the emulator's timer slack at 1 ns")
     a = ap.parse_args()
     if a.serve_emulator:
         return serve_emulator(a)
@@ -428,22 +512,9 @@ def main() -> int:
     finally:
         emu.stop()
 
-    emu = EmulatorProcess(config_path, wire_timing=True)
-    try:
-        gm, sm = compare(emu, config, max(200, a.cycles // 2), a.rounds, "4 Mbps wire timing")
-        limit = BAUD / (10 * WIRE_BYTES)
-        wire = WIRE_BYTES * 10 / BAUD
-        print(f"  wire limit for {WIRE_BYTES} bytes at 4 Mbps: {limit:.0f} Hz ({wire * 1e6:.0f} µs); gimbalctl "
-              f"reaches {1 / gm:.0f} Hz = {1 / gm / limit:.0%} of it, the SDK {1 / sm:.0f} Hz = {1 / sm / limit:.0%}")
-        st = emu.stats()["service"]
-        late = st.get("wire_late", {}).get("median_us", 0.0)
-        busy = sum(st.get(n, {}).get("median_us", 0.0) for n in ("SYNC_WRITE",))
-        print(f"  where a gimbalctl cycle of {gm * 1e6:.0f} µs goes: wire {wire * 1e6:.0f} µs, the emulator's "
-              f"reply later than the wire model by {late:.0f} µs (median: its sleep overshoot), sync write "
-              f"service {busy:.0f} µs, the rest {max(0.0, gm * 1e6 - wire * 1e6 - late):.0f} µs: host "
-              f"(client, pty hand-offs and wake-ups)")
-    finally:
-        emu.stop()
+    wire_run(config_path, config, a, None, "4 Mbps wire timing")
+    if not a.no_precise:
+        wire_run(config_path, config, a, 1, "4 Mbps wire timing, the emulator's timer slack 1 ns (precise pacing)")
     print(f"load average at end: {loadavg()}  ({time.perf_counter() - t_start:.0f} s)")
     return 0
 

@@ -9,6 +9,8 @@ query or keyword arguments to :func:`gimbalctl.bus.open_bus`):
                    ``[bus] latency_timer_ms`` (1)
 ``timeout_ms``     per-attempt reply timeout; default: wire time + Return
                    Delay Time + 2 × latency timer + 2 ms (the SDK's rule)
+``spin_us``        longest busy-wait for a reply that is due (100); the port
+                   spins only where that has proved faster than blocking; 0 = never
 ``retries``        extra attempts of a transaction before ``BusTimeoutError``
                    (2); a cycle's read retries only within the cycle budget
                    (1 / ``[bus] rate_hz``), but always at least once
@@ -53,13 +55,11 @@ from __future__ import annotations
 import atexit
 import logging
 import math
-import struct
 import time
 import weakref
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
-from .. import protocol2 as p2
 from .. import signals
 from ..bus import Clock, ServoBus, WallClock, pop_bool, pop_float
 from ..config import GimbalConfig
@@ -69,7 +69,7 @@ from ..control_table import (BUS_WATCHDOG, CENTER_TICK, DRIVE_MODE, FAST_READ_MI
                              RETURN_DELAY_UNIT, TICKS_PER_REV, TORQUE_ENABLE, WATCHDOG_MIN_FIRMWARE,
                              WATCHDOG_UNIT, Item, NamedModel, decode_hardware_error, model_name)
 from ..errors import BusError, BusTimeoutError, ConfigError, InputError, LimitError, ProtocolError, ServoFault
-from .port import DynamixelPort, GroupReader, check_status
+from .port import DynamixelPort, GroupReader, SyncWriter, check_status
 
 __all__ = ["DynamixelBus", "ServoInfo"]
 
@@ -141,6 +141,7 @@ class DynamixelBus(ServoBus):
         latency = _opt_int(opts, "latency_ms", config.bus.latency_timer_ms, 1, 255)
         timeout_ms = _opt_float(opts, "timeout_ms", None, 0.1, 10_000)
         self.retries = _opt_int(opts, "retries", 2, 0, 100)
+        spin_us = _opt_float(opts, "spin_us", 100.0, 0.0, 1000.0)
         self.read_mode = str(opts.pop("read", "auto"))
         if self.read_mode not in ("auto", "fast", "sync"):
             raise InputError(f"dxl:// option read={self.read_mode!r}: expected auto, fast or sync")
@@ -157,11 +158,13 @@ class DynamixelBus(ServoBus):
             self.watchdog_ms = wd
         if opts:
             raise InputError(f"dxl:// options {', '.join(sorted(opts))} are unknown; known: baud, latency_ms, "
-                             "timeout_ms, retries, read, configure, recover, recover_interval_s, watchdog_ms")
+                             "timeout_ms, spin_us, retries, read, configure, recover, recover_interval_s, "
+                             "watchdog_ms")
         if not path:
             raise InputError("dxl:// URL needs a port path, e.g. dxl:///dev/ttyUSB0?baud=4000000")
         self.path = path
-        self.port = DynamixelPort(path, baud, latency_ms=latency, timeout_ms=timeout_ms, retries=self.retries)
+        self.port = DynamixelPort(path, baud, latency_ms=latency, timeout_ms=timeout_ms, retries=self.retries,
+                                  spin_us=spin_us or 0.0)
         self._clock = WallClock()
         self._ids = tuple(j.id for j in config.joints)
         self.servos: tuple[ServoInfo, ...] = ()
@@ -171,8 +174,7 @@ class DynamixelBus(ServoBus):
         self.fast_read = False
         self._configured = False
         self._reader: GroupReader | None = None
-        self._goal_struct = struct.Struct("<HHBiBiBi")      # Sync Write of Goal Position to 3 ids
-        self._goal_item = (GOAL_POSITION.address, GOAL_POSITION.size)
+        self._goals = SyncWriter(self.port, GOAL_POSITION, self._ids)   # the cycle's Sync Write, prepared
         self._hw_bits: dict[int, int] = {}          # latched Hardware Error Status per id
         self._last_recovery: dict[int, float] = {}
         self._ram: dict[tuple[int, int], tuple[Item, int]] = {}   # RAM settings to restore after reboot
@@ -368,12 +370,9 @@ class DynamixelBus(ServoBus):
             # (Bus Watchdog −1, goals refused); re-arm before the goal goes out
             log.info("no instruction for over %.0f ms: re-arming the bus watchdog", self._watchdog_s * 1e3)
             self._arm_watchdog()
-        i0, i1, i2 = self._ids
         t0, t1, t2 = ticks
-        address, size = self._goal_item
-        params = self._goal_struct.pack(address, size, i0, t0, i1, t1, i2, t2)
-        # the codec stuffs FF FF FD (e.g. −131073 = FF FF FD FF); the SDK would not
-        self.port.send(p2.instruction_packet(p2.BROADCAST_ID, p2.Inst.SYNC_WRITE, params))
+        # stuffed where FF FF FD appears (e.g. −131073 = FF FF FD FF); the SDK would not
+        self._goals.write(ticks)
         self._goal_sent = (t0, t1, t2)
 
     def _read_group(self) -> tuple[list[int], list[int], list[int]]:
@@ -382,15 +381,17 @@ class DynamixelBus(ServoBus):
         if reader is None:
             self._make_reader()
             reader = self._reader
-        segs = reader.read(retries=self.retries, budget=self._budget)   # type: ignore[union-attr]
-        pos, vel, err = [], [], []
-        unpack = struct.unpack_from
-        for sid, e, data in segs:
+        # (ERR, velocity, position) per servo, from one prepared read
+        e0, v0, p0, e1, v1, p1, e2, v2, p2_ = reader.read_values(   # type: ignore[union-attr]
+            retries=self.retries, budget=self._budget)
+        if not (e0 or e1 or e2):                # the usual cycle: no error, no Alert
+            if self._hw_bits:
+                self._hw_bits.clear()
+            return [p0, p1, p2_], [v0, v1, v2], [0, 0, 0]
+        pos, vel, err = [p0, p1, p2_], [v0, v1, v2], []
+        for sid, e in zip(self._ids, (e0, e1, e2)):
             if e & 0x7F:
                 check_status(e, sid, "read of present velocity/position")
-            v, p = unpack("<ii", data)
-            vel.append(v)
-            pos.append(p)
             if e & 0x80:
                 bits = self._hw_bits.get(sid)
                 if bits is None:
