@@ -70,6 +70,7 @@ import sys
 import threading
 import time
 import tty
+from array import array
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -104,17 +105,18 @@ _GROUP_INSTS = (Inst.SYNC_READ, Inst.SYNC_WRITE, Inst.FAST_SYNC_READ, Inst.BULK_
 # --------------------------------------------------------------------------- emulator
 
 class ServiceTimes:
-    """Durations (s) by name, e.g. ``"FAST_SYNC_READ"``: the latest ``keep`` of each are kept."""
+    """Durations (s) by name, e.g. ``"FAST_SYNC_READ"``: the latest ``keep`` of each are kept
+    (8 bytes a sample), all of them counted."""
 
-    def __init__(self, keep: int = 50_000):
+    def __init__(self, keep: int = 20_000):
         self.keep = keep
-        self._samples: dict[str, list[float]] = {}
+        self._samples: dict[str, array] = {}
         self._counts: dict[str, int] = {}
 
     def add(self, name: str, seconds: float) -> None:
         xs = self._samples.get(name)
         if xs is None:
-            xs = self._samples[name] = []
+            xs = self._samples[name] = array("d")
         n = self._counts.get(name, 0)
         if len(xs) < self.keep:
             xs.append(seconds)
@@ -127,7 +129,8 @@ class ServiceTimes:
         self._counts.clear()
 
     def summary(self) -> dict[str, dict[str, float]]:
-        """``{name: {"n", "median_us", "p99_us", "mean_us"}}`` over the kept samples."""
+        """``{name: {"n", "median_us", "p99_us", "mean_us"}}`` (n: all counted; the rest: of the
+        kept samples)."""
         out = {}
         for name, xs in list(self._samples.items()):
             s = sorted(xs)

@@ -291,3 +291,30 @@ def test_spin_us_option_is_checked(config):
     with pytest.raises(InputError, match="spin_us"):
         DynamixelBus(config, path="/dev/null", spin_us="-1")
     assert DynamixelBus(config, path="/dev/null", spin_us="0").port.spin_s == 0.0
+
+
+# --------------------------------------------------------------------------- the emulator's own time
+
+def test_emulator_reports_its_service_time_per_instruction(config):
+    with Emulator(config) as emu:
+        with open_bus(f"dxl://{emu.port}?timeout_ms={TIMEOUT_MS}", config) as bus:
+            emu.service.reset()
+            q = bus.read_state().positions
+            for _ in range(5):
+                bus.write_goals(q)
+                bus.read_state()
+        s = emu.service.summary()
+    assert s["SYNC_WRITE"]["n"] == 5 and s["FAST_SYNC_READ"]["n"] == 6
+    assert all(0 <= v["median_us"] <= v["p99_us"] for v in s.values())
+    assert "wire_late" not in s                   # no wire timing: nothing to be late against
+
+
+def test_service_times_keep_the_latest_and_count_all():
+    from gimbalctl_sim.emulator import ServiceTimes
+    st = ServiceTimes(keep=4)
+    for k in range(10):
+        st.add("x", k * 1e-6)
+    s = st.summary()["x"]
+    assert s["n"] == 10 and s["median_us"] == pytest.approx(8.0) and s["p99_us"] == pytest.approx(9.0)
+    st.reset()
+    assert st.summary() == {}
