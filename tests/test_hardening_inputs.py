@@ -332,3 +332,20 @@ def test_look_at_huge_and_tiny_directions():
         pytest.approx(targets.parse_json_target('{"look_at": [0, 1, 0]}'))
     with pytest.raises(InputError, match="zero"):
         targets.parse_json_target('{"look_at": [1e-300, 0, 0]}')
+
+
+def test_a_huge_rotation_vector_reads_without_overflow(tmp_path):
+    """The exp kernel's small-angle series was evaluated everywhere (and overflowed at 1e77 rad,
+    an error under the suite's warnings-as-errors); it is now evaluated only where it is used."""
+    import warnings
+
+    import numpy as np
+
+    from gimbalctl.trajectory import read_trajectory
+
+    f = tmp_path / "rv.csv"
+    f.write_text("t,rx,ry,rz\n0,0,0,0\n1,1.16e77,0,0\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        t = read_trajectory(f)
+    assert np.isfinite(t.quats).all() and np.allclose(np.linalg.norm(t.quats, axis=1), 1.0)

@@ -462,7 +462,8 @@ def exp_coeffs_block(th2: Array) -> tuple[Array, Array]:
     small = th < EXP_SERIES
     if small.any():
         np.divide(k, np.where(small, 1.0, th), out=k)
-        k = np.where(small, 0.5 - th2 / 48.0 + th2 * th2 / 3840.0, k)
+        t2 = np.where(small, th2, 0.0)       # the series only where it is used (th2² overflows past ~1e154)
+        k = np.where(small, 0.5 - t2 / 48.0 + t2 * t2 / 3840.0, k)
     else:
         np.divide(k, th, out=k)
     return w, k
