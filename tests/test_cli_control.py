@@ -237,7 +237,7 @@ def test_generic_euler_columns_with_degrees(tmp_path, capsys):
     f = tmp_path / "e.csv"
     f.write_text("# euler: ZYX\nt,e1,e2,e3\n0,0,0,0\n2,30,20,0\n")
     assert main(["check", str(f)]) == 2
-    assert "--degrees" in capsys.readouterr().err
+    assert "--in-units deg" in capsys.readouterr().err
     assert main(["check", str(f), "--degrees"]) == 0
     rec = tmp_path / "r.csv"
     assert main(["play", str(f), "--degrees", "--record", str(rec)]) == 0

@@ -358,7 +358,7 @@ def test_parse_trajectory_from_text():
     assert tr.source == "<stdin>"
     with pytest.raises(InputError, match="format"):
         parse_trajectory("", fmt="xml")
-    with pytest.raises(TrajectoryError, match="--euler"):
+    with pytest.raises(TrajectoryError, match="--in-euler"):
         parse_trajectory(EU + "0,0,0,0\n", fmt="csv", euler="QQQ")
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from .options import (add_bus_option, add_config_option, add_file_options, add_moving_options, bus_url,
-                      check_outputs, config_of, controller_options, show_progress, view_options)
+                      check_outputs, config_of, controller_options, file_reading, show_progress, view_options)
 from .. import api
 from ..api import Interrupted, Move, Session
 from ..bus import open_bus
@@ -225,14 +225,14 @@ def cmd_play(args: argparse.Namespace) -> int:
     rate = args.rate or cfg.bus.rate_hz
     if args.check_only:
         traj = api.read_play(args.trajectory, rate_scale=args.rate_scale, start_at=args.start_at,
-                             euler=args.euler, degrees=args.degrees)
+                             **file_reading(args))
         rep = api.check(gimbal, traj, rate_hz=rate, rate_scale=args.rate_scale, winding=args.winding)
         print(f"{args.trajectory}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
               f"config {cfg.name} ({gimbal.sequence})")
         print(rep.summary())
         return 0 if rep.ok else 2
     plan = api.plan_play(gimbal, args.trajectory, rate_hz=rate, rate_scale=args.rate_scale, start_at=args.start_at,
-                         winding=args.winding, retime=args.retime, euler=args.euler, degrees=args.degrees,
+                         winding=args.winding, retime=args.retime, **file_reading(args),
                          config_name=cfg.name, name=str(args.trajectory))
     if plan.note:
         print(plan.note)

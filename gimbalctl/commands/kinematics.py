@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .options import add_config_option, add_file_options, check_outputs
+from .options import add_config_option, add_file_options, check_outputs, file_reading
 from ..config import GimbalConfig
 from ..errors import InfeasibleError, InputError, UnreachableError
 from ..kinematics import Gimbal, Report, check_path, find_jumps, load_gimbal, retime
@@ -61,8 +61,8 @@ def register(sub: Any) -> None:
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("trajectory", metavar="TRAJ", help="trajectory file (.csv, .tum/.txt, .json)")
     add_config_option(p)
-    p.add_argument("--rate", type=float, metavar="HZ", default=None,
-                   help="sample rate in Hz (default: the config's bus.rate_hz)")
+    p.add_argument("--control-rate", "--rate", dest="rate", type=float, metavar="HZ", default=None,
+                   help="sample (control) rate in Hz (default: the config's bus.rate_hz)")
     add_file_options(p)
 
 
@@ -72,8 +72,8 @@ def _load(args: argparse.Namespace) -> tuple[GimbalConfig, Gimbal, Any, float]:
     cfg, gimbal = load_gimbal(args.config)
     rate = cfg.bus.rate_hz if args.rate is None else float(args.rate)
     if not (math.isfinite(rate) and 0 < rate <= 100_000):
-        raise InputError(f"--rate: expected a rate in Hz within (0, 100000], got {args.rate!r}")
-    traj = read_trajectory(args.trajectory, euler=args.euler, degrees=args.degrees)
+        raise InputError(f"--control-rate (--rate): expected a rate in Hz within (0, 100000], got {args.rate!r}")
+    traj = read_trajectory(args.trajectory, **file_reading(args))
     check_rate(traj, rate)
     return cfg, gimbal, traj, rate
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import Mapping
+from typing import Any, Mapping
 
 from ..config import GimbalConfig
 from ..controller import ControllerOptions, print_progress
@@ -21,7 +21,7 @@ from ..errors import InputError
 from ..kinematics import load_gimbal
 from ..view import DEFAULT_PORT, ViewOptions, view_settings
 
-__all__ = ["MIN_RATE", "add_config_option", "add_bus_option", "add_file_options", "add_moving_options",
+__all__ = ["MIN_RATE", "add_config_option", "add_bus_option", "add_file_options", "file_reading", "add_moving_options",
            "config_of", "bus_url", "show_progress", "controller_options", "view_options", "check_outputs"]
 
 MIN_RATE = 10.0    # Hz: below this the goals become a staircase the servos chase at full speed
@@ -44,23 +44,39 @@ def add_bus_option(p: argparse.ArgumentParser, help: str = "servo bus (default: 
     p.add_argument("--bus", metavar=metavar, default=None, help=help)
 
 
-def add_file_options(p: argparse.ArgumentParser) -> None:
-    """--euler/--degrees/--winding: how to read a trajectory file and join its keyframes."""
-    p.add_argument("--euler", metavar="SEQ", default=None,
-                   help="Euler sequence of the file's angle columns, when it has no '# euler:' line")
-    p.add_argument("--degrees", action="store_true", default=None,
-                   help="the file's angle columns without a _deg/_rad suffix are in degrees")
-    p.add_argument("--winding", choices=("short", "follow"), default="short",
-                   help="turns over 180° between keyframes: the short way (default) or the way the "
-                        "keyframes wind (e.g. Euler yaw 0, 270)")
+def add_file_options(p: argparse.ArgumentParser, *, winding: bool = True, aliases: bool = True) -> None:
+    """How to read a trajectory file, spelled the same in every command that reads one:
+    ``--in-euler SEQ`` (the sequence of its angle columns), ``--in-units deg|rad`` (the unit of its
+    angle columns without a ``_deg``/``_rad`` suffix) and ``--winding``. ``aliases``: the older
+    spellings ``--euler`` and ``--degrees`` too (not in ``convert``, where they name the output)."""
+    p.add_argument("--in-euler", *(("--euler",) if aliases else ()), dest="in_euler", metavar="SEQ", default=None,
+                   help="Euler sequence of the file's angle columns, when it has no '# euler:' line"
+                        + (" (--euler: the older spelling)" if aliases else ""))
+    p.add_argument("--in-units", dest="in_units", choices=("deg", "rad"), default=None,
+                   help="unit of the file's angle columns without a _deg/_rad suffix"
+                        + (" (--degrees: the older spelling of --in-units deg)" if aliases else ""))
+    if aliases:
+        p.add_argument("--degrees", dest="in_units", action="store_const", const="deg", help=argparse.SUPPRESS)
+    if winding:
+        p.add_argument("--winding", choices=("short", "follow"), default="short",
+                       help="turns over 180° between keyframes: the short way (default) or the way the "
+                            "keyframes wind (e.g. Euler yaw 0, 270)")
+
+
+def file_reading(args: argparse.Namespace) -> dict[str, Any]:
+    """The keyword arguments of :func:`gimbalctl.trajectory.read_trajectory` that
+    :func:`add_file_options` declares: ``euler`` and ``degrees`` (None: not given)."""
+    units = getattr(args, "in_units", None)
+    return {"euler": getattr(args, "in_euler", None), "degrees": None if units is None else units == "deg"}
 
 
 def add_moving_options(p: argparse.ArgumentParser) -> None:
     """The options of every command that moves the gimbal: config, bus, rate, recording, lead, stop."""
     add_config_option(p)
     add_bus_option(p, help=_BUS_HELP)
-    p.add_argument("--rate", type=float, metavar="HZ", default=None,
-                   help="control rate in Hz (default: the config's bus.rate_hz)")
+    p.add_argument("--control-rate", "--rate", dest="rate", type=float, metavar="HZ", default=None,
+                   help="control rate in Hz (default: the config's bus.rate_hz); not a playback speed: "
+                        "that is play's --rate-scale")
     p.add_argument("--record", metavar="FILE", default=None,
                    help="write a recording of every cycle: CSV, or MCAP when FILE ends in .mcap (gimbalctl[view])")
     p.add_argument("--plot", metavar="PNG", default=None, help="plot the recording (needs --record or makes one)")
@@ -113,7 +129,13 @@ def controller_options(args: argparse.Namespace) -> ControllerOptions:
             raise InputError(f"--lead: expected 0 to 0.5 s, got {lead}")
     rate = args.rate
     if rate is not None and not (MIN_RATE <= rate <= MAX_RATE):
-        raise InputError(f"--rate: expected a control rate of {MIN_RATE:g} to {MAX_RATE:g} Hz, got {rate:g}")
+        hint = ""
+        if hasattr(args, "rate_scale") and rate < MIN_RATE:
+            # ros2 bag's --rate is a speed factor: say where that is here
+            hint = (f"; to play {rate:g}× as fast use --rate-scale {rate:g} (--rate is the control rate, "
+                    "as in the config's bus.rate_hz)")
+        raise InputError(f"--control-rate (--rate): expected a control rate of {MIN_RATE:g} to "
+                         f"{MAX_RATE:g} Hz, got {rate:g}{hint}")
     return ControllerOptions(rate_hz=rate, lead=lead, stop=args.stop,
                              progress=print_progress() if show_progress(args) else None)
 

@@ -17,15 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from .options import check_outputs
+from .options import add_file_options, check_outputs, file_reading
 from ..errors import InputError
 from ..trajectory import FORMATS, read_trajectory, write_trajectory
 
 _SEQ_HELP = "Euler sequence in scipy's letters: upper case intrinsic (ZYX), lower case extrinsic (zyx)"
-
-
-def _units(value: str | None) -> bool | None:
-    return None if value is None else value == "deg"
 
 
 def register(sub: Any) -> None:
@@ -40,17 +36,18 @@ def register(sub: Any) -> None:
     c.add_argument("--to", choices=FORMATS, default=None, help="output format (default: from OUT's suffix)")
     c.add_argument("--from", dest="from_fmt", choices=FORMATS, default=None,
                    help="input format (default: from IN's suffix, else its content)")
-    c.add_argument("--euler", metavar="SEQ", default=None,
+    c.add_argument("--out-euler", "--euler", dest="out_euler", metavar="SEQ", default=None,
                    help=f"write Euler angles in this sequence instead of quaternions; {_SEQ_HELP}")
-    c.add_argument("--degrees", action="store_true", help="write angles in degrees (default radians)")
-    c.add_argument("--rotvec", action="store_true", help="write rotation vectors rx,ry,rz instead of quaternions")
+    c.add_argument("--out-units", dest="out_units", choices=("deg", "rad"), default="rad",
+                   help="unit of the Euler angles written (default rad)")
+    c.add_argument("--degrees", dest="out_units", action="store_const", const="deg",
+                   help="the older spelling of --out-units deg")
+    c.add_argument("--out-rotvec", "--rotvec", dest="out_rotvec", action="store_true",
+                   help="write rotation vectors rx,ry,rz instead of quaternions")
     c.add_argument("--winding", choices=("short", "follow"), default="short",
                    help="Euler output: steps over 180° the short way (default) or as the quaternion "
                         "signs wind")
-    c.add_argument("--in-euler", metavar="SEQ", default=None,
-                   help="Euler sequence of IN's angle columns, when IN has no '# euler:' line")
-    c.add_argument("--in-units", choices=("deg", "rad"), default=None,
-                   help="unit of IN's angle columns that have no _deg/_rad suffix")
+    add_file_options(c, winding=False, aliases=False)
     c.set_defaults(func=cmd_convert)
 
     i = sub.add_parser(
@@ -58,11 +55,8 @@ def register(sub: Any) -> None:
         description="Summarise a trajectory file: duration, number of keyframes, and the peak angular "
                     "speed and acceleration of the interpolated C2 spline (rest boundary by default).")
     i.add_argument("file", metavar="FILE", help="trajectory file (.csv, .tum/.txt, .json; '-' = stdin)")
-    i.add_argument("--euler", metavar="SEQ", default=None,
-                   help="Euler sequence: reads angle columns of a file without '# euler:' and prints "
-                        f"the keyframes' angle ranges in it; {_SEQ_HELP}")
-    i.add_argument("--units", choices=("deg", "rad"), default=None,
-                   help="unit of angle columns that have no _deg/_rad suffix")
+    add_file_options(i, winding=False)     # --in-euler also prints the keyframes' angle ranges in it
+    i.add_argument("--units", dest="in_units", choices=("deg", "rad"), help=argparse.SUPPRESS)  # older spelling
     i.add_argument("--from", dest="from_fmt", choices=FORMATS, default=None, help="input format")
     i.add_argument("--boundary", choices=("rest", "natural"), default="rest",
                    help="spline end conditions (default rest: zero ω and α at both ends)")
@@ -75,12 +69,13 @@ def register(sub: Any) -> None:
 def cmd_convert(args: argparse.Namespace) -> int:
     """Read IN, write OUT; a one-line summary on stderr."""
     check_outputs({"OUT": args.output}, {"the input file": args.input})
-    traj = read_trajectory(args.input, fmt=args.from_fmt, euler=args.in_euler,
-                           degrees=_units(args.in_units))
-    write_trajectory(traj, args.output, fmt=args.to, euler=args.euler, degrees=args.degrees,
-                     rotvec=args.rotvec, winding=args.winding)
-    what = (f"Euler {args.euler} {'deg' if args.degrees else 'rad'}" if args.euler else
-            "rotation vectors" if args.rotvec else "quaternions")
+    if args.out_euler and args.out_rotvec:
+        raise InputError("--out-euler and --out-rotvec: give one output representation")
+    traj = read_trajectory(args.input, fmt=args.from_fmt, **file_reading(args))
+    write_trajectory(traj, args.output, fmt=args.to, euler=args.out_euler, degrees=args.out_units == "deg",
+                     rotvec=args.out_rotvec, winding=args.winding)
+    what = (f"Euler {args.out_euler} {args.out_units}" if args.out_euler else
+            "rotation vectors" if args.out_rotvec else "quaternions")
     if args.output != "-":
         print(f"gimbalctl convert: {len(traj)} keyframes, {traj.duration:g} s: {args.input} "
               f"({traj.fmt}) -> {args.output} ({what})", file=sys.stderr)
@@ -89,7 +84,7 @@ def cmd_convert(args: argparse.Namespace) -> int:
 
 def cmd_info(args: argparse.Namespace) -> int:
     """Print the summary of FILE."""
-    traj = read_trajectory(args.file, fmt=args.from_fmt, euler=args.euler, degrees=_units(args.units))
+    traj = read_trajectory(args.file, fmt=args.from_fmt, **file_reading(args))
     pk = traj.peaks(boundary=args.boundary, winding=args.winding)
     dt = [float(b - a) for a, b in zip(traj.times[:-1], traj.times[1:])]
     info: dict[str, Any] = {
@@ -107,9 +102,9 @@ def cmd_info(args: argparse.Namespace) -> int:
         "peak_angular_acceleration_time_s": pk.acceleration_time,
         "min_keyframe_gap_s": min(dt) if dt else None,
     }
-    if args.euler:
-        ang = np.round(traj.euler(args.euler, degrees=True, winding=args.winding), 9) + 0.0
-        info["euler"] = args.euler
+    if args.in_euler:
+        ang = np.round(traj.euler(args.in_euler, degrees=True, winding=args.winding), 9) + 0.0
+        info["euler"] = args.in_euler
         info["euler_range_deg"] = [[float(ang[:, n].min()), float(ang[:, n].max())] for n in range(3)]
     if args.json:
         print(json.dumps(info))
@@ -122,9 +117,9 @@ def cmd_info(args: argparse.Namespace) -> int:
     print(f"  peak accel      {math.degrees(pk.acceleration):.4g} deg/s^2  ({pk.acceleration:.4g} rad/s^2) "
           f"at t = {pk.acceleration_time:.4g} s")
     print(f"  spline          C2, boundary {args.boundary}, winding {args.winding}")
-    if args.euler:
-        names = args.euler
+    if args.in_euler:
+        names = args.in_euler
         rng = info["euler_range_deg"]
         parts = ", ".join(f"{names[n]} {lo:.4g}..{hi:.4g}" for n, (lo, hi) in enumerate(rng))
-        print(f"  keyframe Euler  {parts} deg ({args.euler}, continuous)")
+        print(f"  keyframe Euler  {parts} deg ({args.in_euler}, continuous)")
     return 0

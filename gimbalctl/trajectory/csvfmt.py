@@ -124,11 +124,11 @@ def _csv_header(header: list[str], hline: int, name: str, degrees: bool | None) 
                 unit = "deg" if degrees else "rad"   # rotation vectors default to radians
             elif degrees is None:
                 raise TrajectoryError(f"unit of column {col!r} not declared: name it {col}_deg or "
-                                      f"{col}_rad, or pass degrees (--degrees)", file=name, line=hline)
+                                      f"{col}_rad, or pass --in-units deg (or rad)", file=name, line=hline)
             else:
                 unit = "deg" if degrees else "rad"
         elif degrees is not None and (unit == "deg") != bool(degrees):
-            raise TrajectoryError(f"column {col!r} says {unit} but degrees={degrees} was given",
+            raise TrajectoryError(f"column {col!r} says {unit} but --in-units {'deg' if degrees else 'rad'} was given",
                                   file=name, line=hline)
         scale.append(math.pi / 180.0 if unit == "deg" else 1.0)
     return _CsvColumns(kind, ti, [seen[have[w]] for w in want], want, scale)
@@ -139,9 +139,9 @@ def _csv_sequence(cols: _CsvColumns, seq_decl: tuple[str, int] | None, euler: st
     """The Euler sequence of Euler columns and the permutation of the value columns it implies."""
     if seq_decl is None and euler is None:
         raise TrajectoryError("Euler angle columns need the sequence: add a line '# euler: ZYX' "
-                              "(or the right sequence) or pass euler (--euler)", file=name, line=hline)
+                              "(or the right sequence) or pass --in-euler ZYX", file=name, line=hline)
     if seq_decl is not None and euler is not None and seq_decl[0] != euler:
-        raise TrajectoryError(f"the file declares '# euler: {seq_decl[0]}' but euler={euler!r} "
+        raise TrajectoryError(f"the file declares '# euler: {seq_decl[0]}' but --in-euler {euler} "
                               "was given", file=name, line=seq_decl[1])
     seq = seq_decl[0] if seq_decl is not None else euler
     assert seq is not None

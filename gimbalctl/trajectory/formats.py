@@ -119,7 +119,7 @@ def parse_trajectory(text: str, *, fmt: str, name: str = "<string>", euler: str 
         try:
             so3.check_seq(euler)
         except InputError as e:
-            raise TrajectoryError(f"--euler: {e}", file=name) from None
+            raise TrajectoryError(f"--in-euler: {e}", file=name) from None
     return spec.read(text, name, euler=euler, degrees=degrees)
 
 

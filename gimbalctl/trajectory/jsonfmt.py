@@ -195,7 +195,7 @@ def read_json(text: str, name: str, *, euler: str | None = None, degrees: bool |
                 raise TrajectoryError(f"unknown Euler sequence {_jquote(fs)}", file=name,
                                       line=top_line) from None
             if euler is not None and euler != fs:
-                raise TrajectoryError(f"the file declares euler {fs!r} but euler={euler!r} was given",
+                raise TrajectoryError(f"the file declares euler {fs!r} but --in-euler {euler} was given",
                                       file=name, line=top_line)
             seq = fs
         if "degrees" in doc:
@@ -203,7 +203,7 @@ def read_json(text: str, name: str, *, euler: str | None = None, degrees: bool |
                 raise TrajectoryError("'degrees' must be true or false", file=name, line=top_line)
             if degrees is not None and degrees != doc["degrees"]:
                 raise TrajectoryError(f"the file declares degrees={str(doc['degrees']).lower()} but "
-                                      f"degrees={degrees} was given", file=name, line=top_line)
+                                      f"--in-units {'deg' if degrees else 'rad'} was given", file=name, line=top_line)
             unit_deg = doc["degrees"]
         if "keyframes" not in doc:
             raise TrajectoryError("no 'keyframes' list", file=name, line=top_line)
@@ -253,10 +253,10 @@ def read_json(text: str, name: str, *, euler: str | None = None, degrees: bool |
         if kind == "angles":
             if seq is None:
                 raise TrajectoryError("'angles' keyframes need the sequence: top-level \"euler\": "
-                                      "\"ZYX\" (or pass --euler)", file=name, line=ln)
+                                      "\"ZYX\" (or pass --in-euler ZYX)", file=name, line=ln)
             if unit_deg is None:
                 raise TrajectoryError("'angles' keyframes need the unit: top-level \"degrees\": "
-                                      "true/false (or pass --degrees)", file=name, line=ln)
+                                      "true/false (or pass --in-units deg or rad)", file=name, line=ln)
             a = np.deg2rad(vals) if unit_deg else np.array(vals)
             vals = euler_to_quat_continuous(a, seq).tolist()
         elif kind == "rotvec":

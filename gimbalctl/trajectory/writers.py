@@ -65,7 +65,7 @@ def write_tum(traj: Trajectory, *, euler: str | None = None, degrees: bool = Fal
     """TUM text: ``timestamp tx ty tz qx qy qz qw`` a line, positions 0 (quaternions only)."""
     if euler is not None or rotvec:
         raise InputError("TUM files hold quaternions only (timestamp tx ty tz qx qy qz qw); "
-                         "drop --euler or write csv/json")
+                         "drop --out-euler/--out-rotvec or write csv/json")
     out = io.StringIO()
     out.write("# timestamp tx ty tz qx qy qz qw (gimbalctl: orientation only, positions 0)\n")
     for ti, (w, x, y, z) in zip(traj.times, traj.quats):
@@ -106,7 +106,7 @@ def write_json(traj: Trajectory, *, euler: str | None = None, degrees: bool = Fa
     for k, v in head.items():
         out.write(f"  {json.dumps(k)}: {json.dumps(v)},\n")
     if rotvec and degrees:
-        raise InputError("JSON rotation vectors are in radians; drop --degrees")
+        raise InputError("JSON rotation vectors are in radians; drop --out-units deg")
     out.write('  "keyframes": [\n')
     for n, (ti, row) in enumerate(zip(t, vals)):
         sep = "," if n < len(t) - 1 else ""

@@ -1,0 +1,83 @@
+"""Issue 16 part A, through ``main(argv)``: hints that name the option of the command at hand, one
+spelling of how a file is read in every command, honest reports."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from gimbalctl.cli import main
+
+from conftest import TRAJECTORIES
+
+LOCK = str(TRAJECTORIES / "lock-pass.csv")
+
+
+def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    rc = main(list(argv))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def _euler_file(tmp: Path, seq: bool = True) -> str:
+    f = tmp / "e.csv"
+    f.write_text(("# euler: ZYX\n" if seq else "") + "t,e1,e2,e3\n0,0,0,0\n2,30,20,0\n")
+    return str(f)
+
+
+# --------------------------------------------------------------------------- 1: one spelling, hints
+
+@pytest.mark.parametrize("cmd", [["check"], ["solve", "-o", "j.csv"], ["play", "--check-only"], ["info"],
+                                 ["convert", "-", "--out-euler", "ZYX"]])
+def test_unit_hint_names_in_units_in_every_command(tmp_path, capsys, cmd):
+    f = _euler_file(tmp_path)
+    argv = [cmd[0], f, *cmd[1:]]
+    rc, _, err = run(capsys, *argv)
+    assert rc == 2 and "--in-units deg" in err and "(--degrees)" not in err
+    rc, _, err = run(capsys, *argv, "--in-units", "deg")
+    assert rc == 0, err
+
+
+@pytest.mark.parametrize("cmd", [["check"], ["solve", "-o", "j.csv"], ["play", "--check-only"], ["info"],
+                                 ["convert", "-"]])
+def test_sequence_hint_names_in_euler_in_every_command(tmp_path, capsys, cmd):
+    f = _euler_file(tmp_path, seq=False)
+    argv = [cmd[0], f, *cmd[1:], "--in-units", "deg"]
+    rc, _, err = run(capsys, *argv)
+    assert rc == 2 and "--in-euler ZYX" in err and "pass euler (--euler)" not in err
+    rc, _, err = run(capsys, *argv, "--in-euler", "ZYX")
+    assert rc == 0, err
+
+
+def test_old_spellings_still_work(tmp_path, capsys):
+    f = _euler_file(tmp_path, seq=False)
+    assert main(["check", f, "--euler", "ZYX", "--degrees"]) == 0
+    assert main(["info", f, "--euler", "ZYX", "--units", "deg"]) == 0
+    out = tmp_path / "o.csv"
+    assert main(["convert", LOCK, str(out), "--euler", "ZYX", "--degrees"]) == 0     # output options
+    assert out.read_text().startswith("# euler: ZYX\nt,yaw_deg")
+    capsys.readouterr()
+
+
+def test_convert_output_options_are_named_output(tmp_path, capsys):
+    out = tmp_path / "o.csv"
+    rc, _, err = run(capsys, "convert", LOCK, str(out), "--out-euler", "ZYX", "--out-units", "deg")
+    assert rc == 0 and "Euler ZYX deg" in err
+    rc, _, err = run(capsys, "convert", LOCK, str(tmp_path / "x.tum"), "--out-rotvec")
+    assert rc == 2 and "drop --out-euler/--out-rotvec" in err and "drop --euler" not in err
+    rc, _, err = run(capsys, "convert", LOCK, str(tmp_path / "x.json"), "--out-rotvec", "--out-units", "deg")
+    assert rc == 2 and "drop --out-units deg" in err
+
+
+# --------------------------------------------------------------------------- 2: --rate is not a speed
+
+def test_play_rate_2_points_at_rate_scale(capsys):
+    rc, _, err = run(capsys, "play", LOCK, "--rate", "2")
+    assert rc == 2 and "--rate-scale 2" in err and "control rate" in err
+
+
+def test_control_rate_spelling(capsys):
+    rc, out, _ = run(capsys, "play", LOCK, "--check-only", "--control-rate", "100")
+    assert rc == 0 and "at 100 Hz" in out
+    assert main(["check", LOCK, "--control-rate", "100"]) == 0     # check samples denser where needed
+    capsys.readouterr()
