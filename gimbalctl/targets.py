@@ -67,6 +67,20 @@ def parse_euler(text: str, degrees: bool = False) -> Quat:
     return tuple(float(x) for x in so3.scalar.euler_to_quat((a[0], a[1], a[2]), seq))  # type: ignore[return-value]
 
 
+def degrees_hint(text: str) -> str | None:
+    """When the angles of an ``--euler SEQ:A,B,C`` read as radians look like degrees (any
+    |value| > 2π, or all integers with one above 3), the sentence that says so; else None."""
+    _, _, rest = text.partition(":")
+    try:
+        a = [float(x) for x in rest.split(",")]
+    except ValueError:
+        return None
+    if any(abs(x) > 2 * math.pi for x in a) or (all(x == int(x) for x in a) and any(abs(x) > 3 for x in a)):
+        return (f"--euler {text} is read as radians ({', '.join(f'{math.degrees(x):.4g}°' for x in a)}); "
+                "these look like degrees: add --degrees")
+    return None
+
+
 def parse_vector(text: str, what: str = "--look-at") -> tuple[float, float, float]:
     v = _numbers(text, 3, what)
     return (v[0], v[1], v[2])

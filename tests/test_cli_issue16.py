@@ -81,3 +81,29 @@ def test_control_rate_spelling(capsys):
     assert rc == 0 and "at 100 Hz" in out
     assert main(["check", LOCK, "--control-rate", "100"]) == 0     # check samples denser where needed
     capsys.readouterr()
+
+
+# --------------------------------------------------------------------------- 3: radians that look like degrees
+
+def test_point_radians_that_look_like_degrees_say_so(capsys):
+    rc, _, err = run(capsys, "point", "--euler", "ZYX:30,60,0")
+    assert rc == 2 and "out of reach" in err and "look like degrees: add --degrees" in err
+
+
+def test_point_reachable_radians_that_look_like_degrees_warn(capsys):
+    rc, _, err = run(capsys, "point", "--euler", "ZYX:30,0,0", "--duration", "0.2")
+    assert rc == 0 and "warning: --euler ZYX:30,0,0 is read as radians" in err
+    rc, _, err = run(capsys, "point", "--euler", "ZYX:0.5,0.2,0", "--duration", "0.2")
+    assert rc == 0 and "look like degrees" not in err
+    rc, _, err = run(capsys, "point", "--euler", "ZYX:30,20,0", "--degrees", "--duration", "0.2")
+    assert rc == 0 and "look like degrees" not in err
+
+
+# --------------------------------------------------------------------------- 4: an implausible --lead
+
+def test_implausible_lead_warns(capsys):
+    rc, _, err = run(capsys, "point", "--euler", "ZYX:10,0,0", "--degrees", "--duration", "0.2", "--lead", "0.5")
+    assert rc == 0 and "warning: --lead 0.5 s is 11× the lead" in err and "--lead auto" in err
+    for lead in ("0.05", "auto", "off", "0"):
+        rc, _, err = run(capsys, "point", "--euler", "ZYX:10,0,0", "--degrees", "--duration", "0.2", "--lead", lead)
+        assert rc == 0 and "warning" not in err, (lead, err)

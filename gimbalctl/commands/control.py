@@ -26,18 +26,19 @@ from pathlib import Path
 from typing import Any, Callable
 
 from .options import (add_bus_option, add_config_option, add_file_options, add_moving_options, bus_url,
-                      check_outputs, config_of, controller_options, file_reading, show_progress, view_options)
+                      check_outputs, config_of, controller_options, file_reading, lead_warning, show_progress, view_options)
 from .. import api
 from ..api import Interrupted, Move, Session
 from ..bus import open_bus
 from ..config import GimbalConfig
-from ..errors import GimbalError, InputError
+from ..errors import GimbalError, InputError, UnreachableError
 from ..kinematics import Gimbal, load_gimbal
 from ..live import (BURST_LINES, DRAIN_BYTES, DRAIN_DATAGRAMS, MAX_LINE, READER_PAUSE_S,  # noqa: F401
                     WARN_CHARS, WARN_FIRST, WARN_INTERVAL_S)
 from ..live import Batch as _Batch, Counts as _Counts, Stream as _Stream, Warnings as _Warnings  # noqa: F401
 from ..live import read_stdin as _reader_stdin, read_udp as _reader_udp  # noqa: F401
 from ..live import udp_address as _udp_address, udp_socket as _udp_socket  # noqa: F401
+from ..targets import degrees_hint
 from ..telemetry import plot_recording, read_recording
 
 
@@ -171,6 +172,9 @@ def _connect(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[s
     by the caller before), ``--record``/``--plot``, ``--view*`` (checked here, before the bus opens) and
     the stop action (``--stop``, else the config's; ``stop`` overrides both); ``progress`` False: no bar."""
     options = controller_options(args)
+    warning = lead_warning(args, cfg)
+    if warning:
+        _stderr(f"gimbalctl: warning: {warning}")
     view = view_options(args)
     record_options = {k: v for k, v in vars(args).items()
                       if not k.startswith("_") and k != "func" and (v is None or isinstance(v, (str, int, float, bool)))}
@@ -260,10 +264,22 @@ def cmd_point(args: argparse.Namespace) -> int:
     cfg, gimbal, url = _load(args)
     direction = parse_vector(args.look_at) if args.look_at else None
     target = parse_quat(args.quat) if args.quat else parse_euler(args.euler, args.degrees) if args.euler else None
-    return _move_to(args, cfg, url, "point",
-                    lambda g: g.point(target, look_at=direction, duration=args.duration,
-                                      max_speed_deg=args.max_speed),
-                    args.duration, args.max_speed)
+    hint = degrees_hint(args.euler) if args.euler and not args.degrees else None
+    if hint and target is not None:
+        try:
+            gimbal.solve_quat(target)
+            _stderr(f"gimbalctl: warning: {hint}")        # reachable: it moves, but say so
+        except UnreachableError:
+            pass                                          # said in the error below
+    try:
+        return _move_to(args, cfg, url, "point",
+                        lambda g: g.point(target, look_at=direction, duration=args.duration,
+                                          max_speed_deg=args.max_speed),
+                        args.duration, args.max_speed)
+    except UnreachableError as e:
+        if hint:
+            raise UnreachableError(f"{e}; {hint}", joint=e.joint) from None
+        raise
 
 
 def cmd_home(args: argparse.Namespace) -> int:

@@ -22,7 +22,7 @@ from ..kinematics import load_gimbal
 from ..view import DEFAULT_PORT, ViewOptions, view_settings
 
 __all__ = ["MIN_RATE", "add_config_option", "add_bus_option", "add_file_options", "file_reading", "add_moving_options",
-           "config_of", "bus_url", "show_progress", "controller_options", "view_options", "check_outputs"]
+           "config_of", "lead_warning", "bus_url", "show_progress", "controller_options", "view_options", "check_outputs"]
 
 MIN_RATE = 10.0    # Hz: below this the goals become a staircase the servos chase at full speed
 MAX_RATE = 2000.0  # Hz
@@ -138,6 +138,25 @@ def controller_options(args: argparse.Namespace) -> ControllerOptions:
                          f"{MAX_RATE:g} Hz, got {rate:g}{hint}")
     return ControllerOptions(rate_hz=rate, lead=lead, stop=args.stop,
                              progress=print_progress() if show_progress(args) else None)
+
+
+def lead_warning(args: argparse.Namespace, cfg: GimbalConfig) -> str | None:
+    """A warning when ``--lead SECONDS`` is outside the plausible range: more than 3× the lead
+    ``auto`` computes from the servo model (the servo's lag plus half a cycle), or less than a third
+    of it but not 0; None when it is plausible (or ``auto``/``off``)."""
+    from ..controller import servo_lag_time
+
+    if args.lead in ("auto", "off"):
+        return None
+    lead = float(args.lead)
+    rate = args.rate or cfg.bus.rate_hz
+    auto = max(servo_lag_time(j.servo) for j in cfg.joints) + 0.5 / rate
+    if lead > 3.0 * auto or 0.0 < lead < auto / 3.0:
+        return (f"--lead {lead:g} s is {lead / auto:.2g}× the lead that cancels the servos' lag "
+                f"({auto * 1000:.0f} ms, what --lead auto uses): expect the goals to "
+                f"{'overshoot' if lead > auto else 'lag'} the trajectory (plausible: "
+                f"{auto / 3 * 1000:.0f} to {3 * auto * 1000:.0f} ms)")
+    return None
 
 
 def view_options(args: argparse.Namespace) -> ViewOptions | None:
