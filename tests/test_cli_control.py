@@ -217,7 +217,7 @@ def test_track_udp(tmp_path):
 def test_feasibility_is_judged_densely_whatever_the_rate(tmp_path, capsys):
     fast = tmp_path / "fast.csv"
     fast.write_text("# euler: ZYX\nt,yaw_deg,pitch_deg,roll_deg\n0,0,0,0\n0.3,170,0,0\n")
-    assert main(["check", str(fast), "--rate", "1"]) == 2           # 2 samples would look harmless
+    assert main(["check", str(fast), "--rate", "1"]) == 3           # not playable: 2 samples would look harmless
     assert "NOT playable" in capsys.readouterr().out
     assert main(["play", str(fast), "--rate", "20"]) == 2
     assert main(["play", str(fast), "--rate", "1"]) == 2

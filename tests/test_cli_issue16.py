@@ -107,3 +107,18 @@ def test_implausible_lead_warns(capsys):
     for lead in ("0.05", "auto", "off", "0"):
         rc, _, err = run(capsys, "point", "--euler", "ZYX:10,0,0", "--degrees", "--duration", "0.2", "--lead", lead)
         assert rc == 0 and "warning" not in err, (lead, err)
+
+
+# --------------------------------------------------------------------------- 7: "not playable" has its own exit code
+
+def test_not_playable_exits_3_and_bad_input_2(tmp_path, capsys):
+    fast = tmp_path / "fast.csv"
+    fast.write_text("t,qw,qx,qy,qz\n0,1,0,0,0\n0.2,0,0,0,1\n")          # 180° of yaw in 0.2 s
+    assert main(["check", str(fast)]) == 3
+    assert main(["play", str(fast), "--check-only"]) == 3
+    assert "NOT playable" in capsys.readouterr().out
+    assert main(["check", str(tmp_path / "absent.csv")]) == 2
+    with pytest.raises(SystemExit) as e:
+        main(["check", LOCK, "--winding", "sideways"])                   # a usage error
+    assert e.value.code == 2
+    capsys.readouterr()

@@ -120,14 +120,14 @@ def test_check_verdicts_and_exit_codes(capsys):
     assert main(["check", "sweep.csv"]) == 0
     out = capsys.readouterr().out
     assert "verdict: playable as is" in out and "keyhole" in out and "pitch" in out
-    assert main(["check", "k.csv"]) == 2
+    assert main(["check", "k.csv"]) == 3      # not playable (2 is bad input)
     out = capsys.readouterr().out
     assert "NOT playable" in out and "infeasible: " in out
 
 
 def test_check_json(capsys):
     put("k.csv", KEYHOLE)
-    assert main(["check", "k.csv", "--json", "--config", wide_roll_config()]) == 2
+    assert main(["check", "k.csv", "--json", "--config", wide_roll_config()]) == 3
     d = json.loads(capsys.readouterr().out)
     assert d["verdict"] == "infeasible" and d["ok"] is False and d["rate_hz"] == 200
     assert [j["joint"] for j in d["joints"]] == ["yaw", "pitch", "roll"]
@@ -144,7 +144,7 @@ def test_check_json(capsys):
 
 def test_check_unreachable_json(capsys):
     put("bad.csv", UNREACHABLE)
-    assert main(["check", "bad.csv", "--json"]) == 2
+    assert main(["check", "bad.csv", "--json"]) == 3
     d = json.loads(capsys.readouterr().out)
     assert d["verdict"] == "unreachable" and d["unreachable"]["joint"] == "pitch"
     assert 0.4 < d["unreachable"]["time_s"] < 0.7
@@ -168,7 +168,7 @@ def test_check_reports_a_discontinuity(capsys):
         q = so3.matrix_to_quat(R)
         lines.append(f"{k * 0.5}," + ",".join(repr(float(x)) for x in q))
     put("side.csv", "\n".join(lines) + "\n")
-    assert main(["check", "side.csv"]) == 2
+    assert main(["check", "side.csv"]) == 3
     out = capsys.readouterr().out
     assert "discontinuity" in out and "NOT playable" in out
     assert main(["check", "side.csv", "--config", wide_roll_config()]) in (0, 2)

@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 from typing import Any, Callable
 
-from .options import (add_bus_option, add_config_option, add_file_options, add_moving_options, bus_url,
+from .options import (NOT_PLAYABLE, add_bus_option, add_config_option, add_file_options, add_moving_options, bus_url,
                       check_outputs, config_of, controller_options, file_reading, lead_warning, show_progress, view_options)
 from .. import api
 from ..api import Interrupted, Move, Session
@@ -57,7 +57,7 @@ def register(sub: Any) -> None:
     p.add_argument("--rate-scale", type=float, default=1.0, metavar="X", help="play X times faster (default 1)")
     p.add_argument("--loop", action="store_true", help="play again and again until Ctrl-C")
     p.add_argument("--start-at", type=float, default=0.0, metavar="T", help="start T seconds into the trajectory")
-    p.add_argument("--check-only", action="store_true", help="print the check report and exit (0: playable)")
+    p.add_argument("--check-only", action="store_true", help="print the check report and exit (0: playable, 3: not playable)")
     p.add_argument("--retime", action="store_true", help="slow an infeasible trajectory down where needed")
     p.set_defaults(func=cmd_play)
 
@@ -234,7 +234,7 @@ def cmd_play(args: argparse.Namespace) -> int:
         print(f"{args.trajectory}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
               f"config {cfg.name} ({gimbal.sequence})")
         print(rep.summary())
-        return 0 if rep.ok else 2
+        return 0 if rep.ok else NOT_PLAYABLE
     plan = api.plan_play(gimbal, args.trajectory, rate_hz=rate, rate_scale=args.rate_scale, start_at=args.start_at,
                          winding=args.winding, retime=args.retime, **file_reading(args),
                          config_name=cfg.name, name=str(args.trajectory))

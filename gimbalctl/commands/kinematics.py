@@ -12,7 +12,7 @@ reported.
 ``check TRAJ`` prints reachability, joint ranges against their limits, the
 peak joint velocity and acceleration against theirs, keyhole passages near
 gimbal lock, and a verdict; it exits 0 only if the trajectory is playable as
-it is (2 otherwise). ``--json`` prints the report as JSON.
+it is, 3 if it is not (2: bad input). ``--json`` prints the report as JSON.
 """
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .options import add_config_option, add_file_options, check_outputs, file_reading
+from .options import NOT_PLAYABLE, add_config_option, add_file_options, check_outputs, file_reading
 from ..config import GimbalConfig
 from ..errors import InfeasibleError, InputError, UnreachableError
 from ..kinematics import Gimbal, Report, check_path, find_jumps, load_gimbal, retime
@@ -52,7 +52,7 @@ def register(sub: Any) -> None:
         "check", help="is a trajectory playable? reach, limits, joint speeds, keyholes",
         description="Check a trajectory against the gimbal: reachability, joint limits, peak joint "
                     "velocity and acceleration against their limits, keyhole passages near gimbal "
-                    "lock, and a verdict. Exit 0 only if it is playable as it is, else 2.")
+                    "lock, and a verdict. Exit 0 if it is playable as it is, 3 if not, 2 on bad input.")
     _common(c)
     c.add_argument("--json", action="store_true", help="print the report as JSON")
     c.set_defaults(func=cmd_check)
@@ -155,7 +155,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         print(f"{args.trajectory}: {len(t)} samples at {rate:g} Hz, {rep.duration:.3f} s, "
               f"config {cfg.name} ({gimbal.sequence})")
         print(rep.summary())
-    return 0 if rep.ok else 2
+    return 0 if rep.ok else NOT_PLAYABLE
 
 
 def _with_jumps(gimbal: Gimbal, traj: Any, t: np.ndarray, J: np.ndarray, rep: Report,

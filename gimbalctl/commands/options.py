@@ -21,9 +21,11 @@ from ..errors import InputError
 from ..kinematics import load_gimbal
 from ..view import DEFAULT_PORT, ViewOptions, view_settings
 
-__all__ = ["MIN_RATE", "add_config_option", "add_bus_option", "add_file_options", "file_reading", "add_moving_options",
+__all__ = ["NOT_PLAYABLE", "MIN_RATE", "add_config_option", "add_bus_option", "add_file_options", "file_reading", "add_moving_options",
            "config_of", "lead_warning", "bus_url", "show_progress", "controller_options", "view_options", "check_outputs"]
 
+NOT_PLAYABLE = 3   # exit code of `check` and `play --check-only` for a trajectory that is not playable
+#                    as it is (2 stays bad input: a malformed file or option)
 MIN_RATE = 10.0    # Hz: below this the goals become a staircase the servos chase at full speed
 MAX_RATE = 2000.0  # Hz
 
