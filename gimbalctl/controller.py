@@ -386,6 +386,7 @@ class Controller:
             except (BusError, GimbalError) as e:
                 res.stopped_by = "fault" if isinstance(e, BusError) else "error"
                 res.fault = str(e)
+                e.run_result = res   # type: ignore[attr-defined]  # the run up to the fault, for its report
                 if self.recorder is not None:
                     self.recorder.note(f"stopped: {e}")
                 self._safe_stop(res, decelerate=not isinstance(e, BusError))

@@ -66,6 +66,7 @@ class Move:
     note: str
     reached: State | None
     result: RunResult = field(repr=False)
+    error: BaseException | None = field(default=None, repr=False, compare=False)   # the fault that ended it
 
     @property
     def ok(self) -> bool:

@@ -9,10 +9,12 @@ __all__ = ["Recording"]
 class Recording:
     """A recording read back: ``columns`` (name → float array), ``meta`` (comment key: value)."""
 
-    def __init__(self, columns: dict[str, np.ndarray], meta: dict[str, str], faults: list[str]):
+    def __init__(self, columns: dict[str, np.ndarray], meta: dict[str, str], faults: list[str],
+                 fault_times: list[float] | None = None):
         self.columns = columns
         self.meta = meta
         self.faults = faults
+        self.fault_times = fault_times if fault_times is not None else []   # t_s of each entry of faults
 
     @property
     def joint_names(self) -> list[str]:

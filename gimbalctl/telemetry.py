@@ -169,6 +169,7 @@ def read_recording(path: str | Path) -> Recording:
     header: list[str] | None = None
     rows: list[list[float]] = []
     faults: list[str] = []
+    fault_times: list[float] = []
     for lineno, line in enumerate(iter_lines(text), start=1):
         if not line.strip():
             continue
@@ -197,10 +198,28 @@ def read_recording(path: str | Path) -> Recording:
         f = cells[header.index("fault")] if "fault" in header else ""
         if f:
             faults.append(unescape_line(f))
+            fault_times.append(rows[-1][header.index("t_s")])
     if header is None:
         raise TrajectoryError("empty recording", file=str(p), line=1)
     a = np.array(rows, dtype=float).reshape(-1, len(header))
-    return Recording({h: a[:, i] for i, h in enumerate(header) if h != "fault"}, meta, faults)
+    return Recording({h: a[:, i] for i, h in enumerate(header) if h != "fault"}, meta, faults, fault_times)
+
+
+def fault_marks(rec: Recording) -> list[tuple[float, str]]:
+    """Where a plot marks the faults of ``rec``: (t_s, text) at the first cycle of each distinct fault
+    in the fault column, and at the last cycle the ``# stopped:`` note of a run that a fault ended
+    (unless the fault column said it there already)."""
+    marks: list[tuple[float, str]] = []
+    seen: set[str] = set()
+    for t, f in zip(rec.fault_times, rec.faults):
+        if f not in seen:
+            seen.add(f)
+            marks.append((float(t), f))
+    stopped = rec.meta.get("stopped", "")
+    said = bool(marks) and marks[-1][0] >= float(rec["t_s"][-1]) - 0.05 if len(rec) else True
+    if stopped and stopped not in ("interrupted", "SIGTERM") and not said:
+        marks.append((float(rec["t_s"][-1]), f"stopped: {stopped}"))
+    return marks[:6]
 
 
 def plot_recording(rec: Recording, out: str | Path, *, limits_deg_s: Sequence[float] | None = None,
@@ -211,7 +230,7 @@ def plot_recording(rec: Recording, out: str | Path, *, limits_deg_s: Sequence[fl
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        raise InputError("plotting needs matplotlib: pip install 'gimbalctl[plot]'") from None
+        raise InputError("plotting needs matplotlib: .venv/bin/pip install -e '.[plot]'") from None
     t = rec["t_s"]
     names = rec.joint_names
     fig, axes = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True)
@@ -239,6 +258,13 @@ def plot_recording(rec: Recording, out: str | Path, *, limits_deg_s: Sequence[fl
     axes[2].set_ylabel("joint velocity [deg/s]")
     axes[2].set_xlabel("time since the run began [s]")
     axes[2].legend(ncol=3, fontsize=8)
+    for k, (tf, text) in enumerate(fault_marks(rec)):
+        for ax in axes:
+            ax.axvline(tf, color="crimson", lw=1.2, ls="-", zorder=5)
+        short = text if len(text) <= 70 else text[:67] + "…"
+        axes[1].annotate(f"fault at {tf:.2f} s: {short}", xy=(tf, 1.0), xycoords=("data", "axes fraction"),
+                         xytext=(4, -12 - 11 * k), textcoords="offset points", fontsize=7.5, color="crimson",
+                         ha="left" if tf < t[-1] * 0.6 else "right", va="top")
     fig.suptitle(title or rec.meta.get("trajectory", "gimbalctl recording"), fontsize=11)
     fig.tight_layout()
     out = Path(out)

@@ -122,3 +122,55 @@ def test_not_playable_exits_3_and_bad_input_2(tmp_path, capsys):
         main(["check", LOCK, "--winding", "sideways"])                   # a usage error
     assert e.value.code == 2
     capsys.readouterr()
+
+
+# --------------------------------------------------------------------------- 5: a fault keeps the run's report
+
+def test_fault_keeps_summary_recording_plot_and_says_how_to_clear(tmp_path, capsys, fast_thread_switch):
+    import threading
+    import time
+
+    from gimbalctl.config import load_config
+    from gimbalctl.telemetry import fault_marks, read_recording
+
+    from conftest import CONFIGS
+
+    emulator = pytest.importorskip("gimbalctl_sim.emulator")
+    pytest.importorskip("matplotlib")
+    cfg = load_config(CONFIGS / "yaw-pitch-roll.toml")
+    traj = tmp_path / "t.csv"
+    traj.write_text("# euler: ZYX\nt,yaw_deg,pitch_deg,roll_deg\n0,0,0,0\n1.5,30,20,0\n")
+    rec, png = tmp_path / "f.csv", tmp_path / "f.png"
+    done = threading.Event()
+
+    def inject(emu):        # once torque is on and the run is moving (as tests/test_fault_matrix.py)
+        start = None
+        while not done.is_set():
+            with emu.lock:
+                on = all(int(fw.regs[64]) for fw in emu.world.servos)
+                packets = int(emu.stats["packets"])
+            if start is None and on:
+                start = packets
+            if start is not None and packets >= start + 100:
+                emu.inject("hwerror:id=2:bits=0x20")
+                return
+            time.sleep(0.002)
+
+    with emulator.Emulator(cfg, seed=1) as emu:
+        th = threading.Thread(target=inject, args=(emu,), daemon=True)
+        th.start()
+        bus = f"dxl://{emu.port}?timeout_ms=50"
+        try:
+            rc = main(["play", str(traj), "--bus", bus, "--record", str(rec), "--plot", str(png)])
+        finally:
+            done.set()
+            th.join()
+    out, err = capsys.readouterr()
+    assert rc == 1
+    assert f"play {traj}: fault after" in out and "tracking error RMS" in out
+    assert f"recording: {rec}" in out and f"plot: {png}" in out and png.stat().st_size > 10_000
+    assert err.startswith("gimbalctl: error:") and "overload" in err
+    assert f"to clear it: gimbalctl reboot --joint pitch --bus '{bus}'" in err
+    import shutil; shutil.copy(png, "/tmp/cli16a_fault.png")
+    marks = fault_marks(read_recording(rec))
+    assert marks and "overload" in marks[0][1].lower()

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import shlex
 import sys
 from pathlib import Path
 from typing import Any, Callable
@@ -31,7 +32,7 @@ from .. import api
 from ..api import Interrupted, Move, Session
 from ..bus import open_bus
 from ..config import GimbalConfig
-from ..errors import GimbalError, InputError, UnreachableError
+from ..errors import BusError, GimbalError, InputError, ServoFault, UnreachableError
 from ..kinematics import Gimbal, load_gimbal
 from ..live import (BURST_LINES, DRAIN_BYTES, DRAIN_DATAGRAMS, MAX_LINE, READER_PAUSE_S,  # noqa: F401
                     WARN_CHARS, WARN_FIRST, WARN_INTERVAL_S)
@@ -192,6 +193,41 @@ def _one_move(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[
             return move(g)
     except Interrupted as e:
         return e.move
+    except BusError as e:
+        res = _run_result(e)
+        if res is None:
+            raise
+        # the run up to the fault: its summary, recording and plot, then the error (exit 1)
+        return Move(meta.get("command", "play"), "fault", res.duration, res.cycles, res.overruns,
+                    res.missed_reads, res.rms_error_deg, res.max_error_deg, res.fault, "", None, res,
+                    error=e)
+
+
+def _run_result(e: BaseException) -> Any:
+    """The controller's ``RunResult`` up to the fault ``e`` (or one it was raised from), if any."""
+    seen: BaseException | None = e
+    while seen is not None:
+        res = getattr(seen, "run_result", None)
+        if res is not None:
+            return res
+        seen = seen.__cause__ or seen.__context__
+    return None
+
+
+def _clear_hint(e: BaseException, args: argparse.Namespace, cfg: GimbalConfig, url: str) -> str:
+    """For a latched servo fault: the command that clears it, with this command's --bus/--config."""
+    seen: BaseException | None = e
+    while seen is not None and not isinstance(seen, ServoFault):
+        seen = seen.__cause__ or seen.__context__
+    if seen is None:
+        return ""
+    joint = next((j.name for j in cfg.joints if j.id == seen.servo_id), None)
+    parts = ["gimbalctl", "reboot"] + (["--joint", joint] if joint else [])
+    if args.bus:
+        parts += ["--bus", shlex.quote(args.bus)]
+    if args.config:
+        parts += ["--config", shlex.quote(args.config)]
+    return f"\n  to clear it: {' '.join(parts)}"
 
 
 def _summary(mv: Move, args: argparse.Namespace, cfg: GimbalConfig, what: str) -> int:
@@ -216,6 +252,8 @@ def _summary(mv: Move, args: argparse.Namespace, cfg: GimbalConfig, what: str) -
         except (GimbalError, OSError, ValueError) as e:
             raise GimbalError(f"--plot {args.plot}: the run is done, the plot failed: {e}") from e
         print(f"plot: {out}")
+    if mv.error is not None:
+        raise GimbalError(f"{mv.error}{_clear_hint(mv.error, args, cfg, bus_url(args, cfg))}") from mv.error
     return {"interrupt": 130, "terminated": 143}.get(res.stopped_by, 0)
 
 
