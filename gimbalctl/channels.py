@@ -19,7 +19,7 @@ Time: a message's log time (and every stamp in it) is the wall clock at the run'
 the epoch, plus the cycle's bus-clock time ``t_s``: a sim:// run keeps its sim time line.
 
 The per-cycle encoders are plain ``struct`` code (a few µs a cycle); only the channels, the scene and the log
-messages need the ``foxglove`` package (``pip install 'gimbalctl[view]'``), imported when asked for.
+messages need the ``foxglove`` package (``.venv/bin/pip install -e '.[view]'``), imported when asked for.
 """
 from __future__ import annotations
 
@@ -60,7 +60,7 @@ def require(modules: Sequence[str], what: str) -> list[ModuleType]:
             missing.append(_PACKAGES.get(name, name))
     if missing:
         raise InputError(f"{what} needs {' and '.join(missing)}, which {'is' if len(missing) == 1 else 'are'} "
-                         "not installed: pip install 'gimbalctl[view]'")
+                         "not installed: .venv/bin/pip install -e '.[view]'")
     return out
 
 

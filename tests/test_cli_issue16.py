@@ -174,3 +174,28 @@ def test_fault_keeps_summary_recording_plot_and_says_how_to_clear(tmp_path, caps
     import shutil; shutil.copy(png, "/tmp/cli16a_fault.png")
     marks = fault_marks(read_recording(rec))
     assert marks and "overload" in marks[0][1].lower()
+
+
+# --------------------------------------------------------------------------- 8: install hints, render's check
+
+def test_install_hints_name_this_checkout(monkeypatch, tmp_path, capsys):
+    import builtins
+
+    real = builtins.__import__
+
+    def no_matplotlib(name, *a, **k):
+        if name.startswith("matplotlib"):
+            raise ImportError(name)
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", no_matplotlib)
+    rc, _, err = run(capsys, "play", LOCK, "--plot", str(tmp_path / "p.png"))
+    assert rc == 2 and ".venv/bin/pip install -e '.[plot]'" in err and "gimbalctl[" not in err
+
+
+def test_render_says_what_check_would(tmp_path, capsys):
+    pytest.importorskip("mujoco")
+    fast = tmp_path / "fast.csv"
+    fast.write_text("t,qw,qx,qy,qz\n0,1,0,0,0\n0.3,0,0,0,1\n")
+    rc, _, err = run(capsys, "render", str(fast), "-o", str(tmp_path / "r.png"), "--frames", "1", "--size", "64x48")
+    assert "NOT playable" in err and "gimbalctl check" in err and "velocity" in err

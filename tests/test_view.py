@@ -161,7 +161,7 @@ def test_missing_view_packages_named_before_moving(argv, what, monkeypatch, no_b
     assert main(["home", *argv]) == 2
     err = capsys.readouterr().err
     assert err.startswith("gimbalctl: error:") and what in err
-    assert "foxglove-sdk" in err and "pip install 'gimbalctl[view]'" in err
+    assert "foxglove-sdk" in err and ".venv/bin/pip install -e '.[view]'" in err
     assert not no_bus and not (tmp_path / "run.mcap").exists()
 
 

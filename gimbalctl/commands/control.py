@@ -139,7 +139,7 @@ def _check_plotting(path: str) -> None:
     try:
         from matplotlib.backend_bases import FigureCanvasBase
     except ImportError:
-        raise InputError(f"--plot {path}: plotting needs matplotlib: pip install 'gimbalctl[plot]'") from None
+        raise InputError(f"--plot {path}: plotting needs matplotlib: .venv/bin/pip install -e '.[plot]'") from None
     ext = Path(path).suffix.lower().lstrip(".")
     kinds = FigureCanvasBase.get_supported_filetypes()
     if ext and ext not in kinds:

@@ -29,7 +29,7 @@ import numpy as np
 
 from .options import add_config_option, add_file_options, check_outputs, file_reading
 from ..errors import GimbalError, InputError
-from ..kinematics import load_gimbal
+from ..kinematics import check_path, load_gimbal
 from ..sources import check_rate, sample_and_solve
 
 
@@ -75,6 +75,12 @@ def _plan(args: argparse.Namespace) -> tuple[Any, np.ndarray, np.ndarray]:
     check_outputs({"-o": args.output}, {"the trajectory": args.trajectory, "the config": cfg.source})
     traj = read_trajectory(args.trajectory, **file_reading(args))
     t, J = sample_and_solve(gimbal, traj, check_rate(traj, cfg.bus.rate_hz), args.trajectory, args.winding)
+    rep = check_path(gimbal, t, J)
+    if not rep.ok:      # render shows it anyway (that is what it is for), but says what check would
+        from .kinematics import _violations_text
+        print(f"render: warning: {args.trajectory} is NOT playable as it is on {cfg.name} (play refuses it; "
+              f"gimbalctl check for the report); rendered as solved, the servos fall behind where:\n"
+              + _violations_text(rep), file=sys.stderr)
     return cfg, t - t[0], J
 
 
@@ -148,7 +154,7 @@ def cmd_render(args: argparse.Namespace) -> int:
             import imageio_ffmpeg  # noqa: F401
         except ImportError:
             raise GimbalError("MP4 output needs imageio and imageio-ffmpeg: install the 'video' extra "
-                              "(pip install 'gimbalctl[video]'), or render a .png") from None
+                              "(.venv/bin/pip install -e '.[video]'), or render a .png") from None
     else:
         if args.frames < 1 or args.frames > 100:
             raise InputError(f"--frames {args.frames}: expected 1..100")
@@ -156,7 +162,7 @@ def cmd_render(args: argparse.Namespace) -> int:
             import matplotlib.image  # noqa: F401
         except ImportError:
             raise GimbalError("PNG output needs matplotlib: install the 'plot' extra "
-                              "(pip install 'gimbalctl[plot]')") from None
+                              "(.venv/bin/pip install -e '.[plot]')") from None
     cfg, times, joints = _plan(args)
     if args.at is not None and not (0 <= args.at <= times[-1] + 1e-9):
         raise InputError(f"--at {args.at}: the trajectory lasts {times[-1]:.3f} s")
