@@ -199,3 +199,19 @@ def test_render_says_what_check_would(tmp_path, capsys):
     fast.write_text("t,qw,qx,qy,qz\n0,1,0,0,0\n0.3,0,0,0,1\n")
     rc, _, err = run(capsys, "render", str(fast), "-o", str(tmp_path / "r.png"), "--frames", "1", "--size", "64x48")
     assert "NOT playable" in err and "gimbalctl check" in err and "velocity" in err
+
+
+# --------------------------------------------------------------------------- 6: the pose reached and what then
+
+def test_point_home_print_pose_reached_and_the_stop_action(capsys):
+    rc, out, _ = run(capsys, "point", "--euler", "ZYX:30,20,0", "--degrees")
+    line = out.splitlines()[0]
+    assert rc == 0 and line.startswith("point: end after") and "reached ZYX 29." in line
+    assert "then torque off (joints free: an unbalanced payload sinks; --stop hold keeps it)" in line
+    rc, out, _ = run(capsys, "home", "--stop", "hold")
+    assert rc == 0 and "reached ZYX" in out and "then holding (torque on)" in out
+
+
+def test_park_prints_the_summary_of_every_move(capsys):
+    rc, out, _ = run(capsys, "park")
+    assert rc == 0 and out.startswith("park: end after") and "cycles, 0 overruns" in out and "then torque off" in out

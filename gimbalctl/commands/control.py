@@ -230,7 +230,22 @@ def _clear_hint(e: BaseException, args: argparse.Namespace, cfg: GimbalConfig, u
     return f"\n  to clear it: {' '.join(parts)}"
 
 
-def _summary(mv: Move, args: argparse.Namespace, cfg: GimbalConfig, what: str) -> int:
+_THEN = {"torque_off": "then torque off (joints free: an unbalanced payload sinks; --stop hold keeps it)",
+         "hold": "then holding (torque on)", "park": "then park (and torque off)"}
+
+
+def _reached(mv: Move, args: argparse.Namespace, cfg: GimbalConfig) -> str:
+    """``; reached ZYX a°, b°, c° (joints …); then <the stop action>`` for a move to one pose."""
+    if mv.reached is None:
+        return ""
+    r = mv.reached
+    pose = ", ".join(f"{x:.2f}°" for x in r.euler_deg)
+    joints = ", ".join(f"{n} {x:.2f}°" for n, x in zip(cfg.joint_names, r.joints_deg))
+    stop = args.stop or cfg.stop
+    return f"; reached {r.sequence} {pose} (joints {joints}); {_THEN.get(stop, 'then ' + stop)}"
+
+
+def _summary(mv: Move, args: argparse.Namespace, cfg: GimbalConfig, what: str, then: str = "") -> int:
     """Print what the run did, then the plot (``--plot``); exit code of the run. A plot that fails
     now, after the gimbal moved, is a runtime fault (exit 1), never bad input (exit 2)."""
     res = mv.result
@@ -241,7 +256,7 @@ def _summary(mv: Move, args: argparse.Namespace, cfg: GimbalConfig, what: str) -
            else "no tracking samples")
     missed = f", {res.missed_reads} missed reads" if res.missed_reads else ""
     print(f"{what}: {res.stopped_by} after {res.duration:.2f} s ({res.cycles} cycles, {res.overruns} overruns"
-          f"{missed}, {speed:.1f}× real time); {err}", flush=True)
+          f"{missed}, {speed:.1f}× real time); {err}{then}", flush=True)
     if args.record:
         print(f"recording: {args.record}", flush=True)
     if args.plot:
@@ -292,7 +307,7 @@ def _move_to(args: argparse.Namespace, cfg: GimbalConfig, url: str, what: str,
     controller_options(args)
     api.check_move(duration, max_speed_deg)
     mv = _one_move(args, cfg, url, {"command": what, "bus": url}, move)
-    return _summary(mv, args, cfg, what + mv.note)
+    return _summary(mv, args, cfg, what + mv.note, _reached(mv, args, cfg))
 
 
 def cmd_point(args: argparse.Namespace) -> int:
@@ -336,10 +351,8 @@ def cmd_park(args: argparse.Namespace) -> int:
     _check_outputs(args, cfg, {})
     controller_options(args)
     # the park is the move; the session's stop action then finds torque off already
-    with _connect(args, cfg, url, {"command": "park", "bus": url}, stop="torque_off") as g:
-        mv = g.park()
-    print(f"park: done after {mv.cycles} cycles; torque off")
-    return 0
+    mv = _one_move(args, cfg, url, {"command": "park", "bus": url}, lambda g: g.park(), stop="torque_off")
+    return _summary(mv, args, cfg, "park", "; then torque off (parked)")
 
 
 def cmd_torque(args: argparse.Namespace) -> int:
