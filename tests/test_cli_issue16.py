@@ -215,3 +215,12 @@ def test_point_home_print_pose_reached_and_the_stop_action(capsys):
 def test_park_prints_the_summary_of_every_move(capsys):
     rc, out, _ = run(capsys, "park")
     assert rc == 0 and out.startswith("park: end after") and "cycles, 0 overruns" in out and "then torque off" in out
+
+
+# --------------------------------------------------------------------------- 9: numbers at their precision
+
+def test_check_json_has_no_float_noise(capsys):
+    assert main(["check", LOCK, "--json"]) == 0
+    out = capsys.readouterr().out
+    assert "99999999" not in out and "00000001" not in out
+    assert '"velocity_limit_deg_s": 240.0' in out

@@ -176,9 +176,10 @@ def _with_jumps(gimbal: Gimbal, traj: Any, t: np.ndarray, J: np.ndarray, rep: Re
 
 
 def _finite(x: Any) -> Any:
-    """JSON has no infinity: non-finite numbers become null."""
+    """JSON has no infinity: non-finite numbers become null; the rest keep 12 significant digits
+    (the precision the quantities have: 240.0, not 239.99999999999997, for a limit of 240 °/s)."""
     if isinstance(x, float):
-        return x if math.isfinite(x) else None
+        return float(f"{x:.12g}") if math.isfinite(x) else None
     if isinstance(x, dict):
         return {k: _finite(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
