@@ -21,23 +21,25 @@ from __future__ import annotations
 
 import argparse
 import math
+import shlex
 import sys
 from pathlib import Path
 from typing import Any, Callable
 
-from .options import (add_bus_option, add_config_option, add_file_options, add_moving_options, bus_url,
-                      check_outputs, config_of, controller_options, show_progress, view_options)
+from .options import (NOT_PLAYABLE, add_bus_option, add_config_option, add_file_options, add_moving_options, bus_url,
+                      check_outputs, config_of, controller_options, file_reading, lead_warning, show_progress, view_options)
 from .. import api
 from ..api import Interrupted, Move, Session
 from ..bus import open_bus
 from ..config import GimbalConfig
-from ..errors import GimbalError, InputError
+from ..errors import BusError, GimbalError, InputError, ServoFault, UnreachableError
 from ..kinematics import Gimbal, load_gimbal
 from ..live import (BURST_LINES, DRAIN_BYTES, DRAIN_DATAGRAMS, MAX_LINE, READER_PAUSE_S,  # noqa: F401
                     WARN_CHARS, WARN_FIRST, WARN_INTERVAL_S)
 from ..live import Batch as _Batch, Counts as _Counts, Stream as _Stream, Warnings as _Warnings  # noqa: F401
 from ..live import read_stdin as _reader_stdin, read_udp as _reader_udp  # noqa: F401
 from ..live import udp_address as _udp_address, udp_socket as _udp_socket  # noqa: F401
+from ..targets import degrees_hint
 from ..telemetry import plot_recording, read_recording
 
 
@@ -56,7 +58,7 @@ def register(sub: Any) -> None:
     p.add_argument("--rate-scale", type=float, default=1.0, metavar="X", help="play X times faster (default 1)")
     p.add_argument("--loop", action="store_true", help="play again and again until Ctrl-C")
     p.add_argument("--start-at", type=float, default=0.0, metavar="T", help="start T seconds into the trajectory")
-    p.add_argument("--check-only", action="store_true", help="print the check report and exit (0: playable)")
+    p.add_argument("--check-only", action="store_true", help="print the check report and exit (0: playable, 3: not playable)")
     p.add_argument("--retime", action="store_true", help="slow an infeasible trajectory down where needed")
     p.set_defaults(func=cmd_play)
 
@@ -137,7 +139,7 @@ def _check_plotting(path: str) -> None:
     try:
         from matplotlib.backend_bases import FigureCanvasBase
     except ImportError:
-        raise InputError(f"--plot {path}: plotting needs matplotlib: pip install 'gimbalctl[plot]'") from None
+        raise InputError(f"--plot {path}: plotting needs matplotlib: .venv/bin/pip install -e '.[plot]'") from None
     ext = Path(path).suffix.lower().lstrip(".")
     kinds = FigureCanvasBase.get_supported_filetypes()
     if ext and ext not in kinds:
@@ -171,6 +173,9 @@ def _connect(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[s
     by the caller before), ``--record``/``--plot``, ``--view*`` (checked here, before the bus opens) and
     the stop action (``--stop``, else the config's; ``stop`` overrides both); ``progress`` False: no bar."""
     options = controller_options(args)
+    warning = lead_warning(args, cfg)
+    if warning:
+        _stderr(f"gimbalctl: warning: {warning}")
     view = view_options(args)
     record_options = {k: v for k, v in vars(args).items()
                       if not k.startswith("_") and k != "func" and (v is None or isinstance(v, (str, int, float, bool)))}
@@ -188,9 +193,59 @@ def _one_move(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[
             return move(g)
     except Interrupted as e:
         return e.move
+    except BusError as e:
+        res = _run_result(e)
+        if res is None:
+            raise
+        # the run up to the fault: its summary, recording and plot, then the error (exit 1)
+        return Move(meta.get("command", "play"), "fault", res.duration, res.cycles, res.overruns,
+                    res.missed_reads, res.rms_error_deg, res.max_error_deg, res.fault, "", None, res,
+                    error=e)
 
 
-def _summary(mv: Move, args: argparse.Namespace, cfg: GimbalConfig, what: str) -> int:
+def _run_result(e: BaseException) -> Any:
+    """The controller's ``RunResult`` up to the fault ``e`` (or one it was raised from), if any."""
+    seen: BaseException | None = e
+    while seen is not None:
+        res = getattr(seen, "run_result", None)
+        if res is not None:
+            return res
+        seen = seen.__cause__ or seen.__context__
+    return None
+
+
+def _clear_hint(e: BaseException, args: argparse.Namespace, cfg: GimbalConfig, url: str) -> str:
+    """For a latched servo fault: the command that clears it, with this command's --bus/--config."""
+    seen: BaseException | None = e
+    while seen is not None and not isinstance(seen, ServoFault):
+        seen = seen.__cause__ or seen.__context__
+    if seen is None:
+        return ""
+    joint = next((j.name for j in cfg.joints if j.id == seen.servo_id), None)
+    parts = ["gimbalctl", "reboot"] + (["--joint", joint] if joint else [])
+    if args.bus:
+        parts += ["--bus", shlex.quote(args.bus)]
+    if args.config:
+        parts += ["--config", shlex.quote(args.config)]
+    return f"\n  to clear it: {' '.join(parts)}"
+
+
+_THEN = {"torque_off": "then torque off (joints free: an unbalanced payload sinks; --stop hold keeps it)",
+         "hold": "then holding (torque on)", "park": "then park (and torque off)"}
+
+
+def _reached(mv: Move, args: argparse.Namespace, cfg: GimbalConfig) -> str:
+    """``; reached ZYX a°, b°, c° (joints …); then <the stop action>`` for a move to one pose."""
+    if mv.reached is None:
+        return ""
+    r = mv.reached
+    pose = ", ".join(f"{x:.2f}°" for x in r.euler_deg)
+    joints = ", ".join(f"{n} {x:.2f}°" for n, x in zip(cfg.joint_names, r.joints_deg))
+    stop = args.stop or cfg.stop
+    return f"; reached {r.sequence} {pose} (joints {joints}); {_THEN.get(stop, 'then ' + stop)}"
+
+
+def _summary(mv: Move, args: argparse.Namespace, cfg: GimbalConfig, what: str, then: str = "") -> int:
     """Print what the run did, then the plot (``--plot``); exit code of the run. A plot that fails
     now, after the gimbal moved, is a runtime fault (exit 1), never bad input (exit 2)."""
     res = mv.result
@@ -201,7 +256,7 @@ def _summary(mv: Move, args: argparse.Namespace, cfg: GimbalConfig, what: str) -
            else "no tracking samples")
     missed = f", {res.missed_reads} missed reads" if res.missed_reads else ""
     print(f"{what}: {res.stopped_by} after {res.duration:.2f} s ({res.cycles} cycles, {res.overruns} overruns"
-          f"{missed}, {speed:.1f}× real time); {err}", flush=True)
+          f"{missed}, {speed:.1f}× real time); {err}{then}", flush=True)
     if args.record:
         print(f"recording: {args.record}", flush=True)
     if args.plot:
@@ -212,6 +267,8 @@ def _summary(mv: Move, args: argparse.Namespace, cfg: GimbalConfig, what: str) -
         except (GimbalError, OSError, ValueError) as e:
             raise GimbalError(f"--plot {args.plot}: the run is done, the plot failed: {e}") from e
         print(f"plot: {out}")
+    if mv.error is not None:
+        raise GimbalError(f"{mv.error}{_clear_hint(mv.error, args, cfg, bus_url(args, cfg))}") from mv.error
     return {"interrupt": 130, "terminated": 143}.get(res.stopped_by, 0)
 
 
@@ -225,14 +282,14 @@ def cmd_play(args: argparse.Namespace) -> int:
     rate = args.rate or cfg.bus.rate_hz
     if args.check_only:
         traj = api.read_play(args.trajectory, rate_scale=args.rate_scale, start_at=args.start_at,
-                             euler=args.euler, degrees=args.degrees)
+                             **file_reading(args))
         rep = api.check(gimbal, traj, rate_hz=rate, rate_scale=args.rate_scale, winding=args.winding)
         print(f"{args.trajectory}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
               f"config {cfg.name} ({gimbal.sequence})")
         print(rep.summary())
-        return 0 if rep.ok else 2
+        return 0 if rep.ok else NOT_PLAYABLE
     plan = api.plan_play(gimbal, args.trajectory, rate_hz=rate, rate_scale=args.rate_scale, start_at=args.start_at,
-                         winding=args.winding, retime=args.retime, euler=args.euler, degrees=args.degrees,
+                         winding=args.winding, retime=args.retime, **file_reading(args),
                          config_name=cfg.name, name=str(args.trajectory))
     if plan.note:
         print(plan.note)
@@ -250,7 +307,7 @@ def _move_to(args: argparse.Namespace, cfg: GimbalConfig, url: str, what: str,
     controller_options(args)
     api.check_move(duration, max_speed_deg)
     mv = _one_move(args, cfg, url, {"command": what, "bus": url}, move)
-    return _summary(mv, args, cfg, what + mv.note)
+    return _summary(mv, args, cfg, what + mv.note, _reached(mv, args, cfg))
 
 
 def cmd_point(args: argparse.Namespace) -> int:
@@ -260,10 +317,22 @@ def cmd_point(args: argparse.Namespace) -> int:
     cfg, gimbal, url = _load(args)
     direction = parse_vector(args.look_at) if args.look_at else None
     target = parse_quat(args.quat) if args.quat else parse_euler(args.euler, args.degrees) if args.euler else None
-    return _move_to(args, cfg, url, "point",
-                    lambda g: g.point(target, look_at=direction, duration=args.duration,
-                                      max_speed_deg=args.max_speed),
-                    args.duration, args.max_speed)
+    hint = degrees_hint(args.euler) if args.euler and not args.degrees else None
+    if hint and target is not None:
+        try:
+            gimbal.solve_quat(target)
+            _stderr(f"gimbalctl: warning: {hint}")        # reachable: it moves, but say so
+        except UnreachableError:
+            pass                                          # said in the error below
+    try:
+        return _move_to(args, cfg, url, "point",
+                        lambda g: g.point(target, look_at=direction, duration=args.duration,
+                                          max_speed_deg=args.max_speed),
+                        args.duration, args.max_speed)
+    except UnreachableError as e:
+        if hint:
+            raise UnreachableError(f"{e}; {hint}", joint=e.joint) from None
+        raise
 
 
 def cmd_home(args: argparse.Namespace) -> int:
@@ -282,10 +351,8 @@ def cmd_park(args: argparse.Namespace) -> int:
     _check_outputs(args, cfg, {})
     controller_options(args)
     # the park is the move; the session's stop action then finds torque off already
-    with _connect(args, cfg, url, {"command": "park", "bus": url}, stop="torque_off") as g:
-        mv = g.park()
-    print(f"park: done after {mv.cycles} cycles; torque off")
-    return 0
+    mv = _one_move(args, cfg, url, {"command": "park", "bus": url}, lambda g: g.park(), stop="torque_off")
+    return _summary(mv, args, cfg, "park", "; then torque off (parked)")
 
 
 def cmd_torque(args: argparse.Namespace) -> int:

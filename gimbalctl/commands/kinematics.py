@@ -12,7 +12,7 @@ reported.
 ``check TRAJ`` prints reachability, joint ranges against their limits, the
 peak joint velocity and acceleration against theirs, keyhole passages near
 gimbal lock, and a verdict; it exits 0 only if the trajectory is playable as
-it is (2 otherwise). ``--json`` prints the report as JSON.
+it is, 3 if it is not (2: bad input). ``--json`` prints the report as JSON.
 """
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .options import add_config_option, add_file_options, check_outputs
+from .options import NOT_PLAYABLE, add_config_option, add_file_options, check_outputs, file_reading
 from ..config import GimbalConfig
 from ..errors import InfeasibleError, InputError, UnreachableError
 from ..kinematics import Gimbal, Report, check_path, find_jumps, load_gimbal, retime
@@ -52,7 +52,7 @@ def register(sub: Any) -> None:
         "check", help="is a trajectory playable? reach, limits, joint speeds, keyholes",
         description="Check a trajectory against the gimbal: reachability, joint limits, peak joint "
                     "velocity and acceleration against their limits, keyhole passages near gimbal "
-                    "lock, and a verdict. Exit 0 only if it is playable as it is, else 2.")
+                    "lock, and a verdict. Exit 0 if it is playable as it is, 3 if not, 2 on bad input.")
     _common(c)
     c.add_argument("--json", action="store_true", help="print the report as JSON")
     c.set_defaults(func=cmd_check)
@@ -61,8 +61,8 @@ def register(sub: Any) -> None:
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("trajectory", metavar="TRAJ", help="trajectory file (.csv, .tum/.txt, .json)")
     add_config_option(p)
-    p.add_argument("--rate", type=float, metavar="HZ", default=None,
-                   help="sample rate in Hz (default: the config's bus.rate_hz)")
+    p.add_argument("--control-rate", "--rate", dest="rate", type=float, metavar="HZ", default=None,
+                   help="sample (control) rate in Hz (default: the config's bus.rate_hz)")
     add_file_options(p)
 
 
@@ -72,8 +72,8 @@ def _load(args: argparse.Namespace) -> tuple[GimbalConfig, Gimbal, Any, float]:
     cfg, gimbal = load_gimbal(args.config)
     rate = cfg.bus.rate_hz if args.rate is None else float(args.rate)
     if not (math.isfinite(rate) and 0 < rate <= 100_000):
-        raise InputError(f"--rate: expected a rate in Hz within (0, 100000], got {args.rate!r}")
-    traj = read_trajectory(args.trajectory, euler=args.euler, degrees=args.degrees)
+        raise InputError(f"--control-rate (--rate): expected a rate in Hz within (0, 100000], got {args.rate!r}")
+    traj = read_trajectory(args.trajectory, **file_reading(args))
     check_rate(traj, rate)
     return cfg, gimbal, traj, rate
 
@@ -155,7 +155,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         print(f"{args.trajectory}: {len(t)} samples at {rate:g} Hz, {rep.duration:.3f} s, "
               f"config {cfg.name} ({gimbal.sequence})")
         print(rep.summary())
-    return 0 if rep.ok else 2
+    return 0 if rep.ok else NOT_PLAYABLE
 
 
 def _with_jumps(gimbal: Gimbal, traj: Any, t: np.ndarray, J: np.ndarray, rep: Report,
@@ -176,9 +176,10 @@ def _with_jumps(gimbal: Gimbal, traj: Any, t: np.ndarray, J: np.ndarray, rep: Re
 
 
 def _finite(x: Any) -> Any:
-    """JSON has no infinity: non-finite numbers become null."""
+    """JSON has no infinity: non-finite numbers become null; the rest keep 12 significant digits
+    (the precision the quantities have: 240.0, not 239.99999999999997, for a limit of 240 °/s)."""
     if isinstance(x, float):
-        return x if math.isfinite(x) else None
+        return float(f"{x:.12g}") if math.isfinite(x) else None
     if isinstance(x, dict):
         return {k: _finite(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
