@@ -37,6 +37,7 @@ from .files import MAX_RECORDING_BYTES, decode_utf8, escape_line, iter_lines, re
 
 if TYPE_CHECKING:
     from .config import GimbalConfig
+    from .kinematics import Gimbal
     from .mcap_log import McapRecorder
 
 __all__ = ["Recorder", "read_recording", "Recording", "plot_recording", "open_recorder", "Tee"]
@@ -222,9 +223,77 @@ def fault_marks(rec: Recording) -> list[tuple[float, str]]:
     return marks[:6]
 
 
+def stateless_joints(rec: Recording, gimbal: "Gimbal") -> tuple[np.ndarray, np.ndarray] | None:
+    """``(t_s, joints rad (N, 3))``: what a stateless Euler decomposition (each target on its own, as
+    scipy's ``as_euler``) would command for the recording's targets; None without valid targets."""
+    from . import so3
+
+    tq = np.column_stack([rec[c] for c in ("target_qw", "target_qx", "target_qy", "target_qz")])
+    ok = np.isfinite(tq).all(axis=1) & (np.abs(np.linalg.norm(tq, axis=1) - 1.0) < 1e-3)
+    if not ok.any():
+        return None
+    theta = so3.quat_to_euler(tq[ok], gimbal.sequence)
+    return rec["t_s"][ok], theta * np.asarray(gimbal.directions) + np.asarray(gimbal.zeros)  # joint = s·θ + z
+
+
+def stateless_jump(rec: Recording, gimbal: "Gimbal") -> tuple[float, float, float] | None:
+    """Where the stateless joints first differ from the commanded ones by more than 90° — the jump the
+    continuous decomposition avoided: ``(t_s, difference deg, stateless angle deg)``, or None."""
+    st = stateless_joints(rec, gimbal)
+    if st is None:
+        return None
+    tt, q = st
+    cmd = np.column_stack([np.interp(tt, rec["t_s"], rec[f"cmd_{n}_deg"]) for n in rec.joint_names])
+    d = np.abs(np.degrees(q) - cmd).max(axis=1)
+    if not (d > 90.0).any():
+        return None
+    k = int(np.argmax(d > 90.0))
+    return float(tt[k]), float(d[k]), float(np.degrees(q[k]).max())
+
+
+def _lock_overlay(ax: object, rec: Recording, names: Sequence[str], colors: Sequence[str], gimbal: "Gimbal") -> None:
+    """Shade the gimbal-lock passages of the commanded joints and draw the stateless decomposition."""
+    t = rec["t_s"]
+    cmd = np.radians(np.column_stack([rec[f"cmd_{n}_deg"] for n in names]))
+    near = np.degrees(gimbal.singularity_distance(cmd)) < LOCK_BAND_DEG
+    for a, b in _runs(near):
+        ax.axvspan(t[a], t[b], color="gold", alpha=0.35, zorder=0)   # type: ignore[attr-defined]
+        ax.annotate(f"gimbal lock ±{LOCK_BAND_DEG:g}° (axes 1 and 3 align)", xy=(t[a], 1.0),  # type: ignore[attr-defined]
+                    xycoords=("data", "axes fraction"), xytext=(2, -10), textcoords="offset points",
+                    fontsize=7.5, color="darkgoldenrod")
+    st = stateless_joints(rec, gimbal)
+    if st is None:
+        return
+    tt, q = st
+    for i, c in enumerate(colors):
+        ax.plot(tt, np.degrees(q[:, i]), color=c, lw=0.7, alpha=0.5)   # type: ignore[attr-defined]
+    ax.plot([], [], color="0.5", lw=0.7, label="thin: stateless Euler (scipy's as_euler)")  # type: ignore[attr-defined]
+    jump = stateless_jump(rec, gimbal)
+    if jump is not None:
+        tk, dk, top = jump
+        ax.annotate(f"stateless: a {dk:.0f}° jump at {tk:.2f} s\n(gimbalctl's joints stay continuous)",  # type: ignore[attr-defined]
+                    xy=(tk, top), xytext=(0.52, 0.66), textcoords="axes fraction",
+                    fontsize=7.5, color="0.25", arrowprops={"arrowstyle": "->", "color": "0.4", "lw": 0.8})
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(start, end) index pairs of the True runs of ``mask`` (end inclusive)."""
+    m = np.concatenate(([False], mask, [False])).astype(np.int8)
+    d = np.diff(m)
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1))
+
+
+LOCK_BAND_DEG = 5.0     # the plot shades where the commanded joints are this close to gimbal lock
+
+
 def plot_recording(rec: Recording, out: str | Path, *, limits_deg_s: Sequence[float] | None = None,
-                   title: str | None = None) -> Path:
-    """Commanded vs measured joints, orientation error, joint velocities vs limits → PNG (headless)."""
+                   title: str | None = None, gimbal: "Gimbal | None" = None) -> Path:
+    """Commanded vs measured joints, orientation error, joint velocities vs limits → PNG (headless).
+
+    With ``gimbal`` (the recording's), the joint panel also shades the passages within
+    :data:`LOCK_BAND_DEG` of gimbal lock and shows, thin and grey, what a stateless Euler decomposition
+    of the same targets would have commanded (``so3.quat_to_euler``, the numbers scipy's ``as_euler``
+    gives): the jump at the lock that the continuous decomposition avoids."""
     try:
         import matplotlib
         matplotlib.use("Agg")
@@ -233,31 +302,47 @@ def plot_recording(rec: Recording, out: str | Path, *, limits_deg_s: Sequence[fl
         raise InputError("plotting needs matplotlib: .venv/bin/pip install -e '.[plot]'") from None
     t = rec["t_s"]
     names = rec.joint_names
-    fig, axes = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
     colors = ["tab:blue", "tab:orange", "tab:green"]
     for n, c in zip(names, colors):
         axes[0].plot(t, rec[f"cmd_{n}_deg"], color=c, lw=1.2, ls="--", label=f"{n} commanded")
         axes[0].plot(t, rec[f"meas_{n}_deg"], color=c, lw=1.0, label=f"{n} measured")
+    if gimbal is not None and len(t) and len(names) == 3:
+        _lock_overlay(axes[0], rec, names, colors, gimbal)
     axes[0].set_ylabel("joint angle [deg]")
-    axes[0].legend(ncol=3, fontsize=8, loc="best")
+    axes[0].legend(ncol=2, fontsize=7, loc="lower left", framealpha=0.9)
     axes[1].plot(t, rec["err_deg"], color="tab:red", lw=1.0)
     e = rec["err_deg"]
     if "traj_t_s" in rec.columns and np.isfinite(rec["traj_t_s"]).any():
         e = e[np.isfinite(rec["traj_t_s"])]     # the trajectory part, as play's summary counts it
         span = rec["t_s"][np.isfinite(rec["traj_t_s"])]
-        axes[1].axvspan(span.min(), span.max(), color="0.93", zorder=0, label="trajectory")
+        axes[1].axvspan(span.min(), span.max(), color="0.93", zorder=0)
+        axes[1].annotate("trajectory part (grey)", xy=(span.min(), 1.0), xycoords=("data", "axes fraction"),
+                         xytext=(3, -10), textcoords="offset points", fontsize=7.5, color="0.4")
     rms = float(np.sqrt(np.mean(e ** 2))) if len(e) else float("nan")
     axes[1].set_ylabel("orientation error [deg]")
     axes[1].set_title(f"tracking error over the trajectory: RMS {rms:.2f}°, max {np.max(e, initial=0):.2f}°",
                       fontsize=9)
+    vmax_data = 0.0
     for i, (n, c) in enumerate(zip(names, colors)):
-        axes[2].plot(t, rec[f"vel_{n}_deg_s"], color=c, lw=1.0, label=n)
-        if limits_deg_s is not None:
-            axes[2].axhline(limits_deg_s[i], color=c, lw=0.8, ls=":")
-            axes[2].axhline(-limits_deg_s[i], color=c, lw=0.8, ls=":")
+        v = rec[f"vel_{n}_deg_s"]
+        axes[2].plot(t, v, color=c, lw=1.0, label=n)
+        vmax_data = max(vmax_data, float(np.nanmax(np.abs(v), initial=0.0)))
+    top = max(1.25 * vmax_data, 1.0)              # scaled to the data, not to the limits
+    axes[2].set_ylim(-top, top)
+    if limits_deg_s is not None:
+        for i, (lim, c) in enumerate(zip(limits_deg_s, colors)):
+            if lim <= top:
+                for sgn in (1, -1):
+                    axes[2].axhline(sgn * lim, color=c, lw=0.8, ls=":")
+                axes[2].annotate(f"{names[i]} limit ±{lim:g}°/s", xy=(1.0, lim), xycoords=("axes fraction", "data"),
+                                 xytext=(-3, 2), textcoords="offset points", ha="right", fontsize=7, color=c)
+        off = [f"{n} ±{lim:g}" for n, lim in zip(names, limits_deg_s) if lim > top]
+        if off:
+            axes[2].set_title(f"velocity limits (off this scale): {', '.join(off)} °/s", fontsize=8)
     axes[2].set_ylabel("joint velocity [deg/s]")
     axes[2].set_xlabel("time since the run began [s]")
-    axes[2].legend(ncol=3, fontsize=8)
+    axes[2].legend(ncol=3, fontsize=8, loc="lower left")
     for k, (tf, text) in enumerate(fault_marks(rec)):
         for ax in axes:
             ax.axvline(tf, color="crimson", lw=1.2, ls="-", zorder=5)

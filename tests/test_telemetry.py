@@ -62,3 +62,31 @@ def test_not_a_recording(tmp_path):
     p.write_text("t,qw,qx,qy,qz\n0,1,0,0,0\n")
     with pytest.raises(TrajectoryError, match="not a gimbalctl recording"):
         read_recording(p)
+
+
+def test_demo_plot_finds_the_stateless_jump_and_the_lock_band(tmp_path):
+    """The demo's point, as data: on lock-pass the stateless Euler decomposition (scipy's as_euler numbers)
+    jumps by ~180° at the lock (t ≈ 4 s of trajectory), while the recorded commands stay continuous; the
+    plot shades the lock passage and still renders."""
+    import math
+
+    import numpy as np
+
+    from gimbalctl.cli import main
+    from gimbalctl.kinematics import load_gimbal
+    from gimbalctl.telemetry import plot_recording, read_recording, stateless_jump
+
+    from conftest import TRAJECTORIES
+
+    rec_path = tmp_path / "d.csv"
+    assert main(["play", str(TRAJECTORIES / "lock-pass.csv"), "--record", str(rec_path)]) == 0
+    rec = read_recording(rec_path)
+    _, gimbal = load_gimbal(None)
+    t, jump, _ = stateless_jump(rec, gimbal)
+    assert 150 < jump <= 360 and 3.5 < t < 5.0
+    cmd = np.column_stack([rec[f"cmd_{n}_deg"] for n in rec.joint_names])
+    assert np.abs(np.diff(cmd, axis=0)).max() < 2.0                    # the commanded joints never jump
+    near = np.degrees(gimbal.singularity_distance(np.radians(cmd))) < 5.0
+    assert near.any()                                                    # a lock passage to shade
+    out = plot_recording(rec, tmp_path / "d.png", limits_deg_s=[240.0] * 3, gimbal=gimbal)
+    assert out.read_bytes()[:4] == b"\x89PNG"

@@ -263,7 +263,7 @@ def _summary(mv: Move, args: argparse.Namespace, cfg: GimbalConfig, what: str, t
         try:
             out = plot_recording(read_recording(args.record), args.plot,
                                  limits_deg_s=[math.degrees(j.max_velocity) for j in cfg.joints],
-                                 title=what)
+                                 title=what, gimbal=Gimbal.from_config(cfg))
         except (GimbalError, OSError, ValueError) as e:
             raise GimbalError(f"--plot {args.plot}: the run is done, the plot failed: {e}") from e
         print(f"plot: {out}")
@@ -422,9 +422,11 @@ def cmd_plot(args: argparse.Namespace) -> int:
     check_outputs({"--output": args.output}, {"the recording": args.recording,
                                               "the config": cfg.source if cfg else None})
     rec = read_recording(args.recording)
-    limits = None
+    limits = gimbal = None
     if cfg is not None:
         limits = [math.degrees(j.max_velocity) for j in cfg.joints]
-    out = plot_recording(rec, args.output, limits_deg_s=limits, title=str(args.recording))
+        if list(cfg.joint_names) == rec.joint_names:
+            gimbal = Gimbal.from_config(cfg)        # the lock band and the stateless overlay
+    out = plot_recording(rec, args.output, limits_deg_s=limits, title=str(args.recording), gimbal=gimbal)
     print(f"plot: {out}")
     return 0
