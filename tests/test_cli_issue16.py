@@ -224,3 +224,13 @@ def test_check_json_has_no_float_noise(capsys):
     out = capsys.readouterr().out
     assert "99999999" not in out and "00000001" not in out
     assert '"velocity_limit_deg_s": 240.0' in out
+
+
+def test_check_unreachable_at_the_first_sample_prints_no_zero_ranges(tmp_path, capsys):
+    """An unreachable first sample used to print all-zero joint ranges, as if the path went nowhere."""
+    f = tmp_path / "u.csv"
+    f.write_text("# euler: ZYX\nt,yaw_deg,pitch_deg,roll_deg\n0,0,0,232\n2,0,0,0\n")
+    assert main(["check", str(f)]) == 3
+    out = capsys.readouterr().out
+    assert "joint ranges: none" in out and "0.00 ..     0.00 deg" not in out
+    assert "-128.00°" in out and "232" not in out.split("unreachable:")[1].split("\n")[0]   # one angle, wrapped

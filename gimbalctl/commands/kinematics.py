@@ -142,7 +142,8 @@ def cmd_check(args: argparse.Namespace) -> int:
         n = err.index or 0
         rep = check_path(gimbal, t[:n], gimbal.solve_path_quat(quats[:n])) if n >= 1 else \
             check_path(gimbal, t[:0], np.zeros((0, 3)))
-        rep = Report(float(t[-1] - t[0]), len(t), rep.peaks, rep.violations, rep.keyholes,
+        # no reachable sample: no joint ranges to report (not the all-zero ranges of an empty path)
+        rep = Report(float(t[-1] - t[0]), len(t), rep.peaks if n >= 1 else (), rep.violations, rep.keyholes,
                      unreachable=str(err), unreachable_time=err.time, unreachable_joint=err.joint,
                      jumps=rep.jumps)
     else:

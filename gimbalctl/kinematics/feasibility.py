@@ -179,6 +179,8 @@ class Report:
         lines = []
         if self.unreachable:
             lines.append(f"unreachable: {self.unreachable}")
+            if not self.peaks:
+                lines.append("joint ranges: none — the first sample is already out of reach")
         for p in self.peaks:
             lines.append(
                 f"{p.joint:>8}: {d(p.min_angle):8.2f} .. {d(p.max_angle):8.2f} deg "
