@@ -216,6 +216,9 @@ def test_render_png_frame_and_sheet(tmp_path, capsys):
     tiles = [s[:120, :160], s[:120, 164:], s[124:, :160], s[124:, 164:]]
     assert np.abs(tiles[0] - tiles[1]).max() > 0.1                  # the gimbal moved between frames
     assert "frame" in capsys.readouterr().out
+    for tile in tiles:                          # each frame's time label: white text on a dark box
+        corner = tile[4:20, 4:70, :3]
+        assert corner.max() > 0.9 and corner.min() < 0.25
 
 
 def test_render_refuses_clearly(tmp_path, capsys, monkeypatch):

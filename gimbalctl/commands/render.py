@@ -206,29 +206,50 @@ def _write_mp4(out: Path, player: _Player, renderer: Any, camera: Any, fps: floa
 
 
 def _write_png(out: Path, player: _Player, renderer: Any, camera: Any, frames: int, at: float | None) -> int:
-    from matplotlib import image as mpimg
+    """One frame, or a contact sheet of ``frames`` frames; each labelled with its trajectory time."""
     if at is not None or frames == 1:
-        player.run_to(player.duration if at is None else at)
-        sheet = _frame(player, renderer, camera)
-        frames = 1
+        t1 = player.duration if at is None else at
+        player.run_to(t1)
+        shots, times = [_frame(player, renderer, camera).copy()], [t1]
     else:
-        shots = []
+        shots, times = [], []
         for k in range(frames):
-            player.run_to(player.duration * k / (frames - 1))
+            tk = player.duration * k / (frames - 1)
+            player.run_to(tk)
             shots.append(_frame(player, renderer, camera).copy())
-        cols = math.ceil(math.sqrt(frames))
-        rows = math.ceil(frames / cols)
-        h, w, _ = shots[0].shape
-        gap = 4
-        sheet = np.full((rows * h + (rows - 1) * gap, cols * w + (cols - 1) * gap, 3), 255, np.uint8)
-        for k, img in enumerate(shots):
-            r, c = divmod(k, cols)
-            sheet[r * (h + gap):r * (h + gap) + h, c * (w + gap):c * (w + gap) + w] = img
+            times.append(tk)
+    cols = math.ceil(math.sqrt(len(shots)))
+    rows = math.ceil(len(shots) / cols)
+    h, w, _ = shots[0].shape
+    gap = 4 if len(shots) > 1 else 0
+    sheet = np.full((rows * h + (rows - 1) * gap, cols * w + (cols - 1) * gap, 3), 255, np.uint8)
+    corners = []
+    for k, img in enumerate(shots):
+        r, c = divmod(k, cols)
+        sheet[r * (h + gap):r * (h + gap) + h, c * (w + gap):c * (w + gap) + w] = img
+        corners.append((c * (w + gap), r * (h + gap)))
+    _save_labelled(out, sheet, [(x + 6, y + 6, f"t = {tk:.2f} s") for (x, y), tk in zip(corners, times)])
+    return len(shots)
+
+
+def _save_labelled(out: Path, image: np.ndarray, labels: list[tuple[int, int, str]]) -> None:
+    """``image`` (H, W, 3 uint8) as a PNG of the same size with text ``labels`` (x, y from top left, px)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    hpx, wpx = image.shape[:2]
+    fig = Figure(figsize=(wpx / 100, hpx / 100), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((0, 0, 1, 1))
+    ax.imshow(image, interpolation="nearest")
+    ax.set_axis_off()
+    for x, y, text in labels:
+        ax.text(x, y, text, color="white", fontsize=9, va="top", ha="left", family="monospace",
+                bbox={"facecolor": "black", "alpha": 0.55, "pad": 2, "edgecolor": "none"})
     try:
-        mpimg.imsave(str(out), sheet)
+        fig.savefig(str(out), dpi=100)
     except OSError as e:
         raise InputError(f"{out}: cannot write: {e.strerror or e}") from None
-    return frames
 
 
 def _run_viewer(args: argparse.Namespace) -> int:
