@@ -7,7 +7,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test bench clean venv
+.PHONY: demo test soak bench clean venv
 
 venv: $(STAMP)
 
@@ -24,6 +24,13 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q -p no:cacheprovider
+
+# not in CI: the goal-limit property (tests/test_limits_props.py) over many more random trajectories
+# (SOAK_EXAMPLES of them, longer segments too); several minutes on 2 cores
+SOAK_EXAMPLES ?= 1500
+soak: $(STAMP)
+	GIMBALCTL_LIMIT_EXAMPLES=$(SOAK_EXAMPLES) $(PY) -m pytest -q -p no:cacheprovider \
+		tests/test_limits_props.py --hypothesis-show-statistics
 
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

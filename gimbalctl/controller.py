@@ -7,12 +7,22 @@ never imports the simulator.
 
 A *source* is anything with ``duration`` (s; ``math.inf`` for a live stream)
 and ``target(t) -> (w, x, y, z)`` giving the orientation to hold at source
-time ``t``; a live source may also implement ``joint_target(previous)`` (see
-:class:`JointFollower`).
+time ``t``; optionally ``q0``, the joint state its decomposition starts from
+(absent or None: the rest state, as the feasibility check assumes); a live
+source may also implement ``joint_target(previous)`` (see :class:`JointFollower`).
+
+What a playback writes — the run-up that joins the trajectory at its velocity,
+one goal per cycle on a fixed grid of source time including the end sample, the
+lead, the settle — is defined once in :mod:`gimbalctl.playback`:
+:func:`gimbalctl.sources.check_playback` judges exactly that sequence before
+anything moves, so within the limits on the check means within them here.
 
 Safety, on every exit path (the end, Ctrl-C/SIGTERM, an exception, a lost bus):
 * every goal is clamped to the joint limits before it is written (and the bus
-  refuses anything outside them);
+  refuses anything outside them); its velocity and acceleration are bounded by
+  what was checked (:mod:`gimbalctl.playback`), and the moves the controller
+  makes itself (start, run-up, braking, parking) stay within the limits by
+  construction;
 * on a normal end or an interrupt the joints decelerate within their
   acceleration limits, then the configured stop action runs (``torque_off``,
   ``hold`` or ``park``); on a bus or servo fault torque goes off at once,
@@ -23,7 +33,9 @@ Tracking: a P-only X-series servo against its back-EMF line behaves like a
 first-order lag with time constant ``T = b/kp = 885·128·2π / (P·4096·ω0)``
 (45 ms for an XM430 at P = 800). With ``lead="auto"`` the goal is
 ``q(τ) + (T + dt/2)·q̇(τ)``: the lag's inverse plus half a control period for
-the zero-order hold; ``q̇`` is a central difference of the decomposed path.
+the zero-order hold; ``q̇`` is a central difference of the decomposed path. The
+lead is part of the goal the feasibility check judges (velocity and
+acceleration of the goal, lead included).
 """
 from __future__ import annotations
 
@@ -35,15 +47,16 @@ from dataclasses import dataclass, field
 from typing import Callable, Protocol, Sequence
 
 from .bus import Clock, ServoBus, ServoState
-from .config import GimbalConfig, SERVO_MODELS
-from .errors import (BusError, BusTimeoutError, GimbalError, PoseLimitError, ProtocolError, ServoFault,
-                     decode_hardware_error)
+from .config import GimbalConfig
+from .errors import (BusError, BusTimeoutError, GimbalError, LimitError, PoseLimitError, ProtocolError,
+                     ServoFault, decode_hardware_error)
+from .playback import Goals, Limits, Playback, lead_time, servo_lag_time
 from .signals import Terminated, interrupt_on
 from .so3 import _kernels as _k
 from .telemetry import Recorder
 
 __all__ = ["Controller", "RunResult", "Source", "JointMove", "min_jerk_duration", "servo_lag_time",
-           "quat_angle_scalar", "JointFollower", "ControllerOptions"]
+           "quat_angle_scalar", "JointFollower", "ControllerOptions", "playback_for"]
 
 Quat = tuple[float, float, float, float]
 Joints = tuple[float, float, float]
@@ -64,13 +77,6 @@ def quat_angle_scalar(a: Quat, b: Quat) -> float:
     """Angle (rad) between two unit quaternions, sign-agnostic, accurate for small angles."""
     aw, ax, ay, az = a
     return _k.quat_angle(*_k.hamilton((aw, -ax, -ay, -az), b))   # angle of conj(a) ⊗ b
-
-
-def servo_lag_time(servo: str, p_gain: int | None = None) -> float:
-    """First-order lag (s) of a P-only X-series position loop against its back-EMF line."""
-    m = SERVO_MODELS[servo]
-    p = p_gain if p_gain is not None else m.position_p_gain
-    return 885.0 * 128.0 * 2.0 * math.pi / (p * 4096.0 * m.no_load_speed)
 
 
 def min_jerk_duration(delta: Sequence[float], vmax: Sequence[float], amax: Sequence[float],
@@ -167,6 +173,16 @@ class ControllerOptions:
     progress: Callable[[float, float, float], None] | None = None   # (t, fraction, err_deg)
 
 
+def playback_for(config: GimbalConfig, options: ControllerOptions | None = None, start_at: float = 0.0
+                 ) -> Playback:
+    """How a :class:`Controller` on ``config`` with ``options`` plays a source from ``start_at``: what
+    :func:`gimbalctl.sources.check_playback` must judge to judge that playback."""
+    opt = options or ControllerOptions()
+    rate = float(opt.rate_hz or config.bus.rate_hz)
+    return Playback(rate=rate, lead=lead_time(opt.lead, config, 1.0 / rate), scale=opt.rate_scale,
+                    start_at=float(start_at), settle=opt.settle_s > 0, start_scale=opt.start_speed_scale)
+
+
 # --------------------------------------------------------------------------- the loop
 
 class Controller:
@@ -183,12 +199,8 @@ class Controller:
         self.dt = 1.0 / self.rate
         self.clock = bus.clock
         self.stop_action = self.opt.stop or self.config.stop
-        if self.opt.lead == "auto":
-            self.lead = max(servo_lag_time(j.servo) for j in self.config.joints) + 0.5 * self.dt
-        elif self.opt.lead == "off":
-            self.lead = 0.0
-        else:
-            self.lead = float(self.opt.lead)
+        self.lead = lead_time(self.opt.lead, self.config, self.dt)
+        self.limits = Limits.of(self.config)
         self.lo = tuple(j.min for j in self.config.joints)
         self.hi = tuple(j.max for j in self.config.joints)
         self.q_cmd: list[float] = [0.0, 0.0, 0.0]
@@ -336,22 +348,43 @@ class Controller:
             self.bus.keep_torque_on_close = True
 
     # ----------------------------------------------------------- the main entries
+    def playback(self, start_at: float = 0.0) -> Playback:
+        """How this controller plays a source from ``start_at`` (see :func:`playback_for`)."""
+        return playback_for(self.config, self.opt, start_at)
+
     def run(self, source: Source, *, start_at: float = 0.0, loop: bool = False) -> RunResult:
-        """Play ``source`` from ``start_at`` (s): smooth start, the loop, a safe stop. Never leaves torque on
-        after a fault; returns a :class:`RunResult` (``stopped_by`` says how it ended)."""
+        """Play ``source`` from ``start_at`` (s): smooth start and run-up, the loop, a safe stop. Never leaves
+        torque on after a fault; returns a :class:`RunResult` (``stopped_by`` says how it ended). The goals
+        are those of :mod:`gimbalctl.playback` (what ``check_playback`` judges); a start that cannot be
+        joined within the limits raises :class:`LimitError` before anything moves."""
+        pb = self.playback(start_at)
 
         def body(res: RunResult, t_begin: float) -> None:
-            q0 = self.start()
-            first = self.gimbal.solve_quat(source.target(start_at), q0)
-            self.move_joints(first, res)
+            self.start()
+            goals = self._approach(source, pb, res)
             res.start_move_s = self.clock.now() - t_begin
-            self._play(source, start_at, res)
-            while loop:     # back to the start smoothly, then again (until Ctrl-C)
-                self.move_joints(self.gimbal.solve_quat(source.target(start_at), tuple(self.q_cmd)), res)
-                self._play(source, start_at, res)
-            self._settle(source, res)
+            self._play(goals, res)
+            while loop:     # hold the end, back to the start smoothly, then again (until Ctrl-C)
+                self._settle(source, goals, res)
+                goals = self._approach(source, pb, res)
+                self._play(goals, res)
+            self._settle(source, goals, res)
 
         return self.guarded(body)
+
+    def _approach(self, source: Source, pb: Playback, res: RunResult) -> Goals:
+        """The start of a playback: a smooth joint move from the present command to the run-up's first
+        point, then the run-up, which arrives at the first goal at the trajectory's velocity."""
+        goals = Goals(source, pb, self.gimbal.solve_quat, self.limits)
+        path, problem = goals.runup()
+        if problem is not None:
+            raise LimitError(problem)
+        self.move_joints(path[0], res)
+        deadline = self.clock.now() + self.dt
+        for q in path[1:]:
+            self._cycle(None, q, None, deadline, res, track=False)
+            deadline = self._pace(deadline)
+        return goals
 
     def run_joints(self, q1: Sequence[float], *, speed_scale: float = 0.5) -> RunResult:
         """A smooth joint-space move to ``q1`` (rad) from the present pose, then the stop action."""
@@ -405,49 +438,35 @@ class Controller:
                 res.max_error_deg = math.degrees(max(res.errors))
         return res
 
-    def _play(self, source: Source, start_at: float, res: RunResult) -> None:
-        """The trajectory part. Per cycle: one target, one look-ahead solve, write, read, record.
-
-        The lead needs the joint velocity along the decomposed path. Each cycle solves the
-        look-ahead sample at ``τ + h`` (h = half a cycle of source time) nearest the previous
-        look-ahead solution; the velocity is the difference of the two, which is centred on
-        ``τ``, and the goal is ``q(τ + h) + (lead − h)·q̇``: the lag's inverse, one solve a cycle.
-        """
-        dur = source.duration
-        scale = self.opt.rate_scale
+    def _play(self, goals: Goals, res: RunResult) -> None:
+        """The trajectory part: cycle k writes :meth:`Goals.at` (k) — the grid sample τ_k of source time,
+        one look-ahead solve, the lead — and reads, records. The end sample (τ = duration) is always
+        written. When the bus clock runs past a deadline (an overrun on a wall clock), the next cycle
+        plays the grid sample of its time: grid samples are skipped, never invented."""
+        dur = goals.duration
+        last = goals.last
         t0 = self.clock.now()
         deadline = t0 + self.dt
-        lead = self.lead * scale             # servo lag is real time; source time runs `scale`× faster
-        h = 0.5 * self.dt * scale
-        solve, target = self.gimbal.solve_quat, source.target
-        tb = min(start_at + h, dur) if lead > 0 else start_at
-        qb = solve(target(tb), tuple(self.q_cmd))
         progress = self.opt.progress
+        k = 0
         while True:
-            tau = start_at + (self.clock.now() - t0) * scale
-            if tau > dur:
-                break
-            tgt = target(tau)
-            if lead > 0:
-                ta, qa = tb, qb
-                tb = min(tau + h, dur)
-                qb = solve(target(tb), qa)
-                k = (lead - (tb - tau)) / (tb - ta) if tb > ta else 0.0
-                g = [qb[i] + k * (qb[i] - qa[i]) for i in range(3)]
-            else:
-                qb = solve(tgt, qb)
-                g = list(qb)
+            tau, g, tgt = goals.at(k)
             self._cycle(tau, g, tgt, deadline, res, track=True)
             if progress is not None and res.errors:
                 progress(tau, tau / dur if dur and math.isfinite(dur) else 0.0, math.degrees(res.errors[-1]))
             deadline = self._pace(deadline)
+            if k == last:
+                break
+            k = max(k + 1, int((self.clock.now() - t0) * self.rate + 0.5))
+            if last is not None and k > last:
+                k = last
 
-    def _settle(self, source: Source, res: RunResult) -> None:
-        """Hold the final target briefly so the servos arrive (its error counts as tracking)."""
-        if self.opt.settle_s <= 0 or not math.isfinite(source.duration):
+    def _settle(self, source: Source, goals: Goals, res: RunResult) -> None:
+        """Hold the path's end (without lead) briefly so the servos arrive."""
+        if self.opt.settle_s <= 0 or not math.isfinite(source.duration) or goals.end is None:
             return
         tgt = source.target(source.duration)
-        q = self.gimbal.solve_quat(tgt, tuple(self.q_cmd))
+        q = goals.end
         t0 = self.clock.now()
         deadline = t0 + self.dt
         while self.clock.now() - t0 < self.opt.settle_s:

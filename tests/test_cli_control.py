@@ -54,8 +54,8 @@ def test_play_refuses_infeasible_then_retimes(tmp_path, capsys):
     cmd = np.column_stack([r[f"cmd_{n}_deg"] for n in CFG.joint_names])
     v = np.abs(np.diff(cmd, axis=0)) * CFG.bus.rate_hz
     vmax = np.degrees([j.max_velocity for j in CFG.joints])
-    # the lead adds the servo-lag term, so allow the lead's share above the limit
-    assert (v <= vmax * 1.25).all()
+    # the lead is part of what the retiming bounds (issue 19): within the limit, to the recording's rounding
+    assert (v <= vmax + 2e-5 * CFG.bus.rate_hz).all()
 
 
 def test_play_rate_scale_loop_start_at_are_validated(capsys):
@@ -134,7 +134,8 @@ def test_joint_found_outside_its_limits_is_a_runtime_fault(tmp_path, capsys):
 
 def test_plot_command(tmp_path, capsys):
     rec = tmp_path / "r.csv"
-    assert main(["play", str(TRAJECTORIES / "lock-pass.csv"), "--record", str(rec), "--rate-scale", "4"]) == 0
+    # (at 4× the goals, lead included, would need 127 % of the acceleration limit: refused since issue 19)
+    assert main(["play", str(TRAJECTORIES / "lock-pass.csv"), "--record", str(rec), "--rate-scale", "3"]) == 0
     assert main(["plot", str(rec), "-o", str(tmp_path / "p.png"), "--config", "yaw-pitch-roll"]) == 0
     assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
 

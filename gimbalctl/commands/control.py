@@ -22,7 +22,7 @@ from .options import (add_bus_option, add_config_option, add_file_options, add_m
                       config_of, controller_options, show_progress)
 from ..bus import open_bus
 from ..config import GimbalConfig
-from ..controller import Controller, ControllerOptions, LiveTarget, RunResult, track
+from ..controller import Controller, ControllerOptions, LiveTarget, RunResult, playback_for, track
 from ..errors import InfeasibleError, InputError, UnreachableError
 from ..kinematics import Gimbal, load_gimbal
 from ..sources import SplineSource, check_playback, point_source, retimed_source
@@ -176,7 +176,10 @@ def cmd_play(args: argparse.Namespace) -> int:
         raise InputError(f"--start-at: expected 0 to {traj.duration:.3f} s (the trajectory's duration), "
                          f"got {args.start_at}")
     rate = args.rate or cfg.bus.rate_hz
-    rep = check_playback(gimbal, traj, rate, args.rate_scale, args.trajectory, args.winding)
+    options.rate_scale = args.rate_scale
+    # judged: exactly the goals the controller will write (run-up from --start-at, lead, end, settle)
+    pb = playback_for(cfg, options, args.start_at)
+    rep = check_playback(gimbal, traj, pb, args.trajectory, args.winding)
     spline = traj.spline(boundary="rest", winding=args.winding)
     if args.check_only:
         print(f"{args.trajectory}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
@@ -189,7 +192,7 @@ def cmd_play(args: argparse.Namespace) -> int:
     elif args.retime:
         # retime in playback time (trajectory time / rate-scale); the source then runs at scale 1
         s = args.rate_scale
-        source, r = retimed_source(gimbal, spline, traj.start, traj.duration, rate, scale=s)
+        source, r = retimed_source(gimbal, spline, traj.start, traj.duration, rate, scale=s, playback=pb)
         print(f"{args.trajectory}: retimed from {r.original_duration:.3f} s to {r.duration:.3f} s "
               f"(+{r.time_added:.3f} s)")
         args.start_at = float(np.interp(args.start_at / s, r.tau, r.times))
@@ -227,7 +230,7 @@ def _move_to(args: argparse.Namespace, cfg: GimbalConfig, gimbal: Gimbal, url: s
         if direction is not None:
             target = look_at(direction, gimbal.fk_quat_scalar(q))
         assert target is not None
-        source, note = point_source(gimbal, q, target, rate, duration, max_speed_deg)
+        source, note = point_source(gimbal, q, target, rate, duration, max_speed_deg, playback=ctl.playback())
         res = ctl.run_joints(gimbal.solve_quat(target, q)) if source is None else ctl.run(source)
     return _summary(res, args, cfg, what + note)
 

@@ -12,12 +12,14 @@ reported.
 ``check TRAJ`` prints reachability, joint ranges against their limits, the
 peak joint velocity and acceleration against theirs, keyhole passages near
 gimbal lock, and a verdict; it exits 0 only if the trajectory is playable as
-it is (2 otherwise). ``--json`` prints the report as JSON.
+it is (2 otherwise). It judges what ``play`` would write with its defaults
+(the goals at the control rate, lead, end sample and settle included:
+:func:`gimbalctl.sources.check_playback`), so the two cannot disagree.
+``--json`` prints the report as JSON.
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import sys
@@ -28,8 +30,8 @@ import numpy as np
 from .options import add_config_option, add_file_options
 from ..config import GimbalConfig
 from ..errors import InfeasibleError, InputError, UnreachableError
-from ..kinematics import Gimbal, Report, check_path, find_jumps, load_gimbal, retime
-from ..sources import check_rate, sample_and_solve, solve_samples
+from ..kinematics import Gimbal, Report, check_path, load_gimbal, retime
+from ..sources import check_playback, check_rate, sample_and_solve
 
 
 def register(sub: Any) -> None:
@@ -131,47 +133,38 @@ def _violations_text(rep: Report) -> str:
 
 def cmd_check(args: argparse.Namespace) -> int:
     """Print the check report of a trajectory; exit 0 only if it is playable as it is."""
+    from ..controller import ControllerOptions, playback_for
+
     cfg, gimbal, traj, rate = _load(args)
-    rate = check_rate(traj, rate)        # dense enough to see the joint speeds between samples
-    t, quats = traj.sample(rate, winding=args.winding)
     try:
-        J = solve_samples(gimbal, t, quats, args.trajectory)
+        # what `play` writes with its defaults at this control rate
+        rep = check_playback(gimbal, traj, playback_for(cfg, ControllerOptions(rate_hz=rate)),
+                             args.trajectory, args.winding)
     except UnreachableError as err:
+        rate = check_rate(traj, rate)
+        t, quats = traj.sample(rate, winding=args.winding)
         # report what can be known: the path up to the unreachable sample
-        n = err.index or 0
-        rep = check_path(gimbal, t[:n], gimbal.solve_path_quat(quats[:n])) if n >= 1 else \
-            check_path(gimbal, t[:0], np.zeros((0, 3)))
+        n = int(np.searchsorted(t, err.time)) if err.time is not None else (err.index or 0)
+        J = np.zeros((0, 3))
+        while n >= 1:
+            try:
+                J = gimbal.solve_path_quat(quats[:n])
+                break
+            except UnreachableError as e:       # the grid sample before the one the check hit
+                n = e.index or 0
+        rep = check_path(gimbal, t[:n], J[:n])
         rep = Report(float(t[-1] - t[0]), len(t), rep.peaks, rep.violations, rep.keyholes,
                      unreachable=str(err), unreachable_time=err.time, unreachable_joint=err.joint,
                      jumps=rep.jumps)
-    else:
-        rep = _with_jumps(gimbal, traj, t, J, check_path(gimbal, t, J), args.winding)
     if args.json:
         d = rep.to_dict()
         d = {"trajectory": args.trajectory, "config": cfg.name, "rate_hz": rate, **d}
         print(json.dumps(_finite(d), indent=2, allow_nan=False))
     else:
-        print(f"{args.trajectory}: {len(t)} samples at {rate:g} Hz, {rep.duration:.3f} s, "
+        print(f"{args.trajectory}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
               f"config {cfg.name} ({gimbal.sequence})")
         print(rep.summary())
     return 0 if rep.ok else 2
-
-
-def _with_jumps(gimbal: Gimbal, traj: Any, t: np.ndarray, J: np.ndarray, rep: Report,
-                winding: str = "short") -> Report:
-    """Add the discontinuities found on the continuous spline (those hidden inside a keyhole
-    between samples too)."""
-    spline = traj.spline(boundary="rest", winding=winding)
-    found = find_jumps(gimbal, spline.orientation, t, J)
-    extra = []
-    for j in found:
-        if not any(abs(j.t_from - k.t_from) <= 2 * (t[1] - t[0]) and j.joint == k.joint
-                   for k in rep.jumps):
-            extra.append(j)
-    if not extra:
-        return rep
-    jumps = tuple(sorted(rep.jumps + tuple(extra), key=lambda j: j.t_from))
-    return dataclasses.replace(rep, jumps=jumps)
 
 
 def _finite(x: Any) -> Any:

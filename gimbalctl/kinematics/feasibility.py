@@ -119,7 +119,9 @@ class Jump:
 
 @dataclass(frozen=True)
 class Report:
-    """Feasibility of a timed joint path (see :func:`check_path`). ``ok``: playable as is."""
+    """Feasibility of a timed joint path (see :func:`check_path`). ``ok``: playable as is.
+    ``extra``: what the producer adds; ``problems`` in it: messages that explain violations (e.g. a
+    start that cannot be joined within the joint range), printed and in :meth:`to_dict`."""
 
     duration: float
     samples: int
@@ -161,6 +163,7 @@ class Report:
                 "peak": d(v.peak), "limit": d(v.limit), "ratio": v.ratio,
                 "unit": {"velocity": "deg/s", "acceleration": "deg/s^2", "position": "deg"}[v.kind],
             } for v in self.violations],
+            "problems": [str(m) for m in self.extra.get("problems", ())],
             "jumps": [{
                 "from_s": j.t_from, "to_s": j.t_to, "joint": j.joint, "step_deg": d(j.step),
                 "orientation_step_deg": d(j.orientation_step)} for j in self.jumps],
@@ -197,6 +200,8 @@ class Report:
             lines.append(f"discontinuity between {j.t_from:.3f} and {j.t_to:.3f} s: {j.joint} jumps "
                          f"{d(j.step):.1f} deg for an orientation step of {d(j.orientation_step):.3f} deg "
                          "(a joint limit forces another solution branch; retiming cannot fix this)")
+        for msg in self.extra.get("problems", ()):
+            lines.append(f"infeasible: {msg}")
         for v in self.violations:
             unit = {"velocity": "deg/s", "acceleration": "deg/s²", "position": "deg"}[v.kind]
             lines.append(f"infeasible: {v.joint} {v.kind} {d(v.peak):.1f} {unit} > limit "
@@ -420,9 +425,38 @@ def _refuse_jumps(gimbal: Gimbal, orientation: Callable[[Array], Array], tau: Ar
             + (f" ({len(jumps) - 1} more jumps)" if len(jumps) > 1 else ""))
 
 
+def _smooth_below(tau: Array, x: Array, w: float, bins: int = 8) -> Array:
+    """A smooth version of the samples ``x`` at the increasing ``tau`` that nowhere exceeds them.
+
+    On bins of width w/``bins``: the minimum of x over each bin (its samples and its edges), then
+    the minimum over ±(bins + 1) bins, then the mean over ±bins/2 bins, interpolated back to
+    ``tau``. Each mean only takes minima that cover the bins beside it, so the result is at most
+    x everywhere; a minimum and a mean keep x's slope bound and the mean bounds its curvature
+    (≈ slope / w). Cost O(len(tau) + duration/w · bins)."""
+    T = float(tau[-1] - tau[0])
+    if not (w > 0 and T > 0) or len(tau) < 3:
+        return x
+    d = w / bins
+    nb = int(math.ceil(T / d)) + 1
+    edges = tau[0] + d * np.arange(nb + 1)
+    xe = np.interp(edges, tau, x)
+    bmin = np.minimum(xe[:-1], xe[1:])
+    np.minimum.at(bmin, np.minimum(((tau - tau[0]) / d).astype(np.int64), nb - 1), x)
+    pad = bins + 1
+    padded = np.concatenate((np.full(pad, np.inf), bmin, np.full(pad, np.inf)))
+    e = np.lib.stride_tricks.sliding_window_view(padded, 2 * pad + 1).min(axis=1)
+    c = np.concatenate(([0.0], np.cumsum(e)))
+    r = bins // 2
+    i = np.arange(nb)
+    lo, hi = np.maximum(i - r, 0), np.minimum(i + r + 1, nb)
+    m = (c[hi] - c[lo]) / (hi - lo)
+    return np.minimum(np.interp(tau, edges[:-1] + 0.5 * d, m), x)
+
+
 def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: float, rate_hz: float,
            q0: Sequence[float] | None = None, *, margin: float = 0.97, oversample: int = 8,
-           max_iter: int = 12) -> Retimed:
+           max_iter: int = 12, judge: Callable[[Array, Array], Report] | None = None,
+           smooth: float = 0.0) -> Retimed:
     """Slow the time law of a path down locally so every joint respects its limits.
 
     ``orientation(τ)`` maps original times τ ∈ [0, duration] (array, s) to unit
@@ -434,6 +468,16 @@ def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: floa
     |d(ṡ²)/dτ| ≤ a_max/|q'|). The result is checked at the sampled rate and, where
     it still exceeds a limit, slowed further (at most ``max_iter`` passes);
     ``InfeasibleError`` (with the last report) if that does not converge.
+
+    ``judge(times, tau)`` (new sample times and the original times they map to → :class:`Report`,
+    its times in the new time) decides instead of :func:`check_path` of the samples what is
+    checked: e.g. the goals a controller will write from this time law (lead, start and settle
+    included, :func:`gimbalctl.sources.judge_playback`). It gets twice the passes.
+
+    ``smooth`` (s of original time, 0 = off) rounds the time law off over that half-width
+    (:func:`_smooth_below`: never faster than without): ṡ then has no kinks, so the joint
+    acceleration has no steps — which a lead (goal = q + L·q̇, whose acceleration holds L·q⃛)
+    would turn into acceleration peaks of the goal.
     """
     T = float(duration)
     rate = float(rate_hz)
@@ -470,7 +514,7 @@ def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: floa
     dtau = np.diff(tau)
     scale = np.ones(n + 1)
     last: Report | None = None
-    for _ in range(max_iter):
+    for _ in range(max_iter if judge is None else 2 * max_iter):
         x = (cap * scale).tolist()
         inc = (slope * dtau).tolist()
         for i in range(1, n + 1):               # forward: ṡ² may rise only at the allowed slope
@@ -481,7 +525,10 @@ def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: floa
             v = x[i + 1] + inc[i]
             if v < x[i]:
                 x[i] = v
-        sd = np.sqrt(np.maximum(np.array(x), 1e-300))
+        xs = np.array(x)
+        if smooth > 0:
+            xs = _smooth_below(tau, xs, smooth)
+        sd = np.sqrt(np.maximum(xs, 1e-300))
         # new time: t(τ) = ∫ dτ / ṡ (trapezoid)
         tn = np.concatenate(([0.0], np.cumsum(0.5 * dtau * (1.0 / sd[1:] + 1.0 / sd[:-1]))))
         Tn = float(tn[-1])
@@ -496,13 +543,15 @@ def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: floa
         taus[-1] = T
         Q = orientation(taus)
         J = gimbal.solve_path_quat(Q, q0)
-        rep = check_path(gimbal, ts, J)
+        rep = check_path(gimbal, ts, J) if judge is None else judge(ts, taus)
         last = rep
         if rep.ok:
             return Retimed(ts, taus, Q, J, Tn, T, rep)
         # slow down further around each violation, by what it exceeds
         for v in rep.violations:
-            f = 1.0 / v.ratio ** 2 if v.kind == "velocity" else 1.0 / v.ratio
+            # speed ∝ ṡ, acceleration ∝ ṡ²; a position excess (a run-up out of the joint range) shrinks
+            # with the speed it joins at
+            f = 1.0 / v.ratio ** 2 if v.kind == "velocity" else 1.0 / v.ratio if v.kind == "acceleration" else 0.5
             f *= 0.95
             a_, b_ = np.interp([v.t_start - 2.0 / rate, v.t_end + 2.0 / rate], tn, tau)
             sel = (tau >= a_) & (tau <= b_)
