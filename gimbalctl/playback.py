@@ -1,11 +1,14 @@
-"""The goals a playback writes, defined once: the controller writes them cycle by cycle, the
+"""The goals a playback writes, by one set of rules: the controller writes them cycle by cycle, the
 feasibility check computes the whole sequence before anything moves and judges it.
 
 The controller (:meth:`gimbalctl.controller.Controller.run`) takes its goals from :class:`Goals`;
 :func:`gimbalctl.sources.playback_goals` computes the same sequence for every cycle at once
 (vectorised) and :func:`gimbalctl.sources.check_playback` judges it against the joint limits.
 Both follow the rules below and share the pieces written here (:class:`Playback` for the cycle
-grid, :func:`lead_goal`, :func:`runup`), so the check and the playback cannot disagree.
+grid, :func:`runup`); the arithmetic of a cycle is written twice, in plain
+``math`` for the loop (:meth:`Goals.at`) and in numpy for the check, in the same order, and
+``tests/test_goal_limits.py`` holds the two to equality, so the check and the playback cannot
+disagree.
 
 A playback of a source (``duration`` D, source time τ; ``q0`` the joint state its decomposition
 starts from, None = the rest state) at control period dt, speed ``scale`` s (source time per
@@ -28,6 +31,14 @@ second) from ``start_at`` τ0 writes, one goal per cycle:
 On a bus with a wall clock an overrun skips grid samples (the cycle plays the grid sample its clock
 time belongs to): the goals written are still samples of the judged sequence.
 
+Why the limits are enforced by judging this sequence (and retiming it, lead included) rather than
+by a rate limiter on the written goal: a limiter sees one cycle, so where the goal would exceed a
+limit it can only let the goal fall behind and catch up later — lag, overshoot, lost lead — and the
+run deviates from what was checked while it moves; judged beforehand, a playback that would exceed
+a limit is refused (exit 2, the report says where) or slowed down so that its goals, lead included,
+fit, and the goals written are exactly the ones judged. The moves the controller makes on its own
+(the smooth start, the run-up, braking, parking) are within the limits by construction.
+
 Units: rad, rad/s, rad/s², s.
 """
 from __future__ import annotations
@@ -38,7 +49,7 @@ from typing import Any, Callable, NamedTuple, Sequence
 
 from .config import SERVO_MODELS, GimbalConfig
 
-__all__ = ["Playback", "Limits", "Goals", "lead_goal", "lead_time", "runup", "servo_lag_time",
+__all__ = ["Playback", "Limits", "Goals", "clamp", "lead_time", "runup", "servo_lag_time",
            "RUNUP_PROFILE_SLOPE"]
 
 Quat = tuple[float, float, float, float]
@@ -124,19 +135,6 @@ class Playback:
         """``ta`` of the first cycle: half a cycle of source time before the start, within the source."""
         return min(max(self.start_at - 0.5 * self.step, 0.0), duration)
 
-    def lookahead(self, tau: float, duration: float) -> float:
-        """``tb`` of the cycle at ``tau``: half a cycle of source time ahead, within the source."""
-        return min(tau + 0.5 * self.step, duration)
-
-
-def lead_goal(qa: Sequence[float], qb: Sequence[float], ta: float, tb: float, tau: float,
-              lead: float) -> list[float]:
-    """The chord through (ta, qa) and (tb, qb) at ``tau + lead`` (source time): the goal with lead."""
-    if not tb > ta:
-        return list(qb)
-    c = (tau + lead - tb) / (tb - ta)
-    return [qb[0] + c * (qb[0] - qa[0]), qb[1] + c * (qb[1] - qa[1]), qb[2] + c * (qb[2] - qa[2])]
-
 
 def clamp(q: Sequence[float], lim: Limits) -> Joints:
     """``q`` clamped to the joint limits (what :meth:`Controller._cycle` writes)."""
@@ -206,6 +204,8 @@ class Goals:
         self._target = source.target
         self._solve = solve
         self._lead = pb.lead * pb.scale         # the servo lag is real time; source time runs `scale`×
+        self._start, self._step, self._h2 = pb.start_at, pb.step, 0.5 * pb.step
+        self._lo, self._hi = lim.lo, lim.hi
         q0 = getattr(source, "q0", None)
         if self._lead > 0:
             self._tb = pb.first_lookahead(self.duration)
@@ -217,29 +217,39 @@ class Goals:
         self.end: Joints | None = None
 
     def at(self, k: int) -> tuple[float, Joints, Quat]:
-        """Cycle ``k``'s source time, goal (clamped) and target orientation."""
-        if k in self._cache:
-            return self._cache[k]
+        """Cycle ``k``'s source time, goal (clamped) and target orientation.
+
+        The control loop's path: :meth:`Playback.time`, the look-ahead ``tb = min(τ + h/2, D)``, the
+        chord through (ta, qa), (tb, qb) at τ + L·s and :func:`clamp`, written out."""
         if k <= self._k:
+            if k in self._cache:
+                return self._cache[k]
             raise ValueError(f"cycle {k} asked after cycle {self._k}")
-        pb, D = self.pb, self.duration
-        tau = pb.time(k, D, self.last)
+        D = self.duration
+        tau = D if k == self.last else self._start + k * self._step
         tgt = self._target(tau)
         if self._lead > 0:
             ta, qa = self._tb, self._qb
-            tb = pb.lookahead(tau, D)
+            tb = tau + self._h2
+            if tb > D:
+                tb = D
             qb = self._solve(tgt if tb == tau else self._target(tb), qa)
-            g = lead_goal(qa, qb, ta, tb, tau, self._lead)
+            if tb > ta:
+                c = (tau + self._lead - tb) / (tb - ta)
+                g0, g1, g2 = qb[0] + c * (qb[0] - qa[0]), qb[1] + c * (qb[1] - qa[1]), qb[2] + c * (qb[2] - qa[2])
+            else:
+                g0, g1, g2 = qb
             self._tb, self._qb = tb, qb
         else:
             qb = self._qb if k == 0 else self._solve(tgt, self._qb)
             self._qb = qb
-            g = qb
+            g0, g1, g2 = qb
         if k == self.last:
             self.end = tuple(qb)  # type: ignore[assignment]
         self._k = k
-        out = (tau, clamp(g, self.lim), tgt)
-        if len(self._cache) < 2:            # the first goals, asked by the run-up and again by the loop
+        lo, hi = self._lo, self._hi
+        out = (tau, (min(max(g0, lo[0]), hi[0]), min(max(g1, lo[1]), hi[1]), min(max(g2, lo[2]), hi[2])), tgt)
+        if k < 2:                           # the first goals, asked by the run-up and again by the loop
             self._cache[k] = out
         return out
 

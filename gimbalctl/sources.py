@@ -251,6 +251,16 @@ def check_playback(gimbal: Gimbal, traj: Any, pb: Playback, name: str | None = N
     check_rate(traj, pb.rate, pb.scale)                    # refuses what is too long to check
     src = SplineSource(traj.spline(boundary="rest", winding=winding), traj.start, traj.duration)
     rep = judge_playback(gimbal, src, pb, name, traj.start, jumps=True)
+    gaps = np.diff(np.asarray(traj.times, dtype=float)) / pb.scale
+    short = np.flatnonzero(gaps < pb.dt)
+    if len(short) and not rep.ok:     # name the cause: a step shorter than a cycle is one goal step
+        i = int(short[0])
+        t0, t1 = float(traj.times[i]), float(traj.times[i + 1])
+        more = f" ({len(short) - 1} more such gaps)" if len(short) > 1 else ""
+        msg = (f"{name}: keyframes {i + 1} and {i + 2} (t = {t0:g} and {t1:g} s) are {gaps[i]:.3g} s apart "
+               f"in playback, less than one control cycle ({pb.dt:g} s): the move between them is one "
+               f"goal step{more}")
+        rep = dataclasses.replace(rep, extra={**rep.extra, "problems": [*rep.extra.get("problems", ()), msg]})
     if pb.rate < MIN_CHECK_HZ:
         t, J = sample_and_solve(gimbal, traj, check_rate(traj, pb.rate, pb.scale), name, winding)
         dense = check_path(gimbal, (t - t[0]) / pb.scale, J)

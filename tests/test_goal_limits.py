@@ -69,6 +69,7 @@ def test_sub_sample_duration_is_refused_by_check_and_play(tmp_path, capsys):
     assert main(["check", str(f)]) == 2
     out = capsys.readouterr().out
     assert "NOT playable" in out and "yaw velocity" in out
+    assert "keyframes 1 and 2" in out and "less than one control cycle" in out      # the cause, named
     rec = tmp_path / "r.csv"
     assert main(["play", str(f), "--record", str(rec)]) == 2
     assert "not playable" in capsys.readouterr().err and not rec.exists()
@@ -319,3 +320,32 @@ def test_an_overrun_skips_judged_goals_and_never_invents_one(cfg_gimbal):
                   for t, _ in written])
     assert (np.diff(k) >= 1).all() and k[-1] == plan.last - plan.first       # the end sample is written
     np.testing.assert_allclose(np.array([q for _, q in written]), plan.goals[plan.first + k], atol=1e-9)
+
+
+def test_loop_passes_are_joined_within_the_limits(cfg_gimbal):
+    """--loop: each pass ends with the settle, then the smooth move back and the run-up; a start in a
+    fast segment (here 1.0 s into lock-pass, with lead) is joined at speed every time."""
+    cfg, g = cfg_gimbal
+    traj = read_trajectory(TRAJECTORIES / "lock-pass.csv")
+    src = SplineSource(traj.spline("rest"), traj.start, traj.duration)
+    seen = []
+
+    class ThirdPass:
+        duration = src.duration
+
+        def target(self, t):
+            if t >= 2.0 and (not seen or seen[-1] < 2.0):
+                if len([x for x in seen if x == -1]) == 2:
+                    raise KeyboardInterrupt
+                seen.append(-1)
+            seen.append(t)
+            return src.target(t)
+
+    sent = []
+    with open_bus("sim://", cfg) as bus:
+        orig = bus.write_goals
+        bus.write_goals = lambda q: (sent.append(tuple(q)), orig(q))
+        res = Controller(bus, g).run(ThirdPass(), start_at=1.0, loop=True)
+    assert res.stopped_by == "interrupt"
+    assert_within_limits(np.array(sent[1:]), "loop")
+    assert len(sent) > 2 * 7.5 * RATE                   # two whole passes and part of a third

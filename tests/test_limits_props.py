@@ -192,6 +192,8 @@ def scratch(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @example(case=Case("yaw-pitch-roll", ((0, 0, 1), (0, 130, 1)), (1.0,), "retime"))           # keyhole, lead
 @example(case=Case("yaw-roll-pitch", ((0, 0, 0), (170, 0, 0), (-170, 0, 0)), (0.8, 0.8), "scale",
                    rate_scale=1.6))
+@example(case=Case("yaw-pitch-roll", ((1.75, 90.0, 0.0), (0.0, 1.75, -22.07), (175.96, 28.38, -39.57)),
+                   (0.1958, 0.2797), "retime"))        # leaves the exact lock turning: a retime of 3.7 GB, now refused
 def test_no_goal_exceeds_the_limits(case: Case, scratch: Path) -> None:
     i = next(_COUNTER)
     traj = scratch / f"k{i}.csv"

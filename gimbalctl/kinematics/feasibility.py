@@ -456,7 +456,7 @@ def _smooth_below(tau: Array, x: Array, w: float, bins: int = 8) -> Array:
 def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: float, rate_hz: float,
            q0: Sequence[float] | None = None, *, margin: float = 0.97, oversample: int = 8,
            max_iter: int = 12, judge: Callable[[Array, Array], Report] | None = None,
-           smooth: float = 0.0) -> Retimed:
+           smooth: float = 0.0, max_stretch: float = 10.0, max_added: float = 300.0) -> Retimed:
     """Slow the time law of a path down locally so every joint respects its limits.
 
     ``orientation(τ)`` maps original times τ ∈ [0, duration] (array, s) to unit
@@ -473,6 +473,9 @@ def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: floa
     its times in the new time) decides instead of :func:`check_path` of the samples what is
     checked: e.g. the goals a controller will write from this time law (lead, start and settle
     included, :func:`gimbalctl.sources.judge_playback`). It gets twice the passes.
+
+    A time law more than ``max_stretch`` times and ``max_added`` s longer than ``duration`` is
+    refused (``InfeasibleError``).
 
     ``smooth`` (s of original time, 0 = off) rounds the time law off over that half-width
     (:func:`_smooth_below`: never faster than without): ṡ then has no kinks, so the joint
@@ -532,9 +535,13 @@ def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: floa
         # new time: t(τ) = ∫ dτ / ṡ (trapezoid)
         tn = np.concatenate(([0.0], np.cumsum(0.5 * dtau * (1.0 / sd[1:] + 1.0 / sd[:-1]))))
         Tn = float(tn[-1])
-        if Tn * rate > 5e7:
-            raise InfeasibleError(f"retiming would stretch the path from {T:.3f} s to {Tn:.0f} s; "
-                                  "the joint limits are too tight for this path", report=last)
+        if Tn > max(max_stretch * T, T + max_added) or Tn * rate > 5e7:
+            # (a path that leaves or meets gimbal lock exactly while turning needs ṡ → 0 there: it
+            # never converges, and each pass costs memory and time in proportion to Tn)
+            raise InfeasibleError(f"retiming would stretch the path from {T:.3f} s to {Tn:.0f} s, more than "
+                                  f"{max_stretch:g}× and {max_added:g} s longer: the joint limits are too tight "
+                                  "for this path (does it start, end or pass (almost) exactly at gimbal lock "
+                                  "while turning?)", report=last)
         m = int(math.floor(Tn * rate + 1e-9))
         ts = np.arange(m + 1) / rate
         if ts[-1] < Tn - 1e-9:
