@@ -29,6 +29,7 @@ MuJoCo is imported only when ``sim://`` is used.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from contextlib import contextmanager
 from pathlib import Path
@@ -38,7 +39,8 @@ from . import so3
 from . import control_table as ct
 from .config import GimbalConfig
 from .bus import PacedClock, ServoBus, open_bus
-from .controller import Controller, ControllerOptions, RunResult
+from .controller import Controller, ControllerOptions, RunResult, playback_for
+from .playback import Playback
 from .errors import BusError, BusTimeoutError, InputError, ProtocolError, ServoFault
 from .kinematics import Gimbal, Report, load_gimbal
 from .sources import point_source
@@ -135,8 +137,13 @@ class Session:
               euler: str | None = None, degrees: bool | None = None) -> Report:
         """The feasibility report of ``trajectory`` on this gimbal (``report.to_dict()`` is what
         ``gimbalctl check --json`` prints). Moves nothing."""
-        return check(self.gimbal, trajectory, rate_hz=self.rate_hz, rate_scale=rate_scale, winding=winding,
-                     euler=euler, degrees=degrees)
+        return check(self.gimbal, trajectory, self._playback(rate_scale), winding=winding, euler=euler,
+                     degrees=degrees)
+
+    def _playback(self, rate_scale: float, start_at: float = 0.0) -> Playback:
+        """How this session's controller plays a source at ``rate_scale`` from ``start_at``: what the
+        checks judge (:func:`gimbalctl.controller.playback_for`)."""
+        return playback_for(self.config, dataclasses.replace(self._ctl.opt, rate_scale=rate_scale), start_at)
 
     # ----------------------------------------------------------- moves (blocking)
     def run(self, plan: Plan, *, loop: bool = False) -> Move:
@@ -152,9 +159,8 @@ class Session:
         """Check, then play a trajectory (a file path or a :class:`~gimbalctl.trajectory.Trajectory`):
         a smooth start from the present pose, the trajectory, a stop at rest (holding). Raises
         ``InfeasibleError`` (with the report) for an infeasible one unless ``retime``."""
-        plan = plan_play(self.gimbal, trajectory, rate_hz=self.rate_hz, rate_scale=rate_scale,
-                         start_at=start_at, winding=winding, retime=retime, euler=euler, degrees=degrees,
-                         config_name=self.config.name)
+        plan = plan_play(self.gimbal, trajectory, self._playback(rate_scale, start_at), winding=winding,
+                         retime=retime, euler=euler, degrees=degrees, config_name=self.config.name)
         return self.run(plan, loop=loop)
 
     def point(self, quat: Sequence[float] | None = None, *, euler: Sequence[float] | None = None,
@@ -178,7 +184,8 @@ class Session:
                                          f"[{math.degrees(j.min):.2f}, {math.degrees(j.max):.2f}] deg")
                 return self._moved(what, self._ctl.run_joints(q1), "")
             target = _target(quat, euler, seq, degrees, look_at, self.gimbal.fk_quat_scalar(present))
-            source, note = point_source(self.gimbal, present, target, self.rate_hz, duration, max_speed_deg)
+            source, note = point_source(self.gimbal, present, target, self.rate_hz, duration, max_speed_deg,
+                                        playback=self._playback(1.0))
             res = (self._ctl.run_joints(self.gimbal.solve_quat(target, present)) if source is None
                    else self._ctl.run(source))
             return self._moved(what, res, note)

@@ -12,6 +12,7 @@ import numpy as np
 
 from . import so3
 from .controller import RunResult, Source
+from .playback import Playback
 from .errors import InfeasibleError, InputError
 from .kinematics import Gimbal, Report
 from .sources import SplineSource, check_playback, retimed_source
@@ -124,11 +125,13 @@ def _trajectory(trajectory: Any, euler: str | None, degrees: bool | None) -> Any
     raise InputError(f"trajectory: expected a path or a Trajectory, got {type(trajectory).__name__}")
 
 
-def check(gimbal: Gimbal, trajectory: Any, *, rate_hz: float, rate_scale: float = 1.0, winding: str = "short",
+def check(gimbal: Gimbal, trajectory: Any, playback: Playback, *, winding: str = "short",
           euler: str | None = None, degrees: bool | None = None) -> Report:
-    """The feasibility report of playing ``trajectory`` (a path or a :class:`Trajectory`) on ``gimbal``."""
+    """The feasibility report of playing ``trajectory`` (a path or a :class:`Trajectory`) on ``gimbal``
+    as ``playback`` says (:func:`gimbalctl.controller.playback_for`: rate, lead, speed, start, settle):
+    the report of exactly the goals the controller will write."""
     traj = _trajectory(trajectory, euler, degrees)
-    return check_playback(gimbal, traj, rate_hz, rate_scale, traj.source, winding)
+    return check_playback(gimbal, traj, playback, traj.source, winding)
 
 
 def read_play(trajectory: Any, *, rate_scale: float = 1.0, start_at: float = 0.0, euler: str | None = None,
@@ -144,23 +147,27 @@ def read_play(trajectory: Any, *, rate_scale: float = 1.0, start_at: float = 0.0
     return traj
 
 
-def plan_play(gimbal: Gimbal, trajectory: Any, *, rate_hz: float, rate_scale: float = 1.0,
-              start_at: float = 0.0, winding: str = "short", retime: bool = False, euler: str | None = None,
-              degrees: bool | None = None, config_name: str = "the gimbal", name: str | None = None) -> Plan:
-    """Read and check a trajectory and make it playable: refuses (``InfeasibleError``, with the report)
-    an infeasible one unless ``retime``, which slows it down where needed. Touches no bus. ``name``
-    names the trajectory in messages (default: its source)."""
-    traj = read_play(trajectory, rate_scale=rate_scale, start_at=start_at, euler=euler, degrees=degrees)
+def plan_play(gimbal: Gimbal, trajectory: Any, playback: Playback, *, winding: str = "short",
+              retime: bool = False, euler: str | None = None, degrees: bool | None = None,
+              config_name: str = "the gimbal", name: str | None = None) -> Plan:
+    """Read and check a trajectory for ``playback`` (its rate, lead, speed ``scale``, ``start_at``,
+    settle: :func:`gimbalctl.controller.playback_for`) and make it playable: refuses
+    (``InfeasibleError``, with the report) an infeasible one unless ``retime``, which slows it down
+    where a goal — lead included — would exceed a limit. Touches no bus. ``name`` names the
+    trajectory in messages (default: its source)."""
+    scale, start_at = playback.scale, playback.start_at
+    traj = read_play(trajectory, rate_scale=scale, start_at=start_at, euler=euler, degrees=degrees)
     name = name or str(traj.source or "trajectory")
-    rep = check_playback(gimbal, traj, rate_hz, rate_scale, name, winding)
+    rep = check_playback(gimbal, traj, playback, name, winding)
     spline = traj.spline(boundary="rest", winding=winding)
     if rep.ok:
-        return Plan(f"play {name}", SplineSource(spline, traj.start, traj.duration), start_at, rate_scale, rep)
+        return Plan(f"play {name}", SplineSource(spline, traj.start, traj.duration), start_at, scale, rep)
     if retime:
         # retimed in playback time (trajectory time / rate-scale); the source then runs at scale 1
-        src, r = retimed_source(gimbal, spline, traj.start, traj.duration, rate_hz, scale=rate_scale)
+        src, r = retimed_source(gimbal, spline, traj.start, traj.duration, playback.rate, scale=scale,
+                                playback=playback)
         note = f"{name}: retimed from {r.original_duration:.3f} s to {r.duration:.3f} s (+{r.time_added:.3f} s)"
-        return Plan(f"play {name}", src, float(np.interp(start_at / rate_scale, r.tau, r.times)), 1.0, rep, note)
+        return Plan(f"play {name}", src, float(np.interp(start_at / scale, r.tau, r.times)), 1.0, rep, note)
     hint = ("(a joint limit forces a jump: no time law fixes that; change the path or the limits)"
             if rep.jumps else "(use --retime to slow it down where needed)")
     raise InfeasibleError(f"{name}: not playable on {config_name} as it is:\n{rep.summary()}\n{hint}", report=rep)

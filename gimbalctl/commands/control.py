@@ -32,6 +32,7 @@ from .. import api
 from ..api import Interrupted, Move, Session
 from ..bus import open_bus
 from ..config import GimbalConfig
+from ..controller import playback_for
 from ..errors import BusError, GimbalError, InputError, ServoFault, UnreachableError
 from ..kinematics import Gimbal, load_gimbal
 from ..live import (BURST_LINES, DRAIN_BYTES, DRAIN_DATAGRAMS, MAX_LINE, READER_PAUSE_S,  # noqa: F401
@@ -278,19 +279,21 @@ def cmd_play(args: argparse.Namespace) -> int:
     """Check a trajectory, then play it (or only print the check with ``--check-only``)."""
     cfg, gimbal, url = _load(args)
     _check_outputs(args, cfg, {"the trajectory": args.trajectory})
-    controller_options(args)                  # validate the loop options before any work
+    options = controller_options(args)        # validate the loop options before any work
     rate = args.rate or cfg.bus.rate_hz
+    options.rate_scale = args.rate_scale
+    # judged: exactly the goals the controller will write (run-up from --start-at, lead, end, settle)
+    pb = playback_for(cfg, options, args.start_at)
     if args.check_only:
         traj = api.read_play(args.trajectory, rate_scale=args.rate_scale, start_at=args.start_at,
                              **file_reading(args))
-        rep = api.check(gimbal, traj, rate_hz=rate, rate_scale=args.rate_scale, winding=args.winding)
+        rep = api.check(gimbal, traj, pb, winding=args.winding)
         print(f"{args.trajectory}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
               f"config {cfg.name} ({gimbal.sequence})")
         print(rep.summary())
         return 0 if rep.ok else NOT_PLAYABLE
-    plan = api.plan_play(gimbal, args.trajectory, rate_hz=rate, rate_scale=args.rate_scale, start_at=args.start_at,
-                         winding=args.winding, retime=args.retime, **file_reading(args),
-                         config_name=cfg.name, name=str(args.trajectory))
+    plan = api.plan_play(gimbal, args.trajectory, pb, winding=args.winding, retime=args.retime,
+                         **file_reading(args), config_name=cfg.name, name=str(args.trajectory))
     if plan.note:
         print(plan.note)
     mv = _one_move(args, cfg, url, {"trajectory": str(args.trajectory), "bus": url},
