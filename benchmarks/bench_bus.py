@@ -444,11 +444,11 @@ def scans(pty: str) -> None:
     ids = list(range(253))
     for method in ("ping", "broadcast"):
         t = time.perf_counter()
-        found = dxl.scan(pty, [1_000_000], ids, method=method)
+        found = dxl.scan(pty, [BAUD], ids, method=method)   # the servos answer at their own baud only
         dt = time.perf_counter() - t
         print(f"  scan ids 0-252 by {method:<9}: {dt:.2f} s, found {[f.id for f in found]}")
     t = time.perf_counter()
-    found = dxl.scan(pty, [1_000_000], list(range(0, 21)), method="ping")
+    found = dxl.scan(pty, [BAUD], list(range(0, 21)), method="ping")
     print(f"  scan ids 0-20  by ping     : {time.perf_counter() - t:.2f} s, found {[f.id for f in found]}")
 
 

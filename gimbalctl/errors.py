@@ -97,6 +97,14 @@ class BusError(GimbalError, OSError):
     """Communication with the servos failed."""
 
 
+class PortInUseError(BusError):
+    """The serial port is held (locked) by another open; ``pid`` names the holder when known."""
+
+    def __init__(self, message: str, *, pid: int | None = None):
+        self.pid = pid
+        super().__init__(message)
+
+
 class BusTimeoutError(BusError, TimeoutError):
     """A servo did not answer in time. ``servo_id`` names it."""
 

@@ -35,7 +35,8 @@ def register(sub: Any) -> None:
     p.add_argument("--wire-timing", action="store_true",
                    help="simulate the wire: 10 bits per byte at the servos' baud, plus Return Delay Time")
     p.add_argument("--baud", type=int, default=None,
-                   help="baud for --wire-timing (default: the config's bus.baud, via the servos' Baud Rate)")
+                   help="the servos' baud rate: the only one they answer at, and --wire-timing's "
+                        "(default: the config's bus.baud)")
     p.add_argument("--seed", type=int, default=0, help="seed for probabilistic faults (default 0)")
     p.set_defaults(func=cmd_emulate)
 

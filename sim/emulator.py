@@ -56,8 +56,13 @@ Protocol choices (where the e-Manual leaves room):
   older than 45 breaks the chain — the reply stops before its segment (LEN still announces
   every servo), as on a real bus, so the client sees an incomplete packet. A servo whose read
   fails sends its error byte with zeros in place of the data, keeping the layout.
-* The servos' Baud Rate register is set from ``bus.baud`` at start (as if commissioned); a
-  client at another baud is not detected (a pty has no baud rate).
+* Baud rate: the servos' Baud Rate register is set from ``bus.baud`` at start (as if
+  commissioned). A pty carries no real baud, but the client sets one on it (termios, as on a USB
+  adapter): before each chunk of input the emulator reads the speed the client set on its side
+  (:func:`line_baud`), and a servo whose Baud Rate register says another rate neither executes nor
+  answers what arrives — at the wrong baud a packet is garbage to it (``stats["baud_mismatch"]``
+  counts the packets no servo heard for that reason). So ``scan`` finds each servo only at its own
+  baud. :meth:`Emulator.process` called directly (no pty) hears every baud.
 * Malformed packets: a bad CRC or impossible LEN gets no reply (the stream resynchronises on
   the next header); a partial packet older than 50 ms is discarded.
 """
@@ -66,7 +71,9 @@ from __future__ import annotations
 import errno
 import os
 import select
+import struct
 import sys
+import termios
 import threading
 import time
 import tty
@@ -85,7 +92,7 @@ from gimbalctl.protocol2 import (
 
 from .faults import FAULT_KINDS, Fault, FaultSet, parse_faults
 
-__all__ = ["Emulator", "Fault", "parse_faults", "FAULT_KINDS", "BAUD_CODES", "main"]
+__all__ = ["Emulator", "Fault", "parse_faults", "FAULT_KINDS", "BAUD_CODES", "line_baud", "main"]
 
 #: Baud Rate register (address 8) value → bits per second.
 BAUD_CODES = {code: baud for baud, code in ct.BAUD_CODES.items()}
@@ -96,6 +103,34 @@ ADDR_TORQUE = ct.TORQUE_ENABLE.address
 ADDR_STATUS_RETURN = ct.STATUS_RETURN_LEVEL.address
 ADDR_REGISTERED = ct.REGISTERED_INSTRUCTION.address
 ADDR_SECONDARY_ID = ct.SECONDARY_ID.address
+
+#: termios speed constant → bits per second (the rates this platform names).
+_TERMIOS_SPEEDS = {getattr(termios, f"B{b}"): b for b in
+                   (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600,
+                    1000000, 1152000, 1500000, 2000000, 2500000, 3000000, 3500000, 4000000)
+                   if hasattr(termios, f"B{b}")}
+_BOTHER = 0o010000                  # Linux: a custom speed, in termios2's c_ospeed
+_TCGETS2 = 0x802C542A               # Linux: struct termios2 (44 bytes) read
+
+
+def line_baud(fd: int) -> int | None:
+    """The speed (bits/s) a client set on the tty of ``fd`` — on Linux a pty master or slave fd
+    gives the slave's settings, which the client's ``tcsetattr`` changed — or None when unknown."""
+    try:
+        code = termios.tcgetattr(fd)[5]             # ospeed
+    except (termios.error, OSError):
+        return None
+    if code in _TERMIOS_SPEEDS:
+        return _TERMIOS_SPEEDS[code]
+    if code == _BOTHER and sys.platform.startswith("linux"):
+        import fcntl
+        try:
+            buf = fcntl.ioctl(fd, _TCGETS2, bytes(44))
+            return int(struct.unpack("IIIIB19sII", buf)[7]) or None
+        except OSError:
+            return None
+    return None
+
 
 _READ_INSTS = (Inst.READ, Inst.SYNC_READ, Inst.FAST_SYNC_READ, Inst.BULK_READ, Inst.FAST_BULK_READ)
 _GROUP_INSTS = (Inst.SYNC_READ, Inst.SYNC_WRITE, Inst.FAST_SYNC_READ, Inst.BULK_READ,
@@ -158,7 +193,8 @@ class Emulator:
     """Protocol 2.0 servos of ``config`` on a pseudo-terminal (see the module docstring).
 
     ``world``: a ready World (default ``World.from_config(config)``). ``faults``: SPEC text
-    or Fault objects. ``baud``: overrides the servos' baud rate for wire timing.
+    or Fault objects. ``baud``: the servos' baud rate (their Baud Rate register at start, and the
+    rate of wire timing) instead of the config's ``bus.baud``.
     ``seed``: for probabilistic faults. ``idle_poll``: seconds between world advances while
     no bytes arrive.
     """
@@ -191,9 +227,11 @@ class Emulator:
         self._bus_free = 0.0
         self._last_rx = 0.0
         self.error: BaseException | None = None
+        #: the baud the client set on the pty when the packet being served arrived (None: any)
+        self.line_baud: int | None = None
         #: counters for tests and diagnostics
         self.stats = {"packets": 0, "replies": 0, "crc_errors": 0, "ignored": 0, "dropped": 0,
-                      "internal_errors": 0}
+                      "internal_errors": 0, "baud_mismatch": 0}
         self.last_internal_error: BaseException | None = None
         #: service time per instruction (see the module docstring)
         self.service = ServiceTimes()
@@ -201,8 +239,9 @@ class Emulator:
 
     # ----------------------------------------------------------- lifecycle
     def _init_baud(self) -> None:
-        """Set each servo's Baud Rate register to the config's bus baud (as if commissioned)."""
-        code = {v: k for k, v in BAUD_CODES.items()}.get(self.config.bus.baud)
+        """Set each servo's Baud Rate register to ``baud`` or else the config's bus baud (as if
+        commissioned)."""
+        code = {v: k for k, v in BAUD_CODES.items()}.get(self.baud or self.config.bus.baud)
         if code is None:
             return
         for fw in self.servos:
@@ -311,6 +350,7 @@ class Emulator:
                     now = time.monotonic()
                     t_read = time.perf_counter()
                     if data:
+                        self.line_baud = line_baud(self._slave if self._slave is not None else master)
                         if self._reader.buffer and now - self._last_rx > 0.05:
                             self._reader.clear()    # stale partial packet: inter-byte gap exceeded
                         self._last_rx = now
@@ -399,16 +439,19 @@ class Emulator:
             return []
         inst = pkt.instruction
         now = float(self.world.time)
+        if self.line_baud is not None and not any(self._hears(fw) for fw in self.servos):
+            self.stats["baud_mismatch"] += 1    # garbage to every servo: nobody executes or answers
+            return []
         if inst in _GROUP_INSTS:
             if pkt.id != BROADCAST_ID:
                 self.stats["ignored"] += 1
                 return []
             return self._group(pkt, now)
         targets = [fw for fw in self.servos
-                   if (pkt.id == BROADCAST_ID or fw.id == pkt.id) and not self._disconnected(fw.id)]
+                   if (pkt.id == BROADCAST_ID or fw.id == pkt.id) and self._present(fw)]
         followers = [fw for fw in self.servos
                      if pkt.id <= 252 and fw.id != pkt.id and _secondary_id(fw) == pkt.id
-                     and not self._disconnected(fw.id)]
+                     and self._present(fw)]
         for fw in followers:                    # Secondary ID: execute, never answer
             fw.note_instruction(now)
             self._single(fw, pkt)
@@ -531,7 +574,7 @@ class Emulator:
         inst, p = pkt.instruction, bytes(pkt.params)
         by_id: dict[int, Any] = {}
         for fw in self.servos:
-            if not self._disconnected(fw.id):
+            if self._present(fw):
                 by_id.setdefault(fw.id, fw)
         try:
             if inst in (Inst.SYNC_READ, Inst.FAST_SYNC_READ):
@@ -548,7 +591,7 @@ class Emulator:
             self.stats["ignored"] += 1           # malformed group parameters: nobody answers
             return []
         if inst in (Inst.SYNC_WRITE, Inst.BULK_WRITE):
-            live = [(fw, fw.id, _secondary_id(fw)) for fw in self.servos if not self._disconnected(fw.id)]
+            live = [(fw, fw.id, _secondary_id(fw)) for fw in self.servos if self._present(fw)]
             for sid, address, data in writes:
                 for fw, primary, secondary in live:     # its ID or its Secondary ID
                     if sid in (primary, secondary):
@@ -613,6 +656,17 @@ class Emulator:
                 pkt[pos - 1] ^= 0xFF
         rdt, baud = self._timing(first)
         return [_Reply(BROADCAST_ID, bytes(pkt), delay, rdt, baud)]
+
+    def _hears(self, fw: Any) -> bool:
+        """Whether ``fw`` understands the line: the client's baud is its Baud Rate register's."""
+        if self.line_baud is None:
+            return True
+        err, data = fw.read(ADDR_BAUD, 1)
+        return bool(err or not data or BAUD_CODES.get(data[0]) == self.line_baud)
+
+    def _present(self, fw: Any) -> bool:
+        """Connected and at the client's baud: a servo that can receive this packet."""
+        return not self._disconnected(fw.id) and self._hears(fw)
 
     def _returns_status(self, fw: Any, inst: int) -> bool:
         if inst == Inst.PING:

@@ -498,9 +498,9 @@ def test_scan_prints_the_servos(emu, capsys):
 
 
 def test_scan_broadcast_finds_the_same(emu, capsys):
-    assert main(["scan", "--port", f"dxl://{emu.port}?baud=1000000", "--method", "broadcast"]) == 0
+    assert main(["scan", "--port", f"dxl://{emu.port}?baud=4000000", "--method", "broadcast"]) == 0
     rows = [line.split() for line in capsys.readouterr().out.splitlines()[1:]]
-    assert [(r[0], r[1], r[2]) for r in rows] == [("1000000", str(i), "XM430-W350") for i in (1, 2, 3)]
+    assert [(r[0], r[1], r[2]) for r in rows] == [("4000000", str(i), "XM430-W350") for i in (1, 2, 3)]
 
 
 def test_scan_nothing_found_exits_1(emu, capsys):

@@ -56,7 +56,8 @@ def emu(config):
 class Client:
     """dynamixel-sdk on the emulator's pty; records every byte the SDK reads and every packet it sends."""
 
-    def __init__(self, path: str, baud: int = 1_000_000):
+    def __init__(self, path: str, baud: int = 4_000_000):   # the default config's bus.baud: the
+        # servos answer only at their own baud, which the emulator reads from the pty
         self.port = sdk.PortHandler(path)
         assert self.port.openPort()
         assert self.port.setBaudRate(baud)
@@ -88,7 +89,7 @@ def client(emu):
 
 
 def raw_port(path: str) -> serial.Serial:
-    return serial.Serial(path, 1_000_000, timeout=0.05)
+    return serial.Serial(path, 4_000_000, timeout=0.05)
 
 
 def raw_reply(s: serial.Serial, wait: float = 0.3, packets: int | None = 1) -> bytes:
@@ -675,7 +676,7 @@ def test_protocol_layer_survives_random_packets(config):
 def test_other_models_from_their_config():
     cfg = load_config(resolve_config("yaw-pitch-roll-xl430"))
     with Emulator(cfg, world=_world(cfg)) as e:
-        c = Client(e.port)
+        c = Client(e.port, cfg.bus.baud)
         try:
             assert c.ph.ping(c.port, 2)[:2] == (1060, COMM_SUCCESS)
             assert c.ph.write2ByteTxRx(c.port, 2, 102, 5) == (COMM_SUCCESS, Err.ACCESS)  # no Goal Current
@@ -687,7 +688,7 @@ def test_wire_timing_lower_bound(config):
     # 57 600 baud: ping (10 bytes) + status (14 bytes) = 240 bit-times ≈ 4.2 ms, plus the
     # Return Delay Time (default 250 × 2 µs): a reply can never arrive sooner
     with Emulator(config, world=_world(config), wire_timing=True, baud=57600) as e:
-        c = Client(e.port)
+        c = Client(e.port, 57600)
         try:
             assert c.ph.ping(c.port, 1)[1] == COMM_SUCCESS
             t = time.perf_counter()

@@ -1,6 +1,9 @@
 """One serial port speaking Protocol 2.0: packets, sync write, (fast) sync read, status parsing.
 
-The SDK's :class:`PortHandler` opens the port (its ``LATENCY_TIMER`` constant, which
+The SDK's :class:`PortHandler` opens the port — exclusively (pyserial's ``exclusive=True``, an
+flock taken before anything on the port is changed: a second open, e.g. ``status`` during ``play``,
+is refused with :class:`PortInUseError` naming the holder's PID instead of flushing the running
+command's replies away) (its ``LATENCY_TIMER`` constant, which
 sizes every SDK packet timeout, is set to the adapter's latency timer) and the SDK's
 broadcastPing serves ``scan --method broadcast``. Every other packet is framed and
 parsed by :mod:`gimbalctl.protocol2`, because dynamixel-sdk 4.1.0 does not byte-stuff
@@ -38,8 +41,8 @@ from dynamixel_sdk import port_handler as sdk_port_handler
 
 from .. import protocol2 as p2
 from ..control_table import BAUD_CODES, RETURN_DELAY_TIME, RETURN_DELAY_UNIT, Item, span
-from ..errors import BusError, BusTimeoutError, InputError, ProtocolError
-from .usb import serial_ports, set_latency_timer
+from ..errors import BusError, BusTimeoutError, InputError, PortInUseError, ProtocolError
+from .usb import describe_holder, port_holder, serial_ports, set_latency_timer
 
 __all__ = ["DynamixelPort", "GroupReader", "SyncWriter", "StatusReader", "check_status", "check_baud",
            "SDK_BAUDS", "SERVO_BAUDS"]
@@ -102,6 +105,28 @@ def check_status(error: int, servo_id: int, what: str) -> None:
                             servo_id=servo_id, error=error)
 
 
+class _ExclusivePortHandler(sdk.PortHandler):
+    """The SDK's PortHandler, opening its serial port with ``exclusive=True`` (flock, taken by
+    pyserial before it configures the port); otherwise :meth:`PortHandler.setupPort` as is."""
+
+    def setupPort(self, cflag_baud: int) -> bool:  # noqa: N802 - the SDK's name
+        import serial
+        if self.is_open:
+            self.closePort()
+        self.ser = serial.Serial(port=self.port_name, baudrate=self.baudrate,
+                                 bytesize=serial.EIGHTBITS, timeout=0, exclusive=True)
+        self.is_open = True
+        self.ser.reset_input_buffer()
+        self.tx_time_per_byte = (1000.0 / self.baudrate) * 10.0
+        return True
+
+
+def _locked(e: BaseException) -> bool:
+    """Whether an open failed because another open holds the port's lock."""
+    return getattr(e, "errno", None) in (errno.EAGAIN, errno.EWOULDBLOCK) \
+        or "exclusively lock" in str(e)
+
+
 class DynamixelPort:
     """One serial port speaking Protocol 2.0: the SDK's PortHandler plus the codec.
 
@@ -134,10 +159,15 @@ class DynamixelPort:
     # ----------------------------------------------------------- open / close
     def open(self) -> None:
         """Open the port with the SDK's PortHandler; set the latency timer; size the SDK timeouts."""
-        h = sdk.PortHandler(self.path)
+        h = _ExclusivePortHandler(self.path)
         try:
             ok = h.setBaudRate(self.baud)      # opens the port
         except Exception as e:                 # serial.SerialException, OSError
+            if _locked(e):
+                pid = port_holder(self.path)
+                raise PortInUseError(f"dxl://{self.path}: port in use by {describe_holder(pid)}; "
+                                     "one command at a time on a port (stop the other one first)",
+                                     pid=pid) from None
             ports = serial_ports()
             hint = (f"; serial ports here: {', '.join(ports)}" if ports
                     else "; no USB serial adapter is visible (/dev/ttyUSB*, /dev/ttyACM*)")

@@ -1,11 +1,13 @@
-"""The USB side of a Dynamixel adapter: its latency timer (sysfs) and the serial ports to try."""
+"""The USB side of a Dynamixel adapter: its latency timer (sysfs), the serial ports to try, and
+who holds a port that is in use."""
 from __future__ import annotations
 
 import glob
 import os
 from pathlib import Path
 
-__all__ = ["SYSFS_USB_SERIAL", "latency_timer_path", "set_latency_timer", "serial_ports"]
+__all__ = ["SYSFS_USB_SERIAL", "latency_timer_path", "set_latency_timer", "serial_ports", "port_holder",
+           "describe_holder"]
 
 #: Where Linux exposes USB serial adapters (FTDI: ``<tty>/latency_timer``, in ms).
 SYSFS_USB_SERIAL = Path("/sys/bus/usb-serial/devices")
@@ -56,3 +58,66 @@ def serial_ports() -> list[str]:
     """Serial ports a Dynamixel adapter may be on: /dev/serial/by-id/*, ttyUSB*, ttyACM*."""
     return sorted(glob.glob("/dev/serial/by-id/*")) + sorted(glob.glob("/dev/ttyUSB*")) + \
         sorted(glob.glob("/dev/ttyACM*"))
+
+
+def port_holder(port: str, *, proc: str = "/proc") -> int | None:
+    """The PID of the process holding ``port`` locked, or None when it cannot be found.
+
+    First the flock lock table (``/proc/locks``: the lock pyserial's ``exclusive=True`` takes,
+    matched by the device and inode of the port); else any other process with the port open
+    (``/proc/*/fd`` links), which names someone using it, not necessarily the locker."""
+    try:
+        st = os.stat(port)
+        real = os.path.realpath(port)
+    except OSError:
+        return None
+    dev = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    try:
+        with open(os.path.join(proc, "locks"), encoding="ascii", errors="replace") as f:
+            for line in f:
+                parts = line.split()
+                if "->" in parts:                # a waiter, not the holder
+                    continue
+                if len(parts) >= 6 and parts[1] == "FLOCK" and parts[5] == dev and parts[4].isdigit():
+                    return int(parts[4])
+    except OSError:
+        pass
+    me = os.getpid()
+    try:
+        pids = [int(d) for d in os.listdir(proc) if d.isdigit() and int(d) != me]
+    except OSError:
+        return None
+    for pid in sorted(pids):
+        fd_dir = os.path.join(proc, str(pid), "fd")
+        try:
+            links = os.listdir(fd_dir)
+        except OSError:
+            continue                             # gone, or not ours to look at
+        for fd in links:
+            try:
+                if os.readlink(os.path.join(fd_dir, fd)) == real:
+                    return pid
+            except OSError:
+                continue
+    return None
+
+
+def describe_holder(pid: int | None, *, proc: str = "/proc") -> str:
+    """``"PID 1234 (gimbalctl play lock-pass.csv)"``, or ``"another process"`` when unknown."""
+    if pid is None:
+        return "another process"
+    try:
+        with open(os.path.join(proc, str(pid), "cmdline"), "rb") as f:
+            argv = [a.decode(errors="replace") for a in f.read().split(b"\0") if a]
+    except OSError:
+        argv = []
+    if argv:
+        argv[0] = os.path.basename(argv[0])
+        if argv[0].startswith("python") and len(argv) > 1:
+            argv = argv[1:]
+            argv[0] = os.path.basename(argv[0])
+        cmd = " ".join(argv)
+        if len(cmd) > 60:
+            cmd = cmd[:57] + "..."
+        return f"PID {pid} ({cmd})"
+    return f"PID {pid}"
