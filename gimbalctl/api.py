@@ -37,7 +37,7 @@ from typing import Any, Callable, Iterator, Sequence
 from . import so3
 from . import control_table as ct
 from .config import GimbalConfig
-from .bus import PacedClock, ServoBus, open_bus
+from .bus import PacedClock, ServoBus, default_bus, open_bus
 from .controller import Controller, ControllerOptions, RunResult
 from .errors import BusError, BusTimeoutError, InputError, ProtocolError, ServoFault
 from .kinematics import Gimbal, Report, load_gimbal
@@ -371,7 +371,7 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
             on_cycle: Callable[[Cycle], None] | None = None, meta: dict[str, str] | None = None,
             progress: Callable[[float, float, float], None] | None = None,
             record_options: dict[str, object] | None = None, say: Callable[[str], None] | None = None) -> Session:
-    """Open a gimbal: ``bus`` a URL (default: the config's, ``sim://``), ``config`` a path, a shipped
+    """Open a gimbal: ``bus`` a URL (default: ``$GIMBALCTL_BUS`` if set, else the config's, ``sim://``), ``config`` a path, a shipped
     config's name or a loaded config (default: the shipped default).
 
     ``record`` writes one row per control cycle for the whole session (CSV, or MCAP for ``.mcap``;
@@ -390,7 +390,7 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
         raise InputError(f"stop: expected one of {', '.join(STOP_ACTIONS)}, got {stop!r}")
     if stop == "park" and "park" not in cfg.orientations:
         raise InputError(f"stop: park needs [orientations.park] in {cfg.source}")
-    url = bus or cfg.bus.url
+    url = default_bus(bus, cfg, where="bus")
     options = ControllerOptions(rate_hz=rate_hz, lead=lead, progress=progress)
     rate = rate_hz or cfg.bus.rate_hz
     view_opt = None

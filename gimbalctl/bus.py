@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import os
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -34,7 +35,7 @@ from .errors import BusError, InputError, LimitError
 from .plugins import BUSES, entry_points
 
 __all__ = [
-    "ServoBus", "ServoState", "Clock", "WallClock", "PacedClock", "open_bus", "register_backend", "backends",
+    "ServoBus", "ServoState", "Clock", "WallClock", "PacedClock", "open_bus", "default_bus", "BUS_ENV", "register_backend", "backends",
     "rad_to_ticks", "ticks_to_rad", "VELOCITY_UNIT", "parse_bus_url", "pop_float", "pop_bool",
 ]
 
@@ -343,6 +344,28 @@ def parse_bus_url(url: str) -> tuple[str, str, dict[str, str]]:
         raise InputError(f"bus URL {url!r}: expected SCHEME://..., e.g. sim:// or dxl:///dev/ttyUSB0; "
                          f"known schemes: {', '.join(backends())}")
     return parts.scheme, parts.netloc + parts.path, dict(parse_qsl(parts.query))
+
+
+#: The environment variable naming the default bus (between ``--bus``/``bus=`` and the config's).
+BUS_ENV = "GIMBALCTL_BUS"
+
+
+def default_bus(given: str | None, config: GimbalConfig, *, where: str = "--bus") -> str:
+    """The bus URL to use: ``given`` (``--bus``, ``connect(bus=...)``), else ``$GIMBALCTL_BUS``
+    (unset or empty: skipped), else the config's ``[bus] url``. An empty ``given`` and a malformed
+    ``$GIMBALCTL_BUS`` are refused naming where they came from."""
+    if given is not None:
+        if not given.strip():
+            raise InputError(f"{where}: empty URL; expected e.g. sim:// or dxl:///dev/ttyUSB0?baud=4000000")
+        return given
+    env = os.environ.get(BUS_ENV, "").strip()
+    if env:
+        try:
+            parse_bus_url(env)
+        except InputError as e:
+            raise InputError(f"{BUS_ENV}={env!r} (environment): {e}") from None
+        return env
+    return config.bus.url
 
 
 def open_bus(url: str, config: GimbalConfig, **options: Any) -> ServoBus:

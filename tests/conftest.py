@@ -3,6 +3,7 @@
 * MuJoCo appends fatal errors to MUJOCO_LOG.TXT in the working directory: every
   test runs with a temporary working directory so nothing lands in the repo.
 * MUJOCO_GL defaults to egl (headless rendering).
+* GIMBALCTL_BUS (a user's default bus) is removed for every test.
 * SIGINT is made deliverable even when the suite was started with it ignored.
 * Hardware tests are marked ``hardware`` and skipped unless GIMBALCTL_TEST_BUS
   names a port (e.g. ``dxl:///dev/ttyUSB0?baud=4000000``).
@@ -49,6 +50,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 @pytest.fixture(autouse=True)
 def _tmp_cwd(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
+    # a developer's default bus (real servos) must never be what a test drives
+    monkeypatch.delenv("GIMBALCTL_BUS", raising=False)
 
 
 @pytest.fixture

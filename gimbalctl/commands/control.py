@@ -301,7 +301,7 @@ def cmd_reboot(args: argparse.Namespace) -> int:
     """Reboot the servos; exit 1 if a hardware error is still latched afterwards."""
     cfg = config_of(args)
     joints = [cfg.joint(n).name for n in args.joint] if args.joint else None
-    with open_bus(args.bus or cfg.bus.url, cfg) as bus:
+    with open_bus(bus_url(args, cfg), cfg) as bus:
         bus.reboot(joints)
         errors = bus.read_state().errors
     names = ", ".join(joints) if joints else "all joints"

@@ -2,21 +2,22 @@
 
 ::
 
-    gimbalctl scan --port /dev/ttyUSB0 --all-bauds
-    gimbalctl scan --port /dev/ttyUSB0 --baud 4000000 --ids 1-10
+    gimbalctl scan --bus /dev/ttyUSB0 --all-bauds          (--port is the same option)
+    gimbalctl scan --bus dxl:///dev/ttyUSB0?baud=4000000 --ids 1-10
     gimbalctl status --bus dxl:///dev/ttyUSB0?baud=4000000 --config yaw-pitch-roll
 """
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from typing import Any
 
-from .options import add_bus_option, add_config_option, config_of
+from .options import add_bus_option, add_config_option, bus_url, config_of
 from .. import control_table as ct
-from ..bus import open_bus, parse_bus_url
+from ..bus import BUS_ENV, open_bus, parse_bus_url
 from ..errors import InputError, decode_hardware_error
 
 DEFAULT_PORT = "/dev/ttyUSB0"
@@ -29,8 +30,9 @@ def register(sub: Any) -> None:
         "scan", help="find Dynamixel servos on a serial port (id, model, firmware)",
         description="Ping servo ids on a serial port and print id, model and firmware as a table. "
                     f"Without --baud/--all-bauds it tries {', '.join(map(str, DEFAULT_SCAN_BAUDS))} baud.")
-    p.add_argument("--port", default=DEFAULT_PORT,
-                   help=f"serial port or dxl:// URL (default {DEFAULT_PORT}; an emulator's pty works too)")
+    p.add_argument("--bus", "--port", dest="bus", metavar="URL", default=None,
+                   help="dxl:// URL or serial port (--port is the same option; default: $GIMBALCTL_BUS "
+                        f"when it is a dxl:// URL, else {DEFAULT_PORT}; an emulator's pty works too)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--baud", type=int, help="one baud rate, bits/s")
     g.add_argument("--all-bauds", action="store_true", help="every X-series baud rate the SDK can open")
@@ -45,22 +47,33 @@ def register(sub: Any) -> None:
         "status", help="positions, temperatures, voltages and hardware errors per joint",
         description="Read each joint's servo: model, firmware, torque, position, velocity, "
                     "temperature, input voltage and Hardware Error Status. Changes nothing.")
-    add_bus_option(s, help="bus URL (default: the config's [bus] url)", metavar=None)
+    add_bus_option(s, help="bus URL (default: $GIMBALCTL_BUS, else the config's [bus] url)", metavar=None)
     add_config_option(s)
     s.set_defaults(func=cmd_status)
 
 
-def _port_and_baud(spec: str) -> tuple[str, int | None]:
+def _scan_target(given: str | None) -> tuple[str, str]:
+    """(``--bus``/``--port`` value, the option name for messages): the option, else
+    ``$GIMBALCTL_BUS`` when it names a dxl:// bus, else the default port."""
+    if given is not None:
+        return given, "--bus"
+    env = os.environ.get(BUS_ENV, "").strip()
+    if env.startswith("dxl://"):
+        return env, BUS_ENV
+    return DEFAULT_PORT, "--bus"
+
+
+def _port_and_baud(spec: str, where: str = "--bus") -> tuple[str, int | None]:
     if "://" not in spec:
         return spec, None
     scheme, path, query = parse_bus_url(spec)
     if scheme != "dxl":
-        raise InputError(f"--port {spec!r}: scan needs a serial port or a dxl:// URL, not {scheme}://")
+        raise InputError(f"{where} {spec!r}: scan needs a serial port or a dxl:// URL, not {scheme}://")
     baud = query.get("baud")
     try:
         return path, int(baud) if baud is not None else None
     except ValueError:
-        raise InputError(f"--port {spec!r}: baud={baud!r} is not a number") from None
+        raise InputError(f"{where} {spec!r}: baud={baud!r} is not a number") from None
 
 
 def cmd_scan(args: argparse.Namespace) -> int:
@@ -68,13 +81,14 @@ def cmd_scan(args: argparse.Namespace) -> int:
     from ..dxl.port import SERVO_BAUDS, check_baud
     from ..dxl.scan import parse_ids, scan
 
-    port, url_baud = _port_and_baud(args.port)
+    spec, where = _scan_target(args.bus)
+    port, url_baud = _port_and_baud(spec, where)
     if args.all_bauds:
         bauds = list(SERVO_BAUDS)
     elif args.baud is not None:
         bauds = [check_baud(args.baud, "--baud")]
     elif url_baud is not None:
-        bauds = [check_baud(url_baud, "--port")]
+        bauds = [check_baud(url_baud, where)]
     else:
         bauds = list(DEFAULT_SCAN_BAUDS)
     ids = parse_ids(args.ids)
@@ -97,7 +111,7 @@ def cmd_scan(args: argparse.Namespace) -> int:
 def cmd_status(args: argparse.Namespace) -> int:
     """Print each joint's servo health; exit 1 if one reports a hardware error."""
     config = config_of(args)
-    url = args.bus or config.bus.url
+    url = bus_url(args, config)
     scheme, _path, query = parse_bus_url(url)
     options: dict[str, Any] = {}
     if scheme == "dxl":

@@ -15,6 +15,7 @@ import os
 import sys
 from typing import Mapping
 
+from ..bus import default_bus
 from ..config import GimbalConfig
 from ..controller import ControllerOptions, print_progress
 from ..errors import InputError
@@ -27,7 +28,8 @@ __all__ = ["MIN_RATE", "add_config_option", "add_bus_option", "add_file_options"
 MIN_RATE = 10.0    # Hz: below this the goals become a staircase the servos chase at full speed
 MAX_RATE = 2000.0  # Hz
 
-_BUS_HELP = "servo bus: sim:// (default, the simulator) or dxl:///dev/ttyUSB0?baud=4000000"
+_BUS_HELP = ("servo bus: sim:// (the simulator) or dxl:///dev/ttyUSB0?baud=4000000 "
+             "(default: $GIMBALCTL_BUS, else the config's bus.url, sim://)")
 
 
 # --------------------------------------------------------------------------- declaring
@@ -38,9 +40,10 @@ def add_config_option(p: argparse.ArgumentParser, help: str | None = None) -> No
                    help=help or "gimbal config: a TOML path or a shipped config name (default: yaw-pitch-roll)")
 
 
-def add_bus_option(p: argparse.ArgumentParser, help: str = "servo bus (default: the config's)",
+def add_bus_option(p: argparse.ArgumentParser, help: str = "servo bus (default: $GIMBALCTL_BUS, else the config's)",
                    metavar: str | None = "URL") -> None:
-    """``--bus URL``: the servo bus; None (the default) means the config's ``[bus] url``."""
+    """``--bus URL``: the servo bus; None (the default) means ``$GIMBALCTL_BUS``, else the config's
+    ``[bus] url`` (:func:`bus_url`)."""
     p.add_argument("--bus", metavar=metavar, default=None, help=help)
 
 
@@ -89,10 +92,8 @@ def config_of(args: argparse.Namespace) -> GimbalConfig:
 
 
 def bus_url(args: argparse.Namespace, cfg: GimbalConfig) -> str:
-    """``--bus``, or the config's bus URL when it is not given; an empty ``--bus`` is refused."""
-    if args.bus is not None and not args.bus.strip():
-        raise InputError("--bus: empty URL; expected e.g. sim:// or dxl:///dev/ttyUSB0?baud=4000000")
-    return args.bus or cfg.bus.url
+    """``--bus``, else ``$GIMBALCTL_BUS``, else the config's bus URL; an empty ``--bus`` is refused."""
+    return default_bus(args.bus, cfg)
 
 
 def show_progress(args: argparse.Namespace) -> bool:
