@@ -38,7 +38,7 @@ from . import so3
 from . import control_table as ct
 from .config import GimbalConfig
 from .bus import PacedClock, ServoBus, default_bus, open_bus
-from .controller import Controller, ControllerOptions, RunResult
+from .controller import Controller, ControllerOptions, RunResult, loop_count
 from .errors import BusError, BusTimeoutError, InputError, ProtocolError, ServoFault
 from .kinematics import Gimbal, Report, load_gimbal
 from .sources import point_source
@@ -139,23 +139,51 @@ class Session:
                      euler=euler, degrees=degrees)
 
     # ----------------------------------------------------------- moves (blocking)
-    def run(self, plan: Plan, *, loop: bool = False) -> Move:
-        """Play a :class:`Plan` (from :func:`plan_play`)."""
+    def run(self, plan: Plan, *, loop: bool | int = False) -> Move:
+        """Play a :class:`Plan` (from :func:`plan_play`); ``loop`` as in :meth:`play`."""
+        times = loop_count(loop)
         self._open()
         self._ctl.opt.rate_scale = plan.rate_scale
-        with self._faults():
-            return self._moved(plan.what, self._ctl.run(plan.source, start_at=plan.start_at, loop=loop), plan.note)
+        ctl, clock = self._ctl, self._ctl.clock
+        if times == math.inf and not clock.realtime:
+            ctl.clock = PacedClock(clock)     # until Ctrl-C means in real time, also on sim://
+        try:
+            with self._faults():
+                return self._moved(plan.what, ctl.run(plan.source, start_at=plan.start_at, loop=loop), plan.note)
+        finally:
+            ctl.clock = clock
 
     def play(self, trajectory: Any, *, retime: bool = False, rate_scale: float = 1.0, start_at: float = 0.0,
              winding: str = "short", euler: str | None = None, degrees: bool | None = None,
-             loop: bool = False) -> Move:
+             loop: bool | int = False) -> Move:
         """Check, then play a trajectory (a file path or a :class:`~gimbalctl.trajectory.Trajectory`):
         a smooth start from the present pose, the trajectory, a stop at rest (holding). Raises
-        ``InfeasibleError`` (with the report) for an infeasible one unless ``retime``."""
+        ``InfeasibleError`` (with the report) for an infeasible one unless ``retime``.
+
+        ``loop``: an int N plays it N times (back to the start smoothly in between); True plays it
+        until Ctrl-C — in real time also on ``sim://``, whose sim time would otherwise run hundreds of
+        trajectory seconds per wall second with nobody watching. :meth:`pause` / :meth:`resume`
+        (from ``on_cycle`` or another thread) brake and restart the playback along the path."""
         plan = plan_play(self.gimbal, trajectory, rate_hz=self.rate_hz, rate_scale=rate_scale,
                          start_at=start_at, winding=winding, retime=retime, euler=euler, degrees=degrees,
                          config_name=self.config.name)
         return self.run(plan, loop=loop)
+
+    # ----------------------------------------------------------- pause (thread-safe)
+    def pause(self) -> None:
+        """Pause the playback: it brakes along the path within the joint limits and holds there
+        until :meth:`resume`. Safe from any thread and from ``on_cycle``; outside a trajectory's
+        playback (a start move, a point move) it takes effect when the next playback begins."""
+        self._ctl.pause.set()
+
+    def resume(self) -> None:
+        """Resume a paused playback: it speeds up along the path again, within the limits."""
+        self._ctl.pause.clear()
+
+    @property
+    def paused(self) -> bool:
+        """Whether a pause is requested."""
+        return self._ctl.pause.is_set()
 
     def point(self, quat: Sequence[float] | None = None, *, euler: Sequence[float] | None = None,
               seq: str | None = None, degrees: bool = False, look_at: Sequence[float] | None = None,

@@ -36,14 +36,14 @@ from typing import Callable, Protocol, Sequence
 
 from .bus import PacedClock, ServoBus, ServoState
 from .config import GimbalConfig, SERVO_MODELS
-from .errors import (BusError, BusTimeoutError, GimbalError, PoseLimitError, ProtocolError, ServoFault,
-                     decode_hardware_error)
+from .errors import (BusError, BusTimeoutError, GimbalError, InputError, PoseLimitError, ProtocolError,
+                     ServoFault, decode_hardware_error)
 from .signals import Terminated, interrupt_on
 from .so3 import _kernels as _k
 from .telemetry import Recorder
 
 __all__ = ["Controller", "RunResult", "Source", "JointMove", "min_jerk_duration", "servo_lag_time",
-           "quat_angle_scalar", "JointFollower", "ControllerOptions"]
+           "quat_angle_scalar", "JointFollower", "ControllerOptions", "loop_count", "PAUSE_RAMP_S"]
 
 Quat = tuple[float, float, float, float]
 Joints = tuple[float, float, float]
@@ -56,6 +56,7 @@ class Source(Protocol):
 
 
 START_SLACK = math.radians(10.0)   # rad a joint may start outside its limits (see Controller.start)
+PAUSE_RAMP_S = 0.1                 # s: the shortest ramp of the playback rate for a pause or resume
 
 
 # --------------------------------------------------------------------------- small math
@@ -169,6 +170,19 @@ class ControllerOptions:
 
 # --------------------------------------------------------------------------- the loop
 
+def loop_count(loop: bool | int) -> float:
+    """How many times ``loop`` plays: False → 1, True → ∞ (until Ctrl-C), an int N ≥ 1 → N."""
+    if isinstance(loop, bool):
+        return math.inf if loop else 1
+    try:
+        n = int(loop)
+    except (TypeError, ValueError):
+        raise InputError(f"loop: expected True, False or a number of plays ≥ 1, got {loop!r}") from None
+    if n != loop or n < 1:
+        raise InputError(f"loop: expected a number of plays ≥ 1, got {loop!r}")
+    return n
+
+
 class Controller:
     """A fixed-rate loop on one bus. ``solve_quat(q, previous)`` decomposes orientations."""
 
@@ -198,6 +212,9 @@ class Controller:
         self.time_base: float | None = None   # a fixed recording time base (a session of several runs)
         self.close_recorder = True            # False: the recording outlives each run (a session's)
         self._missed = 0           # consecutive missed reads
+        #: set: playback pauses (brakes along the path within the limits, holds); cleared: it resumes.
+        #: Honoured by the trajectory part of :meth:`run`; thread-safe (e.g. set from a key reader).
+        self.pause = threading.Event()
         self._fk: Callable[[Sequence[float]], Quat] = gimbal.fk_quat_scalar
 
     # ----------------------------------------------------------- helpers
@@ -338,9 +355,11 @@ class Controller:
             self.bus.keep_torque_on_close = True
 
     # ----------------------------------------------------------- the main entries
-    def run(self, source: Source, *, start_at: float = 0.0, loop: bool = False) -> RunResult:
+    def run(self, source: Source, *, start_at: float = 0.0, loop: bool | int = False) -> RunResult:
         """Play ``source`` from ``start_at`` (s): smooth start, the loop, a safe stop. Never leaves torque on
-        after a fault; returns a :class:`RunResult` (``stopped_by`` says how it ended)."""
+        after a fault; returns a :class:`RunResult` (``stopped_by`` says how it ended). ``loop``: False
+        (once), an int N ≥ 1 (N times, back to the start smoothly between them) or True (until Ctrl-C)."""
+        times = loop_count(loop)
 
         def body(res: RunResult, t_begin: float) -> None:
             q0 = self.start()
@@ -348,9 +367,11 @@ class Controller:
             self.move_joints(first, res)
             res.start_move_s = self.clock.now() - t_begin
             self._play(source, start_at, res)
-            while loop:     # back to the start smoothly, then again (until Ctrl-C)
+            played = 1
+            while played < times:     # back to the start smoothly, then again
                 self.move_joints(self.gimbal.solve_quat(source.target(start_at), tuple(self.q_cmd)), res)
                 self._play(source, start_at, res)
+                played += 1
             self._settle(source, res)
 
         return self.guarded(body)
@@ -415,35 +436,115 @@ class Controller:
         look-ahead sample at ``τ + h`` (h = half a cycle of source time) nearest the previous
         look-ahead solution; the velocity is the difference of the two, which is centred on
         ``τ``, and the goal is ``q(τ + h) + (lead − h)·q̇``: the lag's inverse, one solve a cycle.
+
+        Pause (:attr:`pause` set): the source time runs at a rate σ ∈ [0, 1] of the clock's; σ goes
+        smoothly down to 0 (the goal holds still on the path) and, once the pause is cleared, back
+        up to 1, over a ramp sized from the joints' speeds and acceleration limits (see
+        :meth:`_ramp_time`) — so braking and restarting stay on the path, within the limits, without
+        a jump. With σ = 1 throughout, the loop is the plain one above.
         """
         dur = source.duration
         scale = self.opt.rate_scale
         t0 = self.clock.now()
         deadline = t0 + self.dt
-        lead = self.lead * scale             # servo lag is real time; source time runs `scale`× faster
-        h = 0.5 * self.dt * scale
+        lead0 = self.lead * scale            # servo lag is real time; source time runs `scale`× faster
+        h0 = 0.5 * self.dt * scale
         solve, target = self.gimbal.solve_quat, source.target
-        tb = min(start_at + h, dur) if lead > 0 else start_at
+        tb = min(start_at + h0, dur) if lead0 > 0 else start_at
         qb = solve(target(tb), tuple(self.q_cmd))
         progress = self.opt.progress
+        pause = self.pause
+        sigma = 1.0                          # source-time rate (1: playing, 0: paused, holding)
+        lost = 0.0                           # clock seconds the source time did not run
+        t_prev = t0
+        qdot = (0.0, 0.0, 0.0)               # dq/dτ at the last look-ahead step (for σ steps)
+        ramp: list | None = None             # the rate's ramp during a pause or resume
         while True:
-            tau = start_at + (self.clock.now() - t0) * scale
+            now = self.clock.now()
+            if sigma < 1.0 or pause.is_set():
+                sigma, ramp, tau, tb, qb, qdot, g = self._pause_step(
+                    sigma, 0.0 if pause.is_set() else 1.0, ramp, now, start_at + (now - t0 - lost) * scale,
+                    (now - t_prev) * scale, tb, qb, qdot, lead0, h0, dur, solve, target)
+                lost += (1.0 - sigma) * (now - t_prev)
+                if sigma >= 1.0 and not pause.is_set():
+                    ramp = None                 # back to plain playback
+                tgt = target(tau)
+            else:
+                tau = start_at + (now - t0 - lost) * scale
+                if tau > dur:
+                    break
+                tgt = target(tau)
+                if lead0 > 0:
+                    ta, qa = tb, qb
+                    tb = min(tau + h0, dur)
+                    qb = solve(target(tb), qa)
+                    if tb > ta:
+                        qdot = ((qb[0] - qa[0]) / (tb - ta), (qb[1] - qa[1]) / (tb - ta), (qb[2] - qa[2]) / (tb - ta))
+                    k = (lead0 - (tb - tau)) / (tb - ta) if tb > ta else 0.0
+                    g = [qb[i] + k * (qb[i] - qa[i]) for i in range(3)]
+                else:
+                    qb = solve(tgt, qb)
+                    g = list(qb)
+            t_prev = now
             if tau > dur:
                 break
-            tgt = target(tau)
-            if lead > 0:
-                ta, qa = tb, qb
-                tb = min(tau + h, dur)
-                qb = solve(target(tb), qa)
-                k = (lead - (tb - tau)) / (tb - ta) if tb > ta else 0.0
-                g = [qb[i] + k * (qb[i] - qa[i]) for i in range(3)]
-            else:
-                qb = solve(tgt, qb)
-                g = list(qb)
             self._cycle(tau, g, tgt, deadline, res, track=True)
             if progress is not None and res.errors:
                 progress(tau, tau / dur if dur and math.isfinite(dur) else 0.0, math.degrees(res.errors[-1]))
             deadline = self._pace(deadline)
+
+    def _ramp_time(self, sigma: float, want: float, qdot: Sequence[float]) -> float:
+        """How long (s) a change of the playback rate from ``sigma`` to ``want`` takes within the
+        limits: along the path a joint moves at ``σ·w`` (``w``: its speed at σ = 1) and the lead adds
+        ``lead·w·σ̈``; with a smoothstep σ (peak σ̇ = 1.5Δ/T, σ̈ = 6Δ/T²) those take at most half
+        of each joint's acceleration limit (the path's own curvature keeps the rest)."""
+        d = abs(want - sigma)
+        T = PAUSE_RAMP_S
+        scale, lead = self.opt.rate_scale, self.lead
+        for j, qd in zip(self.config.joints, qdot):
+            w = abs(qd) * scale
+            if w <= 0 or d <= 0:
+                continue
+            a, b, c = 6.0 * lead * d * w, 1.5 * d * w, 0.5 * j.max_acceleration
+            x = c / b if a <= 0 else (-b + math.sqrt(b * b + 4.0 * a * c)) / (2.0 * a)
+            T = max(T, 1.0 / x)
+        return T
+
+    def _pause_step(self, sigma: float, want: float, ramp: list | None, now: float, tau_full: float,
+                    dtau: float, tb: float, qb: Joints, qdot: Joints, lead0: float, h0: float, dur: float,
+                    solve: Callable, target: Callable) -> tuple:
+        """One cycle of a pause or resume: the playback rate σ′ on a smooth ramp towards ``want``
+        (a cubic from the present σ and σ̇ to ``want`` at rest, over :meth:`_ramp_time`; a new ramp
+        when ``want`` changes, starting with the present σ̇, so reversing mid-way has no kink) and
+        its goal: on the path at ``τ + σ′h`` with the lead ``σ′·lead`` along ``q̇`` (both vanish at
+        σ′ = 0: the goal holds). ``tau_full`` is the source time had the last interval run at σ = 1,
+        ``dtau`` that interval in source time. → (σ′, ramp, τ′, tb′, qb′, q̇′, goal)."""
+        if ramp is None or ramp[1] != want:
+            rate0 = 0.0
+            if ramp is not None:                          # σ̇ of the ramp being left
+                s0, s1, t_r, T, r0 = ramp
+                u = min(max((now - t_r) / T, 0.0), 1.0)
+                rate0 = ((6 * u - 6 * u * u) * (s1 - s0) + (1 - 4 * u + 3 * u * u) * r0 * T) / T
+            ramp = [sigma, want, now, self._ramp_time(sigma, want, qdot), rate0]
+        s0, s1, t_r, T, r0 = ramp
+        u = min(max((now - t_r) / T, 0.0), 1.0)
+        h00, h10, h01 = 1 - 3 * u * u + 2 * u ** 3, u - 2 * u * u + u ** 3, 3 * u * u - 2 * u ** 3
+        sg = min(1.0, max(0.0, h00 * s0 + h10 * r0 * T + h01 * s1))
+        if u >= 1.0:
+            sg = s1
+        tau = min(tau_full - dtau + sg * dtau, dur)
+        if lead0 > 0:
+            tb2 = min(tau + h0 * sg, dur)
+            qb2 = solve(target(tb2), qb)
+            d = tb2 - tb
+            qd = ((qb2[0] - qb[0]) / d, (qb2[1] - qb[1]) / d, (qb2[2] - qb[2]) / d) if abs(d) > 1e-6 * h0 \
+                else qdot
+            k = lead0 * sg - (tb2 - tau)
+            g = [qb2[i] + k * qd[i] for i in range(3)]
+        else:
+            tb2, qb2, qd = tau, solve(target(tau), qb), qdot
+            g = list(qb2)
+        return sg, ramp, tau, tb2, qb2, qd, g
 
     def _settle(self, source: Source, res: RunResult) -> None:
         """Hold the final target briefly so the servos arrive (its error counts as tracking)."""
