@@ -103,4 +103,55 @@ def test_unbounded_loop_on_sim_runs_in_real_time():
 def test_cli_loop_n(capsys):
     assert main(["play", TRAJ, "--loop", "2"]) == 0
     assert "play" in capsys.readouterr().out
-    assert main(["play", TRAJ, "--loop", "0"]) == 2
+    with pytest.raises(SystemExit) as ei:
+        main(["play", TRAJ, "--loop", "0"])
+    assert ei.value.code == 2
+    assert "expected a number of plays ≥ 1, got 0" in capsys.readouterr().err
+
+
+class _FakeSession:
+    """What the key reader needs of a session; records the calls, signals the pause."""
+
+    def __init__(self, realtime=True):
+        import threading
+        self.paused_event = threading.Event()
+        self.calls = []
+        self.controller = type("C", (), {"clock": type("K", (), {"realtime": realtime})()})()
+
+    @property
+    def paused(self):
+        return self.paused_event.is_set()
+
+    def pause(self):
+        self.calls.append("pause")
+        self.paused_event.set()
+
+    def resume(self):
+        self.calls.append("resume")
+        self.paused_event.clear()
+
+
+def test_space_key_pauses_only_on_a_terminal(capsys):
+    import os
+    import termios
+    from gimbalctl.commands.control import _space_pauses
+
+    g = _FakeSession()
+    with _space_pauses(g):                   # the test's stdin is no terminal: no reader
+        pass
+    assert g.calls == []
+    master, slave = os.openpty()
+    try:
+        with os.fdopen(os.dup(slave), "rb", buffering=0) as tty_in:
+            before = termios.tcgetattr(slave)
+            with _space_pauses(_FakeSession(realtime=False), stdin=tty_in):   # sim time: no reader
+                assert termios.tcgetattr(slave) == before
+            with _space_pauses(g, stdin=tty_in):
+                os.write(master, b"x ")      # other keys are ignored; space pauses
+                assert g.paused_event.wait(5.0)
+            assert g.calls == ["pause", "resume"]      # left paused: resumed on the way out
+            assert termios.tcgetattr(slave) == before  # the terminal restored
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert "paused" in capsys.readouterr().err

@@ -20,10 +20,13 @@ moved (e.g. the plot) exits 1 after the run's summary.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import os
+import select
 import sys
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 from .options import (add_bus_option, add_config_option, add_file_options, add_moving_options, bus_url,
                       check_outputs, config_of, controller_options, show_progress, view_options)
@@ -54,7 +57,10 @@ def register(sub: Any) -> None:
     add_moving_options(p)
     add_file_options(p)
     p.add_argument("--rate-scale", type=float, default=1.0, metavar="X", help="play X times faster (default 1)")
-    p.add_argument("--loop", action="store_true", help="play again and again until Ctrl-C")
+    p.add_argument("--loop", nargs="?", const=True, default=False, type=_loop_arg, metavar="N",
+                   help="play N times (back to the start smoothly in between); --loop alone: until Ctrl-C, "
+                        "in real time also on sim:// (put it after TRAJ). On a terminal, space pauses and "
+                        "resumes the playback")
     p.add_argument("--start-at", type=float, default=0.0, metavar="T", help="start T seconds into the trajectory")
     p.add_argument("--check-only", action="store_true", help="print the check report and exit (0: playable)")
     p.add_argument("--retime", action="store_true", help="slow an infeasible trajectory down where needed")
@@ -217,6 +223,66 @@ def _summary(mv: Move, args: argparse.Namespace, cfg: GimbalConfig, what: str) -
 
 # --------------------------------------------------------------------------- play
 
+def _loop_arg(text: str) -> int:
+    """``--loop N``: a number of plays ≥ 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of plays ≥ 1, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a number of plays ≥ 1, got {n}")
+    return n
+
+
+@contextlib.contextmanager
+def _space_pauses(g: Session, *, realtime: bool = False, stdin: Any = None) -> Iterator[None]:
+    """While the block runs, the space key pauses and resumes ``g``'s playback — only when standard
+    input is a terminal (never from a pipe or a test, unless ``stdin`` is given) and the run keeps to
+    real time (in sim time it is over before a key could be pressed). The terminal is put in cbreak
+    mode (keys without Enter, Ctrl-C still a signal) and restored on every way out."""
+    stream = stdin if stdin is not None else sys.stdin
+    try:
+        fd = stream.fileno()
+        interactive = os.isatty(fd)
+    except (AttributeError, OSError, ValueError):
+        interactive = False
+    if not interactive or not (realtime or g.controller.clock.realtime):
+        yield
+        return
+    import termios
+    import threading
+    import tty
+    saved = termios.tcgetattr(fd)
+    done = threading.Event()
+
+    def keys() -> None:
+        while not done.is_set():
+            r, _, _ = select.select([fd], [], [], 0.1)
+            if not r:
+                continue
+            ch = os.read(fd, 1)
+            if not ch:
+                return
+            if ch == b" ":
+                if g.paused:
+                    g.resume()
+                    _stderr("resumed")
+                else:
+                    g.pause()
+                    _stderr("paused (braking along the path, holding); space resumes, Ctrl-C stops")
+
+    tty.setcbreak(fd)
+    t = threading.Thread(target=keys, name="gimbalctl-keys", daemon=True)
+    t.start()
+    _stderr("space pauses and resumes")
+    try:
+        yield
+    finally:
+        done.set()
+        t.join(0.5)
+        termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+        g.resume()
+
 def cmd_play(args: argparse.Namespace) -> int:
     """Check a trajectory, then play it (or only print the check with ``--check-only``)."""
     cfg, gimbal, url = _load(args)
@@ -236,8 +302,11 @@ def cmd_play(args: argparse.Namespace) -> int:
                          config_name=cfg.name, name=str(args.trajectory))
     if plan.note:
         print(plan.note)
-    mv = _one_move(args, cfg, url, {"trajectory": str(args.trajectory), "bus": url},
-                   lambda g: g.run(plan, loop=args.loop))
+    def play(g: Session) -> Move:
+        with _space_pauses(g, realtime=args.loop is True):
+            return g.run(plan, loop=args.loop)
+
+    mv = _one_move(args, cfg, url, {"trajectory": str(args.trajectory), "bus": url}, play)
     return _summary(mv, args, cfg, f"play {args.trajectory}")
 
 
