@@ -173,7 +173,8 @@ class Session:
     def pause(self) -> None:
         """Pause the playback: it brakes along the path within the joint limits and holds there
         until :meth:`resume`. Safe from any thread and from ``on_cycle``; outside a trajectory's
-        playback (a start move, a point move) it takes effect when the next playback begins."""
+        playback (the smooth start, the way back between loops, a joint-space move) it takes effect when
+        the next playback begins (a geodesic point move is one too)."""
         self._ctl.pause.set()
 
     def resume(self) -> None:
