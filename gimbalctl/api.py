@@ -38,8 +38,8 @@ from typing import Any, Callable, Iterator, Sequence
 from . import so3
 from . import control_table as ct
 from .config import GimbalConfig
-from .bus import PacedClock, ServoBus, open_bus
-from .controller import Controller, ControllerOptions, RunResult, playback_for
+from .bus import PacedClock, ServoBus, default_bus, open_bus
+from .controller import Controller, ControllerOptions, RunResult, loop_count, playback_for
 from .playback import Playback
 from .errors import BusError, BusTimeoutError, InputError, ProtocolError, ServoFault
 from .kinematics import Gimbal, Report, load_gimbal
@@ -146,19 +146,30 @@ class Session:
         return playback_for(self.config, dataclasses.replace(self._ctl.opt, rate_scale=rate_scale), start_at)
 
     # ----------------------------------------------------------- moves (blocking)
-    def run(self, plan: Plan, *, loop: bool = False) -> Move:
-        """Play a :class:`Plan` (from :func:`plan_play`)."""
+    def run(self, plan: Plan, *, loop: bool | int = False) -> Move:
+        """Play a :class:`Plan` (from :func:`plan_play`); ``loop`` as in :meth:`play`."""
+        times = loop_count(loop)
         self._open()
         self._ctl.opt.rate_scale = plan.rate_scale
-        with self._faults():
-            return self._moved(plan.what, self._ctl.run(plan.source, start_at=plan.start_at, loop=loop), plan.note)
+        ctl, clock = self._ctl, self._ctl.clock
+        if times == math.inf and not clock.realtime:
+            ctl.clock = PacedClock(clock)     # until Ctrl-C means in real time, also on sim://
+        try:
+            with self._faults():
+                return self._moved(plan.what, ctl.run(plan.source, start_at=plan.start_at, loop=loop), plan.note)
+        finally:
+            ctl.clock = clock
 
     def play(self, trajectory: Any, *, retime: bool = False, rate_scale: float = 1.0, start_at: float = 0.0,
              winding: str = "short", euler: str | None = None, degrees: bool | None = None,
-             loop: bool = False) -> Move:
+             loop: bool | int = False) -> Move:
         """Check, then play a trajectory (a file path or a :class:`~gimbalctl.trajectory.Trajectory`):
         a smooth start from the present pose, the trajectory, a stop at rest (holding). Raises
-        ``InfeasibleError`` (with the report) for an infeasible one unless ``retime``."""
+        ``InfeasibleError`` (with the report) for an infeasible one unless ``retime``.
+
+        ``loop``: an int N plays it N times (back to the start smoothly in between); True plays it
+        until Ctrl-C — in real time also on ``sim://``, whose sim time would otherwise run hundreds of
+        trajectory seconds per wall second with nobody watching."""
         plan = plan_play(self.gimbal, trajectory, self._playback(rate_scale, start_at), winding=winding,
                          retime=retime, euler=euler, degrees=degrees, config_name=self.config.name)
         return self.run(plan, loop=loop)
@@ -378,7 +389,7 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
             on_cycle: Callable[[Cycle], None] | None = None, meta: dict[str, str] | None = None,
             progress: Callable[[float, float, float], None] | None = None,
             record_options: dict[str, object] | None = None, say: Callable[[str], None] | None = None) -> Session:
-    """Open a gimbal: ``bus`` a URL (default: the config's, ``sim://``), ``config`` a path, a shipped
+    """Open a gimbal: ``bus`` a URL (default: ``$GIMBALCTL_BUS`` if set, else the config's, ``sim://``), ``config`` a path, a shipped
     config's name or a loaded config (default: the shipped default).
 
     ``record`` writes one row per control cycle for the whole session (CSV, or MCAP for ``.mcap``;
@@ -397,7 +408,7 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
         raise InputError(f"stop: expected one of {', '.join(STOP_ACTIONS)}, got {stop!r}")
     if stop == "park" and "park" not in cfg.orientations:
         raise InputError(f"stop: park needs [orientations.park] in {cfg.source}")
-    url = bus or cfg.bus.url
+    url = default_bus(bus, cfg, where="bus")
     options = ControllerOptions(rate_hz=rate_hz, lead=lead, progress=progress)
     rate = rate_hz or cfg.bus.rate_hz
     view_opt = None

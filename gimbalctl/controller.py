@@ -48,15 +48,15 @@ from typing import Callable, Protocol, Sequence
 
 from .bus import PacedClock, ServoBus, ServoState
 from .config import GimbalConfig
-from .errors import (BusError, BusTimeoutError, GimbalError, LimitError, PoseLimitError, ProtocolError,
-                     ServoFault, decode_hardware_error)
+from .errors import (BusError, BusTimeoutError, GimbalError, InputError, LimitError, PoseLimitError,
+                     ProtocolError, ServoFault, decode_hardware_error)
 from .playback import Goals, Limits, Playback, lead_time, servo_lag_time
 from .signals import Terminated, interrupt_on
 from .so3 import _kernels as _k
 from .telemetry import Recorder
 
 __all__ = ["Controller", "RunResult", "Source", "JointMove", "min_jerk_duration", "servo_lag_time",
-           "quat_angle_scalar", "JointFollower", "ControllerOptions", "playback_for"]
+           "quat_angle_scalar", "JointFollower", "ControllerOptions", "playback_for", "loop_count"]
 
 Quat = tuple[float, float, float, float]
 Joints = tuple[float, float, float]
@@ -184,6 +184,19 @@ def playback_for(config: GimbalConfig, options: ControllerOptions | None = None,
 
 
 # --------------------------------------------------------------------------- the loop
+
+def loop_count(loop: bool | int) -> float:
+    """How many times ``loop`` plays: False → 1, True → ∞ (until Ctrl-C), an int N ≥ 1 → N."""
+    if isinstance(loop, bool):
+        return math.inf if loop else 1
+    try:
+        n = int(loop)
+    except (TypeError, ValueError):
+        raise InputError(f"loop: expected True, False or a number of plays ≥ 1, got {loop!r}") from None
+    if n != loop or n < 1:
+        raise InputError(f"loop: expected a number of plays ≥ 1, got {loop!r}")
+    return n
+
 
 class Controller:
     """A fixed-rate loop on one bus. ``solve_quat(q, previous)`` decomposes orientations."""
@@ -354,22 +367,26 @@ class Controller:
         """How this controller plays a source from ``start_at`` (see :func:`playback_for`)."""
         return playback_for(self.config, self.opt, start_at)
 
-    def run(self, source: Source, *, start_at: float = 0.0, loop: bool = False) -> RunResult:
+    def run(self, source: Source, *, start_at: float = 0.0, loop: bool | int = False) -> RunResult:
         """Play ``source`` from ``start_at`` (s): smooth start and run-up, the loop, a safe stop. Never leaves
         torque on after a fault; returns a :class:`RunResult` (``stopped_by`` says how it ended). The goals
         are those of :mod:`gimbalctl.playback` (what ``check_playback`` judges); a start that cannot be
-        joined within the limits raises :class:`LimitError` before anything moves."""
+        joined within the limits raises :class:`LimitError` before anything moves. ``loop``: False (once),
+        an int N ≥ 1 (N times, back to the start smoothly between them) or True (until Ctrl-C)."""
         pb = self.playback(start_at)
+        times = loop_count(loop)
 
         def body(res: RunResult, t_begin: float) -> None:
             self.start()
             goals = self._approach(source, pb, res)
             res.start_move_s = self.clock.now() - t_begin
             self._play(goals, res)
-            while loop:     # hold the end, back to the start smoothly, then again (until Ctrl-C)
+            played = 1
+            while played < times:     # hold the end, back to the start smoothly, then again
                 self._settle(source, goals, res)
                 goals = self._approach(source, pb, res)
                 self._play(goals, res)
+                played += 1
             self._settle(source, goals, res)
 
         return self.guarded(body)

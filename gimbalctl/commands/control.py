@@ -20,11 +20,12 @@ moved (e.g. the plot) exits 1 after the run's summary.
 from __future__ import annotations
 
 import argparse
+
 import math
 import shlex
 import sys
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 from .options import (NOT_PLAYABLE, add_bus_option, add_config_option, add_file_options, add_moving_options, bus_url,
                       check_outputs, config_of, controller_options, file_reading, lead_warning, show_progress, view_options)
@@ -57,7 +58,10 @@ def register(sub: Any) -> None:
     add_moving_options(p)
     add_file_options(p)
     p.add_argument("--rate-scale", type=float, default=1.0, metavar="X", help="play X times faster (default 1)")
-    p.add_argument("--loop", action="store_true", help="play again and again until Ctrl-C")
+    p.add_argument("--loop", nargs="?", const=True, default=False, type=_loop_arg, metavar="N",
+                   help="play N times (back to the start smoothly in between); --loop alone: until Ctrl-C, "
+                        "in real time also on sim:// (put it after TRAJ). On a terminal, space pauses and "
+                        "resumes the playback")
     p.add_argument("--start-at", type=float, default=0.0, metavar="T", help="start T seconds into the trajectory")
     p.add_argument("--check-only", action="store_true", help="print the check report and exit (0: playable, 3: not playable)")
     p.add_argument("--retime", action="store_true", help="slow an infeasible trajectory down where needed")
@@ -275,6 +279,17 @@ def _summary(mv: Move, args: argparse.Namespace, cfg: GimbalConfig, what: str, t
 
 # --------------------------------------------------------------------------- play
 
+def _loop_arg(text: str) -> int:
+    """``--loop N``: a number of plays ≥ 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of plays ≥ 1, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a number of plays ≥ 1, got {n}")
+    return n
+
+
 def cmd_play(args: argparse.Namespace) -> int:
     """Check a trajectory, then play it (or only print the check with ``--check-only``)."""
     cfg, gimbal, url = _load(args)
@@ -371,7 +386,7 @@ def cmd_reboot(args: argparse.Namespace) -> int:
     """Reboot the servos; exit 1 if a hardware error is still latched afterwards."""
     cfg = config_of(args)
     joints = [cfg.joint(n).name for n in args.joint] if args.joint else None
-    with open_bus(args.bus or cfg.bus.url, cfg) as bus:
+    with open_bus(bus_url(args, cfg), cfg) as bus:
         bus.reboot(joints)
         errors = bus.read_state().errors
     names = ", ".join(joints) if joints else "all joints"
