@@ -50,7 +50,11 @@ def register(sub: Any) -> None:
                                    "then play it: a smooth start from the present pose, the trajectory "
                                    "at the control rate, a safe stop. Refuses an infeasible trajectory "
                                    "with the check report (exit 2) unless --retime.")
-    p.add_argument("trajectory", metavar="TRAJ", help="trajectory file (.csv, .tum/.txt, .json)")
+    p.add_argument("trajectory", metavar="TRAJ", nargs="?", default=None,
+                   help="trajectory file (.csv, .tum/.txt, .json), or a recording (CSV or MCAP) to replay")
+    p.add_argument("--replay", choices=("target", "measured"), default=None,
+                   help="a recording replays its target orientation (default) or its measured joints' FK")
+    p.add_argument("--joints", metavar="CSV", default=None, help="play joint angles (a solve output) instead of TRAJ")
     add_moving_options(p)
     add_file_options(p)
     p.add_argument("--rate-scale", type=float, default=1.0, metavar="X", help="play X times faster (default 1)")
@@ -219,26 +223,31 @@ def _summary(mv: Move, args: argparse.Namespace, cfg: GimbalConfig, what: str) -
 
 def cmd_play(args: argparse.Namespace) -> int:
     """Check a trajectory, then play it (or only print the check with ``--check-only``)."""
+    from ..replay import play_input
+
     cfg, gimbal, url = _load(args)
-    _check_outputs(args, cfg, {"the trajectory": args.trajectory})
+    _check_outputs(args, cfg, {"the trajectory": args.trajectory, "--joints": args.joints})
     controller_options(args)                  # validate the loop options before any work
     rate = args.rate or cfg.bus.rate_hz
+    source, name = play_input(args.trajectory, gimbal, replay=args.replay, joints=args.joints, config_name=cfg.name)
     if args.check_only:
-        traj = api.read_play(args.trajectory, rate_scale=args.rate_scale, start_at=args.start_at,
+        traj = api.read_play(source, rate_scale=args.rate_scale, start_at=args.start_at,
                              euler=args.euler, degrees=args.degrees)
         rep = api.check(gimbal, traj, rate_hz=rate, rate_scale=args.rate_scale, winding=args.winding)
-        print(f"{args.trajectory}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
+        print(f"{name}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
               f"config {cfg.name} ({gimbal.sequence})")
         print(rep.summary())
         return 0 if rep.ok else 2
-    plan = api.plan_play(gimbal, args.trajectory, rate_hz=rate, rate_scale=args.rate_scale, start_at=args.start_at,
+    plan = api.plan_play(gimbal, source, rate_hz=rate, rate_scale=args.rate_scale, start_at=args.start_at,
                          winding=args.winding, retime=args.retime, euler=args.euler, degrees=args.degrees,
-                         config_name=cfg.name, name=str(args.trajectory))
+                         config_name=cfg.name, name=str(name))
     if plan.note:
         print(plan.note)
-    mv = _one_move(args, cfg, url, {"trajectory": str(args.trajectory), "bus": url},
-                   lambda g: g.run(plan, loop=args.loop))
-    return _summary(mv, args, cfg, f"play {args.trajectory}")
+    meta = {"trajectory": str(name), "bus": url}
+    if source is not name and not args.joints:       # a recording, replayed
+        meta["replay"] = args.replay or "target"
+    mv = _one_move(args, cfg, url, meta, lambda g: g.run(plan, loop=args.loop))
+    return _summary(mv, args, cfg, f"play {name}")
 
 
 # --------------------------------------------------------------------------- point / home / park / torque
