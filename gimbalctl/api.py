@@ -370,7 +370,8 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
             lead: str | float = "auto", rate_hz: float | None = None,
             on_cycle: Callable[[Cycle], None] | None = None, meta: dict[str, str] | None = None,
             progress: Callable[[float, float, float], None] | None = None,
-            record_options: dict[str, object] | None = None, say: Callable[[str], None] | None = None) -> Session:
+            record_options: dict[str, object] | None = None, say: Callable[[str], None] | None = None,
+            camera: float | None = None) -> Session:
     """Open a gimbal: ``bus`` a URL (default: the config's, ``sim://``), ``config`` a path, a shipped
     config's name or a loaded config (default: the shipped default).
 
@@ -383,7 +384,8 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
     overrides the config's stop action on close; ``lead`` ("auto", "off" or seconds) and ``rate_hz`` as
     the CLI's ``--lead`` and ``--rate``; ``say(text)`` gets the view's address and waiting lines.
     Nothing moves until the first move; reading the state needs no torque. Bad options raise before
-    the bus opens."""
+    the bus opens. ``camera`` (Hz, sim:// only): the payload camera rendered on /gimbal/camera of the
+    view and of an MCAP recording (:mod:`gimbalctl.camera_feed`); it keeps the run to real time too."""
     cfg, gimbal = load_gimbal(config)
     stop = stop or cfg.stop
     if stop not in STOP_ACTIONS:
@@ -402,6 +404,10 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
     info.setdefault("bus", url)
     sinks: list[Any] = []
     b = None
+    if camera is not None:
+        from .camera_feed import camera_settings
+        camera = camera_settings(camera, url, view=view_opt is not None,
+                                 record=None if record is None else str(record))
     try:
         if view_opt is not None:            # its port is taken before the bus opens
             from .view import LiveView
@@ -415,6 +421,8 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
                 sinks.insert(0, open_recorder(record, cfg, rate_hz=rate, meta=info, options=record_options))
             except OSError as e:      # e.g. the header does not fit on the device
                 raise InputError(f"--record {record}: cannot write recording: {e.strerror or e}") from None
+        if camera is not None:
+            sinks.insert(0, _camera_feed(b, sinks, camera))
         if view_opt is not None and view_opt.wait:
             if say is not None:
                 say("view: waiting for a client before moving (Ctrl-C to give up)")
@@ -428,4 +436,15 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
         finally:
             _close_all(sinks)
         raise
-    return Session(b, cfg, gimbal, url, options=options, stop=stop, sinks=sinks, paced=view_opt is not None)
+    return Session(b, cfg, gimbal, url, options=options, stop=stop, sinks=sinks,
+                   paced=view_opt is not None or camera is not None)
+
+
+def _camera_feed(bus: Any, sinks: Sequence[Any], hz: float) -> Any:
+    """The camera feed of a sim:// bus, publishing into the view's and the MCAP recording's contexts."""
+    from .camera_feed import CameraFeed
+
+    world = getattr(bus, "world", None)
+    if world is None:
+        raise InputError("--view-camera: this bus has no simulated world to render (only sim://)")
+    return CameraFeed(world, [s.context for s in sinks if getattr(s, "context", None) is not None], hz=hz)

@@ -97,6 +97,11 @@ class McapRecorder:
         self._writer.write_metadata("note", {"text": text})
         self._ch.log.log(log_message(self._fg, ns, text, warning=text.startswith("stopped")), log_time=ns)
 
+    @property
+    def context(self) -> Any:
+        """The foxglove Context its channels are in (the camera feed adds /gimbal/camera to it)."""
+        return self._ctx
+
     def close(self) -> None:
         """Finish the file (summary, indexes); idempotent."""
         if self._writer is not None:

@@ -192,6 +192,11 @@ class LiveView:
         ch.target.log(enc.target(ns, target), log_time=ns)
         self.published += 1
 
+    @property
+    def context(self) -> Any:
+        """The foxglove Context its channels are in (the camera feed adds /gimbal/camera to it)."""
+        return self._ctx
+
     def close(self) -> None:
         """Publish the last cycle, stop the thread and the server; idempotent."""
         if self._closed:

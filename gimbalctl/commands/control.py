@@ -180,7 +180,8 @@ def _connect(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[s
                       if not k.startswith("_") and k != "func" and (v is None or isinstance(v, (str, int, float, bool)))}
     return api.connect(url, cfg, record=args.record, view=view if view is not None else False,
                        stop=stop or args.stop, lead=options.lead, rate_hz=options.rate_hz,
-                       progress=options.progress if progress else None, meta=meta, record_options=record_options, say=_stderr)
+                       progress=options.progress if progress else None, meta=meta, record_options=record_options, say=_stderr,
+                       camera=getattr(args, "view_camera", None))
 
 
 def _one_move(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[str, str],

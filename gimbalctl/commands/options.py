@@ -79,6 +79,9 @@ def add_moving_options(p: argparse.ArgumentParser) -> None:
                    help="address the view listens on (default 127.0.0.1: this machine only)")
     g.add_argument("--view-allow-remote", action="store_true", help="allow a --view-host other than loopback")
     g.add_argument("--view-wait", action="store_true", help="wait for a Foxglove client before moving")
+    g.add_argument("--view-camera", type=float, nargs="?", const=5.0, default=None, metavar="HZ",
+                   help="sim:// only: render the payload camera at HZ (default 5) on /gimbal/camera of the view "
+                        "and of an MCAP --record")
 
 
 # --------------------------------------------------------------------------- reading
