@@ -4,8 +4,6 @@ cost on the control loop's thread."""
 from __future__ import annotations
 
 import asyncio
-import subprocess
-import threading
 
 import numpy as np
 import pytest
@@ -18,7 +16,7 @@ from gimbalctl.cli import main  # noqa: E402
 
 from conftest import CONFIGS  # noqa: E402
 from foxglove_client import channel_decoder, protobuf_decoder, receive_all  # noqa: E402
-from test_view import GIMBALCTL  # noqa: E402
+from test_view import _start_with_view  # noqa: E402
 
 W, H = DEFAULT_SIZE
 
@@ -35,19 +33,7 @@ def test_camera_image_reaches_a_websocket_client_and_the_mcap(tmp_path):
     """The run waits for the subscription (--view-wait); the feed snapshots the first cycle at once and
     closing renders the snapshot waiting before the server stops: at least one frame arrives, whatever
     the timing."""
-    p = subprocess.Popen([GIMBALCTL, "point", "--euler", "ZYX:40,25,10", "--degrees", "--max-speed", "90",
-                          "--view", "--view-port", "0", "--view-wait", "--view-camera", "10",
-                          "--record", "cam.mcap"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
-    assert p.stderr is not None
-    port = None
-    for line in p.stderr:
-        if line.startswith("view: ws://"):
-            port = int(line.split()[1].rsplit(":", 1)[1])
-            break
-    assert port is not None, p.communicate(timeout=30)
-    rest: list[str] = []
-    threading.Thread(target=lambda: rest.extend(p.stderr), daemon=True).start()  # type: ignore[arg-type]
+    p, port, rest = _start_with_view(tmp_path, "--view-camera", "10", "--record", "cam.mcap")
     try:
         _, channels, got = asyncio.run(receive_all(port, [CAMERA]))
         out, _ = p.communicate(timeout=60)
