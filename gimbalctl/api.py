@@ -411,7 +411,7 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
     try:
         if view_opt is not None:            # its port is taken before the bus opens
             from .view import LiveView
-            live_view = LiveView(cfg, view_opt, rate_hz=rate, meta=info)
+            live_view = LiveView(cfg, view_opt, rate_hz=rate, meta=info, camera=camera is not None)
             sinks.append(live_view)
             if say is not None:
                 say(f"view: {live_view.url} (Foxglove: Open connection → Foxglove WebSocket)")
@@ -442,9 +442,13 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
 
 def _camera_feed(bus: Any, sinks: Sequence[Any], hz: float) -> Any:
     """The camera feed of a sim:// bus, publishing into the view's and the MCAP recording's contexts."""
-    from .camera_feed import CameraFeed
+    import foxglove
+
+    from .camera_feed import CameraFeed, camera_channel
 
     world = getattr(bus, "world", None)
     if world is None:
         raise InputError("--view-camera: this bus has no simulated world to render (only sim://)")
-    return CameraFeed(world, [s.context for s in sinks if getattr(s, "context", None) is not None], hz=hz)
+    channels = [getattr(s, "camera_channel", None) or camera_channel(foxglove, s.context)
+                for s in sinks if getattr(s, "context", None) is not None]
+    return CameraFeed(world, channels, hz=hz)

@@ -29,7 +29,8 @@ if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
 
 from .errors import GimbalError, InputError
 
-__all__ = ["CAMERA", "CAMERA_NAME", "DEFAULT_HZ", "MAX_HZ", "DEFAULT_SIZE", "camera_settings", "CameraFeed"]
+__all__ = ["CAMERA", "CAMERA_NAME", "DEFAULT_HZ", "MAX_HZ", "DEFAULT_SIZE", "camera_settings", "camera_channel",
+           "CameraFeed"]
 
 CAMERA = "/gimbal/camera"
 CAMERA_NAME = "payload_cam"        # the MJCF camera on the payload
@@ -54,13 +55,20 @@ def camera_settings(hz: float | None, url: str, *, view: bool, record: str | Non
     return float(hz)
 
 
+def camera_channel(fg: Any, context: Any) -> Any:
+    """The /gimbal/camera channel (foxglove.RawImage, protobuf) in ``context``. A live view's is made
+    before its server starts (a channel added while a client connects may not be advertised to it)."""
+    return fg.Channel(CAMERA, schema=fg.messages.RawImage.get_schema(), message_encoding="protobuf",
+                      context=context)
+
+
 class CameraFeed:
-    """Renders ``payload_cam`` of ``world`` at ``hz`` (run time) into ``contexts``' /gimbal/camera channels.
+    """Renders ``payload_cam`` of ``world`` at ``hz`` (run time) onto ``channels`` (see :func:`camera_channel`).
 
     The Recorder interface (``record``, ``note``, ``close``); counters ``rendered``, ``skipped``,
     ``snapshots``, and ``snapshot_ns`` (total loop-thread time spent taking snapshots)."""
 
-    def __init__(self, world: Any, contexts: Sequence[Any], *, hz: float = DEFAULT_HZ,
+    def __init__(self, world: Any, channels: Sequence[Any], *, hz: float = DEFAULT_HZ,
                  size: tuple[int, int] = DEFAULT_SIZE):
         import mujoco
         from .channels import require
@@ -74,8 +82,7 @@ class CameraFeed:
         self.width, self.height = size
         self.rendered = self.skipped = self.snapshots = 0
         self.snapshot_ns = 0
-        self._channels = [fg.Channel(CAMERA, schema=fg.messages.RawImage.get_schema(),
-                                     message_encoding="protobuf", context=c) for c in contexts]
+        self._channels = list(channels)
         self._next = -math.inf
         self._anchor: int | None = None
         self._slot: tuple[int, Any] | None = None

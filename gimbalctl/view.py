@@ -87,7 +87,7 @@ class LiveView:
     """
 
     def __init__(self, config: GimbalConfig, options: ViewOptions, *, rate_hz: float,
-                 meta: Mapping[str, str] | None = None):
+                 meta: Mapping[str, str] | None = None, camera: bool = False):
         (fg,) = require(("foxglove",), "--view")
         self.options = options
         self.rows = 0
@@ -98,6 +98,10 @@ class LiveView:
         self._enc = CycleEncoder(config, rate_hz)
         self._ctx = fg.Context()
         self._ch = open_channels(fg, self._ctx, config, {"source": "live", **(meta or {})})
+        self.camera_channel: Any = None       # /gimbal/camera (--view-camera): made before the server starts
+        if camera:
+            from .camera_feed import camera_channel
+            self.camera_channel = camera_channel(fg, self._ctx)
         self._slot: tuple | None = None
         self._prev: Sequence[float] | None = None
         self._anchor: int | None = None
