@@ -87,7 +87,7 @@ class LiveView:
     """
 
     def __init__(self, config: GimbalConfig, options: ViewOptions, *, rate_hz: float,
-                 meta: Mapping[str, str] | None = None):
+                 meta: Mapping[str, str] | None = None, camera: bool = False):
         (fg,) = require(("foxglove",), "--view")
         self.options = options
         self.rows = 0
@@ -98,6 +98,10 @@ class LiveView:
         self._enc = CycleEncoder(config, rate_hz)
         self._ctx = fg.Context()
         self._ch = open_channels(fg, self._ctx, config, {"source": "live", **(meta or {})})
+        self.camera_channel: Any = None       # /gimbal/camera (--view-camera): made before the server starts
+        if camera:
+            from .camera_feed import camera_channel
+            self.camera_channel = camera_channel(fg, self._ctx)
         self._slot: tuple | None = None
         self._prev: Sequence[float] | None = None
         self._anchor: int | None = None
@@ -191,6 +195,11 @@ class LiveView:
         ch.tf.log(enc.tf(ns, meas, target), log_time=ns)
         ch.target.log(enc.target(ns, target), log_time=ns)
         self.published += 1
+
+    @property
+    def context(self) -> Any:
+        """The foxglove Context its channels are in (the camera feed adds /gimbal/camera to it)."""
+        return self._ctx
 
     def close(self) -> None:
         """Publish the last cycle, stop the thread and the server; idempotent."""

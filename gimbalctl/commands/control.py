@@ -54,7 +54,11 @@ def register(sub: Any) -> None:
                                    "then play it: a smooth start from the present pose, the trajectory "
                                    "at the control rate, a safe stop. Refuses an infeasible trajectory "
                                    "with the check report (exit 2) unless --retime.")
-    p.add_argument("trajectory", metavar="TRAJ", help="trajectory file (.csv, .tum/.txt, .json)")
+    p.add_argument("trajectory", metavar="TRAJ", nargs="?", default=None,
+                   help="trajectory file (.csv, .tum/.txt, .json), or a recording (CSV or MCAP) to replay")
+    p.add_argument("--replay", choices=("target", "measured"), default=None,
+                   help="a recording replays its target orientation (default) or its measured joints' FK")
+    p.add_argument("--joints", metavar="CSV", default=None, help="play joint angles (a solve output) instead of TRAJ")
     add_moving_options(p)
     add_file_options(p)
     p.add_argument("--rate-scale", type=float, default=1.0, metavar="X", help="play X times faster (default 1)")
@@ -186,7 +190,8 @@ def _connect(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[s
                       if not k.startswith("_") and k != "func" and (v is None or isinstance(v, (str, int, float, bool)))}
     return api.connect(url, cfg, record=args.record, view=view if view is not None else False,
                        stop=stop or args.stop, lead=options.lead, rate_hz=options.rate_hz,
-                       progress=options.progress if progress else None, meta=meta, record_options=record_options, say=_stderr)
+                       progress=options.progress if progress else None, meta=meta, record_options=record_options, say=_stderr,
+                       camera=getattr(args, "view_camera", None))
 
 
 def _one_move(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[str, str],
@@ -292,28 +297,32 @@ def _loop_arg(text: str) -> int:
 
 def cmd_play(args: argparse.Namespace) -> int:
     """Check a trajectory, then play it (or only print the check with ``--check-only``)."""
+    from ..replay import play_input
+
     cfg, gimbal, url = _load(args)
-    _check_outputs(args, cfg, {"the trajectory": args.trajectory})
+    _check_outputs(args, cfg, {"the trajectory": args.trajectory, "--joints": args.joints})
     options = controller_options(args)        # validate the loop options before any work
     rate = args.rate or cfg.bus.rate_hz
     options.rate_scale = args.rate_scale
     # judged: exactly the goals the controller will write (run-up from --start-at, lead, end, settle)
     pb = playback_for(cfg, options, args.start_at)
+    source, name = play_input(args.trajectory, gimbal, replay=args.replay, joints=args.joints, config_name=cfg.name)
     if args.check_only:
-        traj = api.read_play(args.trajectory, rate_scale=args.rate_scale, start_at=args.start_at,
-                             **file_reading(args))
+        traj = api.read_play(source, rate_scale=args.rate_scale, start_at=args.start_at, **file_reading(args))
         rep = api.check(gimbal, traj, pb, winding=args.winding)
-        print(f"{args.trajectory}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
+        print(f"{name}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
               f"config {cfg.name} ({gimbal.sequence})")
         print(rep.summary())
         return 0 if rep.ok else NOT_PLAYABLE
-    plan = api.plan_play(gimbal, args.trajectory, pb, winding=args.winding, retime=args.retime,
-                         **file_reading(args), config_name=cfg.name, name=str(args.trajectory))
+    plan = api.plan_play(gimbal, source, pb, winding=args.winding, retime=args.retime,
+                         **file_reading(args), config_name=cfg.name, name=str(name))
     if plan.note:
         print(plan.note)
-    mv = _one_move(args, cfg, url, {"trajectory": str(args.trajectory), "bus": url},
-                   lambda g: g.run(plan, loop=args.loop))
-    return _summary(mv, args, cfg, f"play {args.trajectory}")
+    meta = {"trajectory": str(name), "bus": url}
+    if source is not name and not args.joints:       # a recording, replayed
+        meta["replay"] = args.replay or "target"
+    mv = _one_move(args, cfg, url, meta, lambda g: g.run(plan, loop=args.loop))
+    return _summary(mv, args, cfg, f"play {name}")
 
 
 # --------------------------------------------------------------------------- point / home / park / torque
