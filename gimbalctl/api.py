@@ -41,7 +41,7 @@ from .config import GimbalConfig
 from .bus import PacedClock, ServoBus, default_bus, open_bus
 from .controller import Controller, ControllerOptions, RunResult, loop_count, playback_for
 from .playback import Playback
-from .errors import BusError, BusTimeoutError, InputError, ProtocolError, ServoFault
+from .errors import BusError, BusTimeoutError, InputError, ProtocolError, ServoFault, decode_hardware_error
 from .kinematics import Gimbal, Report, load_gimbal
 from .sources import point_source
 from .telemetry import Tee, open_recorder
@@ -51,7 +51,7 @@ __all__ = ["connect", "Session", "LiveHandle", "State", "Move", "Plan", "Cycle",
 
 # the plain data and the planning live in .plan, live control in .live_control; this module puts them
 # together with the bus, the controller and the sinks, and re-exports them as one API
-from .plan import (STOP_ACTIONS, Cycle, Interrupted, Move, Plan, State, _target, check,  # noqa: F401
+from .plan import (STOP_ACTIONS, Cycle, Interrupted, Move, Plan, ServoHealth, State, _target, check,  # noqa: F401
                    check_move, plan_play, read_play)
 from .live_control import LiveHandle, check_live  # noqa: F401
 
@@ -127,6 +127,21 @@ class Session:
         self._open()
         with self._faults():
             return self._state(self.bus.read_state())
+
+    def health(self) -> tuple[ServoHealth, ...]:
+        """Each joint's servo health (temperature, voltage, torque, hardware errors), read now: a few
+        register reads per servo, so not for every cycle (``gimbalctl status`` prints the same)."""
+        self._open()
+        out = []
+        with self._faults():
+            for k, j in enumerate(self.config.joints):
+                bits = self.bus.read_register(k, ct.HARDWARE_ERROR_STATUS)
+                out.append(ServoHealth(j.name, j.id, ct.model_name(self.bus.read_register(k, ct.MODEL_NUMBER)),
+                                       self.bus.read_register(k, ct.PRESENT_TEMPERATURE),
+                                       self.bus.read_register(k, ct.PRESENT_INPUT_VOLTAGE) / 10.0,
+                                       bool(self.bus.read_register(k, ct.TORQUE_ENABLE)), bits,
+                                       tuple(decode_hardware_error(bits))))
+        return tuple(out)
 
     @property
     def state(self) -> State:

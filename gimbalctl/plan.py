@@ -17,7 +17,7 @@ from .errors import InfeasibleError, InputError
 from .kinematics import Gimbal, Report
 from .sources import SplineSource, check_playback, retimed_source
 
-__all__ = ["State", "Move", "Cycle", "Plan", "Interrupted", "STOP_ACTIONS", "check", "read_play", "plan_play",
+__all__ = ["State", "ServoHealth", "Move", "Cycle", "Plan", "Interrupted", "STOP_ACTIONS", "check", "read_play", "plan_play",
            "check_move"]
 
 Quat = tuple[float, float, float, float]
@@ -48,6 +48,21 @@ class State:
     @property
     def euler_deg(self) -> Joints:
         return tuple(math.degrees(x) for x in self.euler)  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class ServoHealth:
+    """One servo's health, read from its registers: temperature °C, input voltage V, torque on/off,
+    Hardware Error Status bits (0 = healthy) and their names."""
+
+    joint: str
+    id: int
+    model: str
+    temperature_c: int
+    voltage_v: float
+    torque: bool
+    hardware_error: int
+    errors: tuple[str, ...]
 
 
 @dataclass(frozen=True)

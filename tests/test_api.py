@@ -356,3 +356,19 @@ def test_closing_the_session_stops_a_live_loop_left_running():
         h.set_euler((30, 0, 0), "ZYX", degrees=True)
     assert not h.running and not h._thread.is_alive() and h.move is not None
     assert _torque(g.bus) == [False, False, False]
+
+
+def test_health_reads_temperature_voltage_and_errors(config):
+    """g.health() on sim:// and over the emulator: the registers gimbalctl status prints, as data."""
+    from gimbalctl.api import ServoHealth
+
+    with gimbalctl.connect() as g:
+        h = g.health()
+    assert [x.joint for x in h] == [j.name for j in config.joints]
+    assert all(isinstance(x, ServoHealth) and 10 <= x.temperature_c <= 80 and 5.0 <= x.voltage_v <= 20.0
+               and x.hardware_error == 0 and x.errors == () for x in h)
+    with emulator.Emulator(config, faults="hwerror:id=2:bits=0x20:at=0") as emu:
+        with gimbalctl.connect(bus=f"dxl://{emu.port}?baud=4000000", config=config) as g:
+            h = g.health()
+    assert h[1].hardware_error == 0x20 and h[1].errors == ("overload",) and h[0].hardware_error == 0
+    assert h[0].model == "XM430-W350"
