@@ -17,8 +17,9 @@ import pytest
 from gimbalctl import control_table as ct
 from gimbalctl import protocol2 as p2
 from gimbalctl.bus import open_bus
-from gimbalctl.dxl import port as dxlport
-from gimbalctl.dxl.port import DynamixelPort, GroupReader, SyncWriter
+from gimbalctl.dxl import cycle as dxlcycle
+from gimbalctl.dxl.cycle import GroupReader, SyncWriter
+from gimbalctl.dxl.port import DynamixelPort
 from gimbalctl.errors import BusTimeoutError, InputError, ProtocolError
 from gimbalctl_sim.emulator import Emulator
 
@@ -105,7 +106,7 @@ def reply(segments=((0, 1, 10, 2048), (0, 2, -5, 1000), (0, 3, 0, 4095))) -> byt
 # --------------------------------------------------------------------------- CRC, two bytes a lookup
 
 def test_crc_table_of_words_matches_the_codec():
-    t = dxlport._crc_table16()
+    t = dxlcycle._crc_table16()
     rng = random.Random(17)
     for _ in range(2000):
         crc, a, b = rng.randrange(65536), rng.randrange(256), rng.randrange(256)

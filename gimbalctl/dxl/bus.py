@@ -69,7 +69,8 @@ from ..control_table import (BUS_WATCHDOG, CENTER_TICK, DRIVE_MODE, FAST_READ_MI
                              RETURN_DELAY_UNIT, TICKS_PER_REV, TORQUE_ENABLE, WATCHDOG_MIN_FIRMWARE,
                              WATCHDOG_UNIT, Item, NamedModel, decode_hardware_error, model_name)
 from ..errors import BusError, BusTimeoutError, ConfigError, InputError, LimitError, ProtocolError, ServoFault
-from .port import DynamixelPort, GroupReader, SyncWriter, check_status
+from .cycle import GroupReader, SyncWriter
+from .port import DynamixelPort, check_status
 
 __all__ = ["DynamixelBus", "ServoInfo"]
 

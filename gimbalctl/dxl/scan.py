@@ -9,7 +9,8 @@ from typing import Iterable, Sequence
 from .. import protocol2 as p2
 from ..control_table import NamedModel
 from ..errors import InputError
-from .port import DynamixelPort, StatusReader
+from .cycle import StatusReader
+from .port import DynamixelPort
 
 __all__ = ["Found", "scan", "parse_ids"]
 
