@@ -19,6 +19,7 @@ import pytest
 from gimbalctl import so3
 from gimbalctl.bus import open_bus
 from gimbalctl.cli import main
+from gimbalctl import live as live_in
 from gimbalctl.commands import control
 from gimbalctl.config import load_config
 from gimbalctl.controller import Controller, ControllerOptions, LiveTarget, track
@@ -221,7 +222,7 @@ def test_the_stdin_reader_survives_whatever_the_parser_raises(exc, tmp_path, mon
     live = LiveTarget()
     fd = _read_fd(tmp_path, b'"bad"\n' + _target(25) + b'"bad"\n')
     try:
-        control._reader_stdin(live, said.append, lambda: (1.0, 0.0, 0.0, 0.0), fd)
+        live_in.read_stdin(live, said.append, lambda: (1.0, 0.0, 0.0, 0.0), fd)
     finally:
         os.close(fd)
     assert live.closed and live.received == 1
@@ -232,11 +233,11 @@ def test_the_stdin_reader_survives_whatever_the_parser_raises(exc, tmp_path, mon
 
 
 def test_a_long_line_is_never_kept_whole():
-    stream, batch = control._Stream(), control._Batch()
+    stream, batch = live_in.Stream(), live_in.Batch()
     chunk = b"x" * 65536
     for _ in range(160):                              # 10 MB without a newline
         stream.feed(chunk, batch)
-        assert len(stream._tail) <= control.MAX_LINE
+        assert len(stream._tail) <= live_in.MAX_LINE
     stream.feed(b"x\n" + _target(5), batch)
     stream.feed(b"", batch)
     assert batch.lines == [("stdin:1", None), ("stdin:2", _target(5).rstrip(b"\n"))]
@@ -332,13 +333,13 @@ def test_the_stdin_reader_skims_a_flood(tmp_path, monkeypatch):
     n = 100_000
     data = _target(12) * (n - 1) + _target(-7, 4)
     fd = _read_fd(tmp_path, data)
-    live, counts = LiveTarget(), control._Counts()
+    live, counts = LiveTarget(), live_in.Counts()
     try:
-        control._reader_stdin(live, pytest.fail, lambda: (1.0, 0.0, 0.0, 0.0), fd, counts)
+        live_in.read_stdin(live, pytest.fail, lambda: (1.0, 0.0, 0.0, 0.0), fd, counts)
     finally:
         os.close(fd)
-    wakeups = len(data) // control.DRAIN_BYTES + 2
-    assert parsed[0] <= wakeups * control.BURST_LINES, parsed[0]
+    wakeups = len(data) // live_in.DRAIN_BYTES + 2
+    assert parsed[0] <= wakeups * live_in.BURST_LINES, parsed[0]
     assert counts.superseded + parsed[0] == n
     q, _ = live.get()
     assert so3.quat_distance(np.array(q), so3.euler_to_quat(np.radians([-7, 4, 0]), "ZYX")) < 1e-9
@@ -387,7 +388,7 @@ def test_realtime_sim_counts_overruns_on_the_wall_clock(slow_reads, flight, caps
 def test_warnings_are_rate_limited_with_a_count():
     now = [0.0]
     said: list[str] = []
-    w = control._Warnings(said.append, first=3, interval=1.0, clock=lambda: now[0])
+    w = live_in.Warnings(said.append, first=3, interval=1.0, clock=lambda: now[0])
     for i in range(1000):
         w(f"stdin:{i}: bad " + "x" * 1000)
     assert len(said) == 3 and all(len(s) < 400 for s in said)
@@ -428,12 +429,12 @@ def test_udp_ipv6_loopback_in_brackets(capsys):
     if port is not None:
         assert main(["track", "--udp", f"[::1]:{port}", "--max-time", "0.2"]) == 0, capsys.readouterr().err
         assert f"listening on udp [::1]:{port}" in capsys.readouterr().err
-    assert control._udp_address("[::1]:5005", False) == ("::1", 5005)
-    assert control._udp_address("localhost:5005", False) == ("localhost", 5005)
+    assert live_in.udp_address("[::1]:5005", False) == ("::1", 5005)
+    assert live_in.udp_address("localhost:5005", False) == ("localhost", 5005)
     with pytest.raises(InputError, match="not loopback"):
-        control._udp_address("[fe80::1]:5005", False)
+        live_in.udp_address("[fe80::1]:5005", False)
     with pytest.raises(InputError, match=r"\[IPV6\]:PORT"):
-        control._udp_address("[::1]5005", False)
+        live_in.udp_address("[::1]5005", False)
 
 
 # ------------------------------------------------------------------ item 6: the rest of the tracebacks

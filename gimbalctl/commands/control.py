@@ -25,7 +25,7 @@ import math
 import shlex
 import sys
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 from .options import (NOT_PLAYABLE, add_bus_option, add_config_option, add_file_options, add_moving_options, bus_url,
                       check_outputs, config_of, controller_options, file_reading, lead_warning, show_progress, view_options)
@@ -36,11 +36,6 @@ from ..config import GimbalConfig
 from ..controller import playback_for
 from ..errors import BusError, GimbalError, InputError, ServoFault, UnreachableError
 from ..kinematics import Gimbal, load_gimbal
-from ..live import (BURST_LINES, DRAIN_BYTES, DRAIN_DATAGRAMS, MAX_LINE, READER_PAUSE_S,  # noqa: F401
-                    WARN_CHARS, WARN_FIRST, WARN_INTERVAL_S)
-from ..live import Batch as _Batch, Counts as _Counts, Stream as _Stream, Warnings as _Warnings  # noqa: F401
-from ..live import read_stdin as _reader_stdin, read_udp as _reader_udp  # noqa: F401
-from ..live import udp_address as _udp_address, udp_socket as _udp_socket  # noqa: F401
 from ..targets import degrees_hint
 from ..telemetry import plot_recording, read_recording
 
@@ -415,8 +410,8 @@ def cmd_track(args: argparse.Namespace) -> int:
     api.check_live(args.timeout, args.max_time)
     controller_options(args)
     source = live.udp_socket(args.udp, args.allow_remote) if args.udp else live.stdin_fd()
-    report = _Warnings(_stderr)
-    counts = _Counts()
+    report = live.Warnings(_stderr)
+    counts = live.Counts()
     stop_reading: Callable[[], None] = lambda: None  # noqa: E731
     try:
         with _connect(args, cfg, url, {"command": "track", "bus": url}, progress=False) as g:
