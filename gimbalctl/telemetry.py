@@ -256,8 +256,10 @@ def _lock_overlay(ax: object, rec: Recording, names: Sequence[str], colors: Sequ
     t = rec["t_s"]
     cmd = np.radians(np.column_stack([rec[f"cmd_{n}_deg"] for n in names]))
     near = np.degrees(gimbal.singularity_distance(cmd)) < LOCK_BAND_DEG
-    for a, b in _runs(near):
-        ax.axvspan(t[a], t[b], color="gold", alpha=0.35, zorder=0)   # type: ignore[attr-defined]
+    from .kinematics.feasibility import true_runs
+
+    for a, b in true_runs(near):                  # [a, b)
+        ax.axvspan(t[a], t[b - 1], color="gold", alpha=0.35, zorder=0)   # type: ignore[attr-defined]
         ax.annotate(f"gimbal lock ±{LOCK_BAND_DEG:g}° (axes 1 and 3 align)", xy=(t[a], 1.0),  # type: ignore[attr-defined]
                     xycoords=("data", "axes fraction"), xytext=(2, -10), textcoords="offset points",
                     fontsize=7.5, color="darkgoldenrod")
@@ -274,13 +276,6 @@ def _lock_overlay(ax: object, rec: Recording, names: Sequence[str], colors: Sequ
         ax.annotate(f"stateless: a {dk:.0f}° jump at {tk:.2f} s\n(gimbalctl's joints stay continuous)",  # type: ignore[attr-defined]
                     xy=(tk, top), xytext=(0.52, 0.66), textcoords="axes fraction",
                     fontsize=7.5, color="0.25", arrowprops={"arrowstyle": "->", "color": "0.4", "lw": 0.8})
-
-
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """(start, end) index pairs of the True runs of ``mask`` (end inclusive)."""
-    m = np.concatenate(([False], mask, [False])).astype(np.int8)
-    d = np.diff(m)
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1))
 
 
 LOCK_BAND_DEG = 5.0     # the plot shades where the commanded joints are this close to gimbal lock

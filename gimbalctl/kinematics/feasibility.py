@@ -215,7 +215,7 @@ class Report:
         return "\n".join(lines)
 
 
-def _runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
+def true_runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
     """[start, end) index pairs of the True runs of a 1-D mask."""
     if not mask.any():
         return []
@@ -313,12 +313,12 @@ def check_path(gimbal: Gimbal, times: ArrayLike, joints: ArrayLike) -> Report:
             float(a[ia]) if len(a) else 0.0, float(ta[ia]) if len(a) else 0.0, alim,
             float(J[:, n].min()) if len(t) else 0.0, float(J[:, n].max()) if len(t) else 0.0, (lo, hi)))
         for kind, x, tt, lim in (("velocity", v, tv, vlim), ("acceleration", a, ta, alim)):
-            for s, e in _runs(x > lim * (1 + _LIMIT_RTOL)):
+            for s, e in true_runs(x > lim * (1 + _LIMIT_RTOL)):
                 k = s + int(np.argmax(x[s:e]))
                 viol.append(Violation(names[n], kind, float(tt[s]), float(tt[e - 1]), float(tt[k]),
                                       float(x[k]), lim, float(x[k] / lim)))
         out = (J[:, n] < lo - 1e-12) | (J[:, n] > hi + 1e-12)
-        for s, e in _runs(out):
+        for s, e in true_runs(out):
             seg = J[s:e, n]
             k = s + int(np.argmax(np.maximum(lo - seg, seg - hi)))
             ex = max(lo - J[k, n], J[k, n] - hi)
@@ -329,7 +329,7 @@ def check_path(gimbal: Gimbal, times: ArrayLike, joints: ArrayLike) -> Report:
     if len(t) >= 3:
         w = path_speed(gimbal, t, J)
         outer = np.maximum(np.abs(V[:, 0]), np.abs(V[:, 2]))
-        for s, e in _runs(delta < KEYHOLE_DELTA):
+        for s, e in true_runs(delta < KEYHOLE_DELTA):
             k = min(max(s + int(np.argmin(delta[s:e])), 1), len(t) - 2)
             ws = 0.5 * float(w[k - 1] + w[k])
             tk, dk, need = _closest_approach(gimbal, t[k - 1:k + 2], J[k - 1:k + 2])
