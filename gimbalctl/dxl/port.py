@@ -413,11 +413,6 @@ class DynamixelPort:
             check_status(st.error, servo_id, "reboot")
         return st is not None
 
-    def sync_write(self, item: Item, values: Sequence[tuple[int, int]]) -> None:
-        """One Sync Write of ``item`` (no reply), correctly stuffed: ``values`` = ``[(id, value)]``."""
-        self.send(p2.instruction_packet(p2.BROADCAST_ID, p2.Inst.SYNC_WRITE, p2.sync_write_params(
-            item.address, item.size, [(sid, item.encode(v)) for sid, v in values])), expects_reply=False)
-
     def group_read(self, items: Sequence[Item], ids: Sequence[int], *, fast: bool,
                    retries: int = 2, budget: float = 0.0) -> list[tuple[int, int, bytes]]:
         """Fast Sync Read (one reply) or Sync Read (one reply per id) of adjacent ``items`` →
