@@ -63,3 +63,14 @@ def test_unknown_names():
         frames.body("camera")
     with pytest.raises(InputError):
         frames.vector_from("up", (0, 0, 1))
+
+
+def test_pushed_base_keeps_the_newest():
+    from gimbalctl.base_attitude import BaseSample, PushedBase
+    src = PushedBase()
+    assert src.latest() is None
+    src.push(BaseSample(1.0, (1.0, 0.0, 0.0, 0.0)))
+    src.push(BaseSample(0.5, (0.0, 1.0, 0.0, 0.0)))      # late: dropped
+    assert src.latest().t == 1.0 and src.count == 1
+    src.push(BaseSample(2.0, (0.0, 1.0, 0.0, 0.0), (0.1, 0.0, 0.0)))
+    assert src.latest().w_B == (0.1, 0.0, 0.0) and src.count == 2
