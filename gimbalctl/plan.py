@@ -116,6 +116,7 @@ class Plan:
     rate_scale: float
     report: Report
     note: str = ""
+    trajectory: Any = field(default=None, repr=False, compare=False)   # what was read (its notes, provenance)
 
 
 class Interrupted(KeyboardInterrupt):
@@ -130,13 +131,15 @@ class Interrupted(KeyboardInterrupt):
 
 # --------------------------------------------------------------------------- planning (no bus)
 
-def _trajectory(trajectory: Any, euler: str | None, degrees: bool | None) -> Any:
+def _trajectory(trajectory: Any, euler: str | None, degrees: bool | None, clean: Any = None,
+                prepare: Any = None) -> Any:
     from .trajectory import Trajectory, read_trajectory
+    from .trajectory.recorded import prepared
 
     if isinstance(trajectory, Trajectory):
-        return trajectory
+        return trajectory if prepare is None else prepared(trajectory, prepare)
     if isinstance(trajectory, (str, os.PathLike)):
-        return read_trajectory(trajectory, euler=euler, degrees=degrees)
+        return read_trajectory(trajectory, euler=euler, degrees=degrees, clean=clean, prepare=prepare)
     raise InputError(f"trajectory: expected a path or a Trajectory, got {type(trajectory).__name__}")
 
 
@@ -150,12 +153,13 @@ def check(gimbal: Gimbal, trajectory: Any, playback: Playback, *, winding: str =
 
 
 def read_play(trajectory: Any, *, rate_scale: float = 1.0, start_at: float = 0.0, euler: str | None = None,
-              degrees: bool | None = None) -> Any:
+              degrees: bool | None = None, clean: Any = None, prepare: Any = None) -> Any:
     """The checks of a playback's options and the trajectory they apply to: ``rate_scale`` in range, the
-    trajectory read (a path or a :class:`Trajectory`), ``start_at`` inside it. Returns the trajectory."""
+    trajectory read (a path or a :class:`Trajectory`; ``clean``/``prepare``: the recorded-motion options of
+    :func:`gimbalctl.trajectory.read_trajectory`), ``start_at`` inside it. Returns the trajectory."""
     if not (math.isfinite(rate_scale) and 0.01 <= rate_scale <= 100):
         raise InputError(f"--rate-scale: expected 0.01 to 100, got {rate_scale}")
-    traj = _trajectory(trajectory, euler, degrees)
+    traj = _trajectory(trajectory, euler, degrees, clean, prepare)
     if not (0.0 <= start_at <= traj.duration):
         raise InputError(f"--start-at: expected 0 to {traj.duration:.3f} s (the trajectory's duration), "
                          f"got {start_at}")
@@ -164,25 +168,29 @@ def read_play(trajectory: Any, *, rate_scale: float = 1.0, start_at: float = 0.0
 
 def plan_play(gimbal: Gimbal, trajectory: Any, playback: Playback, *, winding: str = "short",
               retime: bool = False, euler: str | None = None, degrees: bool | None = None,
-              config_name: str = "the gimbal", name: str | None = None) -> Plan:
+              config_name: str = "the gimbal", name: str | None = None, clean: Any = None,
+              prepare: Any = None) -> Plan:
     """Read and check a trajectory for ``playback`` (its rate, lead, speed ``scale``, ``start_at``,
     settle: :func:`gimbalctl.controller.playback_for`) and make it playable: refuses
     (``InfeasibleError``, with the report) an infeasible one unless ``retime``, which slows it down
     where a goal — lead included — would exceed a limit. Touches no bus. ``name`` names the
     trajectory in messages (default: its source)."""
     scale, start_at = playback.scale, playback.start_at
-    traj = read_play(trajectory, rate_scale=scale, start_at=start_at, euler=euler, degrees=degrees)
+    traj = read_play(trajectory, rate_scale=scale, start_at=start_at, euler=euler, degrees=degrees,
+                     clean=clean, prepare=prepare)
     name = name or str(traj.source or "trajectory")
     rep = check_playback(gimbal, traj, playback, name, winding)
     spline = traj.spline(boundary="rest", winding=winding)
     if rep.ok:
-        return Plan(f"play {name}", SplineSource(spline, traj.start, traj.duration), start_at, scale, rep)
+        return Plan(f"play {name}", SplineSource(spline, traj.start, traj.duration), start_at, scale, rep,
+                    trajectory=traj)
     if retime:
         # retimed in playback time (trajectory time / rate-scale); the source then runs at scale 1
         src, r = retimed_source(gimbal, spline, traj.start, traj.duration, playback.rate, scale=scale,
                                 playback=playback)
         note = f"{name}: retimed from {r.original_duration:.3f} s to {r.duration:.3f} s (+{r.time_added:.3f} s)"
-        return Plan(f"play {name}", src, float(np.interp(start_at / scale, r.tau, r.times)), 1.0, rep, note)
+        return Plan(f"play {name}", src, float(np.interp(start_at / scale, r.tau, r.times)), 1.0, rep, note,
+                    trajectory=traj)
     hint = ("(a joint limit forces a jump: no time law fixes that; change the path or the limits)"
             if rep.jumps else "(use --retime to slow it down where needed)")
     raise InfeasibleError(f"{name}: not playable on {config_name} as it is:\n{rep.summary()}\n{hint}", report=rep)

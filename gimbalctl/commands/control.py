@@ -28,7 +28,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 from .options import (NOT_PLAYABLE, add_bus_option, add_config_option, add_file_options, add_moving_options, bus_url,
-                      check_outputs, config_of, controller_options, file_reading, lead_warning, show_progress, view_options)
+                      check_outputs, config_of, controller_options, file_reading, lead_warning, say_reading, show_progress,
+                      view_options)
 from .. import api
 from ..api import Interrupted, Move, Session
 from ..bus import open_bus
@@ -304,6 +305,7 @@ def cmd_play(args: argparse.Namespace) -> int:
     source, name = play_input(args.trajectory, gimbal, replay=args.replay, joints=args.joints, config_name=cfg.name)
     if args.check_only:
         traj = api.read_play(source, rate_scale=args.rate_scale, start_at=args.start_at, **file_reading(args))
+        say_reading(traj, str(name))
         rep = api.check(gimbal, traj, pb, winding=args.winding)
         print(f"{name}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
               f"config {cfg.name} ({gimbal.sequence})")
@@ -311,9 +313,14 @@ def cmd_play(args: argparse.Namespace) -> int:
         return 0 if rep.ok else NOT_PLAYABLE
     plan = api.plan_play(gimbal, source, pb, winding=args.winding, retime=args.retime,
                          **file_reading(args), config_name=cfg.name, name=str(name))
+    if plan.trajectory is not None:
+        say_reading(plan.trajectory, str(name))
     if plan.note:
         print(plan.note)
     meta = {"trajectory": str(name), "bus": url}
+    if plan.trajectory is not None:     # what reading, frames, smoothing and retiming did
+        meta.update({k: v for k, v in plan.trajectory.provenance.items()})
+        meta["timing"] = plan.note or "as in the file"
     if source is not name and not args.joints:       # a recording, replayed
         meta["replay"] = args.replay or "target"
     mv = _one_move(args, cfg, url, meta, lambda g: g.run(plan, loop=args.loop))

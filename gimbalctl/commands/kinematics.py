@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .options import NOT_PLAYABLE, add_config_option, add_file_options, check_outputs, file_reading
+from .options import NOT_PLAYABLE, add_config_option, add_file_options, check_outputs, file_reading, say_reading
 from ..config import GimbalConfig
 from ..errors import InfeasibleError, InputError, UnreachableError
 from ..kinematics import Gimbal, Report, check_path, load_gimbal, retime
@@ -76,6 +76,7 @@ def _load(args: argparse.Namespace) -> tuple[GimbalConfig, Gimbal, Any, float]:
     if not (math.isfinite(rate) and 0 < rate <= 100_000):
         raise InputError(f"--control-rate (--rate): expected a rate in Hz within (0, 100000], got {args.rate!r}")
     traj = read_trajectory(args.trajectory, **file_reading(args))
+    say_reading(traj, args.trajectory)
     check_rate(traj, rate)
     return cfg, gimbal, traj, rate
 
@@ -160,11 +161,12 @@ def cmd_check(args: argparse.Namespace) -> int:
                      jumps=rep.jumps)
     if args.json:
         d = rep.to_dict()
-        d = {"trajectory": args.trajectory, "config": cfg.name, "rate_hz": rate, **d}
+        d = {"trajectory": args.trajectory, "config": cfg.name, "rate_hz": rate, "file_start_s": traj.start, **d}
         print(json.dumps(_finite(d), indent=2, allow_nan=False))
     else:
         print(f"{args.trajectory}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
-              f"config {cfg.name} ({gimbal.sequence})")
+              f"config {cfg.name} ({gimbal.sequence})"
+              + (f"; times from the file's first sample, at {traj.start:.10g} s" if traj.start else ""))
         print(rep.summary())
     return 0 if rep.ok else NOT_PLAYABLE
 

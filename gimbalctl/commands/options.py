@@ -22,7 +22,7 @@ from ..errors import InputError
 from ..kinematics import load_gimbal
 from ..view import DEFAULT_PORT, ViewOptions, view_settings
 
-__all__ = ["NOT_PLAYABLE", "MIN_RATE", "add_config_option", "add_bus_option", "add_file_options", "file_reading", "add_moving_options",
+__all__ = ["NOT_PLAYABLE", "MIN_RATE", "add_config_option", "add_bus_option", "add_file_options", "file_reading", "say_reading", "add_moving_options",
            "config_of", "lead_warning", "bus_url", "show_progress", "controller_options", "view_options", "check_outputs"]
 
 NOT_PLAYABLE = 3   # exit code of `check` and `play --check-only` for a trajectory that is not playable
@@ -66,13 +66,126 @@ def add_file_options(p: argparse.ArgumentParser, *, winding: bool = True, aliase
         p.add_argument("--winding", choices=("short", "follow"), default="short",
                        help="turns over 180° between keyframes: the short way (default) or the way the "
                             "keyframes wind (e.g. Euler yaw 0, 270)")
+    _add_recorded_options(p)
+
+
+def _smooth_arg(text: str) -> float:
+    """``--smooth DEG`` (``0.3`` or ``0.3deg``) → degrees."""
+    s = text.strip().lower().removesuffix("deg").removesuffix("°").strip()
+    try:
+        return float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a tolerance in degrees (e.g. 0.3 or 0.3deg), got {text!r}") from None
+
+
+def _add_recorded_options(p: argparse.ArgumentParser) -> None:
+    """The options for recorded motion (:mod:`gimbalctl.trajectory.clean`, :mod:`~.recorded`)."""
+    from ..trajectory.clean import DUPLICATES, GAPS, TIME_UNITS
+    from ..trajectory.recorded import POSE_FRAMES, POSE_WORLDS, RELATIVE
+
+    g = p.add_argument_group("recorded motion (read, clean, frames, smoothing)")
+    g.add_argument("--time-unit", choices=tuple(TIME_UNITS), default=None,
+                   help="unit of the file's times where the file does not say it (default: s; EuRoC and "
+                        "rostopic CSV: ns)")
+    g.add_argument("--duplicates", choices=DUPLICATES, default="refuse",
+                   help="samples whose time does not increase: refuse (default), drop (keep the first), "
+                        "last (keep the last), mean (average them)")
+    g.add_argument("--max-gap", type=float, default=None, metavar="S",
+                   help="an interval longer than S seconds between samples is a gap, crossed as --gaps says")
+    g.add_argument("--gaps", choices=GAPS, default="refuse",
+                   help="with --max-gap: refuse (default), bridge by the geodesic, or hold then turn")
+    g.add_argument("--norm-tol", type=float, default=None, metavar="TOL",
+                   help="normalise quaternions whose norm is within TOL of 1 (default 0.001); refuse others")
+    g.add_argument("--pose-frame", choices=POSE_FRAMES, default="payload",
+                   help="the camera frame of the file's poses: payload/flu (x forward, default), optical "
+                        "(z forward, x right, y down: RGB-D, SLAM, ROS *_optical) or frd")
+    g.add_argument("--pose-world", choices=POSE_WORLDS, default="nwu",
+                   help="the world frame of the file's poses (default nwu; ned, enu)")
+    g.add_argument("--relative", nargs="?", const="first", choices=RELATIVE, default=None,
+                   help="first: the first pose becomes --relative-to (the config's home) and the motion is "
+                        "played relative to it; heading: only the first pose's heading is removed, tilt kept")
+    g.add_argument("--relative-to", default=None, metavar="NAME|W,X,Y,Z",
+                   help="with --relative first: a config orientation name (default home) or a quaternion")
+    g.add_argument("--smooth", type=_smooth_arg, default=None, metavar="DEG",
+                   help="fit a C2 spline through far fewer knots within DEG of every sample (e.g. 0.3): "
+                        "recorded jitter then plays at its own speed; the deviation is reported")
+    g.add_argument("--ease", type=float, default=None, metavar="S",
+                   help="a recording that starts or ends moving starts/ends at rest over S s (automatic "
+                        "with --smooth; 0: off)")
+    g.add_argument("--end-at", type=float, default=None, metavar="T",
+                   help="use the file up to T s from its first sample")
+    g.add_argument("--duration", dest="play_duration", type=float, default=None, metavar="S",
+                   help="use S s of the file (from --start-at, if any)")
+
+
+def _relative_to(args: argparse.Namespace) -> tuple[tuple[float, float, float, float], str]:
+    """The orientation ``--relative first`` makes the first pose: ``--relative-to`` (a quaternion or a
+    config orientation), else the config's home; identity where a command has no config."""
+    from ..targets import parse_quat
+
+    spec = getattr(args, "relative_to", None)
+    if spec is not None and "," in spec:
+        q = parse_quat(spec)
+        return (float(q[0]), float(q[1]), float(q[2]), float(q[3])), f"({spec})"
+    name = spec or "home"
+    if not hasattr(args, "config"):
+        if spec is not None:
+            raise InputError(f"--relative-to {spec}: this command has no config; give a quaternion W,X,Y,Z")
+        return (1.0, 0.0, 0.0, 0.0), "identity (the base frame's axes)"
+    cfg, gimbal = load_gimbal(args.config)
+    o = cfg.orientations.get(name)
+    if o is None:
+        if spec is None:
+            return (1.0, 0.0, 0.0, 0.0), "identity (the config has no home)"
+        raise InputError(f"--relative-to {spec}: no [orientations.{spec}] in {cfg.source} "
+                         f"(it has: {', '.join(cfg.orientations) or 'none'}); or give W,X,Y,Z")
+    q = o.quat if o.quat is not None else gimbal.fk_quat_scalar(o.joints)  # type: ignore[arg-type]
+    return (float(q[0]), float(q[1]), float(q[2]), float(q[3])), f"the config's {name}"
 
 
 def file_reading(args: argparse.Namespace) -> dict[str, Any]:
     """The keyword arguments of :func:`gimbalctl.trajectory.read_trajectory` that
-    :func:`add_file_options` declares: ``euler`` and ``degrees`` (None: not given)."""
+    :func:`add_file_options` declares: ``euler`` and ``degrees`` (None: not given), ``clean``
+    (:class:`~gimbalctl.trajectory.clean.Cleaning`) and ``prepare``
+    (:class:`~gimbalctl.trajectory.recorded.Preparation`; None when nothing is asked)."""
+    import math
+
+    from ..trajectory.clean import Cleaning
+    from ..trajectory.model import NORM_TOL
+    from ..trajectory.recorded import Preparation
+
     units = getattr(args, "in_units", None)
-    return {"euler": getattr(args, "in_euler", None), "degrees": None if units is None else units == "deg"}
+    out: dict[str, Any] = {"euler": getattr(args, "in_euler", None),
+                           "degrees": None if units is None else units == "deg"}
+    if not hasattr(args, "duplicates"):
+        return out
+    tol = NORM_TOL if args.norm_tol is None else args.norm_tol
+    out["clean"] = Cleaning(args.time_unit, args.duplicates, args.max_gap, args.gaps, tol)
+    if args.gaps != "refuse" and args.max_gap is None:
+        raise InputError(f"--gaps {args.gaps}: needs --max-gap S (how long an interval is a gap)")
+    if args.relative_to is not None and args.relative != "first":
+        raise InputError("--relative-to: only with --relative first")
+    end_at = args.end_at
+    if args.play_duration is not None:
+        if not (math.isfinite(args.play_duration) and args.play_duration > 0):
+            raise InputError(f"--duration: expected a positive number of seconds, got {args.play_duration}")
+        if end_at is not None:
+            raise InputError("--duration and --end-at: give one")
+        end_at = getattr(args, "start_at", 0.0) + args.play_duration
+    ref, ref_name = _relative_to(args) if args.relative == "first" else ((1.0, 0.0, 0.0, 0.0), "identity")
+    prep = Preparation(args.pose_frame, args.pose_world, args.relative, ref, ref_name, end_at, args.ease,
+                       None if args.smooth is None else math.radians(args.smooth))
+    out["prepare"] = prep if prep.active else None
+    return out
+
+
+def say_reading(traj: Any, name: str | None = None) -> None:
+    """Print on stderr what reading a trajectory did (``traj.notes``: one line each) and its warnings."""
+    name = name or str(traj.source or "trajectory")
+    for w in getattr(traj, "warnings", ()):
+        print(f"gimbalctl: warning: {name}: {w}", file=sys.stderr)
+    for n in getattr(traj, "notes", ()):
+        print(f"{name}: {n}", file=sys.stderr)
 
 
 def add_moving_options(p: argparse.ArgumentParser) -> None:

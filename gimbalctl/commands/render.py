@@ -27,7 +27,7 @@ if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
 
 import numpy as np
 
-from .options import add_config_option, add_file_options, check_outputs, file_reading
+from .options import add_config_option, add_file_options, check_outputs, file_reading, say_reading
 from ..errors import GimbalError, InputError
 from ..kinematics import check_path, load_gimbal
 from ..sources import check_rate, sample_and_solve
@@ -74,6 +74,7 @@ def _plan(args: argparse.Namespace) -> tuple[Any, np.ndarray, np.ndarray]:
     cfg, gimbal = load_gimbal(args.config)
     check_outputs({"-o": args.output}, {"the trajectory": args.trajectory, "the config": cfg.source})
     traj = read_trajectory(args.trajectory, **file_reading(args))
+    say_reading(traj, args.trajectory)
     t, J = sample_and_solve(gimbal, traj, check_rate(traj, cfg.bus.rate_hz), args.trajectory, args.winding)
     rep = check_path(gimbal, t, J)
     if not rep.ok:      # render shows it anyway (that is what it is for), but says what check would

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from .options import add_file_options, check_outputs, file_reading
+from .options import add_file_options, check_outputs, file_reading, say_reading
 from ..errors import InputError
 from ..trajectory import FORMATS, read_trajectory, write_trajectory
 
@@ -72,6 +72,7 @@ def cmd_convert(args: argparse.Namespace) -> int:
     if args.out_euler and args.out_rotvec:
         raise InputError("--out-euler and --out-rotvec: give one output representation")
     traj = read_trajectory(args.input, fmt=args.from_fmt, **file_reading(args))
+    say_reading(traj, args.input)
     write_trajectory(traj, args.output, fmt=args.to, euler=args.out_euler, degrees=args.out_units == "deg",
                      rotvec=args.out_rotvec, winding=args.winding)
     what = (f"Euler {args.out_euler} {args.out_units}" if args.out_euler else
@@ -85,6 +86,7 @@ def cmd_convert(args: argparse.Namespace) -> int:
 def cmd_info(args: argparse.Namespace) -> int:
     """Print the summary of FILE."""
     traj = read_trajectory(args.file, fmt=args.from_fmt, **file_reading(args))
+    say_reading(traj, args.file)
     pk = traj.peaks(boundary=args.boundary, winding=args.winding)
     dt = [float(b - a) for a, b in zip(traj.times[:-1], traj.times[1:])]
     info: dict[str, Any] = {
@@ -110,7 +112,7 @@ def cmd_info(args: argparse.Namespace) -> int:
         print(json.dumps(info))
         return 0
     print(f"{args.file}: {traj.fmt}, {len(traj)} keyframe{'' if len(traj) == 1 else 's'}")
-    print(f"  duration        {traj.duration:.6g} s  ({traj.start:g} s to {traj.end:g} s)")
+    print(f"  duration        {traj.duration:.6g} s  ({traj.start:.10g} s to {traj.end:.10g} s)")
     if dt:
         print(f"  keyframe gaps   {min(dt):.6g} s to {max(dt):.6g} s")
     print(f"  peak speed      {math.degrees(pk.speed):.4g} deg/s  ({pk.speed:.4g} rad/s) at t = {pk.speed_time:.4g} s")

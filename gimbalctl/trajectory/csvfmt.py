@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import re
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -21,13 +21,17 @@ from ..errors import InputError, TrajectoryError
 from ..files import excerpt, iter_lines
 from ..interpolate import quat_exp
 from . import reading
+from .euroc import is_named_header, read_euroc
 from .euler import TB_AXIS_NAME, euler_to_quat_continuous
 from .model import Trajectory
+
+if TYPE_CHECKING:
+    from .clean import Cleaning
 from .reading import _make, _num, _too_many
 
 __all__ = ["read_csv"]
 
-_TIME_NAMES = ("t", "time", "t_s")
+_TIME_NAMES = ("t", "time", "t_s", "t_ms", "t_us", "t_ns")
 
 _EULER_RE = re.compile(r"^#\s*euler\s*:\s*(\S*)\s*$", re.IGNORECASE)
 _COL_RE = re.compile(r"^(yaw|pitch|roll|e1|e2|e3|rx|ry|rz)(?:_(deg|rad))?$")
@@ -85,7 +89,7 @@ def _csv_header(header: list[str], hline: int, name: str, degrees: bool | None) 
             f"unknown column {excerpt(unknown[0])}{hint}; expected t and one of: qw,qx,qy,qz | rx,ry,rz | "
             "yaw,pitch,roll (with _deg/_rad and '# euler: SEQ') | e1,e2,e3", file=name, line=hline)
     if len(tcols) != 1:
-        raise TrajectoryError("header needs exactly one time column 't' (seconds)" if not tcols else
+        raise TrajectoryError("header needs exactly one time column 't' (seconds; or t_ms, t_us, t_ns)" if not tcols else
                               f"header has more than one time column: {', '.join(tcols)}",
                               file=name, line=hline)
     kinds = {_column_kind(c) for c in qcols + other}
@@ -154,7 +158,8 @@ def _csv_sequence(cols: _CsvColumns, seq_decl: tuple[str, int] | None, euler: st
     return seq, [cols.want.index(TB_AXIS_NAME[a]) for a in axes]
 
 
-def read_csv(text: str, name: str, *, euler: str | None = None, degrees: bool | None = None) -> Trajectory:
+def read_csv(text: str, name: str, *, euler: str | None = None, degrees: bool | None = None,
+             clean: "Cleaning | None" = None) -> Trajectory:
     """The trajectory in CSV ``text`` (``name`` in messages); ``euler``/``degrees`` as in
     :func:`~gimbalctl.trajectory.read_trajectory`."""
     seq_decl: tuple[str, int] | None = None
@@ -171,6 +176,8 @@ def read_csv(text: str, name: str, *, euler: str | None = None, degrees: bool | 
         if not s:
             continue
         if s.startswith("#"):
+            if header is None and hline == 0 and seq_decl is None and is_named_header(s):
+                return read_euroc(text, name, clean=clean)    # EuRoC: the header is a '#' line
             m = _EULER_RE.match(s)
             if m:
                 seq = m.group(1)
@@ -186,6 +193,8 @@ def read_csv(text: str, name: str, *, euler: str | None = None, degrees: bool | 
                                           f"said {seq_decl[0]}", file=name, line=i)
                 seq_decl = (seq, i)
             continue
+        if header is None and not times and hline == 0 and is_named_header(s):
+            return read_euroc(text, name, clean=clean)        # EuRoC / rostopic: their own header
         fields = [f.strip() for f in s.split(",")]
         if header is None:
             if _is_numeric_row(fields):
@@ -223,4 +232,6 @@ def read_csv(text: str, name: str, *, euler: str | None = None, degrees: bool | 
         assert order is not None
         seq, perm = order
         quats = euler_to_quat_continuous(arr[:, perm] * np.array(cols.scale)[perm], seq)
-    return _make(times, quats, name, lines_out, "csv")
+    tname = header[cols.time]
+    said = tname[2:] if tname.startswith("t_") else None
+    return _make(times, quats, name, lines_out, "csv", clean, said=said, unit_line=hline)

@@ -5,24 +5,30 @@ that select it, its reader and its writer. A new file format is a reader module 
 if it can be written, a writer) plus one line here; the names, the suffix table and the
 messages that list them follow from the registry.
 
-A reader is ``read(text, name, *, euler, degrees) -> Trajectory`` (``name`` for messages;
-readers of formats without angles ignore ``euler`` and ``degrees``), a writer
+A reader is ``read(text, name, *, euler, degrees, clean) -> Trajectory`` (``name`` for messages;
+readers of formats without angles ignore ``euler`` and ``degrees``; ``clean``: the
+:class:`~.clean.Cleaning` its raw keyframes go through), a writer
 ``write(traj, *, euler, degrees, rotvec, winding) -> str``.
 """
 from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import NamedTuple, Protocol
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 from .. import so3
 from ..errors import InputError, TrajectoryError
 from ..files import MAX_TRAJECTORY_BYTES, decode_utf8, excerpt, iter_lines, read_user_bytes
+from .clean import Cleaning
 from .csvfmt import read_csv
+from .euroc import is_named_header, read_euroc, write_euroc
 from .jsonfmt import read_json
 from .model import Trajectory
 from .tum import read_tum
 from .writers import write_csv, write_json, write_output, write_tum
+
+if TYPE_CHECKING:
+    from .recorded import Preparation
 
 __all__ = ["Format", "REGISTRY", "FORMATS", "detect_format", "read_trajectory", "parse_trajectory",
            "format_trajectory", "write_trajectory"]
@@ -30,7 +36,7 @@ __all__ = ["Format", "REGISTRY", "FORMATS", "detect_format", "read_trajectory", 
 
 class Reader(Protocol):
     def __call__(self, text: str, name: str, *, euler: str | None,
-                 degrees: bool | None) -> Trajectory: ...
+                 degrees: bool | None, clean: Cleaning | None = None) -> Trajectory: ...
 
 
 class Writer(Protocol):
@@ -51,6 +57,7 @@ REGISTRY: tuple[Format, ...] = (
     Format("csv", (".csv",), read_csv, write_csv),
     Format("tum", (".tum", ".txt"), read_tum, write_tum),
     Format("json", (".json",), read_json, write_json),
+    Format("euroc", (), read_euroc, write_euroc),     # a .csv whose header is EuRoC's or rostopic's
 )
 FORMATS: tuple[str, ...] = tuple(f.name for f in REGISTRY)
 _BY_NAME = {f.name: f for f in REGISTRY}
@@ -59,7 +66,7 @@ _SUFFIX_FMT = {s: f.name for f in REGISTRY for s in f.suffixes}
 
 def _suffixes() -> str:
     """The suffixes for a message: ``.csv, .tum/.txt or .json``."""
-    each = ["/".join(f.suffixes) for f in REGISTRY]
+    each = ["/".join(f.suffixes) for f in REGISTRY if f.suffixes]
     return ", ".join(each[:-1]) + " or " + each[-1] if len(each) > 1 else each[0]
 
 
@@ -70,7 +77,7 @@ def _format(fmt: str) -> Format:
 
 
 def detect_format(path: str | os.PathLike, text: str | None = None) -> str:
-    """``csv``, ``tum`` or ``json`` from the file suffix, else from the content."""
+    """``csv``, ``tum``, ``json`` (or ``euroc``, by its header) from the file suffix, else from the content."""
     suffix = Path(path).suffix.lower()
     if suffix in _SUFFIX_FMT:
         return _SUFFIX_FMT[suffix]
@@ -81,6 +88,8 @@ def detect_format(path: str | os.PathLike, text: str | None = None) -> str:
                 continue
             if line[0] in "[{":
                 return "json"
+            if is_named_header(line):
+                return "euroc"
             if line.startswith("#"):
                 continue
             return "csv" if "," in line else "tum"
@@ -89,12 +98,15 @@ def detect_format(path: str | os.PathLike, text: str | None = None) -> str:
 
 
 def read_trajectory(path: str | os.PathLike, *, fmt: str | None = None, euler: str | None = None,
-                    degrees: bool | None = None) -> Trajectory:
+                    degrees: bool | None = None, clean: Cleaning | None = None,
+                    prepare: "Preparation | None" = None) -> Trajectory:
     """Read a trajectory file (format from ``fmt``, else the suffix, else the content).
 
     ``euler``: Euler sequence for Euler-angle columns (when the file has no
     ``# euler:`` line; a different one is refused). ``degrees``: unit of angle
-    columns without a ``_deg``/``_rad`` suffix. ``path`` ``"-"`` reads stdin.
+    columns without a ``_deg``/``_rad`` suffix. ``clean``: the time unit and the policies for
+    duplicate timestamps, gaps and norms (:mod:`.clean`); ``prepare``: frames, smoothing and the
+    end (:mod:`.recorded`), applied after. ``path`` ``"-"`` reads stdin.
     Only regular files of at most :data:`~gimbalctl.files.MAX_TRAJECTORY_BYTES`
     bytes and :data:`~.reading.MAX_KEYFRAMES` keyframes are read.
     """
@@ -108,11 +120,13 @@ def read_trajectory(path: str | os.PathLike, *, fmt: str | None = None, euler: s
     del data
     if fmt is None:
         fmt = detect_format(name, text) if name != "-" else detect_format("x", text)
-    return parse_trajectory(text, fmt=fmt, name=name, euler=euler, degrees=degrees)
+    return parse_trajectory(text, fmt=fmt, name=name, euler=euler, degrees=degrees, clean=clean,
+                            prepare=prepare)
 
 
 def parse_trajectory(text: str, *, fmt: str, name: str = "<string>", euler: str | None = None,
-                     degrees: bool | None = None) -> Trajectory:
+                     degrees: bool | None = None, clean: Cleaning | None = None,
+                     prepare: "Preparation | None" = None) -> Trajectory:
     """Parse trajectory ``text`` in format ``fmt``; ``name`` is used in error messages."""
     spec = _format(fmt)
     if euler is not None:
@@ -120,7 +134,11 @@ def parse_trajectory(text: str, *, fmt: str, name: str = "<string>", euler: str 
             so3.check_seq(euler)
         except InputError as e:
             raise TrajectoryError(f"--in-euler: {e}", file=name) from None
-    return spec.read(text, name, euler=euler, degrees=degrees)
+    traj = spec.read(text, name, euler=euler, degrees=degrees, clean=clean)
+    if prepare is not None:
+        from .recorded import prepared
+        traj = prepared(traj, prepare)
+    return traj
 
 
 def format_trajectory(traj: Trajectory, fmt: str, *, euler: str | None = None,

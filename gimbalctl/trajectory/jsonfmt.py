@@ -13,7 +13,7 @@ import math
 import reprlib
 from json.decoder import JSONArray, JSONObject
 from json.scanner import py_make_scanner
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -24,6 +24,9 @@ from ..interpolate import quat_exp
 from . import reading
 from .euler import euler_to_quat_continuous
 from .model import Trajectory
+
+if TYPE_CHECKING:
+    from .clean import Cleaning
 from .reading import _make, _too_many
 
 __all__ = ["read_json", "MAX_JSON_DEPTH", "FORMAT_NAME"]
@@ -154,7 +157,8 @@ def _jnum(v: Any, name: str, line: int, what: str) -> float:
     return f
 
 
-def read_json(text: str, name: str, *, euler: str | None = None, degrees: bool | None = None) -> Trajectory:
+def read_json(text: str, name: str, *, euler: str | None = None, degrees: bool | None = None,
+             clean: "Cleaning | None" = None) -> Trajectory:
     """The trajectory in JSON ``text`` (``name`` in messages); ``euler``/``degrees`` as in
     :func:`~gimbalctl.trajectory.read_trajectory` (a file that declares them must agree)."""
     if not text.strip():
@@ -264,4 +268,4 @@ def read_json(text: str, name: str, *, euler: str | None = None, degrees: bool |
         times.append(t)
         quats.append(vals)
         lines.append(ln)
-    return _make(times, np.array(quats, dtype=np.float64), name, lines, "json")
+    return _make(times, np.array(quats, dtype=np.float64), name, lines, "json", clean)

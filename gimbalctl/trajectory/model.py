@@ -86,6 +86,11 @@ class Trajectory:
         self.lines: tuple[int, ...] | None = tuple(ln) if ln is not None else None
         self.fmt: str | None = fmt
         self._splines: dict[tuple[str, str], Spline] = {}
+        #: what reading did (:mod:`.clean`, :mod:`.recorded`: one line each), warnings about it, and
+        #: what a recording's header says of it (key → text)
+        self.notes: tuple[str, ...] = ()
+        self.warnings: tuple[str, ...] = ()
+        self.provenance: dict[str, str] = {}
 
     # constructors ------------------------------------------------------------------------
 

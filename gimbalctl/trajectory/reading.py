@@ -9,13 +9,16 @@ run (``reading.MAX_KEYFRAMES``), so there is one cap to change.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any, Sequence
 
-import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import TrajectoryError
 from ..files import excerpt
-from .model import NORM_TOL, Trajectory
+from .model import Trajectory
+
+if TYPE_CHECKING:
+    from .clean import Cleaning
 
 __all__ = ["MAX_KEYFRAMES"]
 
@@ -44,17 +47,11 @@ def _num(s: str, name: str, line: int, what: str) -> float:
     return v
 
 
-def _make(times: list[float], quats: ArrayLike, name: str, lines: list[int], fmt: str) -> Trajectory:
-    """The trajectory of a file's keyframes; a bad norm or time is refused naming its file line."""
-    q = np.asarray(quats, dtype=np.float64)
-    n = np.sqrt(np.einsum("ij,ij->i", q, q))
-    for i in range(len(times)):
-        if abs(n[i] - 1.0) > NORM_TOL:
-            hint = " (zero quaternion)" if n[i] == 0 else ""
-            raise TrajectoryError(f"quaternion norm {n[i]:.6g}{hint} is not within {NORM_TOL:g} of 1",
-                                  file=name, line=lines[i])
-        if i and not times[i] > times[i - 1]:
-            raise TrajectoryError(f"time {times[i]!r} s does not increase strictly (line {lines[i - 1]} "
-                                  f"has {times[i - 1]!r} s)", file=name, line=lines[i])
-    return Trajectory(times, q, name, lines=lines, fmt=fmt)
+def _make(times: Sequence[float | int], quats: ArrayLike, name: str, lines: list[int], fmt: str,
+          clean: "Cleaning | None" = None, **unit: Any) -> Trajectory:
+    """The trajectory of a file's keyframes by ``clean`` (:func:`.clean.keyframes`: time unit, duplicate
+    timestamps, gaps, norms; a refusal names its file line); ``unit``: ``unit=``, ``said=``,
+    ``unit_line=`` of :func:`.clean.keyframes`."""
+    from .clean import keyframes
 
+    return keyframes(times, quats, name, lines, fmt, clean, **unit)

@@ -5,18 +5,24 @@ Whitespace separated, ``#`` comments, blank lines ignored; the quaternion is sca
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from ..errors import TrajectoryError
 from ..files import iter_lines
 from . import reading
 from .model import Trajectory
+
+if TYPE_CHECKING:
+    from .clean import Cleaning
 from .reading import _make, _num, _too_many
 
 __all__ = ["read_tum"]
 
 
-def read_tum(text: str, name: str, *, euler: str | None = None, degrees: bool | None = None) -> Trajectory:
+def read_tum(text: str, name: str, *, euler: str | None = None, degrees: bool | None = None,
+             clean: "Cleaning | None" = None) -> Trajectory:
     """The trajectory in TUM ``text`` (``name`` in messages); TUM has no angles, so ``euler`` and
     ``degrees`` do not apply (they are accepted, as by every reader, and ignored)."""
     times: list[float] = []
@@ -43,4 +49,4 @@ def read_tum(text: str, name: str, *, euler: str | None = None, degrees: bool | 
     if not times:
         raise TrajectoryError("no keyframes (expected lines 'timestamp tx ty tz qx qy qz qw')",
                               file=name, line=max(1, last))
-    return _make(times, np.array(quats), name, lines, "tum")
+    return _make(times, np.array(quats), name, lines, "tum", clean)
