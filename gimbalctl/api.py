@@ -165,6 +165,9 @@ class Session:
         """Play a :class:`Plan` (from :func:`plan_play`); ``loop`` as in :meth:`play`."""
         times = loop_count(loop)
         self._open()
+        for s in self._sinks:                 # a CSV recording's src_t_s: the file's time of each pose
+            if hasattr(s, "source_time"):
+                s.source_time = plan.source_time
         self._ctl.opt.rate_scale = plan.rate_scale
         ctl, clock = self._ctl, self._ctl.clock
         if times == math.inf and not clock.realtime:

@@ -18,6 +18,7 @@ from .kinematics import Gimbal, Report
 from .sources import SplineSource, check_playback, retimed_source
 
 __all__ = ["State", "ServoHealth", "Move", "Cycle", "Plan", "Interrupted", "STOP_ACTIONS", "check", "read_play", "plan_play",
+           "playable_part",
            "check_move"]
 
 Quat = tuple[float, float, float, float]
@@ -118,6 +119,14 @@ class Plan:
     note: str = ""
     trajectory: Any = field(default=None, repr=False, compare=False)   # what was read (its notes, provenance)
 
+    def source_time(self, t: float) -> float:
+        """The file's time (s from its first sample) of the pose the source plays at its time ``t``:
+        through retiming (the source's) and easing (the trajectory's ``clock``)."""
+        f = getattr(self.source, "source_time", None)
+        tau = f(t) if f is not None else t
+        clock = getattr(self.trajectory, "clock", None)
+        return float(np.interp(tau, clock[0], clock[1])) if clock is not None else tau
+
 
 class Interrupted(KeyboardInterrupt):
     """Ctrl-C (``signal == "interrupt"``) or SIGTERM (``"terminated"``) during a move, after braking.
@@ -169,31 +178,93 @@ def read_play(trajectory: Any, *, rate_scale: float = 1.0, start_at: float = 0.0
 def plan_play(gimbal: Gimbal, trajectory: Any, playback: Playback, *, winding: str = "short",
               retime: bool = False, euler: str | None = None, degrees: bool | None = None,
               config_name: str = "the gimbal", name: str | None = None, clean: Any = None,
-              prepare: Any = None) -> Plan:
+              prepare: Any = None, partial: bool = False) -> Plan:
     """Read and check a trajectory for ``playback`` (its rate, lead, speed ``scale``, ``start_at``,
     settle: :func:`gimbalctl.controller.playback_for`) and make it playable: refuses
     (``InfeasibleError``, with the report) an infeasible one unless ``retime``, which slows it down
-    where a goal — lead included — would exceed a limit. Touches no bus. ``name`` names the
-    trajectory in messages (default: its source)."""
+    where a goal — lead included — would exceed a limit. ``partial``: play up to the first unreachable
+    or infeasible sample (with ``retime``: the first one retiming cannot fix) and stop there at rest,
+    saying where and why (:func:`playable_part`). Touches no bus. ``name`` names the trajectory in
+    messages (default: its source)."""
     scale, start_at = playback.scale, playback.start_at
     traj = read_play(trajectory, rate_scale=scale, start_at=start_at, euler=euler, degrees=degrees,
                      clean=clean, prepare=prepare)
     name = name or str(traj.source or "trajectory")
-    rep = check_playback(gimbal, traj, playback, name, winding)
+    cut = ""
+    if partial:
+        traj, rep, cut = playable_part(gimbal, traj, playback, name, winding, retime)
+    else:
+        rep = check_playback(gimbal, traj, playback, name, winding)
     spline = traj.spline(boundary="rest", winding=winding)
     if rep.ok:
         return Plan(f"play {name}", SplineSource(spline, traj.start, traj.duration), start_at, scale, rep,
-                    trajectory=traj)
+                    cut, trajectory=traj)
     if retime:
         # retimed in playback time (trajectory time / rate-scale); the source then runs at scale 1
         src, r = retimed_source(gimbal, spline, traj.start, traj.duration, playback.rate, scale=scale,
                                 playback=playback)
         note = f"{name}: retimed from {r.original_duration:.3f} s to {r.duration:.3f} s (+{r.time_added:.3f} s)"
+        note = f"{cut}\n{note}" if cut else note
         return Plan(f"play {name}", src, float(np.interp(start_at / scale, r.tau, r.times)), 1.0, rep, note,
                     trajectory=traj)
     hint = ("(a joint limit forces a jump: no time law fixes that; change the path or the limits)"
             if rep.jumps else "(use --retime to slow it down where needed)")
     raise InfeasibleError(f"{name}: not playable on {config_name} as it is:\n{rep.summary()}\n{hint}", report=rep)
+
+
+def _first_problem(rep: Report, scale: float, retime: bool) -> tuple[float, str] | None:
+    """The trajectory time (s from its start) of the first thing in ``rep`` that stops a playback (with
+    ``retime``: what retiming cannot fix, a jump), and what it is; None if nothing does."""
+    d = math.degrees
+    found: list[tuple[float, str]] = []
+    for j in rep.jumps:
+        found.append((j.t_from * scale, f"{j.joint} would jump {d(j.step):.1f} deg (a joint limit forces "
+                                        "another solution branch)"))
+    if not retime:
+        unit = {"velocity": "deg/s", "acceleration": "deg/s²", "position": "deg"}
+        for v in rep.violations:
+            found.append((max(v.t_start, 0.0) * scale, f"{v.joint} {v.kind} {d(v.peak):.1f} {unit[v.kind]} "
+                                                      f"> limit {d(v.limit):.1f}"))
+    return min(found) if found else None
+
+
+def playable_part(gimbal: Gimbal, traj: Any, playback: Playback, name: str, winding: str = "short",
+                  retime: bool = False) -> tuple[Any, Report, str]:
+    """The longest leading part of ``traj`` that plays (with ``retime``: once retimed), ending at rest
+    before the first unreachable sample, jump or (without ``retime``) limit violation: the part, its
+    report and a note saying where it stops and why (empty when the whole plays). Refuses
+    (``InfeasibleError``) when nothing after ``start_at`` plays."""
+    from .errors import UnreachableError
+    from .trajectory.recorded import Preparation, prepared
+
+    start = playback.start_at
+    part, why, at = traj, "", None
+    problem: tuple[float, str] | None = None
+    for margin in (0.0, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0):
+        try:
+            rep = check_playback(gimbal, part, playback, name, winding)
+        except UnreachableError as e:
+            bad = (e.time if e.time is not None else part.end) - traj.start
+            problem = (bad, f"unreachable: {e}")
+        else:
+            problem = _first_problem(rep, playback.scale, retime)
+            if problem is None and (rep.ok or retime) and not rep.extra.get("problems"):
+                if part is traj:
+                    return traj, rep, ""
+                note = (f"{name}: plays {part.duration:.3f} s of {traj.duration:.3f} s, stopping at rest "
+                        f"before {at:.3f} s: {why}")
+                return part, rep, note
+            if problem is None:
+                break                      # a start that cannot be joined: no shorter part helps
+        if at is None:
+            at, why = problem
+        cut = min(problem[0], at) - margin - 2.0 * playback.step
+        if cut <= start + playback.step:
+            break
+        part = prepared(traj, Preparation(end_at=cut))
+    where = f"at {problem[0]:.3f} s {problem[1]}" if problem is not None else "the start cannot be joined"
+    hint = "" if retime else " (--retime slows down what exceeds a velocity or acceleration limit)"
+    raise InfeasibleError(f"{name}: nothing after {start:g} s plays on this gimbal: {where}{hint}")
 
 
 def check_move(duration: float | None, max_speed_deg: float | None) -> None:

@@ -60,6 +60,10 @@ class SplineSource:
         self.duration = duration
         self.q0 = None if q0 is None else tuple(q0)
 
+    def source_time(self, t: float) -> float:
+        """The path's own time (s from its start) of source time ``t``: the same here."""
+        return min(max(t, 0.0), self.duration)
+
     def target(self, t: float) -> Quat:
         """The orientation at source time ``t`` (clamped to the path)."""
         return self._f(self.t0 + min(max(t, 0.0), self.duration))
@@ -79,6 +83,10 @@ class RetimedSource(SplineSource):
         self._tau = tau.tolist()
         self._tsa = np.asarray(new_times, dtype=float)
         self._taua = np.asarray(tau, dtype=float)
+
+    def source_time(self, t: float) -> float:
+        """The original time (s from the path's start) new time ``t`` maps to."""
+        return float(np.interp(min(max(t, 0.0), self.duration), self._tsa, self._taua))
 
     def target(self, t: float) -> Quat:
         """The orientation at new time ``t``: the path at the original time it maps to."""

@@ -11,8 +11,11 @@ can add a line; the reader unescapes it.
 Columns (joint names come from the config, e.g. ``yaw``)::
 
     t_s                     time since the run began, s (bus clock: sim time on sim://, wall clock otherwise)
-    traj_t_s                trajectory (source) time of the cycle, s; empty outside the trajectory
+    traj_t_s                trajectory (source) time of the cycle, s — retimed or eased when the header's
+                            ``timing``/``ease`` say so; empty outside the trajectory
                             (smooth start, settling, braking, parking)
+    src_t_s                 the file's time of the pose played, s from the file's first sample (what
+                            ``traj_t_s`` is before retiming and easing); empty outside the trajectory
     target_qw..target_qz    commanded orientation, unit quaternion (w, x, y, z), base frame
     cmd_<joint>_deg         goal position sent to the servo, deg (servo angle, 0 = centre tick)
     meas_<joint>_deg        present position read back, deg
@@ -27,7 +30,7 @@ from __future__ import annotations
 import csv
 import math
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Sequence
+from typing import IO, TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
@@ -54,6 +57,8 @@ class Recorder:
         self.joint_names = tuple(joint_names)
         self.rows = 0
         self._flush_every = flush_every
+        #: trajectory time → the file's time from its first sample (set by the session for each plan)
+        self.source_time: Callable[[float], float] | None = None
         self._file: IO[str] | None = None
         if self.path is not None:
             try:
@@ -65,7 +70,7 @@ class Recorder:
             for k, v in (meta or {}).items():
                 key = escape_line(str(k)).replace(":", "\\x3a")    # the first ':' ends the key
                 self._file.write(f"# {key}: {escape_line(str(v))}\n")
-            self._file.write("# units: t_s, traj_t_s s; target_q* unit quaternion w,x,y,z (base frame); *_deg degrees "
+            self._file.write("# units: t_s, traj_t_s, src_t_s s; target_q* unit quaternion w,x,y,z (base frame); *_deg degrees "
                              "(servo angle, 0 = centre tick 2048); vel_*_deg_s deg/s; err_deg degrees between "
                              "target and fk(measured); cycle_us microseconds; overrun 0/1; fault text\n")
             self._writer.writerow(self.header())
@@ -73,7 +78,7 @@ class Recorder:
 
     def header(self) -> list[str]:
         j = [escape_line(n) for n in self.joint_names]
-        return (["t_s", "traj_t_s", "target_qw", "target_qx", "target_qy", "target_qz"]
+        return (["t_s", "traj_t_s", "src_t_s", "target_qw", "target_qx", "target_qy", "target_qz"]
                 + [f"cmd_{n}_deg" for n in j] + [f"meas_{n}_deg" for n in j]
                 + [f"vel_{n}_deg_s" for n in j] + ["err_deg", "cycle_us", "overrun", "fault"])
 
@@ -85,7 +90,9 @@ class Recorder:
         if self._file is None:
             return
         self._writer.writerow(
-            [f"{t:.6f}", "" if traj_t is None else f"{traj_t:.6f}"] + [f"{x:.9f}" for x in target]
+            [f"{t:.6f}"] + (["", ""] if traj_t is None else
+                            [f"{traj_t:.6f}", f"{traj_t if self.source_time is None else self.source_time(traj_t):.6f}"])
+            + [f"{x:.9f}" for x in target]
             + [f"{x * DEG:.5f}" for x in cmd] + [f"{x * DEG:.5f}" for x in meas]
             + [f"{x * DEG:.4f}" for x in vel] + [f"{err * DEG:.5f}", f"{cycle_s * 1e6:.1f}",
                                                   "1" if overrun else "0", escape_line(fault)])

@@ -65,6 +65,9 @@ def register(sub: Any) -> None:
     p.add_argument("--start-at", type=float, default=0.0, metavar="T", help="start T seconds into the trajectory")
     p.add_argument("--check-only", action="store_true", help="print the check report and exit (0: playable, 3: not playable)")
     p.add_argument("--retime", action="store_true", help="slow an infeasible trajectory down where needed")
+    p.add_argument("--as-far-as-possible", action="store_true",
+                   help="play up to the first unreachable or infeasible sample (with --retime: the first "
+                        "that retiming cannot fix) and stop there at rest, saying where and why")
     p.set_defaults(func=cmd_play)
 
     p = sub.add_parser("point", help="a smooth geodesic move to one orientation",
@@ -306,13 +309,19 @@ def cmd_play(args: argparse.Namespace) -> int:
     if args.check_only:
         traj = api.read_play(source, rate_scale=args.rate_scale, start_at=args.start_at, **file_reading(args))
         say_reading(traj, str(name))
+        if args.as_far_as_possible:
+            from ..plan import playable_part
+            traj, rep, cut = playable_part(gimbal, traj, pb, str(name), args.winding, args.retime)
+            if cut:
+                print(cut)
         rep = api.check(gimbal, traj, pb, winding=args.winding)
         print(f"{name}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
               f"config {cfg.name} ({gimbal.sequence})")
         print(rep.summary())
         return 0 if rep.ok else NOT_PLAYABLE
     plan = api.plan_play(gimbal, source, pb, winding=args.winding, retime=args.retime,
-                         **file_reading(args), config_name=cfg.name, name=str(name))
+                         **file_reading(args), config_name=cfg.name, name=str(name),
+                         partial=args.as_far_as_possible)
     if plan.trajectory is not None:
         say_reading(plan.trajectory, str(name))
     if plan.note:

@@ -204,15 +204,41 @@ class Report:
                          "(a joint limit forces another solution branch; retiming cannot fix this)")
         for msg in self.extra.get("problems", ()):
             lines.append(f"infeasible: {msg}")
-        for v in self.violations:
+        for run in _violation_runs(self.violations):
+            v = max(run, key=lambda x: x.ratio)
             unit = {"velocity": "deg/s", "acceleration": "deg/s²", "position": "deg"}[v.kind]
-            lines.append(f"infeasible: {v.joint} {v.kind} {d(v.peak):.1f} {unit} > limit "
-                         f"{d(v.limit):.1f} from {v.t_start:.3f} to {v.t_end:.3f} s "
-                         f"(worst at {v.time:.3f} s, {v.ratio:.2f}×)")
+            if len(run) == 1:
+                lines.append(f"infeasible: {v.joint} {v.kind} {d(v.peak):.1f} {unit} > limit "
+                             f"{d(v.limit):.1f} from {v.t_start:.3f} to {v.t_end:.3f} s "
+                             f"(worst at {v.time:.3f} s, {v.ratio:.2f}×)")
+            else:       # recorded jitter: hundreds of short intervals are one line
+                lines.append(f"infeasible: {v.joint} {v.kind} > limit {d(v.limit):.1f} {unit} in {len(run)} "
+                             f"intervals from {run[0].t_start:.3f} to {run[-1].t_end:.3f} s (worst "
+                             f"{d(v.peak):.1f} {unit} at {v.time:.3f} s, {v.ratio:.2f}×)")
         verdict = "playable as is" if self.ok else \
             ("NOT playable: unreachable" if self.unreachable else "NOT playable: exceeds joint limits")
         lines.append(f"verdict: {verdict}")
         return "\n".join(lines)
+
+
+#: violations of one joint and kind closer than this (s) are one run, one line of the summary
+CONDENSE_GAP = 1.0
+
+
+def _violation_runs(violations: Sequence[Violation]) -> list[list[Violation]]:
+    """Violations grouped into runs (same joint and kind, each within :data:`CONDENSE_GAP` of the
+    one before), ordered by their start."""
+    runs: list[list[Violation]] = []
+    last: dict[tuple[str, str], list[Violation]] = {}
+    for v in sorted(violations, key=lambda x: (x.t_start, x.joint)):
+        key = (v.joint, v.kind)
+        run = last.get(key)
+        if run is not None and v.t_start - run[-1].t_end <= CONDENSE_GAP:
+            run.append(v)
+        else:
+            run = last[key] = [v]
+            runs.append(run)
+    return runs
 
 
 def true_runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:

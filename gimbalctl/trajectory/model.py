@@ -91,6 +91,9 @@ class Trajectory:
         self.notes: tuple[str, ...] = ()
         self.warnings: tuple[str, ...] = ()
         self.provenance: dict[str, str] = {}
+        #: (times from the start, the file's times from its first sample) when the clock was changed
+        #: (an ease, :mod:`.recorded`); None: trajectory time is the file's
+        self.clock: tuple[Array, Array] | None = None
 
     # constructors ------------------------------------------------------------------------
 

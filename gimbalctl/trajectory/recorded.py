@@ -175,7 +175,7 @@ def _ramp_inverse(s: Array) -> Array:
     return u
 
 
-def _ease(t: Array, q: Array, p: Preparation, notes: list[str], prov: dict[str, str]) -> Array:
+def _ease(t: Array, q: Array, p: Preparation, notes: list[str], prov: dict[str, str], clock: list[Array]) -> Array:
     if p.ease == 0 or (p.ease is None and p.smooth is None) or len(t) < 3:
         return t
     ramps = []
@@ -192,6 +192,7 @@ def _ease(t: Array, q: Array, p: Preparation, notes: list[str], prov: dict[str, 
     if not any(ramps):
         return t
     new = ease_times(t, ramps[0], ramps[1])
+    clock.extend([new, t])
     ends = " and ".join(w for w, r in zip(("starts", "ends"), ramps) if r)
     text = (f"eased: the recording {ends} moving; the clock ramps from/to rest over "
             + ", ".join(f"{r:.2f} s" for r in ramps if r) + f" (+{new[-1] - t[-1]:.2f} s)")
@@ -213,7 +214,8 @@ def prepared(traj: Trajectory, p: Preparation) -> Trajectory:
         t, q, lines = traj.times, traj.quats, list(traj.lines) if traj.lines else None
     q = _frames(q, p, notes, prov)
     t0 = float(t[0])
-    t = _ease(t - t0, q, p, notes, prov)
+    clock: list[Array] = []
+    t = _ease(t - t0, q, p, notes, prov, clock)
     if p.smooth is not None and len(t) > 2:
         from ..interpolate.smooth import fit
 
@@ -229,4 +231,5 @@ def prepared(traj: Trajectory, p: Preparation) -> Trajectory:
     out.notes = tuple(notes)
     out.warnings = traj.warnings
     out.provenance = prov
+    out.clock = (clock[0], clock[1]) if clock else getattr(traj, "clock", None)
     return out
