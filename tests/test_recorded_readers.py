@@ -158,8 +158,13 @@ def test_gap_bridge_is_the_geodesic_and_hold_holds_then_turns(tmp_path):
     br = read_trajectory(_gap(tmp_path), clean=Cleaning(max_gap=0.5, gaps="bridge"))
     inside = (br.times > 0.09) & (br.times < 2.09)
     assert inside.sum() == 19 and np.diff(br.times).max() <= 0.1 + 1e-12
-    ang = [_yaw_deg(q) for q in br.quats[inside]]
-    np.testing.assert_allclose(ang, 60.0 * (br.times[inside] - 0.09) / 2.0, atol=1e-9)   # constant speed
+    ang = np.array([_yaw_deg(q) for q in br.quats[inside]])
+    x = br.times[inside] - 0.09
+    mid = (x >= 0.5) & (x <= 1.5)         # the geodesic at constant speed, away from the ends …
+    np.testing.assert_allclose(ang[mid], 60.0 * x[mid] / 2.0, atol=1e-9)
+    # … where it meets the recording's angular velocity (at rest here) instead of a step to 30°/s
+    assert ang[0] < 0.5 * 3.0 and 60.0 - ang[-1] < 0.5 * 3.0      # the geodesic would be 3° in at 0.1 s
+    assert 0 < ang[0] < ang[1] < ang[2] and np.all(np.diff(ang) > 0)
     assert any("bridged by the geodesic" in n for n in br.notes)
     ho = read_trajectory(_gap(tmp_path), clean=Cleaning(max_gap=0.5, gaps="hold"))
     mid = ho.times[(ho.times > 0.09) & (ho.times <= 1.09)]

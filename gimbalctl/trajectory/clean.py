@@ -17,7 +17,8 @@ Policies:
   (keep the last), ``mean`` (the normalised mean of the samples sharing a time). With every policy but
   ``refuse``, a sample earlier than the one before (out of order) is dropped.
 * ``max_gap`` (s) with ``gaps``: an interval longer than ``max_gap`` is ``refuse``-d (default), or
-  ``bridge``-d by the geodesic at constant speed, or ``hold``-s the pose before it for the gap's first
+  ``bridge``-d by the geodesic at constant speed (meeting the recorded angular velocity at both
+  ends over :data:`BLEND_S`, so the junction is no velocity step), or ``hold``-s the pose before it for the gap's first
   half and then turns along the geodesic (at rest at both ends: minimum jerk) to the pose after it.
   Bridges are keyframes :data:`BRIDGE_STEP` apart. Without ``max_gap`` a gap of more than
   :data:`GAP_FACTOR` median intervals (and over :data:`GAP_MIN_S`) is named in a note.
@@ -34,7 +35,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError, TrajectoryError
-from ..interpolate import slerp
+from .. import so3
+from ..interpolate import quat_exp, relative_rotvec, slerp
 from .model import NORM_TOL, Trajectory
 
 __all__ = ["Cleaning", "keyframes", "TIME_UNITS", "DUPLICATES", "GAPS", "unit_warning", "BRIDGE_STEP"]
@@ -49,6 +51,8 @@ GAPS = ("refuse", "bridge", "hold")
 BRIDGE_STEP = 0.1     # s: keyframe spacing across a bridged or held gap
 GAP_FACTOR = 20.0     # an interval this many medians long (and > GAP_MIN_S) is noted as a gap
 GAP_MIN_S = 0.5
+BLEND_S = 0.5         # s: a bridge meets the recorded angular velocity over this long at each end
+BLEND_WINDOW = 0.1    # s: the recorded angular velocity at a gap's end, measured over this
 _PLAUSIBLE_S = (1e-3, 1e6)     # s: the duration of a recording read in the right unit
 _EPOCH_S = (3e8, 4.1e9)        # s: 1979 to 2100 as epoch seconds
 
@@ -159,6 +163,45 @@ def _increasing(t: Array, q: Array, lines: list[int], policy: str, name: str,
     return t[idx], qn, [lines[i] for i in idx]
 
 
+def _speed_at(t: Array, q: Array, i: int, before: bool) -> Array:
+    """The body angular velocity (rad/s, frame of sample ``i``) at sample ``i`` over
+    :data:`BLEND_WINDOW` s of samples before (or after) it: jitter averaged out."""
+    if before:
+        j = int(np.searchsorted(t, t[i] - BLEND_WINDOW))
+        j = min(j, i - 1)
+        if j < 0:
+            return np.zeros(3)
+        return relative_rotvec(q[j], q[i]) / (t[i] - t[j])
+    j = int(np.searchsorted(t, t[i] + BLEND_WINDOW, side="right")) - 1
+    j = max(j, i + 1)
+    if j >= len(t):
+        return np.zeros(3)
+    return relative_rotvec(q[i], q[j]) / (t[j] - t[i])
+
+
+def _bridge(t: Array, q: Array, i: int, u: Array, s: Array) -> Array:
+    """The bridge over the gap after sample ``i`` at fractions ``u``: the geodesic at constant speed,
+    joined to the recorded motion at each end without a velocity step — the difference between the
+    recorded angular velocity and the geodesic's fades out over :data:`BLEND_S` (φ(x) = x(1 − x/τ)²:
+    φ(0) = 0, φ'(0) = 1, φ(τ) = φ'(τ) = 0), in the tangent space of the start."""
+    a, b = float(t[i]), float(t[i + 1])
+    h = b - a
+    qa, qb = q[i], q[i + 1] * (1.0 if q[i] @ q[i + 1] >= 0 else -1.0)
+    r = relative_rotvec(qa, qb)
+    v_geo = r / h
+    va = _speed_at(t, q, i, True)
+    vb = so3.quat_to_matrix(so3.quat_multiply(so3.quat_conjugate(qa), qb)) @ _speed_at(t, q, i + 1, False)
+    tau = min(BLEND_S, h / 4)
+
+    def phi(x: Array) -> Array:
+        x = np.clip(x, 0.0, tau)
+        return x * (1.0 - x / tau) ** 2
+
+    x = u * h
+    p = s[:, None] * r + phi(x)[:, None] * (va - v_geo) - phi(h - x)[:, None] * (vb - v_geo)
+    return so3.quat_multiply(qa, quat_exp(p))
+
+
 def _gaps(t: Array, q: Array, lines: list[int], clean: Cleaning, name: str,
           notes: list[str]) -> tuple[Array, Array, list[int]]:
     """Gaps: refused, bridged or held (``clean.max_gap`` given), else only noted."""
@@ -196,7 +239,7 @@ def _gaps(t: Array, q: Array, lines: list[int], clean: Cleaning, name: str,
             s = v ** 3 * (10.0 - 15.0 * v + 6.0 * v * v)
         qa, qb = q[i], q[i + 1] * (1.0 if q[i] @ q[i + 1] >= 0 else -1.0)
         ts.append(a + u * (b - a))
-        qs.append(slerp(qa, qb, s))
+        qs.append(_bridge(t, q, i, u, s) if clean.gaps == "bridge" else slerp(qa, qb, s))
         ls.extend([lines[i]] * len(u))
         end = big[n + 1] + 1 if n + 1 < len(big) else len(t)
         ts.append(t[i + 1:end])
