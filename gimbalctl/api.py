@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
@@ -161,8 +162,8 @@ class Session:
         return playback_for(self.config, dataclasses.replace(self._ctl.opt, rate_scale=rate_scale), start_at)
 
     # ----------------------------------------------------------- moves (blocking)
-    def run(self, plan: Plan, *, loop: bool | int = False) -> Move:
-        """Play a :class:`Plan` (from :func:`plan_play`); ``loop`` as in :meth:`play`."""
+    def run(self, plan: Plan, *, loop: bool | int = False, pause: threading.Event | None = None) -> Move:
+        """Play a :class:`Plan` (from :func:`plan_play`); ``loop`` and ``pause`` as in :meth:`play`."""
         times = loop_count(loop)
         self._open()
         self._ctl.opt.rate_scale = plan.rate_scale
@@ -171,23 +172,28 @@ class Session:
             ctl.clock = PacedClock(clock)     # until Ctrl-C means in real time, also on sim://
         try:
             with self._faults():
-                return self._moved(plan.what, ctl.run(plan.source, start_at=plan.start_at, loop=loop), plan.note)
+                return self._moved(plan.what, ctl.run(plan.source, start_at=plan.start_at, loop=loop,
+                                                      pause=pause), plan.note)
         finally:
             ctl.clock = clock
 
     def play(self, trajectory: Any, *, retime: bool = False, rate_scale: float = 1.0, start_at: float = 0.0,
              winding: str = "short", euler: str | None = None, degrees: bool | None = None,
-             loop: bool | int = False) -> Move:
+             loop: bool | int = False, pause: threading.Event | None = None) -> Move:
         """Check, then play a trajectory (a file path or a :class:`~gimbalctl.trajectory.Trajectory`):
         a smooth start from the present pose, the trajectory, a stop at rest (holding). Raises
         ``InfeasibleError`` (with the report) for an infeasible one unless ``retime``.
 
         ``loop``: an int N plays it N times (back to the start smoothly in between); True plays it
         until Ctrl-C — in real time also on ``sim://``, whose sim time would otherwise run hundreds of
-        trajectory seconds per wall second with nobody watching."""
+        trajectory seconds per wall second with nobody watching.
+
+        ``pause``: while this event is set (by another thread) the playback brakes and holds; cleared,
+        it resumes where it paused, as a playback started there (a smooth move back onto the path and
+        a run-up, within the limits)."""
         plan = plan_play(self.gimbal, trajectory, self._playback(rate_scale, start_at), winding=winding,
                          retime=retime, euler=euler, degrees=degrees, config_name=self.config.name)
-        return self.run(plan, loop=loop)
+        return self.run(plan, loop=loop, pause=pause)
 
     def point(self, quat: Sequence[float] | None = None, *, euler: Sequence[float] | None = None,
               seq: str | None = None, degrees: bool = False, look_at: Sequence[float] | None = None,
@@ -426,7 +432,7 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
     if stop == "park" and "park" not in cfg.orientations:
         raise InputError(f"stop: park needs [orientations.park] in {cfg.source}")
     url = default_bus(bus, cfg, where="bus")
-    options = ControllerOptions(rate_hz=rate_hz, lead=lead, progress=progress)
+    options = ControllerOptions(rate_hz=rate_hz, lead=lead, progress=progress, say=say)
     rate = rate_hz or cfg.bus.rate_hz
     view_opt = None
     if view is not False and view is not None:

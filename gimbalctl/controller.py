@@ -152,6 +152,7 @@ class RunResult:
     fault: str | None = None
     start_move_s: float = 0.0
     missed_reads: int = 0           # replies lost or corrupted (and ridden out) during the run
+    pauses: int = 0                 # times the playback was paused (and resumed)
     errors: list[float] = field(default_factory=list, repr=False)
 
     @property
@@ -171,6 +172,7 @@ class ControllerOptions:
     settle_s: float = 0.3            # hold the final target this long before stopping
     max_missed_reads: int = 3        # consecutive lost/corrupt replies tolerated before the run stops
     progress: Callable[[float, float, float], None] | None = None   # (t, fraction, err_deg)
+    say: Callable[[str], None] | None = None     # what the run tells its user as it happens (a pause)
 
 
 def playback_for(config: GimbalConfig, options: ControllerOptions | None = None, start_at: float = 0.0
@@ -367,29 +369,65 @@ class Controller:
         """How this controller plays a source from ``start_at`` (see :func:`playback_for`)."""
         return playback_for(self.config, self.opt, start_at)
 
-    def run(self, source: Source, *, start_at: float = 0.0, loop: bool | int = False) -> RunResult:
+    def run(self, source: Source, *, start_at: float = 0.0, loop: bool | int = False,
+            pause: threading.Event | None = None) -> RunResult:
         """Play ``source`` from ``start_at`` (s): smooth start and run-up, the loop, a safe stop. Never leaves
         torque on after a fault; returns a :class:`RunResult` (``stopped_by`` says how it ended). The goals
         are those of :mod:`gimbalctl.playback` (what ``check_playback`` judges); a start that cannot be
         joined within the limits raises :class:`LimitError` before anything moves. ``loop``: False (once),
-        an int N ≥ 1 (N times, back to the start smoothly between them) or True (until Ctrl-C)."""
+        an int N ≥ 1 (N times, back to the start smoothly between them) or True (until Ctrl-C).
+
+        ``pause``: while this event is set (from another thread, e.g. a key reader) the playback pauses:
+        it brakes to rest within the acceleration limits and holds; once cleared it resumes where it
+        paused exactly as a playback started there (``--start-at`` τ): a smooth move back onto the path
+        and the run-up at the path's velocity — so a pause adds only moves that are within the limits
+        by construction."""
         pb = self.playback(start_at)
         times = loop_count(loop)
+
+        def play_once(goals: Goals, res: RunResult) -> Goals:
+            while (tau := self._play(goals, res, pause)) is not None:
+                assert pause is not None
+                self._hold_paused(tau, pause, res)
+                goals = self._approach(source, self.playback(tau), res)
+            return goals
 
         def body(res: RunResult, t_begin: float) -> None:
             self.start()
             goals = self._approach(source, pb, res)
             res.start_move_s = self.clock.now() - t_begin
-            self._play(goals, res)
+            goals = play_once(goals, res)
             played = 1
             while played < times:     # hold the end, back to the start smoothly, then again
                 self._settle(source, goals, res)
-                goals = self._approach(source, pb, res)
-                self._play(goals, res)
+                goals = play_once(self._approach(source, pb, res), res)
                 played += 1
             self._settle(source, goals, res)
 
         return self.guarded(body)
+
+    def _hold_paused(self, tau: float, pause: threading.Event, res: RunResult) -> None:
+        """Brake, then hold the pose while ``pause`` is set. On a clock that is not real time (sim://)
+        each held cycle also waits one period of wall time, so a pause does not run sim time away."""
+        self._tell(f"paused at {tau:.3f} s")
+        self.decelerate(res)
+        res.pauses += 1
+        q = tuple(self.q_cmd)
+        deadline = self.clock.now() + self.dt
+        wall = not self.clock.realtime
+        while pause.is_set():
+            self._cycle(None, q, None, deadline, res, track=False)
+            deadline = self._pace(deadline)
+            if wall:
+                time.sleep(self.dt)
+        self._tell(f"resumed at {tau:.3f} s")
+
+    def _tell(self, text: str) -> None:
+        """A note in the recording and, with ``say``, to the user."""
+        if self.recorder is not None:
+            self.recorder.note(text)
+        if self.opt.say is not None:
+            self.opt.say(text)
 
     def _approach(self, source: Source, pb: Playback, res: RunResult) -> Goals:
         """The start of a playback: a smooth joint move from the present command to the run-up's first
@@ -459,11 +497,12 @@ class Controller:
                 res.max_error_deg = math.degrees(max(res.errors))
         return res
 
-    def _play(self, goals: Goals, res: RunResult) -> None:
+    def _play(self, goals: Goals, res: RunResult, pause: threading.Event | None = None) -> float | None:
         """The trajectory part: cycle k writes :meth:`Goals.at` (k) — the grid sample τ_k of source time,
         one look-ahead solve, the lead — and reads, records. The end sample (τ = duration) is always
         written. When the bus clock runs past a deadline (an overrun on a wall clock), the next cycle
-        plays the grid sample of its time: grid samples are skipped, never invented."""
+        plays the grid sample of its time: grid samples are skipped, never invented. Returns None at
+        the end, or the source time of the last cycle written when ``pause`` was set."""
         dur = goals.duration
         last = goals.last
         t0 = self.clock.now()
@@ -477,7 +516,9 @@ class Controller:
                 progress(tau, tau / dur if dur and math.isfinite(dur) else 0.0, math.degrees(res.errors[-1]))
             deadline = self._pace(deadline)
             if k == last:
-                break
+                return None
+            if pause is not None and pause.is_set():
+                return tau
             k = max(k + 1, int((self.clock.now() - t0) * self.rate + 0.5))
             if last is not None and k > last:
                 k = last

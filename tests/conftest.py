@@ -31,6 +31,8 @@ if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
 REPO = Path(__file__).resolve().parent.parent
 CONFIGS = REPO / "configs"
 TRAJECTORIES = REPO / "trajectories"
+#: the installed command line of this environment
+GIMBALCTL = str(Path(sys.executable).parent / "gimbalctl")
 
 
 def pytest_configure(config: pytest.Config) -> None:

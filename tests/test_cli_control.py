@@ -15,10 +15,9 @@ from gimbalctl.cli import main
 from gimbalctl.config import load_config
 from gimbalctl.telemetry import read_recording
 
-from conftest import CONFIGS, TRAJECTORIES
+from conftest import CONFIGS, GIMBALCTL, TRAJECTORIES
 
 CFG = load_config(CONFIGS / "yaw-pitch-roll.toml")
-GIMBALCTL = str(Path(sys.executable).parent / "gimbalctl")
 
 
 def _final_orientation(rec_path: Path):

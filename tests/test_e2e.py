@@ -16,11 +16,10 @@ from gimbalctl.cli import main
 from gimbalctl.config import load_config
 from gimbalctl.telemetry import read_recording
 
-from conftest import CONFIGS, REPO
+from conftest import CONFIGS, GIMBALCTL, REPO
 
 emulator = pytest.importorskip("gimbalctl_sim.emulator")
 CFG = load_config(CONFIGS / "yaw-pitch-roll.toml")
-GIMBALCTL = str(Path(sys.executable).parent / "gimbalctl")
 
 
 def _url(emu) -> str:

@@ -20,7 +20,7 @@ moved (e.g. the plot) exits 1 after the run's summary.
 from __future__ import annotations
 
 import argparse
-
+import contextlib
 import math
 import shlex
 import sys
@@ -35,6 +35,7 @@ from ..bus import open_bus
 from ..config import GimbalConfig
 from ..controller import playback_for
 from ..errors import BusError, GimbalError, InputError, ServoFault, UnreachableError
+from ..keys import PauseKey, pause_key_available
 from ..kinematics import Gimbal, load_gimbal
 from ..targets import degrees_hint
 from ..telemetry import plot_recording, read_recording
@@ -316,7 +317,11 @@ def cmd_play(args: argparse.Namespace) -> int:
     meta = {"trajectory": str(name), "bus": url}
     if source is not name and not args.joints:       # a recording, replayed
         meta["replay"] = args.replay or "target"
-    mv = _one_move(args, cfg, url, meta, lambda g: g.run(plan, loop=args.loop))
+    with contextlib.ExitStack() as stack:
+        pause = stack.enter_context(PauseKey()) if pause_key_available() else None
+        mv = _one_move(args, cfg, url, meta, lambda g: g.run(plan, loop=args.loop, pause=pause))
+    if mv.result.pauses:
+        print(f"paused {mv.result.pauses}× (resumed each time where it paused)")
     return _summary(mv, args, cfg, f"play {name}")
 
 
