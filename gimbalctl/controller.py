@@ -389,7 +389,10 @@ class Controller:
             while (tau := self._play(goals, res, pause)) is not None:
                 assert pause is not None
                 self._hold_paused(tau, pause, res)
-                goals = self._approach(source, self.playback(tau), res)
+                try:
+                    goals = self._approach(source, self.playback(tau), res)
+                except LimitError as e:     # at run time, not bad input: the gimbal is holding
+                    raise PoseLimitError(f"cannot resume: {e}") from e
             return goals
 
         def body(res: RunResult, t_begin: float) -> None:
