@@ -44,7 +44,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Protocol, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 from .bus import PacedClock, ServoBus, ServoState
 from .config import GimbalConfig
@@ -107,32 +107,78 @@ class JointMove:
 
 
 class JointFollower:
-    """Follows a moving joint-space target within velocity and acceleration limits.
+    """Follows a moving joint-space target: a time-optimal, jerk-limited motion towards the latest
+    target (ruckig, re-planned every cycle), at rest when it gets there.
 
-    Per joint: the speed towards the target is limited to ``min(vmax, sqrt(2·amax·|e|))``
-    (so it brakes in time) and changes by at most ``amax·dt`` per cycle. The target
-    itself is always inside the limits, and the output is clamped to them.
+    With a lead ``L`` (s) the goal written is ``q + L·v`` (:meth:`goal`), whose velocity is
+    ``v + L·a`` and acceleration ``a + L·j``; the follower's own limits leave room for that:
+    acceleration ``a_f = amax/2``, jerk ``(amax − a_f)/L`` and velocity ``vmax − L·a_f``, so the
+    goal stays within ``vmax`` and ``amax``. Without a lead: ``amax`` and a jerk that reaches it
+    in 20 ms. The output is clamped to the joint limits. Units: rad, s.
     """
 
-    def __init__(self, config: GimbalConfig, q: Sequence[float], scale: float = 1.0):
+    def __init__(self, config: GimbalConfig, q: Sequence[float], scale: float = 1.0, lead: float = 0.0):
+        from ruckig import ControlInterface, InputParameter, OutputParameter, Ruckig  # only track needs it
+
         self.lo = tuple(j.min for j in config.joints)
         self.hi = tuple(j.max for j in config.joints)
-        self.vmax = tuple(j.max_velocity * scale for j in config.joints)
-        self.amax = tuple(j.max_acceleration * scale for j in config.joints)
-        self.q = list(q)
+        vmax = [j.max_velocity * scale for j in config.joints]
+        amax = [j.max_acceleration * scale for j in config.joints]
+        self.lead = max(0.0, float(lead))
+        if self.lead > 0:
+            af = [a * 0.5 for a in amax]
+            self.jmax = [(a - f) / self.lead for a, f in zip(amax, af)]
+            self.vmax = [max(v - self.lead * f, 0.5 * v) for v, f in zip(vmax, af)]
+            # where vmax − L·a_f < vmax/2 the acceleration gives way instead
+            self.amax = [min(f, (v - fv) / self.lead) for f, v, fv in zip(af, vmax, self.vmax)]
+        else:
+            self.vmax, self.amax, self.jmax = vmax, amax, [a / 0.02 for a in amax]
+        self._inp = InputParameter(3)
+        self._out = OutputParameter(3)
+        self._inp.max_velocity, self._inp.max_acceleration, self._inp.max_jerk = self.vmax, self.amax, self.jmax
+        self._otg: Any = None
+        self._dt = 0.0
+        self._ruckig, self._interface = Ruckig, ControlInterface
+        self.q = [float(x) for x in q]
         self.v = [0.0, 0.0, 0.0]
+        self.a = [0.0, 0.0, 0.0]
+
+    def _update(self, dt: float, target: Sequence[float] | None) -> Joints:
+        if self._otg is None or dt != self._dt:
+            self._otg, self._dt = self._ruckig(3, dt), dt
+        inp = self._inp
+        ci = self._interface
+        inp.current_position, inp.current_velocity, inp.current_acceleration = self.q, self.v, self.a
+        if target is None:                  # brake: come to rest wherever that is
+            inp.control_interface = ci.Velocity
+            inp.target_velocity = [0.0, 0.0, 0.0]
+        else:
+            inp.control_interface = ci.Position
+            inp.target_position = [min(max(x, lo), hi) for x, lo, hi in zip(target, self.lo, self.hi)]
+            inp.target_velocity = [0.0, 0.0, 0.0]
+        inp.target_acceleration = [0.0, 0.0, 0.0]
+        if self._otg.update(inp, self._out) < 0:      # cannot happen within these limits; be safe anyway
+            raise GimbalError(f"the joint follower could not plan from {self.q} to {target}")
+        out = self._out
+        q = out.new_position
+        self.q = [min(max(q[0], self.lo[0]), self.hi[0]), min(max(q[1], self.lo[1]), self.hi[1]),
+                  min(max(q[2], self.lo[2]), self.hi[2])]
+        self.v, self.a = list(out.new_velocity), list(out.new_acceleration)
+        return (self.q[0], self.q[1], self.q[2])
 
     def step(self, target: Sequence[float], dt: float) -> Joints:
-        for i in range(3):
-            e = target[i] - self.q[i]
-            a, vm = self.amax[i], self.vmax[i]
-            # speed we may have now and still stop at the target (discrete-time safe)
-            vs = math.sqrt(max(2.0 * a * abs(e) + (a * dt) ** 2, 0.0)) - a * dt
-            vdes = math.copysign(min(vm, vs, abs(e) / dt), e)
-            dv = max(-a * dt, min(a * dt, vdes - self.v[i]))
-            self.v[i] += dv
-            self.q[i] = min(max(self.q[i] + self.v[i] * dt, self.lo[i]), self.hi[i])
-        return (self.q[0], self.q[1], self.q[2])
+        """One cycle of ``dt`` s towards ``target`` (clamped to the limits); the new position."""
+        return self._update(dt, target)
+
+    def brake(self, dt: float) -> Joints:
+        """One cycle of braking to rest (no return to where braking began); the new position."""
+        return self._update(dt, None)
+
+    def goal(self) -> Joints:
+        """The goal to write: position + lead × velocity, clamped to the joint limits."""
+        L, q, v = self.lead, self.q, self.v
+        return (min(max(q[0] + L * v[0], self.lo[0]), self.hi[0]), min(max(q[1] + L * v[1], self.lo[1]), self.hi[1]),
+                min(max(q[2] + L * v[2], self.lo[2]), self.hi[2]))
 
 
 # --------------------------------------------------------------------------- results
@@ -638,7 +684,7 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
 
     def body(res: RunResult, t_begin: float) -> None:
         q0 = ctl.start()
-        fol = JointFollower(ctl.config, q0)
+        fol = JointFollower(ctl.config, q0, lead=lead)
         q_target: Joints = q0
         last_q: Quat | None = None
         settle_until = math.inf
@@ -655,7 +701,7 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
                     last_q = q
                 following = True
             else:
-                q_target = tuple(fol.q)  # type: ignore[assignment]  # stale: stop here
+                q_target = tuple(fol.q)  # type: ignore[assignment]  # stale: brake, stay where it stops
                 following = False
             # end of input: reach the last target, come to rest, hold it for the settle time, stop
             if live.closed and all(abs(v) < 1e-9 for v in fol.v) \
@@ -667,11 +713,9 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
                     break
             else:
                 settle_until = math.inf
-            q = fol.step(q_target, ctl.dt)
-            v = fol.v
-            ctl._cycle(None, (q[0] + lead * v[0], q[1] + lead * v[1], q[2] + lead * v[2]), ctl._fk(q),
-                       deadline, res, track=following)
-            ctl.q_cmd, ctl.v_cmd = list(q), list(v)     # brake from the follower's state, not the lead
+            q = fol.step(q_target, ctl.dt) if following else fol.brake(ctl.dt)
+            ctl._cycle(None, fol.goal(), ctl._fk(q), deadline, res, track=following)
+            ctl.q_cmd, ctl.v_cmd = list(q), list(fol.v)     # brake from the follower's state, not the lead
             deadline = ctl._pace(deadline)
 
     return ctl.guarded(body)

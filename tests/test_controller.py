@@ -277,3 +277,39 @@ def test_start_outside_limits(cfg, gimbal):
     # a runtime fault (exit 1), not bad input (exit 2)
     assert isinstance(e.value, GimbalError) and not isinstance(e.value, InputError)
     assert e.value.joint == "roll" and math.degrees(e.value.position) == pytest.approx(-125.0, abs=0.5)
+
+
+def test_track_goals_with_lead_stay_within_velocity_and_acceleration(cfg, gimbal):
+    """The goal written is the follower's position + lead × velocity: its velocity and acceleration
+    (not only the follower's) stay within the limits, for targets that jump far and often."""
+    from gimbalctl.playback import lead_time
+    lead = lead_time("auto", cfg, 1.0 / cfg.bus.rate_hz)
+    assert lead > 0.02
+    f = JointFollower(cfg, (0.0, 0.0, 0.0), lead=lead)
+    dt = 1.0 / cfg.bus.rate_hz
+    targets = [(1.2, 0.5, -0.4), (-1.5, -0.3, 0.6), (0.2, 0.8, 0.0), (0.0, 0.0, 0.0)]
+    goals = []
+    for k in range(1200):
+        f.step(targets[(k // 150) % len(targets)], dt)       # a new far target every 0.75 s
+        goals.append(f.goal())
+    g = np.array(goals)
+    vmax = np.array([j.max_velocity for j in cfg.joints])
+    amax = np.array([j.max_acceleration for j in cfg.joints])
+    v = np.diff(g, axis=0) / dt
+    a = np.diff(v, axis=0) / dt
+    assert (np.abs(v) <= vmax * 1.01).all(), np.abs(v).max(axis=0) / vmax
+    assert (np.abs(a) <= amax * 1.01).all(), np.abs(a).max(axis=0) / amax
+    assert np.abs(v).max(axis=0).max() > 0.5 * vmax.min()       # and it did move fast
+    np.testing.assert_allclose(f.q, targets[-1], atol=1e-9)    # the last one reached, at rest
+    assert max(abs(x) for x in f.v) < 1e-9
+
+
+def test_joint_follower_brake_stops_without_going_back(cfg):
+    f = JointFollower(cfg, (0.0, 0.0, 0.0))
+    dt = 0.005
+    for _ in range(60):
+        f.step((2.0, 0.0, 0.0), dt)
+    assert f.v[0] > 0.5
+    xs = [f.brake(dt)[0] for _ in range(400)]
+    assert all(b >= a - 1e-12 for a, b in zip(xs, xs[1:]))       # never back
+    assert abs(f.v[0]) < 1e-9
