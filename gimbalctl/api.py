@@ -85,8 +85,10 @@ class Session:
     answer the torque-off, the error says so (see :func:`left_to_watchdog`)."""
 
     def __init__(self, bus: ServoBus, config: GimbalConfig, gimbal: Gimbal, url: str, *,
-                 options: ControllerOptions, stop: str, sinks: Sequence[Any] = (), paced: bool = False):
+                 options: ControllerOptions, stop: str, sinks: Sequence[Any] = (), paced: bool = False,
+                 base: Any = None):
         self.bus, self.config, self.gimbal, self.url = bus, config, gimbal, url
+        self._base = base
         self.stop = stop
         self._sinks = list(sinks)
         sink = None if not sinks else sinks[0] if len(sinks) == 1 else Tee(*sinks)
@@ -250,6 +252,54 @@ class Session:
             else:
                 self.bus.torque(False)
 
+    # ----------------------------------------------------------- stabilised pointing
+    @property
+    def base(self) -> Any:
+        """The base attitude source: the one given to :func:`connect`, else the bus's own (the moving
+        base's IMU of ``sim://?base=FILE``), else None (a fixed base)."""
+        if self._base is not None:
+            return self._base
+        own = getattr(self.bus, "base_source", None)
+        return own() if own is not None else None
+
+    def stabilise(self, quat: Sequence[float] | None = None, *, euler: Sequence[float] | None = None,
+                  seq: str | None = None, degrees: bool = False, target: Callable[[float], Any] | None = None,
+                  duration: float = math.inf, base: Any = None, options: Any = None, modes: Any = None,
+                  stats: Any = None) -> Move:
+        """Hold an earth-frame orientation while the base moves (:mod:`gimbalctl.stabilise`): ``quat``
+        (w, x, y, z) or ``euler`` with ``seq`` in the earth frame (E: NWU), ``target(t)`` (t: s since
+        the start) for a moving one; none: level, with the base's heading at the start. For
+        ``duration`` s (default: until Ctrl-C). ``base``: a :class:`~gimbalctl.base_attitude.BaseSource`
+        (default :attr:`base`); ``options``: :class:`~gimbalctl.stabilise.StabiliseOptions`; ``modes``:
+        per-axis lock/follow; ``stats`` (a :class:`~gimbalctl.stabilise.StabiliseStats`) is filled in.
+        The move's error figures are the payload's earth-frame error (true on ``sim://``)."""
+        from .stabilise import StabiliseOptions, check_source, run_stabilised
+
+        if not duration > 0:
+            raise InputError(f"stabilise: duration must be positive seconds, got {duration!r}")
+        src = base if base is not None else self.base
+        if src is None:
+            raise InputError("stabilise: no base attitude source: give base= (a BaseSource), connect(base=...), "
+                             "or use sim://?base=FILE (a moving simulated base with its IMU)")
+        src = check_source(src)
+        if quat is not None or euler is not None:
+            fixed = _target(quat, euler, seq, degrees, None, (1.0, 0.0, 0.0, 0.0))
+            target = lambda t: fixed  # noqa: E731
+        self._open()
+        ctl, clock = self._ctl, self._ctl.clock
+        own = getattr(self.bus, "base_source", None)
+        if not clock.realtime and not (own is not None and src is own()):
+            ctl.clock = PacedClock(clock)     # a source outside the simulation runs on the wall clock
+        opt = options if options is not None else StabiliseOptions()
+        notes: list[str] = []
+        try:
+            with self._faults():
+                res = run_stabilised(ctl, src, target, options=opt, max_time=duration, modes=modes,
+                                     say=notes.append, stats=stats)
+        finally:
+            ctl.clock = clock
+        return self._moved("stabilise", res, "; ".join(notes[-2:]))
+
     # ----------------------------------------------------------- live control (non-blocking)
     def live(self, *, timeout: float = 0.5, max_time: float = math.inf,
              on_unreachable: Callable[[Exception, str], None] | None = None) -> "LiveHandle":
@@ -404,7 +454,7 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
             on_cycle: Callable[[Cycle], None] | None = None, meta: dict[str, str] | None = None,
             progress: Callable[[float, float, float], None] | None = None,
             record_options: dict[str, object] | None = None, say: Callable[[str], None] | None = None,
-            camera: float | None = None) -> Session:
+            camera: float | None = None, base: Any = None, earth: bool = False) -> Session:
     """Open a gimbal: ``bus`` a URL (default: ``$GIMBALCTL_BUS`` if set, else the config's, ``sim://``), ``config`` a path, a shipped
     config's name or a loaded config (default: the shipped default).
 
@@ -418,7 +468,10 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
     the CLI's ``--lead`` and ``--rate``; ``say(text)`` gets the view's address and waiting lines.
     Nothing moves until the first move; reading the state needs no torque. Bad options raise before
     the bus opens. ``camera`` (Hz, sim:// only): the payload camera rendered on /gimbal/camera of the
-    view and of an MCAP recording (:mod:`gimbalctl.camera_feed`); it keeps the run to real time too."""
+    view and of an MCAP recording (:mod:`gimbalctl.camera_feed`); it keeps the run to real time too.
+    ``base``: the base attitude source of stabilised moves (:meth:`Session.stabilise`; default: the
+    bus's own, ``sim://?base=FILE``); with it (or ``earth=True``) a CSV recording has the earth-frame
+    columns (:data:`gimbalctl.telemetry.EARTH_COLUMNS`)."""
     cfg, gimbal = load_gimbal(config)
     stop = stop or cfg.stop
     if stop not in STOP_ACTIONS:
@@ -451,7 +504,12 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
         b = open_bus(url, cfg)
         if record is not None:
             try:
-                sinks.insert(0, open_recorder(record, cfg, rate_hz=rate, meta=info, options=record_options))
+                from .telemetry import EARTH_COLUMNS
+                own = getattr(b, "base_source", None)
+                moving = own is not None and own() is not None
+                extra = EARTH_COLUMNS if earth or base is not None or moving else ()
+                sinks.insert(0, open_recorder(record, cfg, rate_hz=rate, meta=info, options=record_options,
+                                              extra=extra))
             except OSError as e:      # e.g. the header does not fit on the device
                 raise InputError(f"--record {record}: cannot write recording: {e.strerror or e}") from None
         if camera is not None:
@@ -470,7 +528,7 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
             _close_all(sinks)
         raise
     return Session(b, cfg, gimbal, url, options=options, stop=stop, sinks=sinks,
-                   paced=view_opt is not None or camera is not None)
+                   paced=view_opt is not None or camera is not None, base=base)
 
 
 def _camera_feed(bus: Any, sinks: Sequence[Any], hz: float) -> Any:

@@ -224,6 +224,8 @@ class Controller:
         self.close_recorder = True            # False: the recording outlives each run (a session's)
         self._missed = 0           # consecutive missed reads
         self._fk: Callable[[Sequence[float]], Quat] = gimbal.fk_quat_scalar
+        #: called with each cycle's state before it is recorded (a stabilised run adds its columns)
+        self.on_state: Callable[[ServoState], None] | None = None
 
     # ----------------------------------------------------------- helpers
     def _clamp(self, q: Sequence[float]) -> Joints:
@@ -278,6 +280,8 @@ class Controller:
         if e[0] or e[1] or e[2]:
             fault = "; ".join(f"servo {j.id} ({j.name}) 0x{b:02X} {'+'.join(decode_hardware_error(b))}"
                               for j, b in zip(self.config.joints, e) if b)
+        if self.on_state is not None:
+            self.on_state(st)
         if self.recorder is not None:
             self.recorder.record(self.clock.now() - self._t_run, tgt, q_goal, st.positions, st.velocities,
                                  err, cyc, overrun, fault, traj_t)

@@ -113,7 +113,8 @@ def offer(live: Target, report: Report, line: bytes | str, current: Callable[[],
 
     try:
         text = line.decode("utf-8", "replace") if isinstance(line, bytes) else line
-        live.set(parse_json_target(text, current()), where)
+        parse = getattr(live, "parse_line", None)      # a target with its own line format (a base source)
+        live.set(parse(text, where) if parse is not None else parse_json_target(text, current()), where)
         return True
     except UnreachableError as e:
         report(f"{where}: unreachable target: {e} (ignored)")

@@ -21,13 +21,23 @@ Columns (joint names come from the config, e.g. ``yaw``)::
     cycle_us                time spent in this cycle (solve + write + read + record), µs
     overrun                 1 if the cycle missed its deadline
     fault                   empty, or the fault that ended the run
+
+A stabilised run (:mod:`gimbalctl.stabilise`) adds :data:`EARTH_COLUMNS` (empty outside it)::
+
+    earth_qw..earth_qz      the payload's earth-frame orientation (sim://: true, from physics;
+                            otherwise estimated: base attitude · fk(measured joints))
+    target_earth_qw..qz     the earth-frame target
+    base_qw..base_qz        the base attitude q_EB the controller used (latency-compensated)
+    earth_err_deg           angle between earth_q* and target_earth_q*, deg
+    stab_state              0 locked, 1 saturated (a joint at its speed/acceleration/angle limit),
+                            2 base attitude stale (holding), 3 no base attitude yet
 """
 from __future__ import annotations
 
 import csv
 import math
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Sequence
+from typing import IO, TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
@@ -40,18 +50,25 @@ if TYPE_CHECKING:
     from .kinematics import Gimbal
     from .mcap_log import McapRecorder
 
-__all__ = ["Recorder", "read_recording", "Recording", "plot_recording", "open_recorder", "Tee"]
+__all__ = ["Recorder", "read_recording", "Recording", "plot_recording", "open_recorder", "Tee", "EARTH_COLUMNS"]
 
 DEG = 180.0 / math.pi
+
+#: The columns a stabilised run adds (see the module docstring).
+EARTH_COLUMNS = ("earth_qw", "earth_qx", "earth_qy", "earth_qz", "target_earth_qw", "target_earth_qx",
+                 "target_earth_qy", "target_earth_qz", "base_qw", "base_qx", "base_qy", "base_qz",
+                 "earth_err_deg", "stab_state")
 
 
 class Recorder:
     """Writes one CSV row per control cycle. Use as a context manager (closing flushes)."""
 
     def __init__(self, path: str | Path | None, joint_names: Sequence[str], *, meta: dict[str, str] | None = None,
-                 flush_every: int = 200):
+                 flush_every: int = 200, extra: Sequence[str] = ()):
         self.path = Path(path) if path is not None else None
         self.joint_names = tuple(joint_names)
+        self.extra = tuple(extra)          # more columns, after fault: values from set_extra
+        self._extra_row: list[str] = [""] * len(self.extra)
         self.rows = 0
         self._flush_every = flush_every
         self._file: IO[str] | None = None
@@ -67,7 +84,10 @@ class Recorder:
                 self._file.write(f"# {key}: {escape_line(str(v))}\n")
             self._file.write("# units: t_s, traj_t_s s; target_q* unit quaternion w,x,y,z (base frame); *_deg degrees "
                              "(servo angle, 0 = centre tick 2048); vel_*_deg_s deg/s; err_deg degrees between "
-                             "target and fk(measured); cycle_us microseconds; overrun 0/1; fault text\n")
+                             "target and fk(measured); cycle_us microseconds; overrun 0/1; fault text"
+                             + ("; earth_q*, target_earth_q*, base_q* unit quaternions w,x,y,z (earth frame E, "
+                                "NWU); earth_err_deg degrees; stab_state 0 locked, 1 saturated, 2 base stale, "
+                                "3 no base yet" if self.extra else "") + "\n")
             self._writer.writerow(self.header())
             self._file.flush()
 
@@ -75,7 +95,12 @@ class Recorder:
         j = [escape_line(n) for n in self.joint_names]
         return (["t_s", "traj_t_s", "target_qw", "target_qx", "target_qy", "target_qz"]
                 + [f"cmd_{n}_deg" for n in j] + [f"meas_{n}_deg" for n in j]
-                + [f"vel_{n}_deg_s" for n in j] + ["err_deg", "cycle_us", "overrun", "fault"])
+                + [f"vel_{n}_deg_s" for n in j] + ["err_deg", "cycle_us", "overrun", "fault"] + list(self.extra))
+
+    def set_extra(self, values: Sequence[float]) -> None:
+        """The values of the extra columns for the next row (then empty again); degrees as given."""
+        if self.extra:
+            self._extra_row = [f"{x:.9g}" for x in values]
 
     def record(self, t: float, target: Sequence[float], cmd: Sequence[float], meas: Sequence[float],
                vel: Sequence[float], err: float, cycle_s: float, overrun: bool, fault: str = "",
@@ -88,7 +113,9 @@ class Recorder:
             [f"{t:.6f}", "" if traj_t is None else f"{traj_t:.6f}"] + [f"{x:.9f}" for x in target]
             + [f"{x * DEG:.5f}" for x in cmd] + [f"{x * DEG:.5f}" for x in meas]
             + [f"{x * DEG:.4f}" for x in vel] + [f"{err * DEG:.5f}", f"{cycle_s * 1e6:.1f}",
-                                                  "1" if overrun else "0", escape_line(fault)])
+                                                  "1" if overrun else "0", escape_line(fault)] + self._extra_row)
+        if self.extra:
+            self._extra_row = [""] * len(self.extra)
         if self.rows % self._flush_every == 0:
             self._file.flush()
 
@@ -111,13 +138,14 @@ class Recorder:
 
 
 def open_recorder(path: str | Path, config: "GimbalConfig", *, rate_hz: float, meta: dict[str, str] | None = None,
-                  options: dict[str, object] | None = None) -> "Recorder | McapRecorder":
+                  options: dict[str, object] | None = None, extra: Sequence[str] = ()) -> "Recorder | McapRecorder":
     """The recorder the suffix asks for: ``.mcap`` → :class:`~gimbalctl.mcap_log.McapRecorder` (needs the
-    ``view`` extra; ``options`` go into its metadata), anything else → CSV :class:`Recorder`."""
+    ``view`` extra; ``options`` go into its metadata), anything else → CSV :class:`Recorder` (with the
+    ``extra`` columns, e.g. :data:`EARTH_COLUMNS`)."""
     if Path(path).suffix.lower() == ".mcap":
         from .mcap_log import McapRecorder
         return McapRecorder(path, config, rate_hz=rate_hz, meta=meta, options=options)
-    return Recorder(path, config.joint_names, meta=meta)
+    return Recorder(path, config.joint_names, meta=meta, extra=extra)
 
 
 class Tee:
@@ -137,6 +165,12 @@ class Tee:
     def note(self, text: str) -> None:
         for s in self.sinks:
             s.note(text)  # type: ignore[attr-defined]
+
+    def set_extra(self, values: Sequence[float]) -> None:
+        for s in self.sinks:
+            f = getattr(s, "set_extra", None)
+            if f is not None:
+                f(values)
 
     def close(self) -> None:
         for s in self.sinks:
@@ -278,6 +312,26 @@ def _lock_overlay(ax: object, rec: Recording, names: Sequence[str], colors: Sequ
                     fontsize=7.5, color="0.25", arrowprops={"arrowstyle": "->", "color": "0.4", "lw": 0.8})
 
 
+def _earth_overlay(ax: Any, rec: Recording) -> None:
+    """A stabilised run's earth-frame error (payload vs earth target) on the error panel, its
+    saturated and stale cycles marked (``stab_state``)."""
+    t, ee = rec["t_s"], rec["earth_err_deg"]
+    ok = np.isfinite(ee)
+    if not ok.any():
+        return
+    state = rec["stab_state"] if "stab_state" in rec.columns else np.zeros_like(ee)
+    run = ok & ((state == 0) | (state == 1))
+    ax.plot(t[ok], ee[ok], color="tab:purple", lw=1.0, label="earth-frame error (payload vs earth target)")
+    for code, color, what in ((1, "orange", "saturated"), (2, "crimson", "base attitude stale: holding")):
+        m = state == code
+        if m.any():
+            ax.plot(t[m], ee[m], ".", ms=2.5, color=color, label=what)
+    rms = float(np.sqrt(np.mean(ee[run] ** 2))) if run.any() else float("nan")
+    ax.set_title(f"earth-frame error: RMS {rms:.2f}°, max {np.max(ee[run], initial=0):.2f}° "
+                 f"(tracking error in the base frame: red)", fontsize=9)
+    ax.legend(fontsize=7, loc="upper right", framealpha=0.9)
+
+
 LOCK_BAND_DEG = 5.0     # the plot shades where the commanded joints are this close to gimbal lock
 
 
@@ -318,6 +372,8 @@ def plot_recording(rec: Recording, out: str | Path, *, limits_deg_s: Sequence[fl
     axes[1].set_ylabel("orientation error [deg]")
     axes[1].set_title(f"tracking error over the trajectory: RMS {rms:.2f}°, max {np.max(e, initial=0):.2f}°",
                       fontsize=9)
+    if "earth_err_deg" in rec.columns:
+        _earth_overlay(axes[1], rec)
     vmax_data = 0.0
     for i, (n, c) in enumerate(zip(names, colors)):
         v = rec[f"vel_{n}_deg_s"]

@@ -30,6 +30,9 @@ from gimbalctl.control_table import (DRIVE_MODE, GOAL_POSITION, HARDWARE_ERROR_S
 from gimbalctl.errors import BusError, InputError, ProtocolError, ServoFault
 from gimbalctl.protocol2 import Err, error_name
 
+from gimbalctl.base_attitude import BaseSource
+
+from .base_motion import BASE_OPTIONS, pop_base_options
 from .firmware import Firmware, PHYSICS, _COMMON_PHYSICS
 from .world import World
 
@@ -84,16 +87,20 @@ class SimBus(ServoBus):
         fast = _opt_bool(opts, "fast", True)
         max_chunk = _opt_float(opts, "max_chunk", 0.01)
         fwv = int(_opt_float(opts, "firmware_version", 52))
+        base = pop_base_options(opts)
         physics_keys = set(next(iter(PHYSICS.values()))) | set(_COMMON_PHYSICS)
         physics = {k: _opt_float(opts, k, 0.0) for k in list(opts) if k in physics_keys}
         if opts:
             raise InputError(f"sim:// option(s) {', '.join(sorted(opts))} unknown; known: "
-                             f"{', '.join(_OPTIONS)} and firmware physics {', '.join(sorted(physics_keys))}")
+                             f"{', '.join(_OPTIONS)}, a moving base's {', '.join(BASE_OPTIONS)} "
+                             f"and firmware physics {', '.join(sorted(physics_keys))}")
         if world is None:
             world = World.from_config(config, timestep=timestep, fast=fast, firmware_version=fwv,
-                                      max_chunk=max_chunk, **physics)
+                                      max_chunk=max_chunk, base=base, **physics)
         elif not isinstance(world, World):
             raise InputError(f"sim:// option world: expected a gimbalctl_sim.world.World, got {type(world).__name__}")
+        elif base is not None:
+            raise InputError("sim:// option base= cannot be given with world= (build the World with base=)")
         self.world: World = world
         self._clock: Clock = PacedClock(SimClock(world)) if realtime else SimClock(world)
         self._goal_sent: tuple[int, ...] | None = None
@@ -106,6 +113,16 @@ class SimBus(ServoBus):
     @property
     def clock(self) -> Clock:
         return self._clock
+
+    def base_source(self) -> BaseSource | None:
+        """The moving base's IMU (``sim://?base=FILE``), or None for a fixed base."""
+        drive = self.world.base
+        return None if drive is None else drive.imu
+
+    def payload_earth_quat(self) -> tuple[float, float, float, float]:
+        """The payload's true earth-frame orientation now (w, x, y, z): the simulator's truth."""
+        q = self.world.payload_earth_quat()
+        return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
     # ------------------------------------------------------------------ helpers
     def _fw(self, servo_id: int) -> Firmware:

@@ -36,6 +36,8 @@ import numpy as np
 from gimbalctl.config import GimbalConfig
 from gimbalctl.errors import ConfigError, InputError
 
+from gimbalctl.so3._kernels import hamilton as _hamilton
+
 from .firmware import Firmware
 
 __all__ = ["World", "mjcf_path", "MODEL_FILES"]
@@ -78,6 +80,7 @@ class World:
         self.dt = float(model.opt.timestep)
         self._max_chunk_steps = max(1, int(round(max_chunk / self.dt)))
         self._nsteps = 0
+        self.base: Any = None      # a moving base's drive (base_motion.BaseDrive), or None: fixed in E
         m = model
         self._jid, self._qadr, self._dadr, self._act, self._actadr = [], [], [], [], []
         for j in config.joints:
@@ -133,17 +136,23 @@ class World:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_config(cls, config: GimbalConfig, *, timestep: float = 0.001, fast: bool = True,
-                    firmware_version: int = 52, max_chunk: float = 0.01, **physics: Any) -> "World":
+                    firmware_version: int = 52, max_chunk: float = 0.01, base: Any = None,
+                    **physics: Any) -> "World":
         """Load the config's MJCF model, one firmware per joint (ids and operating modes from the config).
 
-        ``timestep`` in s (physics and firmware tick); ``physics`` goes to every :class:`Firmware`.
+        ``timestep`` in s (physics and firmware tick); ``physics`` goes to every :class:`Firmware`;
+        ``base``: a :class:`~gimbalctl_sim.base_motion.BaseOptions` to drive the base along a file.
         """
         import mujoco
         if not (isinstance(timestep, (int, float)) and 1e-5 <= timestep <= 0.01):
             raise InputError(f"timestep must be within 1e-5..0.01 s, got {timestep!r}")
         path = mjcf_path(config)
         try:
-            model = mujoco.MjModel.from_xml_path(str(path))
+            if base is not None:
+                from .base_motion import moving_base_model
+                model = moving_base_model(path)
+            else:
+                model = mujoco.MjModel.from_xml_path(str(path))
         except ValueError as e:
             raise ConfigError(f"cannot load MJCF model {path}: {e}", file=config.source,
                               key="gimbal.mjcf") from None
@@ -156,7 +165,10 @@ class World:
             if err:
                 raise ConfigError(f"joint {j.name}: {fw.last_error_message}", file=config.source)
             servos.append(fw)
-        return cls(config, model, servos, fast=fast, max_chunk=max_chunk)
+        world = cls(config, model, servos, fast=fast, max_chunk=max_chunk)
+        if base is not None:
+            base.attach(world)
+        return world
 
     def _check_axes(self) -> None:
         m, d = self.model, self._mj.MjData(self.model)
@@ -232,12 +244,25 @@ class World:
 
     def payload_quat(self) -> np.ndarray:
         """Payload orientation (w, x, y, z), w ≥ 0, in the base frame (the framequat sensor), now."""
+        q = self.payload_earth_quat()
+        if self.base is not None:
+            b = self.base.quat()
+            q = np.array(_hamilton((b[0], -b[1], -b[2], -b[3]), tuple(q)))
+        return -q if q[0] < 0 else q
+
+    def payload_earth_quat(self) -> np.ndarray:
+        """The payload's true earth-frame orientation ``q_EP`` (w, x, y, z), w ≥ 0 (the framequat
+        sensor: MuJoCo's world frame is E), now."""
         self._forward_with_sensors()
         if self._quat_sensor is None:
             raise ConfigError("the MJCF model has no framequat sensor for the payload", key="gimbal.mjcf")
         q = np.array(self.data.sensordata[self._quat_sensor:self._quat_sensor + 4])
         q /= np.linalg.norm(q)
         return -q if q[0] < 0 else q
+
+    def base_quat(self) -> tuple[float, float, float, float]:
+        """The base's true attitude ``q_EB`` (w, x, y, z) now; identity for a fixed base."""
+        return (1.0, 0.0, 0.0, 0.0) if self.base is None else self.base.quat()
 
     def payload_rate(self) -> np.ndarray:
         """Payload angular velocity (rad/s) in the payload frame (the gyro sensor), now."""
@@ -263,10 +288,11 @@ class World:
             self._sync_damping()
             self._versions = v
             self._use_slow = not self.fast or s0.python_only() or s1.python_only() or s2.python_only()
-        if self._use_slow:
-            self._slow(n)
+        run = self._slow if self._use_slow else self._fast
+        if self.base is not None:      # a moving base is driven step by step (base_motion.py)
+            self.base.run(run, n)
         else:
-            self._fast(n)
+            run(n)
 
     def _sync_damping(self) -> None:
         dd = self._dof_damping

@@ -172,7 +172,7 @@ def _stderr(text: str) -> None:
 
 
 def _connect(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[str, str],
-             stop: str | None = None, progress: bool = True) -> Session:
+             stop: str | None = None, progress: bool = True, **more: Any) -> Session:
     """The session of a moving command: its loop options (``--rate``, ``--lead``, ``--progress``; checked
     by the caller before), ``--record``/``--plot``, ``--view*`` (checked here, before the bus opens) and
     the stop action (``--stop``, else the config's; ``stop`` overrides both); ``progress`` False: no bar."""
@@ -186,15 +186,15 @@ def _connect(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[s
     return api.connect(url, cfg, record=args.record, view=view if view is not None else False,
                        stop=stop or args.stop, lead=options.lead, rate_hz=options.rate_hz,
                        progress=options.progress if progress else None, meta=meta, record_options=record_options, say=_stderr,
-                       camera=getattr(args, "view_camera", None))
+                       camera=getattr(args, "view_camera", None), **more)
 
 
 def _one_move(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[str, str],
-              move: Callable[[Session], Move], stop: str | None = None) -> Move:
+              move: Callable[[Session], Move], stop: str | None = None, **more: Any) -> Move:
     """A one-move session: connect, ``move(session)``, close (the stop action). A Ctrl-C or SIGTERM
     during the move returns the move (braked and stopped), which the summary turns into 130 or 143."""
     try:
-        with _connect(args, cfg, url, meta, stop) as g:
+        with _connect(args, cfg, url, meta, stop, **more) as g:
             return move(g)
     except Interrupted as e:
         return e.move
@@ -250,14 +250,15 @@ def _reached(mv: Move, args: argparse.Namespace, cfg: GimbalConfig) -> str:
     return f"; reached {r.sequence} {pose} (joints {joints}); {_THEN.get(stop, 'then ' + stop)}"
 
 
-def _summary(mv: Move, args: argparse.Namespace, cfg: GimbalConfig, what: str, then: str = "") -> int:
+def _summary(mv: Move, args: argparse.Namespace, cfg: GimbalConfig, what: str, then: str = "",
+             err_label: str = "tracking error") -> int:
     """Print what the run did, then the plot (``--plot``); exit code of the run. A plot that fails
     now, after the gimbal moved, is a runtime fault (exit 1), never bad input (exit 2)."""
     res = mv.result
     if show_progress(args):
         sys.stderr.write("\n")
     speed = res.duration / res.wall_time if res.wall_time > 0 else float("nan")
-    err = (f"tracking error RMS {res.rms_error_deg:.2f}°, max {res.max_error_deg:.2f}°" if res.errors
+    err = (f"{err_label} RMS {res.rms_error_deg:.2f}°, max {res.max_error_deg:.2f}°" if res.errors
            else "no tracking samples")
     missed = f", {res.missed_reads} missed reads" if res.missed_reads else ""
     print(f"{what}: {res.stopped_by} after {res.duration:.2f} s ({res.cycles} cycles, {res.overruns} overruns"

@@ -1,0 +1,418 @@
+"""Stabilised pointing on a moving base: hold an earth-frame orientation while the base moves.
+
+Each control cycle (frames: :mod:`gimbalctl.frames`):
+
+1. the newest base attitude ``(t_s, q_EB, w_B)`` from a :class:`~gimbalctl.base_attitude.BaseSource`;
+   ``w_B`` measured, or differentiated from the last two samples when the source has none;
+2. the base attitude *predicted* to the cycle's time ``now`` by its body rate,
+   ``q_EB(now) = q_EB(t_s) · exp(w_B · (now − t_s + latency))`` (the sample's own age plus the
+   source's extra ``latency``), and to ``now + δ``;
+3. the joints ``r(t) = solve(q_EB(t)⁻¹ · q_EP(t))`` at both (nearest the previous: continuous through
+   gimbal lock), and the goal ``r + L·ṙ`` with ``L`` the servo-lag lead of playback
+   (:func:`gimbalctl.playback.lead_time`) — the feedforward that makes a lagging servo arrive on time;
+4. a :class:`TrackingLimiter`: the goal is followed exactly while that stays within the joints'
+   speed, acceleration and angle limits; beyond them the command moves towards it at the limits
+   (braking in time, no integrator: no windup, no jump) and the cycle is marked *saturated*.
+
+A base attitude older than ``timeout`` is a fault: the gimbal brakes and holds its last joint pose
+(or moves to the neutral pose, ``on_stale="neutral"``), says so once per episode and marks the
+recording; nothing is predicted from an old sample. Per-axis modes (follow the base's heading or
+tilt) transform the earth target before step 3 (:mod:`gimbalctl.stabilise_modes`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+from .base_attitude import BaseSample, BaseSource
+from .errors import InputError, UnreachableError
+from .frames import IDENTITY, conjugate
+from .so3 import _kernels as _K
+
+__all__ = ["StabiliseOptions", "BasePredictor", "TrackingLimiter", "Stabiliser", "StabiliseStats",
+           "run_stabilised", "heading_of", "level_with_heading", "ON_STALE", "STATE_LOCKED",
+           "STATE_SATURATED", "STATE_STALE", "STATE_WAITING"]
+
+Quat = tuple[float, float, float, float]
+Vec3 = tuple[float, float, float]
+Joints = tuple[float, float, float]
+
+ON_STALE = ("hold", "neutral")
+STATE_LOCKED, STATE_SATURATED, STATE_STALE, STATE_WAITING = 0, 1, 2, 3
+_DEG = 180.0 / math.pi
+_hamilton, _exp, _angle = _K.hamilton, _K.exp_quat, _K.quat_angle
+
+
+@dataclass
+class StabiliseOptions:
+    """How the base attitude is used. ``timeout`` (s): a source silent longer is stale; ``latency``
+    (s): the source's delay beyond what its samples' ``t`` says (0 for a source that stamps the
+    time the attitude was true); ``on_stale``: ``hold`` (the last joint pose) or ``neutral`` (the
+    rest pose); ``feedforward``: predict the base and lead the servos (False: the naive follower,
+    joints from the newest sample as it is); ``max_prediction`` (s): the longest prediction made."""
+
+    timeout: float = 0.1
+    latency: float = 0.0
+    on_stale: str = "hold"
+    feedforward: bool = True
+    max_prediction: float = 0.25
+
+    def check(self) -> "StabiliseOptions":
+        """Validate (raises InputError naming the option)."""
+        if not (0.001 <= self.timeout <= 10.0):
+            raise InputError(f"stabilise timeout: expected 0.001 to 10 s, got {self.timeout!r}")
+        if not (0.0 <= self.latency <= 1.0):
+            raise InputError(f"stabilise latency: expected 0 to 1 s, got {self.latency!r}")
+        if self.on_stale not in ON_STALE:
+            raise InputError(f"stabilise on_stale: expected one of {', '.join(ON_STALE)}, got {self.on_stale!r}")
+        if not (0.0 <= self.max_prediction <= 1.0):
+            raise InputError(f"stabilise max_prediction: expected 0 to 1 s, got {self.max_prediction!r}")
+        return self
+
+
+# --------------------------------------------------------------------------- small frame helpers
+
+def heading_of(q_EX: Quat) -> float:
+    """The heading (rad, about E's z, from x towards y) of a frame's x axis projected on the horizon
+    (of its y axis when x points straight up or down)."""
+    w, x, y, z = q_EX
+    r00 = 1.0 - 2.0 * (y * y + z * z)
+    r10 = 2.0 * (x * y + w * z)
+    if r00 * r00 + r10 * r10 < 1e-12:
+        return math.atan2(1.0 - 2.0 * (x * x + z * z), -2.0 * (x * y - w * z))
+    return math.atan2(r10, r00)
+
+
+def level_with_heading(heading: float) -> Quat:
+    """A level orientation (z up) with ``heading`` rad: the default earth target."""
+    return (math.cos(0.5 * heading), 0.0, 0.0, math.sin(0.5 * heading))
+
+
+# --------------------------------------------------------------------------- the base attitude
+
+class BasePredictor:
+    """The base attitude at the controller's times, from a :class:`BaseSource`'s newest sample."""
+
+    def __init__(self, source: BaseSource, options: StabiliseOptions):
+        self.source = source
+        self.opt = options
+        self.sample: BaseSample | None = None
+        self.rate: Vec3 = (0.0, 0.0, 0.0)         # body rate used (measured or differentiated), rad/s
+        self._prev: BaseSample | None = None
+        self.age = math.inf
+
+    def update(self, now: float) -> int:
+        """Take the newest sample; the state: locked (fresh), stale or waiting (none yet)."""
+        s = self.source.latest()
+        if s is not None and s is not self.sample:
+            if self.sample is not None and s.t > self.sample.t:
+                self._prev = self.sample
+            self.sample = s
+            if s.w_B is not None:
+                self.rate = s.w_B
+            elif self._prev is not None:
+                self.rate = _body_rate(self._prev.q_EB, s.q_EB, s.t - self._prev.t)
+        if self.sample is None:
+            self.age = math.inf
+            return STATE_WAITING
+        self.age = now - self.sample.t + self.opt.latency
+        return STATE_STALE if self.age > self.opt.timeout else STATE_LOCKED
+
+    def at(self, t: float) -> Quat:
+        """``q_EB`` predicted to controller time ``t`` (the newest sample as it is without feedforward)."""
+        s = self.sample
+        if s is None:
+            return IDENTITY
+        if not self.opt.feedforward:
+            return s.q_EB
+        h = min(max(t - s.t + self.opt.latency, 0.0), self.opt.max_prediction)
+        w = self.rate
+        return _hamilton(s.q_EB, _exp(w[0] * h, w[1] * h, w[2] * h))
+
+
+def _body_rate(q0: Quat, q1: Quat, dt: float) -> Vec3:
+    """The constant body rate (rad/s) turning ``q0`` into ``q1`` in ``dt`` s."""
+    if dt <= 0:
+        return (0.0, 0.0, 0.0)
+    w, x, y, z = _hamilton(conjugate(q0), q1)
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    k = _K.log_coeff(w, s) / dt
+    return (x * k, y * k, z * k)
+
+
+# --------------------------------------------------------------------------- the limiter
+
+class TrackingLimiter:
+    """A joint command that follows a moving goal within the joints' limits, without windup.
+
+    Per joint, the velocity wanted is the one that lands on the goal this cycle, ``(g − q)/dt``. When
+    that is out of reach (beyond ``±v_max``, a change beyond ``±a_max·dt``, or landing at a velocity
+    more than ``a_max·dt`` from the goal's), its part beyond the
+    goal's own velocity ``v_ff`` is limited to the braking speed ``√(2·a·|e|)`` (so it never
+    overshoots); then the velocity is limited to ``±v_max``, its change to ``±a_max·dt``, and towards
+    an angle limit to the speed that still stops there. Any of these active makes the cycle
+    *saturated*. There is no state but the command itself (position and
+    velocity): when the goal comes back within reach the command joins it smoothly.
+    """
+
+    def __init__(self, config: Any, q: Sequence[float], v: Sequence[float] = (0.0, 0.0, 0.0)):
+        self.lo = tuple(j.min for j in config.joints)
+        self.hi = tuple(j.max for j in config.joints)
+        self.vmax = tuple(j.max_velocity for j in config.joints)
+        self.amax = tuple(j.max_acceleration for j in config.joints)
+        self.q = [float(x) for x in q]
+        self.v = [float(x) for x in v]
+
+    def step(self, goal: Sequence[float], v_ff: Sequence[float], dt: float) -> bool:
+        """One cycle towards ``goal`` (rad) moving at ``v_ff`` (rad/s); True if a limit was active."""
+        sat = False
+        q, v = self.q, self.v
+        for i in range(3):
+            a, vm, lo, hi = self.amax[i], self.vmax[i], self.lo[i], self.hi[i]
+            g = min(max(goal[i], lo), hi)
+            if g != goal[i]:
+                sat = True
+            e = g - q[i]
+            want = e / dt
+            ad = a * dt * (1.0 + 1e-9)
+            # reachable: this cycle's change of velocity, and arriving at a velocity from which the
+            # goal's own can be matched next cycle
+            if abs(want - v[i]) > ad or abs(want - v_ff[i]) > ad or abs(want) > vm:
+                # out of reach this cycle: close in on the goal (moving at v_ff) no faster than
+                # what still brakes in time, so the command never overshoots it
+                ff = v_ff[i]
+                rel = want - ff
+                brake = math.sqrt(2.0 * a * abs(e) + (a * dt) ** 2) - a * dt
+                if abs(rel) > brake:
+                    rel = math.copysign(brake, rel)
+                want = ff + rel
+                sat = True
+            # towards an angle limit: no faster than what still stops there
+            up = math.sqrt(2.0 * a * max(hi - q[i], 0.0))
+            dn = -math.sqrt(2.0 * a * max(q[i] - lo, 0.0))
+            lim_hi, lim_lo = min(vm, up), max(-vm, dn)
+            if want > lim_hi + 1e-12:
+                want, sat = lim_hi, True
+            elif want < lim_lo - 1e-12:
+                want, sat = lim_lo, True
+            dv = want - v[i]
+            if abs(dv) > a * dt * (1.0 + 1e-9):
+                dv = math.copysign(a * dt, dv)
+                sat = True
+            v[i] += dv
+            x = q[i] + v[i] * dt
+            if x < lo or x > hi:
+                x = min(max(x, lo), hi)
+                v[i] = (x - q[i]) / dt
+            q[i] = x
+        return sat
+
+
+# --------------------------------------------------------------------------- one cycle
+
+@dataclass
+class StabiliseStats:
+    """What a stabilised run did: cycles per state, the true or estimated earth-frame error (deg)."""
+
+    locked: int = 0
+    saturated: int = 0
+    stale: int = 0
+    waiting: int = 0
+    stale_episodes: int = 0
+    earth_errors: list[float] = field(default_factory=list, repr=False)
+
+    @property
+    def earth_rms_deg(self) -> float:
+        e = self.earth_errors
+        return math.sqrt(sum(x * x for x in e) / len(e)) if e else 0.0
+
+    @property
+    def earth_max_deg(self) -> float:
+        return max(self.earth_errors, default=0.0)
+
+
+class Stabiliser:
+    """The per-cycle computation (see the module): from the base attitude and an earth-frame target
+    to the joint command. ``gimbal`` solves, ``config`` gives the limits, ``dt`` (s) the cycle, ``lead``
+    (s) the servo-lag lead; ``neutral`` the joints of ``on_stale="neutral"``."""
+
+    def __init__(self, gimbal: Any, config: Any, source: BaseSource, q0: Sequence[float], *, dt: float,
+                 lead: float, options: StabiliseOptions | None = None, neutral: Sequence[float] | None = None,
+                 modes: Any = None):
+        self.gimbal, self.config, self.dt = gimbal, config, float(dt)
+        self.opt = (options or StabiliseOptions()).check()
+        self.lead = float(lead) if self.opt.feedforward else 0.0
+        self.base = BasePredictor(source, self.opt)
+        self.limiter = TrackingLimiter(config, q0)
+        self.neutral = tuple(neutral) if neutral is not None else tuple(gimbal.rest)
+        self.modes = modes
+        self._solve = gimbal.solve_quat
+        self._theta = gimbal._solver.solve_theta
+        self._dirs, self._zeros = tuple(gimbal.directions), tuple(gimbal.zeros)
+        self._prev: Joints = tuple(float(x) for x in q0)  # type: ignore[assignment]
+        self.state = STATE_WAITING
+        self._hold_from: Joints = self._prev
+        self._goal: Joints | None = None          # the last goal (None after a hold: no velocity)
+        self.target_earth: Quat = IDENTITY       # the earth target of the last cycle (after the modes)
+        self.target_base: Quat = IDENTITY        # the same seen from the base (what the joints realise)
+        self.q_EB: Quat = IDENTITY               # the base attitude used for the last cycle (at now)
+
+    def _solve_near(self, q: Quat, prev: Sequence[float]) -> tuple[Joints, bool]:
+        """Joints for ``q`` nearest ``prev``; outside the limits, the unlimited solution clamped (True)."""
+        try:
+            return self._solve(q, prev), False
+        except UnreachableError:
+            s, z = self._dirs, self._zeros
+            th = self._theta(q, tuple(s[i] * (prev[i] - z[i]) for i in range(3)))
+            return tuple(z[i] + s[i] * th[i] for i in range(3)), True  # type: ignore[return-value]
+
+    def step(self, now: float, target: Callable[[float], Quat], frame: str = "earth") -> tuple[Joints, int]:
+        """The joint command for the cycle at controller time ``now`` (s) and its state.
+        ``target(t)`` gives the orientation to hold at time ``t``, in ``frame`` ``earth`` or ``base``."""
+        st = self.base.update(now)
+        lim = self.limiter
+        if st != STATE_LOCKED and frame == "earth":
+            # stale or none yet: brake and hold (or go to neutral); never predict from an old sample
+            goal = tuple(lim.q) if self.opt.on_stale == "hold" or st == STATE_WAITING else self.neutral
+            if st == STATE_STALE and self.state != STATE_STALE:
+                self._hold_from = tuple(lim.q)
+            if st == STATE_STALE and self.opt.on_stale == "hold":
+                goal = self._hold_from
+            lim.step(goal, (0.0, 0.0, 0.0), self.dt)
+            self._goal = None
+            self.state = st
+            self._prev = tuple(lim.q)  # type: ignore[assignment]
+            return self._prev, st
+        dt, d = self.dt, self.dt
+        t1 = now + d
+        q_EP0, q_EP1 = target(now), target(t1)
+        if frame == "earth":
+            b0, b1 = self.base.at(now), self.base.at(t1)
+            if self.modes is not None:
+                q_EP0 = self.modes.apply(q_EP0, b0, now)
+                q_EP1 = self.modes.peek(q_EP1, b1, t1)
+            r_q0 = _hamilton(conjugate(b0), q_EP0)
+            r_q1 = _hamilton(conjugate(b1), q_EP1)
+        else:
+            b0 = self.base.at(now) if st == STATE_LOCKED else IDENTITY
+            q_EP0, r_q0, r_q1 = _hamilton(b0, q_EP0), q_EP0, q_EP1
+        self.q_EB, self.target_earth, self.target_base = b0, q_EP0, r_q0
+        r0, out0 = self._solve_near(r_q0, self._prev)
+        r1, _ = self._solve_near(r_q1, r0)
+        self._prev = r0
+        L = self.lead
+        v = ((r1[0] - r0[0]) / d, (r1[1] - r0[1]) / d, (r1[2] - r0[2]) / d)
+        goal = (r0[0] + L * v[0], r0[1] + L * v[1], r0[2] + L * v[2])
+        pg = self._goal
+        # the goal's own velocity (the lead moves it too); the first cycle has none yet
+        vg = v if pg is None else ((goal[0] - pg[0]) / dt, (goal[1] - pg[1]) / dt, (goal[2] - pg[2]) / dt)
+        self._goal = goal
+        sat = lim.step(goal, vg, dt) or out0
+        self.state = STATE_SATURATED if sat else STATE_LOCKED
+        return (lim.q[0], lim.q[1], lim.q[2]), self.state
+
+
+# --------------------------------------------------------------------------- the loop
+
+def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat] | None = None, *,
+                   options: StabiliseOptions | None = None, max_time: float = math.inf,
+                   say: Callable[[str], None] | None = None, frame: Callable[[], str] | None = None,
+                   halted: Callable[[], bool] | None = None, modes: Any = None,
+                   truth: Callable[[], Quat] | None = None, stats: StabiliseStats | None = None) -> Any:
+    """Hold an earth-frame orientation on ``ctl`` (a :class:`~gimbalctl.controller.Controller`) while the
+    base moves, for ``max_time`` s of the bus clock (until Ctrl-C or ``halted()`` with ``inf``).
+
+    ``target(t)`` (``t``: bus-clock s since the run began) is the earth-frame orientation; None: level,
+    with the base's heading at the first base sample. ``frame()``, when given, says per cycle whether
+    the target is ``earth`` or ``base``. ``truth()``: the payload's true earth orientation (the
+    simulator's; default: the bus's ``payload_earth_quat`` when it has one, else the estimate
+    ``q_EB · fk(measured)``). ``say`` gets the stale/back messages (once per episode), also noted in
+    the recording. Returns the :class:`~gimbalctl.controller.RunResult` (its error figures are the
+    earth-frame error); ``stats`` (a :class:`StabiliseStats`) is filled in as it runs."""
+    opt = (options or StabiliseOptions()).check()
+    st = stats if stats is not None else StabiliseStats()
+    if truth is None:
+        truth = getattr(ctl.bus, "payload_earth_quat", None)
+    rec = ctl.recorder
+    set_extra = getattr(rec, "set_extra", None) if rec is not None else None
+    fk = ctl.gimbal.fk_quat_scalar
+
+    def body(res: Any, t_begin: float) -> None:
+        q0 = ctl.start()
+        stab = Stabiliser(ctl.gimbal, ctl.config, source, q0, dt=ctl.dt, lead=ctl.lead, options=opt,
+                          modes=modes)
+        held: list[Quat] = []
+
+        def tgt(t: float) -> Quat:
+            if target is not None:
+                return target(t - t_begin)
+            if not held:
+                s = stab.base.sample
+                held.append(level_with_heading(heading_of(s.q_EB if s is not None else IDENTITY)))
+            return held[0]
+
+        def on_state(state: Any) -> None:
+            if stab.state in (STATE_STALE, STATE_WAITING):
+                q_EB = stab.base.sample.q_EB if stab.base.sample is not None else IDENTITY
+            else:
+                q_EB = stab.q_EB
+            earth = truth() if truth is not None else _K.hamilton(q_EB, fk(state.positions))
+            t_e = stab.target_earth
+            err = _angle(*_hamilton(conjugate(t_e), earth))
+            if stab.state in (STATE_LOCKED, STATE_SATURATED):
+                st.earth_errors.append(err * _DEG)
+                res.errors.append(err)
+            if set_extra is not None:
+                set_extra((*earth, *t_e, *q_EB, err * _DEG, stab.state))
+
+        ctl.on_state = on_state
+        deadline = ctl.clock.now() + ctl.dt
+        last_state = STATE_WAITING
+        stale_since = 0.0
+        try:
+            while ctl.clock.now() - t_begin < max_time and not (halted is not None and halted()):
+                now = ctl.clock.now()
+                fr = frame() if frame is not None else "earth"
+                q, state = stab.step(now, tgt, fr)
+                if state == STATE_STALE and last_state != STATE_STALE:
+                    st.stale_episodes += 1
+                    stale_since = now
+                    what = "the last joint pose" if opt.on_stale == "hold" else "the neutral pose"
+                    age = stab.base.age
+                    _tell(f"base attitude stale (no sample for {age:.3f} s > timeout {opt.timeout:g} s): "
+                          f"holding {what}", say, rec)
+                elif last_state == STATE_STALE and state != STATE_STALE:
+                    _tell(f"base attitude back after {now - stale_since:.2f} s: stabilising again", say, rec)
+                last_state = state
+                st.locked += state == STATE_LOCKED
+                st.saturated += state == STATE_SATURATED
+                st.stale += state == STATE_STALE
+                st.waiting += state == STATE_WAITING
+                ctl._cycle(None, q, stab.target_base, deadline, res, track=False)
+                ctl.v_cmd = list(stab.limiter.v)       # brake from the limiter's velocity
+                deadline = ctl._pace(deadline)
+        finally:
+            ctl.on_state = None
+
+    try:
+        return ctl.guarded(body)
+    finally:
+        ctl.on_state = None
+
+
+def _tell(text: str, say: Callable[[str], None] | None, rec: Any) -> None:
+    if say is not None:
+        say(text)
+    if rec is not None:
+        rec.note(text)
+
+
+def check_source(source: Any) -> BaseSource:
+    """``source`` as a :class:`BaseSource` (anything with ``latest()``), or InputError."""
+    if not callable(getattr(source, "latest", None)):
+        raise InputError(f"base: expected a BaseSource (with latest()), got {type(source).__name__}")
+    return source  # type: ignore[no-any-return]
+
