@@ -376,7 +376,8 @@ def test_examples_all_read():
     for p in files:
         tr = read_trajectory(p)
         assert len(tr) >= 2 and tr.duration > 0
-        assert tr.peaks().speed < math.radians(90)
+        if not p.name.startswith("base-"):     # base motions (stabilise --base) may be faster than the gimbal
+            assert tr.peaks().speed < math.radians(90)
 
 
 def test_lock_pass_goes_exactly_through_gimbal_lock():
