@@ -244,7 +244,7 @@ def playable_part(gimbal: Gimbal, traj: Any, playback: Playback, name: str, wind
         try:
             rep = check_playback(gimbal, part, playback, name, winding)
         except UnreachableError as e:
-            bad = (e.time if e.time is not None else part.end) - traj.start
+            bad = e.time if e.time is not None else part.duration         # from the first sample
             problem = (bad, f"unreachable: {e}")
         else:
             problem = _first_problem(rep, playback.scale, retime)

@@ -156,7 +156,8 @@ def sample_and_solve(gimbal: Gimbal, traj: Any, rate: float, name: str | None = 
                      winding: str = "short") -> tuple[np.ndarray, np.ndarray]:
     """Sample ``traj``'s spline at ``rate`` Hz and solve it: ``(t, joints)``; see :func:`solve_samples`."""
     t, quats = traj.sample(rate, winding=winding)
-    return t, solve_samples(gimbal, t, quats, name or traj.source or "trajectory")
+    # an unreachable sample's time counts from the first sample, as reports do
+    return t, solve_samples(gimbal, t - t[0], quats, name or traj.source or "trajectory")
 
 
 @dataclass(frozen=True)
@@ -258,7 +259,8 @@ def check_playback(gimbal: Gimbal, traj: Any, pb: Playback, name: str | None = N
     name = name or traj.source or "trajectory"
     check_rate(traj, pb.rate, pb.scale)                    # refuses what is too long to check
     src = SplineSource(traj.spline(boundary="rest", winding=winding), traj.start, traj.duration)
-    rep = judge_playback(gimbal, src, pb, name, traj.start, jumps=True)
+    # times in the report and its messages count from the first sample (a file's may be 1.3e9 s)
+    rep = judge_playback(gimbal, src, pb, name, 0.0, jumps=True)
     gaps = np.diff(np.asarray(traj.times, dtype=float)) / pb.scale
     short = np.flatnonzero(gaps < pb.dt)
     if len(short) and not rep.ok:     # name the cause: a step shorter than a cycle is one goal step

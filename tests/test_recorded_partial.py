@@ -54,7 +54,7 @@ def test_as_far_as_possible_stops_at_rest_before_the_unreachable_sample(tmp_path
     cfg, gimbal = load_gimbal(None)
     pb = playback_for(cfg, ControllerOptions())
     p = _tilt(tmp_path / "t.csv")
-    with pytest.raises(UnreachableError, match="t = 103.3775 s"):
+    with pytest.raises(UnreachableError, match=r"t = 3.3775 s \(sample 676\)"):   # from the first sample (100 s)
         plan_play(gimbal, p, pb, retime=True)
     plan = plan_play(gimbal, p, pb, retime=True, partial=True)
     part = plan.trajectory

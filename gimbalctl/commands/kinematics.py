@@ -146,7 +146,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         rate = check_rate(traj, rate)
         t, quats = traj.sample(rate, winding=args.winding)
         # report what can be known: the path up to the unreachable sample
-        n = int(np.searchsorted(t, err.time)) if err.time is not None else (err.index or 0)
+        n = int(np.searchsorted(t - t[0], err.time)) if err.time is not None else (err.index or 0)
         J = np.zeros((0, 3))
         while n >= 1:
             try:
