@@ -47,7 +47,7 @@ def is_recording(path: str | Path) -> bool:
     except OSError:
         return False            # the trajectory reader says why
     if head.startswith(_MCAP_MAGIC):
-        return True
+        return _mcap_has_state(path)
     text = head.decode("utf-8", "replace")
     for line in text.splitlines():
         s = line.strip()
@@ -59,6 +59,22 @@ def is_recording(path: str | Path) -> bool:
             return False
         return "t_s" in cells and "err_deg" in cells
     return False
+
+
+def _mcap_has_state(path: str | Path) -> bool:
+    """Whether an MCAP file holds gimbalctl's state channel (a recording), not only other topics (a
+    ROS 2 bag, read as a trajectory); True when the file has no summary to tell (read_recording says)."""
+    try:
+        from mcap.reader import make_reader
+
+        from .channels import STATE
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception:         # no mcap package, or a damaged file: read_recording says what is wrong
+        return True
+    if summary is None:
+        return True
+    return any(c.topic == STATE for c in summary.channels.values())
 
 
 def _check_joints(names: list[str], gimbal: Gimbal, config_name: str, what: str) -> None:

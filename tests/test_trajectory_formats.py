@@ -18,13 +18,13 @@ def _traj() -> Trajectory:
 
 
 def test_names_and_suffixes_are_unique_and_formats_follow_the_registry():
-    assert FORMATS == tuple(f.name for f in REGISTRY) == ("csv", "tum", "json", "euroc")
+    assert FORMATS == tuple(f.name for f in REGISTRY) == ("csv", "tum", "json", "euroc", "mcap")
     suffixes = [s for f in REGISTRY for s in f.suffixes]
     assert len(set(suffixes)) == len(suffixes)
     assert all(s.startswith(".") and s == s.lower() for s in suffixes)
 
 
-@pytest.mark.parametrize("spec", REGISTRY, ids=lambda f: f.name)
+@pytest.mark.parametrize("spec", [f for f in REGISTRY if f.write is not None], ids=lambda f: f.name)
 def test_every_format_round_trips_by_name_and_by_suffix(spec, tmp_path):
     traj = _traj()
     back = parse_trajectory(format_trajectory(traj, spec.name), fmt=spec.name)
@@ -41,9 +41,9 @@ def test_every_format_round_trips_by_name_and_by_suffix(spec, tmp_path):
 
 
 def test_messages_list_the_registered_formats():
-    with pytest.raises(InputError, match=r"format: expected one of csv, tum, json, euroc, got 'xml'"):
+    with pytest.raises(InputError, match=r"format: expected one of csv, tum, json, euroc, mcap, got 'xml'"):
         parse_trajectory("", fmt="xml")
-    with pytest.raises(TrajectoryError, match=r"use \.csv, \.tum/\.txt or \.json, or name it \(fmt=/--from\)"):
+    with pytest.raises(TrajectoryError, match=r"use \.csv, \.tum/\.txt, \.json or \.mcap, or name it \(fmt=/--from\)"):
         detect_format("f.dat", "")
-    with pytest.raises(InputError, match=r"use \.csv, \.tum/\.txt or \.json, or name it \(--to\)"):
+    with pytest.raises(InputError, match=r"use \.csv, \.tum/\.txt, \.json or \.mcap, or name it \(--to\)"):
         write_trajectory(_traj(), "out.dat")

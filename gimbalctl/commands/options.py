@@ -96,6 +96,8 @@ def _add_recorded_options(p: argparse.ArgumentParser) -> None:
                    help="with --max-gap: refuse (default), bridge by the geodesic, or hold then turn")
     g.add_argument("--norm-tol", type=float, default=None, metavar="TOL",
                    help="normalise quaternions whose norm is within TOL of 1 (default 0.001); refuse others")
+    g.add_argument("--topic", default=None, metavar="NAME",
+                   help="a ROS 2 bag (.mcap): the topic of poses to read (default: the only one)")
     g.add_argument("--pose-frame", choices=POSE_FRAMES, default="payload",
                    help="the camera frame of the file's poses: payload/flu (x forward, default), optical "
                         "(z forward, x right, y down: RGB-D, SLAM, ROS *_optical) or frd")
@@ -160,7 +162,7 @@ def file_reading(args: argparse.Namespace) -> dict[str, Any]:
     if not hasattr(args, "duplicates"):
         return out
     tol = NORM_TOL if args.norm_tol is None else args.norm_tol
-    out["clean"] = Cleaning(args.time_unit, args.duplicates, args.max_gap, args.gaps, tol)
+    out["clean"] = Cleaning(args.time_unit, args.duplicates, args.max_gap, args.gaps, tol, args.topic)
     if args.gaps != "refuse" and args.max_gap is None:
         raise InputError(f"--gaps {args.gaps}: needs --max-gap S (how long an interval is a gap)")
     if args.relative_to is not None and args.relative != "first":

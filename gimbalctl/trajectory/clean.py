@@ -60,13 +60,15 @@ _EPOCH_S = (3e8, 4.1e9)        # s: 1979 to 2100 as epoch seconds
 @dataclass(frozen=True)
 class Cleaning:
     """How raw keyframes become a trajectory (see the module): ``time_unit`` (None: the format's),
-    ``duplicates``, ``max_gap`` (s, None: gaps only noted) with ``gaps``, ``norm_tol``."""
+    ``duplicates``, ``max_gap`` (s, None: gaps only noted) with ``gaps``, ``norm_tol``; ``topic``: the
+    stream to read from a file that has several (a ROS 2 bag's topic)."""
 
     time_unit: str | None = None
     duplicates: str = "refuse"
     max_gap: float | None = None
     gaps: str = "refuse"
     norm_tol: float = NORM_TOL
+    topic: str | None = None
 
     def __post_init__(self) -> None:
         if self.time_unit is not None and self.time_unit not in TIME_UNITS:

@@ -22,6 +22,7 @@ from ..files import MAX_TRAJECTORY_BYTES, decode_utf8, excerpt, iter_lines, read
 from .clean import Cleaning
 from .csvfmt import read_csv
 from .euroc import is_named_header, read_euroc, write_euroc
+from .rosbag import read_mcap
 from .jsonfmt import read_json
 from .model import Trajectory
 from .tum import read_tum
@@ -45,11 +46,13 @@ class Writer(Protocol):
 
 
 class Format(NamedTuple):
-    """A trajectory file format: its name, the suffixes that select it, its reader and writer."""
+    """A trajectory file format: its name, the suffixes that select it, its reader and writer (None:
+    read only); ``binary``: the reader takes the file's bytes, not its text."""
     name: str
     suffixes: tuple[str, ...]
     read: Reader
-    write: Writer
+    write: Writer | None
+    binary: bool = False
 
 
 #: every trajectory file format, in the order messages list them
@@ -58,6 +61,7 @@ REGISTRY: tuple[Format, ...] = (
     Format("tum", (".tum", ".txt"), read_tum, write_tum),
     Format("json", (".json",), read_json, write_json),
     Format("euroc", (), read_euroc, write_euroc),     # a .csv whose header is EuRoC's or rostopic's
+    Format("mcap", (".mcap",), read_mcap, None, binary=True),   # a ROS 2 bag: one topic of poses
 )
 FORMATS: tuple[str, ...] = tuple(f.name for f in REGISTRY)
 _BY_NAME = {f.name: f for f in REGISTRY}
@@ -116,6 +120,14 @@ def read_trajectory(path: str | os.PathLike, *, fmt: str | None = None, euler: s
         return TrajectoryError(message, file=name, line=line)
 
     data = read_user_bytes(name, what="trajectory file", limit=MAX_TRAJECTORY_BYTES, error=error)
+    if fmt is None and data.startswith(b"\x89MCAP"):
+        fmt = "mcap"
+    if fmt is not None and _format(fmt).binary:
+        traj = _format(fmt).read(data, name, euler=euler, degrees=degrees, clean=clean)  # type: ignore[arg-type]
+        if prepare is not None:
+            from .recorded import prepared
+            traj = prepared(traj, prepare)
+        return traj
     text = decode_utf8(data, what="trajectory file", error=error)
     del data
     if fmt is None:
@@ -129,6 +141,8 @@ def parse_trajectory(text: str, *, fmt: str, name: str = "<string>", euler: str 
                      prepare: "Preparation | None" = None) -> Trajectory:
     """Parse trajectory ``text`` in format ``fmt``; ``name`` is used in error messages."""
     spec = _format(fmt)
+    if spec.binary:
+        raise InputError(f"format {fmt}: binary; read it from its file (read_trajectory)")
     if euler is not None:
         try:
             so3.check_seq(euler)
@@ -145,6 +159,9 @@ def format_trajectory(traj: Trajectory, fmt: str, *, euler: str | None = None,
                       degrees: bool = False, rotvec: bool = False, winding: str = "short") -> str:
     """The text of ``traj`` in ``fmt`` (see :func:`write_trajectory`)."""
     spec = _format(fmt)
+    if spec.write is None:
+        raise InputError(f"format {fmt} is read, not written: use one of "
+                         f"{', '.join(f.name for f in REGISTRY if f.write is not None)}")
     if euler is not None:
         so3.check_seq(euler)
     if euler is not None and rotvec:
