@@ -1,10 +1,11 @@
-"""Fidelity of recorded camera motion played by gimbalctl: exact interpolation + --retime vs --smooth.
+"""Fidelity of recorded camera motion played by gimbalctl: exact + --retime, --follow, --smooth.
 
 Generates recorded-style motions — a smooth handheld camera path (pan, tilt, a little roll and hand
 sway) sampled at 100 Hz with motion-capture jitter, a few duplicated stamps and a gap — writes them as
 a EuRoC ground-truth CSV, reads them as ``play`` would (``--duplicates drop --max-gap 1 --gaps bridge``,
 ``--relative heading``) and plans the playback on the default config (no bus: the goals the controller
-would write). For each way of playing it prints:
+would write) with ``--retime`` (the path kept, the clock stretched) or ``--follow`` (the clock kept, the
+path followed within the limits). For each way of playing it prints:
 
 * duration change: the played duration against the recording's;
 * path deviation: the played orientation against the recording at the *source time* it plays (what
@@ -83,7 +84,7 @@ def _euroc(path: str, t: np.ndarray, q: np.ndarray) -> None:
 
 
 def fidelity(gimbal, cfg, path: str, truth: tuple[np.ndarray, np.ndarray], smooth_deg: float | None,
-             gaps: list[tuple[float, float]]) -> dict:
+             gaps: list[tuple[float, float]], follow: bool = False) -> dict:
     clean = Cleaning(duplicates="drop", max_gap=1.0, gaps="bridge")
     prep = Preparation(relative="heading", smooth=None if smooth_deg is None else math.radians(smooth_deg))
     t0 = time.perf_counter()
@@ -91,7 +92,7 @@ def fidelity(gimbal, cfg, path: str, truth: tuple[np.ndarray, np.ndarray], smoot
     exact = read_trajectory(path, clean=clean, prepare=Preparation(relative="heading"))
     pb = playback_for(cfg, ControllerOptions())
     try:
-        plan = plan_play(gimbal, traj, pb, retime=True)
+        plan = plan_play(gimbal, traj, pb, retime=not follow, follow=follow)
     except InfeasibleError as e:
         return {"error": str(e).splitlines()[0]}
     wall = time.perf_counter() - t0
@@ -149,8 +150,9 @@ def main() -> None:
           "3 duplicate stamps, a 2 s gap (--duplicates drop --max-gap 1 --gaps bridge --relative heading)")
     print(f"{'mode':<22}{'seed':>5}{'knots':>7}{'duration':>10}{'change':>9}{'path RMS':>10}{'max':>7}"
           f"{'vs true':>9}{'clock RMS':>11}{'max':>8}{'plan s':>8}")
-    modes = (("exact + --retime", None), ("--smooth 0.2", 0.2), ("--smooth 0.3", 0.3), ("--smooth 0.5", 0.5))
-    summary: dict[str, list[dict]] = {m: [] for m, _ in modes}
+    modes = (("exact + --retime", None, False), ("exact + --follow", None, True), ("--smooth 0.2", 0.2, False),
+             ("--smooth 0.3", 0.3, False), ("--smooth 0.5", 0.5, False), ("--smooth 0.3 --follow", 0.3, True))
+    summary: dict[str, list[dict]] = {m: [] for m, _, _ in modes}
     with tempfile.TemporaryDirectory() as d:
         for seed in range(args.seeds):
             truth = handheld(args.seconds, seed)
@@ -159,8 +161,8 @@ def main() -> None:
             _euroc(path, t, q)
             dt = np.diff(t)
             gaps = [(float(t[i] - t[0]), float(t[i + 1] - t[0])) for i in np.flatnonzero(dt > 0.5)]
-            for name, tol in modes:
-                r = fidelity(gimbal, cfg, path, truth, tol, gaps)
+            for name, tol, fol in modes:
+                r = fidelity(gimbal, cfg, path, truth, tol, gaps, fol)
                 summary[name].append(r)
                 if "error" in r:
                     print(f"{name:<22}{seed:>5}  {r['error']}")

@@ -178,21 +178,37 @@ def read_play(trajectory: Any, *, rate_scale: float = 1.0, start_at: float = 0.0
 def plan_play(gimbal: Gimbal, trajectory: Any, playback: Playback, *, winding: str = "short",
               retime: bool = False, euler: str | None = None, degrees: bool | None = None,
               config_name: str = "the gimbal", name: str | None = None, clean: Any = None,
-              prepare: Any = None, partial: bool = False) -> Plan:
+              prepare: Any = None, partial: bool = False, follow: bool = False) -> Plan:
     """Read and check a trajectory for ``playback`` (its rate, lead, speed ``scale``, ``start_at``,
     settle: :func:`gimbalctl.controller.playback_for`) and make it playable: refuses
     (``InfeasibleError``, with the report) an infeasible one unless ``retime``, which slows it down
     where a goal — lead included — would exceed a limit. ``partial``: play up to the first unreachable
     or infeasible sample (with ``retime``: the first one retiming cannot fix) and stop there at rest,
-    saying where and why (:func:`playable_part`). Touches no bus. ``name`` names the trajectory in
+    saying where and why (:func:`playable_part`). ``follow``: keep the source's clock and follow it as
+    closely as the limits allow (:func:`gimbalctl.follow.follow`: the alternative to ``retime``), the
+    deviation in the note. Touches no bus. ``name`` names the trajectory in
     messages (default: its source)."""
     scale, start_at = playback.scale, playback.start_at
     traj = read_play(trajectory, rate_scale=scale, start_at=start_at, euler=euler, degrees=degrees,
                      clean=clean, prepare=prepare)
     name = name or str(traj.source or "trajectory")
     cut = ""
+    if follow:
+        if retime:
+            raise InputError("--follow and --retime: choose one (follow keeps the clock, retime the path)")
+        from .follow import follow as _follow
+
+        f = _follow(gimbal, traj, playback, name, winding)
+        traj = f.trajectory
+        d = math.degrees
+        cut = (f"{name}: followed on the source's clock within the joint limits (jerk-limited): deviation "
+               f"RMS {d(f.rms_deviation):.3f} deg, max {d(f.max_deviation):.3f} deg at {f.max_time:.3f} s"
+               + (f"; +{f.catch_up:.3f} s to reach the end at rest" if f.catch_up > 0 else ""))
+        traj.provenance["timing"] = cut
     if partial:
+        note0 = cut
         traj, rep, cut = playable_part(gimbal, traj, playback, name, winding, retime)
+        cut = "\n".join(x for x in (note0, cut) if x)
     else:
         rep = check_playback(gimbal, traj, playback, name, winding)
     spline = traj.spline(boundary="rest", winding=winding)

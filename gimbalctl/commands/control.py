@@ -66,6 +66,9 @@ def register(sub: Any) -> None:
     p.add_argument("--start-at", type=float, default=0.0, metavar="T", help="start T seconds into the trajectory")
     p.add_argument("--check-only", action="store_true", help="print the check report and exit (0: playable, 3: not playable)")
     p.add_argument("--retime", action="store_true", help="slow an infeasible trajectory down where needed")
+    p.add_argument("--follow", action="store_true",
+                   help="keep the source's clock and follow it as closely as the joint limits allow (a "
+                        "jerk-limited follower; the deviation is reported): the alternative to --retime")
     p.add_argument("--as-far-as-possible", action="store_true",
                    help="play up to the first unreachable or infeasible sample (with --retime: the first "
                         "that retiming cannot fix) and stop there at rest, saying where and why")
@@ -311,6 +314,12 @@ def cmd_play(args: argparse.Namespace) -> int:
     if args.check_only:
         traj = api.read_play(source, rate_scale=args.rate_scale, start_at=args.start_at, **file_reading(args))
         say_reading(traj, str(name))
+        if args.follow:
+            from ..follow import follow
+            f = follow(gimbal, traj, pb, str(name), args.winding)
+            traj = f.trajectory
+            print(f"{name}: followed on the source's clock: deviation RMS {math.degrees(f.rms_deviation):.3f} deg, "
+                  f"max {math.degrees(f.max_deviation):.3f} deg at {f.max_time:.3f} s")
         if args.as_far_as_possible:
             from ..plan import playable_part
             traj, rep, cut = playable_part(gimbal, traj, pb, str(name), args.winding, args.retime)
@@ -323,7 +332,7 @@ def cmd_play(args: argparse.Namespace) -> int:
         return 0 if rep.ok else NOT_PLAYABLE
     plan = api.plan_play(gimbal, source, pb, winding=args.winding, retime=args.retime,
                          **file_reading(args), config_name=cfg.name, name=str(name),
-                         partial=args.as_far_as_possible)
+                         partial=args.as_far_as_possible, follow=args.follow)
     if plan.trajectory is not None:
         say_reading(plan.trajectory, str(name))
     if plan.note:
