@@ -51,6 +51,7 @@ from .config import GimbalConfig
 from .errors import (BusError, BusTimeoutError, GimbalError, InputError, LimitError, PoseLimitError,
                      ProtocolError, ServoFault, decode_hardware_error)
 from .playback import Goals, Limits, Playback, lead_time, servo_lag_time
+from .servo_model import Compensator, ResponseModel, datasheet_model
 from .signals import Terminated, interrupt_on
 from .so3 import _kernels as _k
 from .telemetry import Recorder
@@ -171,6 +172,8 @@ class ControllerOptions:
     settle_s: float = 0.3            # hold the final target this long before stopping
     max_missed_reads: int = 3        # consecutive lost/corrupt replies tolerated before the run stops
     progress: Callable[[float, float, float], None] | None = None   # (t, fraction, err_deg)
+    servo_model: ResponseModel | None = None   # the identified response (None: the datasheet lag)
+    correction: bool = False         # the closed-loop correction beside the feedforward (servo_model.py)
 
 
 def playback_for(config: GimbalConfig, options: ControllerOptions | None = None, start_at: float = 0.0
@@ -179,7 +182,7 @@ def playback_for(config: GimbalConfig, options: ControllerOptions | None = None,
     :func:`gimbalctl.sources.check_playback` must judge to judge that playback."""
     opt = options or ControllerOptions()
     rate = float(opt.rate_hz or config.bus.rate_hz)
-    return Playback(rate=rate, lead=lead_time(opt.lead, config, 1.0 / rate), scale=opt.rate_scale,
+    return Playback(rate=rate, lead=lead_time(opt.lead, config, 1.0 / rate, opt.servo_model), scale=opt.rate_scale,
                     start_at=float(start_at), settle=opt.settle_s > 0, start_scale=opt.start_speed_scale)
 
 
@@ -212,7 +215,7 @@ class Controller:
         self.dt = 1.0 / self.rate
         self.clock = bus.clock
         self.stop_action = self.opt.stop or self.config.stop
-        self.lead = lead_time(self.opt.lead, self.config, self.dt)
+        self.lead = lead_time(self.opt.lead, self.config, self.dt, self.opt.servo_model)
         self.limits = Limits.of(self.config)
         self.lo = tuple(j.min for j in self.config.joints)
         self.hi = tuple(j.max for j in self.config.joints)
@@ -224,6 +227,19 @@ class Controller:
         self.close_recorder = True            # False: the recording outlives each run (a session's)
         self._missed = 0           # consecutive missed reads
         self._fk: Callable[[Sequence[float]], Quat] = gimbal.fk_quat_scalar
+        self.comp = self._compensator()
+        self._ref: tuple[Sequence[float], Sequence[float]] | None = None   # this cycle's path without lead
+        self._update = False           # this cycle's error feeds the correction
+
+    def _compensator(self) -> Compensator | None:
+        """The servo-model feedforward and correction (None when the lead alone is the model)."""
+        opt, cfg = self.opt, self.config
+        model = opt.servo_model or datasheet_model(cfg)
+        ff = opt.lead != "off" and (opt.servo_model is not None and model.feedforward)
+        if not ff and not opt.correction:
+            return None
+        return Compensator(model, self.lead, self.dt, self.lo, self.hi, [j.max_acceleration for j in cfg.joints],
+                           feedforward=ff, correction=opt.correction)
 
     # ----------------------------------------------------------- helpers
     def _clamp(self, q: Sequence[float]) -> Joints:
@@ -244,6 +260,9 @@ class Controller:
         run began, so it always increases. The goal is clamped to the limits here, once, and becomes
         the commanded state (``q_cmd``, and ``v_cmd`` from the step since the last command)."""
         t0 = time.perf_counter()
+        comp = self.comp
+        if comp is not None:
+            q_goal = comp.shape(q_goal, self._ref, self._update)
         q_goal = self._clamp(q_goal)
         self.bus.write_goals(q_goal)
         qc, r = self.q_cmd, self.rate
@@ -263,6 +282,8 @@ class Controller:
             st = self.last_state
             missed = f"missed read ({e})"
         self.last_state = st
+        if comp is not None and not missed:
+            comp.observe(st.positions, q_goal)
         meas_q = self._fk(st.positions)
         tgt = target if target is not None else self._fk(q_goal)
         err = quat_angle_scalar(tgt, meas_q)
@@ -310,6 +331,8 @@ class Controller:
                                      "inside by hand (torque is off) before starting", joint=j.name, position=x)
         q = self._clamp(st.positions)
         self.bus.write_goals(q)
+        if self.comp is not None:
+            self.comp.reset()
         if not self.bus.torque_enabled:
             self.bus.torque(True)
         self.q_cmd = list(q)
@@ -470,9 +493,16 @@ class Controller:
         deadline = t0 + self.dt
         progress = self.opt.progress
         k = 0
+        sc = self.opt.rate_scale
         while True:
             tau, g, tgt = goals.at(k)
-            self._cycle(tau, g, tgt, deadline, res, track=True)
+            ref = goals.ref
+            self._ref = None if ref is None else (ref[0], (ref[1][0] * sc, ref[1][1] * sc, ref[1][2] * sc))
+            self._update = True
+            try:
+                self._cycle(tau, g, tgt, deadline, res, track=True)
+            finally:
+                self._ref, self._update = None, False
             if progress is not None and res.errors:
                 progress(tau, tau / dur if dur and math.isfinite(dur) else 0.0, math.degrees(res.errors[-1]))
             deadline = self._pace(deadline)
@@ -491,7 +521,11 @@ class Controller:
         t0 = self.clock.now()
         deadline = t0 + self.dt
         while self.clock.now() - t0 < self.opt.settle_s:
-            self._cycle(None, q, tgt, deadline, res, track=False)
+            self._update = True           # the hold's error feeds the correction too
+            try:
+                self._cycle(None, q, tgt, deadline, res, track=False)
+            finally:
+                self._update = False
             deadline = self._pace(deadline)
 
     def _safe_stop(self, res: RunResult, decelerate: bool) -> None:
@@ -625,8 +659,12 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
                 settle_until = math.inf
             q = fol.step(q_target, ctl.dt)
             v = fol.v
-            ctl._cycle(None, (q[0] + lead * v[0], q[1] + lead * v[1], q[2] + lead * v[2]), ctl._fk(q),
-                       deadline, res, track=following)
+            ctl._ref, ctl._update = (q, v), following      # the servo model's feedforward and correction
+            try:
+                ctl._cycle(None, (q[0] + lead * v[0], q[1] + lead * v[1], q[2] + lead * v[2]), ctl._fk(q),
+                           deadline, res, track=following)
+            finally:
+                ctl._ref, ctl._update = None, False
             ctl.q_cmd, ctl.v_cmd = list(q), list(v)     # brake from the follower's state, not the lead
             deadline = ctl._pace(deadline)
 

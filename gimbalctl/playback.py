@@ -67,10 +67,13 @@ def servo_lag_time(servo: str, p_gain: int | None = None) -> float:
     return 885.0 * 128.0 * 2.0 * math.pi / (p * 4096.0 * m.no_load_speed)
 
 
-def lead_time(lead: str | float, config: GimbalConfig, dt: float) -> float:
+def lead_time(lead: str | float, config: GimbalConfig, dt: float, model: Any = None) -> float:
     """The lead (s of real time) of ``lead`` = "auto" (the slowest servo's lag + half a cycle for the
-    zero-order hold), "off" (0) or a number of seconds."""
+    zero-order hold: from ``model``, a :class:`gimbalctl.servo_model.ResponseModel`, when given, else the
+    datasheet's), "off" (0) or a number of seconds."""
     if lead == "auto":
+        if model is not None:
+            return float(model.lead(dt))
         return max(servo_lag_time(j.servo) for j in config.joints) + 0.5 * dt
     if lead == "off":
         return 0.0
@@ -215,6 +218,10 @@ class Goals:
         self._k = -1
         self._cache: dict[int, tuple[float, Joints, Quat]] = {}
         self.end: Joints | None = None
+        #: the path at the last cycle asked, without lead: (q(τ), dq/dτ per source second), or None
+        #: without lead (for a servo-model feedforward, :mod:`gimbalctl.servo_model`)
+        self.ref: tuple[Joints, Joints] | None = None
+        self._ref_cache: dict[int, tuple[Joints, Joints] | None] = {}
 
     def at(self, k: int) -> tuple[float, Joints, Quat]:
         """Cycle ``k``'s source time, goal (clamped) and target orientation.
@@ -223,6 +230,7 @@ class Goals:
         chord through (ta, qa), (tb, qb) at τ + L·s and :func:`clamp`, written out."""
         if k <= self._k:
             if k in self._cache:
+                self.ref = self._ref_cache.get(k)
                 return self._cache[k]
             raise ValueError(f"cycle {k} asked after cycle {self._k}")
         D = self.duration
@@ -237,8 +245,12 @@ class Goals:
             if tb > ta:
                 c = (tau + self._lead - tb) / (tb - ta)
                 g0, g1, g2 = qb[0] + c * (qb[0] - qa[0]), qb[1] + c * (qb[1] - qa[1]), qb[2] + c * (qb[2] - qa[2])
+                u, w = (tau - tb) / (tb - ta), 1.0 / (tb - ta)
+                self.ref = ((qb[0] + u * (qb[0] - qa[0]), qb[1] + u * (qb[1] - qa[1]), qb[2] + u * (qb[2] - qa[2])),
+                            ((qb[0] - qa[0]) * w, (qb[1] - qa[1]) * w, (qb[2] - qa[2]) * w))
             else:
                 g0, g1, g2 = qb
+                self.ref = (qb, (0.0, 0.0, 0.0))
             self._tb, self._qb = tb, qb
         else:
             qb = self._qb if k == 0 else self._solve(tgt, self._qb)
@@ -251,6 +263,7 @@ class Goals:
         out = (tau, (min(max(g0, lo[0]), hi[0]), min(max(g1, lo[1]), hi[1]), min(max(g2, lo[2]), hi[2])), tgt)
         if k < 2:                           # the first goals, asked by the run-up and again by the loop
             self._cache[k] = out
+            self._ref_cache[k] = self.ref
         return out
 
     def next_after_first(self) -> Joints:

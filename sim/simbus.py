@@ -31,6 +31,7 @@ from gimbalctl.errors import BusError, InputError, ProtocolError, ServoFault
 from gimbalctl.protocol2 import Err, error_name
 
 from .firmware import Firmware, PHYSICS, _COMMON_PHYSICS
+from .variants import VARIANT_KEYS, Variant
 from .world import World
 
 __all__ = ["SimBus", "SimClock"]
@@ -84,14 +85,17 @@ class SimBus(ServoBus):
         fast = _opt_bool(opts, "fast", True)
         max_chunk = _opt_float(opts, "max_chunk", 0.01)
         fwv = int(_opt_float(opts, "firmware_version", 52))
+        variant = Variant.pop_from(opts, config.joint_names)
         physics_keys = set(next(iter(PHYSICS.values()))) | set(_COMMON_PHYSICS)
         physics = {k: _opt_float(opts, k, 0.0) for k in list(opts) if k in physics_keys}
         if opts:
             raise InputError(f"sim:// option(s) {', '.join(sorted(opts))} unknown; known: "
-                             f"{', '.join(_OPTIONS)} and firmware physics {', '.join(sorted(physics_keys))}")
+                             f"{', '.join(_OPTIONS)}, firmware physics {', '.join(sorted(physics_keys))} "
+                             f"and variant keys {', '.join(VARIANT_KEYS)} (gimbalctl_sim.variants)")
         if world is None:
             world = World.from_config(config, timestep=timestep, fast=fast, firmware_version=fwv,
-                                      max_chunk=max_chunk, **physics)
+                                      max_chunk=max_chunk, variant=None if variant.empty else variant,
+                                      **physics)
         elif not isinstance(world, World):
             raise InputError(f"sim:// option world: expected a gimbalctl_sim.world.World, got {type(world).__name__}")
         self.world: World = world

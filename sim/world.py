@@ -133,10 +133,12 @@ class World:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_config(cls, config: GimbalConfig, *, timestep: float = 0.001, fast: bool = True,
-                    firmware_version: int = 52, max_chunk: float = 0.01, **physics: Any) -> "World":
+                    firmware_version: int = 52, max_chunk: float = 0.01, variant: Any = None,
+                    **physics: Any) -> "World":
         """Load the config's MJCF model, one firmware per joint (ids and operating modes from the config).
 
-        ``timestep`` in s (physics and firmware tick); ``physics`` goes to every :class:`Firmware`.
+        ``timestep`` in s (physics and firmware tick); ``physics`` goes to every :class:`Firmware`;
+        ``variant`` (a :class:`~gimbalctl_sim.variants.Variant`) makes the gimbal differ from the nominal one.
         """
         import mujoco
         if not (isinstance(timestep, (int, float)) and 1e-5 <= timestep <= 0.01):
@@ -150,12 +152,18 @@ class World:
         model.opt.timestep = float(timestep)
         servos = []
         for j in config.joints:
-            fw = Firmware(j.servo, j.id, firmware_version=firmware_version, **physics)
+            fw_physics = variant.firmware_physics(j.name, physics) if variant is not None else physics
+            fw = Firmware(j.servo, j.id, firmware_version=firmware_version, **fw_physics)
             # EEPROM as a previous set-up left it: the config's operating mode
             err = fw.write(11, bytes([j.mode]))
+            for it, v in (variant.power_on_registers(j.name) if variant is not None else []):
+                err = err or fw.write_value(it.address, v)
             if err:
                 raise ConfigError(f"joint {j.name}: {fw.last_error_message}", file=config.source)
             servos.append(fw)
+        if variant is not None:
+            variant.apply_model(model, config.joint_names, {j.name: fw.back_emf_damping
+                                                            for j, fw in zip(config.joints, servos)})
         return cls(config, model, servos, fast=fast, max_chunk=max_chunk)
 
     def _check_axes(self) -> None:
