@@ -43,6 +43,7 @@ from .controller import Controller, ControllerOptions, RunResult, loop_count, pl
 from .playback import Playback
 from .errors import BusError, BusTimeoutError, InputError, ProtocolError, ServoFault, decode_hardware_error
 from .kinematics import Gimbal, Report, load_gimbal
+from .servo_model import servo_model_of
 from .sources import point_source
 from .telemetry import Tee, open_recorder
 
@@ -404,7 +405,7 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
             on_cycle: Callable[[Cycle], None] | None = None, meta: dict[str, str] | None = None,
             progress: Callable[[float, float, float], None] | None = None,
             record_options: dict[str, object] | None = None, say: Callable[[str], None] | None = None,
-            camera: float | None = None) -> Session:
+            camera: float | None = None, servo_model: Any = None, correction: bool = False) -> Session:
     """Open a gimbal: ``bus`` a URL (default: ``$GIMBALCTL_BUS`` if set, else the config's, ``sim://``), ``config`` a path, a shipped
     config's name or a loaded config (default: the shipped default).
 
@@ -418,7 +419,11 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
     the CLI's ``--lead`` and ``--rate``; ``say(text)`` gets the view's address and waiting lines.
     Nothing moves until the first move; reading the state needs no torque. Bad options raise before
     the bus opens. ``camera`` (Hz, sim:// only): the payload camera rendered on /gimbal/camera of the
-    view and of an MCAP recording (:mod:`gimbalctl.camera_feed`); it keeps the run to real time too."""
+    view and of an MCAP recording (:mod:`gimbalctl.camera_feed`); it keeps the run to real time too.
+    ``servo_model``: a ``servo-model.toml`` path (``gimbalctl identify``) or a
+    :class:`gimbalctl.servo_model.ResponseModel` — the lead and feedforward use it (default: the file the
+    config's ``[gimbal] servo_model`` names, else the datasheet); ``correction`` switches on the
+    closed-loop correction (:mod:`gimbalctl.servo_model`)."""
     cfg, gimbal = load_gimbal(config)
     stop = stop or cfg.stop
     if stop not in STOP_ACTIONS:
@@ -426,7 +431,8 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
     if stop == "park" and "park" not in cfg.orientations:
         raise InputError(f"stop: park needs [orientations.park] in {cfg.source}")
     url = default_bus(bus, cfg, where="bus")
-    options = ControllerOptions(rate_hz=rate_hz, lead=lead, progress=progress)
+    options = ControllerOptions(rate_hz=rate_hz, lead=lead, progress=progress,
+                                servo_model=servo_model_of(servo_model, cfg), correction=bool(correction))
     rate = rate_hz or cfg.bus.rate_hz
     view_opt = None
     if view is not False and view is not None:

@@ -12,7 +12,7 @@ Conventions
 
 The file layout (see configs/*.toml for complete examples)::
 
-    [gimbal]                      name, mjcf (model file in sim/), description
+    [gimbal]                      name, mjcf (model file in sim/), description, servo_model (file)
     [bus]                         url, baud, rate_hz, latency_timer_ms, watchdog_ms
     [stop]                        on_exit = "torque_off" | "hold" | "park"
     [[joints]]                    three tables, base → payload
@@ -109,6 +109,14 @@ class GimbalConfig:
     mjcf: str | None = None
     description: str = ""
     source: str | None = None   # path of the file it came from
+    servo_model: str | None = None   # [gimbal] servo_model: a servo-model.toml (gimbalctl identify), as written
+
+    def servo_model_path(self) -> Path | None:
+        """The ``servo_model`` file, relative to the config file; None when the config names none."""
+        if self.servo_model is None:
+            return None
+        p = Path(self.servo_model)
+        return p if p.is_absolute() or not self.source else Path(self.source).resolve().parent / p
 
     @property
     def sequence(self) -> str:
@@ -301,6 +309,7 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
     name = g.get("name", str)
     _check_name(name, source, "gimbal.name")
     mjcf = g.get("mjcf", str, None)
+    servo_model = g.get("servo_model", str, None)
     description = g.get("description", str, "")
     g.finish()
 
@@ -362,7 +371,8 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
         raise ConfigError("stop.on_exit = \"park\" needs an [orientations.park] entry",
                           file=source, key="stop.on_exit")
     top.finish()
-    return GimbalConfig(name, joints, bus, orientations, stop, mjcf, description, source)  # type: ignore[arg-type]
+    return GimbalConfig(name, joints, bus, orientations, stop, mjcf, description, source,  # type: ignore[arg-type]
+                        servo_model)
 
 
 #: TOML integers are 64-bit signed (toml.io, "Integer"); tomllib accepts any length

@@ -32,7 +32,7 @@ from .config import GimbalConfig
 from .errors import ConfigError, InputError
 
 __all__ = ["JointResponse", "ResponseModel", "datasheet_model", "load_servo_model", "dumps_servo_model",
-           "Compensator", "FRICTION_VELOCITY", "CORRECTION_KP", "CORRECTION_KI", "CORRECTION_LIMIT"]
+           "Compensator", "servo_model_of", "FRICTION_VELOCITY", "CORRECTION_KP", "CORRECTION_KI", "CORRECTION_LIMIT"]
 
 #: rad/s: the friction term's tanh width (a smooth sign that does not chatter at rest)
 FRICTION_VELOCITY = 0.05
@@ -143,6 +143,20 @@ def dumps_servo_model(model: ResponseModel, config: GimbalConfig, header: Sequen
             lines.append(f"fit_percent = {100 * jr.fit:.1f}")
         lines.append("")
     return "\n".join(lines)
+
+
+def servo_model_of(spec: "str | Path | ResponseModel | None", cfg: GimbalConfig) -> "ResponseModel | None":
+    """The :class:`~gimbalctl.servo_model.ResponseModel` of ``spec`` (a path, a model, or None: the file
+    ``cfg`` names, if any)."""
+    if isinstance(spec, ResponseModel):
+        if tuple(j.name for j in spec.joints) != cfg.joint_names:
+            raise InputError(f"servo_model: its joints {[j.name for j in spec.joints]} are not the config's "
+                             f"{list(cfg.joint_names)}")
+        return spec
+    if spec is None:
+        path = cfg.servo_model_path()
+        return None if path is None else load_servo_model(path, cfg)
+    return load_servo_model(spec, cfg)
 
 
 class Compensator:

@@ -176,7 +176,7 @@ def _connect(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[s
     """The session of a moving command: its loop options (``--rate``, ``--lead``, ``--progress``; checked
     by the caller before), ``--record``/``--plot``, ``--view*`` (checked here, before the bus opens) and
     the stop action (``--stop``, else the config's; ``stop`` overrides both); ``progress`` False: no bar."""
-    options = controller_options(args)
+    options = controller_options(args, cfg)
     warning = lead_warning(args, cfg)
     if warning:
         _stderr(f"gimbalctl: warning: {warning}")
@@ -186,7 +186,8 @@ def _connect(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[s
     return api.connect(url, cfg, record=args.record, view=view if view is not None else False,
                        stop=stop or args.stop, lead=options.lead, rate_hz=options.rate_hz,
                        progress=options.progress if progress else None, meta=meta, record_options=record_options, say=_stderr,
-                       camera=getattr(args, "view_camera", None))
+                       camera=getattr(args, "view_camera", None), servo_model=options.servo_model,
+                       correction=options.correction)
 
 
 def _one_move(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[str, str],
@@ -296,7 +297,7 @@ def cmd_play(args: argparse.Namespace) -> int:
 
     cfg, gimbal, url = _load(args)
     _check_outputs(args, cfg, {"the trajectory": args.trajectory, "--joints": args.joints})
-    options = controller_options(args)        # validate the loop options before any work
+    options = controller_options(args, cfg)   # validate the loop options before any work
     rate = args.rate or cfg.bus.rate_hz
     options.rate_scale = args.rate_scale
     # judged: exactly the goals the controller will write (run-up from --start-at, lead, end, settle)
@@ -326,7 +327,7 @@ def _move_to(args: argparse.Namespace, cfg: GimbalConfig, url: str, what: str,
              move: Callable[[Session], Move], duration: float | None = None,
              max_speed_deg: float | None = 60.0) -> int:
     _check_outputs(args, cfg, {})
-    controller_options(args)
+    controller_options(args, cfg)     # the loop options and --servo-model, before anything moves
     api.check_move(duration, max_speed_deg)
     mv = _one_move(args, cfg, url, {"command": what, "bus": url}, move)
     return _summary(mv, args, cfg, what + mv.note, _reached(mv, args, cfg))
@@ -371,7 +372,7 @@ def cmd_park(args: argparse.Namespace) -> int:
     if "park" not in cfg.orientations:
         raise InputError(f"{cfg.source}: no [orientations.park] in the config")
     _check_outputs(args, cfg, {})
-    controller_options(args)
+    controller_options(args, cfg)     # the loop options and --servo-model, before anything moves
     # the park is the move; the session's stop action then finds torque off already
     mv = _one_move(args, cfg, url, {"command": "park", "bus": url}, lambda g: g.park(), stop="torque_off")
     return _summary(mv, args, cfg, "park", "; then torque off (parked)")
@@ -408,7 +409,7 @@ def cmd_track(args: argparse.Namespace) -> int:
     cfg, gimbal, url = _load(args)
     _check_outputs(args, cfg, {})
     api.check_live(args.timeout, args.max_time)
-    controller_options(args)
+    controller_options(args, cfg)     # the loop options and --servo-model, before anything moves
     source = live.udp_socket(args.udp, args.allow_remote) if args.udp else live.stdin_fd()
     report = live.Warnings(_stderr)
     counts = live.Counts()

@@ -20,6 +20,7 @@ from ..config import GimbalConfig
 from ..controller import ControllerOptions, print_progress
 from ..errors import InputError
 from ..kinematics import load_gimbal
+from ..servo_model import servo_model_of
 from ..view import DEFAULT_PORT, ViewOptions, view_settings
 
 __all__ = ["NOT_PLAYABLE", "MIN_RATE", "add_config_option", "add_bus_option", "add_file_options", "file_reading", "add_moving_options",
@@ -87,6 +88,11 @@ def add_moving_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", metavar="PNG", default=None, help="plot the recording (needs --record or makes one)")
     p.add_argument("--lead", default="auto", metavar="auto|off|SECONDS",
                    help="host-side lead that cancels the servo's lag (default auto: from the servo model)")
+    p.add_argument("--servo-model", metavar="FILE", default=None,
+                   help="servo response model from `gimbalctl identify` for the lead and feedforward "
+                        "(default: the config's [gimbal] servo_model, else the datasheet lag)")
+    p.add_argument("--correction", choices=("on", "off"), default="off",
+                   help="closed-loop correction from the measured joints beside the feedforward (default off)")
     p.add_argument("--stop", choices=("torque_off", "hold", "park"), default=None,
                    help="what to do at the end (default: the config's stop.on_exit)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
@@ -122,9 +128,9 @@ def show_progress(args: argparse.Namespace) -> bool:
     return args.progress if args.progress is not None else sys.stderr.isatty()
 
 
-def controller_options(args: argparse.Namespace) -> ControllerOptions:
+def controller_options(args: argparse.Namespace, cfg: GimbalConfig | None = None) -> ControllerOptions:
     """The controller options of :func:`add_moving_options` (``--rate``, ``--lead``, ``--stop``,
-    ``--progress``), checked."""
+    ``--progress``, ``--correction``; ``--servo-model``, or the file ``cfg`` names, when ``cfg`` is given), checked."""
     lead: str | float = args.lead
     if lead not in ("auto", "off"):
         try:
@@ -142,8 +148,10 @@ def controller_options(args: argparse.Namespace) -> ControllerOptions:
                     "as in the config's bus.rate_hz)")
         raise InputError(f"--control-rate (--rate): expected a control rate of {MIN_RATE:g} to "
                          f"{MAX_RATE:g} Hz, got {rate:g}{hint}")
+    model = servo_model_of(getattr(args, "servo_model", None), cfg) if cfg is not None else None
     return ControllerOptions(rate_hz=rate, lead=lead, stop=args.stop,
-                             progress=print_progress() if show_progress(args) else None)
+                             progress=print_progress() if show_progress(args) else None,
+                             servo_model=model, correction=getattr(args, "correction", "off") == "on")
 
 
 def lead_warning(args: argparse.Namespace, cfg: GimbalConfig) -> str | None:

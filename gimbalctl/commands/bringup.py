@@ -1,0 +1,91 @@
+"""Bring-up commands: ``identify`` (the servo response model the lead and feedforward use)."""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from datetime import datetime, timezone
+from typing import Any
+
+from ..bus import open_bus
+from ..controller import Controller, ControllerOptions
+from ..errors import InputError
+from ..kinematics import load_gimbal
+from .options import add_bus_option, add_config_option, bus_url, check_outputs
+
+__all__ = ["register", "cmd_identify"]
+
+
+def register(sub: Any) -> None:
+    """``identify``."""
+    p = sub.add_parser(
+        "identify", help="measure each servo's response and write the model the lead uses (servo-model.toml)",
+        description="Excite each joint in turn about its present angle (a chirp, then a slow triangle: small, "
+                    "inside the joint limits and at most 80 %% of its velocity and acceleration limits, "
+                    "≤ 30 s of motion per joint), fit the response model M·q̈ + T·q̇ + q + c·tanh(q̇/v₀) = goal "
+                    "(lag T, inertia M, Coulomb friction c) and write it. Every moving command then takes "
+                    "--servo-model FILE (or name it in the config: [gimbal] servo_model = \"FILE\"). "
+                    "The gimbal must be free to move; torque goes off at the end (the config's stop action).")
+    add_config_option(p)
+    add_bus_option(p)
+    p.add_argument("--joints", default=None, metavar="NAMES",
+                   help="comma-separated joints to identify (default: all); the others keep the datasheet lag")
+    p.add_argument("-o", "--output", required=True, metavar="FILE", help="the servo model to write (TOML)")
+    p.add_argument("--amplitude-deg", type=float, default=8.0, help="largest excitation amplitude (default 8°)")
+    p.add_argument("--duration", type=float, default=12.0, help="chirp seconds per joint (default 12; "
+                                                                  "+3 s slow triangle; ≤ 30 s in all)")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="control rate (default: the config's bus.rate_hz; identify at the rate you play at)")
+    p.set_defaults(func=cmd_identify)
+
+
+def _joints(spec: str | None, names: tuple[str, ...]) -> list[int]:
+    if spec is None:
+        return [0, 1, 2]
+    out = []
+    for n in (s.strip() for s in spec.split(",")):
+        if n not in names:
+            raise InputError(f"--joints: no joint {n!r} (joints: {', '.join(names)})")
+        if names.index(n) not in out:
+            out.append(names.index(n))
+    return out
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    """Identify the joints' response on the bus and write the model file."""
+    from ..identify import Excitation, identify
+    from ..servo_model import dumps_servo_model
+
+    cfg, gimbal = load_gimbal(args.config)
+    joints = _joints(args.joints, cfg.joint_names)
+    ex = Excitation(amplitude=math.radians(args.amplitude_deg), duration=args.duration)
+    if args.rate is not None and not (10.0 <= args.rate <= 2000.0):
+        raise InputError(f"--rate: expected 10 to 2000 Hz, got {args.rate:g}")
+    check_outputs({"-o": args.output}, {"--config": cfg.source})
+    url = bus_url(args, cfg)
+
+    def say(text: str) -> None:
+        print(text, file=sys.stderr, flush=True)
+
+    with open_bus(url, cfg) as bus:
+        ctl = Controller(bus, gimbal, ControllerOptions(rate_hz=args.rate, lead="off", settle_s=0.0))
+        model, records = identify(ctl, joints, ex, say=say)
+    print(f"{'joint':6s} {'T ms':>8s} {'M ms²':>8s} {'friction°':>10s} {'fit rms°':>9s} {'fit %':>6s}  (datasheet T ms)")
+    from ..servo_model import datasheet_model
+    for jr, ds in zip(model.joints, datasheet_model(cfg).joints):
+        if jr.fit is None:
+            print(f"{jr.name:6s} {jr.time_constant * 1e3:8.2f} {'':>8s} {'':>10s} {'':>9s} {'':>6s}  (not identified)")
+            continue
+        print(f"{jr.name:6s} {jr.time_constant * 1e3:8.2f} {jr.inertia * 1e6:8.1f} {math.degrees(jr.friction):10.3f} "
+              f"{math.degrees(jr.fit_rms or 0.0):9.3f} {100 * jr.fit:6.1f}  ({ds.time_constant * 1e3:.2f})")
+        if jr.fit < 0.9:
+            say(f"gimbalctl: warning: joint {jr.name}: the model explains only {100 * jr.fit:.0f} % of the motion "
+                "(a loose horn, backlash or a blocked joint?): check it before relying on the file")
+    when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    rate = args.rate or cfg.bus.rate_hz
+    text = dumps_servo_model(model, cfg, header=[f"gimbalctl identify on {url} at {rate:g} Hz, {when}"])
+    with open(args.output, "w", encoding="utf-8") as f:
+        f.write(text)
+    print(f"wrote {args.output}: play/point/home/track --servo-model {args.output} "
+          f"(or [gimbal] servo_model = \"{args.output}\" in the config)")
+    return 0
