@@ -76,12 +76,23 @@ def excitation(ex: Excitation, center: float, lo: float, hi: float, vmax: float,
     fade = np.minimum(1.0, np.minimum(t, ex.duration - t) / 0.5)
     fade = fade * fade * (3 - 2 * fade)
     chirp = c + A * fade * np.sin(phase)
-    # the slow triangle: one period, peak ±amp/2, rounded corners (bounded acceleration)
+    # the slow triangle: one period, peak ±amp/2, its velocity a clipped sine (trapezoidal: bounded
+    # acceleration at the turns)
     n = int(ex.triangle * rate)
     if n > 4:
-        s = np.linspace(0.0, 1.0, n, endpoint=False)
-        tri = 0.5 * amp * (2.0 / math.pi) * np.arcsin(np.sin(2 * math.pi * s))
-        chirp = np.concatenate([chirp, c + tri])
+        s = np.arange(n) / n
+        vel = np.clip(5.0 * np.sin(2 * math.pi * s), -1.0, 1.0)
+        pos = np.concatenate([[0.0], np.cumsum(vel[:-1])])
+        pos -= 0.5 * (pos.max() + pos.min())
+        pos *= 0.5 * amp / max(float(np.max(np.abs(pos))), 1e-12)
+        pos -= pos[0]
+        chirp = np.concatenate([chirp, c + pos])
+    # the limits, checked on the sequence itself (its steps are what the servo is asked to do)
+    vv = np.diff(chirp) * rate
+    aa = np.diff(vv) * rate
+    k = max(float(np.max(np.abs(vv))) / v, float(np.max(np.abs(aa))) / a, 1.0) if len(aa) else 1.0
+    if k > 1.0:
+        chirp = c + (chirp - c) / k
     return c, np.clip(chirp, lo + ex.margin, hi - ex.margin)
 
 
