@@ -38,16 +38,27 @@ def register(sub: Any) -> None:
                    help="the servos' baud rate: the only one they answer at, and --wire-timing's "
                         "(default: the config's bus.baud)")
     p.add_argument("--seed", type=int, default=0, help="seed for probabilistic faults (default 0)")
+    p.add_argument("--set", action="append", default=[], metavar="ID:ITEM=VALUE",
+                   help="start with a control-table value as a previous set-up left it (repeatable), e.g. "
+                        "2:return_delay_time=250, '*:drive_mode=1', 3:homing_offset=1024 (ID * = every servo)")
+    p.add_argument("--servo", action="append", default=[], metavar="ID=MODEL",
+                   help="emulate another servo model at ID (a gimbal wired with the wrong servo), e.g. 2=XL430-W250")
     p.set_defaults(func=cmd_emulate)
 
 
 def cmd_emulate(args: argparse.Namespace) -> int:
     """Serve until SIGTERM/SIGINT; return 0."""
-    from .emulator import Emulator, parse_faults
+    from .emulator import Emulator, apply_settings, parse_faults, parse_settings, with_servos
+    from .world import World
 
     faults = parse_faults(args.faults)          # InputError before anything opens
     config = config_of(args)
-    emu = Emulator(config, faults=faults, wire_timing=args.wire_timing, baud=args.baud, seed=args.seed)
+    settings = parse_settings(args.set, [j.id for j in config.joints])
+    emulated = with_servos(config, args.servo)
+    world = World.from_config(emulated)
+    emu = Emulator(emulated, faults=faults, wire_timing=args.wire_timing, baud=args.baud, seed=args.seed,
+                   world=world)
+    apply_settings(world, settings)             # after the baud the emulator commissions
     restore = signals.interrupt_on(signal.SIGTERM, signal.SIGINT)   # both raise KeyboardInterrupt
     try:
         try:

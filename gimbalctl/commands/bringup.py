@@ -1,4 +1,5 @@
-"""Bring-up commands: ``identify`` (the servo response model the lead and feedforward use)."""
+"""Bring-up commands: ``doctor`` (bus and servo settings) and ``identify`` (the servo response model the
+lead and feedforward use)."""
 from __future__ import annotations
 
 import argparse
@@ -13,11 +14,25 @@ from ..errors import InputError
 from ..kinematics import load_gimbal
 from .options import add_bus_option, add_config_option, bus_url, check_outputs
 
-__all__ = ["register", "cmd_identify"]
+__all__ = ["register", "cmd_identify", "cmd_doctor"]
 
 
 def register(sub: Any) -> None:
-    """``identify``."""
+    """``doctor`` and ``identify``."""
+    d = sub.add_parser(
+        "doctor", help="check the bus and servo settings the field trips over, and say how to fix each",
+        description="Check the USB latency timer, and per servo: model and firmware against the config, Return "
+                    "Delay Time, baud rate, Operating Mode, Drive Mode (reverse bit), Homing Offset, the EEPROM "
+                    "position limits against the config's, input voltage, temperature, hardware errors; then "
+                    "the measured round trip and the loop rate it allows. Nothing moves. --fix changes only "
+                    "what a finding names, with that servo's torque off; EEPROM values only after a yes "
+                    "(or --yes). Exit 0 when no problem is left, 1 otherwise.")
+    add_config_option(d)
+    add_bus_option(d, help="dxl:// URL of the servos (default: $GIMBALCTL_BUS, else the config's [bus] url)")
+    d.add_argument("--fix", action="store_true", help="fix what can be fixed (asks before each EEPROM write)")
+    d.add_argument("--yes", action="store_true", help="with --fix: write EEPROM values without asking")
+    d.set_defaults(func=cmd_doctor)
+
     p = sub.add_parser(
         "identify", help="measure each servo's response and write the model the lead uses (servo-model.toml)",
         description="Excite each joint in turn about its present angle (a chirp, then a slow triangle: small, "
@@ -49,6 +64,36 @@ def _joints(spec: str | None, names: tuple[str, ...]) -> list[int]:
         if names.index(n) not in out:
             out.append(names.index(n))
     return out
+
+
+def _ask(question: str) -> bool:
+    """A y/N question on the terminal (stdin); no answer (EOF) is no."""
+    print(question + " [y/N] ", end="", file=sys.stderr, flush=True)
+    try:
+        line = sys.stdin.readline()
+    except (OSError, ValueError):
+        return False
+    return line.strip().lower() in ("y", "yes")
+
+
+def cmd_doctor(args: argparse.Namespace) -> int:
+    """Check (and with --fix, fix) the bus and the servos; print one line per check."""
+    from ..doctor import Doctor
+
+    cfg, _ = load_gimbal(args.config)
+    if args.yes and not args.fix:
+        raise InputError("--yes only goes with --fix")
+    doc = Doctor(cfg, bus_url(args, cfg))
+    findings = doc.run(fix=args.fix, confirm=(lambda q: True) if args.yes else _ask)
+    for note in getattr(doc, "fixed", []):
+        print(f"fixed: {note}")
+    for f in findings:
+        print(f.line())
+    left = [f for f in findings if f.status == "problem"]
+    warns = [f for f in findings if f.status == "warn"]
+    print(f"doctor: {len(left)} problem(s), {len(warns)} warning(s) on {doc.url}"
+          + ("" if not left or args.fix else "; gimbalctl doctor --fix fixes the ones it can"))
+    return 1 if left else 0
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
