@@ -43,6 +43,7 @@ from .controller import Controller, ControllerOptions, RunResult, loop_count, pl
 from .playback import Playback
 from .errors import BusError, BusTimeoutError, InputError, ProtocolError, ServoFault, decode_hardware_error
 from .kinematics import Gimbal, Report, load_gimbal
+from .calibrate import check_calibration
 from .servo_model import servo_model_of
 from .sources import point_source
 from .telemetry import Tee, open_recorder
@@ -455,6 +456,7 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
             if say is not None:
                 say(f"view: {live_view.url} (Foxglove: Open connection → Foxglove WebSocket)")
         b = open_bus(url, cfg)
+        check_calibration(b, cfg)       # the servos still match what calibrate left (Homing Offset)
         if record is not None:
             try:
                 sinks.insert(0, open_recorder(record, cfg, rate_hz=rate, meta=info, options=record_options))

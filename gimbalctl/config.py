@@ -71,6 +71,7 @@ class JointConfig:
     max_velocity: float       # rad/s
     max_acceleration: float   # rad/s²
     mode: int                 # 3 position, 4 extended position
+    homing_offset: int | None = None   # pulses: the Homing Offset calibrate left in the servo (checked at connect)
 
     @property
     def model(self) -> ServoModel:
@@ -258,9 +259,13 @@ def _parse_joint(tbl: Mapping[str, Any], i: int, file: str | None) -> JointConfi
     acc = r.number("max_acceleration_deg_s2")
     if not 0 < acc <= 100_000:
         raise r.err("max_acceleration_deg_s2", f"must be in (0, 100000] deg/s², got {acc}")
+    homing = r.get("homing_offset", int, None)
+    if homing is not None and not -1_044_479 <= homing <= 1_044_479:
+        raise r.err("homing_offset", f"expected -1044479..1044479 pulses, got {homing}")
     r.finish()
     d = math.pi / 180
-    return JointConfig(name, sid, servo, axis, direction, zero * d, lo * d, hi * d, vel * d, acc * d, mode)
+    return JointConfig(name, sid, servo, axis, direction, zero * d, lo * d, hi * d, vel * d, acc * d, mode,
+                       homing)
 
 
 def _parse_orientation(name: str, tbl: Any, file: str | None) -> NamedOrientation:

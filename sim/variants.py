@@ -22,6 +22,9 @@ to change one joint only, where it is a joint's property:
                        is not the datasheet's
 ``p_gain``, ``d_gain``, ``i_gain``  register values written at power-on (RAM: a reboot restores the
                        factory gains, as on a real servo configured by a setup script)
+``mount_zero_deg``     deg: how the servo is really mounted: the servo angle at the joint's geometric
+                       zero (the config says ``zero_deg``; calibrate finds the truth)
+``mount_direction``    1 or -1: the real direction of the servo on its joint
 =====================  ==================================================================================
 """
 from __future__ import annotations
@@ -41,12 +44,12 @@ __all__ = ["Variant", "VARIANT_KEYS", "GLOBAL_KEYS", "JOINT_KEYS"]
 GLOBAL_KEYS = ("payload_mass", "payload_com", "payload_inertia_scale")
 #: keys about one joint (or every joint without a ``.JOINT`` suffix)
 JOINT_KEYS = ("friction_scale", "friction", "armature_scale", "damping_scale", "p_gain_scale",
-              "p_gain", "d_gain", "i_gain")
+              "p_gain", "d_gain", "i_gain", "mount_zero_deg", "mount_direction")
 VARIANT_KEYS = GLOBAL_KEYS + JOINT_KEYS
 _GAIN_ITEMS = {"p_gain": POSITION_P_GAIN, "d_gain": POSITION_D_GAIN, "i_gain": POSITION_I_GAIN}
 _RANGES = {"payload_mass": (1e-3, 20.0), "payload_inertia_scale": (1e-2, 100.0), "friction_scale": (0.0, 100.0),
            "friction": (0.0, 10.0), "armature_scale": (1e-2, 100.0), "damping_scale": (0.0, 100.0),
-           "p_gain_scale": (0.01, 100.0)}
+           "p_gain_scale": (0.01, 100.0), "mount_zero_deg": (-360.0, 360.0), "mount_direction": (-1.0, 1.0)}
 
 
 def _number(key: str, v: Any, lo: float, hi: float) -> float:
@@ -105,6 +108,8 @@ class Variant:
                     raise InputError(f"sim:// option {key}={v!r}: expected a whole register value")
             else:
                 x = _number(key, v, *_RANGES[base])
+                if base == "mount_direction" and x not in (1.0, -1.0):
+                    raise InputError(f"sim:// option {key}={v!r}: expected 1 or -1")
             joints.setdefault(joint or "*", {})[base] = x
         return cls(joints=joints, **glob)
 
@@ -113,6 +118,18 @@ class Variant:
         return {**self.joints.get("*", {}), **self.joints.get(name, {})}
 
     # ------------------------------------------------------------------ applying
+    def mounted(self, config: Any) -> Any:
+        """``config`` with the real mounting (``mount_zero_deg``, ``mount_direction``) in place of its own:
+        the config the simulated world is built on (the bus keeps the user's)."""
+        import dataclasses
+        joints = []
+        for j in config.joints:
+            o = self.joint(j.name)
+            joints.append(dataclasses.replace(
+                j, zero=math.radians(o["mount_zero_deg"]) if "mount_zero_deg" in o else j.zero,
+                direction=int(o.get("mount_direction", j.direction))))
+        return dataclasses.replace(config, joints=tuple(joints))
+
     def firmware_physics(self, name: str, physics: Mapping[str, float]) -> dict[str, float]:
         """The firmware physics of joint ``name``: ``physics`` with ``p_gain_scale`` folded into ``p_divisor``."""
         out = dict(physics)

@@ -164,6 +164,7 @@ class World:
         if variant is not None:
             variant.apply_model(model, config.joint_names, {j.name: fw.back_emf_damping
                                                             for j, fw in zip(config.joints, servos)})
+            config = variant.mounted(config)
         return cls(config, model, servos, fast=fast, max_chunk=max_chunk)
 
     def _check_axes(self) -> None:

@@ -1,5 +1,5 @@
-"""Bring-up commands: ``doctor`` (bus and servo settings) and ``identify`` (the servo response model the
-lead and feedforward use)."""
+"""Bring-up commands: ``doctor`` (bus and servo settings), ``calibrate`` (direction, zero, range → a config)
+and ``identify`` (the servo response model the lead and feedforward use)."""
 from __future__ import annotations
 
 import argparse
@@ -14,11 +14,29 @@ from ..errors import InputError
 from ..kinematics import load_gimbal
 from .options import add_bus_option, add_config_option, bus_url, check_outputs
 
-__all__ = ["register", "cmd_identify", "cmd_doctor"]
+__all__ = ["register", "cmd_identify", "cmd_doctor", "cmd_calibrate"]
 
 
 def register(sub: Any) -> None:
-    """``doctor`` and ``identify``."""
+    """``doctor``, ``calibrate`` and ``identify``."""
+    c = sub.add_parser(
+        "calibrate", help="find each joint's direction, zero and range; write a config that matches the servos",
+        description="A guided flow: torque off, clean servo state (extended position mode, no reverse bit, no "
+                    "homing offset: EEPROM), the reference pose (level, forward) and a turn of each joint the "
+                    "positive way give direction and zero; moving each joint to both hard stops gives its range; "
+                    "then position mode with the Homing Offset that keeps the encoder's wrap outside the travel "
+                    "(extended mode for more than a turn), and a config whose limits sit --margin-deg inside the "
+                    "stops. --non-interactive (sim://: its payload IMU and servo-driven sweeps) for scripts and "
+                    "tests. The new config is checked against the servos before the command ends; every later "
+                    "connect checks the Homing Offset again.")
+    add_config_option(c)
+    add_bus_option(c)
+    c.add_argument("-o", "--output", required=True, metavar="FILE", help="the calibrated config to write (TOML)")
+    c.add_argument("--non-interactive", action="store_true",
+                   help="no prompts: needs a payload attitude reference (sim://); sweeps with the servos")
+    c.add_argument("--margin-deg", type=float, default=3.0, help="limits this far inside the stops (default 3°)")
+    c.set_defaults(func=cmd_calibrate)
+
     d = sub.add_parser(
         "doctor", help="check the bus and servo settings the field trips over, and say how to fix each",
         description="Check the USB latency timer, and per servo: model and firmware against the config, Return "
@@ -94,6 +112,45 @@ def cmd_doctor(args: argparse.Namespace) -> int:
     print(f"doctor: {len(left)} problem(s), {len(warns)} warning(s) on {doc.url}"
           + ("" if not left or args.fix else "; gimbalctl doctor --fix fixes the ones it can"))
     return 1 if left else 0
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """Calibrate on the bus, write the config, check it against the servos."""
+    from pathlib import Path
+
+    from ..calibrate import calibrate, check_calibration, rewrite_config
+
+    cfg, _ = load_gimbal(args.config)
+    if not (0.0 <= args.margin_deg <= 20.0):
+        raise InputError(f"--margin-deg: expected 0 to 20°, got {args.margin_deg:g}")
+    check_outputs({"-o": args.output}, {"--config": cfg.source})
+    if cfg.source is None:
+        raise InputError("calibrate needs a config file to start from (--config PATH or a shipped name)")
+    text = Path(cfg.source).read_text(encoding="utf-8")
+    url = bus_url(args, cfg)
+
+    def say(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    with open_bus(url, cfg) as bus:
+        cals = calibrate(bus, cfg, interactive=not args.non_interactive, margin=math.radians(args.margin_deg),
+                         say=say)
+        for c in cals:
+            print(c.summary())
+        new_text = rewrite_config(text, cals)
+        with open(args.output, "w", encoding="utf-8") as f:
+            f.write(f"# calibrated by gimbalctl calibrate on {url} from {cfg.source}\n" + new_text)
+        new_cfg, _ = load_gimbal(args.output)      # the file parses and its orientations are reachable
+        check_calibration(bus, new_cfg)
+        st = bus.read_state()
+        slack = math.radians(args.margin_deg) + math.radians(5.0)
+        for j, x in zip(new_cfg.joints, st.positions):
+            if not (j.min - slack <= x <= j.max + slack):
+                raise InputError(f"{args.output}: {j.name} reads {math.degrees(x):.1f}°, outside the new limits "
+                                 f"[{math.degrees(j.min):.1f}, {math.degrees(j.max):.1f}]°: check the file")
+    print(f"wrote {args.output}: checked against the servos (Homing Offset, positions inside the limits); "
+          f"use --config {args.output}")
+    return 0
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
