@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
@@ -87,8 +88,10 @@ class Session:
     answer the torque-off, the error says so (see :func:`left_to_watchdog`)."""
 
     def __init__(self, bus: ServoBus, config: GimbalConfig, gimbal: Gimbal, url: str, *,
-                 options: ControllerOptions, stop: str, sinks: Sequence[Any] = (), paced: bool = False):
+                 options: ControllerOptions, stop: str, sinks: Sequence[Any] = (), paced: bool = False,
+                 base: Any = None):
         self.bus, self.config, self.gimbal, self.url = bus, config, gimbal, url
+        self._base = base
         self.stop = stop
         self._sinks = list(sinks)
         sink = None if not sinks else sinks[0] if len(sinks) == 1 else Tee(*sinks)
@@ -163,8 +166,8 @@ class Session:
         return playback_for(self.config, dataclasses.replace(self._ctl.opt, rate_scale=rate_scale), start_at)
 
     # ----------------------------------------------------------- moves (blocking)
-    def run(self, plan: Plan, *, loop: bool | int = False) -> Move:
-        """Play a :class:`Plan` (from :func:`plan_play`); ``loop`` as in :meth:`play`."""
+    def run(self, plan: Plan, *, loop: bool | int = False, pause: threading.Event | None = None) -> Move:
+        """Play a :class:`Plan` (from :func:`plan_play`); ``loop`` and ``pause`` as in :meth:`play`."""
         times = loop_count(loop)
         self._open()
         self._ctl.opt.rate_scale = plan.rate_scale
@@ -173,23 +176,28 @@ class Session:
             ctl.clock = PacedClock(clock)     # until Ctrl-C means in real time, also on sim://
         try:
             with self._faults():
-                return self._moved(plan.what, ctl.run(plan.source, start_at=plan.start_at, loop=loop), plan.note)
+                return self._moved(plan.what, ctl.run(plan.source, start_at=plan.start_at, loop=loop,
+                                                      pause=pause), plan.note)
         finally:
             ctl.clock = clock
 
     def play(self, trajectory: Any, *, retime: bool = False, rate_scale: float = 1.0, start_at: float = 0.0,
              winding: str = "short", euler: str | None = None, degrees: bool | None = None,
-             loop: bool | int = False) -> Move:
+             loop: bool | int = False, pause: threading.Event | None = None) -> Move:
         """Check, then play a trajectory (a file path or a :class:`~gimbalctl.trajectory.Trajectory`):
         a smooth start from the present pose, the trajectory, a stop at rest (holding). Raises
         ``InfeasibleError`` (with the report) for an infeasible one unless ``retime``.
 
         ``loop``: an int N plays it N times (back to the start smoothly in between); True plays it
         until Ctrl-C — in real time also on ``sim://``, whose sim time would otherwise run hundreds of
-        trajectory seconds per wall second with nobody watching."""
+        trajectory seconds per wall second with nobody watching.
+
+        ``pause``: while this event is set (by another thread) the playback brakes and holds; cleared,
+        it resumes where it paused, as a playback started there (a smooth move back onto the path and
+        a run-up, within the limits)."""
         plan = plan_play(self.gimbal, trajectory, self._playback(rate_scale, start_at), winding=winding,
                          retime=retime, euler=euler, degrees=degrees, config_name=self.config.name)
-        return self.run(plan, loop=loop)
+        return self.run(plan, loop=loop, pause=pause)
 
     def point(self, quat: Sequence[float] | None = None, *, euler: Sequence[float] | None = None,
               seq: str | None = None, degrees: bool = False, look_at: Sequence[float] | None = None,
@@ -251,6 +259,54 @@ class Session:
                 self._ctl.start()
             else:
                 self.bus.torque(False)
+
+    # ----------------------------------------------------------- stabilised pointing
+    @property
+    def base(self) -> Any:
+        """The base attitude source: the one given to :func:`connect`, else the bus's own (the moving
+        base's IMU of ``sim://?base=FILE``), else None (a fixed base)."""
+        if self._base is not None:
+            return self._base
+        own = getattr(self.bus, "base_source", None)
+        return own() if own is not None else None
+
+    def stabilise(self, quat: Sequence[float] | None = None, *, euler: Sequence[float] | None = None,
+                  seq: str | None = None, degrees: bool = False, target: Callable[[float], Any] | None = None,
+                  duration: float = math.inf, base: Any = None, options: Any = None, modes: Any = None,
+                  stats: Any = None) -> Move:
+        """Hold an earth-frame orientation while the base moves (:mod:`gimbalctl.stabilise`): ``quat``
+        (w, x, y, z) or ``euler`` with ``seq`` in the earth frame (E: NWU), ``target(t)`` (t: s since
+        the start) for a moving one; none: level, with the base's heading at the start. For
+        ``duration`` s (default: until Ctrl-C). ``base``: a :class:`~gimbalctl.base_attitude.BaseSource`
+        (default :attr:`base`); ``options``: :class:`~gimbalctl.stabilise.StabiliseOptions`; ``modes``:
+        per-axis lock/follow; ``stats`` (a :class:`~gimbalctl.stabilise.StabiliseStats`) is filled in.
+        The move's error figures are the payload's earth-frame error (true on ``sim://``)."""
+        from .stabilise import StabiliseOptions, check_source, run_stabilised
+
+        if not duration > 0:
+            raise InputError(f"stabilise: duration must be positive seconds, got {duration!r}")
+        src = base if base is not None else self.base
+        if src is None:
+            raise InputError("stabilise: no base attitude source: give base= (a BaseSource), connect(base=...), "
+                             "or use sim://?base=FILE (a moving simulated base with its IMU)")
+        src = check_source(src)
+        if quat is not None or euler is not None:
+            fixed = _target(quat, euler, seq, degrees, None, (1.0, 0.0, 0.0, 0.0))
+            target = lambda t: fixed  # noqa: E731
+        self._open()
+        ctl, clock = self._ctl, self._ctl.clock
+        own = getattr(self.bus, "base_source", None)
+        if not clock.realtime and not (own is not None and src is own()):
+            ctl.clock = PacedClock(clock)     # a source outside the simulation runs on the wall clock
+        opt = options if options is not None else StabiliseOptions()
+        notes: list[str] = []
+        try:
+            with self._faults():
+                res = run_stabilised(ctl, src, target, options=opt, max_time=duration, modes=modes,
+                                     say=notes.append, stats=stats)
+        finally:
+            ctl.clock = clock
+        return self._moved("stabilise", res, "; ".join(notes[-2:]))
 
     # ----------------------------------------------------------- live control (non-blocking)
     def live(self, *, timeout: float = 0.5, max_time: float = math.inf,
@@ -406,7 +462,8 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
             on_cycle: Callable[[Cycle], None] | None = None, meta: dict[str, str] | None = None,
             progress: Callable[[float, float, float], None] | None = None,
             record_options: dict[str, object] | None = None, say: Callable[[str], None] | None = None,
-            camera: float | None = None, servo_model: Any = None, correction: bool = False) -> Session:
+            camera: float | None = None, base: Any = None, earth: bool = False, servo_model: Any = None,
+            correction: bool = False) -> Session:
     """Open a gimbal: ``bus`` a URL (default: ``$GIMBALCTL_BUS`` if set, else the config's, ``sim://``), ``config`` a path, a shipped
     config's name or a loaded config (default: the shipped default).
 
@@ -421,6 +478,9 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
     Nothing moves until the first move; reading the state needs no torque. Bad options raise before
     the bus opens. ``camera`` (Hz, sim:// only): the payload camera rendered on /gimbal/camera of the
     view and of an MCAP recording (:mod:`gimbalctl.camera_feed`); it keeps the run to real time too.
+    ``base``: the base attitude source of stabilised moves (:meth:`Session.stabilise`; default: the
+    bus's own, ``sim://?base=FILE``); with it (or ``earth=True``) a CSV recording has the earth-frame
+    columns (:data:`gimbalctl.telemetry.EARTH_COLUMNS`).
     ``servo_model``: a ``servo-model.toml`` path (``gimbalctl identify``) or a
     :class:`gimbalctl.servo_model.ResponseModel` — the lead and feedforward use it (default: the file the
     config's ``[gimbal] servo_model`` names, else the datasheet); ``correction`` switches on the
@@ -432,7 +492,7 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
     if stop == "park" and "park" not in cfg.orientations:
         raise InputError(f"stop: park needs [orientations.park] in {cfg.source}")
     url = default_bus(bus, cfg, where="bus")
-    options = ControllerOptions(rate_hz=rate_hz, lead=lead, progress=progress,
+    options = ControllerOptions(rate_hz=rate_hz, lead=lead, progress=progress, say=say,
                                 servo_model=servo_model_of(servo_model, cfg), correction=bool(correction))
     rate = rate_hz or cfg.bus.rate_hz
     view_opt = None
@@ -459,7 +519,12 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
         check_calibration(b, cfg)       # the servos still match what calibrate left (Homing Offset)
         if record is not None:
             try:
-                sinks.insert(0, open_recorder(record, cfg, rate_hz=rate, meta=info, options=record_options))
+                from .telemetry import EARTH_COLUMNS
+                own = getattr(b, "base_source", None)
+                moving = own is not None and own() is not None
+                extra = EARTH_COLUMNS if earth or base is not None or moving else ()
+                sinks.insert(0, open_recorder(record, cfg, rate_hz=rate, meta=info, options=record_options,
+                                              extra=extra))
             except OSError as e:      # e.g. the header does not fit on the device
                 raise InputError(f"--record {record}: cannot write recording: {e.strerror or e}") from None
         if camera is not None:
@@ -478,7 +543,7 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
             _close_all(sinks)
         raise
     return Session(b, cfg, gimbal, url, options=options, stop=stop, sinks=sinks,
-                   paced=view_opt is not None or camera is not None)
+                   paced=view_opt is not None or camera is not None, base=base)
 
 
 def _camera_feed(bus: Any, sinks: Sequence[Any], hz: float) -> Any:
