@@ -120,3 +120,18 @@ def test_emulator_settings_are_checked() -> None:
         parse_settings(["9:drive_mode=1"], [1, 2, 3])
     assert [(s, it.name, v) for s, it, v in parse_settings(["*:Drive Mode=1"], [1, 2])] == \
         [(1, "Drive Mode", 1), (2, "Drive Mode", 1)]
+
+
+def test_voltage_temperature_and_a_latched_error(config) -> None:
+    world = World.from_config(config, voltage=100, temperature=75)      # 10.0 V on a 12 V servo, 75 °C
+    world.servos[0].latch_error(0x20)                                    # yaw: overload latched
+    with Emulator(config, world=world) as emu:
+        u = f"dxl://{emu.port}?{TIMEOUT}"
+        f = _by_check(Doctor(config, u).run())
+        assert f["pitch (id 2) input voltage"].status == "warn" and "10.0 V" in f["pitch (id 2) input voltage"].what
+        assert f["roll (id 3) temperature"].status == "warn" and "75 °C" in f["roll (id 3) temperature"].what
+        hw = f["yaw (id 1) hardware error"]
+        assert hw.status == "problem" and "overload" in hw.what
+        doc = Doctor(config, u)
+        after = _by_check(doc.run(fix=True, confirm=lambda q: False))     # a reboot is not EEPROM: no question
+        assert "yaw (id 1) hardware error" not in after and world.servos[0].hardware_error == 0
