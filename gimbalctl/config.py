@@ -15,6 +15,7 @@ The file layout (see configs/*.toml for complete examples)::
     [gimbal]                      name, mjcf (model file in sim/), description, servo_model (file)
     [bus]                         url, baud, rate_hz, latency_timer_ms, watchdog_ms
     [stop]                        on_exit = "torque_off" | "hold" | "park"
+    [sim]                         sim:// options (e.g. payload_mass = 1.0, payload_com = [0.05, 0, 0.02])
     [[joints]]                    three tables, base → payload
     [orientations.home]           quat = [w, x, y, z] | euler = "ZYX" + deg = [a, b, c]
     [orientations.park]           ... | joints_deg = [q0, q1, q2]
@@ -111,6 +112,7 @@ class GimbalConfig:
     description: str = ""
     source: str | None = None   # path of the file it came from
     servo_model: str | None = None   # [gimbal] servo_model: a servo-model.toml (gimbalctl identify), as written
+    sim: Mapping[str, str] = field(default_factory=dict)   # [sim]: sim:// options (the URL's query wins)
 
     def servo_model_path(self) -> Path | None:
         """The ``servo_model`` file, relative to the config file; None when the config names none."""
@@ -375,9 +377,17 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
     if stop == "park" and "park" not in orientations:
         raise ConfigError("stop.on_exit = \"park\" needs an [orientations.park] entry",
                           file=source, key="stop.on_exit")
+    sim: dict[str, str] = {}
+    for k, v in top.get("sim", dict, {}, "a [sim] table").items():
+        if isinstance(v, list) and v and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+            v = ",".join(repr(float(x)) for x in v)
+        elif isinstance(v, bool) or not isinstance(v, (int, float, str)):
+            raise ConfigError(f"expected a number, a string or an array of numbers, got {_quote(v)}",
+                              file=source, key=f"sim.{k}")
+        sim[str(k)] = str(v)
     top.finish()
     return GimbalConfig(name, joints, bus, orientations, stop, mjcf, description, source,  # type: ignore[arg-type]
-                        servo_model)
+                        servo_model, sim)
 
 
 #: TOML integers are 64-bit signed (toml.io, "Integer"); tomllib accepts any length

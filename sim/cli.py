@@ -48,7 +48,8 @@ def register(sub: Any) -> None:
 
 def cmd_emulate(args: argparse.Namespace) -> int:
     """Serve until SIGTERM/SIGINT; return 0."""
-    from .emulator import Emulator, apply_settings, parse_faults, parse_settings, with_servos
+    from .emulator import Emulator, parse_faults
+    from .variants import apply_settings, parse_settings, with_servos
     from .world import World
 
     faults = parse_faults(args.faults)          # InputError before anything opens

@@ -83,7 +83,7 @@ from typing import Any, Sequence
 
 from gimbalctl import control_table as ct
 from gimbalctl.config import GimbalConfig
-from gimbalctl.errors import BusError, InputError
+from gimbalctl.errors import BusError
 from gimbalctl.protocol2 import (
     BROADCAST_ID, CLEAR_MULTITURN_PARAMS, BACKUP_RESTORE_PARAMS, BACKUP_STORE_PARAMS, Err, Inst,
     Packet, PacketReader, fast_read_reply, parse_bulk_read_params, parse_bulk_write_params,
@@ -724,62 +724,6 @@ def _rw_items(fw: Any) -> list[tuple[int, int]]:
     if model is None:
         return []
     return [(it.address, it.size) for it in model.items.values() if it.writable]
-
-
-def parse_settings(specs: Sequence[str], ids: Sequence[int]) -> list[tuple[int, ct.Item, int]]:
-    """``ID:ITEM=VALUE`` texts (``2:return_delay_time=250``, ``*:Drive Mode=1``; ITEM a control-table
-    name, case and ``_``/space free) → (id, item, value); errors name the text and what is allowed."""
-    out = []
-    items = {it.name.lower().replace(" ", "_"): it for it in ct.SERVO_MODELS["XM430-W350"].items.values()}
-    for spec in specs:
-        who, sep, rest = spec.partition(":")
-        name, eq, val = rest.partition("=")
-        if not sep or not eq:
-            raise InputError(f"--set {spec!r}: expected ID:ITEM=VALUE, e.g. 2:return_delay_time=250")
-        key = name.strip().lower().replace(" ", "_")
-        it = items.get(key)
-        if it is None or not it.writable:
-            raise InputError(f"--set {spec!r}: no writable item {name!r}; e.g. "
-                             + ", ".join(k for k, i in items.items() if i.writable and i.eeprom))
-        try:
-            v = int(val, 0)
-        except ValueError:
-            raise InputError(f"--set {spec!r}: the value must be an integer") from None
-        targets = list(ids) if who.strip() == "*" else None
-        if targets is None:
-            try:
-                targets = [int(who)]
-            except ValueError:
-                raise InputError(f"--set {spec!r}: ID must be a servo id or *") from None
-            if targets[0] not in ids:
-                raise InputError(f"--set {spec!r}: no servo id {targets[0]} (ids: {', '.join(map(str, ids))})")
-        out += [(t, it, v) for t in targets]
-    return out
-
-
-def apply_settings(world: Any, settings: Sequence[tuple[int, ct.Item, int]]) -> None:
-    """Write each (id, item, value) into the world's servo with that id, as a previous set-up left it
-    (torque off: EEPROM too); a value the servo refuses raises InputError naming it."""
-    by_id = {fw.id: fw for fw in world.servos}
-    for sid, it, v in settings:
-        fw = by_id[sid]
-        if fw.write_value(it.address, v):
-            raise InputError(f"--set {sid}:{it.name}={v}: the servo refuses it ({fw.last_error_message})")
-
-
-def with_servos(config: GimbalConfig, specs: Sequence[str]) -> GimbalConfig:
-    """The config with the servo models ``ID=MODEL`` swapped in (an emulated gimbal wired with other servos)."""
-    import dataclasses
-    joints = list(config.joints)
-    for spec in specs:
-        who, _, model = spec.partition("=")
-        if model not in ct.SERVO_MODELS:
-            raise InputError(f"--servo {spec!r}: expected ID=MODEL, MODEL one of {', '.join(ct.SERVO_MODELS)}")
-        k = [i for i, j in enumerate(joints) if str(j.id) == who.strip()]
-        if not k:
-            raise InputError(f"--servo {spec!r}: no servo id {who!r}")
-        joints[k[0]] = dataclasses.replace(joints[k[0]], servo=model)
-    return dataclasses.replace(config, joints=tuple(joints))  # type: ignore[arg-type]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

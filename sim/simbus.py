@@ -77,7 +77,7 @@ class SimBus(ServoBus):
 
     def __init__(self, config: GimbalConfig, path: str = "", **options: Any):
         super().__init__(config, **options)
-        opts = dict(options)
+        opts = {**config.sim, **options}  # the config's [sim] table, the URL's query over it
         opts.pop("config", None)          # sim://?config=... is resolved by the caller
         if path not in ("", "/"):
             raise InputError(f"sim:// takes no path (got {path!r}); options go in the query, "
@@ -93,7 +93,8 @@ class SimBus(ServoBus):
         physics_keys = set(next(iter(PHYSICS.values()))) | set(_COMMON_PHYSICS)
         physics = {k: _opt_float(opts, k, 0.0) for k in list(opts) if k in physics_keys}
         if opts:
-            raise InputError(f"sim:// option(s) {', '.join(sorted(opts))} unknown; known: "
+            raise InputError(f"sim:// option(s) {', '.join(sorted(opts))} unknown (URL query or the config's "
+                             f"[sim] table); known: "
                              f"{', '.join(_OPTIONS)}, a moving base's {', '.join(BASE_OPTIONS)}, "
                              f"firmware physics {', '.join(sorted(physics_keys))} "
                              f"and variant keys {', '.join(VARIANT_KEYS)} (gimbalctl_sim.variants)")

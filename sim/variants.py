@@ -3,7 +3,9 @@
 The controller's datasheet model (:func:`gimbalctl.playback.servo_lag_time`) and the shipped MJCF
 describe one nominal gimbal. A :class:`Variant` edits the loaded MuJoCo model and each servo's
 firmware so a test or a benchmark can run against a gimbal that differs from what the controller
-assumes (``sim://?payload_mass=1.0&payload_com=0.05,0,0.02``).
+assumes (``sim://?payload_mass=1.0&payload_com=0.05,0,0.02``). :func:`parse_settings`,
+:func:`apply_settings` and :func:`with_servos` start servos with control-table values (or a model) that a
+previous set-up left wrong (``gimbalctl emulate --set/--servo``, for ``doctor``).
 
 Keys (URL query or keywords of ``open_bus``); a key may end in ``.JOINT`` (``friction_scale.pitch=3``)
 to change one joint only, where it is a joint's property:
@@ -29,16 +31,19 @@ to change one joint only, where it is a joint's property:
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from gimbalctl import control_table as ct
+from gimbalctl.config import GimbalConfig
 from gimbalctl.control_table import POSITION_D_GAIN, POSITION_I_GAIN, POSITION_P_GAIN
 from gimbalctl.errors import InputError
 
-__all__ = ["Variant", "VARIANT_KEYS", "GLOBAL_KEYS", "JOINT_KEYS"]
+__all__ = ["Variant", "VARIANT_KEYS", "GLOBAL_KEYS", "JOINT_KEYS", "parse_settings", "apply_settings", "with_servos"]
 
 #: keys about the whole gimbal
 GLOBAL_KEYS = ("payload_mass", "payload_com", "payload_inertia_scale")
@@ -121,7 +126,6 @@ class Variant:
     def mounted(self, config: Any) -> Any:
         """``config`` with the real mounting (``mount_zero_deg``, ``mount_direction``) in place of its own:
         the config the simulated world is built on (the bus keeps the user's)."""
-        import dataclasses
         joints = []
         for j in config.joints:
             o = self.joint(j.name)
@@ -189,3 +193,60 @@ class Variant:
             for k, v in kv.items():
                 parts.append(f"{k}{'' if j == '*' else '.' + j}={v:g}")
         return "&".join(parts)
+
+
+# --------------------------------------------------------------------------- settings a set-up left
+
+def parse_settings(specs: Sequence[str], ids: Sequence[int]) -> list[tuple[int, ct.Item, int]]:
+    """``ID:ITEM=VALUE`` texts (``2:return_delay_time=250``, ``*:Drive Mode=1``; ITEM a control-table
+    name, case and ``_``/space free) → (id, item, value); errors name the text and what is allowed."""
+    out = []
+    items = {it.name.lower().replace(" ", "_"): it for it in ct.SERVO_MODELS["XM430-W350"].items.values()}
+    for spec in specs:
+        who, sep, rest = spec.partition(":")
+        name, eq, val = rest.partition("=")
+        if not sep or not eq:
+            raise InputError(f"--set {spec!r}: expected ID:ITEM=VALUE, e.g. 2:return_delay_time=250")
+        key = name.strip().lower().replace(" ", "_")
+        it = items.get(key)
+        if it is None or not it.writable:
+            raise InputError(f"--set {spec!r}: no writable item {name!r}; e.g. "
+                             + ", ".join(k for k, i in items.items() if i.writable and i.eeprom))
+        try:
+            v = int(val, 0)
+        except ValueError:
+            raise InputError(f"--set {spec!r}: the value must be an integer") from None
+        targets = list(ids) if who.strip() == "*" else None
+        if targets is None:
+            try:
+                targets = [int(who)]
+            except ValueError:
+                raise InputError(f"--set {spec!r}: ID must be a servo id or *") from None
+            if targets[0] not in ids:
+                raise InputError(f"--set {spec!r}: no servo id {targets[0]} (ids: {', '.join(map(str, ids))})")
+        out += [(t, it, v) for t in targets]
+    return out
+
+
+def apply_settings(world: Any, settings: Sequence[tuple[int, ct.Item, int]]) -> None:
+    """Write each (id, item, value) into the world's servo with that id, as a previous set-up left it
+    (torque off: EEPROM too); a value the servo refuses raises InputError naming it."""
+    by_id = {fw.id: fw for fw in world.servos}
+    for sid, it, v in settings:
+        fw = by_id[sid]
+        if fw.write_value(it.address, v):
+            raise InputError(f"--set {sid}:{it.name}={v}: the servo refuses it ({fw.last_error_message})")
+
+
+def with_servos(config: GimbalConfig, specs: Sequence[str]) -> GimbalConfig:
+    """The config with the servo models ``ID=MODEL`` swapped in (an emulated gimbal wired with other servos)."""
+    joints = list(config.joints)
+    for spec in specs:
+        who, _, model = spec.partition("=")
+        if model not in ct.SERVO_MODELS:
+            raise InputError(f"--servo {spec!r}: expected ID=MODEL, MODEL one of {', '.join(ct.SERVO_MODELS)}")
+        k = [i for i, j in enumerate(joints) if str(j.id) == who.strip()]
+        if not k:
+            raise InputError(f"--servo {spec!r}: no servo id {who!r}")
+        joints[k[0]] = dataclasses.replace(joints[k[0]], servo=model)
+    return dataclasses.replace(config, joints=tuple(joints))  # type: ignore[arg-type]

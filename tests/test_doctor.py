@@ -10,7 +10,8 @@ from gimbalctl.cli import main
 from gimbalctl.doctor import Doctor, latency_finding
 from gimbalctl.dxl import usb
 from gimbalctl.errors import InputError
-from gimbalctl_sim.emulator import Emulator, apply_settings, parse_settings, with_servos
+from gimbalctl_sim.emulator import Emulator
+from gimbalctl_sim.variants import apply_settings, parse_settings, with_servos
 from gimbalctl_sim.world import World
 
 pytestmark = pytest.mark.usefixtures("fast_thread_switch")

@@ -122,3 +122,25 @@ def test_bad_variant_keys_are_refused_by_name(query: str, words: list[str]) -> N
         open_bus("sim://?" + query, CFG)
     for w in words:
         assert w in str(e.value)
+
+
+def test_the_configs_sim_table_and_the_url_over_it(tmp_path) -> None:
+    from pathlib import Path
+
+    from gimbalctl.errors import ConfigError
+    text = Path(CFG.source).read_text() + "\n[sim]\npayload_mass = 1.0\npayload_com = [0.05, 0, 0.02]\n"
+    (tmp_path / "heavy.toml").write_text(text)
+    cfg, _ = load_gimbal(tmp_path / "heavy.toml")
+    with open_bus("sim://", cfg) as bus:
+        m = bus.world.model
+        body = int(m.jnt_bodyid[m.joint("roll").id])
+        assert m.body_mass[body] == pytest.approx(1.0) and np.allclose(m.body_ipos[body], (0.05, 0, 0.02))
+    with open_bus("sim://?payload_mass=0.5", cfg) as bus:
+        assert bus.world.model.body_mass[body] == pytest.approx(0.5)
+    (tmp_path / "bad.toml").write_text(Path(CFG.source).read_text() + "\n[sim]\npayload_mass = true\n")
+    with pytest.raises(ConfigError, match="sim.payload_mass"):
+        load_gimbal(tmp_path / "bad.toml")
+    (tmp_path / "typo.toml").write_text(Path(CFG.source).read_text() + "\n[sim]\npayload_mas = 1\n")
+    cfg2, _ = load_gimbal(tmp_path / "typo.toml")
+    with pytest.raises(InputError, match=r"payload_mas unknown \(URL query or the config's \[sim\] table\)"):
+        open_bus("sim://", cfg2)
