@@ -99,6 +99,7 @@ class Doctor:
         self.path = path
         self.query = dict(query)
         self.findings: list[Finding] = []
+        self.fixed: list[str] = []       # what --fix did, in order
         self.port: Any = None
         self.latency_ms: int | None = None
         self.round_trip_ms: float | None = None
@@ -119,12 +120,9 @@ class Doctor:
             self.findings = [lat] + self._check_servos() + self._timing(repeats)
             if fix:
                 self._fix(confirm)
-                done = {id(f): f.fixed for f in self.findings if f.fixed}
+                self.fixed = [f.fixed for f in self.findings if f.fixed]
                 lat2, self.latency_ms = latency_finding(self.path)
-                again = [lat2] + self._check_servos() + self._timing(repeats)
-                notes = [v for v in done.values() if v]
-                self.findings = again
-                self.fixed = notes
+                self.findings = [lat2] + self._check_servos() + self._timing(repeats)
         finally:
             self.port.close()
         return self.findings

@@ -103,7 +103,7 @@ def cmd_doctor(args: argparse.Namespace) -> int:
         raise InputError("--yes only goes with --fix")
     doc = Doctor(cfg, bus_url(args, cfg))
     findings = doc.run(fix=args.fix, confirm=(lambda q: True) if args.yes else _ask)
-    for note in getattr(doc, "fixed", []):
+    for note in doc.fixed:
         print(f"fixed: {note}")
     for f in findings:
         print(f.line())
@@ -169,7 +169,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
     def say(text: str) -> None:
         print(text, file=sys.stderr, flush=True)
 
+    from ..calibrate import check_calibration
     with open_bus(url, cfg) as bus:
+        check_calibration(bus, cfg)          # the servos still match the config's calibration
         ctl = Controller(bus, gimbal, ControllerOptions(rate_hz=args.rate, lead="off", settle_s=0.0))
         model, records = identify(ctl, joints, ex, say=say)
     print(f"{'joint':6s} {'T ms':>8s} {'M ms²':>8s} {'friction°':>10s} {'fit rms°':>9s} {'fit %':>6s}  (datasheet T ms)")
