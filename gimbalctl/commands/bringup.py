@@ -54,7 +54,7 @@ def register(sub: Any) -> None:
     p = sub.add_parser(
         "identify", help="measure each servo's response and write the model the lead uses (servo-model.toml)",
         description="Excite each joint in turn about its present angle (a chirp, then a slow triangle: small, "
-                    "inside the joint limits and at most 80 %% of its velocity and acceleration limits, "
+                    "inside the joint limits and at most 80 % of its velocity and acceleration limits, "
                     "≤ 30 s of motion per joint), fit the response model M·q̈ + T·q̇ + q + c·tanh(q̇/v₀) = goal "
                     "(lag T, inertia M, Coulomb friction c) and write it. Every moving command then takes "
                     "--servo-model FILE (or name it in the config: [gimbal] servo_model = \"FILE\"). "
