@@ -44,6 +44,8 @@ from .controller import Controller, ControllerOptions, RunResult, loop_count, pl
 from .playback import Playback
 from .errors import BusError, BusTimeoutError, InputError, ProtocolError, ServoFault, decode_hardware_error
 from .kinematics import Gimbal, Report, load_gimbal
+from .calibrate import check_calibration
+from .servo_model import servo_model_of
 from .sources import point_source
 from .telemetry import Tee, open_recorder
 
@@ -463,7 +465,8 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
             on_cycle: Callable[[Cycle], None] | None = None, meta: dict[str, str] | None = None,
             progress: Callable[[float, float, float], None] | None = None,
             record_options: dict[str, object] | None = None, say: Callable[[str], None] | None = None,
-            camera: float | None = None, base: Any = None, earth: bool = False) -> Session:
+            camera: float | None = None, base: Any = None, earth: bool = False, servo_model: Any = None,
+            correction: bool = False) -> Session:
     """Open a gimbal: ``bus`` a URL (default: ``$GIMBALCTL_BUS`` if set, else the config's, ``sim://``), ``config`` a path, a shipped
     config's name or a loaded config (default: the shipped default).
 
@@ -480,7 +483,11 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
     view and of an MCAP recording (:mod:`gimbalctl.camera_feed`); it keeps the run to real time too.
     ``base``: the base attitude source of stabilised moves (:meth:`Session.stabilise`; default: the
     bus's own, ``sim://?base=FILE``); with it (or ``earth=True``) a CSV recording has the earth-frame
-    columns (:data:`gimbalctl.telemetry.EARTH_COLUMNS`)."""
+    columns (:data:`gimbalctl.telemetry.EARTH_COLUMNS`).
+    ``servo_model``: a ``servo-model.toml`` path (``gimbalctl identify``) or a
+    :class:`gimbalctl.servo_model.ResponseModel` — the lead and feedforward use it (default: the file the
+    config's ``[gimbal] servo_model`` names, else the datasheet); ``correction`` switches on the
+    closed-loop correction (:mod:`gimbalctl.servo_model`)."""
     cfg, gimbal = load_gimbal(config)
     stop = stop or cfg.stop
     if stop not in STOP_ACTIONS:
@@ -488,7 +495,8 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
     if stop == "park" and "park" not in cfg.orientations:
         raise InputError(f"stop: park needs [orientations.park] in {cfg.source}")
     url = default_bus(bus, cfg, where="bus")
-    options = ControllerOptions(rate_hz=rate_hz, lead=lead, progress=progress, say=say)
+    options = ControllerOptions(rate_hz=rate_hz, lead=lead, progress=progress, say=say,
+                                servo_model=servo_model_of(servo_model, cfg), correction=bool(correction))
     rate = rate_hz or cfg.bus.rate_hz
     view_opt = None
     if view is not False and view is not None:
@@ -511,6 +519,7 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
             if say is not None:
                 say(f"view: {live_view.url} (Foxglove: Open connection → Foxglove WebSocket)")
         b = open_bus(url, cfg)
+        check_calibration(b, cfg)       # the servos still match what calibrate left (Homing Offset)
         if record is not None:
             try:
                 from .telemetry import EARTH_COLUMNS
