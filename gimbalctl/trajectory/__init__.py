@@ -41,9 +41,14 @@ blank lines ignored. Columns (any order, each once):
   Each keyframe has ``"t"`` (s) and exactly one of ``"q"`` (scalar first),
   ``"rotvec"`` (rad) or ``"angles"`` (Euler, needs ``"euler"`` and the unit).
 
+**EuRoC/ASL and rostopic CSV** (:mod:`.euroc`) — recognised by the header
+(``#timestamp, …, q_RS_w [], …`` or ``%time, …``), nanoseconds, the quaternion by name, every other
+column ignored. **ROS 2 bags** (:mod:`.rosbag`, ``.mcap``, read only) — one topic of poses.
+
 Validation, for every format: a known header / schema; finite numbers;
 quaternion norms within 1e-3 of 1 are normalised, others refused; times
-strictly increasing; at least one keyframe. Every refusal is a
+strictly increasing; at least one keyframe — or, for recorded motion, the policies of
+:class:`~.clean.Cleaning` (``clean=``: time unit, duplicates, gaps, norm tolerance). Every refusal is a
 :class:`~gimbalctl.errors.TrajectoryError` with the file and the 1-based line.
 
 Modules
@@ -55,20 +60,24 @@ Modules
 :mod:`.writers`; and :mod:`.formats`, the registry (name and suffixes → reader, writer)
 behind :func:`read_trajectory`, :func:`parse_trajectory`, :func:`detect_format`,
 :func:`format_trajectory` and :func:`write_trajectory`. A new file format is a reader
-module (and a writer) and one line in :data:`.formats.REGISTRY`.
+module (and a writer) and one line in :data:`.formats.REGISTRY`. Recorded motion: :mod:`.clean` (raw keyframes → trajectory
+by the user's policies) and :mod:`.recorded` (``prepare=``: end, frames, relative playback, ease,
+smoothing by :mod:`gimbalctl.interpolate.smooth`).
 """
 from __future__ import annotations
 
+from .clean import Cleaning
 from .euler import euler_angles, euler_to_quat_continuous
 from .formats import (FORMATS, detect_format, format_trajectory, parse_trajectory, read_trajectory,
                       write_trajectory)
 from .jsonfmt import MAX_JSON_DEPTH
 from .model import NORM_TOL, Peaks, Trajectory
 from .reading import MAX_KEYFRAMES
+from .recorded import Preparation
 from .writers import write_output
 
 __all__ = [
     "Trajectory", "read_trajectory", "write_trajectory", "parse_trajectory",
     "format_trajectory", "detect_format", "euler_angles", "euler_to_quat_continuous",
-    "FORMATS", "NORM_TOL", "Peaks", "write_output", "MAX_KEYFRAMES", "MAX_JSON_DEPTH",
+    "FORMATS", "NORM_TOL", "Peaks", "write_output", "MAX_KEYFRAMES", "MAX_JSON_DEPTH", "Cleaning", "Preparation",
 ]
