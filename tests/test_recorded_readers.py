@@ -196,3 +196,29 @@ def test_cli_reads_euroc_cleans_and_says_what_it_did(tmp_path, capsys):
     info = json.loads(out)
     assert info["format"] == "euroc" and info["keyframes"] == 6
     np.testing.assert_allclose(info["duration_s"], 0.025, atol=1e-6)
+
+
+# --------------------------------------------------------------------------- KITTI
+
+def _kitti_row(R: np.ndarray, t=(0.5, -0.2, 3.0)) -> str:
+    M = np.hstack([R, np.reshape(t, (3, 1))])
+    return " ".join(f"{x:e}" for x in M.reshape(-1))     # 7 significant digits, as KITTI's files are printed
+
+
+def test_kitti_poses_in_a_txt_are_optical_camera_poses_10_hz_apart(tmp_path):
+    from gimbalctl.trajectory.recorded import Preparation
+
+    a = math.radians(30.0)
+    ry = np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])   # pan right
+    p = tmp_path / "00.txt"
+    p.write_text(_kitti_row(np.eye(3)) + "\n" + _kitti_row(ry) + "\n" + _kitti_row(ry @ ry) + "\n")
+    tr = read_trajectory(p, prepare=Preparation(pose_frame="optical", relative="first"))
+    assert tr.fmt == "kitti" and tr.times.tolist() == [0.0, 0.1, 0.2]
+    assert tr.notes[0].startswith("KITTI poses carry no times: frames 0.1 s apart")
+    assert _yaw_deg(tr.quats[1]) == pytest.approx(-30.0, abs=1e-5)       # the payload pans right: yaw −30°
+    assert _yaw_deg(tr.quats[2]) == pytest.approx(-60.0, abs=1e-5)
+    bad = tmp_path / "bad.txt"
+    bad.write_text(_kitti_row(np.eye(3)) + "\n" + _kitti_row(np.diag([1.0, 1.0, 1.01])) + "\n")
+    with pytest.raises(TrajectoryError, match=r"not a rotation") as e:
+        read_trajectory(bad)
+    assert e.value.line == 2

@@ -18,7 +18,7 @@ def _traj() -> Trajectory:
 
 
 def test_names_and_suffixes_are_unique_and_formats_follow_the_registry():
-    assert FORMATS == tuple(f.name for f in REGISTRY) == ("csv", "tum", "json", "euroc", "mcap")
+    assert FORMATS == tuple(f.name for f in REGISTRY) == ("csv", "tum", "json", "euroc", "mcap", "kitti")
     suffixes = [s for f in REGISTRY for s in f.suffixes]
     assert len(set(suffixes)) == len(suffixes)
     assert all(s.startswith(".") and s == s.lower() for s in suffixes)
@@ -41,7 +41,7 @@ def test_every_format_round_trips_by_name_and_by_suffix(spec, tmp_path):
 
 
 def test_messages_list_the_registered_formats():
-    with pytest.raises(InputError, match=r"format: expected one of csv, tum, json, euroc, mcap, got 'xml'"):
+    with pytest.raises(InputError, match=r"format: expected one of csv, tum, json, euroc, mcap, kitti, got 'xml'"):
         parse_trajectory("", fmt="xml")
     with pytest.raises(TrajectoryError, match=r"use \.csv, \.tum/\.txt, \.json or \.mcap, or name it \(fmt=/--from\)"):
         detect_format("f.dat", "")

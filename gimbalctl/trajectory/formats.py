@@ -22,6 +22,7 @@ from ..files import MAX_TRAJECTORY_BYTES, decode_utf8, excerpt, iter_lines, read
 from .clean import Cleaning
 from .csvfmt import read_csv
 from .euroc import is_named_header, read_euroc, write_euroc
+from .kitti import is_kitti_line, read_kitti
 from .rosbag import read_mcap
 from .jsonfmt import read_json
 from .model import Trajectory
@@ -62,6 +63,7 @@ REGISTRY: tuple[Format, ...] = (
     Format("json", (".json",), read_json, write_json),
     Format("euroc", (), read_euroc, write_euroc),     # a .csv whose header is EuRoC's or rostopic's
     Format("mcap", (".mcap",), read_mcap, None, binary=True),   # a ROS 2 bag: one topic of poses
+    Format("kitti", (), read_kitti, None),            # a .txt of 3×4 pose matrices (KITTI odometry)
 )
 FORMATS: tuple[str, ...] = tuple(f.name for f in REGISTRY)
 _BY_NAME = {f.name: f for f in REGISTRY}
@@ -94,6 +96,8 @@ def detect_format(path: str | os.PathLike, text: str | None = None) -> str:
                 return "json"
             if is_named_header(line):
                 return "euroc"
+            if is_kitti_line(line):
+                return "kitti"
             if line.startswith("#"):
                 continue
             return "csv" if "," in line else "tum"

@@ -12,6 +12,7 @@ import numpy as np
 from ..errors import TrajectoryError
 from ..files import iter_lines
 from . import reading
+from .kitti import is_kitti_line, read_kitti
 from .model import Trajectory
 
 if TYPE_CHECKING:
@@ -36,6 +37,8 @@ def read_tum(text: str, name: str, *, euler: str | None = None, degrees: bool | 
         if not s or s.startswith("#"):
             continue
         f = s.split()
+        if not times and len(f) == 12 and is_kitti_line(s):
+            return read_kitti(text, name, clean=clean)        # KITTI poses in a .txt: 3×4 matrices
         if len(f) != 8:
             extra = " (commas: is this a CSV file? name it .csv)" if "," in s else ""
             raise TrajectoryError(f"expected 8 fields 'timestamp tx ty tz qx qy qz qw', got {len(f)}{extra}",
