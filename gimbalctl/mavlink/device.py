@@ -1,0 +1,402 @@
+"""The MAVLink Gimbal Protocol v2 gimbal device: the protocol's state machine on top of a session's
+live control (:meth:`gimbalctl.api.Session.live`).
+
+One thread (the caller's) does all MAVLink I/O: it receives, acts on a message as it arrives (a
+SET_ATTITUDE reaches the live target at once, so the control loop writes it at its next cycle), and
+sends on its own schedule: HEARTBEAT (1 Hz), GIMBAL_DEVICE_ATTITUDE_STATUS (``status_hz``, or what
+SET_MESSAGE_INTERVAL asks), and every ``1/tick_hz`` s it integrates rate commands, applies the
+command timeout and refreshes the live target (so the control loop's own staleness guard only
+fires when this thread stops). The control loop runs in the live handle's thread and hands each
+cycle to :meth:`GimbalDevice.on_cycle`: the status reports what was measured there.
+
+Conventions: status q is the payload's FRD axes in the vehicle frame (z down) for
+``YAW_IN_VEHICLE_FRAME``, angular velocity in the same axes, rad/s; ``time_boot_ms`` counts from
+the device's start on the monotonic clock (its own clock: tests count status messages by it).
+
+A fault that ends the control loop (a servo hardware error, a lost bus) leaves torque off (the
+controller's safe stop); the device goes on answering and reports it (failure flags, heartbeat
+EMERGENCY) until it is stopped, then :attr:`GimbalDevice.fault` is that error.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+from .. import __version__, frames
+from ..errors import BusError, GimbalError, InputError, ServoFault
+from ..plan import Cycle
+from ..so3 import scalar
+from . import status as st
+from .attitude import Command, Refused, clip_to_reachable, read_set_attitude
+from .link import Link, mavlink
+
+__all__ = ["DeviceOptions", "GimbalDevice", "ON_TIMEOUT"]
+
+Quat = tuple[float, float, float, float]
+ON_TIMEOUT = ("hold", "neutral")
+_NAN = math.nan
+
+MSG_INFORMATION = 283
+MSG_STATUS = 285
+CMD_REQUEST_MESSAGE = 512
+CMD_SET_MESSAGE_INTERVAL = 511
+MIN_INTERVAL_S = 0.005          # SET_MESSAGE_INTERVAL faster than 200 Hz is denied
+COMMS_MEMORY_S = 1.0            # a missed read keeps COMMS_ERROR up this long
+
+
+@dataclass
+class DeviceOptions:
+    """How the device behaves. Times in s, rates in Hz."""
+
+    status_hz: float = 20.0           #: GIMBAL_DEVICE_ATTITUDE_STATUS rate until SET_MESSAGE_INTERVAL
+    heartbeat_hz: float = 1.0
+    command_timeout: float = 2.0      #: no SET_ATTITUDE for this long → ``on_timeout``
+    on_timeout: str = "hold"          #: ``hold`` (stay, rates stop) or ``neutral`` (home)
+    manager_timeout: float = 3.0      #: no autopilot heartbeat for this long → NO_MANAGER
+    sysid: int | None = None          #: fixed system id; None: the autopilot's once heard
+    tick_hz: float = 50.0             #: rate integration, timeout checks, target refresh
+    live_timeout: float = 0.5         #: the control loop brakes if this thread stops refreshing
+
+    def check(self) -> None:
+        """InputError naming the option that is out of range."""
+        if not 1.0 <= self.status_hz <= 200.0:
+            raise InputError(f"--status-rate: expected 1 to 200 Hz, got {self.status_hz:g}")
+        if not 0.05 <= self.command_timeout <= 600.0:
+            raise InputError(f"--command-timeout: expected 0.05 to 600 s, got {self.command_timeout:g}")
+        if self.on_timeout not in ON_TIMEOUT:
+            raise InputError(f"--on-timeout: expected one of {', '.join(ON_TIMEOUT)}, got {self.on_timeout!r}")
+        if self.sysid is not None and not 1 <= self.sysid <= 255:
+            raise InputError(f"--sysid: expected 1 to 255, got {self.sysid}")
+
+
+@dataclass
+class Counts:
+    """What the device received and what it did not act on (by reason)."""
+
+    received: Counter = field(default_factory=Counter)
+    refused: Counter = field(default_factory=Counter)
+    status_sent: int = 0
+    status_late: int = 0              #: status slots skipped because the loop woke too late
+
+    def summary(self) -> str:
+        got = ", ".join(f"{n} {k}" for k, n in sorted(self.received.items())) or "nothing"
+        bad = ", ".join(f"{n} {k}" for k, n in sorted(self.refused.items()))
+        return (f"received {got}; sent {self.status_sent} status ({self.status_late} late slots)"
+                + (f"; ignored {bad}" if bad else ""))
+
+
+class GimbalDevice:
+    """The device on ``link`` for the gimbal of ``config``/``gimbal``. Give :meth:`on_cycle` to
+    :func:`gimbalctl.api.connect` (``on_cycle=``), then :meth:`run` with the session."""
+
+    def __init__(self, config: Any, gimbal: Any, link: Link, options: DeviceOptions | None = None, *,
+                 say: Callable[[str], None] | None = None, clock: Callable[[], float] = time.perf_counter):
+        self.config, self.gimbal, self.link = config, gimbal, link
+        self.opt = options or DeviceOptions()
+        self.opt.check()
+        self.say = say or (lambda text: None)
+        self.clock = clock
+        self.counts = Counts()
+        self.fault: BaseException | None = None
+        self.health = st.Health()
+        self.axes = st.axis_names(config)
+        self._t0 = clock()
+        self._cycle: Cycle | None = None
+        self._comms_t = -math.inf             # last missed read (clock of on_cycle)
+        self._status_interval: float | None = 1.0 / self.opt.status_hz
+        self._manager: tuple[int, int] | None = None
+        self._manager_t = -math.inf
+        self._mode = "hold"                   # hold | attitude | rate | retract | neutral
+        self._target: Quat | None = None      # q_BP the live loop follows
+        self._rates: tuple[float, float, float] | None = None
+        self._clipped = (False, False, False)
+        self._last_cmd_t: float | None = None
+        self._timed_out = False
+        self._last_tick = self._t0
+        self._h: Any = None
+        self.move: Any = None                 # the live run's Move once it stopped normally
+        self.first_goal: Callable[[float], None] | None = None   # benchmarks: called at a command's arrival
+
+    # ----------------------------------------------------------- the control loop's side
+    def on_cycle(self, c: Cycle) -> None:
+        """Called by the control loop every cycle (its thread): keep the newest measurement."""
+        self._cycle = c
+        if c.fault.startswith("missed read"):
+            self._comms_t = self.clock()
+
+    # ----------------------------------------------------------- running
+    def run(self, session: Any, stop: threading.Event | None = None, max_time: float = math.inf) -> None:
+        """Serve MAVLink with ``session``'s live control until ``stop`` is set, ``max_time`` s passed, or
+        Ctrl-C/SIGTERM (which brake and raise, as live control does). The live loop is stopped
+        (braked) on every way out; the session's stop action follows when it closes."""
+        stop = stop or threading.Event()
+        self._t0 = self._last_tick = self.clock()
+        h = session.live(timeout=self.opt.live_timeout)
+        self._h = h
+        try:
+            self._serve(stop, max_time)
+        except BaseException as e:
+            h.__exit__(type(e), e, None)        # brakes; Ctrl-C becomes Interrupted(move)
+            raise
+        if self.fault is None:
+            self.move = h.stop()
+        self._h = None
+
+    def _serve(self, stop: threading.Event, max_time: float) -> None:
+        opt = self.opt
+        now = self.clock()
+        t_hb = t_status = t_tick = now
+        tick, hb = 1.0 / opt.tick_hz, 1.0 / opt.heartbeat_hz
+        while not stop.is_set() and now - self._t0 < max_time:
+            due = min(t_hb, t_tick, t_status if self._status_interval else math.inf)
+            msg = self.link.recv(max(0.0, min(due - now, 0.05)))
+            while msg is not None:
+                self._handle(msg)
+                msg = self.link.conn.recv_msg()
+            now = self.clock()
+            if self._h is not None and not self._h.running:
+                self._loop_ended()
+            if now >= t_tick:
+                self._tick(now)
+                t_tick = max(t_tick + tick, now)
+            if self._status_interval and now >= t_status:
+                self.send_status(now)
+                t_status += self._status_interval
+                if t_status <= now:             # woke too late: skip the slots missed, never burst
+                    late = int((now - t_status) / self._status_interval) + 1
+                    self.counts.status_late += late
+                    t_status += late * self._status_interval
+            if now >= t_hb:
+                self.send_heartbeat()
+                t_hb = max(t_hb + hb, now)
+
+    def _loop_ended(self) -> None:
+        """The control loop stopped by itself (a fault): record it; torque is already off."""
+        h, self._h = self._h, None
+        try:
+            h.stop()
+            e: BaseException = GimbalError("the control loop ended")
+        except BaseException as err:     # noqa: BLE001 - reported over MAVLink, re-raised at the end
+            e = err
+        self.fault = e
+        hw = st.hardware_flags([e.bits]) if isinstance(e, ServoFault) else 0
+        comms = isinstance(e, BusError) and not isinstance(e, ServoFault)
+        self.health = st.Health(hardware=hw, comms=comms, stopped=True,
+                                software=not isinstance(e, BusError))
+        self.say(f"mavlink: the gimbal stopped (torque off): {e}; reporting it until stopped")
+
+    # ----------------------------------------------------------- receiving
+    def _for_us(self, target_system: int, target_component: int) -> bool:
+        return target_system in (0, self.link.sysid) and target_component in (0, self.link.compid)
+
+    def _handle(self, msg: Any) -> None:
+        kind = msg.get_type()
+        self.counts.received[kind] += 1
+        if kind == "BAD_DATA":
+            self.counts.refused["bad data"] += 1
+        elif kind == "HEARTBEAT":
+            self._heartbeat(msg)
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+            self._command(msg)
+        elif kind == "GIMBAL_DEVICE_SET_ATTITUDE":
+            self._set_attitude(msg)
+
+    def _heartbeat(self, msg: Any) -> None:
+        if msg.autopilot == st.MAV_AUTOPILOT_INVALID or msg.type in (st.MAV_TYPE_GIMBAL, mavlink.MAV_TYPE_GCS):
+            return
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self.opt.sysid is not None and src[0] != self.opt.sysid:
+            return
+        if self._manager != src:
+            self._manager = src
+            if self.link.sysid != src[0]:
+                self.link.sysid = src[0]
+            self.say(f"mavlink: autopilot heard (system {src[0]}, component {src[1]}); "
+                     f"this gimbal is {src[0]}/{self.link.compid}")
+        self._manager_t = self.clock()
+
+    def _command(self, msg: Any) -> None:
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        cmd = msg.command
+        if cmd == CMD_REQUEST_MESSAGE:
+            which = int(msg.param1) if math.isfinite(msg.param1) else -1
+            if which == MSG_INFORMATION:
+                self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
+                self.send_information()
+            elif which == MSG_STATUS:
+                self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
+                self.send_status(self.clock())
+            else:
+                self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED)
+        elif cmd == CMD_SET_MESSAGE_INTERVAL:
+            which = int(msg.param1) if math.isfinite(msg.param1) else -1
+            us = msg.param2
+            if which != MSG_STATUS or not math.isfinite(us):
+                self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED if which != MSG_STATUS else mavlink.MAV_RESULT_DENIED)
+            elif us == -1:
+                self._status_interval = None
+                self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
+            elif us == 0:
+                self._status_interval = 1.0 / self.opt.status_hz
+                self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
+            elif us * 1e-6 < MIN_INTERVAL_S or us < 0:
+                self._ack(msg, mavlink.MAV_RESULT_DENIED)
+            else:
+                self._status_interval = us * 1e-6
+                self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
+        elif msg.target_component == self.link.compid:
+            self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED)     # broadcasts we do not serve: no answer
+
+    def _ack(self, msg: Any, result: int) -> None:
+        self.link.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _set_attitude(self, msg: Any) -> None:
+        t = self.clock()
+        if self.first_goal is not None:
+            self.first_goal(t)
+        if not self._for_us(msg.target_system, msg.target_component):
+            self.counts.refused["not addressed to this gimbal"] += 1
+            return
+        if msg.get_srcSystem() != self.link.sysid:
+            self.counts.refused["not from this vehicle"] += 1
+            return
+        cmd = read_set_attitude(msg.flags, msg.q, (msg.angular_velocity_x, msg.angular_velocity_y,
+                                                   msg.angular_velocity_z))
+        if isinstance(cmd, Refused):
+            self.counts.refused[cmd.reason] += 1
+            return
+        if self._h is None:                      # stopped on a fault: nothing moves any more
+            self.counts.refused["gimbal stopped"] += 1
+            return
+        self._last_cmd_t, self._timed_out = t, False
+        self._apply(cmd, t)
+
+    # ----------------------------------------------------------- acting
+    def _apply(self, cmd: Command, t: float) -> None:
+        if cmd.kind == "retract":
+            self._pose("retract", "park")
+        elif cmd.kind == "neutral":
+            self._pose("neutral", "home")
+        elif cmd.kind == "attitude":
+            assert cmd.q is not None
+            self._mode, self._rates = "attitude", None
+            self._follow(cmd.q)
+        else:
+            assert cmd.rates is not None
+            if self._mode != "rate":
+                self._last_tick = t
+            self._mode = "rate"
+            self._rates = tuple(0.0 if w is None else w for w in cmd.rates)  # type: ignore[assignment]
+            if self._target is None:
+                self._target = self._commanded()
+
+    def _pose(self, mode: str, name: str) -> None:
+        """Go to the config's ``park`` (retract) or ``home`` (neutral) pose; without one, hold."""
+        pose = self.config.orientations.get(name)
+        self._rates = None
+        if pose is None:
+            self.counts.refused[f"{mode} without [orientations.{name}]"] += 1
+            return
+        self._mode = mode
+        q = pose.quat if pose.quat is not None else self.gimbal.fk_quat_scalar(pose.joints)
+        self._follow(q)
+
+    def _commanded(self) -> Quat:
+        c = self._cycle
+        joints = c.commanded if c is not None else self.gimbal.rest
+        return self.gimbal.fk_quat_scalar(joints)
+
+    def _follow(self, q_BP: Quat) -> None:
+        """Make ``q_BP`` the live target, clipped to what the gimbal reaches from the present command."""
+        c = self._cycle
+        previous = c.commanded if c is not None else self.gimbal.rest
+        q, self._clipped = clip_to_reachable(self.gimbal, q_BP, previous)
+        self._target = q
+        self._push()
+
+    def _push(self) -> None:
+        h = self._h
+        if h is None or self._target is None or not h.running:
+            return
+        try:
+            h.set(self._target, "mavlink")
+        except GimbalError as e:             # e.g. the loop ended between the check and the set
+            if h.running:
+                self.counts.refused[f"unreachable ({type(e).__name__})"] += 1
+
+    def _tick(self, now: float) -> None:
+        dt, self._last_tick = min(now - self._last_tick, 0.1), now
+        if self._last_cmd_t is not None and not self._timed_out and now - self._last_cmd_t > self.opt.command_timeout:
+            self._timed_out = True
+            self._rates = None
+            if self.opt.on_timeout == "neutral" and self._h is not None:
+                self._pose("neutral", "home")
+            elif self._mode == "rate":
+                self._mode = "hold"
+            self.say(f"mavlink: no SET_ATTITUDE for {self.opt.command_timeout:g} s: {self.opt.on_timeout}")
+        if self._mode == "rate" and self._rates is not None and self._target is not None and dt > 0:
+            wx, wy, wz = self._rates
+            a = math.sqrt(wx * wx + wy * wy + wz * wz) * dt
+            if a > 0:
+                s = math.sin(a / 2) / (a / dt)
+                dq = (math.cos(a / 2), wx * s, wy * s, wz * s)
+                self._follow(scalar.quat_multiply(dq, self._target))   # rates in the reference frame
+                return
+        self._push()
+
+    # ----------------------------------------------------------- sending
+    def _time_boot_ms(self, now: float | None = None) -> int:
+        return int(((self.clock() if now is None else now) - self._t0) * 1000.0) & 0xFFFFFFFF
+
+    def send_heartbeat(self) -> None:
+        state = self.health.mav_state() if self._cycle is not None or self.fault else st.MAV_STATE_STANDBY
+        self.link.mav.heartbeat_send(st.MAV_TYPE_GIMBAL, st.MAV_AUTOPILOT_INVALID, 0, 0, state)
+
+    def cap_flags(self) -> int:
+        return st.cap_flags(self.config, earth_frame=False)
+
+    def send_information(self) -> None:
+        major, minor, patch = (int(x) for x in (__version__.split(".") + ["0", "0"])[:3])
+        lim = st.axis_limits(self.config)
+        self.link.mav.gimbal_device_information_send(
+            self._time_boot_ms(), b"gimbalctl", self.config.name.encode()[:32],
+            b"", major | minor << 8 | patch << 16, 0, 0,
+            self.cap_flags(), 0, *lim["roll"], *lim["pitch"], *lim["yaw"], 0)
+
+    def failure_flags(self, now: float) -> int:
+        c = self._cycle
+        comms = self.health.comms or (now - self._comms_t) < COMMS_MEMORY_S
+        flags = self.health.failure_flags() | (st.COMMS_ERROR if comms else 0)
+        if c is not None:
+            flags |= st.limit_flags(self.config, c.measured, self._clipped if self._mode != "hold" else (False,) * 3)
+        if now - self._manager_t > self.opt.manager_timeout:
+            flags |= st.NO_MANAGER
+        return flags
+
+    def status_flags(self) -> int:
+        flags = st.YAW_IN_VEHICLE_FRAME
+        if self._mode == "retract":
+            flags |= st.RETRACT
+        elif self._mode == "neutral":
+            flags |= st.NEUTRAL
+        return flags
+
+    def send_status(self, now: float) -> None:
+        """One GIMBAL_DEVICE_ATTITUDE_STATUS, broadcast (target 0/0), from the newest measured cycle."""
+        c = self._cycle
+        if c is None:
+            q: Quat = (_NAN, _NAN, _NAN, _NAN)
+            w = (_NAN, _NAN, _NAN)
+        else:
+            q = frames.to_ned(self.gimbal.fk_quat_scalar(c.measured))   # FRD payload in the FRD vehicle: the same flip
+            wb = self.gimbal.jacobian(c.measured) @ c.velocities
+            w = (float(wb[0]), -float(wb[1]), -float(wb[2]))
+        self.link.mav.gimbal_device_attitude_status_send(
+            0, 0, self._time_boot_ms(now), self.status_flags(), q, w[0], w[1], w[2], self.failure_flags(now),
+            _NAN, _NAN, 0)
+        self.counts.status_sent += 1
