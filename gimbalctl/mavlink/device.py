@@ -217,6 +217,7 @@ class GimbalDevice:
                 self.link.sysid = src[0]
             self.say(f"mavlink: autopilot heard (system {src[0]}, component {src[1]}); "
                      f"this gimbal is {src[0]}/{self.link.compid}")
+            self.send_heartbeat()             # discovery at once, not at the next second
         self._manager_t = self.clock()
 
     def _command(self, msg: Any) -> None:
