@@ -142,5 +142,10 @@ class ProtocolError(BusError):
         super().__init__(message)
 
 
+class LinkError(GimbalError, ConnectionError):
+    """The link a command is driven over (e.g. ``gimbalctl mavlink --connect``) was lost: the
+    gimbal brakes and the stop action runs (exit 1)."""
+
+
 class SingularityWarning(UserWarning):
     """A path passes at or near gimbal lock (a keyhole)."""

@@ -40,8 +40,8 @@ def free_udp_port() -> int:
 class Client:
     """A MAVLink peer of the device: ``sysid``/``compid`` are the autopilot's."""
 
-    def __init__(self, port: int, sysid: int = 1, compid: int = 1):
-        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid,
+    def __init__(self, port: int, sysid: int = 1, compid: int = 1, scheme: str = "udpout"):
+        self.conn = mavutil.mavlink_connection(f"{scheme}:127.0.0.1:{port}", source_system=sysid,
                                                source_component=compid)
         self.mav = self.conn.mav
         self.log: list[Any] = []

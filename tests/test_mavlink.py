@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from gimbalctl import api, frames
+from gimbalctl.errors import LinkError
 from gimbalctl.kinematics import load_gimbal
 from gimbalctl.mavlink import status as st
 from gimbalctl.mavlink.device import DeviceOptions, GimbalDevice
@@ -22,12 +23,12 @@ from mavlink_clients import NAN, ArduPilotMount, M, PX4Manager, euler_q_ned, fre
 class Running:
     """A device on sim:// served from a thread; :meth:`stop` ends it (braking) and re-raises its error."""
 
-    def __init__(self, **options):
-        self.port = free_udp_port()
+    def __init__(self, connect: str = "udpin", port: int | None = None, stop: str = "hold", **options):
+        self.port = port or free_udp_port()
         self.cfg, gimbal = load_gimbal(None)
-        self.link = Link(f"udpin:127.0.0.1:{self.port}")
+        self.link = Link(f"{connect}:127.0.0.1:{self.port}")
         self.device = GimbalDevice(self.cfg, gimbal, self.link, DeviceOptions(**options))
-        self.session = api.connect("sim://", self.cfg, on_cycle=self.device.on_cycle, stop="hold")
+        self.session = api.connect("sim://", self.cfg, on_cycle=self.device.on_cycle, stop=stop)
         self._stop = threading.Event()
         self.error: BaseException | None = None
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -201,3 +202,19 @@ def test_no_manager_and_neutral_on_timeout(running):
     finally:
         ap.close()
     dev.stop()
+
+
+def test_a_lost_tcp_link_stops_the_gimbal_with_its_stop_action(running):
+    port = free_udp_port()
+    ap = ArduPilotMount(port, scheme="tcpin")            # the autopilot's TCP port (as SITL's 5760)
+    dev = running(connect="tcp", port=port, stop="torque_off")
+    try:
+        assert ap.discover() and ap.get_information() is not None
+        ap.stream(0.5, euler_q_ned(0.0, math.radians(-15), 0.0))
+        assert dev.session.bus.torque_enabled
+    finally:
+        ap.close()                                     # the autopilot goes away
+    dev.thread.join(20)
+    assert isinstance(dev.error, LinkError) and "closed" in str(dev.error)
+    dev.session.close(dev.error)                       # what the command's with-block does
+    assert [fw.torque_enabled for fw in dev.session.bus.world.servos] == [False] * 3

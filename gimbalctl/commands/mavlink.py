@@ -31,7 +31,7 @@ def register(sub: Any) -> None:
                     "gimbal reaches; retract → park, neutral → home). On sim:// the simulated gimbal runs "
                     "in real time. Runs until Ctrl-C.")
     p.add_argument("--connect", metavar="URL", default=DEFAULT_CONNECT,
-                   help=f"MAVLink connection: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT "
+                   help=f"MAVLink connection: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT "
                         f"or a serial device (default {DEFAULT_CONNECT})")
     p.add_argument("--baud", type=int, default=115200, help="serial baud rate (default 115200)")
     p.add_argument("--allow-remote", action="store_true",

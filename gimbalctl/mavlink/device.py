@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from .. import __version__, frames
-from ..errors import BusError, GimbalError, InputError, ServoFault
+from ..errors import BusError, GimbalError, InputError, LinkError, ServoFault
 from ..plan import Cycle
 from ..so3 import scalar
 from . import status as st
@@ -138,7 +138,12 @@ class GimbalDevice:
         h = session.live(timeout=self.opt.live_timeout)
         self._h = h
         try:
-            self._serve(stop, max_time)
+            try:
+                self._serve(stop, max_time)
+            except OSError as e:          # a send on a failed serial port or socket
+                if isinstance(e, GimbalError):
+                    raise
+                raise LinkError(f"--connect {self.link.spec}: the link failed: {e.strerror or e}") from e
         except BaseException as e:
             h.__exit__(type(e), e, None)        # brakes; Ctrl-C becomes Interrupted(move)
             raise
@@ -156,7 +161,7 @@ class GimbalDevice:
             msg = self.link.recv(max(0.0, min(due - now, 0.05)))
             while msg is not None:
                 self._handle(msg)
-                msg = self.link.conn.recv_msg()
+                msg = self.link.next()
             now = self.clock()
             if self._h is not None and not self._h.running:
                 self._loop_ended()

@@ -2,8 +2,8 @@
 with MAVLink 2 framing, messages received without blocking the caller longer than asked.
 
 Connection strings (pymavlink's): ``udpin:HOST:PORT`` (listen; replies go to every peer heard),
-``udpout:HOST:PORT`` (send to), ``tcp:HOST:PORT`` (connect to), ``tcpin:HOST:PORT`` (accept
-one), or a serial device (``/dev/ttyACM0``; the baud with ``baud=``). A network address other
+``udpout:HOST:PORT`` (send to), ``tcp:HOST:PORT`` (connect to, e.g. a SITL's or a router's TCP
+port; the device ends when it closes), or a serial device (``/dev/ttyACM0``; the baud with ``baud=``). A network address other
 than loopback is refused unless ``allow_remote``: a gimbal on a network answers whoever talks to it.
 
 Importing this module imports pymavlink (``pip install 'gimbalctl[mavlink]'``); it sets
@@ -18,7 +18,7 @@ import socket
 import time
 from typing import Any
 
-from ..errors import InputError
+from ..errors import InputError, LinkError
 
 os.environ["MAVLINK20"] = "1"      # before pymavlink is first imported: messages 280-286 are v2-only
 try:
@@ -30,7 +30,7 @@ mavlink = mavutil.mavlink      # the dialect (ardupilotmega, which includes comm
 
 __all__ = ["Link", "check_connect", "mavlink", "NETWORK_SCHEMES"]
 
-NETWORK_SCHEMES = ("udpin", "udpout", "udp", "tcp", "tcpin")
+NETWORK_SCHEMES = ("udpin", "udpout", "udp", "tcp")
 
 
 def check_connect(spec: str, allow_remote: bool) -> tuple[str, str]:
@@ -43,8 +43,8 @@ def check_connect(spec: str, allow_remote: bool) -> tuple[str, str]:
     if not sep or scheme not in NETWORK_SCHEMES:
         if text.startswith("/dev/") or text.upper().startswith("COM"):
             return "serial", text
-        raise InputError(f"--connect {spec!r}: expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
-                         "tcpin:HOST:PORT or a serial device (/dev/tty...)")
+        raise InputError(f"--connect {spec!r}: expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT "
+                         "or a serial device (/dev/tty...)")
     host, sep, port_s = rest.rpartition(":")
     try:
         port = int(port_s)
@@ -82,8 +82,12 @@ class Link:
         except ValueError as e:
             raise InputError(f"--connect {spec}: {e}") from None
         self.mav = self.conn.mav
-        self.fd: int | None = getattr(self.conn, "fd", None)
         self.closed = False
+        if hasattr(self.conn, "handle_eof"):
+            # pymavlink's TCP link prints and carries on at EOF (a select() that never blocks again):
+            # a closed peer is a lost link here
+            self.conn.handle_eof = self._lost
+            self.conn.handle_disconnect = self._lost
 
     @property
     def sysid(self) -> int:
@@ -97,17 +101,31 @@ class Link:
     def compid(self) -> int:
         return int(self.mav.srcComponent)
 
+    def _lost(self) -> None:
+        raise LinkError(f"--connect {self.spec}: the link was closed by the other end")
+
     def recv(self, timeout: float) -> Any:
         """The next message, waiting up to ``timeout`` s for one; None if none came. A message with a
-        bad CRC or of an unknown id comes back as pymavlink's ``BAD_DATA`` (the caller counts it)."""
-        msg = self.conn.recv_msg()
-        if msg is not None or timeout <= 0:
-            return msg
-        if self.fd is not None:
-            select.select([self.fd], [], [], timeout)
-        else:                                  # pragma: no cover - a link without a descriptor
-            time.sleep(min(timeout, 0.002))
-        return self.conn.recv_msg()
+        bad CRC or of an unknown id comes back as pymavlink's ``BAD_DATA`` (the caller counts it).
+        A closed or failed connection raises :class:`~gimbalctl.errors.LinkError`."""
+        try:
+            msg = self.conn.recv_msg()
+            if msg is not None or timeout <= 0:
+                return msg
+            fd = getattr(self.conn, "fd", None)
+            if fd is not None:
+                select.select([fd], [], [], timeout)
+            else:                                  # pragma: no cover - a link without a descriptor
+                time.sleep(min(timeout, 0.002))
+            return self.conn.recv_msg()
+        except LinkError:
+            raise
+        except OSError as e:
+            raise LinkError(f"--connect {self.spec}: the link failed: {e.strerror or e}") from e
+
+    def next(self) -> Any:
+        """A message already received and buffered, or None (does not wait)."""
+        return self.recv(0.0)
 
     def close(self) -> None:
         """Close the connection; idempotent."""
