@@ -119,7 +119,7 @@ def latency_mavlink(n: int) -> dict[str, object]:
     link = Link(f"udpin:127.0.0.1:{port}")
     dev = GimbalDevice(cfg, gimbal, link, DeviceOptions(command_timeout=30.0))
     received: list[float] = []
-    dev.first_goal = received.append
+    dev.on_set_attitude = received.append
     cpu = time_handling(dev)
     session = api.connect("sim://", cfg, on_cycle=dev.on_cycle, stop="hold")
     goals = GoalLog(session.bus)

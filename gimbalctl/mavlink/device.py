@@ -33,6 +33,8 @@ from ..so3 import scalar
 from . import status as st
 from .attitude import Command, Refused, clip_to_reachable, read_set_attitude
 from .link import Link, mavlink
+from .motion import EarthMotion, LiveMotion
+from .vehicle import VehicleState
 
 __all__ = ["DeviceOptions", "GimbalDevice", "ON_TIMEOUT"]
 
@@ -60,6 +62,7 @@ class DeviceOptions:
     sysid: int | None = None          #: fixed system id; None: the autopilot's once heard
     tick_hz: float = 50.0             #: rate integration, timeout checks, target refresh
     live_timeout: float = 0.5         #: the control loop brakes if this thread stops refreshing
+    vehicle_timeout: float = 0.3      #: AUTOPILOT_STATE older than this: a lock falls back to the vehicle frame
 
     def check(self) -> None:
         """InputError naming the option that is out of range."""
@@ -111,15 +114,22 @@ class GimbalDevice:
         self._manager: tuple[int, int] | None = None
         self._manager_t = -math.inf
         self._mode = "hold"                   # hold | attitude | rate | retract | neutral
-        self._target: Quat | None = None      # q_BP the live loop follows
+        self._target: Quat | None = None      # q_BP the live loop follows (a lock without earth data: as if B)
+        self._ref: Quat | None = None         # the commanded orientation in its own frame:
+        self._ref_frame = "B"                 # B the vehicle body, V its heading (roll/pitch locked), E earth
+        self._frame_now = "base"              # what the earth motion's loop uses this cycle
+        self._fallback = False                # a lock asked for, no vehicle attitude: said once
+        self.vehicle: VehicleState | None = None
+        self._session: Any = None
         self._rates: tuple[float, float, float] | None = None
         self._clipped = (False, False, False)
         self._last_cmd_t: float | None = None
         self._timed_out = False
         self._last_tick = self._t0
-        self._h: Any = None
-        self.move: Any = None                 # the live run's Move once it stopped normally
-        self.first_goal: Callable[[float], None] | None = None   # benchmarks: called at a command's arrival
+        self._motion: Any = None              # LiveMotion | EarthMotion | None (stopped)
+        self.move: Any = None                 # the last motion's Move once it stopped normally
+        self.on_set_attitude: Callable[[float], None] | None = None   # benchmarks: a command's arrival time
+        self.earth_supported = _stabilise_available()
 
     # ----------------------------------------------------------- the control loop's side
     def on_cycle(self, c: Cycle) -> None:
@@ -135,8 +145,9 @@ class GimbalDevice:
         (braked) on every way out; the session's stop action follows when it closes."""
         stop = stop or threading.Event()
         self._t0 = self._last_tick = self.clock()
-        h = session.live(timeout=self.opt.live_timeout)
-        self._h = h
+        self._session = session
+        self.vehicle = VehicleState(session.controller.clock.now)
+        self._motion = LiveMotion(session, self.opt.live_timeout)
         try:
             try:
                 self._serve(stop, max_time)
@@ -145,11 +156,12 @@ class GimbalDevice:
                     raise
                 raise LinkError(f"--connect {self.link.spec}: the link failed: {e.strerror or e}") from e
         except BaseException as e:
-            h.__exit__(type(e), e, None)        # brakes; Ctrl-C becomes Interrupted(move)
+            if self._motion is not None:
+                self._motion.abort(e)            # brakes; Ctrl-C becomes Interrupted(move)
             raise
-        if self.fault is None:
-            self.move = h.stop()
-        self._h = None
+        if self._motion is not None:
+            self.move = self._motion.stop()
+        self._motion = None
 
     def _serve(self, stop: threading.Event, max_time: float) -> None:
         opt = self.opt
@@ -163,7 +175,7 @@ class GimbalDevice:
                 self._handle(msg)
                 msg = self.link.next()
             now = self.clock()
-            if self._h is not None and not self._h.running:
+            if self._motion is not None and not self._motion.running:
                 self._loop_ended()
             if now >= t_tick:
                 self._tick(now)
@@ -181,9 +193,9 @@ class GimbalDevice:
 
     def _loop_ended(self) -> None:
         """The control loop stopped by itself (a fault): record it; torque is already off."""
-        h, self._h = self._h, None
+        m, self._motion = self._motion, None
         try:
-            h.stop()
+            m.stop()
             e: BaseException = GimbalError("the control loop ended")
         except BaseException as err:     # noqa: BLE001 - reported over MAVLink, re-raised at the end
             e = err
@@ -209,6 +221,8 @@ class GimbalDevice:
             self._command(msg)
         elif kind == "GIMBAL_DEVICE_SET_ATTITUDE":
             self._set_attitude(msg)
+        elif kind == "AUTOPILOT_STATE_FOR_GIMBAL_DEVICE":
+            self._vehicle_state(msg)
 
     def _heartbeat(self, msg: Any) -> None:
         if msg.autopilot == st.MAV_AUTOPILOT_INVALID or msg.type in (st.MAV_TYPE_GIMBAL, mavlink.MAV_TYPE_GCS):
@@ -263,8 +277,8 @@ class GimbalDevice:
 
     def _set_attitude(self, msg: Any) -> None:
         t = self.clock()
-        if self.first_goal is not None:
-            self.first_goal(t)
+        if self.on_set_attitude is not None:
+            self.on_set_attitude(t)
         if not self._for_us(msg.target_system, msg.target_component):
             self.counts.refused["not addressed to this gimbal"] += 1
             return
@@ -276,11 +290,20 @@ class GimbalDevice:
         if isinstance(cmd, Refused):
             self.counts.refused[cmd.reason] += 1
             return
-        if self._h is None:                      # stopped on a fault: nothing moves any more
+        if self._motion is None:                 # stopped on a fault: nothing moves any more
             self.counts.refused["gimbal stopped"] += 1
             return
         self._last_cmd_t, self._timed_out = t, False
         self._apply(cmd, t)
+
+    def _vehicle_state(self, msg: Any) -> None:
+        if not self._for_us(msg.target_system, msg.target_component) or msg.get_srcSystem() != self.link.sysid:
+            self.counts.refused["vehicle state not for this gimbal"] += 1
+            return
+        assert self.vehicle is not None
+        why = self.vehicle.push(msg)
+        if why is not None:
+            self.counts.refused[why] += 1
 
     # ----------------------------------------------------------- acting
     def _apply(self, cmd: Command, t: float) -> None:
@@ -291,15 +314,18 @@ class GimbalDevice:
         elif cmd.kind == "attitude":
             assert cmd.q is not None
             self._mode, self._rates = "attitude", None
-            self._follow(cmd.q)
+            self._ref, self._ref_frame = cmd.q, _frame_of(cmd)
+            self._update_target()
         else:
             assert cmd.rates is not None
+            frame = _frame_of(cmd)
             if self._mode != "rate":
                 self._last_tick = t
+            if self._mode != "rate" or frame != self._ref_frame or self._ref is None:
+                self._ref, self._ref_frame = self._present_in(frame), frame    # integrate from here
             self._mode = "rate"
             self._rates = tuple(0.0 if w is None else w for w in cmd.rates)  # type: ignore[assignment]
-            if self._target is None:
-                self._target = self._commanded()
+            self._update_target()
 
     def _pose(self, mode: str, name: str) -> None:
         """Go to the config's ``park`` (retract) or ``home`` (neutral) pose; without one, hold."""
@@ -310,29 +336,87 @@ class GimbalDevice:
             return
         self._mode = mode
         q = pose.quat if pose.quat is not None else self.gimbal.fk_quat_scalar(pose.joints)
-        self._follow(q)
+        self._ref, self._ref_frame = q, "B"
+        self._update_target()
 
-    def _commanded(self) -> Quat:
+    def _joints(self) -> tuple[float, float, float]:
         c = self._cycle
-        joints = c.commanded if c is not None else self.gimbal.rest
-        return self.gimbal.fk_quat_scalar(joints)
+        return c.commanded if c is not None else self.gimbal.rest
 
-    def _follow(self, q_BP: Quat) -> None:
-        """Make ``q_BP`` the live target, clipped to what the gimbal reaches from the present command."""
-        c = self._cycle
-        previous = c.commanded if c is not None else self.gimbal.rest
-        q, self._clipped = clip_to_reachable(self.gimbal, q_BP, previous)
+    def _earth(self) -> Any:
+        """The fresh vehicle attitude sample, or None (also without the stabilisation to use it)."""
+        if self.vehicle is None or not self.earth_supported:
+            return None
+        return self.vehicle.fresh(self.opt.vehicle_timeout)
+
+    def _present_in(self, frame: str) -> Quat:
+        """The commanded orientation, in ``frame`` (B; V and E with a fresh vehicle attitude, else as B)."""
+        q_BP = self.gimbal.fk_quat_scalar(self._joints())
+        s = self._earth() if frame != "B" else None
+        if s is None:
+            return q_BP
+        q_EP = frames.payload_in_earth(s.q_EB, q_BP)
+        return q_EP if frame == "E" else scalar.quat_multiply(_yaw(-_heading(s.q_EB)), q_EP)
+
+    def _update_target(self) -> None:
+        """After a new reference: the base-frame target (what the live loop follows, and the earth
+        loop's fallback), and the earth loop started once a lock can use the vehicle's attitude."""
+        if self._ref is None:
+            return
+        earth = self._ref_frame != "B" and self._earth() is not None and self.earth_supported
+        if earth and isinstance(self._motion, LiveMotion):
+            self._start_earth()
+        if self._ref_frame != "B" and not earth and not self._fallback:
+            self._fallback = True
+            why = ("no AUTOPILOT_STATE_FOR_GIMBAL_DEVICE" if self.earth_supported
+                   else "stabilisation is not available")
+            self.say(f"mavlink: a lock needs the vehicle's attitude ({why}): following in the vehicle frame")
+        elif earth:
+            self._fallback = False
+        q, self._clipped = clip_to_reachable(self.gimbal, self._ref, self._joints())
         self._target = q
         self._push()
 
+    def _start_earth(self) -> None:
+        """From live control to stabilised pointing: brake, then follow through the vehicle's attitude."""
+        from ..stabilise import StabiliseOptions
+
+        live, self._motion = self._motion, None
+        try:
+            self.move = live.stop()
+        except BaseException as e:       # noqa: BLE001 - the loop's fault: reported like any other
+            self._motion = live
+            self.fault = e
+            return
+        assert self.vehicle is not None
+        opt = StabiliseOptions(timeout=self.opt.vehicle_timeout + 0.05)
+        self._motion = EarthMotion(self._session, self.vehicle.base, self._earth_target, self._earth_frame, opt)
+        self.say("mavlink: earth-frame lock on the autopilot's attitude")
+
+    def _earth_frame(self) -> str:
+        """The earth loop's frame this cycle (its thread): ``earth`` while a lock has a fresh attitude."""
+        self._frame_now = "earth" if self._ref_frame != "B" and self._earth() is not None else "base"
+        return self._frame_now
+
+    def _earth_target(self, t: float) -> Quat:
+        """The earth loop's target (its thread), in the frame :meth:`_earth_frame` chose."""
+        ref, target = self._ref, self._target
+        if self._frame_now == "earth" and ref is not None:
+            if self._ref_frame == "V":
+                s = self._earth()
+                if s is not None:
+                    return scalar.quat_multiply(_yaw(_heading(s.q_EB)), ref)
+            return ref
+        return target if target is not None else self.gimbal.fk_quat_scalar(self._joints())
+
     def _push(self) -> None:
-        h = self._h
-        if h is None or self._target is None or not h.running:
+        m = self._motion
+        if m is None or self._target is None or not m.running:
             return
         try:
-            h.set(self._target, "mavlink")
+            m.set(self._target)
         except GimbalError as e:             # e.g. the loop ended between the check and the set
-            if h.running:
+            if m.running:
                 self.counts.refused[f"unreachable ({type(e).__name__})"] += 1
 
     def _tick(self, now: float) -> None:
@@ -340,20 +424,19 @@ class GimbalDevice:
         if self._last_cmd_t is not None and not self._timed_out and now - self._last_cmd_t > self.opt.command_timeout:
             self._timed_out = True
             self._rates = None
-            if self.opt.on_timeout == "neutral" and self._h is not None:
+            if self.opt.on_timeout == "neutral" and self._motion is not None:
                 self._pose("neutral", "home")
             elif self._mode == "rate":
                 self._mode = "hold"
             self.say(f"mavlink: no SET_ATTITUDE for {self.opt.command_timeout:g} s: {self.opt.on_timeout}")
-        if self._mode == "rate" and self._rates is not None and self._target is not None and dt > 0:
+        if self._mode == "rate" and self._rates is not None and self._ref is not None and dt > 0:
             wx, wy, wz = self._rates
             a = math.sqrt(wx * wx + wy * wy + wz * wz) * dt
             if a > 0:
                 s = math.sin(a / 2) / (a / dt)
                 dq = (math.cos(a / 2), wx * s, wy * s, wz * s)
-                self._follow(scalar.quat_multiply(dq, self._target))   # rates in the reference frame
-                return
-        self._push()
+                self._ref = scalar.quat_multiply(dq, self._ref)      # rates in the reference frame
+        self._update_target()
 
     # ----------------------------------------------------------- sending
     def _time_boot_ms(self, now: float | None = None) -> int:
@@ -364,7 +447,7 @@ class GimbalDevice:
         self.link.mav.heartbeat_send(st.MAV_TYPE_GIMBAL, st.MAV_AUTOPILOT_INVALID, 0, 0, state)
 
     def cap_flags(self) -> int:
-        return st.cap_flags(self.config, earth_frame=False)
+        return st.cap_flags(self.config, earth_frame=self.earth_supported)
 
     def send_information(self) -> None:
         major, minor, patch = (int(x) for x in (__version__.split(".") + ["0", "0"])[:3])
@@ -384,25 +467,77 @@ class GimbalDevice:
             flags |= st.NO_MANAGER
         return flags
 
-    def status_flags(self) -> int:
-        flags = st.YAW_IN_VEHICLE_FRAME
+    def _report(self, c: Cycle) -> tuple[int, Quat, tuple[float, float, float], float, float]:
+        """What the status says now: flags, q (FRD payload, z-down frame), angular velocity (rad/s, the
+        payload relative to the vehicle, in that frame's axes), delta_yaw and its rate (NaN: unknown)."""
+        q_BP = self.gimbal.fk_quat_scalar(c.measured)
+        wb = self.gimbal.jacobian(c.measured) @ c.velocities
+        w = (float(wb[0]), float(wb[1]), float(wb[2]))
+        flags = 0
         if self._mode == "retract":
             flags |= st.RETRACT
         elif self._mode == "neutral":
             flags |= st.NEUTRAL
-        return flags
+        s = self._earth()
+        if s is None:
+            yaw = yaw_rate = _NAN
+            q, flags = q_BP, flags | st.YAW_IN_VEHICLE_FRAME
+        else:
+            heading = _heading(s.q_EB)
+            yaw, yaw_rate = -heading, self.vehicle.yaw_rate if self.vehicle is not None else _NAN
+            locked = isinstance(self._motion, EarthMotion) and self._frame_now == "earth"
+            q_EP = frames.payload_in_earth(s.q_EB, q_BP)
+            w = _rotate_vec(s.q_EB, w)
+            if locked and self._ref_frame == "E":
+                q, flags = q_EP, flags | st.YAW_IN_EARTH_FRAME | st.ROLL_LOCK | st.PITCH_LOCK | st.YAW_LOCK
+            else:
+                q = scalar.quat_multiply(_yaw(-heading), q_EP)
+                w = _rotate_vec(_yaw(-heading), w)
+                flags |= st.YAW_IN_VEHICLE_FRAME | (st.ROLL_LOCK | st.PITCH_LOCK if locked else 0)
+            if self.earth_supported:
+                flags |= st.ACCEPTS_YAW_IN_EARTH_FRAME
+        # project (z up, FLU) → MAVLink (z down, FRD): the same flip for the earth and the vehicle frame
+        return flags, frames.to_ned(q), (w[0], -w[1], -w[2]), yaw, yaw_rate
 
     def send_status(self, now: float) -> None:
         """One GIMBAL_DEVICE_ATTITUDE_STATUS, broadcast (target 0/0), from the newest measured cycle."""
         c = self._cycle
         if c is None:
-            q: Quat = (_NAN, _NAN, _NAN, _NAN)
-            w = (_NAN, _NAN, _NAN)
+            flags, q, w, yaw, yaw_rate = (st.YAW_IN_VEHICLE_FRAME, (_NAN,) * 4, (_NAN,) * 3, _NAN, _NAN)
         else:
-            q = frames.to_ned(self.gimbal.fk_quat_scalar(c.measured))   # FRD payload in the FRD vehicle: the same flip
-            wb = self.gimbal.jacobian(c.measured) @ c.velocities
-            w = (float(wb[0]), -float(wb[1]), -float(wb[2]))
+            flags, q, w, yaw, yaw_rate = self._report(c)
         self.link.mav.gimbal_device_attitude_status_send(
-            0, 0, self._time_boot_ms(now), self.status_flags(), q, w[0], w[1], w[2], self.failure_flags(now),
-            _NAN, _NAN, 0)
+            0, 0, self._time_boot_ms(now), flags, q, w[0], w[1], w[2], self.failure_flags(now),
+            yaw, yaw_rate, 0)
         self.counts.status_sent += 1
+
+
+def _frame_of(cmd: Command) -> str:
+    """The reference frame of a command: E (yaw in earth), V (the vehicle's heading, roll and pitch
+    locked to the horizon) or B (the vehicle body: everything follows)."""
+    if cmd.earth:
+        return "E"
+    return "V" if cmd.locks[0] or cmd.locks[1] else "B"
+
+
+def _yaw(angle: float) -> Quat:
+    """A turn of ``angle`` rad about z (up)."""
+    return (math.cos(0.5 * angle), 0.0, 0.0, math.sin(0.5 * angle))
+
+
+def _heading(q_EB: Quat) -> float:
+    from ..stabilise import heading_of
+
+    return heading_of(q_EB)
+
+
+def _rotate_vec(q: Quat, v: tuple[float, float, float]) -> tuple[float, float, float]:
+    p = scalar.quat_multiply(scalar.quat_multiply(q, (0.0, *v)), frames.conjugate(q))
+    return (p[1], p[2], p[3])
+
+
+def _stabilise_available() -> bool:
+    """Whether earth-frame stabilisation (:mod:`gimbalctl.stabilise`) is installed."""
+    import importlib.util
+
+    return importlib.util.find_spec("gimbalctl.stabilise") is not None
