@@ -265,14 +265,17 @@ class Session:
     def stabilise(self, quat: Sequence[float] | None = None, *, euler: Sequence[float] | None = None,
                   seq: str | None = None, degrees: bool = False, target: Callable[[float], Any] | None = None,
                   duration: float = math.inf, base: Any = None, options: Any = None, modes: Any = None,
-                  stats: Any = None) -> Move:
+                  stats: Any = None, frame: Callable[[], str] | None = None,
+                  halted: Callable[[], bool] | None = None) -> Move:
         """Hold an earth-frame orientation while the base moves (:mod:`gimbalctl.stabilise`): ``quat``
         (w, x, y, z) or ``euler`` with ``seq`` in the earth frame (E: NWU), ``target(t)`` (t: s since
         the start) for a moving one; none: level, with the base's heading at the start. For
         ``duration`` s (default: until Ctrl-C). ``base``: a :class:`~gimbalctl.base_attitude.BaseSource`
         (default :attr:`base`); ``options``: :class:`~gimbalctl.stabilise.StabiliseOptions`; ``modes``:
         per-axis lock/follow; ``stats`` (a :class:`~gimbalctl.stabilise.StabiliseStats`) is filled in.
-        The move's error figures are the payload's earth-frame error (true on ``sim://``)."""
+        The move's error figures are the payload's earth-frame error (true on ``sim://``). ``frame()``,
+        called every cycle, may say ``base`` to take ``target`` in the base frame for that cycle (the
+        MAVLink device's fallback); ``halted()`` True ends the move (braking), e.g. from another thread."""
         from .stabilise import StabiliseOptions, check_source, run_stabilised
 
         if not duration > 0:
@@ -295,7 +298,7 @@ class Session:
         try:
             with self._faults():
                 res = run_stabilised(ctl, src, target, options=opt, max_time=duration, modes=modes,
-                                     say=notes.append, stats=stats)
+                                     say=notes.append, stats=stats, frame=frame, halted=halted)
         finally:
             ctl.clock = clock
         return self._moved("stabilise", res, "; ".join(notes[-2:]))

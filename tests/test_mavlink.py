@@ -87,7 +87,7 @@ def test_ardupilot_mount_discovers_drives_and_reads_back(running):
         assert hb.type == M.MAV_TYPE_GIMBAL and hb.autopilot == M.MAV_AUTOPILOT_INVALID
         info = ap.get_information()
         assert info is not None and info.vendor_name == "gimbalctl" and info.model_name == "yaw-pitch-roll"
-        assert info.cap_flags == st.cap_flags(dev.cfg, earth_frame=False)
+        assert info.cap_flags == st.cap_flags(dev.cfg, earth_frame=dev.device.earth_supported)
         assert (math.degrees(info.pitch_min), math.degrees(info.pitch_max)) == pytest.approx((-135, 45), abs=1e-4)
         acks = [a for a in ap.of("COMMAND_ACK") if a.command == M.MAV_CMD_REQUEST_MESSAGE]
         assert acks and acks[0].result == M.MAV_RESULT_ACCEPTED
@@ -107,7 +107,7 @@ def test_ardupilot_mount_discovers_drives_and_reads_back(running):
         last = stream[-1]
         assert (last.target_system, last.target_component) == (0, 0)
         assert bin(last.flags & (st.YAW_IN_VEHICLE_FRAME | st.YAW_IN_EARTH_FRAME)).count("1") == 1
-        assert math.isnan(last.delta_yaw) and math.isnan(last.delta_yaw_velocity)
+        assert last.delta_yaw == pytest.approx(0.0, abs=1e-4)    # the vehicle's yaw, from its (level, north) state
         assert last.failure_flags == 0                           # a manager is heard, nothing at a limit
         assert _angle_deg(last.q, target) < 0.5                  # where it was told to look
         assert max(abs(w) for w in (last.angular_velocity_x, last.angular_velocity_y, last.angular_velocity_z)) < 0.05
@@ -130,7 +130,7 @@ def test_ardupilot_retract_parks_and_a_target_beyond_the_limits_is_clipped(runni
         park = dev.cfg.orientations["park"].joints                 # lens down
         assert _angle_deg(frames.from_ned(tuple(s.q)), dev.device.gimbal.fk_quat_scalar(park)) < 0.5
         # 70° up is beyond pitch's −45°: clipped there, reported at the pitch limit, never commanded past it
-        ap.stream(1.4, euler_q_ned(0.0, math.radians(70), 0.0), flags=st.ROLL_LOCK | st.PITCH_LOCK | st.YAW_LOCK)
+        ap.stream(1.4, euler_q_ned(0.0, math.radians(70), 0.0), flags=0)      # vehicle frame: live control
         s = ap.statuses()[-1]
         assert not s.flags & st.RETRACT
         assert s.failure_flags & st.AT_PITCH_LIMIT and not s.failure_flags & (st.AT_ROLL_LIMIT | st.AT_YAW_LIMIT)

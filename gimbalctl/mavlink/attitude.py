@@ -20,14 +20,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 from .. import frames
 from ..errors import GimbalError
 from ..so3 import scalar
 from . import status as st
 
-__all__ = ["Command", "Refused", "read_set_attitude", "clip_to_reachable", "UNIT_TOLERANCE"]
+__all__ = ["Command", "Refused", "read_set_attitude", "clip_to_reachable", "narrowed", "UNIT_TOLERANCE"]
 
 Quat = tuple[float, float, float, float]
 Vec3 = tuple[float, float, float]
@@ -133,3 +133,17 @@ def clip_to_reachable(gimbal: object, q_BP: Quat, previous: Sequence[float]) -> 
     q_out = gimbal.fk_quat_scalar(qc)              # type: ignore[attr-defined]
     clipped = tuple(abs(c - lo[n]) < 1e-12 or abs(c - hi[n]) < 1e-12 for n, c in enumerate(qc))
     return q_out, clipped                          # type: ignore[return-value]
+
+
+def narrowed(gimbal: Any, margin: float) -> Any:
+    """The same gimbal with each joint's range narrowed by ``margin`` rad at both ends (a joint whose
+    range is too small keeps its middle): to clip a target with room for the prediction that moves it
+    after the clip."""
+    from ..kinematics import Gimbal
+
+    lo, hi = [], []
+    for a, b in zip(gimbal.lower, gimbal.upper):
+        m = min(margin, 0.25 * (b - a))
+        lo.append(a + m)
+        hi.append(b - m)
+    return Gimbal(gimbal.axes, gimbal.directions, gimbal.zeros, lo, hi, gimbal.names)

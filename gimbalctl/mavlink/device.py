@@ -31,7 +31,7 @@ from ..errors import BusError, GimbalError, InputError, LinkError, ServoFault
 from ..plan import Cycle
 from ..so3 import scalar
 from . import status as st
-from .attitude import Command, Refused, clip_to_reachable, read_set_attitude
+from .attitude import Command, Refused, clip_to_reachable, narrowed, read_set_attitude
 from .link import Link, mavlink
 from .motion import EarthMotion, LiveMotion
 from .vehicle import VehicleState
@@ -48,6 +48,10 @@ CMD_REQUEST_MESSAGE = 512
 CMD_SET_MESSAGE_INTERVAL = 511
 MIN_INTERVAL_S = 0.005          # SET_MESSAGE_INTERVAL faster than 200 Hz is denied
 COMMS_MEMORY_S = 1.0            # a missed read keeps COMMS_ERROR up this long
+#: an earth target is clipped this far (rad) inside the limits, through the newest vehicle attitude:
+#: room for the stabilisation's prediction of the base, which moves the joints after the clip
+EARTH_MARGIN = math.radians(2.0)
+FALLBACK_SAY_S = 1.0            # a lock without the vehicle's attitude this long is said (not a start-up gap)
 
 
 @dataclass
@@ -118,7 +122,8 @@ class GimbalDevice:
         self._ref: Quat | None = None         # the commanded orientation in its own frame:
         self._ref_frame = "B"                 # B the vehicle body, V its heading (roll/pitch locked), E earth
         self._frame_now = "base"              # what the earth motion's loop uses this cycle
-        self._fallback = False                # a lock asked for, no vehicle attitude: said once
+        self._fallback = False                # a lock asked for, no vehicle attitude: said once an episode
+        self._fallback_since: float | None = None
         self.vehicle: VehicleState | None = None
         self._session: Any = None
         self._rates: tuple[float, float, float] | None = None
@@ -130,6 +135,8 @@ class GimbalDevice:
         self.move: Any = None                 # the last motion's Move once it stopped normally
         self.on_set_attitude: Callable[[float], None] | None = None   # benchmarks: a command's arrival time
         self.earth_supported = _stabilise_available()
+        self._narrow = narrowed(gimbal, EARTH_MARGIN)
+        self._earth_clipped = (False, False, False)
 
     # ----------------------------------------------------------- the control loop's side
     def on_cycle(self, c: Cycle) -> None:
@@ -366,13 +373,17 @@ class GimbalDevice:
         earth = self._ref_frame != "B" and self._earth() is not None and self.earth_supported
         if earth and isinstance(self._motion, LiveMotion):
             self._start_earth()
-        if self._ref_frame != "B" and not earth and not self._fallback:
-            self._fallback = True
-            why = ("no AUTOPILOT_STATE_FOR_GIMBAL_DEVICE" if self.earth_supported
-                   else "stabilisation is not available")
-            self.say(f"mavlink: a lock needs the vehicle's attitude ({why}): following in the vehicle frame")
-        elif earth:
-            self._fallback = False
+        if self._ref_frame != "B" and not earth:
+            now = self.clock()
+            if self._fallback_since is None:
+                self._fallback_since = now
+            elif not self._fallback and now - self._fallback_since > FALLBACK_SAY_S:
+                self._fallback = True
+                why = ("no AUTOPILOT_STATE_FOR_GIMBAL_DEVICE" if self.earth_supported
+                       else "stabilisation is not available")
+                self.say(f"mavlink: a lock needs the vehicle's attitude ({why}): following in the vehicle frame")
+        else:
+            self._fallback, self._fallback_since = False, None
         q, self._clipped = clip_to_reachable(self.gimbal, self._ref, self._joints())
         self._target = q
         self._push()
@@ -401,12 +412,12 @@ class GimbalDevice:
     def _earth_target(self, t: float) -> Quat:
         """The earth loop's target (its thread), in the frame :meth:`_earth_frame` chose."""
         ref, target = self._ref, self._target
-        if self._frame_now == "earth" and ref is not None:
-            if self._ref_frame == "V":
-                s = self._earth()
-                if s is not None:
-                    return scalar.quat_multiply(_yaw(_heading(s.q_EB)), ref)
-            return ref
+        s = self._earth()
+        if self._frame_now == "earth" and ref is not None and s is not None:
+            q_EP = scalar.quat_multiply(_yaw(_heading(s.q_EB)), ref) if self._ref_frame == "V" else ref
+            q_BP, clipped = clip_to_reachable(self._narrow, frames.payload_in_base(s.q_EB, q_EP), self._joints())
+            self._earth_clipped = clipped
+            return frames.payload_in_earth(s.q_EB, q_BP) if any(clipped) else q_EP
         return target if target is not None else self.gimbal.fk_quat_scalar(self._joints())
 
     def _push(self) -> None:
@@ -462,7 +473,9 @@ class GimbalDevice:
         comms = self.health.comms or (now - self._comms_t) < COMMS_MEMORY_S
         flags = self.health.failure_flags() | (st.COMMS_ERROR if comms else 0)
         if c is not None:
-            flags |= st.limit_flags(self.config, c.measured, self._clipped if self._mode != "hold" else (False,) * 3)
+            locked = isinstance(self._motion, EarthMotion) and self._frame_now == "earth"
+            clipped = self._earth_clipped if locked else self._clipped
+            flags |= st.limit_flags(self.config, c.measured, clipped if self._mode != "hold" else (False,) * 3)
         if now - self._manager_t > self.opt.manager_timeout:
             flags |= st.NO_MANAGER
         return flags
