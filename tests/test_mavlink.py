@@ -97,8 +97,8 @@ def test_ardupilot_mount_discovers_drives_and_reads_back(running):
         assert ap.wait_for(lambda: any(a.command == M.MAV_CMD_SET_MESSAGE_INTERVAL for a in ap.of("COMMAND_ACK")))
         n0 = len(ap.statuses())
         target = euler_q_ned(0.0, math.radians(-30), math.radians(20))     # 30° down, 20° right
-        ap.stream(1.6, target)                       # 50 Hz SET_ATTITUDE + AUTOPILOT_STATE
-        ap.stream(0.6, target)
+        ap.stream(1.2, target)                       # 50 Hz SET_ATTITUDE + AUTOPILOT_STATE
+        ap.stream(0.5, target)
         stream = ap.statuses()[n0 + 2:]
         assert len(stream) >= 20
         assert _rate_hz(stream) == pytest.approx(25.0, rel=0.08)
@@ -124,13 +124,13 @@ def test_ardupilot_retract_parks_and_a_target_beyond_the_limits_is_clipped(runni
     ap = ArduPilotMount(dev.port)
     try:
         assert ap.discover() and ap.get_information() is not None
-        ap.retract(1.4)
+        ap.retract(1.2)
         s = ap.statuses()[-1]
         assert s.flags & st.RETRACT
         park = dev.cfg.orientations["park"].joints                 # lens down
         assert _angle_deg(frames.from_ned(tuple(s.q)), dev.device.gimbal.fk_quat_scalar(park)) < 0.5
         # 70° up is beyond pitch's −45°: clipped there, reported at the pitch limit, never commanded past it
-        ap.stream(1.4, euler_q_ned(0.0, math.radians(70), 0.0), flags=0)      # vehicle frame: live control
+        ap.stream(1.2, euler_q_ned(0.0, math.radians(70), 0.0), flags=0)      # vehicle frame: live control
         s = ap.statuses()[-1]
         assert not s.flags & st.RETRACT
         assert s.failure_flags & st.AT_PITCH_LIMIT and not s.failure_flags & (st.AT_ROLL_LIMIT | st.AT_YAW_LIMIT)
@@ -150,13 +150,13 @@ def test_px4_manager_rates_neutral_timeout_and_malformed_messages(running):
         assert info is not None
         assert any(a.command == M.MAV_CMD_REQUEST_MESSAGE and a.result == M.MAV_RESULT_ACCEPTED
                    for a in px.of("COMMAND_ACK"))
-        px.stream(0.8, euler_q_ned(0.0, math.radians(-20), 0.0))
+        px.stream(0.7, euler_q_ned(0.0, math.radians(-20), 0.0))
         s0 = px.statuses()[-1]
         assert _angle_deg(s0.q, euler_q_ned(0.0, math.radians(-20), 0.0)) < 0.5
         # rate-only (NaN q): yaw right at 0.6 rad/s, roll and pitch not commanded
-        px.stream(1.0, (NAN,) * 4, rates=(NAN, NAN, 0.6))
+        px.stream(0.8, (NAN,) * 4, rates=(NAN, NAN, 0.6))
         n = len(px.statuses())
-        px.run_for(1.0)                                         # silence: after 0.4 s the rates stop (hold)
+        px.run_for(0.9)                                         # silence: after 0.4 s the rates stop (hold)
         held = px.statuses()[n:]
         yaw = [math.atan2(2 * (m.q[0] * m.q[3] + m.q[1] * m.q[2]), 1 - 2 * (m.q[2] ** 2 + m.q[3] ** 2)) for m in held]
         assert yaw[-1] > 0.3                                    # turned right (NED yaw +)
@@ -169,13 +169,13 @@ def test_px4_manager_rates_neutral_timeout_and_malformed_messages(running):
             px.set_attitude(0, (3.0, 0.0, 0.0, 0.0))
             px.set_attitude(0, (NAN,) * 4)
             px.set_attitude(0, (1, 0, 0, 0), target=(1, 99))   # another component's
-        px.run_for(0.4)
+        px.run_for(0.3)
         got = dev.device.counts.refused - before
         assert got == {"both yaw-frame flags": 3, "quaternion partly NaN": 3, "quaternion not unit length": 3,
                        "no attitude and no rate": 3, "not addressed to this gimbal": 3}
         assert abs(_angle_deg(px.statuses()[-1].q, held[-1].q)) < 0.3
         # neutral: home (level, straight ahead)
-        px.stream(1.2, (NAN,) * 4, flags=st.NEUTRAL)
+        px.stream(1.0, (NAN,) * 4, flags=st.NEUTRAL)
         s = px.statuses()[-1]
         assert s.flags & st.NEUTRAL and _angle_deg(s.q, (1, 0, 0, 0)) < 0.5
     finally:

@@ -39,7 +39,7 @@ def test_ardupilot_yaw_lock_holds_north_through_the_vehicles_heading_then_falls_
         def step() -> None:
             ap.set_attitude(lock, target)
             ap.autopilot_state(vehicle, delay_us=20_000)
-        ap.run_for(1.8, step)
+        ap.run_for(1.4, step)
         s = ap.statuses()[-1]
         assert s.flags & st.YAW_IN_EARTH_FRAME and not s.flags & st.YAW_IN_VEHICLE_FRAME
         assert s.flags & st.ACCEPTS_YAW_IN_EARTH_FRAME and s.flags & st.YAW_LOCK
@@ -51,7 +51,7 @@ def test_ardupilot_yaw_lock_holds_north_through_the_vehicles_heading_then_falls_
         assert math.degrees(joints[1]) == pytest.approx(20.0, abs=0.5)
         # the autopilot's state stops: the lock falls back to the vehicle frame, flagged
         n = len(ap.statuses())
-        ap.run_for(1.4, lambda: ap.set_attitude(lock, target))
+        ap.run_for(1.1, lambda: ap.set_attitude(lock, target))
         late = ap.statuses()[-1]
         assert any(m.flags & st.YAW_IN_VEHICLE_FRAME for m in ap.statuses()[n:])
         assert late.flags & st.YAW_IN_VEHICLE_FRAME and not late.flags & (st.YAW_IN_EARTH_FRAME | st.YAW_LOCK)
@@ -75,7 +75,7 @@ def test_px4_horizon_lock_with_yaw_in_the_vehicle_frame(running):
         def step() -> None:
             px.set_attitude(st.ROLL_LOCK | st.PITCH_LOCK | st.YAW_IN_VEHICLE_FRAME, target)
             px.autopilot_state(vehicle)
-        px.run_for(1.8, step, hz=20.0)
+        px.run_for(1.4, step, hz=20.0)
         s = px.statuses()[-1]
         assert s.flags & st.YAW_IN_VEHICLE_FRAME and s.flags & st.ROLL_LOCK and s.flags & st.PITCH_LOCK
         assert not s.flags & st.YAW_LOCK

@@ -152,3 +152,34 @@ def test_gimbalctl_imports_without_pymavlink():
     code = ("import sys; sys.modules['pymavlink'] = None; import gimbalctl, gimbalctl.cli; "
             "gimbalctl.cli.build_parser(); assert 'pymavlink' not in [m for m in sys.modules if sys.modules[m]]")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_vehicle_state_becomes_the_base_attitude_once_converted():
+    from types import SimpleNamespace
+
+    from gimbalctl.mavlink.vehicle import VehicleState, _rotate
+
+    now = [10.0]
+    v = VehicleState(lambda: now[0])
+
+    def msg(yaw_deg: float, ff: float = NAN, q=None):
+        return SimpleNamespace(q=q or euler_q_ned(0.0, 0.0, math.radians(yaw_deg)), q_estimated_delay_us=20_000,
+                               feed_forward_angular_velocity_z=ff, angular_velocity_z=NAN)
+
+    assert v.push(msg(30.0)) is None
+    s = v.base.latest()
+    assert s.t == pytest.approx(9.98) and s.w_B is None          # stamped when it was true
+    # heading 30° east of north (NED yaw +30°) is −30° in NWU (east is −y)
+    x_axis = _rotate(s.q_EB, (1.0, 0.0, 0.0))
+    assert math.degrees(math.atan2(x_axis[1], x_axis[0])) == pytest.approx(-30.0)
+    now[0] = 10.1
+    assert v.push(msg(31.0, ff=0.5)) is None                     # turning right, the autopilot says 0.5 rad/s
+    s = v.base.latest()
+    w_E = _rotate(s.q_EB, s.w_B)
+    assert w_E[2] == pytest.approx(-0.5) and v.yaw_rate == 0.5   # the feed-forward rate, NED z down → NWU up
+    assert v.push(msg(0.0, q=(1.0, NAN, 0.0, 0.0))) == "vehicle attitude not finite"
+    assert v.push(msg(0.0, q=(0.5, 0.0, 0.0, 0.0))) == "vehicle attitude not unit length"
+    assert v.received == 2
+    assert v.fresh(0.3) is s
+    now[0] = 10.5
+    assert v.fresh(0.3) is None
