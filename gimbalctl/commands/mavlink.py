@@ -83,7 +83,8 @@ def cmd_mavlink(args: argparse.Namespace) -> int:
     device = GimbalDevice(cfg, gimbal, link, dev_opt, say=_stderr)
     try:
         with api.connect(url, cfg, record=args.record, stop=args.stop, lead=options.lead, rate_hz=options.rate_hz,
-                         on_cycle=device.on_cycle, meta={"command": "mavlink", "bus": url}, say=_stderr) as g:
+                         on_cycle=device.on_cycle, meta={"command": "mavlink", "bus": url}, say=_stderr,
+                         earth=device.earth_supported) as g:
             _stderr(f"mavlink: gimbal device {link.sysid}/{link.compid} on {link.spec} ({cfg.name}, bus {url}); "
                     "Ctrl-C to stop")
             try:

@@ -51,6 +51,7 @@ COMMS_MEMORY_S = 1.0            # a missed read keeps COMMS_ERROR up this long
 #: an earth target is clipped this far (rad) inside the limits, through the newest vehicle attitude:
 #: room for the stabilisation's prediction of the base, which moves the joints after the clip
 EARTH_MARGIN = math.radians(2.0)
+MAX_BURST = 200                 # messages handled per wake-up before the periodic work
 FALLBACK_SAY_S = 1.0            # a lock without the vehicle's attitude this long is said (not a start-up gap)
 
 
@@ -178,9 +179,13 @@ class GimbalDevice:
         while not stop.is_set() and now - self._t0 < max_time:
             due = min(t_hb, t_tick, t_status if self._status_interval else math.inf)
             msg = self.link.recv(max(0.0, min(due - now, 0.05)))
-            while msg is not None:
+            for _ in range(MAX_BURST):         # a flood never starves the status and the heartbeat
+                if msg is None:
+                    break
                 self._handle(msg)
                 msg = self.link.next()
+            if msg is not None:
+                self._handle(msg)
             now = self.clock()
             if self._motion is not None and not self._motion.running:
                 self._loop_ended()
@@ -220,6 +225,13 @@ class GimbalDevice:
     def _handle(self, msg: Any) -> None:
         kind = msg.get_type()
         self.counts.received[kind] += 1
+        try:
+            self._dispatch(kind, msg)
+        except (TypeError, ValueError, ArithmeticError, AttributeError) as e:
+            # what a peer sends never takes the device down: a field pymavlink decoded but we cannot use
+            self.counts.refused[f"malformed {kind} ({type(e).__name__})"] += 1
+
+    def _dispatch(self, kind: str, msg: Any) -> None:
         if kind == "BAD_DATA":
             self.counts.refused["bad data"] += 1
         elif kind == "HEARTBEAT":
