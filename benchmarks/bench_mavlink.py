@@ -78,16 +78,19 @@ class GoalLog:
         bus.write_goals = write
 
     def first_move_after(self, t: float) -> float | None:
-        """The time of the first write after ``t`` whose goal differs from the one before it."""
-        prev = None
+        """The time of the first write after ``t`` whose goal differs from the one before it, if the
+        goals were at rest at ``t`` (the last two writes before it equal); None otherwise."""
+        before = [g for tw, g in self.writes if tw <= t][-2:]
+        if len(before) < 2 or max(abs(a - b) for a, b in zip(*before)) > 1e-12:
+            return None
+        rest = before[-1]
         for tw, g in self.writes:
-            if tw > t and prev is not None and max(abs(a - b) for a, b in zip(g, prev)) > 1e-9:
+            if tw > t and max(abs(a - b) for a, b in zip(g, rest)) > 1e-12:
                 return tw
-            prev = g
         return None
 
 
-def steps_of(n: int, send, hold: float = 0.25) -> list[float]:
+def steps_of(n: int, send, hold: float = 0.4) -> list[float]:
     """Send ``n`` alternating pitch targets (0°, −10°), ``hold`` s apart; their send times."""
     sent = []
     for k in range(n):
@@ -113,7 +116,8 @@ def time_handling(dev: GimbalDevice) -> list[float]:
     return cpu
 
 
-def latency_mavlink(n: int) -> dict[str, object]:
+def latency_mavlink(n: int, earth: bool = False) -> dict[str, object]:
+    """Steps of SET_ATTITUDE; ``earth``: with the yaw lock and the vehicle's state at 50 Hz (stabilised)."""
     cfg, gimbal = load_gimbal(None)
     port = free_port()
     link = Link(f"udpin:127.0.0.1:{port}")
@@ -128,16 +132,38 @@ def latency_mavlink(n: int) -> dict[str, object]:
     th.start()
     client = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
     client.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, M.MAV_STATE_ACTIVE)
+    flags = M.GIMBAL_DEVICE_FLAGS_YAW_LOCK if earth else 0
+    lock = threading.Lock()                   # one sender at a time on the client's connection
+    done = threading.Event()
+
+    def vehicle_state() -> None:              # level, heading north, as an autopilot streams it
+        while not done.wait(0.02):
+            with lock:
+                client.mav.autopilot_state_for_gimbal_device_send(1, 154, int(time.monotonic() * 1e6), (1, 0, 0, 0),
+                                                                  0, 0, 0, 0, 0, NAN, 0, 0, NAN)
+
+    def send(deg: float) -> None:
+        with lock:
+            client.mav.gimbal_device_set_attitude_send(1, 154, flags, q_pitch(deg), NAN, NAN, NAN)
+
+    feeder = threading.Thread(target=vehicle_state, daemon=True)
+    if earth:
+        feeder.start()
+    time.sleep(0.3)
+    send(0.0)                                  # a lock with the vehicle's state: the switch to stabilised
     time.sleep(0.5)
-    sent = steps_of(n, lambda deg: client.mav.gimbal_device_set_attitude_send(1, 154, 0, q_pitch(deg), NAN, NAN, NAN))
+    kind = type(dev._motion).__name__
+    sent = steps_of(n, send)
+    done.set()
     stop.set()
     th.join()
     session.close()
     link.close()
     client.close()
     rx = received[-len(sent):]
-    recv_lat = [goals.first_move_after(t) - t for t in rx if goals.first_move_after(t) is not None]
-    send_lat = [goals.first_move_after(t) - t for t in sent if goals.first_move_after(t) is not None]
+    pairs = [(ts, tr, goals.first_move_after(tr)) for ts, tr in zip(sent, rx)]
+    recv_lat = [tw - tr for ts, tr, tw in pairs if tw is not None]
+    send_lat = [tw - ts for ts, tr, tw in pairs if tw is not None]
     # the same bytes through pymavlink's decoder alone (the peer of the per-message CPU)
     mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
     buf = mav.gimbal_device_set_attitude_encode(1, 154, 0, q_pitch(-10), NAN, NAN, NAN).pack(mav)
@@ -147,7 +173,7 @@ def latency_mavlink(n: int) -> dict[str, object]:
         dec.parse_char(buf)
     decode_us = (time.thread_time_ns() - t0) * 1e-3 / 2000
     return {"recv_ms": recv_lat, "send_ms": send_lat, "cpu_us": cpu, "decode_us": decode_us,
-            "rate_hz": session.rate_hz}
+            "rate_hz": session.rate_hz, "motion": kind}
 
 
 def latency_json(n: int) -> list[float]:
@@ -241,8 +267,12 @@ def main() -> None:
     print(f"client send → goal written: mavlink median {med(send):.2f} ms (p90 {p(send, 0.9):.2f}); "
           f"track --udp JSON median {med(jsn):.2f} ms (p90 {p(jsn, 0.9):.2f}); ratio mavlink/json "
           f"{med(send) / med(jsn):.2f}")
+    ea = latency_mavlink(args.steps, earth=True)
+    er = [x * 1e3 for x in ea["recv_ms"]]
+    print(f"earth frame (yaw lock, {ea['motion']}): received → goal written median {med(er):.2f} ms, "
+          f"p90 {p(er, 0.9):.2f}, max {max(er):.2f} ms ({len(er)} steps)")
     cpu = mv["cpu_us"]
-    print(f"CPU per SET_ATTITUDE in the device thread, one every ~0.25 s (cold): median {med(cpu):.1f} µs "
+    print(f"CPU per SET_ATTITUDE in the device thread, one every ~0.4 s (cold): median {med(cpu):.1f} µs "
           f"(p90 {p(cpu, 0.9):.1f}); pymavlink decode alone (warm) {mv['decode_us']:.1f} µs")
     for label, us in (("default 20 Hz", None), ("SET_MESSAGE_INTERVAL 50 Hz", 20_000)):
         s = status_stream(args.seconds, us)

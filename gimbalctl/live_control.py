@@ -6,12 +6,10 @@ import math
 import threading
 from typing import Any, Callable, Sequence
 
-import numpy as np
-
-from . import so3
 from .controller import LiveTarget, RunResult, track
 from .errors import InputError
 from .plan import Interrupted, Move, Quat, State, _target
+from .so3._checks import unpack_quat
 
 __all__ = ["LiveHandle", "check_live"]
 
@@ -93,8 +91,9 @@ class LiveHandle:
     def set(self, quat: Sequence[float], where: str = "") -> None:
         """A new target orientation, ``(w, x, y, z)`` in the base frame; ``where`` names it in messages."""
         self._check_running()
-        q = so3.quat_normalize(np.asarray(quat, dtype=float))
-        self.target.set((float(q[0]), float(q[1]), float(q[2]), float(q[3])), where)
+        w, x, y, z, n2 = unpack_quat(quat)        # scalar: a caller's loop (MAVLink's, 50 Hz) pays µs, not numpy's
+        n = math.sqrt(n2)
+        self.target.set((w / n, x / n, y / n, z / n), where)
 
     def set_euler(self, angles: Sequence[float], seq: str, *, degrees: bool = False) -> None:
         """A new target from Euler angles (scipy's letters: ``"ZYX"`` intrinsic, ``"zyx"`` extrinsic)."""

@@ -15,7 +15,7 @@ import math
 import sys
 from typing import Any
 
-from .options import add_moving_options, bus_url, check_outputs, config_of, controller_options
+from .options import add_moving_options, bus_url, check_outputs, controller_options, view_options
 
 __all__ = ["register", "cmd_mavlink"]
 
@@ -78,11 +78,13 @@ def cmd_mavlink(args: argparse.Namespace) -> int:
     dev_opt.check()
     if not 1 <= args.compid <= 255:
         raise InputError(f"--compid: expected 1 to 255, got {args.compid}")
+    view = view_options(args)
     link = Link(args.connect, baud=args.baud, sysid=args.sysid or 1, compid=args.compid,
                 allow_remote=args.allow_remote)
-    device = GimbalDevice(cfg, gimbal, link, dev_opt, say=_stderr)
     try:
+        device = GimbalDevice(cfg, gimbal, link, dev_opt, say=_stderr)
         with api.connect(url, cfg, record=args.record, stop=args.stop, lead=options.lead, rate_hz=options.rate_hz,
+                         view=view if view is not None else False, camera=args.view_camera,
                          on_cycle=device.on_cycle, meta={"command": "mavlink", "bus": url}, say=_stderr,
                          earth=device.earth_supported) as g:
             _stderr(f"mavlink: gimbal device {link.sysid}/{link.compid} on {link.spec} ({cfg.name}, bus {url}); "
