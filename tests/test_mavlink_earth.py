@@ -49,6 +49,17 @@ def test_ardupilot_yaw_lock_holds_north_through_the_vehicles_heading_then_falls_
         joints = dev.device._cycle.measured
         assert math.degrees(joints[0]) == pytest.approx(30.0, abs=0.5)
         assert math.degrees(joints[1]) == pytest.approx(20.0, abs=0.5)
+        # 70° up in the earth frame is beyond pitch's −45°: clipped (2° inside, room for the prediction)
+        up = euler_q_ned(0.0, D(70), 0.0)
+
+        def step_up() -> None:
+            ap.set_attitude(lock, up)
+            ap.autopilot_state(vehicle, delay_us=20_000)
+        ap.run_for(0.9, step_up)
+        s = ap.statuses()[-1]
+        assert s.flags & st.YAW_IN_EARTH_FRAME and s.failure_flags & st.AT_PITCH_LIMIT
+        assert math.degrees(dev.device._cycle.measured[1]) == pytest.approx(-43.0, abs=0.5)
+        assert dev.device.fault is None
         # the autopilot's state stops: the lock falls back to the vehicle frame, flagged
         n = len(ap.statuses())
         ap.run_for(1.1, lambda: ap.set_attitude(lock, target))

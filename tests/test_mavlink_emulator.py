@@ -48,7 +48,9 @@ def test_servo_faults_become_failure_flags_and_sigterm_leaves_torque_off(fast_th
             # lost replies from the pitch servo: ridden out by the loop, reported as COMMS_ERROR
             emu.inject(f"drop:id=2:p=0.3:at={emu.elapsed():.3f}:count=12")
             n = len(ap.statuses())
-            assert ap.wait_for(lambda: any(m.failure_flags & st.COMMS_ERROR for m in ap.statuses()[n:]),
+            h = len(ap.of("HEARTBEAT"))
+            assert ap.wait_for(lambda: any(m.failure_flags & st.COMMS_ERROR for m in ap.statuses()[n:])
+                               and any(m.system_status == M.MAV_STATE_CRITICAL for m in ap.of("HEARTBEAT")[h:]),
                                limit=10, every=lambda: ap.set_attitude(0, target), period=0.02)
             # an overload latched in the roll servo: the loop stops with torque off, the device says so
             emu.inject(f"hwerror:id=3:bits=0x20:at={emu.elapsed():.3f}")

@@ -118,9 +118,9 @@ def test_capabilities_and_limits_tell_the_truth():
 def test_failure_flags_from_hardware_errors():
     assert st.hardware_flags([0, 0x20, 0]) == st.MOTOR_ERROR
     assert st.hardware_flags([0x01, 0x08, 0]) == st.POWER_ERROR | st.ENCODER_ERROR
-    assert st.Health(hardware=st.MOTOR_ERROR, stopped=True).mav_state() == st.MAV_STATE_EMERGENCY
-    assert st.Health(comms=True).mav_state() == st.MAV_STATE_CRITICAL
-    assert st.Health().mav_state() == st.MAV_STATE_ACTIVE
+    assert st.Health(hardware=st.MOTOR_ERROR, stopped=True).failure_flags() == st.MOTOR_ERROR
+    assert st.Health(comms=True, software=True).failure_flags() == st.COMMS_ERROR | st.SOFTWARE_ERROR
+    assert st.Health().failure_flags() == 0 and not (st.AT_PITCH_LIMIT | st.NO_MANAGER) & st.UNHEALTHY
 
 
 def test_connect_strings():

@@ -466,7 +466,16 @@ class GimbalDevice:
         return int(((self.clock() if now is None else now) - self._t0) * 1000.0) & 0xFFFFFFFF
 
     def send_heartbeat(self) -> None:
-        state = self.health.mav_state() if self._cycle is not None or self.fault else st.MAV_STATE_STANDBY
+        """HEARTBEAT: STANDBY before the first cycle; EMERGENCY once a fault stopped the gimbal; CRITICAL
+        while a failure ArduPilot counts as unhealthy is reported (e.g. servo replies lost); else ACTIVE."""
+        if self.fault is not None or self.health.stopped:
+            state = st.MAV_STATE_EMERGENCY
+        elif self._cycle is None:
+            state = st.MAV_STATE_STANDBY
+        elif self.failure_flags(self.clock()) & st.UNHEALTHY:
+            state = st.MAV_STATE_CRITICAL
+        else:
+            state = st.MAV_STATE_ACTIVE
         self.link.mav.heartbeat_send(st.MAV_TYPE_GIMBAL, st.MAV_AUTOPILOT_INVALID, 0, 0, state)
 
     def cap_flags(self) -> int:

@@ -146,11 +146,3 @@ class Health:
 
     def failure_flags(self) -> int:
         return self.hardware | (COMMS_ERROR if self.comms else 0) | (SOFTWARE_ERROR if self.software else 0)
-
-    def mav_state(self) -> int:
-        """EMERGENCY when the gimbal can no longer move; CRITICAL when it moves with faults; ACTIVE else."""
-        if self.stopped:
-            return MAV_STATE_EMERGENCY
-        if self.failure_flags():
-            return MAV_STATE_CRITICAL
-        return MAV_STATE_ACTIVE
