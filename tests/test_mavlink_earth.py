@@ -9,16 +9,14 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 
 from gimbalctl import frames
 from gimbalctl.mavlink import status as st
 
 from mavlink_clients import ArduPilotMount, PX4Manager, euler_q_ned
-from test_mavlink import Running, _angle_deg, running  # noqa: F401 - the fixture
+from test_mavlink import _angle_deg, running  # noqa: F401 - the fixture
 
-pytest.importorskip("gimbalctl.stabilise")
 D = math.radians
 
 

@@ -111,7 +111,6 @@ class GimbalDevice:
         self.counts = Counts()
         self.fault: BaseException | None = None
         self.health = st.Health()
-        self.axes = st.axis_names(config)
         self._t0 = clock()
         self._cycle: Cycle | None = None
         self._comms_t = -math.inf             # last missed read (clock of on_cycle)
