@@ -87,7 +87,7 @@ def test_ardupilot_mount_discovers_drives_and_reads_back(running):
         assert hb.type == M.MAV_TYPE_GIMBAL and hb.autopilot == M.MAV_AUTOPILOT_INVALID
         info = ap.get_information()
         assert info is not None and info.vendor_name == "gimbalctl" and info.model_name == "yaw-pitch-roll"
-        assert info.cap_flags == st.cap_flags(dev.cfg, earth_frame=dev.device.earth_supported)
+        assert info.cap_flags == st.cap_flags(dev.cfg, earth_frame=True)
         assert (math.degrees(info.pitch_min), math.degrees(info.pitch_max)) == pytest.approx((-135, 45), abs=1e-4)
         acks = [a for a in ap.of("COMMAND_ACK") if a.command == M.MAV_CMD_REQUEST_MESSAGE]
         assert acks and acks[0].result == M.MAV_RESULT_ACCEPTED

@@ -157,7 +157,7 @@ def test_gimbalctl_imports_without_pymavlink():
 def test_vehicle_state_becomes_the_base_attitude_once_converted():
     from types import SimpleNamespace
 
-    from gimbalctl.mavlink.vehicle import VehicleState, _rotate
+    from gimbalctl.mavlink.vehicle import VehicleState, rotate
 
     now = [10.0]
     v = VehicleState(lambda: now[0])
@@ -170,12 +170,12 @@ def test_vehicle_state_becomes_the_base_attitude_once_converted():
     s = v.base.latest()
     assert s.t == pytest.approx(9.98) and s.w_B is None          # stamped when it was true
     # heading 30° east of north (NED yaw +30°) is −30° in NWU (east is −y)
-    x_axis = _rotate(s.q_EB, (1.0, 0.0, 0.0))
+    x_axis = rotate(s.q_EB, (1.0, 0.0, 0.0))
     assert math.degrees(math.atan2(x_axis[1], x_axis[0])) == pytest.approx(-30.0)
     now[0] = 10.1
     assert v.push(msg(31.0, ff=0.5)) is None                     # turning right, the autopilot says 0.5 rad/s
     s = v.base.latest()
-    w_E = _rotate(s.q_EB, s.w_B)
+    w_E = rotate(s.q_EB, s.w_B)
     assert w_E[2] == pytest.approx(-0.5) and v.yaw_rate == 0.5   # the feed-forward rate, NED z down → NWU up
     assert v.push(msg(0.0, q=(1.0, NAN, 0.0, 0.0))) == "vehicle attitude not finite"
     assert v.push(msg(0.0, q=(0.5, 0.0, 0.0, 0.0))) == "vehicle attitude not unit length"

@@ -1,17 +1,27 @@
 """The MAVLink Gimbal Protocol v2 gimbal device: the protocol's state machine on top of a session's
-live control (:meth:`gimbalctl.api.Session.live`).
+live control (:meth:`gimbalctl.api.Session.live`) and its stabilised pointing
+(:meth:`gimbalctl.api.Session.stabilise`), see :mod:`.motion`.
 
 One thread (the caller's) does all MAVLink I/O: it receives, acts on a message as it arrives (a
-SET_ATTITUDE reaches the live target at once, so the control loop writes it at its next cycle), and
+SET_ATTITUDE reaches the control loop's target at once, so the loop writes it at its next cycle), and
 sends on its own schedule: HEARTBEAT (1 Hz), GIMBAL_DEVICE_ATTITUDE_STATUS (``status_hz``, or what
 SET_MESSAGE_INTERVAL asks), and every ``1/tick_hz`` s it integrates rate commands, applies the
-command timeout and refreshes the live target (so the control loop's own staleness guard only
-fires when this thread stops). The control loop runs in the live handle's thread and hands each
-cycle to :meth:`GimbalDevice.on_cycle`: the status reports what was measured there.
+command timeout and refreshes the target (so the live loop's own staleness guard only fires when
+this thread stops). The control loop hands each cycle to :meth:`GimbalDevice.on_cycle`: the status
+reports what was measured there.
 
-Conventions: status q is the payload's FRD axes in the vehicle frame (z down) for
-``YAW_IN_VEHICLE_FRAME``, angular velocity in the same axes, rad/s; ``time_boot_ms`` counts from
-the device's start on the monotonic clock (its own clock: tests count status messages by it).
+Frames of a command (:func:`_frame_of`): B, relative to the vehicle's body (no lock bits: live
+control); V, roll and pitch locked to the horizon with yaw relative to the vehicle's heading; E, yaw
+in the earth frame. V and E use the autopilot's AUTOPILOT_STATE_FOR_GIMBAL_DEVICE (:mod:`.vehicle`)
+as the stabilisation's base attitude; the first such command with a fresh state switches from live
+control to stabilised pointing (a brake in between), which then serves every frame, falling back to B
+for a cycle whose vehicle state is stale.
+
+Status conventions: q is the payload's FRD axes in a z-down frame — NED while an earth-frame lock
+holds (``YAW_IN_EARTH_FRAME``), else the vehicle frame (``YAW_IN_VEHICLE_FRAME``: the earth frame
+turned to the vehicle's heading; the body when the vehicle's attitude is unknown); angular velocity
+in the same axes, rad/s; ``time_boot_ms`` counts from the device's start on the monotonic clock (its
+own clock: tests count status messages by it).
 
 A fault that ends the control loop (a servo hardware error, a lost bus) leaves torque off (the
 controller's safe stop); the device goes on answering and reports it (failure flags, heartbeat
@@ -30,11 +40,12 @@ from .. import __version__, frames
 from ..errors import BusError, GimbalError, InputError, LinkError, ServoFault
 from ..plan import Cycle
 from ..so3 import scalar
+from ..stabilise import StabiliseOptions, heading_of
 from . import status as st
 from .attitude import Command, Refused, clip_to_reachable, narrowed, read_set_attitude
 from .link import Link, mavlink
 from .motion import EarthMotion, LiveMotion
-from .vehicle import VehicleState
+from .vehicle import VehicleState, rotate
 
 __all__ = ["DeviceOptions", "GimbalDevice", "ON_TIMEOUT"]
 
@@ -134,7 +145,6 @@ class GimbalDevice:
         self._motion: Any = None              # LiveMotion | EarthMotion | None (stopped)
         self.move: Any = None                 # the last motion's Move once it stopped normally
         self.on_set_attitude: Callable[[float], None] | None = None   # benchmarks: a command's arrival time
-        self.earth_supported = _stabilise_available()
         self._narrow = narrowed(gimbal, EARTH_MARGIN)
         self._earth_clipped = (False, False, False)
 
@@ -362,10 +372,8 @@ class GimbalDevice:
         return c.commanded if c is not None else self.gimbal.rest
 
     def _earth(self) -> Any:
-        """The fresh vehicle attitude sample, or None (also without the stabilisation to use it)."""
-        if self.vehicle is None or not self.earth_supported:
-            return None
-        return self.vehicle.fresh(self.opt.vehicle_timeout)
+        """The fresh vehicle attitude sample, or None."""
+        return self.vehicle.fresh(self.opt.vehicle_timeout) if self.vehicle is not None else None
 
     def _present_in(self, frame: str) -> Quat:
         """The commanded orientation, in ``frame`` (B; V and E with a fresh vehicle attitude, else as B)."""
@@ -381,7 +389,7 @@ class GimbalDevice:
         loop's fallback), and the earth loop started once a lock can use the vehicle's attitude."""
         if self._ref is None:
             return
-        earth = self._ref_frame != "B" and self._earth() is not None and self.earth_supported
+        earth = self._ref_frame != "B" and self._earth() is not None
         if earth and isinstance(self._motion, LiveMotion):
             self._start_earth()
         if self._ref_frame != "B" and not earth:
@@ -390,9 +398,8 @@ class GimbalDevice:
                 self._fallback_since = now
             elif not self._fallback and now - self._fallback_since > FALLBACK_SAY_S:
                 self._fallback = True
-                why = ("no AUTOPILOT_STATE_FOR_GIMBAL_DEVICE" if self.earth_supported
-                       else "stabilisation is not available")
-                self.say(f"mavlink: a lock needs the vehicle's attitude ({why}): following in the vehicle frame")
+                self.say("mavlink: a lock needs the vehicle's attitude (no fresh AUTOPILOT_STATE_FOR_GIMBAL_DEVICE): "
+                         "following in the vehicle frame")
         else:
             self._fallback, self._fallback_since = False, None
         q, self._clipped = clip_to_reachable(self.gimbal, self._ref, self._joints())
@@ -401,8 +408,6 @@ class GimbalDevice:
 
     def _start_earth(self) -> None:
         """From live control to stabilised pointing: brake, then follow through the vehicle's attitude."""
-        from ..stabilise import StabiliseOptions
-
         live, self._motion = self._motion, None
         try:
             self.move = live.stop()
@@ -478,7 +483,7 @@ class GimbalDevice:
         self.link.mav.heartbeat_send(st.MAV_TYPE_GIMBAL, st.MAV_AUTOPILOT_INVALID, 0, 0, state)
 
     def cap_flags(self) -> int:
-        return st.cap_flags(self.config, earth_frame=self.earth_supported)
+        return st.cap_flags(self.config, earth_frame=True)
 
     def send_information(self) -> None:
         major, minor, patch = (int(x) for x in (__version__.split(".") + ["0", "0"])[:3])
@@ -520,15 +525,14 @@ class GimbalDevice:
             yaw, yaw_rate = -heading, self.vehicle.yaw_rate if self.vehicle is not None else _NAN
             locked = isinstance(self._motion, EarthMotion) and self._frame_now == "earth"
             q_EP = frames.payload_in_earth(s.q_EB, q_BP)
-            w = _rotate_vec(s.q_EB, w)
+            w = rotate(s.q_EB, w)
             if locked and self._ref_frame == "E":
                 q, flags = q_EP, flags | st.YAW_IN_EARTH_FRAME | st.ROLL_LOCK | st.PITCH_LOCK | st.YAW_LOCK
             else:
                 q = scalar.quat_multiply(_yaw(-heading), q_EP)
-                w = _rotate_vec(_yaw(-heading), w)
+                w = rotate(_yaw(-heading), w)
                 flags |= st.YAW_IN_VEHICLE_FRAME | (st.ROLL_LOCK | st.PITCH_LOCK if locked else 0)
-            if self.earth_supported:
-                flags |= st.ACCEPTS_YAW_IN_EARTH_FRAME
+            flags |= st.ACCEPTS_YAW_IN_EARTH_FRAME
         # project (z up, FLU) → MAVLink (z down, FRD): the same flip for the earth and the vehicle frame
         return flags, frames.to_ned(q), (w[0], -w[1], -w[2]), yaw, yaw_rate
 
@@ -559,18 +563,6 @@ def _yaw(angle: float) -> Quat:
 
 
 def _heading(q_EB: Quat) -> float:
-    from ..stabilise import heading_of
-
+    """The vehicle's heading in E (rad, counter-clockwise from north: minus the NED yaw)."""
     return heading_of(q_EB)
 
-
-def _rotate_vec(q: Quat, v: tuple[float, float, float]) -> tuple[float, float, float]:
-    p = scalar.quat_multiply(scalar.quat_multiply(q, (0.0, *v)), frames.conjugate(q))
-    return (p[1], p[2], p[3])
-
-
-def _stabilise_available() -> bool:
-    """Whether earth-frame stabilisation (:mod:`gimbalctl.stabilise`) is installed."""
-    import importlib.util
-
-    return importlib.util.find_spec("gimbalctl.stabilise") is not None

@@ -17,13 +17,13 @@ from .. import frames
 from ..base_attitude import BaseSample, PushedBase
 from ..so3 import scalar
 
-__all__ = ["VehicleState"]
+__all__ = ["VehicleState", "rotate"]
 
 Quat = tuple[float, float, float, float]
 Vec3 = tuple[float, float, float]
 
 
-def _rotate(q: Quat, v: Vec3) -> Vec3:
+def rotate(q: Quat, v: Vec3) -> Vec3:
     """``R(q) · v``."""
     w, x, y, z = q
     p = scalar.quat_multiply(scalar.quat_multiply(q, (0.0, v[0], v[1], v[2])), (w, -x, -y, -z))
@@ -69,8 +69,8 @@ class VehicleState:
             w_B = _rate_between(prev.q_EB, q_EB, t - prev.t)
         ff = float(msg.feed_forward_angular_velocity_z)
         if w_B is not None and math.isfinite(ff):
-            w_E = _rotate(q_EB, w_B)
-            w_B = _rotate(frames.conjugate(q_EB), (w_E[0], w_E[1], -ff))     # NED z down → NWU z up
+            w_E = rotate(q_EB, w_B)
+            w_B = rotate(frames.conjugate(q_EB), (w_E[0], w_E[1], -ff))     # NED z down → NWU z up
         wz = float(getattr(msg, "angular_velocity_z", math.nan))
         self.yaw_rate = wz if math.isfinite(wz) else ff
         self.base.push(BaseSample(t, q_EB, w_B))
