@@ -23,10 +23,11 @@ from mavlink_clients import NAN, ArduPilotMount, M, PX4Manager, euler_q_ned, fre
 class Running:
     """A device on sim:// served from a thread; :meth:`stop` ends it (braking) and re-raises its error."""
 
-    def __init__(self, connect: str = "udpin", port: int | None = None, stop: str = "hold", **options):
+    def __init__(self, connect: str = "udpin", port: int | None = None, stop: str = "hold", path: str = "",
+                 **options):
         self.port = port or free_udp_port()
         self.cfg, gimbal = load_gimbal(None)
-        self.link = Link(f"{connect}:127.0.0.1:{self.port}")
+        self.link = Link(path, baud=57600) if connect == "serial" else Link(f"{connect}:127.0.0.1:{self.port}")
         self.device = GimbalDevice(self.cfg, gimbal, self.link, DeviceOptions(**options))
         self.session = api.connect("sim://", self.cfg, on_cycle=self.device.on_cycle, stop=stop)
         self._stop = threading.Event()
@@ -218,3 +219,36 @@ def test_a_lost_tcp_link_stops_the_gimbal_with_its_stop_action(running):
     assert isinstance(dev.error, LinkError) and "closed" in str(dev.error)
     dev.session.close(dev.error)                       # what the command's with-block does
     assert [fw.torque_enabled for fw in dev.session.bus.world.servos] == [False] * 3
+
+
+def test_a_serial_link(running):
+    """--connect /dev/tty… with a baud: the device on one end of a pseudo-terminal, an autopilot on the other."""
+    import os
+    import select
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(master)
+    dev = running(connect="serial", port=0, path=os.ttyname(slave))
+    os.close(slave)
+    enc, dec = M.MAVLink(None, srcSystem=7, srcComponent=1), M.MAVLink(None)
+    got: list = []
+    try:
+        def send(msg) -> None:
+            os.write(master, msg.pack(enc))
+
+        deadline = 200
+        while deadline and not any(m.get_type() == "GIMBAL_DEVICE_INFORMATION" for m in got):
+            deadline -= 1
+            send(enc.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, M.MAV_STATE_ACTIVE))
+            send(enc.command_long_encode(0, 0, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                         M.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION, 0, 0, 0, 0, 0, 0))
+            while select.select([master], [], [], 0.05)[0]:
+                got.extend(dec.parse_buffer(os.read(master, 4096)) or [])
+    finally:
+        dev.stop()
+        os.close(master)
+    beats = [m for m in got if m.get_type() == "HEARTBEAT"]
+    assert beats and beats[-1].get_srcSystem() == 7 and beats[-1].get_srcComponent() == 154   # the autopilot's sysid
+    info = next(m for m in got if m.get_type() == "GIMBAL_DEVICE_INFORMATION")
+    assert info.model_name == "yaw-pitch-roll"

@@ -150,8 +150,11 @@ def test_bad_options_exit_2_before_the_bus_opens(argv, what, capsys):
 
 def test_gimbalctl_imports_without_pymavlink():
     code = ("import sys; sys.modules['pymavlink'] = None; import gimbalctl, gimbalctl.cli; "
-            "gimbalctl.cli.build_parser(); assert 'pymavlink' not in [m for m in sys.modules if sys.modules[m]]")
-    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+            "gimbalctl.cli.build_parser(); assert 'pymavlink' not in [m for m in sys.modules if sys.modules[m]]; "
+            "sys.exit(gimbalctl.cli.main(['mavlink', '--max-time', '1']))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert p.returncode == 2, p.stderr                  # the command says what to install, nothing opened
+    assert "needs pymavlink" in p.stderr and "[mavlink]" in p.stderr
 
 
 def test_vehicle_state_becomes_the_base_attitude_once_converted():
