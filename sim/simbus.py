@@ -34,6 +34,7 @@ from gimbalctl.base_attitude import BaseSource
 
 from .base_motion import BASE_OPTIONS, pop_base_options
 from .firmware import Firmware, PHYSICS, _COMMON_PHYSICS
+from .variants import VARIANT_KEYS, Variant
 from .world import World
 
 __all__ = ["SimBus", "SimClock"]
@@ -76,7 +77,7 @@ class SimBus(ServoBus):
 
     def __init__(self, config: GimbalConfig, path: str = "", **options: Any):
         super().__init__(config, **options)
-        opts = dict(options)
+        opts = {**config.sim, **options}  # the config's [sim] table, the URL's query over it
         opts.pop("config", None)          # sim://?config=... is resolved by the caller
         if path not in ("", "/"):
             raise InputError(f"sim:// takes no path (got {path!r}); options go in the query, "
@@ -88,15 +89,19 @@ class SimBus(ServoBus):
         max_chunk = _opt_float(opts, "max_chunk", 0.01)
         fwv = int(_opt_float(opts, "firmware_version", 52))
         base = pop_base_options(opts)
+        variant = Variant.pop_from(opts, config.joint_names)
         physics_keys = set(next(iter(PHYSICS.values()))) | set(_COMMON_PHYSICS)
         physics = {k: _opt_float(opts, k, 0.0) for k in list(opts) if k in physics_keys}
         if opts:
-            raise InputError(f"sim:// option(s) {', '.join(sorted(opts))} unknown; known: "
-                             f"{', '.join(_OPTIONS)}, a moving base's {', '.join(BASE_OPTIONS)} "
-                             f"and firmware physics {', '.join(sorted(physics_keys))}")
+            raise InputError(f"sim:// option(s) {', '.join(sorted(opts))} unknown (URL query or the config's "
+                             f"[sim] table); known: "
+                             f"{', '.join(_OPTIONS)}, a moving base's {', '.join(BASE_OPTIONS)}, "
+                             f"firmware physics {', '.join(sorted(physics_keys))} "
+                             f"and variant keys {', '.join(VARIANT_KEYS)} (gimbalctl_sim.variants)")
         if world is None:
             world = World.from_config(config, timestep=timestep, fast=fast, firmware_version=fwv,
-                                      max_chunk=max_chunk, base=base, **physics)
+                                      max_chunk=max_chunk, base=base, variant=None if variant.empty else variant,
+                                      **physics)
         elif not isinstance(world, World):
             raise InputError(f"sim:// option world: expected a gimbalctl_sim.world.World, got {type(world).__name__}")
         elif base is not None:
