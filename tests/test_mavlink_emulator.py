@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from gimbalctl.config import load_config
+from gimbalctl.telemetry import read_recording
 from gimbalctl.mavlink import status as st
 
 from conftest import CONFIGS
@@ -24,9 +25,9 @@ CFG = load_config(CONFIGS / "yaw-pitch-roll.toml")
 GIMBALCTL = str(Path(sys.executable).parent / "gimbalctl")
 
 
-def _device(emu, port: int) -> subprocess.Popen:
+def _device(emu, port: int, *extra: str) -> subprocess.Popen:
     return subprocess.Popen([GIMBALCTL, "mavlink", "--bus", f"dxl://{emu.port}?timeout_ms=50",
-                             "--connect", f"udpin:127.0.0.1:{port}"],
+                             "--connect", f"udpin:127.0.0.1:{port}", *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
@@ -73,10 +74,11 @@ def test_servo_faults_become_failure_flags_and_sigterm_leaves_torque_off(fast_th
     assert torque == [0, 0, 0]
 
 
-def test_sigterm_brakes_and_runs_the_stop_action(fast_thread_switch):
+def test_sigterm_brakes_and_runs_the_stop_action(fast_thread_switch, tmp_path):
     port = free_udp_port()
+    rec = tmp_path / "mavlink.csv"
     with emulator.Emulator(CFG) as emu:
-        p = _device(emu, port)
+        p = _device(emu, port, "--record", str(rec))
         ap = ArduPilotMount(port)
         try:
             assert ap.discover(limit=30) and ap.get_information() is not None
@@ -95,3 +97,5 @@ def test_sigterm_brakes_and_runs_the_stop_action(fast_thread_switch):
     assert p.returncode == 143, err
     assert "GIMBAL_DEVICE_SET_ATTITUDE" in err and "mavlink: terminated" in out
     assert torque == [0, 0, 0]
+    text = rec.read_text()                          # the recording, flushed on the way out
+    assert "stopped: SIGTERM" in text and len(read_recording(rec)) > 50
