@@ -319,7 +319,7 @@ class Session:
              on_unreachable: Callable[[Exception, str], None] | None = None) -> "LiveHandle":
         """Start following live targets in a background thread and return the :class:`LiveHandle` that
         takes them (``h.set(quat)``, ``h.set_euler(...)``, ``h.look_at(...)``); use it as a ``with``
-        block. The loop is :func:`gimbalctl.controller.track`: within the velocity and acceleration
+        block. The loop is :func:`gimbalctl.tracking.track`: within the velocity and acceleration
         limits, a target older than ``timeout`` s (wall clock) brakes the gimbal to a stop, holding,
         until a new one comes. See :class:`LiveHandle` for how it ends."""
         check_live(timeout, max_time)

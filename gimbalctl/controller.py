@@ -8,8 +8,8 @@ never imports the simulator.
 A *source* is anything with ``duration`` (s; ``math.inf`` for a live stream)
 and ``target(t) -> (w, x, y, z)`` giving the orientation to hold at source
 time ``t``; optionally ``q0``, the joint state its decomposition starts from
-(absent or None: the rest state, as the feasibility check assumes); a live
-source may also implement ``joint_target(previous)`` (see :class:`JointFollower`).
+(absent or None: the rest state, as the feasibility check assumes). Live targets
+are followed by :func:`gimbalctl.tracking.track` on a controller.
 
 What a playback writes — the run-up that joins the trajectory at its velocity,
 one goal per cycle on a fixed grid of source time including the end sample, the
@@ -44,9 +44,9 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol, Sequence
+from typing import Callable, Protocol, Sequence
 
-from .bus import PacedClock, ServoBus, ServoState
+from .bus import ServoBus, ServoState
 from .config import GimbalConfig
 from .errors import (BusError, BusTimeoutError, GimbalError, InputError, LimitError, PoseLimitError,
                      ProtocolError, ServoFault, decode_hardware_error)
@@ -57,7 +57,7 @@ from .so3 import _kernels as _k
 from .telemetry import Recorder
 
 __all__ = ["Controller", "RunResult", "Source", "JointMove", "min_jerk_duration", "servo_lag_time",
-           "quat_angle_scalar", "JointFollower", "ControllerOptions", "playback_for", "loop_count"]
+           "quat_angle_scalar", "ControllerOptions", "playback_for", "loop_count"]
 
 Quat = tuple[float, float, float, float]
 Joints = tuple[float, float, float]
@@ -105,81 +105,6 @@ class JointMove:
         s = min(max(t / self.duration, 0.0), 1.0)
         h = s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
         return tuple(a + (b - a) * h for a, b in zip(self.q0, self.q1))  # type: ignore[return-value]
-
-
-class JointFollower:
-    """Follows a moving joint-space target: a time-optimal, jerk-limited motion towards the latest
-    target (ruckig, re-planned every cycle), at rest when it gets there.
-
-    With a lead ``L`` (s) the goal written is ``q + L·v`` (:meth:`goal`), whose velocity is
-    ``v + L·a`` and acceleration ``a + L·j``; the follower's own limits leave room for that:
-    acceleration ``a_f = amax/2``, jerk ``(amax − a_f)/L`` and velocity ``vmax − L·a_f``, so the
-    goal stays within ``vmax`` and ``amax``. Without a lead: ``amax`` and a jerk that reaches it
-    in 20 ms. The output is clamped to the joint limits. Units: rad, s.
-    """
-
-    def __init__(self, config: GimbalConfig, q: Sequence[float], scale: float = 1.0, lead: float = 0.0):
-        from ruckig import ControlInterface, InputParameter, OutputParameter, Ruckig  # only track needs it
-
-        self.lo = tuple(j.min for j in config.joints)
-        self.hi = tuple(j.max for j in config.joints)
-        vmax = [j.max_velocity * scale for j in config.joints]
-        amax = [j.max_acceleration * scale for j in config.joints]
-        self.lead = max(0.0, float(lead))
-        if self.lead > 0:
-            af = [a * 0.5 for a in amax]
-            self.jmax = [(a - f) / self.lead for a, f in zip(amax, af)]
-            self.vmax = [max(v - self.lead * f, 0.5 * v) for v, f in zip(vmax, af)]
-            # where vmax − L·a_f < vmax/2 the acceleration gives way instead
-            self.amax = [min(f, (v - fv) / self.lead) for f, v, fv in zip(af, vmax, self.vmax)]
-        else:
-            self.vmax, self.amax, self.jmax = vmax, amax, [a / 0.02 for a in amax]
-        self._inp = InputParameter(3)
-        self._out = OutputParameter(3)
-        self._inp.max_velocity, self._inp.max_acceleration, self._inp.max_jerk = self.vmax, self.amax, self.jmax
-        self._otg: Any = None
-        self._dt = 0.0
-        self._ruckig, self._interface = Ruckig, ControlInterface
-        self.q = [float(x) for x in q]
-        self.v = [0.0, 0.0, 0.0]
-        self.a = [0.0, 0.0, 0.0]
-
-    def _update(self, dt: float, target: Sequence[float] | None) -> Joints:
-        if self._otg is None or dt != self._dt:
-            self._otg, self._dt = self._ruckig(3, dt), dt
-        inp = self._inp
-        ci = self._interface
-        inp.current_position, inp.current_velocity, inp.current_acceleration = self.q, self.v, self.a
-        if target is None:                  # brake: come to rest wherever that is
-            inp.control_interface = ci.Velocity
-            inp.target_velocity = [0.0, 0.0, 0.0]
-        else:
-            inp.control_interface = ci.Position
-            inp.target_position = [min(max(x, lo), hi) for x, lo, hi in zip(target, self.lo, self.hi)]
-            inp.target_velocity = [0.0, 0.0, 0.0]
-        inp.target_acceleration = [0.0, 0.0, 0.0]
-        if self._otg.update(inp, self._out) < 0:      # cannot happen within these limits; be safe anyway
-            raise GimbalError(f"the joint follower could not plan from {self.q} to {target}")
-        out = self._out
-        q = out.new_position
-        self.q = [min(max(q[0], self.lo[0]), self.hi[0]), min(max(q[1], self.lo[1]), self.hi[1]),
-                  min(max(q[2], self.lo[2]), self.hi[2])]
-        self.v, self.a = list(out.new_velocity), list(out.new_acceleration)
-        return (self.q[0], self.q[1], self.q[2])
-
-    def step(self, target: Sequence[float], dt: float) -> Joints:
-        """One cycle of ``dt`` s towards ``target`` (clamped to the limits); the new position."""
-        return self._update(dt, target)
-
-    def brake(self, dt: float) -> Joints:
-        """One cycle of braking to rest (no return to where braking began); the new position."""
-        return self._update(dt, None)
-
-    def goal(self) -> Joints:
-        """The goal to write: position + lead × velocity, clamped to the joint limits."""
-        L, q, v = self.lead, self.q, self.v
-        return (min(max(q[0] + L * v[0], self.lo[0]), self.hi[0]), min(max(q[1] + L * v[1], self.lo[1]), self.hi[1]),
-                min(max(q[2] + L * v[2], self.lo[2]), self.hi[2]))
 
 
 # --------------------------------------------------------------------------- results
@@ -652,112 +577,3 @@ def print_progress(stream=sys.stderr) -> Callable[[float, float, float], None]:
         stream.flush()
 
     return show
-
-
-# --------------------------------------------------------------------------- live tracking
-
-class LiveTarget:
-    """The latest target of a live stream, set from any thread: ``set(quat)``; ``close()`` at end of input;
-    ``stop()`` to end the run now (braking), as does the end of the ``owner`` thread when one is set.
-
-    ``accept(q)``, when given, is called by :meth:`set` before the target replaces the previous one and
-    raises (e.g. ``UnreachableError``) to refuse it: a refused target never hides the last good one, so
-    what the loop follows does not depend on how a burst of lines interleaves with its cycles.
-    """
-
-    def __init__(self, accept: Callable[[Quat], object] | None = None) -> None:
-        self._accept = accept
-        self._lock = threading.Lock()
-        self._q: Quat | None = None
-        self._t = -math.inf
-        self.closed = False
-        self.stopped = False
-        self.owner: threading.Thread | None = None
-        self.received = 0
-        self.where = ""
-
-    def set(self, q: Quat, where: str = "") -> None:
-        """A new target; ``where`` (e.g. "stdin:12") names its origin in messages. Raises what ``accept`` raises."""
-        if self._accept is not None:
-            self._accept(q)
-        with self._lock:
-            self._q, self._t, self.where = q, time.perf_counter(), where
-            self.received += 1
-
-    def get(self) -> tuple[Quat | None, float]:
-        """(latest quaternion or None, its age in wall-clock seconds)."""
-        with self._lock:
-            return self._q, time.perf_counter() - self._t
-
-    def close(self) -> None:
-        self.closed = True
-
-    def stop(self) -> None:
-        """End the run now: the loop brakes and stops (``close`` lets it reach the last target first)."""
-        self.stopped = True
-
-    @property
-    def halted(self) -> bool:
-        """Stopped, or the owner thread (the one giving targets) is gone."""
-        return self.stopped or (self.owner is not None and not self.owner.is_alive())
-
-
-def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: float = math.inf,
-          on_unreachable: Callable[[Exception, str], None] | None = None) -> RunResult:
-    """Follow a live stream of orientations within velocity and acceleration limits.
-
-    Each new target is decomposed nearest the previous *target* joints (continuity),
-    then a :class:`JointFollower` moves the goal towards it. A target older than
-    ``timeout`` s is dropped: the gimbal brakes to a stop and holds. An unreachable
-    target is reported through ``on_unreachable(error, where)`` and ignored. The run ends
-    when the input is closed and the gimbal has reached the last target (and held it for
-    ``settle_s``), after ``max_time`` s, when ``live`` is halted (:meth:`LiveTarget.stop`), or on Ctrl-C.
-    The recorded orientation and tracking error are the follower's command (which
-    deliberately lags a jumping target within the limits) against the measured pose.
-    """
-    if not ctl.clock.realtime:
-        ctl.clock = PacedClock(ctl.clock)
-
-    lead = ctl.lead       # the same lag compensation as playback, on the follower's velocity
-
-    def body(res: RunResult, t_begin: float) -> None:
-        q0 = ctl.start()
-        fol = JointFollower(ctl.config, q0, lead=lead)
-        q_target: Joints = q0
-        last_q: Quat | None = None
-        settle_until = math.inf
-        deadline = ctl.clock.now() + ctl.dt
-        while ctl.clock.now() - t_begin < max_time and not live.halted:
-            q, age = live.get()
-            if q is not None and age <= timeout:
-                if q is not last_q:
-                    try:
-                        q_target = tuple(ctl.gimbal.solve_quat(q, q_target))  # type: ignore[assignment]
-                    except GimbalError as e:      # unreachable: report, keep the last target
-                        if on_unreachable is not None:
-                            on_unreachable(e, live.where)
-                    last_q = q
-                following = True
-            else:
-                q_target = tuple(fol.q)  # type: ignore[assignment]  # stale: brake, stay where it stops
-                following = False
-            # end of input: reach the last target, come to rest, hold it for the settle time, stop
-            if live.closed and all(abs(v) < 1e-9 for v in fol.v) \
-                    and all(abs(a - b) < 1e-9 for a, b in zip(fol.q, q_target)):
-                now = ctl.clock.now()
-                if settle_until == math.inf:
-                    settle_until = now + ctl.opt.settle_s
-                if now >= settle_until:
-                    break
-            else:
-                settle_until = math.inf
-            q = fol.step(q_target, ctl.dt) if following else fol.brake(ctl.dt)
-            ctl._ref, ctl._update = (q, fol.v), following      # the servo model's feedforward and correction
-            try:
-                ctl._cycle(None, fol.goal(), ctl._fk(q), deadline, res, track=following)
-            finally:
-                ctl._ref, ctl._update = None, False
-            ctl.q_cmd, ctl.v_cmd = list(q), list(fol.v)     # brake from the follower's state, not the lead
-            deadline = ctl._pace(deadline)
-
-    return ctl.guarded(body)

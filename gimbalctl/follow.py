@@ -6,8 +6,8 @@ then runs a jerk-limited follower (ruckig, re-planned every cycle towards the pa
 velocity :data:`PREVIEW` s ahead, arriving there no sooner than the path does) on the joints, and returns the followed motion as a trajectory on the same
 clock (FK of the followed joints, one keyframe a cycle) with its deviation from the source at the same
 time. The follower's limits leave room for the playback's lead ``L`` as the live follower's do
-(:class:`gimbalctl.controller.JointFollower`): acceleration ``a_f = amax/2``, jerk ``(amax − a_f)/L``,
-velocity ``vmax − L·a_f``; all × :data:`MARGIN`, so the playback's own check (which judges the goals,
+(:func:`gimbalctl.tracking.follower_limits`: acceleration ``a_f = amax/2``, jerk ``(amax − a_f)/L``,
+velocity ``vmax − L·a_f``), of the limits × :data:`MARGIN`, so the playback's own check (which judges the goals,
 lead included) passes. Where the follower lags at the end it goes on until it reaches the last pose at
 rest (``catch_up`` s). An unreachable sample is refused as by every playback.
 
@@ -24,6 +24,7 @@ from .errors import GimbalError
 from .kinematics import Gimbal
 from .playback import Limits, Playback
 from .sources import solve_samples
+from .tracking import follower_limits
 
 __all__ = ["Followed", "follow", "MARGIN"]
 
@@ -45,19 +46,6 @@ class Followed(NamedTuple):
     catch_up: float
 
 
-def _limits(gimbal: Gimbal, lead: float) -> tuple[list[float], list[float], list[float]]:
-    lim = Limits.of(gimbal)
-    vmax = [v * MARGIN for v in lim.vmax]
-    amax = [a * MARGIN for a in lim.amax]
-    if lead <= 0:
-        return vmax, amax, [a / 0.02 for a in amax]
-    af = [a * 0.5 for a in amax]
-    jmax = [(a - f) / lead for a, f in zip(amax, af)]
-    vf = [max(v - lead * f, 0.5 * v) for v, f in zip(vmax, af)]
-    af = [min(f, (v - w) / lead) for f, v, w in zip(af, vmax, vf)]
-    return vf, af, jmax
-
-
 def follow(gimbal: Gimbal, traj: Any, playback: Playback, name: str = "trajectory",
            winding: str = "short") -> Followed:
     """The time-faithful, jerk-limited following of ``traj`` played as ``playback`` (see the module)."""
@@ -77,8 +65,9 @@ def follow(gimbal: Gimbal, traj: Any, playback: Playback, name: str = "trajector
     idx = np.arange(K + 1)
     lo_i, hi_i = np.maximum(idx - n, 0), np.minimum(idx + n, K)
     V = (J[hi_i] - J[lo_i]) / np.maximum(hi_i - lo_i, 1)[:, None] / dt
-    vmax, amax, jmax = _limits(gimbal, playback.lead * playback.scale)
     lim = Limits.of(gimbal)
+    vmax, amax, jmax = follower_limits([v * MARGIN for v in lim.vmax], [a * MARGIN for a in lim.amax],
+                                       playback.lead * playback.scale)
     otg, inp, out = Ruckig(3, dt), InputParameter(3), OutputParameter(3)
     inp.max_velocity, inp.max_acceleration, inp.max_jerk = vmax, amax, jmax
     inp.control_interface = ControlInterface.Position

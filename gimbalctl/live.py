@@ -1,5 +1,5 @@
 """Live target inputs: JSON lines from standard input or UDP, read in a thread and offered to a live
-target (a :class:`gimbalctl.api.LiveHandle` or a :class:`gimbalctl.controller.LiveTarget`: anything with
+target (a :class:`gimbalctl.api.LiveHandle` or a :class:`gimbalctl.tracking.LiveTarget`: anything with
 ``set(quat, where)`` and ``close()``).
 
 A reader parses a bounded number of lines per wakeup (only the newest target counts, so a flood is

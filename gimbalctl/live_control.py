@@ -6,7 +6,8 @@ import math
 import threading
 from typing import Any, Callable, Sequence
 
-from .controller import LiveTarget, RunResult, track
+from .controller import RunResult
+from .tracking import LiveTarget, track
 from .errors import InputError
 from .plan import Interrupted, Move, Quat, State, _target
 from .so3._checks import unpack_quat

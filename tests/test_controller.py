@@ -9,8 +9,8 @@ import pytest
 from gimbalctl import so3
 from gimbalctl.bus import open_bus
 from gimbalctl.config import load_config
-from gimbalctl.controller import (Controller, ControllerOptions, JointFollower, LiveTarget,
-                                  min_jerk_duration, servo_lag_time, track)
+from gimbalctl.controller import Controller, ControllerOptions, min_jerk_duration, servo_lag_time
+from gimbalctl.tracking import JointFollower, LiveTarget, track
 from gimbalctl.errors import ServoFault, UnreachableError
 from gimbalctl.kinematics import Gimbal
 from gimbalctl.telemetry import Recorder, read_recording

@@ -22,7 +22,8 @@ from gimbalctl.cli import main
 from gimbalctl import live as live_in
 from gimbalctl.commands import control
 from gimbalctl.config import load_config
-from gimbalctl.controller import Controller, ControllerOptions, LiveTarget, track
+from gimbalctl.controller import Controller, ControllerOptions
+from gimbalctl.tracking import LiveTarget, track
 from gimbalctl.errors import InputError
 from gimbalctl.kinematics import Gimbal
 from gimbalctl.telemetry import read_recording
