@@ -147,5 +147,10 @@ class LinkError(GimbalError, ConnectionError):
     gimbal brakes and the stop action runs (exit 1)."""
 
 
+class RecordingError(GimbalError, OSError):
+    """Writing the recording failed during a run (a full disk, a removed drive): the run stops safely;
+    the rows written before stay in the file."""
+
+
 class SingularityWarning(UserWarning):
     """A path passes at or near gimbal lock (a keyhole)."""

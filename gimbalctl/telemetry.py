@@ -44,7 +44,7 @@ from typing import IO, TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
-from .errors import InputError, TrajectoryError
+from .errors import InputError, RecordingError, TrajectoryError
 from .recording import Recording
 from .files import MAX_RECORDING_BYTES, decode_utf8, escape_line, iter_lines, read_user_bytes, unescape_line
 
@@ -110,10 +110,20 @@ class Recorder:
     def record(self, t: float, target: Sequence[float], cmd: Sequence[float], meas: Sequence[float],
                vel: Sequence[float], err: float, cycle_s: float, overrun: bool, fault: str = "",
                traj_t: float | None = None) -> None:
-        """One cycle. Angles in radians (written in degrees), times in seconds."""
+        """One cycle. Angles in radians (written in degrees), times in seconds. A failed write raises
+        :class:`~gimbalctl.errors.RecordingError` once; the recorder then writes nothing more."""
         self.rows += 1
         if self._file is None:
             return
+        try:
+            self._write_row(t, target, cmd, meas, vel, err, cycle_s, overrun, fault, traj_t)
+        except OSError as e:
+            self._failed(e)
+
+    def _write_row(self, t: float, target: Sequence[float], cmd: Sequence[float], meas: Sequence[float],
+                   vel: Sequence[float], err: float, cycle_s: float, overrun: bool, fault: str,
+                   traj_t: float | None) -> None:
+        assert self._file is not None
         self._writer.writerow(
             [f"{t:.6f}"] + (["", ""] if traj_t is None else
                             [f"{traj_t:.6f}", f"{traj_t if self.source_time is None else self.source_time(traj_t):.6f}"])
@@ -129,13 +139,32 @@ class Recorder:
     def note(self, text: str) -> None:
         """A comment line (e.g. the fault that stopped the run)."""
         if self._file is not None:
-            self._file.write(f"# {escape_line(text)}\n")
-            self._file.flush()
+            try:
+                self._file.write(f"# {escape_line(text)}\n")
+                self._file.flush()
+            except OSError as e:
+                self._failed(e)
 
     def close(self) -> None:
         if self._file is not None and not self._file.closed:
-            self._file.flush()
-            self._file.close()
+            try:
+                self._file.flush()
+            except OSError as e:
+                self._failed(e)
+            finally:
+                if self._file is not None:
+                    self._file.close()
+
+    def _failed(self, e: OSError) -> None:
+        """Stop writing after a failed write and say so, once, as a runtime fault."""
+        f, self._file = self._file, None
+        try:
+            if f is not None:
+                f.close()
+        except OSError:
+            pass                    # the buffered rows that failed are lost; those before are in the file
+        raise RecordingError(f"recording {self.path}: write failed after {self.rows} rows "
+                             f"({e.strerror or e}); the run stopped, the rows before are kept") from e
 
     def __enter__(self) -> "Recorder":
         return self

@@ -35,7 +35,7 @@ from ..api import Interrupted, Move, Session
 from ..bus import open_bus
 from ..config import GimbalConfig
 from ..controller import playback_for
-from ..errors import BusError, GimbalError, InputError, ServoFault, UnreachableError
+from ..errors import BusError, GimbalError, InputError, RecordingError, ServoFault, UnreachableError
 from ..keys import PauseKey, pause_key_available
 from ..kinematics import Gimbal, load_gimbal
 from ..targets import degrees_hint
@@ -207,7 +207,7 @@ def _one_move(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[
             return move(g)
     except Interrupted as e:
         return e.move
-    except BusError as e:
+    except (BusError, RecordingError) as e:
         res = _run_result(e)
         if res is None:
             raise
@@ -274,7 +274,7 @@ def _summary(mv: Move, args: argparse.Namespace, cfg: GimbalConfig, what: str, t
           f"{missed}, {speed:.1f}× real time); {err}{then}", flush=True)
     if args.record:
         print(f"recording: {args.record}", flush=True)
-    if args.plot:
+    if args.plot and not isinstance(mv.error, RecordingError):    # a recording that failed: no plot
         try:
             out = plot_recording(read_recording(args.record), args.plot,
                                  limits_deg_s=[math.degrees(j.max_velocity) for j in cfg.joints],
