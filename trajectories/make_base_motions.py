@@ -56,7 +56,7 @@ def multirotor(duration: float = 30.0, seed: int = 12) -> np.ndarray:
 def vehicle(duration: float = 30.0, seed: int = 5) -> np.ndarray:
     rng = np.random.default_rng(seed)
     t = np.arange(0, duration + 1e-9, 1 / RATE)
-    yaw = 90 * _ramp(t, 2, 4) - 180 * _ramp(t, 8, 11.5) + 120 * _ramp(t, 15, 17.5) + 60 * _ramp(t, 22, 25)
+    yaw = 90 * _ramp(t, 2, 4.6) - 180 * _ramp(t, 8, 12.5) + 120 * _ramp(t, 15, 18.5) + 60 * _ramp(t, 22, 25)
     yaw_rate = np.gradient(yaw, t)
     roll = -0.06 * yaw_rate + _band(rng, t, 1.0, 6.0, 10, 4.0)          # body roll in turns + road
     pitch = 1.5 * np.sin(2 * math.pi * 0.1 * t) + _band(rng, t, 1.0, 8.0, 10, 5.0)
