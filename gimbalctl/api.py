@@ -270,8 +270,10 @@ class Session:
         (w, x, y, z) or ``euler`` with ``seq`` in the earth frame (E: NWU), ``target(t)`` (t: s since
         the start) for a moving one; none: level, with the base's heading at the start. For
         ``duration`` s (default: until Ctrl-C). ``base``: a :class:`~gimbalctl.base_attitude.BaseSource`
-        (default :attr:`base`); ``options``: :class:`~gimbalctl.stabilise.StabiliseOptions`; ``modes``:
-        per-axis lock/follow; ``stats`` (a :class:`~gimbalctl.stabilise.StabiliseStats`) is filled in.
+        (default :attr:`base`); ``options``: :class:`~gimbalctl.stabilise.StabiliseOptions` (default: the
+        config's ``[stabilise]``); ``modes``: :class:`~gimbalctl.stabilise_modes.Modes`, per-axis lock /
+        follow (default: the config's; all locked unless it says otherwise); ``stats`` (a
+        :class:`~gimbalctl.stabilise.StabiliseStats`) is filled in.
         The move's error figures are the payload's earth-frame error (true on ``sim://``)."""
         from .stabilise import StabiliseOptions, check_source, run_stabilised
 
@@ -290,7 +292,10 @@ class Session:
         own = getattr(self.bus, "base_source", None)
         if not clock.realtime and not (own is not None and src is own()):
             ctl.clock = PacedClock(clock)     # a source outside the simulation runs on the wall clock
-        opt = options if options is not None else StabiliseOptions()
+        from .stabilise_modes import Modes
+        opt = options if options is not None else StabiliseOptions.from_config(self.config.stabilise)
+        if modes is None:
+            modes = Modes.from_config(self.config.stabilise)
         notes: list[str] = []
         try:
             with self._faults():
@@ -302,15 +307,33 @@ class Session:
 
     # ----------------------------------------------------------- live control (non-blocking)
     def live(self, *, timeout: float = 0.5, max_time: float = math.inf,
-             on_unreachable: Callable[[Exception, str], None] | None = None) -> "LiveHandle":
+             on_unreachable: Callable[[Exception, str], None] | None = None, base: Any = None,
+             options: Any = None, modes: Any = None, say: Callable[[str], None] | None = None) -> "LiveHandle":
         """Start following live targets in a background thread and return the :class:`LiveHandle` that
         takes them (``h.set(quat)``, ``h.set_euler(...)``, ``h.look_at(...)``); use it as a ``with``
         block. The loop is :func:`gimbalctl.controller.track`: within the velocity and acceleration
         limits, a target older than ``timeout`` s (wall clock) brakes the gimbal to a stop, holding,
-        until a new one comes. See :class:`LiveHandle` for how it ends."""
+        until a new one comes. See :class:`LiveHandle` for how it ends.
+
+        ``base`` makes it stabilised: a :class:`~gimbalctl.base_attitude.BaseSource` (e.g. a
+        :class:`~gimbalctl.base_attitude.PushedBase` fed by MAVLink) or True (:attr:`base`, e.g. the
+        ``sim://?base=FILE`` IMU); targets are then earth-frame unless ``frame="base"``; ``options`` and
+        ``modes`` as :meth:`stabilise` (default: the config's ``[stabilise]``); ``say(text)`` gets its
+        messages (a stale base attitude, its return)."""
+        from .stabilise import StabiliseOptions, check_source
+        from .stabilise_modes import Modes
+
         check_live(timeout, max_time)
+        if base is True:
+            base = self.base
+            if base is None:
+                raise InputError("live(base=True): this session has no base attitude source")
+        if base is not None:
+            base = check_source(base)
+            options = options if options is not None else StabiliseOptions.from_config(self.config.stabilise)
+            modes = modes if modes is not None else Modes.from_config(self.config.stabilise)
         self._open()
-        h = LiveHandle(self, timeout, max_time, on_unreachable)
+        h = LiveHandle(self, timeout, max_time, on_unreachable, base, options, modes, say)
         self._live = h
         h._start()
         return h

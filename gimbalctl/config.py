@@ -18,6 +18,10 @@ The file layout (see configs/*.toml for complete examples)::
     [[joints]]                    three tables, base → payload
     [orientations.home]           quat = [w, x, y, z] | euler = "ZYX" + deg = [a, b, c]
     [orientations.park]           ... | joints_deg = [q0, q1, q2]
+    [stabilise]                   timeout_ms, latency_ms, on_stale = "hold" | "neutral",
+                                  yaw = "lock" | "follow" | "vehicle", pitch/roll = "lock" | "follow",
+                                  follow_speed (1/s), deadband_deg, expo (0..1), and per axis
+                                  yaw_follow_speed, pitch_deadband_deg, roll_expo, …
 
 Everything is validated once, at load; an error names the file, the key and
 what is allowed. This module is data only: whether the named orientations are
@@ -40,7 +44,8 @@ from .files import EXCERPT_CHARS, excerpt
 __all__ = [
     "SERVO_MODELS", "ServoModel", "JointConfig", "BusConfig", "NamedOrientation",
     "GimbalConfig", "load_config", "parse_config", "default_config_path", "resolve_config",
-    "CONFIG_DIR", "DEFAULT_CONFIG", "POSITION_RANGE_DEG", "EXTENDED_RANGE_DEG",
+    "CONFIG_DIR", "DEFAULT_CONFIG", "POSITION_RANGE_DEG", "EXTENDED_RANGE_DEG", "StabiliseAxis",
+    "StabiliseConfig",
 ]
 
 # servo-model facts (model numbers, speeds, gains, …) and the tick scale: gimbalctl.control_table
@@ -100,6 +105,30 @@ class NamedOrientation:
 
 
 @dataclass(frozen=True)
+class StabiliseAxis:
+    """One earth-frame axis of stabilisation (heading, tilt or roll; see :mod:`gimbalctl.stabilise_modes`):
+    ``mode`` lock | follow | vehicle (heading only), ``follow_speed`` 1/s, ``deadband`` rad, ``expo`` 0..1."""
+
+    mode: str = "lock"
+    follow_speed: float = 2.0
+    deadband: float = 0.0
+    expo: float = 0.0
+
+
+@dataclass(frozen=True)
+class StabiliseConfig:
+    """``[stabilise]``: a base attitude older than ``timeout`` s is stale (``on_stale``: hold | neutral);
+    ``latency`` s: the source's delay beyond its time stamps; the three axes' modes."""
+
+    timeout: float = 0.1
+    latency: float = 0.0
+    on_stale: str = "hold"
+    yaw: StabiliseAxis = field(default_factory=StabiliseAxis)
+    pitch: StabiliseAxis = field(default_factory=StabiliseAxis)
+    roll: StabiliseAxis = field(default_factory=StabiliseAxis)
+
+
+@dataclass(frozen=True)
 class GimbalConfig:
     name: str
     joints: tuple[JointConfig, JointConfig, JointConfig]
@@ -109,6 +138,7 @@ class GimbalConfig:
     mjcf: str | None = None
     description: str = ""
     source: str | None = None   # path of the file it came from
+    stabilise: StabiliseConfig = field(default_factory=StabiliseConfig)
 
     @property
     def sequence(self) -> str:
@@ -285,6 +315,40 @@ def _parse_orientation(name: str, tbl: Any, file: str | None) -> NamedOrientatio
     return NamedOrientation(name, joints=tuple(x * math.pi / 180 for x in j))  # type: ignore[arg-type]
 
 
+def _parse_stabilise(r: _Reader) -> StabiliseConfig:
+    """The ``[stabilise]`` table (every key optional)."""
+    timeout = r.number("timeout_ms", 100.0)
+    if not 1.0 <= timeout <= 10_000.0:
+        raise r.err("timeout_ms", f"expected 1..10000 ms, got {timeout:g}")
+    latency = r.number("latency_ms", 0.0)
+    if not 0.0 <= latency <= 1000.0:
+        raise r.err("latency_ms", f"expected 0..1000 ms, got {latency:g}")
+    on_stale = r.get("on_stale", str, "hold")
+    if on_stale not in ("hold", "neutral"):
+        raise r.err("on_stale", f"expected \"hold\" or \"neutral\", got {_quote(on_stale)}")
+
+    def setting(k: str, default: float, lo: float, hi: float, what: str) -> float:
+        v = r.number(k, default)
+        if not lo <= v <= hi:
+            raise r.err(k, f"expected {what}, got {v:g}")
+        return v
+
+    speed = setting("follow_speed", 2.0, 0.01, 100.0, "0.01..100 (1/s)")
+    band = setting("deadband_deg", 0.0, 0.0, 90.0, "0..90 deg")
+    expo = setting("expo", 0.0, 0.0, 1.0, "0..1")
+    axes = []
+    for name in ("yaw", "pitch", "roll"):
+        modes = ("lock", "follow", "vehicle") if name == "yaw" else ("lock", "follow")
+        mode = r.get(name, str, "lock")
+        if mode not in modes:
+            raise r.err(name, f"expected one of {', '.join(modes)}, got {_quote(mode)}")
+        axes.append(StabiliseAxis(mode, setting(f"{name}_follow_speed", speed, 0.01, 100.0, "0.01..100 (1/s)"),
+                                  math.radians(setting(f"{name}_deadband_deg", band, 0.0, 90.0, "0..90 deg")),
+                                  setting(f"{name}_expo", expo, 0.0, 1.0, "0..1")))
+    r.finish()
+    return StabiliseConfig(timeout / 1000.0, latency / 1000.0, on_stale, *axes)
+
+
 def _numbers(r: _Reader, k: str, n: int) -> list[float]:
     v = r.get(k, list, what=f"an array of {n} numbers")
     if len(v) != n or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
@@ -361,8 +425,10 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
     if stop == "park" and "park" not in orientations:
         raise ConfigError("stop.on_exit = \"park\" needs an [orientations.park] entry",
                           file=source, key="stop.on_exit")
+    stab = _parse_stabilise(_Reader(top.get("stabilise", dict, {}, "a [stabilise] table"), "stabilise", source))
     top.finish()
-    return GimbalConfig(name, joints, bus, orientations, stop, mjcf, description, source)  # type: ignore[arg-type]
+    return GimbalConfig(name, joints, bus, orientations, stop, mjcf, description, source,  # type: ignore[arg-type]
+                        stab)
 
 
 #: TOML integers are 64-bit signed (toml.io, "Integer"); tomllib accepts any length

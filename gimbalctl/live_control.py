@@ -42,6 +42,13 @@ class LiveHandle:
     there raises :class:`Interrupted` carrying the live run's move. A bus fault in the loop switches
     torque off at once; the next call of the handle raises it.
 
+    Stabilised (``session.live(base=…)``): the loop is :func:`gimbalctl.stabilise.run_stabilised`. Targets
+    are earth-frame (E, NWU) by default — ``set(q, frame="base")`` gives one relative to the mount — and
+    are held until replaced (they do not go stale; a stale *base attitude* holds the gimbal, see
+    :mod:`gimbalctl.stabilise`); before the first, level with the base's heading. :meth:`set_modes`
+    switches per-axis lock/follow while it runs; :attr:`stats` counts locked/saturated/stale cycles and
+    the earth-frame error; :meth:`end` ends the loop (braking).
+
     Signals: Python runs signal handlers in the main thread only. When the handle is made in the main
     thread it makes SIGTERM raise there (as Ctrl-C does) while the loop runs, so ``kill`` stops the
     gimbal safely as Ctrl-C does; the waits for the loop to brake hold a second Ctrl-C until it is done.
@@ -51,12 +58,20 @@ class LiveHandle:
     """
 
     def __init__(self, session: Any, timeout: float, max_time: float,
-                 on_unreachable: Callable[[Exception, str], None] | None):
+                 on_unreachable: Callable[[Exception, str], None] | None, base: Any = None,
+                 options: Any = None, modes: Any = None, say: Callable[[str], None] | None = None):
         self._session, self._ctl = session, session._ctl
+        self._say = say
         self.timeout, self.max_time = timeout, max_time
         self._on_unreachable = on_unreachable
+        #: the base attitude source of a stabilised handle (None: targets in the base frame, as track)
+        self.base = base
+        self._options, self._modes = options, modes
+        self._frame = "earth"
+        #: what a stabilised loop counted (a :class:`gimbalctl.stabilise.StabiliseStats`), else None
+        self.stats: Any = None
         #: what the loop follows (the readers of :mod:`gimbalctl.live` feed it directly)
-        self.target = LiveTarget(accept=lambda q: session.gimbal.solve_quat(q))
+        self.target = LiveTarget(accept=None if base is not None else (lambda q: session.gimbal.solve_quat(q)))
         self._done = threading.Event()
         self._thread: threading.Thread | None = None
         self._result: RunResult | None = None
@@ -90,20 +105,46 @@ class LiveHandle:
         # any other exception goes on (the loop is stopped and braked; the session's stop action follows)
 
     # ----------------------------------------------------------- targets
-    def set(self, quat: Sequence[float], where: str = "") -> None:
-        """A new target orientation, ``(w, x, y, z)`` in the base frame; ``where`` names it in messages."""
+    def set(self, quat: Sequence[float], where: str = "", *, frame: str | None = None) -> None:
+        """A new target orientation ``(w, x, y, z)``; ``where`` names it in messages. ``frame``: ``base``
+        (relative to the mount; the default without a base source) or ``earth`` (the default of a
+        stabilised handle)."""
         self._check_running()
+        fr = self._check_frame(frame)
         q = so3.quat_normalize(np.asarray(quat, dtype=float))
+        if fr == "base" and self.base is not None:
+            self._session.gimbal.solve_quat(q)        # reachability, as without a base
         self.target.set((float(q[0]), float(q[1]), float(q[2]), float(q[3])), where)
+        self._frame = fr
 
-    def set_euler(self, angles: Sequence[float], seq: str, *, degrees: bool = False) -> None:
-        """A new target from Euler angles (scipy's letters: ``"ZYX"`` intrinsic, ``"zyx"`` extrinsic)."""
-        self.set(_target(None, angles, seq, degrees, None, self.commanded))
+    def set_euler(self, angles: Sequence[float], seq: str, *, degrees: bool = False,
+                  frame: str | None = None) -> None:
+        """A new target from Euler angles (scipy's letters: ``"ZYX"`` intrinsic, ``"zyx"`` extrinsic),
+        in ``frame`` as :meth:`set`."""
+        self.set(_target(None, angles, seq, degrees, None, self.commanded), frame=frame)
 
     def look_at(self, direction: Sequence[float]) -> None:
         """A new target pointing the optical (x) axis along ``direction`` (base frame), the roll kept
         nearest the present command."""
-        self.set(_target(None, None, None, False, direction, self.commanded))
+        self.set(_target(None, None, None, False, direction, self.commanded), frame="base")
+
+    def set_modes(self, modes: Any) -> None:
+        """Per-axis lock/follow of a stabilised handle (a :class:`gimbalctl.stabilise_modes.Modes`), from
+        the loop's next cycle."""
+        from .stabilise_modes import Modes
+        if self.base is None:
+            raise InputError("live: modes need a stabilised handle (session.live(base=...))")
+        if not isinstance(modes, Modes):
+            raise InputError(f"live: set_modes expects a Modes, got {type(modes).__name__}")
+        self._modes.update(modes)
+
+    def _check_frame(self, frame: str | None) -> str:
+        fr = frame or ("earth" if self.base is not None else "base")
+        if fr not in ("earth", "base"):
+            raise InputError(f"live: frame must be 'earth' or 'base', got {frame!r}")
+        if fr == "earth" and self.base is None:
+            raise InputError("live: an earth-frame target needs a base attitude source: session.live(base=...)")
+        return fr
 
     def end(self) -> None:
         """No more targets: the loop reaches the last one, holds it ``settle_s`` and ends (:meth:`wait`)."""
@@ -162,8 +203,11 @@ class LiveHandle:
         def body() -> None:
             try:
                 with self._session._faults():
-                    self._result = track(ctl, self.target, timeout=self.timeout, max_time=self.max_time,
-                                         on_unreachable=self._on_unreachable)
+                    if self.base is not None:
+                        self._result = self._stabilised(ctl)
+                    else:
+                        self._result = track(ctl, self.target, timeout=self.timeout, max_time=self.max_time,
+                                             on_unreachable=self._on_unreachable)
             except BaseException as e:      # noqa: BLE001 - handed to the handle's user
                 self._error = e
             finally:
@@ -176,6 +220,20 @@ class LiveHandle:
         except BaseException:
             self._release()
             raise
+
+    def _stabilised(self, ctl: Any) -> RunResult:
+        """The stabilised loop (in the loop's thread), paced to the wall clock as :func:`track` is."""
+        from .bus import PacedClock
+        from .stabilise import StabiliseStats, run_stabilised
+
+        if not ctl.clock.realtime:
+            ctl.clock = PacedClock(ctl.clock)
+        self.stats = StabiliseStats()
+        tg = self.target
+        return run_stabilised(ctl, self.base, lambda t: tg.get()[0], options=self._options,
+                              max_time=self.max_time, frame=lambda: self._frame,
+                              halted=lambda: tg.halted or tg.closed, modes=self._modes, stats=self.stats,
+                              say=self._say)
 
     def _join(self) -> None:
         """Wait for the loop to end, holding Ctrl-C/SIGTERM (main thread) until it has braked."""

@@ -17,7 +17,8 @@ Each control cycle (frames: :mod:`gimbalctl.frames`):
 A base attitude older than ``timeout`` is a fault: the gimbal brakes and holds its last joint pose
 (or moves to the neutral pose, ``on_stale="neutral"``), says so once per episode and marks the
 recording; nothing is predicted from an old sample. Per-axis modes (follow the base's heading or
-tilt) transform the earth target before step 3 (:mod:`gimbalctl.stabilise_modes`).
+tilt, or the heading in the vehicle frame) transform the earth target before step 3
+(:mod:`gimbalctl.stabilise_modes`).
 """
 from __future__ import annotations
 
@@ -57,6 +58,13 @@ class StabiliseOptions:
     on_stale: str = "hold"
     feedforward: bool = True
     max_prediction: float = 0.25
+
+    @classmethod
+    def from_config(cls, sc: Any, **overrides: Any) -> "StabiliseOptions":
+        """From a config's ``[stabilise]`` (:class:`gimbalctl.config.StabiliseConfig`); ``overrides``
+        (None values ignored) win."""
+        given = {k: v for k, v in overrides.items() if v is not None}
+        return cls(**{"timeout": sc.timeout, "latency": sc.latency, "on_stale": sc.on_stale, **given}).check()
 
     def check(self) -> "StabiliseOptions":
         """Validate (raises InputError naming the option)."""
@@ -325,13 +333,13 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
     """Hold an earth-frame orientation on ``ctl`` (a :class:`~gimbalctl.controller.Controller`) while the
     base moves, for ``max_time`` s of the bus clock (until Ctrl-C or ``halted()`` with ``inf``).
 
-    ``target(t)`` (``t``: bus-clock s since the run began) is the earth-frame orientation; None: level,
-    with the base's heading at the first base sample. ``frame()``, when given, says per cycle whether
+    ``target(t)`` (``t``: bus-clock s since the run began) is the earth-frame orientation (returning
+    None, or ``target`` None: level, with the base's heading at the first base sample). ``frame()``, when given, says per cycle whether
     the target is ``earth`` or ``base``. ``truth()``: the payload's true earth orientation (the
     simulator's; default: the bus's ``payload_earth_quat`` when it has one, else the estimate
     ``q_EB · fk(measured)``). ``say`` gets the stale/back messages (once per episode), also noted in
     the recording. Returns the :class:`~gimbalctl.controller.RunResult` (its error figures are the
-    earth-frame error); ``stats`` (a :class:`StabiliseStats`) is filled in as it runs."""
+    earth-frame error, from the first cycle on target: not the approach); ``stats`` (a :class:`StabiliseStats`) is filled in as it runs."""
     opt = (options or StabiliseOptions()).check()
     st = stats if stats is not None else StabiliseStats()
     if truth is None:
@@ -345,13 +353,17 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
         stab = Stabiliser(ctl.gimbal, ctl.config, source, q0, dt=ctl.dt, lead=ctl.lead, options=opt,
                           modes=modes)
         held: list[Quat] = []
+        acquired = [False]          # the error counts from the first cycle on target (not the approach)
 
         def tgt(t: float) -> Quat:
-            if target is not None:
-                return target(t - t_begin)
+            q = target(t - t_begin) if target is not None else None
+            if q is not None:
+                return q
             if not held:
                 s = stab.base.sample
-                held.append(level_with_heading(heading_of(s.q_EB if s is not None else IDENTITY)))
+                # locked heading: the base's at the start; a followed one: no offset from the base's
+                follows = modes is not None and modes.axes[0].mode != "lock"
+                held.append(level_with_heading(0.0 if follows or s is None else heading_of(s.q_EB)))
             return held[0]
 
         def on_state(state: Any) -> None:
@@ -362,7 +374,9 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
             earth = truth() if truth is not None else _K.hamilton(q_EB, fk(state.positions))
             t_e = stab.target_earth
             err = _angle(*_hamilton(conjugate(t_e), earth))
-            if stab.state in (STATE_LOCKED, STATE_SATURATED):
+            if stab.state == STATE_LOCKED:
+                acquired[0] = True
+            if acquired[0] and stab.state in (STATE_LOCKED, STATE_SATURATED):
                 st.earth_errors.append(err * _DEG)
                 res.errors.append(err)
             if set_extra is not None:

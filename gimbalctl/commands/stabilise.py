@@ -46,12 +46,24 @@ def register(sub: Any) -> None:
     p.add_argument("--degrees", action="store_true", help="--euler angles (and JSON base rates) are in degrees")
     p.add_argument("--duration", type=float, default=math.inf, metavar="S", help="stop after S seconds (default: "
                    "until Ctrl-C, or the end of a --base file on sim://)")
-    p.add_argument("--base-timeout", type=float, default=0.1, metavar="S",
-                   help="a base attitude older than this is stale: hold (default 0.1 s)")
-    p.add_argument("--base-latency", type=float, default=0.0, metavar="S",
-                   help="the source's delay beyond its samples' time stamps (default 0)")
-    p.add_argument("--on-stale", choices=("hold", "neutral"), default="hold",
+    p.add_argument("--base-timeout", type=float, default=None, metavar="S",
+                   help="a base attitude older than this is stale: hold (default: the config's [stabilise] "
+                        "timeout_ms, 100 ms)")
+    p.add_argument("--base-latency", type=float, default=None, metavar="S",
+                   help="the source's delay beyond its samples' time stamps (default: the config's, 0)")
+    p.add_argument("--on-stale", choices=("hold", "neutral"), default=None,
                    help="on a stale base attitude hold the last joint pose (default) or go to the neutral pose")
+    m = p.add_argument_group("per-axis modes (default: the config's [stabilise]; all axes locked)")
+    m.add_argument("--modes", metavar="AXIS=MODE,…", default="",
+                   help="yaw=lock|follow|vehicle, pitch=lock|follow, roll=lock|follow (earth-frame heading, "
+                        "tilt, roll): lock holds the earth-frame angle, follow follows the base's (the "
+                        "target's angle becomes an offset), vehicle: the heading in the vehicle frame")
+    m.add_argument("--follow-speed", type=float, default=None, metavar="K",
+                   help="follow speed, 1/s (a first-order follow with time constant 1/K; default 2)")
+    m.add_argument("--deadband", type=float, default=None, metavar="DEG",
+                   help="follow dead band, degrees: the base may move this far before the camera follows")
+    m.add_argument("--expo", type=float, default=None, metavar="X",
+                   help="follow expo 0..1: gentler for small errors, full speed for large ones")
     p.add_argument("--no-feedforward", dest="feedforward", action="store_false",
                    help="no prediction and no servo-lag lead: joints from the newest base attitude as it is "
                         "(the naive follower, for comparison)")
@@ -77,8 +89,11 @@ def cmd_stabilise(args: argparse.Namespace) -> int:
     target = parse_quat(args.quat) if args.quat else parse_euler(args.euler, args.degrees) if args.euler else None
     if not args.duration > 0:
         raise InputError(f"--duration: expected a positive number of seconds, got {args.duration:g}")
-    opts = StabiliseOptions(timeout=args.base_timeout, latency=args.base_latency, on_stale=args.on_stale,
-                            feedforward=args.feedforward).check()
+    from ..stabilise_modes import Modes, parse_mode_option
+    opts = StabiliseOptions.from_config(cfg.stabilise, timeout=args.base_timeout, latency=args.base_latency,
+                                        on_stale=args.on_stale, feedforward=args.feedforward)
+    modes = parse_mode_option(args.modes, Modes.from_config(cfg.stabilise), speed=args.follow_speed,
+                              deadband_deg=args.deadband, expo=args.expo)
     if not args.feedforward and args.lead == "auto":
         args.lead = "off"
     inputs = {"--base": args.base}
@@ -101,7 +116,8 @@ def cmd_stabilise(args: argparse.Namespace) -> int:
         from ..base_sources import LineBase, open_line_reader
         base = LineBase(degrees=args.degrees)
         start_reader = open_line_reader(base, udp=args.base_udp, allow_remote=args.allow_remote, say=_stderr)
-    meta = {"command": "stabilise", "bus": url, "base": args.base or args.base_udp or "stdin"}
+    meta = {"command": "stabilise", "bus": url, "base": args.base or args.base_udp or "stdin",
+            "modes": repr(modes)}
     stats = StabiliseStats()
     stop_reading: Callable[[], None] = lambda: None  # noqa: E731
 
@@ -111,7 +127,7 @@ def cmd_stabilise(args: argparse.Namespace) -> int:
             base.bind(g.controller.clock)      # its samples on the controller's clock
         if start_reader is not None:
             stop_reading = start_reader(g)
-        return g.stabilise(target, base=base, duration=duration, options=opts, stats=stats)
+        return g.stabilise(target, base=base, duration=duration, options=opts, modes=modes, stats=stats)
 
     try:
         mv = _one_move(args, cfg, url, meta, move, earth=True)
