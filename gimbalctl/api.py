@@ -265,7 +265,7 @@ class Session:
     def stabilise(self, quat: Sequence[float] | None = None, *, euler: Sequence[float] | None = None,
                   seq: str | None = None, degrees: bool = False, target: Callable[[float], Any] | None = None,
                   duration: float = math.inf, base: Any = None, options: Any = None, modes: Any = None,
-                  stats: Any = None) -> Move:
+                  stats: Any = None, say: Callable[[str], None] | None = None) -> Move:
         """Hold an earth-frame orientation while the base moves (:mod:`gimbalctl.stabilise`): ``quat``
         (w, x, y, z) or ``euler`` with ``seq`` in the earth frame (E: NWU), ``target(t)`` (t: s since
         the start) for a moving one; none: level, with the base's heading at the start. For
@@ -273,7 +273,8 @@ class Session:
         (default :attr:`base`); ``options``: :class:`~gimbalctl.stabilise.StabiliseOptions` (default: the
         config's ``[stabilise]``); ``modes``: :class:`~gimbalctl.stabilise_modes.Modes`, per-axis lock /
         follow (default: the config's; all locked unless it says otherwise); ``stats`` (a
-        :class:`~gimbalctl.stabilise.StabiliseStats`) is filled in.
+        :class:`~gimbalctl.stabilise.StabiliseStats`) is filled in; ``say(text)`` gets the messages (a stale
+        base attitude, its return; the last two are also the move's ``note``).
         The move's error figures are the payload's earth-frame error (true on ``sim://``)."""
         from .stabilise import StabiliseOptions, check_source, run_stabilised
 
@@ -297,10 +298,15 @@ class Session:
         if modes is None:
             modes = Modes.from_config(self.config.stabilise)
         notes: list[str] = []
+
+        def tell(text: str) -> None:
+            notes.append(text)
+            if say is not None:
+                say(text)
         try:
             with self._faults():
                 res = run_stabilised(ctl, src, target, options=opt, max_time=duration, modes=modes,
-                                     say=notes.append, stats=stats)
+                                     say=tell, stats=stats)
         finally:
             ctl.clock = clock
         return self._moved("stabilise", res, "; ".join(notes[-2:]))

@@ -22,6 +22,19 @@ from .errors import InputError
 
 __all__ = ["FileBase", "parse_base_line", "LineBase", "open_line_reader"]
 
+_RATE_STEP = 1e-4        # s: the central difference of FileBase's body rate (error ~1e-8 rad/s)
+
+
+def _body_rate(q0: tuple[float, float, float, float], q1: tuple[float, float, float, float],
+               dt: float) -> tuple[float, float, float]:
+    """The body rate (rad/s) turning ``q0`` into ``q1`` in ``dt`` s."""
+    from .so3 import _kernels as _K
+    w, x, y, z = _K.hamilton((q0[0], -q0[1], -q0[2], -q0[3]), q1)
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    k = _K.log_coeff(w, math.sqrt(x * x + y * y + z * z)) / dt
+    return (x * k, y * k, z * k)
+
 
 class FileBase(BaseSource):
     """A base-motion file as a base attitude source, on ``clock`` (a bus clock: ``now()`` in s).
@@ -51,18 +64,18 @@ class FileBase(BaseSource):
         self._clock, self._t0 = clock, None
 
     def latest(self) -> BaseSample:
-        from .so3 import _kernels as _K
         if self._clock is None:
             raise InputError("FileBase: no clock: bind(clock) first (the controller's)")
         now = float(self._clock.now())
         if self._t0 is None:
             self._t0 = now
         tf = self.trajectory.start + (now - self._t0)
-        q = self._spline.orientation_scalar(tf)
-        w_E = self._spline.angular_velocity(tf)
-        w_B = _K.rotate((q[0], -q[1], -q[2], -q[3]), (float(w_E[0]), float(w_E[1]), float(w_E[2])))
+        f = self._spline.orientation_scalar
+        q = f(tf)
+        # the body rate as a central difference of the scalar path (the array evaluation costs ~100 µs)
+        h = _RATE_STEP
         self.count += 1
-        return BaseSample(now, q, w_B)
+        return BaseSample(now, q, _body_rate(f(tf - h), f(tf + h), 2 * h))
 
 
 def parse_base_line(obj: Any, where: str = "", degrees: bool = False) -> tuple[float | None, tuple[float, float, float, float],
@@ -136,14 +149,20 @@ class LineBase(PushedBase):
         """A JSON line → ``(t, q_EB, w_B)`` (InputError for a malformed one: reported, skipped)."""
         import json
 
-        def no_constant(name: str) -> float:
-            raise InputError(f"{where}: {name} is not a number")
+        from .targets import MAX_LINE_BYTES, MAX_LINE_DEPTH, _json_depth
 
+        def no_constant(name: str) -> float:
+            raise InputError(f"{name} is not a number")
+
+        if len(text.encode("utf-8", "surrogatepass")) > MAX_LINE_BYTES:
+            raise InputError(f"line longer than {MAX_LINE_BYTES} bytes")
+        if text.count("[") + text.count("{") > MAX_LINE_DEPTH and _json_depth(text) > MAX_LINE_DEPTH:
+            raise InputError(f"JSON nested deeper than {MAX_LINE_DEPTH} levels")
         try:
             obj = json.loads(text, parse_constant=no_constant)
         except json.JSONDecodeError as e:
-            raise InputError(f"{where}: not JSON: {e.msg} at column {e.colno}") from None
-        return parse_base_line(obj, where, self.degrees)
+            raise InputError(f"not valid JSON ({e.msg} at column {e.colno})") from None
+        return parse_base_line(obj, "", self.degrees)
 
     def set(self, parsed: Any, where: str = "") -> None:
         """One parsed line (:meth:`parse_line`) becomes the newest sample."""

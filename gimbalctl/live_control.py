@@ -47,7 +47,8 @@ class LiveHandle:
     are held until replaced (they do not go stale; a stale *base attitude* holds the gimbal, see
     :mod:`gimbalctl.stabilise`); before the first, level with the base's heading. :meth:`set_modes`
     switches per-axis lock/follow while it runs; :attr:`stats` counts locked/saturated/stale cycles and
-    the earth-frame error; :meth:`end` ends the loop (braking).
+    the earth-frame error; after :meth:`end` the last target is held for ``settle_s`` of stabilised
+    cycles, then the loop ends (braking).
 
     Signals: Python runs signal handlers in the main thread only. When the handle is made in the main
     thread it makes SIGTERM raise there (as Ctrl-C does) while the loop runs, so ``kill`` stops the
@@ -70,6 +71,9 @@ class LiveHandle:
         self._frame = "earth"
         #: what a stabilised loop counted (a :class:`gimbalctl.stabilise.StabiliseStats`), else None
         self.stats: Any = None
+        if base is not None:
+            from .stabilise import StabiliseStats
+            self.stats = StabiliseStats()
         #: what the loop follows (the readers of :mod:`gimbalctl.live` feed it directly)
         self.target = LiveTarget(accept=None if base is not None else (lambda q: session.gimbal.solve_quat(q)))
         self._done = threading.Event()
@@ -224,16 +228,28 @@ class LiveHandle:
     def _stabilised(self, ctl: Any) -> RunResult:
         """The stabilised loop (in the loop's thread), paced to the wall clock as :func:`track` is."""
         from .bus import PacedClock
-        from .stabilise import StabiliseStats, run_stabilised
+        from .stabilise import run_stabilised
 
         if not ctl.clock.realtime:
             ctl.clock = PacedClock(ctl.clock)
-        self.stats = StabiliseStats()
-        tg = self.target
+        tg, st = self.target, self.stats
+        settle = max(1, int(ctl.opt.settle_s * ctl.rate))
+        after_end: list[int] = []
+
+        def halted() -> bool:
+            # end of input: hold the last target on for the settle time (cycles on target), then end
+            if tg.halted:
+                return True
+            if tg.closed:
+                n = st.locked + st.saturated
+                if not after_end:
+                    after_end.append(n)
+                return n - after_end[0] >= settle
+            return False
+
         return run_stabilised(ctl, self.base, lambda t: tg.get()[0], options=self._options,
-                              max_time=self.max_time, frame=lambda: self._frame,
-                              halted=lambda: tg.halted or tg.closed, modes=self._modes, stats=self.stats,
-                              say=self._say)
+                              max_time=self.max_time, frame=lambda: self._frame, halted=halted,
+                              modes=self._modes, stats=st, say=self._say)
 
     def _join(self) -> None:
         """Wait for the loop to end, holding Ctrl-C/SIGTERM (main thread) until it has braked."""

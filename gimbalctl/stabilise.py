@@ -335,15 +335,16 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
 
     ``target(t)`` (``t``: bus-clock s since the run began) is the earth-frame orientation (returning
     None, or ``target`` None: level, with the base's heading at the first base sample). ``frame()``, when given, says per cycle whether
-    the target is ``earth`` or ``base``. ``truth()``: the payload's true earth orientation (the
-    simulator's; default: the bus's ``payload_earth_quat`` when it has one, else the estimate
+    the target is ``earth`` or ``base``. ``truth()``: the payload's true earth orientation (default:
+    the simulator's, ``payload_earth_quat``, when ``source`` is its own base IMU; else the estimate
     ``q_EB · fk(measured)``). ``say`` gets the stale/back messages (once per episode), also noted in
     the recording. Returns the :class:`~gimbalctl.controller.RunResult` (its error figures are the
     earth-frame error, from the first cycle on target: not the approach); ``stats`` (a :class:`StabiliseStats`) is filled in as it runs."""
     opt = (options or StabiliseOptions()).check()
     st = stats if stats is not None else StabiliseStats()
-    if truth is None:
-        truth = getattr(ctl.bus, "payload_earth_quat", None)
+    own = getattr(ctl.bus, "base_source", None)
+    if truth is None and own is not None and own() is source:
+        truth = getattr(ctl.bus, "payload_earth_quat", None)     # the simulator's own moving base
     rec = ctl.recorder
     set_extra = getattr(rec, "set_extra", None) if rec is not None else None
     fk = ctl.gimbal.fk_quat_scalar

@@ -99,7 +99,7 @@ class Recorder:
 
     def set_extra(self, values: Sequence[float]) -> None:
         """The values of the extra columns for the next row (then empty again); degrees as given."""
-        if self.extra:
+        if self.extra and self._file is not None:
             self._extra_row = [f"{x:.9g}" for x in values]
 
     def record(self, t: float, target: Sequence[float], cmd: Sequence[float], meas: Sequence[float],

@@ -3,21 +3,21 @@
 The base attitude comes from ``--base FILE`` (a base-motion file: on ``sim://`` it moves the simulated
 base and reaches the controller through the simulated IMU, ``sim://?base=FILE``; on other buses it is
 played on the controller's clock), ``--base-udp HOST:PORT`` or ``--base-stdin`` (JSON lines
-``{"t": s, "q": [w,x,y,z], "w": [wx,wy,wz]}``). The target (``--euler``/``--quat``, earth frame E:
-NWU) defaults to level with the base's heading at the start. A one-move session of
-:meth:`gimbalctl.api.Session.stabilise`; the summary's error is the payload's earth-frame error
-(true on ``sim://``, estimated from the base attitude and the joints elsewhere).
+``{"t": s, "q": [w,x,y,z], "w": [wx,wy,wz]}``); options shared with the other earth-frame commands:
+:mod:`.earth`. The target (``--euler``/``--quat``, earth frame E: NWU) defaults to level with the
+base's heading at the start. A one-move session of :meth:`gimbalctl.api.Session.stabilise`; the
+summary's error is the payload's earth-frame error (true on ``sim://``, estimated from the base
+attitude and the joints elsewhere).
 """
 from __future__ import annotations
 
 import argparse
 import math
 from typing import Any, Callable
-from urllib.parse import quote
 
-from .control import _check_outputs, _connect, _load, _one_move, _stderr, _summary
+from .control import _check_outputs, _load, _one_move, _stderr, _summary
+from .earth import add_base_options, add_stabilise_options, earth_setup, summary_then
 from .options import add_moving_options
-from ..bus import parse_bus_url
 from ..errors import InputError
 
 
@@ -31,111 +31,170 @@ def register(sub: Any) -> None:
                                    "and the joints realise R_BP = R_EB⁻¹·R_EP within their limits; beyond "
                                    "them the gimbal saturates gracefully (marked in the recording). A base "
                                    "attitude older than --base-timeout holds the last pose.")
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--base", metavar="FILE", help="base-motion file (any trajectory format): on sim:// it moves "
-                     "the simulated base, whose IMU feeds the controller (IMU settings: --bus "
-                     "'sim://?imu_latency=0.005&imu_rate=200&imu_noise=0.0005&gyro_noise=0.01')")
-    src.add_argument("--base-udp", metavar="HOST:PORT", help="base attitude as JSON lines on UDP "
-                     '{"t": s, "q": [w,x,y,z], "w": [wx,wy,wz]} (default host 127.0.0.1)')
-    src.add_argument("--base-stdin", action="store_true", help="base attitude as JSON lines on standard input")
-    p.add_argument("--allow-remote", action="store_true", help="allow --base-udp on an address other than loopback")
+    add_base_options(p)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--euler", metavar="SEQ:A,B,C", help="earth-frame target as Euler angles, e.g. ZYX:30,-20,0 "
                    "(radians unless --degrees)")
     g.add_argument("--quat", metavar="W,X,Y,Z", help="earth-frame target quaternion, scalar first")
     p.add_argument("--degrees", action="store_true", help="--euler angles (and JSON base rates) are in degrees")
     p.add_argument("--duration", type=float, default=math.inf, metavar="S", help="stop after S seconds (default: "
-                   "until Ctrl-C, or the end of a --base file on sim://)")
-    p.add_argument("--base-timeout", type=float, default=None, metavar="S",
-                   help="a base attitude older than this is stale: hold (default: the config's [stabilise] "
-                        "timeout_ms, 100 ms)")
-    p.add_argument("--base-latency", type=float, default=None, metavar="S",
-                   help="the source's delay beyond its samples' time stamps (default: the config's, 0)")
-    p.add_argument("--on-stale", choices=("hold", "neutral"), default=None,
-                   help="on a stale base attitude hold the last joint pose (default) or go to the neutral pose")
-    m = p.add_argument_group("per-axis modes (default: the config's [stabilise]; all axes locked)")
-    m.add_argument("--modes", metavar="AXIS=MODE,…", default="",
-                   help="yaw=lock|follow|vehicle, pitch=lock|follow, roll=lock|follow (earth-frame heading, "
-                        "tilt, roll): lock holds the earth-frame angle, follow follows the base's (the "
-                        "target's angle becomes an offset), vehicle: the heading in the vehicle frame")
-    m.add_argument("--follow-speed", type=float, default=None, metavar="K",
-                   help="follow speed, 1/s (a first-order follow with time constant 1/K; default 2)")
-    m.add_argument("--deadband", type=float, default=None, metavar="DEG",
-                   help="follow dead band, degrees: the base may move this far before the camera follows")
-    m.add_argument("--expo", type=float, default=None, metavar="X",
-                   help="follow expo 0..1: gentler for small errors, full speed for large ones")
-    p.add_argument("--no-feedforward", dest="feedforward", action="store_false",
-                   help="no prediction and no servo-lag lead: joints from the newest base attitude as it is "
-                        "(the naive follower, for comparison)")
+                   "until Ctrl-C, or the end of a --base file)")
+    add_stabilise_options(p)
     add_moving_options(p)
     p.set_defaults(func=cmd_stabilise)
+    _extend(sub)
 
 
-def _with_base(url: str, path: str) -> str:
-    """``sim://…`` with ``base=PATH`` added to its query (refused when it has one already)."""
-    scheme, _, query = parse_bus_url(url)
-    if "base" in query:
-        raise InputError(f"--base {path}: the bus URL {url!r} names a base already (base={query['base']})")
-    sep = "&" if "?" in url else "?"
-    return f"{url}{sep}base={quote(path, safe='/')}"
+_FRAME_HELP = {
+    "play": "the frame TRAJ's orientations are in: base (relative to the mount, default) or earth (E, NWU: "
+            "played stabilised on a moving base, with --base …; its feasibility depends on the base's motion, "
+            "so it is not checked before: beyond the limits the gimbal saturates, marked in the recording)",
+    "point": "the frame of the target: base (default) or earth (held stabilised with --base … for --duration, "
+             "the base file's length, or until Ctrl-C)",
+    "track": "the frame of the live targets: base (default) or earth (stabilised with --base …; a target is "
+             "held until the next one)",
+}
+
+
+def _extend(sub: Any) -> None:
+    """``--frame earth`` and the base options on ``play``, ``point`` and ``track`` (registered before
+    this module: the command modules register in name order)."""
+    for name, run in (("play", _play_earth), ("point", _point_earth), ("track", _track_earth)):
+        p = sub.choices.get(name)
+        if p is None:
+            continue
+        p.add_argument("--frame", choices=("base", "earth"), default="base", help=_FRAME_HELP[name])
+        grp = p.add_argument_group("earth frame (--frame earth): the base attitude")
+        add_base_options(grp, required=False)
+        add_stabilise_options(grp)
+        base_func = p.get_default("func")
+        p.set_defaults(func=_by_frame(base_func, run))
+
+
+def _by_frame(base_func: Callable[[argparse.Namespace], int],
+              earth_func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    def run(args: argparse.Namespace) -> int:
+        given = args.base or args.base_udp or args.base_stdin
+        if args.frame != "earth":
+            if given:
+                raise InputError("--base/--base-udp/--base-stdin need --frame earth")
+            return base_func(args)
+        if not given:
+            raise InputError("--frame earth needs the base attitude: --base FILE, --base-udp HOST:PORT or --base-stdin")
+        return earth_func(args)
+    return run
+
+
+def _play_earth(args: argparse.Namespace) -> int:
+    """``play TRAJ --frame earth``: the trajectory's orientations are earth-frame targets, stabilised."""
+    from .options import file_reading
+    from .. import api
+
+    if args.joints or args.trajectory is None:
+        raise InputError("play --frame earth plays a trajectory file (not --joints)")
+    if args.loop or args.check_only or args.retime:
+        raise InputError("play --frame earth: --loop, --check-only and --retime are for base-frame playback "
+                         "(an earth-frame path's joint motion depends on the base's)")
+    traj = api.read_play(args.trajectory, rate_scale=args.rate_scale, start_at=args.start_at, **file_reading(args))
+    spline = traj.spline(boundary="rest", winding=args.winding)
+    t0, scale = traj.start + args.start_at, args.rate_scale
+    f = spline.orientation_scalar
+
+    def move(g: Any, setup: Any) -> Any:
+        return g.stabilise(target=lambda t: f(t0 + t * scale), base=setup.base,
+                           duration=(traj.duration - args.start_at) / scale + 0.3, options=setup.options,
+                           modes=setup.modes, stats=setup.stats, say=_stderr)
+
+    return run_earth(args, f"play {args.trajectory} (earth frame)", move, {"the trajectory": args.trajectory})
+
+
+def _point_earth(args: argparse.Namespace) -> int:
+    """``point --frame earth``: hold an earth-frame orientation (``--quat``/``--euler``/``--look-at`` in E)."""
+    from ..targets import look_at, parse_euler, parse_quat, parse_vector
+
+    if args.look_at:
+        target = look_at(parse_vector(args.look_at), (1.0, 0.0, 0.0, 0.0))
+    else:
+        target = parse_quat(args.quat) if args.quat else parse_euler(args.euler, args.degrees)
+    if args.duration is not None and not args.duration > 0:
+        raise InputError(f"--duration: expected a positive number of seconds, got {args.duration:g}")
+
+    def move(g: Any, setup: Any) -> Any:
+        duration = args.duration if args.duration is not None else setup.duration
+        return g.stabilise(target, base=setup.base, duration=duration, options=setup.options, modes=setup.modes,
+                           stats=setup.stats, say=_stderr)
+
+    return run_earth(args, "point (earth frame)", move)
+
+
+def _track_earth(args: argparse.Namespace) -> int:
+    """``track --frame earth``: live earth-frame targets on a moving base."""
+    from .. import api, live
+
+    if args.stdin and args.base_stdin:
+        raise InputError("track --frame earth: --stdin and --base-stdin cannot both read standard input")
+    api.check_live(args.timeout, args.max_time)
+    source = live.udp_socket(args.udp, args.allow_remote) if args.udp else live.stdin_fd()
+    report = live.Warnings(_stderr)
+    stop_targets: list[Callable[[], None]] = []
+
+    def move(g: Any, setup: Any) -> Any:
+        base = setup.base if setup.base is not None else True
+        h = g.live(base=base, timeout=args.timeout, max_time=min(args.max_time, setup.duration),
+                   options=setup.options, modes=setup.modes, say=_stderr)
+        setup.stats = h.stats
+        with h:
+            if not isinstance(source, int):
+                _stderr(f"listening on udp {live.udp_name(source)}")
+            stop_targets.append(live.start_reader(h.target, source, report=report, current=lambda: h.commanded))
+            mv = h.wait()
+            setup.stats = h.stats
+            return mv
+
+    try:
+        return run_earth(args, "track (earth frame)", move)
+    finally:
+        for stop in stop_targets:
+            stop()
+        if not isinstance(source, int):
+            source.close()
+        report.flush()
+
+
+def run_earth(args: argparse.Namespace, what: str, move: Callable[[Any, Any], Any],
+              inputs: dict[str, str | None] | None = None) -> int:
+    """An earth-frame one-move command: checks, the base setup, ``move(session, setup)``, the summary
+    with the earth-frame error, saturation and stale counts."""
+    cfg, gimbal, url = _load(args)
+    _check_outputs(args, cfg, {"--base": args.base, **(inputs or {})})
+    setup = earth_setup(args, cfg, url, _stderr)
+    meta = {"command": what, "bus": setup.url, "base": args.base or args.base_udp or "stdin",
+            "modes": repr(setup.modes)}
+    stop_reading: Callable[[], None] = lambda: None  # noqa: E731
+
+    def one(g: Any) -> Any:
+        nonlocal stop_reading
+        stop_reading = setup.begin(g)
+        return move(g, setup)
+
+    try:
+        mv = _one_move(args, cfg, setup.url, meta, one, earth=True)
+    finally:
+        stop_reading()
+    return _summary(mv, args, cfg, what, summary_then(setup.stats), err_label=f"earth-frame error ({setup.truth})")
 
 
 def cmd_stabilise(args: argparse.Namespace) -> int:
-    """Stabilise until ``--duration``, the end of a sim base file, or Ctrl-C."""
-    from ..stabilise import StabiliseOptions, StabiliseStats
+    """Stabilise until ``--duration``, the end of a ``--base`` file, or Ctrl-C."""
     from ..targets import parse_euler, parse_quat
 
-    cfg, gimbal, url = _load(args)
     target = parse_quat(args.quat) if args.quat else parse_euler(args.euler, args.degrees) if args.euler else None
     if not args.duration > 0:
         raise InputError(f"--duration: expected a positive number of seconds, got {args.duration:g}")
-    from ..stabilise_modes import Modes, parse_mode_option
-    opts = StabiliseOptions.from_config(cfg.stabilise, timeout=args.base_timeout, latency=args.base_latency,
-                                        on_stale=args.on_stale, feedforward=args.feedforward)
-    modes = parse_mode_option(args.modes, Modes.from_config(cfg.stabilise), speed=args.follow_speed,
-                              deadband_deg=args.deadband, expo=args.expo)
-    if not args.feedforward and args.lead == "auto":
-        args.lead = "off"
-    inputs = {"--base": args.base}
-    _check_outputs(args, cfg, inputs)
-    scheme = parse_bus_url(url)[0]
-    base: Any = None
-    duration = args.duration
-    start_reader: Callable[[Any], Callable[[], None]] | None = None
-    if args.base is not None:
-        from ..trajectory import read_trajectory
-        traj = read_trajectory(args.base)        # bad file: exit 2 before anything opens
-        if scheme == "sim":
-            url = _with_base(url, args.base)
-            if not math.isfinite(duration):
-                duration = traj.duration
-        else:
-            from ..base_sources import FileBase
-            base = FileBase(traj, source=args.base)
-    else:
-        from ..base_sources import LineBase, open_line_reader
-        base = LineBase(degrees=args.degrees)
-        start_reader = open_line_reader(base, udp=args.base_udp, allow_remote=args.allow_remote, say=_stderr)
-    meta = {"command": "stabilise", "bus": url, "base": args.base or args.base_udp or "stdin",
-            "modes": repr(modes)}
-    stats = StabiliseStats()
-    stop_reading: Callable[[], None] = lambda: None  # noqa: E731
 
-    def move(g: Any) -> Any:
-        nonlocal stop_reading
-        if base is not None:
-            base.bind(g.controller.clock)      # its samples on the controller's clock
-        if start_reader is not None:
-            stop_reading = start_reader(g)
-        return g.stabilise(target, base=base, duration=duration, options=opts, modes=modes, stats=stats)
+    def move(g: Any, setup: Any) -> Any:
+        duration = min(args.duration, setup.duration)
+        return g.stabilise(target, base=setup.base, duration=duration, options=setup.options, modes=setup.modes,
+                           stats=setup.stats, say=_stderr)
 
-    try:
-        mv = _one_move(args, cfg, url, meta, move, earth=True)
-    finally:
-        stop_reading()
-    total = stats.locked + stats.saturated
-    sat = f"; saturated {stats.saturated} of {total} cycles" if total else ""
-    stale = f"; base attitude stale {stats.stale_episodes}× ({stats.stale} cycles held)" if stats.stale_episodes else ""
-    truth = "true, from the simulator" if scheme == "sim" else "estimated from base attitude and joints"
-    return _summary(mv, args, cfg, "stabilise", f"{sat}{stale}", err_label=f"earth-frame error ({truth})")
-
+    return run_earth(args, "stabilise", move)

@@ -1,0 +1,132 @@
+"""The options every earth-frame command shares (``stabilise``; ``play``/``point``/``track --frame earth``):
+where the base attitude comes from, how it is used, the per-axis modes — and their setup.
+
+``--base FILE`` on ``sim://`` moves the simulated base (``sim://?base=FILE``) whose IMU feeds the
+controller; on other buses the file is played on the controller's clock. ``--base-udp``/``--base-stdin``
+read JSON lines (:class:`gimbalctl.base_sources.LineBase`).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+from urllib.parse import quote
+
+from ..bus import parse_bus_url
+from ..errors import InputError
+
+__all__ = ["add_base_options", "add_stabilise_options", "EarthSetup", "earth_setup", "with_base"]
+
+
+def add_base_options(p: argparse.ArgumentParser, required: bool = True) -> None:
+    """``--base FILE | --base-udp HOST:PORT | --base-stdin`` (+ ``--allow-remote``)."""
+    src = p.add_mutually_exclusive_group(required=required)
+    src.add_argument("--base", metavar="FILE", help="base-motion file (any trajectory format): on sim:// it moves "
+                     "the simulated base, whose IMU feeds the controller (IMU settings: --bus "
+                     "'sim://?imu_latency=0.005&imu_rate=200&imu_noise=0.0005&gyro_noise=0.01')")
+    src.add_argument("--base-udp", metavar="HOST:PORT", help="base attitude as JSON lines on UDP "
+                     '{"t": s, "q": [w,x,y,z], "w": [wx,wy,wz]} (default host 127.0.0.1)')
+    src.add_argument("--base-stdin", action="store_true", help="base attitude as JSON lines on standard input")
+    if not any("--allow-remote" in a.option_strings for a in p._actions):
+        p.add_argument("--allow-remote", action="store_true", help="allow UDP on an address other than loopback")
+
+
+def add_stabilise_options(p: argparse.ArgumentParser) -> None:
+    """How the base attitude is used, and the per-axis modes."""
+    p.add_argument("--base-timeout", type=float, default=None, metavar="S",
+                   help="a base attitude older than this is stale: hold (default: the config's [stabilise] "
+                        "timeout_ms, 100 ms)")
+    p.add_argument("--base-latency", type=float, default=None, metavar="S",
+                   help="the source's delay beyond its samples' time stamps (default: the config's, 0)")
+    p.add_argument("--on-stale", choices=("hold", "neutral"), default=None,
+                   help="on a stale base attitude hold the last joint pose (default) or go to the neutral pose")
+    p.add_argument("--no-feedforward", dest="feedforward", action="store_false",
+                   help="no prediction and no servo-lag lead: joints from the newest base attitude as it is "
+                        "(the naive follower, for comparison)")
+    m = p if isinstance(p, argparse._ArgumentGroup) else \
+        p.add_argument_group("per-axis modes (default: the config's [stabilise]; all axes locked)")
+    m.add_argument("--modes", metavar="AXIS=MODE,…", default="",
+                   help="yaw=lock|follow|vehicle, pitch=lock|follow, roll=lock|follow (earth-frame heading, "
+                        "tilt, roll): lock holds the earth-frame angle, follow follows the base's (the "
+                        "target's angle becomes an offset), vehicle: the heading in the vehicle frame")
+    m.add_argument("--follow-speed", type=float, default=None, metavar="K",
+                   help="follow speed, 1/s (a first-order follow with time constant 1/K; default 2)")
+    m.add_argument("--deadband", type=float, default=None, metavar="DEG",
+                   help="follow dead band, degrees: the base may move this far before the camera follows")
+    m.add_argument("--expo", type=float, default=None, metavar="X",
+                   help="follow expo 0..1: gentler for small errors, full speed for large ones")
+
+
+def with_base(url: str, path: str) -> str:
+    """``sim://…`` with ``base=PATH`` added to its query (refused when it has one already)."""
+    _, _, query = parse_bus_url(url)
+    if "base" in query:
+        raise InputError(f"--base {path}: the bus URL {url!r} names a base already (base={query['base']})")
+    sep = "&" if "?" in url else "?"
+    return f"{url}{sep}base={quote(path, safe='/')}"
+
+
+@dataclass
+class EarthSetup:
+    """What an earth-frame command runs with: the bus URL (with a simulated base), the base source
+    (None: the bus's own IMU), the base file's duration (s; inf for a live source), the options and
+    modes, and ``start(session) → stop()`` for a line reader (or None)."""
+
+    url: str
+    base: Any
+    duration: float
+    options: Any
+    modes: Any
+    start: Callable[[Any], Callable[[], None]] | None
+    truth: str
+    stats: Any = None
+
+    def begin(self, session: Any) -> Callable[[], None]:
+        """Bind the source to the session's clock and start its reader; returns ``stop()``."""
+        if self.base is not None:
+            self.base.bind(session.controller.clock)
+        return self.start(session) if self.start is not None else (lambda: None)
+
+
+def earth_setup(args: argparse.Namespace, cfg: Any, url: str, say: Callable[[str], None]) -> EarthSetup:
+    """Read and check the base options before anything moves (a bad base file: TrajectoryError naming
+    its line; a non-loopback UDP address: refused); open the line reader's input."""
+    from ..stabilise import StabiliseOptions
+    from ..stabilise_modes import Modes, parse_mode_option
+
+    opts = StabiliseOptions.from_config(cfg.stabilise, timeout=args.base_timeout, latency=args.base_latency,
+                                        on_stale=args.on_stale, feedforward=args.feedforward)
+    modes = parse_mode_option(args.modes, Modes.from_config(cfg.stabilise), speed=args.follow_speed,
+                              deadband_deg=args.deadband, expo=args.expo)
+    if not args.feedforward and args.lead == "auto":
+        args.lead = "off"
+    scheme = parse_bus_url(url)[0]
+    base: Any = None
+    duration = math.inf
+    start = None
+    if args.base is not None:
+        from ..trajectory import read_trajectory
+        traj = read_trajectory(args.base)
+        duration = traj.duration
+        if scheme == "sim":
+            url = with_base(url, args.base)
+        else:
+            from ..base_sources import FileBase
+            base = FileBase(traj, source=args.base)
+    else:
+        from ..base_sources import LineBase, open_line_reader
+        base = LineBase(degrees=getattr(args, "degrees", False))
+        start = open_line_reader(base, udp=args.base_udp, allow_remote=args.allow_remote, say=say)
+    from ..stabilise import StabiliseStats
+    truth = ("true, from the simulator" if scheme == "sim" and base is None
+             else "estimated from base attitude and joints")
+    return EarthSetup(url, base, duration, opts, modes, start, truth, StabiliseStats())
+
+
+def summary_then(stats: Any) -> str:
+    """``; saturated N of M cycles; base attitude stale …`` for a run's summary."""
+    total = stats.locked + stats.saturated
+    sat = f"; saturated {stats.saturated} of {total} cycles" if total else ""
+    stale = f"; base attitude stale {stats.stale_episodes}× ({stats.stale} cycles held)" if stats.stale_episodes else ""
+    return sat + stale

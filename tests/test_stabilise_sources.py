@@ -1,0 +1,170 @@
+"""Base attitude sources outside the simulator (gimbalctl/base_sources.py) and the earth-frame
+play/point/track commands."""
+from __future__ import annotations
+
+import math
+import socket
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gimbalctl import live
+from gimbalctl.base_sources import FileBase, LineBase, parse_base_line
+from gimbalctl.cli import main
+from gimbalctl.controller import quat_angle_scalar
+from gimbalctl.errors import InputError
+from gimbalctl.so3 import scalar
+from gimbalctl.telemetry import read_recording
+from gimbalctl.trajectory import read_trajectory
+
+ROOT = Path(__file__).resolve().parent.parent
+D = math.pi / 180
+
+
+class Clock:
+    def __init__(self, t: float = 0.0):
+        self.t = t
+
+    def now(self) -> float:
+        return self.t
+
+
+def base_file(tmp_path: Path, rows, name: str = "b.csv") -> Path:
+    p = tmp_path / name
+    p.write_text("# euler: ZYX\nt,yaw_deg,pitch_deg,roll_deg\n" + "".join(f"{t},{y},{pi},{r}\n" for t, y, pi, r in rows))
+    return p
+
+
+def test_parse_base_line():
+    t, q, w = parse_base_line({"t": 1.5, "q": [1, 0, 0, 0], "w": [0.1, 0.2, 0.3]})
+    assert (t, q, w) == (1.5, (1.0, 0.0, 0.0, 0.0), (0.1, 0.2, 0.3))
+    assert parse_base_line({"q": [0, 0, 0, 1]}) == (None, (0.0, 0.0, 0.0, 1.0), None)
+    assert parse_base_line({"q": [1, 0, 0, 0], "w": [90, 0, 0]}, degrees=True)[2][0] == pytest.approx(math.pi / 2)
+    for obj, msg in (({"w": [0, 0, 0]}, "missing 'q'"), ({"q": [2, 0, 0, 0]}, "unit quaternion"),
+                     ({"q": [1, 0, 0]}, "4 numbers"), ({"q": [1, 0, 0, 0], "x": 1}, "unknown key"),
+                     ({"q": [1, 0, 0, 0], "t": "now"}, "'t'"), ([1, 2], "JSON object"),
+                     ({"q": [1, 0, 0, 0], "w": [True, 0, 0]}, "3 numbers")):
+        with pytest.raises(InputError, match=msg):
+            parse_base_line(obj, "udp:1")
+
+
+def test_line_base_time_stamps_on_the_controller_clock():
+    clock = Clock(10.0)
+    b = LineBase()
+    b.bind(clock)
+    b.set(b.parse_line('{"t": 100.0, "q": [1, 0, 0, 0]}'))
+    assert b.latest().t == 10.0                      # the first line's t aligned with its arrival
+    clock.t = 10.5
+    b.set(b.parse_line('{"t": 100.2, "q": [1, 0, 0, 0]}'))
+    assert b.latest().t == pytest.approx(10.2)       # later ones keep the sender's spacing (late: 0.3 s)
+    b.set(b.parse_line('{"q": [1, 0, 0, 0]}'))
+    assert b.latest().t == 10.5                      # no t: the arrival time
+    for bad, msg in (('{"q": [1, 0, 0, 0], "w": [NaN, 0, 0]}', "not a number"), ("[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[]]]", "nested"),
+                     ('{"q": [1, 0, 0', "not valid JSON")):
+        with pytest.raises(InputError, match=msg):
+            b.parse_line(bad)
+
+
+def test_line_base_from_udp_skips_malformed_lines():
+    clock = Clock(3.0)
+    b = LineBase()
+    b.bind(clock)
+    reports: list[str] = []
+    got = threading.Event()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    real_push = b.push
+
+    def push(sample):
+        real_push(sample)
+        got.set()
+    b.push = push                                     # type: ignore[method-assign]
+    stop = live.start_reader(b, sock, report=reports.append, current=lambda: None)
+    try:
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        tx.sendto(b'{"q": [1, 0, 0]}\n{"q": [0.7071068, 0, 0, 0.7071068], "w": [0, 0, 0.5]}', ("127.0.0.1", port))
+        assert got.wait(10)
+        tx.close()
+    finally:
+        stop()
+    s = b.latest()
+    assert quat_angle_scalar(s.q_EB, (math.sqrt(0.5), 0, 0, math.sqrt(0.5))) < 1e-6 and s.w_B == (0, 0, 0.5)
+    assert len(reports) == 1 and "datagram 1 line 1" in reports[0] and "4 numbers" in reports[0]
+
+
+def test_file_base_plays_the_file_on_the_clock(tmp_path):
+    f = base_file(tmp_path, [(0, 0, 0, 0), (1, 30, 10, 0), (2, 60, 0, 5)])
+    clock = Clock(5.0)
+    src = FileBase.from_file(f, clock)
+    tr = read_trajectory(f)
+    sp = tr.spline()
+    assert src.latest().t == 5.0
+    clock.t = 6.3
+    s = src.latest()
+    assert quat_angle_scalar(s.q_EB, tuple(sp.orientation(1.3))) < 1e-9
+    w_B = scalar.quat_to_matrix(s.q_EB)
+    w_E = sp.angular_velocity(1.3)
+    assert np.allclose(np.array(w_B).T @ w_E, s.w_B, atol=1e-9)      # body rate = R_EBᵀ · ω_E
+
+
+# --------------------------------------------------------------------------- earth-frame commands
+
+def test_play_frame_earth_holds_the_trajectory_in_the_earth_frame(tmp_path, capsys):
+    traj = tmp_path / "t.csv"
+    traj.write_text("# euler: ZYX\nt,yaw_deg,pitch_deg,roll_deg\n0,0,0,0\n1,20,-10,0\n2,20,-10,0\n")
+    base = base_file(tmp_path, [(0, 0, 0, 0), (1, -15, 5, 5), (2.5, -25, -5, 0)])
+    rec = tmp_path / "r.csv"
+    assert main(["play", str(traj), "--frame", "earth", "--base", str(base), "--record", str(rec),
+                 "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "(earth frame)" in out and "earth-frame error (true" in out
+    r = read_recording(rec)
+    locked = np.isin(r["stab_state"], (0, 1))
+    tq = np.column_stack([r[f"target_earth_q{c}"] for c in "wxyz"])[locked]
+    assert np.degrees(scalar.quat_to_euler(tuple(tq[-1]), "ZYX")) == pytest.approx((20, -10, 0), abs=1e-6)
+    # the joints realised it on the moving base: yaw joint = 20 − (−25) at the end
+    assert r["cmd_yaw_deg"][locked][-1] == pytest.approx(45, abs=1.5)
+    assert np.nanmax(r["earth_err_deg"][locked][50:]) < 2.0
+
+
+def test_point_and_frame_errors(tmp_path, capsys):
+    base = base_file(tmp_path, [(0, 0, 0, 0), (1, 20, 0, 0)])
+    assert main(["point", "--frame", "earth", "--euler", "ZYX:0,-15,0", "--degrees", "--base", str(base),
+                 "--no-progress"]) == 0
+    assert "point (earth frame): end after 1.0" in capsys.readouterr().out
+    assert main(["point", "--euler", "ZYX:0,0,0", "--base", str(base)]) == 2
+    assert "need --frame earth" in capsys.readouterr().err
+    assert main(["play", "trajectories/lock-pass.csv", "--frame", "earth"]) == 2
+    assert "needs the base attitude" in capsys.readouterr().err
+    assert main(["track", "--stdin", "--frame", "earth", "--base-stdin"]) == 2
+    assert "cannot both read standard input" in capsys.readouterr().err
+
+
+def test_track_frame_earth_and_a_stdin_base(tmp_path):
+    """Live earth-frame targets (stdin) on the simulated moving base; and a base on stdin that ends:
+    stale, said once, held (a subprocess: real time, ~1 s each)."""
+    base = base_file(tmp_path, [(0, 0, 0, 0), (2, 30, 0, 0), (4, 30, 0, 0)])
+    exe = str(Path(sys.executable).parent / "gimbalctl")
+    rec = tmp_path / "t.csv"
+    p = subprocess.Popen([exe, "track", "--stdin", "--frame", "earth", "--base", str(base), "--max-time", "0.8",
+                          "--record", str(rec), "--stop", "hold"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    p.stdin.write('{"euler": [0, -20, 0], "seq": "ZYX", "degrees": true}\n')
+    p.stdin.flush()
+    out, err = p.communicate(timeout=60)            # end of input: the last target held for the settle time
+    assert p.returncode == 0, err
+    r = read_recording(rec)
+    locked = np.isin(r["stab_state"], (0, 1))
+    tq = np.column_stack([r[f"target_earth_q{c}"] for c in "wxyz"])[locked][-1]
+    assert np.degrees(scalar.quat_to_euler(tuple(tq), "ZYX"))[1] == pytest.approx(-20, abs=1e-6)
+
+    lines = "".join('{"q": [1, 0, 0, 0], "w": [0, 0, 0]}\n' for _ in range(5))
+    q = subprocess.run([exe, "stabilise", "--base-stdin", "--duration", "0.6", "--base-timeout", "0.05"],
+                       input=lines, capture_output=True, text=True, timeout=60)
+    assert q.returncode == 0, q.stderr
+    assert q.stderr.count("base attitude stale") == 1 and "estimated from base attitude" in q.stdout
