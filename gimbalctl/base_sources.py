@@ -20,7 +20,8 @@ from typing import Any, Callable
 from .base_attitude import BaseSample, BaseSource, PushedBase
 from .errors import InputError
 
-__all__ = ["FileBase", "parse_base_line", "LineBase", "open_line_reader"]
+__all__ = ["FileBase", "parse_base_line", "LineBase", "open_line_reader", "load_json_line", "parse_rate_target",
+           "RateTarget"]
 
 _RATE_STEP = 1e-4        # s: the central difference of FileBase's body rate (error ~1e-8 rad/s)
 
@@ -121,6 +122,62 @@ def parse_base_line(obj: Any, where: str = "", degrees: bool = False) -> tuple[f
     return t, qt, w
 
 
+def load_json_line(text: str) -> Any:
+    """One live JSON line decoded, with the limits of ``track``'s lines (size, depth; no NaN)."""
+    import json
+
+    from .targets import MAX_LINE_BYTES, MAX_LINE_DEPTH, _json_depth
+
+    def no_constant(name: str) -> float:
+        raise InputError(f"{name} is not a number")
+
+    if len(text.encode("utf-8", "surrogatepass")) > MAX_LINE_BYTES:
+        raise InputError(f"line longer than {MAX_LINE_BYTES} bytes")
+    if text.count("[") + text.count("{") > MAX_LINE_DEPTH and _json_depth(text) > MAX_LINE_DEPTH:
+        raise InputError(f"JSON nested deeper than {MAX_LINE_DEPTH} levels")
+    try:
+        return json.loads(text, parse_constant=no_constant)
+    except json.JSONDecodeError as e:
+        raise InputError(f"not valid JSON ({e.msg} at column {e.colno})") from None
+
+
+class RateTarget:
+    """An angular-rate target: ``rate`` (rad/s) about the axes of ``frame`` (``earth`` or ``base``)."""
+
+    __slots__ = ("rate", "frame")
+
+    def __init__(self, rate: tuple[float, float, float], frame: str):
+        self.rate, self.frame = rate, frame
+
+
+MAX_RATE = 20.0     # rad/s: a rate target's largest component
+
+
+def parse_rate_target(obj: Any) -> RateTarget:
+    """``{"rate": [wx, wy, wz], "frame": "earth"|"base", "degrees": bool}`` (frame default earth, rad/s
+    unless degrees) → :class:`RateTarget`; InputError saying what is wrong."""
+    if not isinstance(obj, dict) or "rate" not in obj:
+        raise InputError('expected {"rate": [wx, wy, wz]}')
+    unknown = sorted(set(obj) - {"rate", "frame", "degrees"})
+    if unknown:
+        raise InputError(f"unknown key(s) {', '.join(map(repr, unknown))} in a rate target: expected rate, frame, degrees")
+    v = obj["rate"]
+    if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                        for x in v)):
+        raise InputError('"rate" must be an array of 3 numbers (rad/s, or deg/s with "degrees": true)')
+    deg = obj.get("degrees", False)
+    if not isinstance(deg, bool):
+        raise InputError('"degrees" must be true or false')
+    k = math.pi / 180.0 if deg else 1.0
+    w = tuple(float(x) * k for x in v)
+    if not all(math.isfinite(x) and abs(x) <= MAX_RATE for x in w):
+        raise InputError(f'"rate": each component within ±{MAX_RATE:g} rad/s')
+    frame = obj.get("frame", "earth")
+    if frame not in ("earth", "base"):
+        raise InputError(f'"frame" must be "earth" or "base", got {frame!r}')
+    return RateTarget(w, frame)  # type: ignore[arg-type]
+
+
 class LineBase(PushedBase):
     """Base attitudes from JSON lines (:func:`parse_base_line`), pushed by a reader thread.
 
@@ -147,22 +204,7 @@ class LineBase(PushedBase):
     # the Target interface of gimbalctl.live's readers
     def parse_line(self, text: str, where: str = "") -> tuple[float | None, Any, Any]:
         """A JSON line → ``(t, q_EB, w_B)`` (InputError for a malformed one: reported, skipped)."""
-        import json
-
-        from .targets import MAX_LINE_BYTES, MAX_LINE_DEPTH, _json_depth
-
-        def no_constant(name: str) -> float:
-            raise InputError(f"{name} is not a number")
-
-        if len(text.encode("utf-8", "surrogatepass")) > MAX_LINE_BYTES:
-            raise InputError(f"line longer than {MAX_LINE_BYTES} bytes")
-        if text.count("[") + text.count("{") > MAX_LINE_DEPTH and _json_depth(text) > MAX_LINE_DEPTH:
-            raise InputError(f"JSON nested deeper than {MAX_LINE_DEPTH} levels")
-        try:
-            obj = json.loads(text, parse_constant=no_constant)
-        except json.JSONDecodeError as e:
-            raise InputError(f"not valid JSON ({e.msg} at column {e.colno})") from None
-        return parse_base_line(obj, "", self.degrees)
+        return parse_base_line(load_json_line(text), "", self.degrees)
 
     def set(self, parsed: Any, where: str = "") -> None:
         """One parsed line (:meth:`parse_line`) becomes the newest sample."""

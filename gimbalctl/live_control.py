@@ -13,7 +13,10 @@ from .controller import LiveTarget, RunResult, track
 from .errors import InputError
 from .plan import Interrupted, Move, Quat, State, _target
 
-__all__ = ["LiveHandle", "check_live"]
+__all__ = ["LiveHandle", "check_live", "RATE_MARGIN"]
+
+#: rad: how far an integrated rate target may run ahead of where the camera is headed (plus the lead)
+RATE_MARGIN = math.radians(1.0)
 
 
 def check_live(timeout: float, max_time: float) -> None:
@@ -69,6 +72,11 @@ class LiveHandle:
         self.base = base
         self._options, self._modes = options, modes
         self._frame = "earth"
+        self._rate: tuple[tuple[float, float, float], str, float] | None = None   # (ω, frame, wall time)
+        self._anchor: tuple[Quat, float, tuple[float, float, float], str] | None = None
+        self._t_rate = -math.inf
+        self._stab: Any = None
+        self.rates_received = 0
         #: what a stabilised loop counted (a :class:`gimbalctl.stabilise.StabiliseStats`), else None
         self.stats: Any = None
         if base is not None:
@@ -120,6 +128,69 @@ class LiveHandle:
             self._session.gimbal.solve_quat(q)        # reachability, as without a base
         self.target.set((float(q[0]), float(q[1]), float(q[2]), float(q[3])), where)
         self._frame = fr
+        self._rate = self._anchor = None
+
+    def set_rate(self, rate: Sequence[float], *, frame: str = "earth", degrees: bool = False) -> None:
+        """An angular-rate target (a stabilised handle): turn at ``rate`` (rad/s, deg/s with ``degrees``)
+        about the axes of ``frame`` (``earth``: E's; ``base``: the mount's), from where the camera
+        points. Integrated within the limits: while the gimbal saturates (a joint limit, its speed) the
+        target waits where the camera is, it never runs ahead. A rate not renewed within the
+        handle's ``timeout`` stops the turn (the camera holds where it got to)."""
+        from .base_sources import parse_rate_target
+        self._check_running()
+        if self.base is None:
+            raise InputError("live: rate targets need a stabilised handle (session.live(base=...))")
+        r = parse_rate_target({"rate": [float(x) for x in rate], "frame": frame, "degrees": bool(degrees)})
+        import time
+        self._rate = (r.rate, r.frame, time.perf_counter())  # type: ignore[assignment]
+        self._frame = "earth"
+        self.rates_received += 1
+
+    def _rate_target(self, t: float, q_abs: Quat | None) -> Quat | None:
+        """The integrated earth target at loop time ``t`` (s) of the present rate target, or ``q_abs``."""
+        import time
+        from .so3 import _kernels as K
+
+        r, stab = self._rate, self._stab
+        if r is None or stab is None:
+            return q_abs
+        w, fr, t_wall = r
+        if time.perf_counter() - t_wall > self.timeout:
+            w = (0.0, 0.0, 0.0)                     # stale: stop turning where it got to
+
+        def achieved() -> Quat:
+            # where the camera is headed: the command without its servo-lag lead
+            lim, L = stab.limiter, stab.lead
+            q = (lim.q[0] - L * lim.v[0], lim.q[1] - L * lim.v[1], lim.q[2] - L * lim.v[2])
+            return K.hamilton(stab.q_EB, self._session.gimbal.fk_quat_scalar(q))
+
+        def at(anchor: tuple[Quat, float, tuple[float, float, float], str], tt: float) -> Quat:
+            q0, t0, w0, f0 = anchor
+            h = max(tt - t0, 0.0)
+            if f0 == "base":                          # the mount's axes, in E now
+                w0 = K.rotate(stab.q_EB, w0)
+            return K.hamilton(K.exp_quat(w0[0] * h, w0[1] * h, w0[2] * h), q0)
+
+        a = self._anchor
+        if a is None:
+            a = (achieved(), t, w, fr)
+        elif (w, fr) != (a[2], a[3]):
+            a = (at(a, t), t, w, fr)                  # a new rate: from where the target is now
+        elif t > self._t_rate:
+            # within the limits: never further ahead of where the camera is headed than the lead and a
+            # margin (at a joint limit, or beyond the joints' speed, the target waits: no windup)
+            q, here = at(a, t), achieved()
+            rw, rx, ry, rz = K.hamilton((here[0], -here[1], -here[2], -here[3]), q)
+            if rw < 0:
+                rw, rx, ry, rz = -rw, -rx, -ry, -rz
+            d = K.quat_angle(rw, rx, ry, rz)
+            room = RATE_MARGIN + math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) * stab.lead
+            if d > room:            # back along the way from the camera, to ``room`` from it
+                k = K.log_coeff(rw, math.sqrt(rx * rx + ry * ry + rz * rz)) * room / d
+                a = (K.hamilton(here, K.exp_quat(rx * k, ry * k, rz * k)), t, w, fr)
+        self._t_rate = max(self._t_rate, t)
+        self._anchor = a
+        return at(a, t)
 
     def set_euler(self, angles: Sequence[float], seq: str, *, degrees: bool = False,
                   frame: str | None = None) -> None:
@@ -247,9 +318,12 @@ class LiveHandle:
                 return n - after_end[0] >= settle
             return False
 
-        return run_stabilised(ctl, self.base, lambda t: tg.get()[0], options=self._options,
+        def on_stab(stab: Any) -> None:
+            self._stab = stab
+
+        return run_stabilised(ctl, self.base, lambda t: self._rate_target(t, tg.get()[0]), options=self._options,
                               max_time=self.max_time, frame=lambda: self._frame, halted=halted,
-                              modes=self._modes, stats=st, say=self._say)
+                              modes=self._modes, stats=st, say=self._say, on_stabiliser=on_stab)
 
     def _join(self) -> None:
         """Wait for the loop to end, holding Ctrl-C/SIGTERM (main thread) until it has braked."""

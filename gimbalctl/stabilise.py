@@ -30,6 +30,7 @@ from .base_attitude import BaseSample, BaseSource
 from .errors import InputError, UnreachableError
 from .frames import IDENTITY, conjugate
 from .so3 import _kernels as _K
+from .so3 import scalar
 
 __all__ = ["StabiliseOptions", "BasePredictor", "TrackingLimiter", "Stabiliser", "StabiliseStats",
            "run_stabilised", "heading_of", "level_with_heading", "ON_STALE", "STATE_LOCKED",
@@ -42,6 +43,7 @@ Joints = tuple[float, float, float]
 ON_STALE = ("hold", "neutral")
 STATE_LOCKED, STATE_SATURATED, STATE_STALE, STATE_WAITING = 0, 1, 2, 3
 _DEG = 180.0 / math.pi
+_TWO_PI = 2.0 * math.pi
 _hamilton, _exp, _angle = _K.hamilton, _K.exp_quat, _K.quat_angle
 
 
@@ -258,8 +260,11 @@ class Stabiliser:
         self.neutral = tuple(neutral) if neutral is not None else tuple(gimbal.rest)
         self.modes = modes
         self._solve = gimbal.solve_quat
-        self._theta = gimbal._solver.solve_theta
+        self._branches = gimbal._solver._branches
+        self._seq = gimbal.sequence
         self._dirs, self._zeros = tuple(gimbal.directions), tuple(gimbal.zeros)
+        self._lo = tuple(j.min for j in config.joints)
+        self._hi = tuple(j.max for j in config.joints)
         self._prev: Joints = tuple(float(x) for x in q0)  # type: ignore[assignment]
         self.state = STATE_WAITING
         self._hold_from: Joints = self._prev
@@ -269,13 +274,23 @@ class Stabiliser:
         self.q_EB: Quat = IDENTITY               # the base attitude used for the last cycle (at now)
 
     def _solve_near(self, q: Quat, prev: Sequence[float]) -> tuple[Joints, bool]:
-        """Joints for ``q`` nearest ``prev``; outside the limits, the unlimited solution clamped (True)."""
+        """Joints for ``q`` nearest ``prev``; outside the limits, the nearest unlimited Euler solution
+        (either branch, each angle's 2π repetition nearest ``prev``) clamped to the limits (True)."""
         try:
             return self._solve(q, prev), False
         except UnreachableError:
-            s, z = self._dirs, self._zeros
-            th = self._theta(q, tuple(s[i] * (prev[i] - z[i]) for i in range(3)))
-            return tuple(z[i] + s[i] * th[i] for i in range(3)), True  # type: ignore[return-value]
+            s, z, lo, hi = self._dirs, self._zeros, self._lo, self._hi
+            e = scalar.quat_to_euler(q, self._seq)
+            p = [s[i] * (prev[i] - z[i]) for i in range(3)]
+            best, cost = None, math.inf
+            for br in self._branches(e[0], e[1], e[2]):
+                th = [b + _TWO_PI * math.floor((p[i] - b) / _TWO_PI + 0.5) for i, b in enumerate(br)]
+                jq = [min(max(z[i] + s[i] * th[i], lo[i]), hi[i]) for i in range(3)]
+                c = sum((jq[i] - prev[i]) ** 2 for i in range(3))
+                if c < cost:
+                    best, cost = jq, c
+            assert best is not None
+            return (best[0], best[1], best[2]), True
 
     def step(self, now: float, target: Callable[[float], Quat], frame: str = "earth") -> tuple[Joints, int]:
         """The joint command for the cycle at controller time ``now`` (s) and its state.
@@ -329,7 +344,8 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
                    options: StabiliseOptions | None = None, max_time: float = math.inf,
                    say: Callable[[str], None] | None = None, frame: Callable[[], str] | None = None,
                    halted: Callable[[], bool] | None = None, modes: Any = None,
-                   truth: Callable[[], Quat] | None = None, stats: StabiliseStats | None = None) -> Any:
+                   truth: Callable[[], Quat] | None = None, stats: StabiliseStats | None = None,
+                   on_stabiliser: Callable[[Stabiliser], None] | None = None) -> Any:
     """Hold an earth-frame orientation on ``ctl`` (a :class:`~gimbalctl.controller.Controller`) while the
     base moves, for ``max_time`` s of the bus clock (until Ctrl-C or ``halted()`` with ``inf``).
 
@@ -338,7 +354,9 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
     the target is ``earth`` or ``base``. ``truth()``: the payload's true earth orientation (default:
     the simulator's, ``payload_earth_quat``, when ``source`` is its own base IMU; else the estimate
     ``q_EB · fk(measured)``). ``say`` gets the stale/back messages (once per episode), also noted in
-    the recording. Returns the :class:`~gimbalctl.controller.RunResult` (its error figures are the
+    the recording; ``on_stabiliser(stab)`` gets the :class:`Stabiliser` once made (its ``state``,
+    ``limiter``, ``q_EB`` for a caller that integrates rate targets). Returns the
+    :class:`~gimbalctl.controller.RunResult` (its error figures are the
     earth-frame error, from the first cycle on target: not the approach); ``stats`` (a :class:`StabiliseStats`) is filled in as it runs."""
     opt = (options or StabiliseOptions()).check()
     st = stats if stats is not None else StabiliseStats()
@@ -353,6 +371,8 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
         q0 = ctl.start()
         stab = Stabiliser(ctl.gimbal, ctl.config, source, q0, dt=ctl.dt, lead=ctl.lead, options=opt,
                           modes=modes)
+        if on_stabiliser is not None:
+            on_stabiliser(stab)
         held: list[Quat] = []
         acquired = [False]          # the error counts from the first cycle on target (not the approach)
 

@@ -252,3 +252,21 @@ def test_cli_stabilise_bad_inputs_exit_2_before_moving(tmp_path, capsys):
     assert main(["stabilise", "--base-udp", "10.1.2.3:5005"]) == 2
     assert "loopback" in capsys.readouterr().err
     assert main(["stabilise", "--base", str(bad), "--bus", "sim://?base=x.csv"]) == 2
+
+
+def test_a_target_out_of_reach_saturates_at_the_limit(cfg_g):
+    """The base pitched 70° nose down, the earth target level: the pitch joint would need −70° (limit
+    −45°): the command stops at the limit, saturated, and comes back when the base does."""
+    cfg, g = cfg_g
+    src = PushedBase()
+    stab = S.Stabiliser(g, cfg, src, (0.0, 0.0, 0.0), dt=DT, lead=0.0)
+    level = (1.0, 0.0, 0.0, 0.0)
+    for n in range(300):
+        src.push(BaseSample(n * DT, scalar.euler_to_quat((0.0, math.radians(min(70.0, n * 0.5)), 0.0), "ZYX"),
+                            (0.0, 0.0, 0.0)))
+        q, state = stab.step(n * DT, lambda t: level)
+    assert state == S.STATE_SATURATED and q[1] == pytest.approx(cfg.joints[1].min, abs=1e-9)
+    for n in range(300, 500):
+        src.push(BaseSample(n * DT, scalar.euler_to_quat((0.0, math.radians(10.0), 0.0), "ZYX"), (0.0, 0.0, 0.0)))
+        q, state = stab.step(n * DT, lambda t: level)
+    assert state == S.STATE_LOCKED and q[1] == pytest.approx(math.radians(-10.0), abs=1e-6)

@@ -173,3 +173,54 @@ def test_cli_yaw_modes_hand_derived(tmp_path, capsys, modes, yaw_end):
     locked = np.isin(r["stab_state"], (0, 1))
     assert r["cmd_yaw_deg"][locked][-1] == pytest.approx(yaw_end, abs=0.3)
     assert r.meta["modes"].startswith("Modes(yaw=")
+
+
+# --------------------------------------------------------------------------- rate targets
+
+def test_rate_targets_integrate_within_the_limits(tmp_path):
+    """A yaw rate of 60°/s about E's z turns the earth target at 60°/s; a pitch rate into the pitch
+    limit (−45°) stops the target there (it waits where the camera is: no windup), and the opposite
+    rate moves it away at once."""
+    src = PushedBase()
+    w = Watch()
+    rec = tmp_path / "r.csv"
+    with gimbalctl.connect("sim://", CONFIG, on_cycle=w, stop="hold", base=src, record=rec) as g:
+        clock = g.controller.clock
+        w.hooks.append(lambda c: src.push(BaseSample(clock.now(), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))))
+        src.push(BaseSample(clock.now(), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+        with g.live(base=True, timeout=5) as h:
+            h.set_rate((0, 0, 60), degrees=True)
+            w.wait_for(lambda c: c.commanded[0] > 40 * D)
+            h.set_rate((0, -90, 0), degrees=True, frame="base")        # nose up, into the −45° limit
+            w.wait_for(lambda c: h.stats.saturated > 60 and c.commanded[1] < -44 * D)
+            h.set_rate((0, 90, 0), degrees=True, frame="base")
+            w.wait_for(lambda c: c.commanded[1] > -30 * D)
+            h.stop()
+    r = read_recording(rec)
+    tq = np.column_stack([r[f"target_earth_q{c}"] for c in "wxyz"])
+    ok = np.isfinite(tq).all(axis=1)
+    t, e = r["t_s"][ok], np.array([scalar.quat_to_euler(tuple(q), "ZYX") for q in tq[ok]]) / D
+    turning = (e[:, 1] > -1) & (e[:, 0] > 15) & (e[:, 0] < 38)
+    slope = np.polyfit(t[turning], e[turning, 0], 1)[0]
+    assert slope == pytest.approx(60, rel=0.03)
+    assert e[:, 1].min() > -45 - 3                       # never wound far past the limit
+    k = int(np.argmax(e[:, 1] < -44))                    # at the limit …
+    back = np.argmax((t > t[k]) & (np.gradient(e[:, 1], t) > 30))
+    assert e[back:, 1].max() > -30                        # … and away again, no windup to unwind
+    assert h.rates_received == 3
+
+
+def test_rate_lines_of_track():
+    from gimbalctl.base_sources import RateTarget
+    from gimbalctl.commands.stabilise import _EarthLines
+
+    class H:
+        commanded = (1.0, 0.0, 0.0, 0.0)
+    lines = _EarthLines(H())
+    r = lines.parse_line('{"rate": [0, 0, 30], "degrees": true, "frame": "base"}')
+    assert isinstance(r, RateTarget) and r.frame == "base" and r.rate[2] == pytest.approx(30 * D)
+    assert lines.parse_line('{"q": [1, 0, 0, 0]}') == (1.0, 0.0, 0.0, 0.0)
+    for bad, msg in (('{"rate": [0, 0]}', "3 numbers"), ('{"rate": [0, 0, 1], "frame": "sky"}', "frame"),
+                     ('{"rate": [0, 0, 99]}', "±20"), ('{"rate": [0, 0, 1], "spin": 1}', "unknown key")):
+        with pytest.raises(InputError, match=msg):
+            lines.parse_line(bad)

@@ -52,7 +52,8 @@ _FRAME_HELP = {
     "point": "the frame of the target: base (default) or earth (held stabilised with --base … for --duration, "
              "the base file's length, or until Ctrl-C)",
     "track": "the frame of the live targets: base (default) or earth (stabilised with --base …; a target is "
-             "held until the next one)",
+             "held until the next one; also rate lines {\"rate\": [wx, wy, wz], \"frame\": \"earth\"|\"base\", "
+             "\"degrees\": true}, integrated within the limits, stopping after --timeout without a new one)",
 }
 
 
@@ -127,6 +128,33 @@ def _point_earth(args: argparse.Namespace) -> int:
     return run_earth(args, "point (earth frame)", move)
 
 
+class _EarthLines:
+    """``track --frame earth``'s line target: orientation lines as ``track``'s (earth frame), and rate
+    lines ``{"rate": [wx, wy, wz], "frame": "earth"|"base", "degrees": true}``."""
+
+    def __init__(self, h: Any):
+        self.h = h
+
+    def parse_line(self, text: str, where: str = "") -> Any:
+        from ..base_sources import load_json_line, parse_rate_target
+        from ..targets import parse_json_target
+
+        obj = load_json_line(text)
+        if isinstance(obj, dict) and "rate" in obj:
+            return parse_rate_target(obj)
+        return parse_json_target(text, self.h.commanded)
+
+    def set(self, value: Any, where: str = "") -> None:
+        from ..base_sources import RateTarget
+        if isinstance(value, RateTarget):
+            self.h.set_rate(value.rate, frame=value.frame)
+        else:
+            self.h.set(value, where)
+
+    def close(self) -> None:
+        self.h.target.close()
+
+
 def _track_earth(args: argparse.Namespace) -> int:
     """``track --frame earth``: live earth-frame targets on a moving base."""
     from .. import api, live
@@ -146,7 +174,7 @@ def _track_earth(args: argparse.Namespace) -> int:
         with h:
             if not isinstance(source, int):
                 _stderr(f"listening on udp {live.udp_name(source)}")
-            stop_targets.append(live.start_reader(h.target, source, report=report, current=lambda: h.commanded))
+            stop_targets.append(live.start_reader(_EarthLines(h), source, report=report, current=lambda: h.commanded))
             mv = h.wait()
             setup.stats = h.stats
             return mv
