@@ -5,7 +5,8 @@
    (``trajectories/base-multirotor.csv``, ``base-vehicle.csv``, ``base-walk.csv``), the payload's
    *true* earth-frame error (the simulator's payload sensor) RMS / p99 / max, side by side:
 
-   * gimbalctl: the base predicted over the IMU's latency and the servo lag (feedforward), the limiter;
+   * gimbalctl: the base predicted over the IMU's latency and the servo lag (feedforward), the small
+     integral on the measured joints, the limiter;
    * naive follower: joints from the newest base attitude as it is (no prediction, no lead);
    * unstabilised camera: rigidly mounted at the start pose (the base's own motion).
 
@@ -57,7 +58,8 @@ def stabilised(motion: str, feedforward: bool = True, noise: bool = False) -> np
     with open_bus(url, CFG) as bus:
         ctl = Controller(bus, g, ControllerOptions(lead="auto" if feedforward else "off", stop="hold"))
         st = StabiliseStats()
-        run_stabilised(ctl, bus.base_source(), options=StabiliseOptions(feedforward=feedforward),
+        opt = StabiliseOptions(feedforward=feedforward, integral=3.0 if feedforward else 0.0)
+        run_stabilised(ctl, bus.base_source(), options=opt,
                        max_time=read_trajectory(path).duration, stats=st)
     return np.array(st.earth_errors[int(SKIP_S * ctl.rate):])
 

@@ -18,7 +18,7 @@ The file layout (see configs/*.toml for complete examples)::
     [[joints]]                    three tables, base → payload
     [orientations.home]           quat = [w, x, y, z] | euler = "ZYX" + deg = [a, b, c]
     [orientations.park]           ... | joints_deg = [q0, q1, q2]
-    [stabilise]                   timeout_ms, latency_ms, on_stale = "hold" | "neutral",
+    [stabilise]                   timeout_ms, latency_ms, on_stale = "hold" | "neutral", integral,
                                   yaw = "lock" | "follow" | "vehicle", pitch/roll = "lock" | "follow",
                                   follow_speed (1/s), deadband_deg, expo (0..1), and per axis
                                   yaw_follow_speed, pitch_deadband_deg, roll_expo, …
@@ -118,11 +118,13 @@ class StabiliseAxis:
 @dataclass(frozen=True)
 class StabiliseConfig:
     """``[stabilise]``: a base attitude older than ``timeout`` s is stale (``on_stale``: hold | neutral);
-    ``latency`` s: the source's delay beyond its time stamps; the three axes' modes."""
+    ``latency`` s: the source's delay beyond its time stamps; ``integral`` 1/s: the gain on the measured
+    joint error (0: off); the three axes' modes."""
 
     timeout: float = 0.1
     latency: float = 0.0
     on_stale: str = "hold"
+    integral: float = 3.0
     yaw: StabiliseAxis = field(default_factory=StabiliseAxis)
     pitch: StabiliseAxis = field(default_factory=StabiliseAxis)
     roll: StabiliseAxis = field(default_factory=StabiliseAxis)
@@ -333,6 +335,7 @@ def _parse_stabilise(r: _Reader) -> StabiliseConfig:
             raise r.err(k, f"expected {what}, got {v:g}")
         return v
 
+    integral = setting("integral", 3.0, 0.0, 50.0, "0..50 (1/s; 0: off)")
     speed = setting("follow_speed", 2.0, 0.01, 100.0, "0.01..100 (1/s)")
     band = setting("deadband_deg", 0.0, 0.0, 90.0, "0..90 deg")
     expo = setting("expo", 0.0, 0.0, 1.0, "0..1")
@@ -346,7 +349,7 @@ def _parse_stabilise(r: _Reader) -> StabiliseConfig:
                                   math.radians(setting(f"{name}_deadband_deg", band, 0.0, 90.0, "0..90 deg")),
                                   setting(f"{name}_expo", expo, 0.0, 1.0, "0..1")))
     r.finish()
-    return StabiliseConfig(timeout / 1000.0, latency / 1000.0, on_stale, *axes)
+    return StabiliseConfig(timeout / 1000.0, latency / 1000.0, on_stale, integral, *axes)
 
 
 def _numbers(r: _Reader, k: str, n: int) -> list[float]:

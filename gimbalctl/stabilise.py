@@ -10,7 +10,9 @@ Each control cycle (frames: :mod:`gimbalctl.frames`):
 3. the joints ``r(t) = solve(q_EB(t)⁻¹ · q_EP(t))`` at both (nearest the previous: continuous through
    gimbal lock), and the goal ``r + L·ṙ`` with ``L`` the servo-lag lead of playback
    (:func:`gimbalctl.playback.lead_time`) — the feedforward that makes a lagging servo arrive on time;
-4. a :class:`TrackingLimiter`: the goal is followed exactly while that stays within the joints'
+4. plus a small integral of the measured joint error (the servos' droop under gravity and the
+   payload's inertia; bounded, held while saturated);
+5. a :class:`TrackingLimiter`: the goal is followed exactly while that stays within the joints'
    speed, acceleration and angle limits; beyond them the command moves towards it at the limits
    (braking in time, no integrator: no windup, no jump) and the cycle is marked *saturated*.
 
@@ -53,20 +55,25 @@ class StabiliseOptions:
     (s): the source's delay beyond what its samples' ``t`` says (0 for a source that stamps the
     time the attitude was true); ``on_stale``: ``hold`` (the last joint pose) or ``neutral`` (the
     rest pose); ``feedforward``: predict the base and lead the servos (False: the naive follower,
-    joints from the newest sample as it is); ``max_prediction`` (s): the longest prediction made."""
+    joints from the newest sample as it is); ``max_prediction`` (s): the longest prediction made;
+    ``integral`` (1/s): the gain of the integral of the measured joint error (0: off; it removes the
+    servos' droop under load, bounded by ``integral_max_deg``, held while saturated or stale)."""
 
     timeout: float = 0.1
     latency: float = 0.0
     on_stale: str = "hold"
     feedforward: bool = True
     max_prediction: float = 0.25
+    integral: float = 3.0
+    integral_max_deg: float = 2.0
 
     @classmethod
     def from_config(cls, sc: Any, **overrides: Any) -> "StabiliseOptions":
         """From a config's ``[stabilise]`` (:class:`gimbalctl.config.StabiliseConfig`); ``overrides``
         (None values ignored) win."""
         given = {k: v for k, v in overrides.items() if v is not None}
-        return cls(**{"timeout": sc.timeout, "latency": sc.latency, "on_stale": sc.on_stale, **given}).check()
+        return cls(**{"timeout": sc.timeout, "latency": sc.latency, "on_stale": sc.on_stale,
+                      "integral": sc.integral, **given}).check()
 
     def check(self) -> "StabiliseOptions":
         """Validate (raises InputError naming the option)."""
@@ -76,6 +83,10 @@ class StabiliseOptions:
             raise InputError(f"stabilise latency: expected 0 to 1 s, got {self.latency!r}")
         if self.on_stale not in ON_STALE:
             raise InputError(f"stabilise on_stale: expected one of {', '.join(ON_STALE)}, got {self.on_stale!r}")
+        if not (0.0 <= self.integral <= 50.0):
+            raise InputError(f"stabilise integral: expected 0 to 50 (1/s), got {self.integral!r}")
+        if not (0.0 <= self.integral_max_deg <= 10.0):
+            raise InputError(f"stabilise integral_max_deg: expected 0 to 10°, got {self.integral_max_deg!r}")
         if not (0.0 <= self.max_prediction <= 1.0):
             raise InputError(f"stabilise max_prediction: expected 0 to 1 s, got {self.max_prediction!r}")
         return self
@@ -269,6 +280,9 @@ class Stabiliser:
         self.state = STATE_WAITING
         self._hold_from: Joints = self._prev
         self._goal: Joints | None = None          # the last goal (None after a hold: no velocity)
+        self._integ = [0.0, 0.0, 0.0]             # the integral of the measured joint error (rad)
+        self._ki = float(self.opt.integral)
+        self._imax = math.radians(self.opt.integral_max_deg)
         self.target_earth: Quat = IDENTITY       # the earth target of the last cycle (after the modes)
         self.target_base: Quat = IDENTITY        # the same seen from the base (what the joints realise)
         self.q_EB: Quat = IDENTITY               # the base attitude used for the last cycle (at now)
@@ -291,6 +305,18 @@ class Stabiliser:
                     best, cost = jq, c
             assert best is not None
             return (best[0], best[1], best[2]), True
+
+    def observe(self, measured: Sequence[float]) -> None:
+        """The joints measured after this cycle's command: integrate their error against the target
+        (the lead makes them due now), which removes the servos' droop under load (a P-only servo
+        against gravity and the payload's inertia); held while saturated or stale (no windup),
+        bounded by ``integral_max_deg``."""
+        if not self._ki or self.state != STATE_LOCKED:
+            return
+        r, ig, k, m = self._prev, self._integ, self._ki * self.dt, self._imax
+        for i in range(3):
+            x = ig[i] + k * (r[i] - measured[i])
+            ig[i] = m if x > m else -m if x < -m else x
 
     def step(self, now: float, target: Callable[[float], Quat], frame: str = "earth") -> tuple[Joints, int]:
         """The joint command for the cycle at controller time ``now`` (s) and its state.
@@ -328,7 +354,8 @@ class Stabiliser:
         self._prev = r0
         L = self.lead
         v = ((r1[0] - r0[0]) / d, (r1[1] - r0[1]) / d, (r1[2] - r0[2]) / d)
-        goal = (r0[0] + L * v[0], r0[1] + L * v[1], r0[2] + L * v[2])
+        ig = self._integ
+        goal = (r0[0] + L * v[0] + ig[0], r0[1] + L * v[1] + ig[1], r0[2] + L * v[2] + ig[2])
         pg = self._goal
         # the goal's own velocity (the lead moves it too); the first cycle has none yet
         vg = v if pg is None else ((goal[0] - pg[0]) / dt, (goal[1] - pg[1]) / dt, (goal[2] - pg[2]) / dt)
@@ -388,6 +415,7 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
             return held[0]
 
         def on_state(state: Any) -> None:
+            stab.observe(state.positions)
             if stab.state in (STATE_STALE, STATE_WAITING):
                 q_EB = stab.base.sample.q_EB if stab.base.sample is not None else IDENTITY
             else:

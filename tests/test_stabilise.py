@@ -188,7 +188,8 @@ def _earth_run(cfg_g, feedforward: bool = True, seconds: float = 3.0, latency: f
     with open_bus(f"sim://?base={MULTIROTOR}&imu_latency={latency}&imu_rate=200", cfg) as bus:
         ctl = Controller(bus, g, ControllerOptions(lead="auto" if feedforward else "off", stop="hold"))
         stats = S.StabiliseStats()
-        res = S.run_stabilised(ctl, bus.base_source(), options=S.StabiliseOptions(feedforward=feedforward),
+        opt = S.StabiliseOptions(feedforward=feedforward, integral=3.0 if feedforward else 0.0)
+        res = S.run_stabilised(ctl, bus.base_source(), options=opt,
                                max_time=seconds, stats=stats)
         assert res.stopped_by == "end"
     return np.array(stats.earth_errors[int(1.0 / ctl.dt):])     # after the base's fade-in second
@@ -270,3 +271,26 @@ def test_a_target_out_of_reach_saturates_at_the_limit(cfg_g):
         src.push(BaseSample(n * DT, scalar.euler_to_quat((0.0, math.radians(10.0), 0.0), "ZYX"), (0.0, 0.0, 0.0)))
         q, state = stab.step(n * DT, lambda t: level)
     assert state == S.STATE_LOCKED and q[1] == pytest.approx(math.radians(-10.0), abs=1e-6)
+
+
+class Level(BaseSource):
+    """A level base, sampled at the bus clock's time."""
+
+    def __init__(self, clock):
+        self.clock = clock
+
+    def latest(self):
+        return BaseSample(self.clock.now(), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("ki", [0.0, 3.0])
+def test_the_integral_removes_the_pitch_droop(cfg_g, ki):
+    """Level base, level target: the P-only pitch servo sags under the payload's imbalance (3 ticks,
+    0.26°); the integral of the measured error brings it within a tick."""
+    cfg, g = cfg_g
+    with open_bus("sim://", cfg) as bus:
+        ctl = Controller(bus, g, ControllerOptions(stop="hold"))
+        S.run_stabilised(ctl, Level(bus.clock), lambda t: (1.0, 0.0, 0.0, 0.0), options=S.StabiliseOptions(integral=ki),
+                         max_time=2.0)
+        sag = abs(math.degrees(ctl.last_state.positions[1]))
+    assert (sag > 0.15) if ki == 0 else (sag < 0.1)

@@ -134,7 +134,8 @@ def _cfg_with(extra: str):
 
 def test_config_stabilise_section():
     c = _cfg_with('timeout_ms = 50\non_stale = "neutral"\nyaw = "follow"\nfollow_speed = 3\n'
-                  'yaw_deadband_deg = 4\nroll = "follow"\nroll_expo = 0.5\n').stabilise
+                  'yaw_deadband_deg = 4\nroll = "follow"\nroll_expo = 0.5\nintegral = 5\n').stabilise
+    assert c.integral == 5 and S.StabiliseOptions.from_config(c).integral == 5
     assert (c.timeout, c.on_stale, c.yaw.mode, c.yaw.follow_speed, c.roll.expo) == (0.05, "neutral", "follow", 3, 0.5)
     assert c.yaw.deadband == pytest.approx(4 * D) and c.pitch.mode == "lock" and c.roll.follow_speed == 3
     m = Modes.from_config(c)
@@ -149,6 +150,7 @@ def test_config_stabilise_section():
     ('yaw_expo = 2\n', "stabilise.yaw_expo", "0..1"),
     ('on_stale = "drift"\n', "stabilise.on_stale", "hold"),
     ('wobble = 1\n', "stabilise.wobble", "unknown key"),
+    ('integral = -1\n', "stabilise.integral", "0..50"),
 ])
 def test_config_stabilise_errors_name_file_and_key(extra, key, msg):
     with pytest.raises(ConfigError) as e:

@@ -41,9 +41,12 @@ def add_stabilise_options(p: argparse.ArgumentParser) -> None:
                    help="the source's delay beyond its samples' time stamps (default: the config's, 0)")
     p.add_argument("--on-stale", choices=("hold", "neutral"), default=None,
                    help="on a stale base attitude hold the last joint pose (default) or go to the neutral pose")
+    p.add_argument("--integral", type=float, default=None, metavar="K",
+                   help="gain (1/s) on the measured joint error, against the servos' droop under load "
+                        "(default: the config's, 3; 0: off)")
     p.add_argument("--no-feedforward", dest="feedforward", action="store_false",
-                   help="no prediction and no servo-lag lead: joints from the newest base attitude as it is "
-                        "(the naive follower, for comparison)")
+                   help="no prediction, no servo-lag lead, no integral: joints from the newest base attitude "
+                        "as it is (the naive follower, for comparison)")
     m = p if isinstance(p, argparse._ArgumentGroup) else \
         p.add_argument_group("per-axis modes (default: the config's [stabilise]; all axes locked)")
     m.add_argument("--modes", metavar="AXIS=MODE,…", default="",
@@ -95,8 +98,9 @@ def earth_setup(args: argparse.Namespace, cfg: Any, url: str, say: Callable[[str
     from ..stabilise import StabiliseOptions
     from ..stabilise_modes import Modes, parse_mode_option
 
+    integral = args.integral if args.integral is not None or args.feedforward else 0.0   # naive: none
     opts = StabiliseOptions.from_config(cfg.stabilise, timeout=args.base_timeout, latency=args.base_latency,
-                                        on_stale=args.on_stale, feedforward=args.feedforward)
+                                        on_stale=args.on_stale, feedforward=args.feedforward, integral=integral)
     modes = parse_mode_option(args.modes, Modes.from_config(cfg.stabilise), speed=args.follow_speed,
                               deadband_deg=args.deadband, expo=args.expo)
     if not args.feedforward and args.lead == "auto":
