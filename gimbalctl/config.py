@@ -12,9 +12,10 @@ Conventions
 
 The file layout (see configs/*.toml for complete examples)::
 
-    [gimbal]                      name, mjcf (model file in sim/), description
+    [gimbal]                      name, mjcf (model file in sim/), description, servo_model (file)
     [bus]                         url, baud, rate_hz, latency_timer_ms, watchdog_ms
     [stop]                        on_exit = "torque_off" | "hold" | "park"
+    [sim]                         sim:// options (e.g. payload_mass = 1.0, payload_com = [0.05, 0, 0.02])
     [[joints]]                    three tables, base → payload
     [orientations.home]           quat = [w, x, y, z] | euler = "ZYX" + deg = [a, b, c]
     [orientations.park]           ... | joints_deg = [q0, q1, q2]
@@ -76,6 +77,7 @@ class JointConfig:
     max_velocity: float       # rad/s
     max_acceleration: float   # rad/s²
     mode: int                 # 3 position, 4 extended position
+    homing_offset: int | None = None   # pulses: the Homing Offset calibrate left in the servo (checked at connect)
 
     @property
     def model(self) -> ServoModel:
@@ -140,7 +142,16 @@ class GimbalConfig:
     mjcf: str | None = None
     description: str = ""
     source: str | None = None   # path of the file it came from
+    servo_model: str | None = None   # [gimbal] servo_model: a servo-model.toml (gimbalctl identify), as written
+    sim: Mapping[str, str] = field(default_factory=dict)   # [sim]: sim:// options (the URL's query wins)
     stabilise: StabiliseConfig = field(default_factory=StabiliseConfig)
+
+    def servo_model_path(self) -> Path | None:
+        """The ``servo_model`` file, relative to the config file; None when the config names none."""
+        if self.servo_model is None:
+            return None
+        p = Path(self.servo_model)
+        return p if p.is_absolute() or not self.source else Path(self.source).resolve().parent / p
 
     @property
     def sequence(self) -> str:
@@ -282,9 +293,13 @@ def _parse_joint(tbl: Mapping[str, Any], i: int, file: str | None) -> JointConfi
     acc = r.number("max_acceleration_deg_s2")
     if not 0 < acc <= 100_000:
         raise r.err("max_acceleration_deg_s2", f"must be in (0, 100000] deg/s², got {acc}")
+    homing = r.get("homing_offset", int, None)
+    if homing is not None and not -1_044_479 <= homing <= 1_044_479:
+        raise r.err("homing_offset", f"expected -1044479..1044479 pulses, got {homing}")
     r.finish()
     d = math.pi / 180
-    return JointConfig(name, sid, servo, axis, direction, zero * d, lo * d, hi * d, vel * d, acc * d, mode)
+    return JointConfig(name, sid, servo, axis, direction, zero * d, lo * d, hi * d, vel * d, acc * d, mode,
+                       homing)
 
 
 def _parse_orientation(name: str, tbl: Any, file: str | None) -> NamedOrientation:
@@ -368,6 +383,7 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
     name = g.get("name", str)
     _check_name(name, source, "gimbal.name")
     mjcf = g.get("mjcf", str, None)
+    servo_model = g.get("servo_model", str, None)
     description = g.get("description", str, "")
     g.finish()
 
@@ -428,10 +444,18 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
     if stop == "park" and "park" not in orientations:
         raise ConfigError("stop.on_exit = \"park\" needs an [orientations.park] entry",
                           file=source, key="stop.on_exit")
+    sim: dict[str, str] = {}
+    for k, v in top.get("sim", dict, {}, "a [sim] table").items():
+        if isinstance(v, list) and v and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+            v = ",".join(repr(float(x)) for x in v)
+        elif isinstance(v, bool) or not isinstance(v, (int, float, str)):
+            raise ConfigError(f"expected a number, a string or an array of numbers, got {_quote(v)}",
+                              file=source, key=f"sim.{k}")
+        sim[str(k)] = str(v)
     stab = _parse_stabilise(_Reader(top.get("stabilise", dict, {}, "a [stabilise] table"), "stabilise", source))
     top.finish()
     return GimbalConfig(name, joints, bus, orientations, stop, mjcf, description, source,  # type: ignore[arg-type]
-                        stab)
+                        servo_model, sim, stabilise=stab)
 
 
 #: TOML integers are 64-bit signed (toml.io, "Integer"); tomllib accepts any length

@@ -44,13 +44,14 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Protocol, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 from .bus import PacedClock, ServoBus, ServoState
 from .config import GimbalConfig
 from .errors import (BusError, BusTimeoutError, GimbalError, InputError, LimitError, PoseLimitError,
                      ProtocolError, ServoFault, decode_hardware_error)
 from .playback import Goals, Limits, Playback, lead_time, servo_lag_time
+from .servo_model import Compensator, ResponseModel, datasheet_model
 from .signals import Terminated, interrupt_on
 from .so3 import _kernels as _k
 from .telemetry import Recorder
@@ -107,32 +108,78 @@ class JointMove:
 
 
 class JointFollower:
-    """Follows a moving joint-space target within velocity and acceleration limits.
+    """Follows a moving joint-space target: a time-optimal, jerk-limited motion towards the latest
+    target (ruckig, re-planned every cycle), at rest when it gets there.
 
-    Per joint: the speed towards the target is limited to ``min(vmax, sqrt(2·amax·|e|))``
-    (so it brakes in time) and changes by at most ``amax·dt`` per cycle. The target
-    itself is always inside the limits, and the output is clamped to them.
+    With a lead ``L`` (s) the goal written is ``q + L·v`` (:meth:`goal`), whose velocity is
+    ``v + L·a`` and acceleration ``a + L·j``; the follower's own limits leave room for that:
+    acceleration ``a_f = amax/2``, jerk ``(amax − a_f)/L`` and velocity ``vmax − L·a_f``, so the
+    goal stays within ``vmax`` and ``amax``. Without a lead: ``amax`` and a jerk that reaches it
+    in 20 ms. The output is clamped to the joint limits. Units: rad, s.
     """
 
-    def __init__(self, config: GimbalConfig, q: Sequence[float], scale: float = 1.0):
+    def __init__(self, config: GimbalConfig, q: Sequence[float], scale: float = 1.0, lead: float = 0.0):
+        from ruckig import ControlInterface, InputParameter, OutputParameter, Ruckig  # only track needs it
+
         self.lo = tuple(j.min for j in config.joints)
         self.hi = tuple(j.max for j in config.joints)
-        self.vmax = tuple(j.max_velocity * scale for j in config.joints)
-        self.amax = tuple(j.max_acceleration * scale for j in config.joints)
-        self.q = list(q)
+        vmax = [j.max_velocity * scale for j in config.joints]
+        amax = [j.max_acceleration * scale for j in config.joints]
+        self.lead = max(0.0, float(lead))
+        if self.lead > 0:
+            af = [a * 0.5 for a in amax]
+            self.jmax = [(a - f) / self.lead for a, f in zip(amax, af)]
+            self.vmax = [max(v - self.lead * f, 0.5 * v) for v, f in zip(vmax, af)]
+            # where vmax − L·a_f < vmax/2 the acceleration gives way instead
+            self.amax = [min(f, (v - fv) / self.lead) for f, v, fv in zip(af, vmax, self.vmax)]
+        else:
+            self.vmax, self.amax, self.jmax = vmax, amax, [a / 0.02 for a in amax]
+        self._inp = InputParameter(3)
+        self._out = OutputParameter(3)
+        self._inp.max_velocity, self._inp.max_acceleration, self._inp.max_jerk = self.vmax, self.amax, self.jmax
+        self._otg: Any = None
+        self._dt = 0.0
+        self._ruckig, self._interface = Ruckig, ControlInterface
+        self.q = [float(x) for x in q]
         self.v = [0.0, 0.0, 0.0]
+        self.a = [0.0, 0.0, 0.0]
+
+    def _update(self, dt: float, target: Sequence[float] | None) -> Joints:
+        if self._otg is None or dt != self._dt:
+            self._otg, self._dt = self._ruckig(3, dt), dt
+        inp = self._inp
+        ci = self._interface
+        inp.current_position, inp.current_velocity, inp.current_acceleration = self.q, self.v, self.a
+        if target is None:                  # brake: come to rest wherever that is
+            inp.control_interface = ci.Velocity
+            inp.target_velocity = [0.0, 0.0, 0.0]
+        else:
+            inp.control_interface = ci.Position
+            inp.target_position = [min(max(x, lo), hi) for x, lo, hi in zip(target, self.lo, self.hi)]
+            inp.target_velocity = [0.0, 0.0, 0.0]
+        inp.target_acceleration = [0.0, 0.0, 0.0]
+        if self._otg.update(inp, self._out) < 0:      # cannot happen within these limits; be safe anyway
+            raise GimbalError(f"the joint follower could not plan from {self.q} to {target}")
+        out = self._out
+        q = out.new_position
+        self.q = [min(max(q[0], self.lo[0]), self.hi[0]), min(max(q[1], self.lo[1]), self.hi[1]),
+                  min(max(q[2], self.lo[2]), self.hi[2])]
+        self.v, self.a = list(out.new_velocity), list(out.new_acceleration)
+        return (self.q[0], self.q[1], self.q[2])
 
     def step(self, target: Sequence[float], dt: float) -> Joints:
-        for i in range(3):
-            e = target[i] - self.q[i]
-            a, vm = self.amax[i], self.vmax[i]
-            # speed we may have now and still stop at the target (discrete-time safe)
-            vs = math.sqrt(max(2.0 * a * abs(e) + (a * dt) ** 2, 0.0)) - a * dt
-            vdes = math.copysign(min(vm, vs, abs(e) / dt), e)
-            dv = max(-a * dt, min(a * dt, vdes - self.v[i]))
-            self.v[i] += dv
-            self.q[i] = min(max(self.q[i] + self.v[i] * dt, self.lo[i]), self.hi[i])
-        return (self.q[0], self.q[1], self.q[2])
+        """One cycle of ``dt`` s towards ``target`` (clamped to the limits); the new position."""
+        return self._update(dt, target)
+
+    def brake(self, dt: float) -> Joints:
+        """One cycle of braking to rest (no return to where braking began); the new position."""
+        return self._update(dt, None)
+
+    def goal(self) -> Joints:
+        """The goal to write: position + lead × velocity, clamped to the joint limits."""
+        L, q, v = self.lead, self.q, self.v
+        return (min(max(q[0] + L * v[0], self.lo[0]), self.hi[0]), min(max(q[1] + L * v[1], self.lo[1]), self.hi[1]),
+                min(max(q[2] + L * v[2], self.lo[2]), self.hi[2]))
 
 
 # --------------------------------------------------------------------------- results
@@ -152,6 +199,7 @@ class RunResult:
     fault: str | None = None
     start_move_s: float = 0.0
     missed_reads: int = 0           # replies lost or corrupted (and ridden out) during the run
+    pauses: int = 0                 # times the playback was paused (and resumed)
     errors: list[float] = field(default_factory=list, repr=False)
 
     @property
@@ -171,6 +219,9 @@ class ControllerOptions:
     settle_s: float = 0.3            # hold the final target this long before stopping
     max_missed_reads: int = 3        # consecutive lost/corrupt replies tolerated before the run stops
     progress: Callable[[float, float, float], None] | None = None   # (t, fraction, err_deg)
+    say: Callable[[str], None] | None = None     # what the run tells its user as it happens (a pause)
+    servo_model: ResponseModel | None = None   # the identified response (None: the datasheet lag)
+    correction: bool = False         # the closed-loop correction beside the feedforward (servo_model.py)
 
 
 def playback_for(config: GimbalConfig, options: ControllerOptions | None = None, start_at: float = 0.0
@@ -179,7 +230,7 @@ def playback_for(config: GimbalConfig, options: ControllerOptions | None = None,
     :func:`gimbalctl.sources.check_playback` must judge to judge that playback."""
     opt = options or ControllerOptions()
     rate = float(opt.rate_hz or config.bus.rate_hz)
-    return Playback(rate=rate, lead=lead_time(opt.lead, config, 1.0 / rate), scale=opt.rate_scale,
+    return Playback(rate=rate, lead=lead_time(opt.lead, config, 1.0 / rate, opt.servo_model), scale=opt.rate_scale,
                     start_at=float(start_at), settle=opt.settle_s > 0, start_scale=opt.start_speed_scale)
 
 
@@ -212,7 +263,7 @@ class Controller:
         self.dt = 1.0 / self.rate
         self.clock = bus.clock
         self.stop_action = self.opt.stop or self.config.stop
-        self.lead = lead_time(self.opt.lead, self.config, self.dt)
+        self.lead = lead_time(self.opt.lead, self.config, self.dt, self.opt.servo_model)
         self.limits = Limits.of(self.config)
         self.lo = tuple(j.min for j in self.config.joints)
         self.hi = tuple(j.max for j in self.config.joints)
@@ -226,6 +277,19 @@ class Controller:
         self._fk: Callable[[Sequence[float]], Quat] = gimbal.fk_quat_scalar
         #: called with each cycle's state before it is recorded (a stabilised run adds its columns)
         self.on_state: Callable[[ServoState], None] | None = None
+        self.comp = self._compensator()
+        self._ref: tuple[Sequence[float], Sequence[float]] | None = None   # this cycle's path without lead
+        self._update = False           # this cycle's error feeds the correction
+
+    def _compensator(self) -> Compensator | None:
+        """The servo-model feedforward and correction (None when the lead alone is the model)."""
+        opt, cfg = self.opt, self.config
+        model = opt.servo_model or datasheet_model(cfg)
+        ff = opt.lead != "off" and (opt.servo_model is not None and model.feedforward)
+        if not ff and not opt.correction:
+            return None
+        return Compensator(model, self.lead, self.dt, self.lo, self.hi, [j.max_acceleration for j in cfg.joints],
+                           feedforward=ff, correction=opt.correction)
 
     # ----------------------------------------------------------- helpers
     def _clamp(self, q: Sequence[float]) -> Joints:
@@ -246,6 +310,9 @@ class Controller:
         run began, so it always increases. The goal is clamped to the limits here, once, and becomes
         the commanded state (``q_cmd``, and ``v_cmd`` from the step since the last command)."""
         t0 = time.perf_counter()
+        comp = self.comp
+        if comp is not None:
+            q_goal = comp.shape(q_goal, self._ref, self._update)
         q_goal = self._clamp(q_goal)
         self.bus.write_goals(q_goal)
         qc, r = self.q_cmd, self.rate
@@ -265,6 +332,8 @@ class Controller:
             st = self.last_state
             missed = f"missed read ({e})"
         self.last_state = st
+        if comp is not None and not missed:
+            comp.observe(st.positions, q_goal)
         meas_q = self._fk(st.positions)
         tgt = target if target is not None else self._fk(q_goal)
         err = quat_angle_scalar(tgt, meas_q)
@@ -314,6 +383,8 @@ class Controller:
                                      "inside by hand (torque is off) before starting", joint=j.name, position=x)
         q = self._clamp(st.positions)
         self.bus.write_goals(q)
+        if self.comp is not None:
+            self.comp.reset()
         if not self.bus.torque_enabled:
             self.bus.torque(True)
         self.q_cmd = list(q)
@@ -371,29 +442,68 @@ class Controller:
         """How this controller plays a source from ``start_at`` (see :func:`playback_for`)."""
         return playback_for(self.config, self.opt, start_at)
 
-    def run(self, source: Source, *, start_at: float = 0.0, loop: bool | int = False) -> RunResult:
+    def run(self, source: Source, *, start_at: float = 0.0, loop: bool | int = False,
+            pause: threading.Event | None = None) -> RunResult:
         """Play ``source`` from ``start_at`` (s): smooth start and run-up, the loop, a safe stop. Never leaves
         torque on after a fault; returns a :class:`RunResult` (``stopped_by`` says how it ended). The goals
         are those of :mod:`gimbalctl.playback` (what ``check_playback`` judges); a start that cannot be
         joined within the limits raises :class:`LimitError` before anything moves. ``loop``: False (once),
-        an int N ≥ 1 (N times, back to the start smoothly between them) or True (until Ctrl-C)."""
+        an int N ≥ 1 (N times, back to the start smoothly between them) or True (until Ctrl-C).
+
+        ``pause``: while this event is set (from another thread, e.g. a key reader) the playback pauses:
+        it brakes to rest within the acceleration limits and holds; once cleared it resumes where it
+        paused exactly as a playback started there (``--start-at`` τ): a smooth move back onto the path
+        and the run-up at the path's velocity — so a pause adds only moves that are within the limits
+        by construction."""
         pb = self.playback(start_at)
         times = loop_count(loop)
+
+        def play_once(goals: Goals, res: RunResult) -> Goals:
+            while (tau := self._play(goals, res, pause)) is not None:
+                assert pause is not None
+                self._hold_paused(tau, pause, res)
+                try:
+                    goals = self._approach(source, self.playback(tau), res)
+                except LimitError as e:     # at run time, not bad input: the gimbal is holding
+                    raise PoseLimitError(f"cannot resume: {e}") from e
+            return goals
 
         def body(res: RunResult, t_begin: float) -> None:
             self.start()
             goals = self._approach(source, pb, res)
             res.start_move_s = self.clock.now() - t_begin
-            self._play(goals, res)
+            goals = play_once(goals, res)
             played = 1
             while played < times:     # hold the end, back to the start smoothly, then again
                 self._settle(source, goals, res)
-                goals = self._approach(source, pb, res)
-                self._play(goals, res)
+                goals = play_once(self._approach(source, pb, res), res)
                 played += 1
             self._settle(source, goals, res)
 
         return self.guarded(body)
+
+    def _hold_paused(self, tau: float, pause: threading.Event, res: RunResult) -> None:
+        """Brake, then hold the pose while ``pause`` is set. On a clock that is not real time (sim://)
+        each held cycle also waits one period of wall time, so a pause does not run sim time away."""
+        self._tell(f"paused at {tau:.3f} s")
+        self.decelerate(res)
+        res.pauses += 1
+        q = tuple(self.q_cmd)
+        deadline = self.clock.now() + self.dt
+        wall = not self.clock.realtime
+        while pause.is_set():
+            self._cycle(None, q, None, deadline, res, track=False)
+            deadline = self._pace(deadline)
+            if wall:
+                time.sleep(self.dt)
+        self._tell(f"resumed at {tau:.3f} s")
+
+    def _tell(self, text: str) -> None:
+        """A note in the recording and, with ``say``, to the user."""
+        if self.recorder is not None:
+            self.recorder.note(text)
+        if self.opt.say is not None:
+            self.opt.say(text)
 
     def _approach(self, source: Source, pb: Playback, res: RunResult) -> Goals:
         """The start of a playback: a smooth joint move from the present command to the run-up's first
@@ -463,25 +573,35 @@ class Controller:
                 res.max_error_deg = math.degrees(max(res.errors))
         return res
 
-    def _play(self, goals: Goals, res: RunResult) -> None:
+    def _play(self, goals: Goals, res: RunResult, pause: threading.Event | None = None) -> float | None:
         """The trajectory part: cycle k writes :meth:`Goals.at` (k) — the grid sample τ_k of source time,
         one look-ahead solve, the lead — and reads, records. The end sample (τ = duration) is always
         written. When the bus clock runs past a deadline (an overrun on a wall clock), the next cycle
-        plays the grid sample of its time: grid samples are skipped, never invented."""
+        plays the grid sample of its time: grid samples are skipped, never invented. Returns None at
+        the end, or the source time of the last cycle written when ``pause`` was set."""
         dur = goals.duration
         last = goals.last
         t0 = self.clock.now()
         deadline = t0 + self.dt
         progress = self.opt.progress
         k = 0
+        sc = self.opt.rate_scale
         while True:
             tau, g, tgt = goals.at(k)
-            self._cycle(tau, g, tgt, deadline, res, track=True)
+            ref = goals.ref
+            self._ref = None if ref is None else (ref[0], (ref[1][0] * sc, ref[1][1] * sc, ref[1][2] * sc))
+            self._update = True
+            try:
+                self._cycle(tau, g, tgt, deadline, res, track=True)
+            finally:
+                self._ref, self._update = None, False
             if progress is not None and res.errors:
                 progress(tau, tau / dur if dur and math.isfinite(dur) else 0.0, math.degrees(res.errors[-1]))
             deadline = self._pace(deadline)
             if k == last:
-                break
+                return None
+            if pause is not None and pause.is_set():
+                return tau
             k = max(k + 1, int((self.clock.now() - t0) * self.rate + 0.5))
             if last is not None and k > last:
                 k = last
@@ -495,7 +615,11 @@ class Controller:
         t0 = self.clock.now()
         deadline = t0 + self.dt
         while self.clock.now() - t0 < self.opt.settle_s:
-            self._cycle(None, q, tgt, deadline, res, track=False)
+            self._update = True           # the hold's error feeds the correction too
+            try:
+                self._cycle(None, q, tgt, deadline, res, track=False)
+            finally:
+                self._update = False
             deadline = self._pace(deadline)
 
     def _safe_stop(self, res: RunResult, decelerate: bool) -> None:
@@ -598,7 +722,7 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
 
     def body(res: RunResult, t_begin: float) -> None:
         q0 = ctl.start()
-        fol = JointFollower(ctl.config, q0)
+        fol = JointFollower(ctl.config, q0, lead=lead)
         q_target: Joints = q0
         last_q: Quat | None = None
         settle_until = math.inf
@@ -615,7 +739,7 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
                     last_q = q
                 following = True
             else:
-                q_target = tuple(fol.q)  # type: ignore[assignment]  # stale: stop here
+                q_target = tuple(fol.q)  # type: ignore[assignment]  # stale: brake, stay where it stops
                 following = False
             # end of input: reach the last target, come to rest, hold it for the settle time, stop
             if live.closed and all(abs(v) < 1e-9 for v in fol.v) \
@@ -627,11 +751,13 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
                     break
             else:
                 settle_until = math.inf
-            q = fol.step(q_target, ctl.dt)
-            v = fol.v
-            ctl._cycle(None, (q[0] + lead * v[0], q[1] + lead * v[1], q[2] + lead * v[2]), ctl._fk(q),
-                       deadline, res, track=following)
-            ctl.q_cmd, ctl.v_cmd = list(q), list(v)     # brake from the follower's state, not the lead
+            q = fol.step(q_target, ctl.dt) if following else fol.brake(ctl.dt)
+            ctl._ref, ctl._update = (q, fol.v), following      # the servo model's feedforward and correction
+            try:
+                ctl._cycle(None, fol.goal(), ctl._fk(q), deadline, res, track=following)
+            finally:
+                ctl._ref, ctl._update = None, False
+            ctl.q_cmd, ctl.v_cmd = list(q), list(fol.v)     # brake from the follower's state, not the lead
             deadline = ctl._pace(deadline)
 
     return ctl.guarded(body)

@@ -20,7 +20,7 @@ moved (e.g. the plot) exits 1 after the run's summary.
 from __future__ import annotations
 
 import argparse
-
+import contextlib
 import math
 import shlex
 import sys
@@ -35,6 +35,7 @@ from ..bus import open_bus
 from ..config import GimbalConfig
 from ..controller import playback_for
 from ..errors import BusError, GimbalError, InputError, ServoFault, UnreachableError
+from ..keys import PauseKey, pause_key_available
 from ..kinematics import Gimbal, load_gimbal
 from ..targets import degrees_hint
 from ..telemetry import plot_recording, read_recording
@@ -176,7 +177,7 @@ def _connect(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[s
     """The session of a moving command: its loop options (``--rate``, ``--lead``, ``--progress``; checked
     by the caller before), ``--record``/``--plot``, ``--view*`` (checked here, before the bus opens) and
     the stop action (``--stop``, else the config's; ``stop`` overrides both); ``progress`` False: no bar."""
-    options = controller_options(args)
+    options = controller_options(args, cfg)
     warning = lead_warning(args, cfg)
     if warning:
         _stderr(f"gimbalctl: warning: {warning}")
@@ -186,7 +187,8 @@ def _connect(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[s
     return api.connect(url, cfg, record=args.record, view=view if view is not None else False,
                        stop=stop or args.stop, lead=options.lead, rate_hz=options.rate_hz,
                        progress=options.progress if progress else None, meta=meta, record_options=record_options, say=_stderr,
-                       camera=getattr(args, "view_camera", None), **more)
+                       camera=getattr(args, "view_camera", None), servo_model=options.servo_model,
+                       correction=options.correction, **more)
 
 
 def _one_move(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[str, str],
@@ -297,7 +299,7 @@ def cmd_play(args: argparse.Namespace) -> int:
 
     cfg, gimbal, url = _load(args)
     _check_outputs(args, cfg, {"the trajectory": args.trajectory, "--joints": args.joints})
-    options = controller_options(args)        # validate the loop options before any work
+    options = controller_options(args, cfg)   # validate the loop options before any work
     rate = args.rate or cfg.bus.rate_hz
     options.rate_scale = args.rate_scale
     # judged: exactly the goals the controller will write (run-up from --start-at, lead, end, settle)
@@ -317,7 +319,11 @@ def cmd_play(args: argparse.Namespace) -> int:
     meta = {"trajectory": str(name), "bus": url}
     if source is not name and not args.joints:       # a recording, replayed
         meta["replay"] = args.replay or "target"
-    mv = _one_move(args, cfg, url, meta, lambda g: g.run(plan, loop=args.loop))
+    with contextlib.ExitStack() as stack:
+        pause = stack.enter_context(PauseKey()) if pause_key_available() else None
+        mv = _one_move(args, cfg, url, meta, lambda g: g.run(plan, loop=args.loop, pause=pause))
+    if mv.result.pauses:
+        print(f"paused {mv.result.pauses}× (resumed each time where it paused)")
     return _summary(mv, args, cfg, f"play {name}")
 
 
@@ -327,7 +333,7 @@ def _move_to(args: argparse.Namespace, cfg: GimbalConfig, url: str, what: str,
              move: Callable[[Session], Move], duration: float | None = None,
              max_speed_deg: float | None = 60.0) -> int:
     _check_outputs(args, cfg, {})
-    controller_options(args)
+    controller_options(args, cfg)     # the loop options and --servo-model, before anything moves
     api.check_move(duration, max_speed_deg)
     mv = _one_move(args, cfg, url, {"command": what, "bus": url}, move)
     return _summary(mv, args, cfg, what + mv.note, _reached(mv, args, cfg))
@@ -372,7 +378,7 @@ def cmd_park(args: argparse.Namespace) -> int:
     if "park" not in cfg.orientations:
         raise InputError(f"{cfg.source}: no [orientations.park] in the config")
     _check_outputs(args, cfg, {})
-    controller_options(args)
+    controller_options(args, cfg)     # the loop options and --servo-model, before anything moves
     # the park is the move; the session's stop action then finds torque off already
     mv = _one_move(args, cfg, url, {"command": "park", "bus": url}, lambda g: g.park(), stop="torque_off")
     return _summary(mv, args, cfg, "park", "; then torque off (parked)")
@@ -409,7 +415,7 @@ def cmd_track(args: argparse.Namespace) -> int:
     cfg, gimbal, url = _load(args)
     _check_outputs(args, cfg, {})
     api.check_live(args.timeout, args.max_time)
-    controller_options(args)
+    controller_options(args, cfg)     # the loop options and --servo-model, before anything moves
     source = live.udp_socket(args.udp, args.allow_remote) if args.udp else live.stdin_fd()
     report = live.Warnings(_stderr)
     counts = live.Counts()
