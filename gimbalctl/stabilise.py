@@ -186,11 +186,17 @@ class TrackingLimiter:
         self.amax = tuple(j.max_acceleration for j in config.joints)
         self.q = [float(x) for x in q]
         self.v = [float(x) for x in v]
+        self._dt: float | None = None
 
     def step(self, goal: Sequence[float], v_ff: Sequence[float], dt: float) -> bool:
-        """One cycle towards ``goal`` (rad) moving at ``v_ff`` (rad/s); True if a limit was active."""
+        """One cycle of ``dt`` s towards ``goal`` (rad) moving at ``v_ff`` (rad/s); True if a limit was
+        active."""
         sat = False
         q, v = self.q, self.v
+        # velocities are averages over their cycles: two of them are (dt + dt_prev)/2 apart (cycles of
+        # different length, as after an overrun on a wall clock)
+        span = dt if self._dt is None else 0.5 * (dt + self._dt)
+        self._dt = dt
         for i in range(3):
             a, vm, lo, hi = self.amax[i], self.vmax[i], self.lo[i], self.hi[i]
             g = min(max(goal[i], lo), hi)
@@ -198,7 +204,7 @@ class TrackingLimiter:
                 sat = True
             e = g - q[i]
             want = e / dt
-            ad = a * dt * (1.0 + 1e-9)
+            ad = a * span * (1.0 + 1e-9)
             # reachable: this cycle's change of velocity, and arriving at a velocity from which the
             # goal's own can be matched next cycle
             if abs(want - v[i]) > ad or abs(want - v_ff[i]) > ad or abs(want) > vm:
@@ -220,8 +226,8 @@ class TrackingLimiter:
             elif want < lim_lo - 1e-12:
                 want, sat = lim_lo, True
             dv = want - v[i]
-            if abs(dv) > a * dt * (1.0 + 1e-9):
-                dv = math.copysign(a * dt, dv)
+            if abs(dv) > ad:
+                dv = math.copysign(a * span, dv)
                 sat = True
             v[i] += dv
             x = q[i] + v[i] * dt
@@ -280,6 +286,7 @@ class Stabiliser:
         self.state = STATE_WAITING
         self._hold_from: Joints = self._prev
         self._goal: Joints | None = None          # the last goal (None after a hold: no velocity)
+        self._t_last: float | None = None
         self._integ = [0.0, 0.0, 0.0]             # the integral of the measured joint error (rad)
         self._ki = float(self.opt.integral)
         self._imax = math.radians(self.opt.integral_max_deg)
@@ -323,6 +330,10 @@ class Stabiliser:
         ``target(t)`` gives the orientation to hold at time ``t``, in ``frame`` ``earth`` or ``base``."""
         st = self.base.update(now)
         lim = self.limiter
+        # the time since the last command: the cycle, or more after an overrun on a wall clock (the
+        # limiter's speed and acceleration bounds are per elapsed time, not per cycle)
+        last, self._t_last = self._t_last, now
+        dt = self.dt if last is None else min(max(now - last, 0.5 * self.dt), 4.0 * self.dt)
         if st != STATE_LOCKED and frame == "earth":
             # stale or none yet: brake and hold (or go to neutral); never predict from an old sample
             goal = tuple(lim.q) if self.opt.on_stale == "hold" or st == STATE_WAITING else self.neutral
@@ -330,12 +341,12 @@ class Stabiliser:
                 self._hold_from = tuple(lim.q)
             if st == STATE_STALE and self.opt.on_stale == "hold":
                 goal = self._hold_from
-            lim.step(goal, (0.0, 0.0, 0.0), self.dt)
+            lim.step(goal, (0.0, 0.0, 0.0), dt)
             self._goal = None
             self.state = st
             self._prev = tuple(lim.q)  # type: ignore[assignment]
             return self._prev, st
-        dt, d = self.dt, self.dt
+        d = self.dt
         t1 = now + d
         q_EP0, q_EP1 = target(now), target(t1)
         if frame == "earth":

@@ -294,3 +294,21 @@ def test_the_integral_removes_the_pitch_droop(cfg_g, ki):
                          max_time=2.0)
         sag = abs(math.degrees(ctl.last_state.positions[1]))
     assert (sag > 0.15) if ki == 0 else (sag < 0.1)
+
+
+def test_limiter_follows_through_uneven_cycles(cfg_g):
+    """Cycles of 5 and 12 ms in turn (a wall clock after overruns): a reachable goal is still followed
+    exactly — the bounds are per elapsed time, and velocities of uneven cycles are compared over
+    their mean span."""
+    cfg, _ = cfg_g
+    # pitch accelerates at up to 18 rad/s² (0.7× its limit): a change of velocity between a 12 ms and a
+    # 5 ms cycle is more than a_max·5 ms, less than a_max·8.5 ms
+    lim = S.TrackingLimiter(cfg, (0.0, 0.0, 0.0), (0.6, 3.0, 0.0))
+    t = 0.0
+    for k in range(300):
+        dt = 0.005 if k % 2 else 0.012
+        t += dt
+        goal = (0.3 * math.sin(2 * t), 0.5 * math.sin(6 * t), 0.0)
+        vg = (0.6 * math.cos(2 * t), 3.0 * math.cos(6 * t), 0.0)
+        assert lim.step(goal, vg, dt) is False
+        assert lim.q[:2] == pytest.approx(list(goal[:2]), abs=1e-12)
