@@ -23,6 +23,9 @@ from .errors import InputError
 __all__ = ["FileBase", "parse_base_line", "LineBase", "open_line_reader", "load_json_line", "parse_rate_target",
            "RateTarget"]
 
+Quat = tuple[float, float, float, float]
+Vec3 = tuple[float, float, float]
+
 _RATE_STEP = 1e-4        # s: the central difference of FileBase's body rate (error ~1e-8 rad/s)
 
 
@@ -79,8 +82,7 @@ class FileBase(BaseSource):
         return BaseSample(now, q, _body_rate(f(tf - h), f(tf + h), 2 * h))
 
 
-def parse_base_line(obj: Any, where: str = "", degrees: bool = False) -> tuple[float | None, tuple[float, float, float, float],
-                                                                             tuple[float, float, float] | None]:
+def parse_base_line(obj: Any, where: str = "", degrees: bool = False) -> tuple[float | None, Quat, Vec3 | None]:
     """One decoded JSON object ``{"t": s, "q": [w,x,y,z], "w": [wx,wy,wz]}`` → ``(t or None, q_EB, w_B or
     None)``; ``w`` in rad/s (deg/s with ``degrees``), in the base frame. Raises InputError naming
     ``where`` (e.g. ``udp:3``)."""
@@ -160,7 +162,8 @@ def parse_rate_target(obj: Any) -> RateTarget:
         raise InputError('expected {"rate": [wx, wy, wz]}')
     unknown = sorted(set(obj) - {"rate", "frame", "degrees"})
     if unknown:
-        raise InputError(f"unknown key(s) {', '.join(map(repr, unknown))} in a rate target: expected rate, frame, degrees")
+        raise InputError(f"unknown key(s) {', '.join(map(repr, unknown))} in a rate target: "
+                         "expected rate, frame, degrees")
     v = obj["rate"]
     if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
                                                         for x in v)):

@@ -388,14 +388,16 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
     base moves, for ``max_time`` s of the bus clock (until Ctrl-C or ``halted()`` with ``inf``).
 
     ``target(t)`` (``t``: bus-clock s since the run began) is the earth-frame orientation (returning
-    None, or ``target`` None: level, with the base's heading at the first base sample). ``frame()``, when given, says per cycle whether
-    the target is ``earth`` or ``base``. ``truth()``: the payload's true earth orientation (default:
-    the simulator's, ``payload_earth_quat``, when ``source`` is its own base IMU; else the estimate
-    ``q_EB · fk(measured)``). ``say`` gets the stale/back messages (once per episode), also noted in
-    the recording; ``on_stabiliser(stab)`` gets the :class:`Stabiliser` once made (its ``state``,
-    ``limiter``, ``q_EB`` for a caller that integrates rate targets). Returns the
-    :class:`~gimbalctl.controller.RunResult` (its error figures are the
-    earth-frame error, from the first cycle on target: not the approach); ``stats`` (a :class:`StabiliseStats`) is filled in as it runs."""
+    None, or ``target`` None: level, with the base's heading at the first base sample); ``frame()``,
+    when given, says per cycle whether it is ``earth`` or ``base``. ``truth()``: the payload's true
+    earth orientation (default: the simulator's, ``payload_earth_quat``, when ``source`` is its own
+    base IMU; else the estimate ``q_EB · fk(measured)``). ``say`` gets the stale/back messages (once
+    per episode), also noted in the recording; ``on_stabiliser(stab)`` gets the :class:`Stabiliser`
+    once made (its ``state``, ``limiter``, ``q_EB``: for a caller integrating rate targets).
+
+    Returns the :class:`~gimbalctl.controller.RunResult`; its error figures are the earth-frame error,
+    from the first cycle on target (not the approach). ``stats`` (a :class:`StabiliseStats`) is filled
+    in as it runs."""
     opt = (options or StabiliseOptions()).check()
     st = stats if stats is not None else StabiliseStats()
     own = getattr(ctl.bus, "base_source", None)

@@ -63,7 +63,7 @@ def test_line_base_time_stamps_on_the_controller_clock():
     assert b.latest().t == pytest.approx(10.2)       # later ones keep the sender's spacing (late: 0.3 s)
     b.set(b.parse_line('{"q": [1, 0, 0, 0]}'))
     assert b.latest().t == 10.5                      # no t: the arrival time
-    for bad, msg in (('{"q": [1, 0, 0, 0], "w": [NaN, 0, 0]}', "not a number"), ("[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[]]]", "nested"),
+    for bad, msg in (('{"q": [1, 0, 0, 0], "w": [NaN, 0, 0]}', "not a number"), ("[" * 70 + "]" * 70, "nested"),
                      ('{"q": [1, 0, 0', "not valid JSON")):
         with pytest.raises(InputError, match=msg):
             b.parse_line(bad)

@@ -132,5 +132,6 @@ def summary_then(stats: Any) -> str:
     """``; saturated N of M cycles; base attitude stale …`` for a run's summary."""
     total = stats.locked + stats.saturated
     sat = f"; saturated {stats.saturated} of {total} cycles" if total else ""
-    stale = f"; base attitude stale {stats.stale_episodes}× ({stats.stale} cycles held)" if stats.stale_episodes else ""
+    stale = (f"; base attitude stale {stats.stale_episodes}× ({stats.stale} cycles held)"
+             if stats.stale_episodes else "")
     return sat + stale
