@@ -16,8 +16,10 @@
    (prediction, two solves, the lead, the limiter, the earth estimate, the recording's columns)
    beside the loop people write: scipy's ``R_EB⁻¹·R_EP`` then ``as_euler`` per cycle, stateless, no
    limits. Goal ≤ 60 µs per cycle. Medians of repeats, with the load average.
+3. 1 kHz on the emulator (``gimbalctl emulate``, ``dxl://<pty>``, the wall clock): the stabilised loop
+   (base from the multirotor file) beside plain playback (lock-pass), achieved rate and overruns.
 
-Run: ``.venv/bin/python benchmarks/bench_stabilise.py`` (about 40 s).
+Run: ``.venv/bin/python benchmarks/bench_stabilise.py`` (about 70 s).
 """
 from __future__ import annotations
 
@@ -146,6 +148,28 @@ def naive_cost(n: int = 6000) -> float:
     return (time.perf_counter() - t0) / n * 1e6
 
 
+def emulator_rates(seconds: float = 4.0) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(Hz, overrun %) at 1 kHz on the emulator: the stabilised loop, then plain playback."""
+    import subprocess
+    import sys
+
+    import gimbalctl
+
+    exe = str(Path(sys.executable).parent / "gimbalctl")
+    emu = subprocess.Popen([exe, "emulate"], stdout=subprocess.PIPE, text=True)
+    try:
+        port = emu.stdout.readline().strip()     # type: ignore[union-attr]
+        with gimbalctl.connect(f"dxl://{port}", CFG, rate_hz=1000, stop="hold") as g:
+            src = FileBase.from_file(REPO / "trajectories" / "base-multirotor.csv", g.controller.clock)
+            a = g.stabilise(base=src, duration=seconds)
+            b = g.play(REPO / "trajectories" / "lock-pass.csv")
+        return ((a.cycles / a.duration, 100.0 * a.overruns / a.cycles),
+                (b.cycles / b.duration, 100.0 * b.overruns / b.cycles))
+    finally:
+        emu.terminate()
+        emu.wait()
+
+
 def main() -> None:
     print(f"load average at start: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print("\n1. true earth-frame error, level horizon + start heading, all axes locked "
@@ -166,6 +190,10 @@ def main() -> None:
     mo, mp = statistics.median(ours), statistics.median(peer)
     print(f"   gimbalctl stabilised loop {mo:6.1f} µs (goal ≤ 60); scipy R_EB⁻¹·R_EP + as_euler {mp:6.1f} µs; "
           f"ratio {mo / mp:.2f}×")
+    print(f"\n3. 1 kHz on the emulator (load {os.getloadavg()[0]:.2f})")
+    (ha, oa), (hb, ob) = emulator_rates()
+    print(f"   stabilised loop {ha:6.0f} Hz, {oa:4.1f} % overruns; plain playback {hb:6.0f} Hz, {ob:4.1f} % overruns; "
+          f"rate ratio {ha / hb:.2f}")
     print(f"load average at end: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
