@@ -240,6 +240,15 @@ class LiveHandle:
         """The orientation of the joints commanded last (the follower's, without the lead)."""
         return self._session.gimbal.fk_quat_scalar(tuple(self._ctl.q_cmd))
 
+    def earth_quat(self) -> Quat:
+        """A stabilised handle's payload orientation in the earth frame at the loop's latest cycle,
+        ``(w, x, y, z)``: the base attitude it used · fk(measured joints) (an estimate, as on hardware)."""
+        from .so3 import _kernels as K
+        st, stab = self._ctl.last_state, self._stab
+        if st is None or stab is None:
+            raise InputError("live: no stabilised cycle yet (earth_quat needs session.live(base=...))")
+        return K.hamilton(stab.q_EB, self._session.gimbal.fk_quat_scalar(st.positions))  # type: ignore[return-value]
+
     def read(self) -> State:
         """The state measured at the loop's latest cycle."""
         st = self._ctl.last_state

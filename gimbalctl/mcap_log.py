@@ -16,6 +16,7 @@ killed) gives the cycles it holds.
 from __future__ import annotations
 
 import io
+import json
 import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -29,7 +30,11 @@ from .config import GimbalConfig
 from .errors import InputError, TrajectoryError
 from .recording import Recording
 
-__all__ = ["McapRecorder", "read_mcap", "MCAP_MAGIC", "CHUNK_BYTES", "MAX_CYCLES"]
+__all__ = ["McapRecorder", "read_mcap", "MCAP_MAGIC", "CHUNK_BYTES", "MAX_CYCLES", "EXTRA"]
+
+#: a stabilised run's extra columns (:data:`gimbalctl.telemetry.EARTH_COLUMNS`): one JSON message per
+#: cycle that has them, ``{"cycle": n, "<column>": value, …}``
+EXTRA = "/gimbal/earth"
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 #: uncompressed chunk size: zstd of a chunk this size takes a few 100 µs in the loop, once a second at 200 Hz
@@ -47,7 +52,8 @@ class McapRecorder:
     """
 
     def __init__(self, path: str | Path, config: GimbalConfig, *, rate_hz: float,
-                 meta: Mapping[str, str] | None = None, options: Mapping[str, object] | None = None):
+                 meta: Mapping[str, str] | None = None, options: Mapping[str, object] | None = None,
+                 extra: Sequence[str] = ()):
         fg, _ = require(("foxglove", "mcap"), f"{path}: an MCAP recording")
         self.path = Path(path)
         self.joint_names = config.joint_names
@@ -63,6 +69,12 @@ class McapRecorder:
         except Exception as e:      # the SDK raises its own error types for I/O failures
             raise InputError(f"{self.path}: cannot write recording: {e}") from None
         self._enc = CycleEncoder(config, rate_hz)
+        self.extra = tuple(extra)
+        self._extra_row: Sequence[float] | None = None
+        self._extra_ch = None if not self.extra else fg.Channel(
+            EXTRA, schema={"type": "object", "properties": {"cycle": {"type": "integer"},
+                                                            **{c: {"type": "number"} for c in self.extra}}},
+            context=self._ctx)
         self._anchor: int | None = None
         self._prev: Sequence[float] | None = None
         info = {"version": __version__, "joints": ",".join(config.joint_names), "rate_hz": f"{rate_hz:g}",
@@ -86,8 +98,16 @@ class McapRecorder:
                                fault), log_time=ns)
         ch.tf.log(enc.tf(ns, meas, target), log_time=ns)
         ch.target.log(enc.target(ns, target), log_time=ns)
+        if self._extra_row is not None and self._extra_ch is not None:
+            self._extra_ch.log({"cycle": self.rows, **dict(zip(self.extra, map(float, self._extra_row)))},
+                               log_time=ns)
+            self._extra_row = None
         self._prev = cmd
         self.rows += 1
+
+    def set_extra(self, values: Sequence[float]) -> None:
+        """The extra columns' values for the next cycle (a /gimbal/earth message)."""
+        self._extra_row = values
 
     def note(self, text: str) -> None:
         """A note (e.g. how the run stopped): a ``note`` metadata record and a /gimbal/log message."""
@@ -138,6 +158,8 @@ def read_mcap(data: bytes, name: str) -> Recording:
 
     schemas: dict[int, Schema] = {}
     state_ids: set[int] = set()
+    extra_ids: set[int] = set()
+    extra: list[dict[str, Any]] = []
     joints: list[str] | None = None
     meta: dict[str, str] = {}
     rows: list[dict[str, Any]] = []
@@ -149,6 +171,8 @@ def read_mcap(data: bytes, name: str) -> Recording:
                     if len(rows) >= MAX_CYCLES:
                         raise error(f"more than {MAX_CYCLES} cycles, the most a recording may have")
                     rows.append(decode_state(rec.data))
+                elif rec.channel_id in extra_ids and len(extra) < MAX_CYCLES:
+                    extra.append(json.loads(rec.data))
             elif isinstance(rec, Schema):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel) and rec.topic == STATE:
@@ -157,6 +181,8 @@ def read_mcap(data: bytes, name: str) -> Recording:
                     raise error(f"{STATE} has another schema than this gimbalctl's {STATE_SCHEMA_NAME}")
                 state_ids.add(rec.id)
                 joints = rec.metadata.get("joints", "").split(",")
+            elif isinstance(rec, Channel) and rec.topic == EXTRA:
+                extra_ids.add(rec.id)
             elif isinstance(rec, Metadata):
                 if rec.name == "gimbalctl":
                     meta.update(rec.metadata)
@@ -174,7 +200,23 @@ def read_mcap(data: bytes, name: str) -> Recording:
         raise error(f"no {STATE} channel: not a gimbalctl recording")
     if len(joints) != 3:
         raise error(f"{STATE}: expected three joint names in the channel metadata, got {joints!r}")
-    return Recording(_columns(rows, joints), meta, [r["fault"] for r in rows if r["fault"]])
+    cols = _columns(rows, joints)
+    try:
+        _extra_columns(cols, extra, len(rows))
+    except (TypeError, ValueError, KeyError, AttributeError) as e:
+        raise error(f"{EXTRA}: malformed message ({type(e).__name__}: {e})") from None
+    return Recording(cols, meta, [r["fault"] for r in rows if r["fault"]])
+
+
+def _extra_columns(cols: dict[str, np.ndarray], extra: list[dict[str, Any]], n: int) -> None:
+    """The /gimbal/earth messages as columns (NaN on cycles without one)."""
+    for m in extra:
+        k = int(m["cycle"])
+        if not 0 <= k < n:
+            continue
+        for name, v in m.items():
+            if name != "cycle":
+                cols.setdefault(name, np.full(n, np.nan))[k] = float(v)
 
 
 def _columns(rows: list[dict[str, Any]], joints: Sequence[str]) -> dict[str, np.ndarray]:

@@ -22,7 +22,8 @@ Columns (joint names come from the config, e.g. ``yaw``)::
     overrun                 1 if the cycle missed its deadline
     fault                   empty, or the fault that ended the run
 
-A stabilised run (:mod:`gimbalctl.stabilise`) adds :data:`EARTH_COLUMNS` (empty outside it)::
+A stabilised run (:mod:`gimbalctl.stabilise`) adds :data:`EARTH_COLUMNS` (empty outside it; in an MCAP
+recording: :data:`gimbalctl.mcap_log.EXTRA` messages)::
 
     earth_qw..earth_qz      the payload's earth-frame orientation (sim://: true, from physics;
                             otherwise estimated: base attitude · fk(measured joints))
@@ -144,7 +145,7 @@ def open_recorder(path: str | Path, config: "GimbalConfig", *, rate_hz: float, m
     ``extra`` columns, e.g. :data:`EARTH_COLUMNS`)."""
     if Path(path).suffix.lower() == ".mcap":
         from .mcap_log import McapRecorder
-        return McapRecorder(path, config, rate_hz=rate_hz, meta=meta, options=options)
+        return McapRecorder(path, config, rate_hz=rate_hz, meta=meta, options=options, extra=extra)
     return Recorder(path, config.joint_names, meta=meta, extra=extra)
 
 

@@ -312,3 +312,19 @@ def test_limiter_follows_through_uneven_cycles(cfg_g):
         vg = (0.6 * math.cos(2 * t), 3.0 * math.cos(6 * t), 0.0)
         assert lim.step(goal, vg, dt) is False
         assert lim.q[:2] == pytest.approx(list(goal[:2]), abs=1e-12)
+
+
+def test_mcap_recording_carries_the_earth_columns(tmp_path, capsys):
+    pytest.importorskip("mcap")
+    pytest.importorskip("foxglove")
+    base = tmp_path / "base.csv"
+    base.write_text("# euler: ZYX\nt,yaw_deg,pitch_deg,roll_deg\n0,0,0,0\n0.5,10,5,-5\n1.0,20,-5,5\n")
+    rec = tmp_path / "r.mcap"
+    assert main(["stabilise", "--base", str(base), "--record", str(rec), "--no-progress"]) == 0
+    r = read_recording(rec)
+    for c in EARTH_COLUMNS:
+        assert c in r.columns
+    have = np.isfinite(r["earth_err_deg"])
+    assert have.sum() > 150 and not have[-1]            # the braking cycles after the run carry none
+    q = np.column_stack([r[f"earth_q{c}"] for c in "wxyz"])[have]
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-6)

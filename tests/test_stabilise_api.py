@@ -82,6 +82,8 @@ def test_live_handle_earth_targets_frames_and_modes_on_the_sim_imu(tmp_path):
         with g.live(base=True) as h:
             h.set_euler((0, -20, 0), "ZYX", degrees=True)              # earth frame: 20° above the horizon
             w.wait_for(lambda c: h.stats is not None and h.stats.locked > 60 and h.stats.earth_errors[-1] < 1.0)
+            est = h.earth_quat()                                       # base attitude · fk(measured)
+            assert abs(scalar.quat_to_euler(est, "ZYX")[1] / D + 20) < 1.5
             h.set(zyx(10, 0, 0), frame="base")                         # relative to the mount
             w.wait_for(lambda c: abs(c.measured[0] - 10 * D) < 0.5 * D and abs(c.measured[1]) < 0.5 * D)
             h.set_modes(Modes(yaw=AxisMode("vehicle")))
