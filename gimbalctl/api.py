@@ -170,6 +170,9 @@ class Session:
         """Play a :class:`Plan` (from :func:`plan_play`); ``loop`` and ``pause`` as in :meth:`play`."""
         times = loop_count(loop)
         self._open()
+        for s in self._sinks:                 # a CSV recording's src_t_s: the file's time of each pose
+            if hasattr(s, "source_time"):
+                s.source_time = plan.source_time
         self._ctl.opt.rate_scale = plan.rate_scale
         ctl, clock = self._ctl, self._ctl.clock
         if times == math.inf and not clock.realtime:
@@ -273,7 +276,8 @@ class Session:
     def stabilise(self, quat: Sequence[float] | None = None, *, euler: Sequence[float] | None = None,
                   seq: str | None = None, degrees: bool = False, target: Callable[[float], Any] | None = None,
                   duration: float = math.inf, base: Any = None, options: Any = None, modes: Any = None,
-                  stats: Any = None, say: Callable[[str], None] | None = None) -> Move:
+                  stats: Any = None, say: Callable[[str], None] | None = None,
+                  frame: Callable[[], str] | None = None, halted: Callable[[], bool] | None = None) -> Move:
         """Hold an earth-frame orientation while the base moves (:mod:`gimbalctl.stabilise`): ``quat``
         (w, x, y, z) or ``euler`` with ``seq`` in the earth frame (E: NWU), ``target(t)`` (t: s since
         the start) for a moving one; none: level, with the base's heading at the start. For
@@ -283,7 +287,9 @@ class Session:
         follow (default: the config's; all locked unless it says otherwise); ``stats`` (a
         :class:`~gimbalctl.stabilise.StabiliseStats`) is filled in; ``say(text)`` gets the messages (a stale
         base attitude, its return; the last two are also the move's ``note``).
-        The move's error figures are the payload's earth-frame error (true on ``sim://``)."""
+        The move's error figures are the payload's earth-frame error (true on ``sim://``). ``frame()``,
+        called every cycle, may say ``base`` to take ``target`` in the base frame for that cycle (the
+        MAVLink device's fallback); ``halted()`` True ends the move (braking), e.g. from another thread."""
         from .stabilise import StabiliseOptions, check_source, run_stabilised
 
         if not duration > 0:
@@ -314,7 +320,7 @@ class Session:
         try:
             with self._faults():
                 res = run_stabilised(ctl, src, target, options=opt, max_time=duration, modes=modes,
-                                     say=tell, stats=stats)
+                                     say=tell, stats=stats, frame=frame, halted=halted)
         finally:
             ctl.clock = clock
         return self._moved("stabilise", res, "; ".join(notes[-2:]))
@@ -325,7 +331,7 @@ class Session:
              options: Any = None, modes: Any = None, say: Callable[[str], None] | None = None) -> "LiveHandle":
         """Start following live targets in a background thread and return the :class:`LiveHandle` that
         takes them (``h.set(quat)``, ``h.set_euler(...)``, ``h.look_at(...)``); use it as a ``with``
-        block. The loop is :func:`gimbalctl.controller.track`: within the velocity and acceleration
+        block. The loop is :func:`gimbalctl.tracking.track`: within the velocity and acceleration
         limits, a target older than ``timeout`` s (wall clock) brakes the gimbal to a stop, holding,
         until a new one comes. See :class:`LiveHandle` for how it ends.
 

@@ -6,12 +6,11 @@ import math
 import threading
 from typing import Any, Callable, Sequence
 
-import numpy as np
-
-from . import so3
-from .controller import LiveTarget, RunResult, track
+from .controller import RunResult
+from .tracking import LiveTarget, track
 from .errors import InputError
 from .plan import Interrupted, Move, Quat, State, _target
+from .so3._checks import unpack_quat
 
 __all__ = ["LiveHandle", "check_live", "RATE_MARGIN"]
 
@@ -123,10 +122,12 @@ class LiveHandle:
         stabilised handle)."""
         self._check_running()
         fr = self._check_frame(frame)
-        q = so3.quat_normalize(np.asarray(quat, dtype=float))
+        w, x, y, z, n2 = unpack_quat(quat)        # scalar: a caller's loop (MAVLink's, 50 Hz) pays µs, not numpy's
+        n = math.sqrt(n2)
+        q = (w / n, x / n, y / n, z / n)
         if fr == "base" and self.base is not None:
             self._session.gimbal.solve_quat(q)        # reachability, as without a base
-        self.target.set((float(q[0]), float(q[1]), float(q[2]), float(q[3])), where)
+        self.target.set(q, where)
         self._frame = fr
         self._rate = self._anchor = None
 

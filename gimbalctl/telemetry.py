@@ -11,8 +11,11 @@ can add a line; the reader unescapes it.
 Columns (joint names come from the config, e.g. ``yaw``)::
 
     t_s                     time since the run began, s (bus clock: sim time on sim://, wall clock otherwise)
-    traj_t_s                trajectory (source) time of the cycle, s; empty outside the trajectory
+    traj_t_s                trajectory (source) time of the cycle, s — retimed or eased when the header's
+                            ``timing``/``ease`` say so; empty outside the trajectory
                             (smooth start, settling, braking, parking)
+    src_t_s                 the file's time of the pose played, s from the file's first sample (what
+                            ``traj_t_s`` is before retiming and easing); empty outside the trajectory
     target_qw..target_qz    commanded orientation, unit quaternion (w, x, y, z), base frame
     cmd_<joint>_deg         goal position sent to the servo, deg (servo angle, 0 = centre tick)
     meas_<joint>_deg        present position read back, deg
@@ -38,7 +41,7 @@ from __future__ import annotations
 import csv
 import math
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any, Sequence
+from typing import IO, TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
@@ -72,6 +75,8 @@ class Recorder:
         self._extra_row: list[str] = [""] * len(self.extra)
         self.rows = 0
         self._flush_every = flush_every
+        #: trajectory time → the file's time from its first sample (set by the session for each plan)
+        self.source_time: Callable[[float], float] | None = None
         self._file: IO[str] | None = None
         if self.path is not None:
             try:
@@ -83,7 +88,7 @@ class Recorder:
             for k, v in (meta or {}).items():
                 key = escape_line(str(k)).replace(":", "\\x3a")    # the first ':' ends the key
                 self._file.write(f"# {key}: {escape_line(str(v))}\n")
-            self._file.write("# units: t_s, traj_t_s s; target_q* unit quaternion w,x,y,z (base frame); *_deg degrees "
+            self._file.write("# units: t_s, traj_t_s, src_t_s s; target_q* unit quaternion w,x,y,z (base frame); *_deg degrees "
                              "(servo angle, 0 = centre tick 2048); vel_*_deg_s deg/s; err_deg degrees between "
                              "target and fk(measured); cycle_us microseconds; overrun 0/1; fault text"
                              + ("; earth_q*, target_earth_q*, base_q* unit quaternions w,x,y,z (earth frame E, "
@@ -94,7 +99,7 @@ class Recorder:
 
     def header(self) -> list[str]:
         j = [escape_line(n) for n in self.joint_names]
-        return (["t_s", "traj_t_s", "target_qw", "target_qx", "target_qy", "target_qz"]
+        return (["t_s", "traj_t_s", "src_t_s", "target_qw", "target_qx", "target_qy", "target_qz"]
                 + [f"cmd_{n}_deg" for n in j] + [f"meas_{n}_deg" for n in j]
                 + [f"vel_{n}_deg_s" for n in j] + ["err_deg", "cycle_us", "overrun", "fault"] + list(self.extra))
 
@@ -111,7 +116,9 @@ class Recorder:
         if self._file is None:
             return
         self._writer.writerow(
-            [f"{t:.6f}", "" if traj_t is None else f"{traj_t:.6f}"] + [f"{x:.9f}" for x in target]
+            [f"{t:.6f}"] + (["", ""] if traj_t is None else
+                            [f"{traj_t:.6f}", f"{traj_t if self.source_time is None else self.source_time(traj_t):.6f}"])
+            + [f"{x:.9f}" for x in target]
             + [f"{x * DEG:.5f}" for x in cmd] + [f"{x * DEG:.5f}" for x in meas]
             + [f"{x * DEG:.4f}" for x in vel] + [f"{err * DEG:.5f}", f"{cycle_s * 1e6:.1f}",
                                                   "1" if overrun else "0", escape_line(fault)] + self._extra_row)

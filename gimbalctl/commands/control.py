@@ -28,7 +28,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 from .options import (NOT_PLAYABLE, add_bus_option, add_config_option, add_file_options, add_moving_options, bus_url,
-                      check_outputs, config_of, controller_options, file_reading, lead_warning, show_progress, view_options)
+                      check_outputs, config_of, controller_options, file_reading, lead_warning, say_reading, show_progress,
+                      view_options)
 from .. import api
 from ..api import Interrupted, Move, Session
 from ..bus import open_bus
@@ -65,6 +66,12 @@ def register(sub: Any) -> None:
     p.add_argument("--start-at", type=float, default=0.0, metavar="T", help="start T seconds into the trajectory")
     p.add_argument("--check-only", action="store_true", help="print the check report and exit (0: playable, 3: not playable)")
     p.add_argument("--retime", action="store_true", help="slow an infeasible trajectory down where needed")
+    p.add_argument("--follow", action="store_true",
+                   help="keep the source's clock and follow it as closely as the joint limits allow (a "
+                        "jerk-limited follower; the deviation is reported): the alternative to --retime")
+    p.add_argument("--as-far-as-possible", action="store_true",
+                   help="play up to the first unreachable or infeasible sample (with --retime: the first "
+                        "that retiming cannot fix) and stop there at rest, saying where and why")
     p.set_defaults(func=cmd_play)
 
     p = sub.add_parser("point", help="a smooth geodesic move to one orientation",
@@ -307,16 +314,34 @@ def cmd_play(args: argparse.Namespace) -> int:
     source, name = play_input(args.trajectory, gimbal, replay=args.replay, joints=args.joints, config_name=cfg.name)
     if args.check_only:
         traj = api.read_play(source, rate_scale=args.rate_scale, start_at=args.start_at, **file_reading(args))
+        say_reading(traj, str(name))
+        if args.follow:
+            from ..follow import follow
+            f = follow(gimbal, traj, pb, str(name), args.winding)
+            traj = f.trajectory
+            print(f"{name}: followed on the source's clock: deviation RMS {math.degrees(f.rms_deviation):.3f} deg, "
+                  f"max {math.degrees(f.max_deviation):.3f} deg at {f.max_time:.3f} s")
+        if args.as_far_as_possible:
+            from ..plan import playable_part
+            traj, rep, cut = playable_part(gimbal, traj, pb, str(name), args.winding, args.retime)
+            if cut:
+                print(cut)
         rep = api.check(gimbal, traj, pb, winding=args.winding)
         print(f"{name}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
               f"config {cfg.name} ({gimbal.sequence})")
         print(rep.summary())
         return 0 if rep.ok else NOT_PLAYABLE
     plan = api.plan_play(gimbal, source, pb, winding=args.winding, retime=args.retime,
-                         **file_reading(args), config_name=cfg.name, name=str(name))
+                         **file_reading(args), config_name=cfg.name, name=str(name),
+                         partial=args.as_far_as_possible, follow=args.follow)
+    if plan.trajectory is not None:
+        say_reading(plan.trajectory, str(name))
     if plan.note:
         print(plan.note)
     meta = {"trajectory": str(name), "bus": url}
+    if plan.trajectory is not None:     # what reading, frames, smoothing and retiming did
+        meta.update({k: v for k, v in plan.trajectory.provenance.items()})
+        meta["timing"] = plan.note or "as in the file"
     if source is not name and not args.joints:       # a recording, replayed
         meta["replay"] = args.replay or "target"
     with contextlib.ExitStack() as stack:
