@@ -20,7 +20,24 @@ from typing import Any, Callable
 from .base_attitude import BaseSample, BaseSource, PushedBase
 from .errors import InputError
 
-__all__ = ["FileBase", "parse_base_line", "LineBase", "open_line_reader"]
+__all__ = ["FileBase", "parse_base_line", "LineBase", "open_line_reader", "load_json_line", "parse_rate_target",
+           "RateTarget"]
+
+Quat = tuple[float, float, float, float]
+Vec3 = tuple[float, float, float]
+
+_RATE_STEP = 1e-4        # s: the central difference of FileBase's body rate (error ~1e-8 rad/s)
+
+
+def _body_rate(q0: tuple[float, float, float, float], q1: tuple[float, float, float, float],
+               dt: float) -> tuple[float, float, float]:
+    """The body rate (rad/s) turning ``q0`` into ``q1`` in ``dt`` s."""
+    from .so3 import _kernels as _K
+    w, x, y, z = _K.hamilton((q0[0], -q0[1], -q0[2], -q0[3]), q1)
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    k = _K.log_coeff(w, math.sqrt(x * x + y * y + z * z)) / dt
+    return (x * k, y * k, z * k)
 
 
 class FileBase(BaseSource):
@@ -51,22 +68,21 @@ class FileBase(BaseSource):
         self._clock, self._t0 = clock, None
 
     def latest(self) -> BaseSample:
-        from .so3 import _kernels as _K
         if self._clock is None:
             raise InputError("FileBase: no clock: bind(clock) first (the controller's)")
         now = float(self._clock.now())
         if self._t0 is None:
             self._t0 = now
         tf = self.trajectory.start + (now - self._t0)
-        q = self._spline.orientation_scalar(tf)
-        w_E = self._spline.angular_velocity(tf)
-        w_B = _K.rotate((q[0], -q[1], -q[2], -q[3]), (float(w_E[0]), float(w_E[1]), float(w_E[2])))
+        f = self._spline.orientation_scalar
+        q = f(tf)
+        # the body rate as a central difference of the scalar path (the array evaluation costs ~100 µs)
+        h = _RATE_STEP
         self.count += 1
-        return BaseSample(now, q, w_B)
+        return BaseSample(now, q, _body_rate(f(tf - h), f(tf + h), 2 * h))
 
 
-def parse_base_line(obj: Any, where: str = "", degrees: bool = False) -> tuple[float | None, tuple[float, float, float, float],
-                                                                             tuple[float, float, float] | None]:
+def parse_base_line(obj: Any, where: str = "", degrees: bool = False) -> tuple[float | None, Quat, Vec3 | None]:
     """One decoded JSON object ``{"t": s, "q": [w,x,y,z], "w": [wx,wy,wz]}`` → ``(t or None, q_EB, w_B or
     None)``; ``w`` in rad/s (deg/s with ``degrees``), in the base frame. Raises InputError naming
     ``where`` (e.g. ``udp:3``)."""
@@ -108,6 +124,63 @@ def parse_base_line(obj: Any, where: str = "", degrees: bool = False) -> tuple[f
     return t, qt, w
 
 
+def load_json_line(text: str) -> Any:
+    """One live JSON line decoded, with the limits of ``track``'s lines (size, depth; no NaN)."""
+    import json
+
+    from .targets import MAX_LINE_BYTES, MAX_LINE_DEPTH, _json_depth
+
+    def no_constant(name: str) -> float:
+        raise InputError(f"{name} is not a number")
+
+    if len(text.encode("utf-8", "surrogatepass")) > MAX_LINE_BYTES:
+        raise InputError(f"line longer than {MAX_LINE_BYTES} bytes")
+    if text.count("[") + text.count("{") > MAX_LINE_DEPTH and _json_depth(text) > MAX_LINE_DEPTH:
+        raise InputError(f"JSON nested deeper than {MAX_LINE_DEPTH} levels")
+    try:
+        return json.loads(text, parse_constant=no_constant)
+    except json.JSONDecodeError as e:
+        raise InputError(f"not valid JSON ({e.msg} at column {e.colno})") from None
+
+
+class RateTarget:
+    """An angular-rate target: ``rate`` (rad/s) about the axes of ``frame`` (``earth`` or ``base``)."""
+
+    __slots__ = ("rate", "frame")
+
+    def __init__(self, rate: tuple[float, float, float], frame: str):
+        self.rate, self.frame = rate, frame
+
+
+MAX_RATE = 20.0     # rad/s: a rate target's largest component
+
+
+def parse_rate_target(obj: Any) -> RateTarget:
+    """``{"rate": [wx, wy, wz], "frame": "earth"|"base", "degrees": bool}`` (frame default earth, rad/s
+    unless degrees) → :class:`RateTarget`; InputError saying what is wrong."""
+    if not isinstance(obj, dict) or "rate" not in obj:
+        raise InputError('expected {"rate": [wx, wy, wz]}')
+    unknown = sorted(set(obj) - {"rate", "frame", "degrees"})
+    if unknown:
+        raise InputError(f"unknown key(s) {', '.join(map(repr, unknown))} in a rate target: "
+                         "expected rate, frame, degrees")
+    v = obj["rate"]
+    if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                        for x in v)):
+        raise InputError('"rate" must be an array of 3 numbers (rad/s, or deg/s with "degrees": true)')
+    deg = obj.get("degrees", False)
+    if not isinstance(deg, bool):
+        raise InputError('"degrees" must be true or false')
+    k = math.pi / 180.0 if deg else 1.0
+    w = tuple(float(x) * k for x in v)
+    if not all(math.isfinite(x) and abs(x) <= MAX_RATE for x in w):
+        raise InputError(f'"rate": each component within ±{MAX_RATE:g} rad/s')
+    frame = obj.get("frame", "earth")
+    if frame not in ("earth", "base"):
+        raise InputError(f'"frame" must be "earth" or "base", got {frame!r}')
+    return RateTarget(w, frame)  # type: ignore[arg-type]
+
+
 class LineBase(PushedBase):
     """Base attitudes from JSON lines (:func:`parse_base_line`), pushed by a reader thread.
 
@@ -134,16 +207,7 @@ class LineBase(PushedBase):
     # the Target interface of gimbalctl.live's readers
     def parse_line(self, text: str, where: str = "") -> tuple[float | None, Any, Any]:
         """A JSON line → ``(t, q_EB, w_B)`` (InputError for a malformed one: reported, skipped)."""
-        import json
-
-        def no_constant(name: str) -> float:
-            raise InputError(f"{where}: {name} is not a number")
-
-        try:
-            obj = json.loads(text, parse_constant=no_constant)
-        except json.JSONDecodeError as e:
-            raise InputError(f"{where}: not JSON: {e.msg} at column {e.colno}") from None
-        return parse_base_line(obj, where, self.degrees)
+        return parse_base_line(load_json_line(text), "", self.degrees)
 
     def set(self, parsed: Any, where: str = "") -> None:
         """One parsed line (:meth:`parse_line`) becomes the newest sample."""

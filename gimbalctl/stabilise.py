@@ -10,14 +10,17 @@ Each control cycle (frames: :mod:`gimbalctl.frames`):
 3. the joints ``r(t) = solve(q_EB(t)⁻¹ · q_EP(t))`` at both (nearest the previous: continuous through
    gimbal lock), and the goal ``r + L·ṙ`` with ``L`` the servo-lag lead of playback
    (:func:`gimbalctl.playback.lead_time`) — the feedforward that makes a lagging servo arrive on time;
-4. a :class:`TrackingLimiter`: the goal is followed exactly while that stays within the joints'
+4. plus a small integral of the measured joint error (the servos' droop under gravity and the
+   payload's inertia; bounded, held while saturated);
+5. a :class:`TrackingLimiter`: the goal is followed exactly while that stays within the joints'
    speed, acceleration and angle limits; beyond them the command moves towards it at the limits
    (braking in time, no integrator: no windup, no jump) and the cycle is marked *saturated*.
 
 A base attitude older than ``timeout`` is a fault: the gimbal brakes and holds its last joint pose
 (or moves to the neutral pose, ``on_stale="neutral"``), says so once per episode and marks the
 recording; nothing is predicted from an old sample. Per-axis modes (follow the base's heading or
-tilt) transform the earth target before step 3 (:mod:`gimbalctl.stabilise_modes`).
+tilt, or the heading in the vehicle frame) transform the earth target before step 3
+(:mod:`gimbalctl.stabilise_modes`).
 """
 from __future__ import annotations
 
@@ -29,6 +32,7 @@ from .base_attitude import BaseSample, BaseSource
 from .errors import InputError, UnreachableError
 from .frames import IDENTITY, conjugate
 from .so3 import _kernels as _K
+from .so3 import scalar
 
 __all__ = ["StabiliseOptions", "BasePredictor", "TrackingLimiter", "Stabiliser", "StabiliseStats",
            "run_stabilised", "heading_of", "level_with_heading", "ON_STALE", "STATE_LOCKED",
@@ -41,6 +45,7 @@ Joints = tuple[float, float, float]
 ON_STALE = ("hold", "neutral")
 STATE_LOCKED, STATE_SATURATED, STATE_STALE, STATE_WAITING = 0, 1, 2, 3
 _DEG = 180.0 / math.pi
+_TWO_PI = 2.0 * math.pi
 _hamilton, _exp, _angle = _K.hamilton, _K.exp_quat, _K.quat_angle
 
 
@@ -50,13 +55,25 @@ class StabiliseOptions:
     (s): the source's delay beyond what its samples' ``t`` says (0 for a source that stamps the
     time the attitude was true); ``on_stale``: ``hold`` (the last joint pose) or ``neutral`` (the
     rest pose); ``feedforward``: predict the base and lead the servos (False: the naive follower,
-    joints from the newest sample as it is); ``max_prediction`` (s): the longest prediction made."""
+    joints from the newest sample as it is); ``max_prediction`` (s): the longest prediction made;
+    ``integral`` (1/s): the gain of the integral of the measured joint error (0: off; it removes the
+    servos' droop under load, bounded by ``integral_max_deg``, held while saturated or stale)."""
 
     timeout: float = 0.1
     latency: float = 0.0
     on_stale: str = "hold"
     feedforward: bool = True
     max_prediction: float = 0.25
+    integral: float = 3.0
+    integral_max_deg: float = 2.0
+
+    @classmethod
+    def from_config(cls, sc: Any, **overrides: Any) -> "StabiliseOptions":
+        """From a config's ``[stabilise]`` (:class:`gimbalctl.config.StabiliseConfig`); ``overrides``
+        (None values ignored) win."""
+        given = {k: v for k, v in overrides.items() if v is not None}
+        return cls(**{"timeout": sc.timeout, "latency": sc.latency, "on_stale": sc.on_stale,
+                      "integral": sc.integral, **given}).check()
 
     def check(self) -> "StabiliseOptions":
         """Validate (raises InputError naming the option)."""
@@ -66,6 +83,10 @@ class StabiliseOptions:
             raise InputError(f"stabilise latency: expected 0 to 1 s, got {self.latency!r}")
         if self.on_stale not in ON_STALE:
             raise InputError(f"stabilise on_stale: expected one of {', '.join(ON_STALE)}, got {self.on_stale!r}")
+        if not (0.0 <= self.integral <= 50.0):
+            raise InputError(f"stabilise integral: expected 0 to 50 (1/s), got {self.integral!r}")
+        if not (0.0 <= self.integral_max_deg <= 10.0):
+            raise InputError(f"stabilise integral_max_deg: expected 0 to 10°, got {self.integral_max_deg!r}")
         if not (0.0 <= self.max_prediction <= 1.0):
             raise InputError(f"stabilise max_prediction: expected 0 to 1 s, got {self.max_prediction!r}")
         return self
@@ -165,11 +186,17 @@ class TrackingLimiter:
         self.amax = tuple(j.max_acceleration for j in config.joints)
         self.q = [float(x) for x in q]
         self.v = [float(x) for x in v]
+        self._dt: float | None = None
 
     def step(self, goal: Sequence[float], v_ff: Sequence[float], dt: float) -> bool:
-        """One cycle towards ``goal`` (rad) moving at ``v_ff`` (rad/s); True if a limit was active."""
+        """One cycle of ``dt`` s towards ``goal`` (rad) moving at ``v_ff`` (rad/s); True if a limit was
+        active."""
         sat = False
         q, v = self.q, self.v
+        # velocities are averages over their cycles: two of them are (dt + dt_prev)/2 apart (cycles of
+        # different length, as after an overrun on a wall clock)
+        span = dt if self._dt is None else 0.5 * (dt + self._dt)
+        self._dt = dt
         for i in range(3):
             a, vm, lo, hi = self.amax[i], self.vmax[i], self.lo[i], self.hi[i]
             g = min(max(goal[i], lo), hi)
@@ -177,7 +204,7 @@ class TrackingLimiter:
                 sat = True
             e = g - q[i]
             want = e / dt
-            ad = a * dt * (1.0 + 1e-9)
+            ad = a * span * (1.0 + 1e-9)
             # reachable: this cycle's change of velocity, and arriving at a velocity from which the
             # goal's own can be matched next cycle
             if abs(want - v[i]) > ad or abs(want - v_ff[i]) > ad or abs(want) > vm:
@@ -199,8 +226,8 @@ class TrackingLimiter:
             elif want < lim_lo - 1e-12:
                 want, sat = lim_lo, True
             dv = want - v[i]
-            if abs(dv) > a * dt * (1.0 + 1e-9):
-                dv = math.copysign(a * dt, dv)
+            if abs(dv) > ad:
+                dv = math.copysign(a * span, dv)
                 sat = True
             v[i] += dv
             x = q[i] + v[i] * dt
@@ -250,30 +277,63 @@ class Stabiliser:
         self.neutral = tuple(neutral) if neutral is not None else tuple(gimbal.rest)
         self.modes = modes
         self._solve = gimbal.solve_quat
-        self._theta = gimbal._solver.solve_theta
+        self._branches = gimbal._solver._branches
+        self._seq = gimbal.sequence
         self._dirs, self._zeros = tuple(gimbal.directions), tuple(gimbal.zeros)
+        self._lo = tuple(j.min for j in config.joints)
+        self._hi = tuple(j.max for j in config.joints)
         self._prev: Joints = tuple(float(x) for x in q0)  # type: ignore[assignment]
         self.state = STATE_WAITING
         self._hold_from: Joints = self._prev
         self._goal: Joints | None = None          # the last goal (None after a hold: no velocity)
+        self._t_last: float | None = None
+        self._integ = [0.0, 0.0, 0.0]             # the integral of the measured joint error (rad)
+        self._ki = float(self.opt.integral)
+        self._imax = math.radians(self.opt.integral_max_deg)
         self.target_earth: Quat = IDENTITY       # the earth target of the last cycle (after the modes)
         self.target_base: Quat = IDENTITY        # the same seen from the base (what the joints realise)
         self.q_EB: Quat = IDENTITY               # the base attitude used for the last cycle (at now)
 
     def _solve_near(self, q: Quat, prev: Sequence[float]) -> tuple[Joints, bool]:
-        """Joints for ``q`` nearest ``prev``; outside the limits, the unlimited solution clamped (True)."""
+        """Joints for ``q`` nearest ``prev``; outside the limits, the nearest unlimited Euler solution
+        (either branch, each angle's 2π repetition nearest ``prev``) clamped to the limits (True)."""
         try:
             return self._solve(q, prev), False
         except UnreachableError:
-            s, z = self._dirs, self._zeros
-            th = self._theta(q, tuple(s[i] * (prev[i] - z[i]) for i in range(3)))
-            return tuple(z[i] + s[i] * th[i] for i in range(3)), True  # type: ignore[return-value]
+            s, z, lo, hi = self._dirs, self._zeros, self._lo, self._hi
+            e = scalar.quat_to_euler(q, self._seq)
+            p = [s[i] * (prev[i] - z[i]) for i in range(3)]
+            best, cost = None, math.inf
+            for br in self._branches(e[0], e[1], e[2]):
+                th = [b + _TWO_PI * math.floor((p[i] - b) / _TWO_PI + 0.5) for i, b in enumerate(br)]
+                jq = [min(max(z[i] + s[i] * th[i], lo[i]), hi[i]) for i in range(3)]
+                c = sum((jq[i] - prev[i]) ** 2 for i in range(3))
+                if c < cost:
+                    best, cost = jq, c
+            assert best is not None
+            return (best[0], best[1], best[2]), True
+
+    def observe(self, measured: Sequence[float]) -> None:
+        """The joints measured after this cycle's command: integrate their error against the target
+        (the lead makes them due now), which removes the servos' droop under load (a P-only servo
+        against gravity and the payload's inertia); held while saturated or stale (no windup),
+        bounded by ``integral_max_deg``."""
+        if not self._ki or self.state != STATE_LOCKED:
+            return
+        r, ig, k, m = self._prev, self._integ, self._ki * self.dt, self._imax
+        for i in range(3):
+            x = ig[i] + k * (r[i] - measured[i])
+            ig[i] = m if x > m else -m if x < -m else x
 
     def step(self, now: float, target: Callable[[float], Quat], frame: str = "earth") -> tuple[Joints, int]:
         """The joint command for the cycle at controller time ``now`` (s) and its state.
         ``target(t)`` gives the orientation to hold at time ``t``, in ``frame`` ``earth`` or ``base``."""
         st = self.base.update(now)
         lim = self.limiter
+        # the time since the last command: the cycle, or more after an overrun on a wall clock (the
+        # limiter's speed and acceleration bounds are per elapsed time, not per cycle)
+        last, self._t_last = self._t_last, now
+        dt = self.dt if last is None else min(max(now - last, 0.5 * self.dt), 4.0 * self.dt)
         if st != STATE_LOCKED and frame == "earth":
             # stale or none yet: brake and hold (or go to neutral); never predict from an old sample
             goal = tuple(lim.q) if self.opt.on_stale == "hold" or st == STATE_WAITING else self.neutral
@@ -281,12 +341,12 @@ class Stabiliser:
                 self._hold_from = tuple(lim.q)
             if st == STATE_STALE and self.opt.on_stale == "hold":
                 goal = self._hold_from
-            lim.step(goal, (0.0, 0.0, 0.0), self.dt)
+            lim.step(goal, (0.0, 0.0, 0.0), dt)
             self._goal = None
             self.state = st
             self._prev = tuple(lim.q)  # type: ignore[assignment]
             return self._prev, st
-        dt, d = self.dt, self.dt
+        d = self.dt
         t1 = now + d
         q_EP0, q_EP1 = target(now), target(t1)
         if frame == "earth":
@@ -305,7 +365,8 @@ class Stabiliser:
         self._prev = r0
         L = self.lead
         v = ((r1[0] - r0[0]) / d, (r1[1] - r0[1]) / d, (r1[2] - r0[2]) / d)
-        goal = (r0[0] + L * v[0], r0[1] + L * v[1], r0[2] + L * v[2])
+        ig = self._integ
+        goal = (r0[0] + L * v[0] + ig[0], r0[1] + L * v[1] + ig[1], r0[2] + L * v[2] + ig[2])
         pg = self._goal
         # the goal's own velocity (the lead moves it too); the first cycle has none yet
         vg = v if pg is None else ((goal[0] - pg[0]) / dt, (goal[1] - pg[1]) / dt, (goal[2] - pg[2]) / dt)
@@ -321,21 +382,27 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
                    options: StabiliseOptions | None = None, max_time: float = math.inf,
                    say: Callable[[str], None] | None = None, frame: Callable[[], str] | None = None,
                    halted: Callable[[], bool] | None = None, modes: Any = None,
-                   truth: Callable[[], Quat] | None = None, stats: StabiliseStats | None = None) -> Any:
+                   truth: Callable[[], Quat] | None = None, stats: StabiliseStats | None = None,
+                   on_stabiliser: Callable[[Stabiliser], None] | None = None) -> Any:
     """Hold an earth-frame orientation on ``ctl`` (a :class:`~gimbalctl.controller.Controller`) while the
     base moves, for ``max_time`` s of the bus clock (until Ctrl-C or ``halted()`` with ``inf``).
 
-    ``target(t)`` (``t``: bus-clock s since the run began) is the earth-frame orientation; None: level,
-    with the base's heading at the first base sample. ``frame()``, when given, says per cycle whether
-    the target is ``earth`` or ``base``. ``truth()``: the payload's true earth orientation (the
-    simulator's; default: the bus's ``payload_earth_quat`` when it has one, else the estimate
-    ``q_EB · fk(measured)``). ``say`` gets the stale/back messages (once per episode), also noted in
-    the recording. Returns the :class:`~gimbalctl.controller.RunResult` (its error figures are the
-    earth-frame error); ``stats`` (a :class:`StabiliseStats`) is filled in as it runs."""
+    ``target(t)`` (``t``: bus-clock s since the run began) is the earth-frame orientation (returning
+    None, or ``target`` None: level, with the base's heading at the first base sample); ``frame()``,
+    when given, says per cycle whether it is ``earth`` or ``base``. ``truth()``: the payload's true
+    earth orientation (default: the simulator's, ``payload_earth_quat``, when ``source`` is its own
+    base IMU; else the estimate ``q_EB · fk(measured)``). ``say`` gets the stale/back messages (once
+    per episode), also noted in the recording; ``on_stabiliser(stab)`` gets the :class:`Stabiliser`
+    once made (its ``state``, ``limiter``, ``q_EB``: for a caller integrating rate targets).
+
+    Returns the :class:`~gimbalctl.controller.RunResult`; its error figures are the earth-frame error,
+    from the first cycle on target (not the approach). ``stats`` (a :class:`StabiliseStats`) is filled
+    in as it runs."""
     opt = (options or StabiliseOptions()).check()
     st = stats if stats is not None else StabiliseStats()
-    if truth is None:
-        truth = getattr(ctl.bus, "payload_earth_quat", None)
+    own = getattr(ctl.bus, "base_source", None)
+    if truth is None and own is not None and own() is source:
+        truth = getattr(ctl.bus, "payload_earth_quat", None)     # the simulator's own moving base
     rec = ctl.recorder
     set_extra = getattr(rec, "set_extra", None) if rec is not None else None
     fk = ctl.gimbal.fk_quat_scalar
@@ -344,17 +411,24 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
         q0 = ctl.start()
         stab = Stabiliser(ctl.gimbal, ctl.config, source, q0, dt=ctl.dt, lead=ctl.lead, options=opt,
                           modes=modes)
+        if on_stabiliser is not None:
+            on_stabiliser(stab)
         held: list[Quat] = []
+        acquired = [False]          # the error counts from the first cycle on target (not the approach)
 
         def tgt(t: float) -> Quat:
-            if target is not None:
-                return target(t - t_begin)
+            q = target(t - t_begin) if target is not None else None
+            if q is not None:
+                return q
             if not held:
                 s = stab.base.sample
-                held.append(level_with_heading(heading_of(s.q_EB if s is not None else IDENTITY)))
+                # locked heading: the base's at the start; a followed one: no offset from the base's
+                follows = modes is not None and modes.axes[0].mode != "lock"
+                held.append(level_with_heading(0.0 if follows or s is None else heading_of(s.q_EB)))
             return held[0]
 
         def on_state(state: Any) -> None:
+            stab.observe(state.positions)
             if stab.state in (STATE_STALE, STATE_WAITING):
                 q_EB = stab.base.sample.q_EB if stab.base.sample is not None else IDENTITY
             else:
@@ -362,7 +436,9 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
             earth = truth() if truth is not None else _K.hamilton(q_EB, fk(state.positions))
             t_e = stab.target_earth
             err = _angle(*_hamilton(conjugate(t_e), earth))
-            if stab.state in (STATE_LOCKED, STATE_SATURATED):
+            if stab.state == STATE_LOCKED:
+                acquired[0] = True
+            if acquired[0] and stab.state in (STATE_LOCKED, STATE_SATURATED):
                 st.earth_errors.append(err * _DEG)
                 res.errors.append(err)
             if set_extra is not None:

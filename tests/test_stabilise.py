@@ -188,7 +188,8 @@ def _earth_run(cfg_g, feedforward: bool = True, seconds: float = 3.0, latency: f
     with open_bus(f"sim://?base={MULTIROTOR}&imu_latency={latency}&imu_rate=200", cfg) as bus:
         ctl = Controller(bus, g, ControllerOptions(lead="auto" if feedforward else "off", stop="hold"))
         stats = S.StabiliseStats()
-        res = S.run_stabilised(ctl, bus.base_source(), options=S.StabiliseOptions(feedforward=feedforward),
+        opt = S.StabiliseOptions(feedforward=feedforward, integral=3.0 if feedforward else 0.0)
+        res = S.run_stabilised(ctl, bus.base_source(), options=opt,
                                max_time=seconds, stats=stats)
         assert res.stopped_by == "end"
     return np.array(stats.earth_errors[int(1.0 / ctl.dt):])     # after the base's fade-in second
@@ -252,3 +253,78 @@ def test_cli_stabilise_bad_inputs_exit_2_before_moving(tmp_path, capsys):
     assert main(["stabilise", "--base-udp", "10.1.2.3:5005"]) == 2
     assert "loopback" in capsys.readouterr().err
     assert main(["stabilise", "--base", str(bad), "--bus", "sim://?base=x.csv"]) == 2
+
+
+def test_a_target_out_of_reach_saturates_at_the_limit(cfg_g):
+    """The base pitched 70° nose down, the earth target level: the pitch joint would need −70° (limit
+    −45°): the command stops at the limit, saturated, and comes back when the base does."""
+    cfg, g = cfg_g
+    src = PushedBase()
+    stab = S.Stabiliser(g, cfg, src, (0.0, 0.0, 0.0), dt=DT, lead=0.0)
+    level = (1.0, 0.0, 0.0, 0.0)
+    for n in range(300):
+        src.push(BaseSample(n * DT, scalar.euler_to_quat((0.0, math.radians(min(70.0, n * 0.5)), 0.0), "ZYX"),
+                            (0.0, 0.0, 0.0)))
+        q, state = stab.step(n * DT, lambda t: level)
+    assert state == S.STATE_SATURATED and q[1] == pytest.approx(cfg.joints[1].min, abs=1e-9)
+    for n in range(300, 500):
+        src.push(BaseSample(n * DT, scalar.euler_to_quat((0.0, math.radians(10.0), 0.0), "ZYX"), (0.0, 0.0, 0.0)))
+        q, state = stab.step(n * DT, lambda t: level)
+    assert state == S.STATE_LOCKED and q[1] == pytest.approx(math.radians(-10.0), abs=1e-6)
+
+
+class Level(BaseSource):
+    """A level base, sampled at the bus clock's time."""
+
+    def __init__(self, clock):
+        self.clock = clock
+
+    def latest(self):
+        return BaseSample(self.clock.now(), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("ki", [0.0, 3.0])
+def test_the_integral_removes_the_pitch_droop(cfg_g, ki):
+    """Level base, level target: the P-only pitch servo sags under the payload's imbalance (3 ticks,
+    0.26°); the integral of the measured error brings it within a tick."""
+    cfg, g = cfg_g
+    with open_bus("sim://", cfg) as bus:
+        ctl = Controller(bus, g, ControllerOptions(stop="hold"))
+        S.run_stabilised(ctl, Level(bus.clock), lambda t: (1.0, 0.0, 0.0, 0.0), options=S.StabiliseOptions(integral=ki),
+                         max_time=2.0)
+        sag = abs(math.degrees(ctl.last_state.positions[1]))
+    assert (sag > 0.15) if ki == 0 else (sag < 0.1)
+
+
+def test_limiter_follows_through_uneven_cycles(cfg_g):
+    """Cycles of 5 and 12 ms in turn (a wall clock after overruns): a reachable goal is still followed
+    exactly — the bounds are per elapsed time, and velocities of uneven cycles are compared over
+    their mean span."""
+    cfg, _ = cfg_g
+    # pitch accelerates at up to 18 rad/s² (0.7× its limit): a change of velocity between a 12 ms and a
+    # 5 ms cycle is more than a_max·5 ms, less than a_max·8.5 ms
+    lim = S.TrackingLimiter(cfg, (0.0, 0.0, 0.0), (0.6, 3.0, 0.0))
+    t = 0.0
+    for k in range(300):
+        dt = 0.005 if k % 2 else 0.012
+        t += dt
+        goal = (0.3 * math.sin(2 * t), 0.5 * math.sin(6 * t), 0.0)
+        vg = (0.6 * math.cos(2 * t), 3.0 * math.cos(6 * t), 0.0)
+        assert lim.step(goal, vg, dt) is False
+        assert lim.q[:2] == pytest.approx(list(goal[:2]), abs=1e-12)
+
+
+def test_mcap_recording_carries_the_earth_columns(tmp_path, capsys):
+    pytest.importorskip("mcap")
+    pytest.importorskip("foxglove")
+    base = tmp_path / "base.csv"
+    base.write_text("# euler: ZYX\nt,yaw_deg,pitch_deg,roll_deg\n0,0,0,0\n0.5,10,5,-5\n1.0,20,-5,5\n")
+    rec = tmp_path / "r.mcap"
+    assert main(["stabilise", "--base", str(base), "--record", str(rec), "--no-progress"]) == 0
+    r = read_recording(rec)
+    for c in EARTH_COLUMNS:
+        assert c in r.columns
+    have = np.isfinite(r["earth_err_deg"])
+    assert have.sum() > 150 and not have[-1]            # the braking cycles after the run carry none
+    q = np.column_stack([r[f"earth_q{c}"] for c in "wxyz"])[have]
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-6)
