@@ -32,13 +32,15 @@ from pathlib import Path
 import numpy as np
 
 from gimbalctl.base_sources import FileBase
-from gimbalctl.bus import Clock, ServoBus, open_bus, rad_to_ticks
+from gimbalctl.bus import open_bus, rad_to_ticks
 from gimbalctl.config import default_config_path, load_config
 from gimbalctl.controller import Controller, ControllerOptions
 from gimbalctl.kinematics import Gimbal
 from gimbalctl.stabilise import StabiliseOptions, StabiliseStats, heading_of, level_with_heading, run_stabilised
 from gimbalctl.telemetry import EARTH_COLUMNS, Recorder
 from gimbalctl.trajectory import read_trajectory
+
+from bench_loop import NullBus  # noqa: E402  (this folder: the loop benchmark's bus without I/O)
 
 REPO = Path(__file__).resolve().parent.parent
 CFG = load_config(default_config_path())
@@ -76,47 +78,6 @@ def unstabilised(motion: str) -> np.ndarray:
     target = level_with_heading(heading_of(q0))
     e = [2 * math.degrees(math.acos(min(1.0, abs(float(np.dot(target, qi)))))) for qi in q]   # camera = base
     return np.array(e)
-
-
-class FreeClock(Clock):
-    """Time advances only when slept: the loop runs flat out."""
-
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def now(self) -> float:
-        return self.t
-
-    def sleep_until(self, t: float) -> None:
-        self.t = max(self.t, t)
-
-    @property
-    def realtime(self) -> bool:
-        return False
-
-
-class NullBus(ServoBus):
-    """A bus whose hooks cost nothing: reads echo the last goal."""
-
-    scheme = "null"
-
-    def __init__(self, config):
-        super().__init__(config)
-        self._ticks = [2048, 2048, 2048]
-        self._clock = FreeClock()
-
-    def _open(self): pass
-    def _close(self): pass
-    def _set_torque(self, on): pass
-    def _write_goal_ticks(self, ticks): self._ticks = list(ticks)
-    def _read_raw(self): return self._ticks, (0, 0, 0), (0, 0, 0), self._clock.t
-    def _read_reg(self, i, a, s): return 0
-    def _write_reg(self, i, a, s, v): pass
-    def _reboot(self, i): pass
-
-    @property
-    def clock(self):
-        return self._clock
 
 
 def loop_cost(seconds: float = 6.0) -> float:

@@ -31,7 +31,7 @@ from .errors import InputError, UnreachableError
 from .targets import MAX_LINE_BYTES
 
 __all__ = ["MAX_LINE", "Target", "Warnings", "Counts", "Stream", "Batch", "offer", "read_stdin", "read_udp",
-           "udp_address", "udp_socket", "udp_name", "stdin_fd", "start_reader"]
+           "udp_address", "checked_port", "udp_socket", "udp_name", "stdin_fd", "start_reader"]
 
 Quat = tuple[float, float, float, float]
 
@@ -321,19 +321,25 @@ def udp_address(spec: str, allow_remote: bool) -> tuple[str, int]:
     elif ":" in spec:
         host, _, port_s = spec.rpartition(":")
         host = host or "127.0.0.1"
+    return host, checked_port(host, port_s, allow_remote, what="--udp", usage=f"HOST:PORT, got {spec!r}")
+
+
+def checked_port(host: str, port_s: str, allow_remote: bool, *, what: str, usage: str) -> int:
+    """The port number ``port_s`` (1–65535) of an address on ``host``, which must be loopback unless
+    ``allow_remote``; ``what`` (the option) and ``usage`` (what it expects) make the messages."""
     try:
         port = int(port_s)
         if not 0 < port < 65536:
             raise ValueError
     except ValueError:
-        raise InputError(f"--udp: expected HOST:PORT with a port 1-65535, got {spec!r}") from None
+        raise InputError(f"{what}: expected {usage} with a port 1-65535") from None
     try:
         loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
     except ValueError:
         loopback = False
     if not loopback and not allow_remote:
-        raise InputError(f"--udp: {host} is not loopback; pass --allow-remote to listen there")
-    return host, port
+        raise InputError(f"{what}: {host} is not loopback; pass --allow-remote to use it")
+    return port
 
 
 def udp_socket(spec: str, allow_remote: bool) -> socket.socket:

@@ -11,7 +11,6 @@ Importing this module imports pymavlink (``pip install 'gimbalctl[mavlink]'``); 
 """
 from __future__ import annotations
 
-import ipaddress
 import os
 import select
 import socket
@@ -19,6 +18,7 @@ import time
 from typing import Any
 
 from ..errors import InputError, LinkError
+from ..live import checked_port
 
 os.environ["MAVLINK20"] = "1"      # before pymavlink is first imported: messages 280-286 are v2-only
 try:
@@ -46,18 +46,8 @@ def check_connect(spec: str, allow_remote: bool) -> tuple[str, str]:
         raise InputError(f"--connect {spec!r}: expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT "
                          "or a serial device (/dev/tty...)")
     host, sep, port_s = rest.rpartition(":")
-    try:
-        port = int(port_s)
-        if not sep or not host or not 0 < port < 65536:
-            raise ValueError
-    except ValueError:
-        raise InputError(f"--connect {spec!r}: expected {scheme}:HOST:PORT with a port 1-65535") from None
-    try:
-        loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        loopback = False
-    if not loopback and not allow_remote:
-        raise InputError(f"--connect {spec!r}: {host} is not loopback; pass --allow-remote to use it")
+    checked_port(host, port_s if sep and host else "", allow_remote, what=f"--connect {spec!r}",
+                 usage=f"{scheme}:HOST:PORT")
     return scheme, text
 
 
