@@ -99,3 +99,19 @@ def test_check_condenses_runs_of_violations_into_one_line():
         "infeasible: pitch acceleration > limit 1500.0 deg/s² in 40 intervals from 1.000 to 4.920 s "
         "(worst 7000.0 deg/s² at 1.710 s, 4.67×)",
         "infeasible: yaw velocity 300.0 deg/s > limit 240.0 from 9.000 to 9.100 s (worst at 9.050 s, 1.25×)"]
+
+
+def test_info_counts_times_from_the_first_sample(tmp_path, capsys):
+    """Epoch-stamped files: info shows the absolute start once; its times count from the first sample."""
+    import json as _json
+    from gimbalctl.cli import main as _main
+    f = tmp_path / "ep.tum"
+    f.write_text("1305031102.175304 0 0 0 0 0 0 1\n1305031103.175304 0 0 0 0 0.1 0 0.995\n"
+                 "1305031104.175304 0 0 0 0 0.2 0 0.98\n")
+    assert _main(["info", str(f)]) == 0
+    out = capsys.readouterr().out
+    assert "the file's times start at 1305031102.175304 s" in out
+    assert "e+09" not in out and "at t = 1." in out
+    assert _main(["info", str(f), "--json"]) == 0
+    d = _json.loads(capsys.readouterr().out)
+    assert d["start_s"] == 1305031102.175304 and 0 <= d["peak_angular_speed_time_s"] <= 2.0

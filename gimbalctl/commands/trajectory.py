@@ -99,9 +99,9 @@ def cmd_info(args: argparse.Namespace) -> int:
         "boundary": args.boundary,
         "winding": args.winding,
         "peak_angular_speed_deg_s": math.degrees(pk.speed),
-        "peak_angular_speed_time_s": pk.speed_time,
+        "peak_angular_speed_time_s": pk.speed_time - traj.start,      # from the first sample, as every report
         "peak_angular_acceleration_deg_s2": math.degrees(pk.acceleration),
-        "peak_angular_acceleration_time_s": pk.acceleration_time,
+        "peak_angular_acceleration_time_s": pk.acceleration_time - traj.start,
         "min_keyframe_gap_s": min(dt) if dt else None,
     }
     if args.in_euler:
@@ -112,12 +112,14 @@ def cmd_info(args: argparse.Namespace) -> int:
         print(json.dumps(info))
         return 0
     print(f"{args.file}: {traj.fmt}, {len(traj)} keyframe{'' if len(traj) == 1 else 's'}")
-    print(f"  duration        {traj.duration:.6g} s  ({traj.start:.10g} s to {traj.end:.10g} s)")
+    print(f"  duration        {traj.duration:.6g} s" + (f"  (the file's times start at {traj.start:.6f} s; "
+                                                         "times here count from its first sample)"
+                                                         if traj.start != 0 else ""))
     if dt:
         print(f"  keyframe gaps   {min(dt):.6g} s to {max(dt):.6g} s")
-    print(f"  peak speed      {math.degrees(pk.speed):.4g} deg/s  ({pk.speed:.4g} rad/s) at t = {pk.speed_time:.4g} s")
+    print(f"  peak speed      {math.degrees(pk.speed):.4g} deg/s  ({pk.speed:.4g} rad/s) at t = {pk.speed_time - traj.start:.4g} s")
     print(f"  peak accel      {math.degrees(pk.acceleration):.4g} deg/s^2  ({pk.acceleration:.4g} rad/s^2) "
-          f"at t = {pk.acceleration_time:.4g} s")
+          f"at t = {pk.acceleration_time - traj.start:.4g} s")
     print(f"  spline          C2, boundary {args.boundary}, winding {args.winding}")
     if args.in_euler:
         names = args.in_euler
