@@ -12,7 +12,10 @@ Checks (each a :class:`Finding`: ``ok``, ``warn`` or ``problem``, what is wrong 
   that allows, against the config's ``rate_hz``.
 
 ``fix`` (``--fix``) changes only what a finding names: torque off on that servo first; an EEPROM
-value only when ``confirm(question)`` says yes (``--yes``: always). Nothing moves.
+value only when ``confirm(question)`` says yes (``--yes``: always). Nothing moves. The Homing Offset
+is never changed (it moves the joint's zero: a calibrated value must stay, and an unknown one is
+the user's to clear with ``gimbalctl calibrate``). A wrong servo model is reported and the items
+both models have are still checked.
 The bus is opened at a low level (ping, item reads) so a wrong model or mode is reported, not
 refused; nothing is configured on open, and the latency timer is left as it is unless fixed.
 """
@@ -166,27 +169,37 @@ class Doctor:
                                    "check power, cabling, id and baud: gimbalctl scan --all-bauds", sid))
                 continue
             model, fwv, _ = r
+            actual = ct.BY_NUMBER.get(model)
             if model != j.model.model_number:
                 out.append(Finding(f"{who} model", "problem",
                                    f"a {ct.model_name(model)} (model {model}), the config says {j.servo} "
                                    f"(model {j.model.model_number})",
                                    f"wire the right servo, or set joints[{i}].servo = \"{ct.model_name(model)}\" "
                                    f"in {cfg.source or 'the config'}", sid))
-                continue
-            out.append(Finding(f"{who} model", "ok", f"{j.servo}, firmware {fwv}"))
+                if actual is None:
+                    continue        # an unknown control table: reading items could misread anything
+            else:
+                out.append(Finding(f"{who} model", "ok", f"{j.servo}, firmware {fwv}"))
             if fwv < ct.FAST_READ_MIN_FIRMWARE:
                 older = fwv < ct.WATCHDOG_MIN_FIRMWARE
                 out.append(Finding(f"{who} firmware", "warn",
                                    f"{fwv}: no Fast Sync Read (each cycle reads slower)"
                                    + ("; no Drive Mode or Bus Watchdog" if older else ""),
                                    "update it with DYNAMIXEL Wizard 2.0 (firmware recovery)", sid))
-            out += self._servo_items(i, j, sid, who, fwv)
+            out += self._servo_items(i, j, sid, who, fwv, actual or j.model)
         return out
 
-    def _servo_items(self, i: int, j: Any, sid: int, who: str, fwv: int) -> list[Finding]:
+    def _servo_items(self, i: int, j: Any, sid: int, who: str, fwv: int, actual: ct.ServoModel
+                     ) -> list[Finding]:
+        """The item checks of one servo. ``actual``: the model that answered (the config's, or another
+        one when the model is wrong: then only the items both models have are checked, with the
+        answering model's facts — its voltage — so a wrong model hides none of its other findings)."""
         out: list[Finding] = []
         cfg = self.config
-        rd = self._read(sid, ct.RETURN_DELAY_TIME)
+
+        def has(*items: ct.Item) -> bool:
+            return all(it.name in actual.by_name and it.name in j.model.by_name for it in items)
+        rd = self._read(sid, ct.RETURN_DELAY_TIME) if has(ct.RETURN_DELAY_TIME) else 0
         if rd:
             us = rd * ct.RETURN_DELAY_UNIT * 1e6
             out.append(Finding(f"{who} return delay time", "problem",
@@ -195,7 +208,7 @@ class Doctor:
                                self._writer(sid, ct.RETURN_DELAY_TIME, 0, " (no delay before replies)"), True))
         else:
             out.append(Finding(f"{who} return delay time", "ok", "0 µs"))
-        code = self._read(sid, ct.BAUD_RATE)
+        code = self._read(sid, ct.BAUD_RATE) if has(ct.BAUD_RATE) else None
         baud = {v: k for k, v in ct.BAUD_CODES.items()}.get(code)
         if baud is not None and baud != cfg.bus.baud:
             out.append(Finding(f"{who} baud rate", "warn",
@@ -204,7 +217,7 @@ class Doctor:
                                "DYNAMIXEL Wizard and reconnect at the new one)", sid))
         else:
             out.append(Finding(f"{who} baud rate", "ok", f"{baud} baud"))
-        mode = self._read(sid, ct.OPERATING_MODE)
+        mode = self._read(sid, ct.OPERATING_MODE) if has(ct.OPERATING_MODE) else j.mode
         if mode != j.mode:
             names = ct.OPERATING_MODES
             out.append(Finding(f"{who} operating mode", "problem",
@@ -214,7 +227,7 @@ class Doctor:
                                self._writer(sid, ct.OPERATING_MODE, j.mode, ""), True))
         else:
             out.append(Finding(f"{who} operating mode", "ok", f"{mode}"))
-        if fwv >= ct.WATCHDOG_MIN_FIRMWARE:
+        if fwv >= ct.WATCHDOG_MIN_FIRMWARE and has(ct.DRIVE_MODE):
             dm = self._read(sid, ct.DRIVE_MODE)
             if dm & 1:
                 out.append(Finding(f"{who} drive mode", "problem",
@@ -226,18 +239,9 @@ class Doctor:
                                    self._writer(sid, ct.DRIVE_MODE, dm & ~1, " (reverse bit cleared)"), True))
             else:
                 out.append(Finding(f"{who} drive mode", "ok", f"{dm}"))
-        ho = self._read(sid, ct.HOMING_OFFSET)
-        if ho:
-            out.append(Finding(f"{who} homing offset", "warn",
-                               f"{ho} pulses ({ho * math.degrees(RAD_PER_TICK):.1f}°) shift every position; "
-                               "the config's zero_deg was measured with it, so it must never change",
-                               "keep it, or write Homing Offset = 0 (EEPROM) and re-run gimbalctl calibrate "
-                               "(the zero moves by that much)", sid,
-                               self._writer(sid, ct.HOMING_OFFSET, 0, " (calibrate again: the zero moved)"),
-                               True))
-        else:
-            out.append(Finding(f"{who} homing offset", "ok", "0"))
-        if j.mode == 3:
+        if has(ct.HOMING_OFFSET):
+            out.append(self._homing_finding(i, j, sid, who))
+        if j.mode == 3 and has(ct.MIN_POSITION_LIMIT, ct.MAX_POSITION_LIMIT):
             lo = math.ceil(CENTER_TICK + j.min / RAD_PER_TICK - 1e-9)
             hi = math.floor(CENTER_TICK + j.max / RAD_PER_TICK + 1e-9)
             mn, mx = self._read(sid, ct.MIN_POSITION_LIMIT), self._read(sid, ct.MAX_POSITION_LIMIT)
@@ -259,7 +263,7 @@ class Doctor:
                 out.append(Finding(f"{who} EEPROM position limits", "ok", f"{mn}..{mx} (the config's)"))
         v = self._read(sid, ct.PRESENT_INPUT_VOLTAGE)
         vmin, vmax = self._read(sid, ct.MIN_VOLTAGE_LIMIT), self._read(sid, ct.MAX_VOLTAGE_LIMIT)
-        rated = j.model.rated_voltage
+        rated = actual.rated_voltage
         if not vmin <= v <= vmax:
             out.append(Finding(f"{who} input voltage", "problem", f"{v / 10:.1f} V, outside its limits "
                                f"{vmin / 10:.1f}..{vmax / 10:.1f} V (the servo latches an input-voltage error)",
@@ -284,6 +288,34 @@ class Doctor:
                                f"0x{hw:02X} {'+'.join(ct.decode_hardware_error(hw))}",
                                f"find the cause, then reboot it (gimbalctl reboot, or --fix)", sid, reboot))
         return out
+
+    def _homing_finding(self, i: int, j: Any, sid: int, who: str) -> Finding:
+        """The Homing Offset against the config's ``homing_offset``. Never fixable by ``--fix``: the
+        offset moves the zero and the limits, so a value a calibrated config was measured with must stay,
+        and one the config does not record is the user's call (``gimbalctl calibrate`` measures again)."""
+        ho = self._read(sid, ct.HOMING_OFFSET)
+        deg = f"{ho} pulses ({ho * math.degrees(RAD_PER_TICK):.1f}°)"
+        src = self.config.source or "the config"
+        cal = j.homing_offset
+        if cal is not None and ho == cal:
+            return Finding(f"{who} homing offset", "ok",
+                           f"{deg}, the config's calibrated joints[{i}].homing_offset (kept: zero_deg and "
+                           "the limits were measured with it)")
+        if cal is not None:
+            return Finding(f"{who} homing offset", "problem",
+                           f"{deg}, the config was calibrated with {cal}: its zero_deg and limits no longer "
+                           "match (servo replaced or reset?); connect refuses it",
+                           f"the same servo reset: write Homing Offset = {cal} back (DYNAMIXEL Wizard, torque "
+                           f"off); another servo: gimbalctl calibrate --config {src} -o NEW.toml. --fix does "
+                           "not change a Homing Offset", sid)
+        if ho:
+            return Finding(f"{who} homing offset", "warn",
+                           f"{deg} shift every position; {src} does not record it (no joints[{i}].homing_offset): "
+                           "if its zero_deg was measured with this offset, it must stay",
+                           "keep it if the config's zero was measured with it; else gimbalctl calibrate (it "
+                           "clears the offset and measures zero and range again). --fix does not change a "
+                           "Homing Offset: it would move the zero", sid)
+        return Finding(f"{who} homing offset", "ok", "0")
 
     # ------------------------------------------------------------------ timing
     def _timing(self, repeats: int) -> list[Finding]:

@@ -136,3 +136,45 @@ def test_voltage_temperature_and_a_latched_error(config) -> None:
         doc = Doctor(config, u)
         after = _by_check(doc.run(fix=True, confirm=lambda q: False))     # a reboot is not EEPROM: no question
         assert "yaw (id 1) hardware error" not in after and world.servos[0].hardware_error == 0
+
+
+def _calibrated(config, **offsets):
+    """``config`` with joints' ``homing_offset`` set (what calibrate writes), by joint name."""
+    import dataclasses
+    joints = tuple(dataclasses.replace(j, homing_offset=offsets.get(j.name, j.homing_offset)) for j in config.joints)
+    return dataclasses.replace(config, joints=joints)
+
+
+def test_fix_yes_never_changes_a_homing_offset(config) -> None:
+    with _emulator(config, ["*:return_delay_time=0", "2:homing_offset=1024"]) as emu:
+        u = f"dxl://{emu.port}?{TIMEOUT}"
+        # the config does not record it: a warning, a question for the user, never for --yes
+        doc = Doctor(config, u)
+        f = _by_check(doc.run(fix=True, confirm=lambda q: True))
+        ho = f["pitch (id 2) homing offset"]
+        assert ho.status == "warn" and ho.fix is None and "--fix does not change" in ho.how
+        assert _reg(emu, 2, ct.HOMING_OFFSET) == 1024 and not any("Homing" in n for n in doc.fixed)
+        # a calibrated config that matches it: ok, kept
+        cal = _calibrated(config, pitch=1024)
+        f = _by_check(Doctor(cal, u).run(fix=True, confirm=lambda q: True))
+        assert f["pitch (id 2) homing offset"].status == "ok" and "calibrated" in f["pitch (id 2) homing offset"].what
+        assert _reg(emu, 2, ct.HOMING_OFFSET) == 1024
+        # a calibrated config that does not: a problem that names both values; still not changed
+        cal = _calibrated(config, pitch=-512)
+        f = _by_check(Doctor(cal, u).run(fix=True, confirm=lambda q: True))
+        ho = f["pitch (id 2) homing offset"]
+        assert ho.status == "problem" and "1024" in ho.what and "-512" in ho.what and ho.fix is None
+        assert _reg(emu, 2, ct.HOMING_OFFSET) == 1024
+
+
+def test_a_wrong_model_does_not_hide_the_servos_other_findings(config) -> None:
+    with _emulator(config, ["*:return_delay_time=0", "*:drive_mode=1"], ["3=XL430-W250"]) as emu:
+        u = f"dxl://{emu.port}?{TIMEOUT}"
+        f = _by_check(Doctor(config, u).run())
+        assert f["roll (id 3) model"].status == "problem"
+        assert f["roll (id 3) drive mode"].status == "problem" and "reverse" in f["roll (id 3) drive mode"].what
+        assert f["roll (id 3) return delay time"].status == "ok"
+        assert "roll (id 3) homing offset" in f and "roll (id 3) input voltage" in f
+        doc = Doctor(config, u)
+        doc.run(fix=True, confirm=lambda q: True)
+        assert _reg(emu, 3, ct.DRIVE_MODE) == 0 and any("servo 3: Drive Mode = 0" in n for n in doc.fixed)
