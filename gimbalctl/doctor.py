@@ -92,11 +92,12 @@ def latency_finding(port: str) -> tuple[Finding, int | None]:
 class Doctor:
     """The checks of one config on one ``dxl://`` bus (a serial port or the emulator's pty)."""
 
-    def __init__(self, config: GimbalConfig, url: str):
+    def __init__(self, config: GimbalConfig, url: str, origin: str = "--bus"):
+        """``origin``: where ``url`` came from, for the errors (``--bus``, ``$GIMBALCTL_BUS``, the config)."""
         scheme, path, query = parse_bus_url(url)
         if scheme != "dxl":
-            raise InputError(f"doctor checks real servos: --bus {url!r} is {scheme}://; give "
-                             "dxl:///dev/ttyUSB0?baud=... (or the pty of `gimbalctl emulate`)")
+            raise InputError(f"doctor checks real servos: the bus {url!r} (from {origin}) is {scheme}://; pass "
+                             "--bus dxl:///dev/ttyUSB0?baud=... (or the pty `gimbalctl emulate` prints)")
         self.config = config
         self.url = url
         self.path = path

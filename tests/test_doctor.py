@@ -178,3 +178,16 @@ def test_a_wrong_model_does_not_hide_the_servos_other_findings(config) -> None:
         doc = Doctor(config, u)
         doc.run(fix=True, confirm=lambda q: True)
         assert _reg(emu, 3, ct.DRIVE_MODE) == 0 and any("servo 3: Drive Mode = 0" in n for n in doc.fixed)
+
+
+def test_a_non_dxl_bus_names_where_it_came_from(config, capsys, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("GIMBALCTL_BUS", raising=False)
+    assert main(["doctor", "--fix", "--yes"]) == 2
+    err = capsys.readouterr().err
+    assert "[bus] url of" in err and "yaw-pitch-roll.toml" in err and "--bus dxl://" in err
+    assert "--bus 'sim://'" not in err
+    monkeypatch.setenv("GIMBALCTL_BUS", "sim://?payload_mass=1")
+    assert main(["doctor"]) == 2
+    assert "$GIMBALCTL_BUS" in capsys.readouterr().err
+    assert main(["doctor", "--bus", "sim://"]) == 2
+    assert "from --bus" in capsys.readouterr().err

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from datetime import datetime, timezone
 from typing import Any
 
-from ..bus import open_bus
+from ..bus import BUS_ENV, open_bus
 from ..controller import Controller, ControllerOptions
 from ..errors import InputError
 from ..kinematics import load_gimbal
@@ -101,7 +102,13 @@ def cmd_doctor(args: argparse.Namespace) -> int:
     cfg, _ = load_gimbal(args.config)
     if args.yes and not args.fix:
         raise InputError("--yes only goes with --fix")
-    doc = Doctor(cfg, bus_url(args, cfg))
+    if args.bus is not None:
+        origin = "--bus"
+    elif os.environ.get(BUS_ENV, "").strip():
+        origin = f"${BUS_ENV}"
+    else:
+        origin = f"[bus] url of {cfg.source or 'the config ' + cfg.name}"
+    doc = Doctor(cfg, bus_url(args, cfg), origin)
     findings = doc.run(fix=args.fix, confirm=(lambda q: True) if args.yes else _ask)
     for note in doc.fixed:
         print(f"fixed: {note}")
