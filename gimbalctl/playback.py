@@ -60,11 +60,16 @@ RUNUP_PROFILE_SLOPE = 1.5
 _RTOL = 1e-9
 
 
-def servo_lag_time(servo: str, p_gain: int | None = None) -> float:
-    """First-order lag (s) of a P-only X-series position loop against its back-EMF line."""
+def servo_lag_time(servo: str, p_gain: int | None = None, d_gain: int | None = None) -> float:
+    """First-order lag T (s) of an X-series position loop (PD: P/128 PWM per pulse, D/16 PWM per pulse/ms)
+    against its back-EMF line: T = (b + kd)/kp = 885·128·2π/(P·4096·ω0) + (D/16)·1 ms/(P/128).
+    ``p_gain``/``d_gain``: register values (default: the model's factory gains; an XL430 ships with
+    D = 4000, which adds 50 ms at P = 640 — the D time unit of 1 ms is the e-Manual's pulse/ms velocity
+    unit, the one :mod:`gimbalctl_sim.firmware` documents)."""
     m = SERVO_MODELS[servo]
     p = p_gain if p_gain is not None else m.position_p_gain
-    return 885.0 * 128.0 * 2.0 * math.pi / (p * 4096.0 * m.no_load_speed)
+    d = d_gain if d_gain is not None else m.position_d_gain
+    return 885.0 * 128.0 * 2.0 * math.pi / (p * 4096.0 * m.no_load_speed) + (d / 16.0) * 1e-3 / (p / 128.0)
 
 
 def lead_time(lead: str | float, config: GimbalConfig, dt: float, model: Any = None) -> float:

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
-from .config import GimbalConfig
+from .config import GimbalConfig, JointConfig
 from .errors import ConfigError, InputError
 
 __all__ = ["JointResponse", "ResponseModel", "datasheet_model", "load_servo_model", "dumps_servo_model",
@@ -105,10 +105,11 @@ def load_servo_model(path: str | Path, config: GimbalConfig) -> ResponseModel:
         raise ConfigError(f"joint(s) {', '.join(unknown)} not in the config "
                           f"(joints: {', '.join(config.joint_names)})", file=where, key="joints")
     out = []
-    for j in config.joints:
+    for i, j in enumerate(config.joints):
         t = joints.get(j.name)
         if not isinstance(t, dict):
             raise ConfigError(f"no [joints.{j.name}] table", file=where, key=f"joints.{j.name}")
+        _check_servo(t, j, i, where, config)
         vals: dict[str, float] = {}
         for k, v in t.items():
             if k in ("fit_rms_deg", "fit_percent", "servo", "id"):
@@ -126,6 +127,22 @@ def load_servo_model(path: str | Path, config: GimbalConfig) -> ResponseModel:
                                  math.radians(vals.get("friction_deg", 0.0))))
     notes = {k: str(v) for k, v in doc.items() if k != "joints" and isinstance(v, (str, int, float))}
     return ResponseModel(tuple(out), source=where, notes=notes)
+
+
+def _check_servo(t: dict, j: JointConfig, i: int, where: str, config: GimbalConfig) -> None:
+    """Refuse a joint table identified on another servo: its ``servo`` model or ``id`` (when written) must
+    be the config's. A model measured on other servos gives a lead that is off by their difference
+    (an XM430's 46 ms on an XL430 of 95 ms doubles the tracking error), so it is an error, not a warning."""
+    src = config.source or config.name
+    for key, want in (("servo", j.servo), ("id", j.id)): 
+        if key not in t:
+            continue
+        got = t[key]
+        if got != want:
+            raise ConfigError(f"joint {j.name} was identified on {key} {got!r}, the config {src} has "
+                              f"joints[{i}].{key} = {want!r}: this model is for another servo or gimbal; "
+                              f"run gimbalctl identify --config {src} again", file=where,
+                              key=f"joints.{j.name}.{key}")
 
 
 def dumps_servo_model(model: ResponseModel, config: GimbalConfig, header: Sequence[str] = ()) -> str:

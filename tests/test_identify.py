@@ -150,3 +150,50 @@ def test_correction_is_bounded_and_does_not_wind_up_at_a_limit() -> None:
     off = Compensator(datasheet_model(CFG), 0.05, 0.005, lo, hi, (10.0,) * 3, feedforward=False, correction=False)
     off.observe((-0.2, 0.0, 0.0), (0.0, 0.0, 0.0))
     assert off.shape((0.0, 0.0, 0.0), ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), update=True) == (0.0, 0.0, 0.0)
+
+
+def _ramp_lag(cfg, i: int) -> float:
+    """Joint ``i``'s lag T (s) measured on the simulator: the steady following error of a goal ramp per
+    rad/s, from two ramp speeds (so a constant offset, e.g. friction, cancels); goals written every 1 ms."""
+    from gimbalctl import control_table as ct
+    from gimbalctl.bus import CENTER_TICK, RAD_PER_TICK
+    with open_bus("sim://", cfg) as bus:
+        c = bus.clock
+        bus.write_register(i, ct.TORQUE_ENABLE, 1)
+        g = (bus.read_register(i, ct.PRESENT_POSITION) - CENTER_TICK) * RAD_PER_TICK
+        lags = []
+        for v in (math.radians(10), math.radians(30)):
+            errs = []
+            for n in range(1500):
+                g += v * 1e-3
+                bus.write_register(i, ct.GOAL_POSITION, int(round(CENTER_TICK + g / RAD_PER_TICK)))
+                c.sleep_until(c.now() + 1e-3)
+                if n >= 800:
+                    errs.append(g - (bus.read_register(i, ct.PRESENT_POSITION) - CENTER_TICK) * RAD_PER_TICK)
+            lags.append(sum(errs) / len(errs))
+    return (lags[1] - lags[0]) / math.radians(20)
+
+
+@pytest.mark.parametrize("name", ["yaw-pitch-roll", "yaw-pitch-roll-xl430"])
+def test_datasheet_lag_is_the_servos_including_its_d_gain(name: str) -> None:
+    from gimbalctl.playback import servo_lag_time
+    cfg, _ = load_gimbal(name)
+    assert servo_lag_time(cfg.joints[2].servo) == pytest.approx(_ramp_lag(cfg, 2), rel=0.05)
+
+
+def test_a_servo_model_of_another_servo_or_gimbal_is_refused(tmp_path: Path, capsys) -> None:
+    p = tmp_path / "m.toml"
+    p.write_text(dumps_servo_model(datasheet_model(CFG), CFG))     # identified on XM430s
+    xl, _ = load_gimbal("yaw-pitch-roll-xl430")
+    with pytest.raises(InputError, match=r"m.toml: joints.yaw.servo: .*'XM430-W350'.*'XL430-W250'"):
+        load_servo_model(p, xl)
+    traj = str(Path(__file__).resolve().parent.parent / "trajectories" / "lock-pass.csv")
+    assert main(["play", traj, "--servo-model", str(p), "--config", "yaw-pitch-roll-xl430"]) == 2
+    err = capsys.readouterr().err
+    assert "m.toml" in err and "joints.yaw.servo" in err and "XL430-W250" in err and "XM430-W350" in err
+    p.write_text(p.read_text().replace("id = 2", "id = 7"))
+    with pytest.raises(InputError, match=r"joints.pitch.id: .*7.*joints\[1\].id = 2"):
+        load_servo_model(p, CFG)
+    p.write_text("[joints.yaw]\ntime_constant_ms = 40\n[joints.pitch]\ntime_constant_ms = 40\n"
+                 "[joints.roll]\ntime_constant_ms = 40\n")                  # no servo/id written: accepted
+    assert load_servo_model(p, xl).joints[0].time_constant == pytest.approx(0.04)
