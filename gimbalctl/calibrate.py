@@ -27,10 +27,13 @@ The flow, per joint (base → payload), on any :class:`~gimbalctl.bus.ServoBus`:
 
 On every later connect (:func:`check_calibration`, called by :func:`gimbalctl.connect`) each servo's
 Homing Offset is compared with the config's ``homing_offset``: a servo replaced or reset since is
-refused before anything moves.
+refused before anything moves. A ``sim://`` simulator starts with the config's offsets in its EEPROM
+(as a real servo keeps them), so a config calibrated there works on the next ``sim://`` command; the
+file's ``[bus] url`` is set to the ``sim://`` URL it was calibrated on (its mounting and payload).
 """
 from __future__ import annotations
 
+import json
 import math
 import re
 import select
@@ -44,7 +47,7 @@ from .config import GimbalConfig
 from .errors import ConfigError, GimbalError, InputError
 from .so3 import scalar as so3s
 
-__all__ = ["JointCalibration", "calibrate", "check_calibration", "rewrite_config", "imu_of", "stdin_enter"]
+__all__ = ["JointCalibration", "calibrate", "check_calibration", "rewrite_config", "rewrite_bus_url", "imu_of", "stdin_enter"]
 
 Quat = tuple[float, float, float, float]
 _DT = 0.01
@@ -317,6 +320,23 @@ def rewrite_config(text: str, cals: Sequence[JointCalibration]) -> str:
     if k != len(cals):
         raise ConfigError(f"expected {len(cals)} [[joints]] tables, found {k}")
     return "".join(out)
+
+
+def rewrite_bus_url(text: str, url: str) -> str:
+    """The config ``text`` with its ``[bus]`` table's ``url`` set to ``url`` (the table added if missing).
+    For a calibration on ``sim://``: the options there (a mounting, a payload) are the gimbal the file
+    was measured on, so the file must bring the same simulated gimbal back."""
+    value = json.dumps(url)       # a TOML basic string: the same escapes as JSON for these characters
+    parts = re.split(r"(?m)^(?=\s*\[)", text)
+    for n, part in enumerate(parts):
+        if re.match(r"\s*\[bus\]", part):
+            if re.search(r"(?m)^\s*url\s*=.*$", part):
+                parts[n] = re.sub(r"(?m)^\s*url\s*=.*$", lambda m: f"url = {value}", part, count=1)
+            else:
+                head, _, rest = part.partition("\n")
+                parts[n] = f"{head}\nurl = {value}\n{rest}"
+            return "".join(parts)
+    return text.rstrip("\n") + f"\n\n[bus]\nurl = {value}\n"
 
 
 def check_calibration(bus: Any, config: GimbalConfig) -> None:

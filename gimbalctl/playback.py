@@ -65,7 +65,7 @@ def servo_lag_time(servo: str, p_gain: int | None = None, d_gain: int | None = N
     against its back-EMF line: T = (b + kd)/kp = 885·128·2π/(P·4096·ω0) + (D/16)·1 ms/(P/128).
     ``p_gain``/``d_gain``: register values (default: the model's factory gains; an XL430 ships with
     D = 4000, which adds 50 ms at P = 640 — the D time unit of 1 ms is the e-Manual's pulse/ms velocity
-    unit, the one :mod:`gimbalctl_sim.firmware` documents)."""
+    unit, the one the simulated firmware documents)."""
     m = SERVO_MODELS[servo]
     p = p_gain if p_gain is not None else m.position_p_gain
     d = d_gain if d_gain is not None else m.position_d_gain

@@ -26,6 +26,7 @@ mechanical part only while it is off (open motor, back-drivable joint).
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib.resources
 import math
 from pathlib import Path
@@ -33,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from gimbalctl.bus import RAD_PER_TICK
 from gimbalctl.config import GimbalConfig
 from gimbalctl.errors import ConfigError, InputError
 
@@ -63,6 +65,14 @@ def mjcf_path(config: GimbalConfig) -> Path:
             return c
     raise ConfigError(f"MJCF model {name!r} not found (looked in {', '.join(str(c.parent) for c in candidates)}); "
                       f"shipped models: {', '.join(MODEL_FILES)}", file=config.source, key="gimbal.mjcf")
+
+
+def _shaft_zeros(config: GimbalConfig) -> GimbalConfig:
+    """``config`` with each joint's zero moved to the shaft's: a calibrated ``zero_deg`` is on the reading
+    *with* the Homing Offset (Present Position = shaft + offset), the world mounts the bare shaft."""
+    joints = tuple(j if not j.homing_offset else dataclasses.replace(j, zero=j.zero - j.homing_offset * RAD_PER_TICK)
+                   for j in config.joints)
+    return dataclasses.replace(config, joints=joints)
 
 
 class World:
@@ -139,7 +149,8 @@ class World:
                     firmware_version: int = 52, max_chunk: float = 0.01, base: Any = None,
                     variant: Any = None,
                     **physics: Any) -> "World":
-        """Load the config's MJCF model, one firmware per joint (ids and operating modes from the config).
+        """Load the config's MJCF model, one firmware per joint (ids, operating modes and calibrated Homing
+        Offsets from the config).
 
         ``timestep`` in s (physics and firmware tick); ``physics`` goes to every :class:`Firmware`;
         ``base``: a :class:`~gimbalctl_sim.base_motion.BaseOptions` to drive the base along a file;
@@ -163,13 +174,17 @@ class World:
         for j in config.joints:
             fw_physics = variant.firmware_physics(j.name, physics) if variant is not None else physics
             fw = Firmware(j.servo, j.id, firmware_version=firmware_version, **fw_physics)
-            # EEPROM as a previous set-up left it: the config's operating mode
+            # EEPROM as a previous set-up left it: the config's operating mode, and the Homing Offset
+            # calibrate wrote (a real servo keeps it across power cycles; a fresh sim has only the config)
             err = fw.write(11, bytes([j.mode]))
+            if j.homing_offset is not None:
+                err = err or fw.write(20, j.homing_offset.to_bytes(4, "little", signed=True))
             for it, v in (variant.power_on_registers(j.name) if variant is not None else []):
                 err = err or fw.write_value(it.address, v)
             if err:
                 raise ConfigError(f"joint {j.name}: {fw.last_error_message}", file=config.source)
             servos.append(fw)
+        config = _shaft_zeros(config)
         if variant is not None:
             variant.apply_model(model, config.joint_names, {j.name: fw.back_emf_damping
                                                             for j, fw in zip(config.joints, servos)})

@@ -93,10 +93,11 @@ def test_a_previous_reverse_bit_and_homing_offset_change_nothing(tmp_path: Path,
 
 
 def test_next_connect_refuses_servos_that_no_longer_match(calibrated, tmp_path: Path) -> None:
+    from gimbalctl_sim.emulator import Emulator
     bus, _, (cfg, _) = calibrated
-    path = cfg.source
-    with pytest.raises(ConfigError, match=r"joint pitch\) has Homing Offset 0, the config was calibrated"):
-        gimbalctl.connect("sim://", path)          # a fresh simulated servo: its offset was reset
+    with Emulator(CFG) as emu:                     # servos with factory EEPROM (not the config's offsets)
+        with pytest.raises(ConfigError, match=r"joint pitch\) has Homing Offset 0, the config was calibrated"):
+            gimbalctl.connect(f"dxl://{emu.port}?timeout_ms=100", cfg.source)
     with open_bus("sim://", cfg, world=bus.world) as b2:
         b2.torque(False)
         b2.write_register("roll", ct.HOMING_OFFSET, cfg.joint("roll").homing_offset + 7)
@@ -157,3 +158,43 @@ def test_non_interactive_needs_an_attitude_reference(config) -> None:
     with Emulator(config) as emu, open_bus(f"dxl://{emu.port}?timeout_ms=100", config) as bus:
         with pytest.raises(InputError, match="interactively"):
             calibrate(bus, config, say=lambda s: None)
+
+
+def test_a_config_calibrated_on_sim_is_usable_there_and_points_level(tmp_path: Path, capsys,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each sim:// command starts a fresh simulator: it takes the calibrated Homing Offsets from the config
+    (the EEPROM a real servo keeps), and the file names the simulated gimbal it was measured on."""
+    monkeypatch.delenv("GIMBALCTL_BUS", raising=False)
+    out = tmp_path / "c.toml"
+    url = "sim://?mount_zero_deg.pitch=150&mount_direction.roll=-1"
+    assert main(["calibrate", "--non-interactive", "--bus", url, "-o", str(out)]) == 0
+    cfg, _ = load_gimbal(out)
+    assert cfg.bus.url == url and cfg.joint("pitch").homing_offset != 0
+    assert main(["point", "--config", str(out), "--euler", "ZYX:0,0,0"]) == 0
+    capsys.readouterr()
+    with gimbalctl.connect(config=str(out)) as s:            # the file's own [bus] url: the same gimbal
+        for e in ((0.0, 0.0, 0.0), (20.0, 120.0, -30.0)):
+            s.point(euler=e, seq="ZYX", degrees=True)
+            s.bus.clock.sleep_until(s.bus.clock.now() + 0.3)
+            want = so3.scalar.euler_to_quat(tuple(math.radians(x) for x in e), "ZYX")
+            assert math.degrees(quat_angle_scalar(tuple(s.bus.world.payload_quat()), want)) < 0.5, e
+    # the same for the shipped sim:// (the pitch offset then makes its −50..140° travel −95..95°)
+    assert main(["calibrate", "--non-interactive", "-o", str(out)]) == 0
+    cfg, _ = load_gimbal(out)
+    p = cfg.joint("pitch")
+    assert cfg.bus.url == "sim://" and p.homing_offset == -512
+    assert math.degrees(p.zero) == pytest.approx(-45.0, abs=0.1)            # level: the shaft at 0, read −45°
+    assert [math.degrees(p.direction * (x - p.zero)) for x in (p.min, p.max)] == \
+        pytest.approx([-47.0, 137.0], abs=0.3)                              # 3° inside the −50..140° stops
+    with gimbalctl.connect(config=str(out)) as s:
+        s.point(euler=(0.0, 0.0, 0.0), seq="ZYX", degrees=True)
+        s.bus.clock.sleep_until(s.bus.clock.now() + 0.3)
+        assert math.degrees(quat_angle_scalar(tuple(s.bus.world.payload_quat()), (1.0, 0.0, 0.0, 0.0))) < 0.5
+
+
+def test_rewrite_bus_url() -> None:
+    from gimbalctl.calibrate import rewrite_bus_url
+    t = '[gimbal]\nname = "x"\n\n[bus]\nurl = "sim://"   # old\nbaud = 1\n'
+    assert 'url = "sim://?payload_mass=1"\nbaud = 1' in rewrite_bus_url(t, "sim://?payload_mass=1")
+    assert rewrite_bus_url('[bus]\nbaud = 1\n', "sim://?a=1").startswith('[bus]\nurl = "sim://?a=1"\nbaud = 1')
+    assert rewrite_bus_url('[gimbal]\nname = "x"\n', "sim://").endswith('\n[bus]\nurl = "sim://"\n')

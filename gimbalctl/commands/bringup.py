@@ -125,7 +125,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     """Calibrate on the bus, write the config, check it against the servos."""
     from pathlib import Path
 
-    from ..calibrate import calibrate, check_calibration, rewrite_config
+    from ..calibrate import calibrate, check_calibration, rewrite_bus_url, rewrite_config
 
     cfg, _ = load_gimbal(args.config)
     if not (0.0 <= args.margin_deg <= 20.0):
@@ -145,6 +145,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         for c in cals:
             print(c.summary())
         new_text = rewrite_config(text, cals)
+        if url.startswith("sim:") and url != cfg.bus.url:
+            new_text = rewrite_bus_url(new_text, url)     # the same simulated gimbal (mounting, payload) again
         with open(args.output, "w", encoding="utf-8") as f:
             f.write(f"# calibrated by gimbalctl calibrate on {url} from {cfg.source}\n" + new_text)
         new_cfg, _ = load_gimbal(args.output)      # the file parses and its orientations are reachable
