@@ -45,7 +45,7 @@ def register(sub: Any) -> None:
                     "position limits against the config's, input voltage, temperature, hardware errors; then "
                     "the measured round trip and the loop rate it allows. Nothing moves. --fix changes only "
                     "what a finding names, with that servo's torque off; EEPROM values only after a yes "
-                    "(or --yes). Exit 0 when no problem is left, 1 otherwise.")
+                    "(or --yes); never a Homing Offset (it moves the joint's zero). Exit 0 when no problem is left, 1 otherwise.")
     add_config_option(d)
     add_bus_option(d, help="dxl:// URL of the servos (default: $GIMBALCTL_BUS, else the config's [bus] url)")
     d.add_argument("--fix", action="store_true", help="fix what can be fixed (asks before each EEPROM write)")
