@@ -176,7 +176,10 @@ def _check_outputs(args: argparse.Namespace, cfg: GimbalConfig, inputs: dict[str
 
 
 def _stderr(text: str) -> None:
-    print(text, file=sys.stderr, flush=True)
+    """A message line; on a terminal it first clears the progress bar's line (the bar redraws below)."""
+    err = sys.stderr
+    lead = "\r\x1b[K" if getattr(err, "isatty", lambda: False)() else ""
+    print(lead + text, file=err, flush=True)
 
 
 def _connect(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[str, str],
