@@ -198,13 +198,30 @@ def plan_play(gimbal: Gimbal, trajectory: Any, playback: Playback, *, winding: s
             raise InputError("--follow and --retime: choose one (follow keeps the clock, retime the path)")
         from .follow import follow as _follow
 
-        f = _follow(gimbal, traj, playback, name, winding)
+        from .errors import UnreachableError
+        from .trajectory.recorded import stopped
+
+        before = ""
+        try:
+            f = _follow(gimbal, traj, playback, name, winding)
+        except UnreachableError as e:
+            # as far as possible: follow the file up to the first unreachable sample, braked to rest there
+            if not partial or e.time is None:
+                raise
+            cut = e.time - 2.0 * playback.step - 0.05
+            if cut <= start_at + playback.step:
+                raise InfeasibleError(f"{name}: nothing after {start_at:g} s plays on this gimbal: "
+                                      f"at {e.time:.3f} s unreachable: {e}") from e
+            f = _follow(gimbal, stopped(traj, cut), playback, name, winding)
+            before = (f"{name}: follows the file up to {cut:.3f} s of {traj.duration:.3f} s, stopping at rest "
+                      f"before {e.time:.3f} s: unreachable: {e}\n")
         traj = f.trajectory
         d = math.degrees
         cut = (f"{name}: followed on the source's clock within the joint limits (jerk-limited): deviation "
                f"RMS {d(f.rms_deviation):.3f} deg, max {d(f.max_deviation):.3f} deg at {f.max_time:.3f} s"
                + (f"; +{f.catch_up:.3f} s to reach the end at rest" if f.catch_up > 0 else ""))
         traj.provenance["timing"] = cut
+        cut = before + cut
     if partial:
         note0 = cut
         traj, rep, cut = playable_part(gimbal, traj, playback, name, winding, retime)
@@ -244,43 +261,82 @@ def _first_problem(rep: Report, scale: float, retime: bool) -> tuple[float, str]
     return min(found) if found else None
 
 
+_MARGINS = (0.0, 0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0)
+
+
+def moving_end_hint(traj: Any, at: float, scale: float = 1.0) -> str:
+    """A hint naming ``--ease`` when a problem at ``at`` s (from the first sample) lies at a moving
+    start or end of ``traj`` (where an ease, not a slower clock, is what helps); else ''."""
+    from .trajectory.recorded import MOVING, _end_speed
+
+    t = np.asarray(traj.times, dtype=float) - traj.start
+    if len(t) < 3:
+        return ""
+    near = 0.25 * scale + 0.05
+    for at_end, edge in ((False, 0.0), (True, float(t[-1]))):
+        if abs(at - edge) <= near and _end_speed(t, traj.quats, at_end) > MOVING:
+            return (f"the recording {'ends' if at_end else 'starts'} moving: --ease S gives it a clock that "
+                    f"{'ends' if at_end else 'starts'} at rest (e.g. --ease 0.3)")
+    return ""
+
+
 def playable_part(gimbal: Gimbal, traj: Any, playback: Playback, name: str, winding: str = "short",
                   retime: bool = False) -> tuple[Any, Report, str]:
     """The longest leading part of ``traj`` that plays (with ``retime``: once retimed), ending at rest
-    before the first unreachable sample, jump or (without ``retime``) limit violation: the part, its
-    report and a note saying where it stops and why (empty when the whole plays). Refuses
-    (``InfeasibleError``) when nothing after ``start_at`` plays."""
+    before the first unreachable sample, jump or (without ``retime``) limit violation: the file up to
+    the latest cut that plays, braked to rest there (:func:`gimbalctl.trajectory.recorded.stopped`: the
+    path kept, the clock slowed to rest), its report and a note saying where it stops and why (empty
+    when the whole plays). Refuses (``InfeasibleError``) when nothing after ``start_at`` plays."""
     from .errors import UnreachableError
-    from .trajectory.recorded import Preparation, prepared
+    from .trajectory.recorded import stopped
 
-    start = playback.start_at
-    part, why, at = traj, "", None
-    problem: tuple[float, str] | None = None
-    for margin in (0.0, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0):
+    start, scale, step = playback.start_at, playback.scale, playback.step
+
+    def judge(part: Any) -> tuple[tuple[float, str] | None, Report | None]:
         try:
             rep = check_playback(gimbal, part, playback, name, winding)
         except UnreachableError as e:
-            bad = e.time if e.time is not None else part.duration         # from the first sample
-            problem = (bad, f"unreachable: {e}")
-        else:
-            problem = _first_problem(rep, playback.scale, retime)
-            if problem is None and (rep.ok or retime) and not rep.extra.get("problems"):
-                if part is traj:
-                    return traj, rep, ""
-                note = (f"{name}: plays {part.duration:.3f} s of {traj.duration:.3f} s, stopping at rest "
-                        f"before {at:.3f} s: {why}")
-                return part, rep, note
-            if problem is None:
-                break                      # a start that cannot be joined: no shorter part helps
-        if at is None:
-            at, why = problem
-        cut = min(problem[0], at) - margin - 2.0 * playback.step
-        if cut <= start + playback.step:
+            return (e.time if e.time is not None else part.duration, f"unreachable: {e}"), None
+        runup = rep.extra.get("runup_problem")
+        if runup:
+            return (start, str(runup)), rep
+        return _first_problem(rep, scale, retime), rep
+
+    problem, rep = judge(traj)
+    if problem is None and rep is not None and (rep.ok or retime):
+        return traj, rep, ""
+    at, why = problem if problem is not None else (traj.duration, "not playable")
+    while True:
+        restart = False
+        best = None
+        for m in _MARGINS:
+            cut = at - m - 2.0 * step
+            if cut <= start + step:
+                break
+            part = stopped(traj, cut)
+            p2, r2 = judge(part)
+            if p2 is None and r2 is not None and (r2.ok or retime):
+                best = (part, r2, cut)
+                break
+            ramp = getattr(part, "stop_ramp", 0.0)
+            if p2 is not None and p2[0] < min(at, cut - 0.5 * ramp) - 2.0 * step:
+                at, why = p2                # a problem of the file itself, before this cut
+                restart = True
+                break
+        if best is not None:
+            part, r2, cut = best
+            ramp = getattr(part, "stop_ramp", 0.0)
+            note = (f"{name}: plays the file up to {cut:.3f} s of {traj.duration:.3f} s, stopping at rest "
+                    f"before {at:.3f} s: {why}"
+                    + (f" (braking over the last {ramp:.2f} s)" if ramp else ""))
+            return part, r2, note
+        if not restart:
             break
-        part = prepared(traj, Preparation(end_at=cut))
-    where = f"at {problem[0]:.3f} s {problem[1]}" if problem is not None else "the start cannot be joined"
-    hint = "" if retime else " (--retime slows down what exceeds a velocity or acceleration limit)"
-    raise InfeasibleError(f"{name}: nothing after {start:g} s plays on this gimbal: {where}{hint}")
+    hint = moving_end_hint(traj, at, scale)
+    if not hint and not retime:
+        hint = "--retime slows down what exceeds a velocity or acceleration limit"
+    raise InfeasibleError(f"{name}: nothing after {start:g} s plays on this gimbal: at {at:.3f} s {why}"
+                          + (f" ({hint})" if hint else ""))
 
 
 def check_move(duration: float | None, max_speed_deg: float | None) -> None:

@@ -234,6 +234,7 @@ def judge_playback(gimbal: Gimbal, source: Any, pb: Playback, name: str = "traje
     extra = {"runup_cycles": plan.first - 1, "start_s": pb.start_at}
     if plan.runup_problem is not None:
         extra["problems"] = [plan.runup_problem]
+        extra["runup_problem"] = plan.runup_problem
     # a jump is the path's (a limit forcing another branch), judged on the path, not on the goals
     # (where the lead clamped at a limit would look like one); the goals' steps are judged as speeds
     found: tuple = ()

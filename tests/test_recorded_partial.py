@@ -58,14 +58,14 @@ def test_as_far_as_possible_stops_at_rest_before_the_unreachable_sample(tmp_path
         plan_play(gimbal, p, pb, retime=True)
     plan = plan_play(gimbal, p, pb, retime=True, partial=True)
     part = plan.trajectory
-    assert 3.0 < part.duration < 3.375 and part.start == 100.0
+    assert part.start == 100.0 and 3.0 < part.clock[1][-1] < 3.375    # the file's time where it stops
     assert "stopping at rest before 3.37" in plan.note and "unreachable" in plan.note and "pitch" in plan.note
     assert "retimed from" in plan.note
     # the part itself is judged: every goal of its retimed playback inside the limits
     assert plan.report.unreachable is None and not plan.report.jumps
     # without --retime the first problem is the abrupt start: nothing plays, and the message says why
     with pytest.raises(InfeasibleError, match=r"nothing after 0 s plays on this gimbal: at 0.00\d s pitch "
-                                              r"acceleration .* \(--retime slows down"):
+                                              r"acceleration .* \(the recording starts moving: --ease"):
         plan_play(gimbal, p, pb, partial=True)
 
 
@@ -115,3 +115,52 @@ def test_info_counts_times_from_the_first_sample(tmp_path, capsys):
     assert _main(["info", str(f), "--json"]) == 0
     d = _json.loads(capsys.readouterr().out)
     assert d["start_s"] == 1305031102.175304 and 0 <= d["peak_angular_speed_time_s"] <= 2.0
+
+
+def _smooth_unreachable(path):
+    """A smooth (minimum-jerk, at rest at both ends) move over 4 s: yaw 0→25°, pitch 0→−60°, first out of
+    reach (pitch limit −45°) at 2.56 s — every sample before it plays as it is."""
+    rows = ["# euler: ZYX", "t,yaw_deg,pitch_deg,roll_deg"]
+    for i in range(401):
+        u = i / 400
+        s = 10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5
+        rows.append(f"{4 * u:.3f},{25 * s:.6f},{-60 * s:.6f},0")
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("how", ["plain", "ease", "retime", "follow"])
+def test_as_far_as_possible_plays_a_smooth_move_up_to_its_unreachable_part(tmp_path, how):
+    cfg, gimbal = load_gimbal(None)
+    pb = playback_for(cfg, ControllerOptions())
+    p = _smooth_unreachable(tmp_path / "u.csv")
+    kw = {"retime": how == "retime", "follow": how == "follow",
+          "prepare": Preparation(ease=0.3) if how == "ease" else None}
+    plan = plan_play(gimbal, p, pb, partial=True, **kw)
+    part = plan.trajectory
+    assert "stopping at rest before 2.5" in plan.note and "unreachable" in plan.note
+    # up to just before the unreachable sample (a cut mid-motion braked to rest, not an abrupt stop)
+    end = float(np.interp(part.duration, *part.clock)) if part.clock is not None else part.duration
+    assert 2.3 < end < 2.5625
+    rep = plan.report
+    assert rep.ok and rep.unreachable is None and not rep.violations
+    assert max(pk.acceleration for pk in rep.peaks) < math.radians(1500)
+    # and the CLI says the same: plays, where it stops and why
+    args = ["play", str(p), "--check-only", "--as-far-as-possible"] + {
+        "plain": [], "ease": ["--ease", "0.3"], "retime": ["--retime"], "follow": ["--follow"]}[how]
+    assert main(args) == 0
+
+
+def test_as_far_as_possible_stops_before_the_first_infeasible_sample(tmp_path, capsys):
+    # a smooth move that is too fast from 1 s on: plays (at rest) up to there, no further
+    rows = ["t,yaw_deg,pitch_deg,roll_deg"]
+    for i in range(301):
+        t = i * 0.01
+        rows.append(f"{t:.2f},0,{10 * (1 - math.cos(math.pi * t)) + (200 * (t - 1) ** 3 if t > 1 else 0):.6f},0")
+    p = tmp_path / "fast.csv"
+    p.write_text("# euler: ZYX\n" + "\n".join(rows) + "\n")
+    cfg, gimbal = load_gimbal(None)
+    plan = plan_play(gimbal, p, playback_for(cfg, ControllerOptions()), partial=True)
+    assert plan.report.ok and "stopping at rest before" in plan.note and "pitch" in plan.note
+    end = float(np.interp(plan.trajectory.duration, *plan.trajectory.clock))
+    assert 0.8 < end < 3.0

@@ -31,6 +31,7 @@ from .options import (NOT_PLAYABLE, add_bus_option, add_config_option, add_file_
                       check_outputs, config_of, controller_options, file_reading, lead_warning, say_reading, show_progress,
                       view_options)
 from .. import api
+from .kinematics import check_play
 from ..api import Interrupted, Move, Session
 from ..bus import open_bus
 from ..config import GimbalConfig
@@ -313,24 +314,7 @@ def cmd_play(args: argparse.Namespace) -> int:
     pb = playback_for(cfg, options, args.start_at)
     source, name = play_input(args.trajectory, gimbal, replay=args.replay, joints=args.joints, config_name=cfg.name)
     if args.check_only:
-        traj = api.read_play(source, rate_scale=args.rate_scale, start_at=args.start_at, **file_reading(args))
-        say_reading(traj, str(name))
-        if args.follow:
-            from ..follow import follow
-            f = follow(gimbal, traj, pb, str(name), args.winding)
-            traj = f.trajectory
-            print(f"{name}: followed on the source's clock: deviation RMS {math.degrees(f.rms_deviation):.3f} deg, "
-                  f"max {math.degrees(f.max_deviation):.3f} deg at {f.max_time:.3f} s")
-        if args.as_far_as_possible:
-            from ..plan import playable_part
-            traj, rep, cut = playable_part(gimbal, traj, pb, str(name), args.winding, args.retime)
-            if cut:
-                print(cut)
-        rep = api.check(gimbal, traj, pb, winding=args.winding)
-        print(f"{name}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
-              f"config {cfg.name} ({gimbal.sequence})")
-        print(rep.summary())
-        return 0 if rep.ok else NOT_PLAYABLE
+        return check_play(gimbal, source, pb, args, str(name), cfg.name, rate)
     plan = api.plan_play(gimbal, source, pb, winding=args.winding, retime=args.retime,
                          **file_reading(args), config_name=cfg.name, name=str(name),
                          partial=args.as_far_as_possible, follow=args.follow)

@@ -181,3 +181,40 @@ def _finite(x: Any) -> Any:
     if isinstance(x, (list, tuple)):
         return [_finite(v) for v in x]
     return x
+
+
+def check_play(gimbal: Gimbal, source: Any, pb: Any, args: argparse.Namespace, name: str, config_name: str,
+               rate: float) -> int:
+    """``play --check-only``: plan the playback exactly as ``play`` does (:func:`gimbalctl.plan.plan_play`:
+    reading, ``--follow``, ``--as-far-as-possible``, ``--retime``) and print the report of the goals it
+    would write; 0 if it plays, 3 if not."""
+    import dataclasses
+
+    from ..plan import plan_play
+    from ..sources import RetimedSource, judge_playback
+
+    from ..plan import read_play
+
+    traj = read_play(source, rate_scale=pb.scale, start_at=pb.start_at, **file_reading(args))
+    say_reading(traj, name)
+    try:
+        plan = plan_play(gimbal, traj, pb, winding=args.winding, retime=args.retime,
+                         config_name=config_name, name=name, partial=args.as_far_as_possible,
+                         follow=args.follow)
+    except InfeasibleError as e:
+        if e.report is None:
+            raise
+        print(f"{name}: {e.report.samples} samples at {rate:g} Hz, {e.report.duration:.3f} s, "
+              f"config {config_name} ({gimbal.sequence})")
+        print(e.report.summary())
+        return NOT_PLAYABLE
+    if plan.note:
+        print(plan.note)
+    rep = plan.report
+    if isinstance(plan.source, RetimedSource):     # judge what is played: the retimed goals
+        rep = judge_playback(gimbal, plan.source, dataclasses.replace(pb, scale=1.0, start_at=plan.start_at),
+                             name, jumps=True)
+    print(f"{name}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
+          f"config {config_name} ({gimbal.sequence})")
+    print(rep.summary())
+    return 0 if rep.ok else NOT_PLAYABLE

@@ -39,7 +39,7 @@ from ..errors import InputError
 from ..interpolate import relative_rotvec, slerp
 from .model import Trajectory
 
-__all__ = ["Preparation", "prepared", "RELATIVE", "POSE_FRAMES", "POSE_WORLDS", "heading", "ease_times",
+__all__ = ["Preparation", "prepared", "stopped", "RELATIVE", "POSE_FRAMES", "POSE_WORLDS", "heading", "ease_times",
            "EASE_ACCEL", "MOVING"]
 
 Array = NDArray[np.float64]
@@ -232,4 +232,30 @@ def prepared(traj: Trajectory, p: Preparation) -> Trajectory:
     out.warnings = traj.warnings
     out.provenance = prov
     out.clock = (clock[0], clock[1]) if clock else getattr(traj, "clock", None)
+    return out
+
+
+def stopped(traj: Trajectory, end_at: float, ramp: float | None = None) -> Trajectory:
+    """``traj`` up to ``end_at`` (s from its first sample), ending at rest: where it is still moving
+    there, the clock slows to rest over the last ``ramp`` s (default: from the speed there, as the
+    automatic ease), the path kept — a stop, not the abrupt halt of a bare cut. ``clock`` maps the
+    new time to the file's (through any earlier ease); notes and provenance kept."""
+    part = prepared(traj, Preparation(end_at=end_at))
+    t = part.times - part.start
+    w = _end_speed(t, part.quats, True)
+    if w <= MOVING or len(t) < 3:
+        part.notes = traj.notes
+        return part
+    r = ramp if ramp is not None else min(max(1.5 * w / EASE_ACCEL, EASE_RANGE[0]), EASE_RANGE[1])
+    r = min(r, float(t[-1]))
+    new = ease_times(t, 0.0, r)
+    old = getattr(traj, "clock", None)
+    src = np.interp(t, old[0], old[1]) if old is not None else t
+    out = Trajectory(part.start + new, part.quats, traj.source, lines=part.lines, fmt=traj.fmt)
+    out.notes = traj.notes
+    out.warnings = traj.warnings
+    out.provenance = dict(part.provenance)
+    out.provenance["stop"] = f"brakes to rest over the last {r:.2f} s (moving {math.degrees(w):.1f} deg/s at {end_at:.3f} s)"
+    out.clock = (new, src)
+    out.stop_ramp = r
     return out
