@@ -92,37 +92,37 @@ def _write_csv(path: str, names: tuple[str, ...], t: np.ndarray, J: np.ndarray) 
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    """Write the joint angles of a trajectory (retimed with ``--retime`` when infeasible)."""
+    """Write the joint angles of a trajectory (retimed with ``--retime`` when infeasible): judged by the
+    rules ``check`` and ``play`` judge by (:func:`gimbalctl.sources.check_playback`)."""
+    from ..controller import ControllerOptions, playback_for
+    from ..sources import retimed_source
+
     cfg, gimbal, traj, rate = _load(args)
     check_outputs({"--output": args.output}, {"the trajectory": args.trajectory, "the config": cfg.source})
     name = args.trajectory
     # unreachable raises, with or without --retime: no time law reaches an unreachable orientation
     t, J = sample_and_solve(gimbal, traj, rate, name, args.winding)
-    crate = check_rate(traj, rate)
-    if crate > rate:     # judge feasibility on a dense grid; the output stays at --rate
-        tc, Jc = sample_and_solve(gimbal, traj, crate, name, args.winding)
-        rep = check_path(gimbal, tc, Jc)
-    else:
-        rep = check_path(gimbal, t, J)
+    pb = playback_for(cfg, ControllerOptions(rate_hz=rate))
+    rep = check_playback(gimbal, traj, pb, name, args.winding)   # what `check` judges: play's goals
     info = sys.stderr if args.output == "-" else sys.stdout
+    start = f"; times from the file's first sample, at {traj.start:.10g} s" if traj.start else ""
     if rep.ok:
         _write_csv(args.output, gimbal.names, t, J)
         print(f"{name}: {len(t)} samples at {rate:g} Hz, {rep.duration:.3f} s, "
-              f"playable as is → {args.output}", file=info)
+              f"playable as is (judged as check and play judge it) → {args.output}{start}", file=info)
         return 0
     if not args.retime:
         raise InfeasibleError(
-            f"{name}: infeasible for {cfg.name}:\n" + _violations_text(rep)
+            f"{name}: infeasible for {cfg.name}{start}:\n" + _violations_text(rep)
             + "\n(use --retime to slow it down where needed, or gimbalctl check for the full report)",
             report=rep)
     spline = traj.spline(boundary="rest", winding=args.winding)
-    t0 = float(t[0])
-    r = retime(gimbal, lambda tau: spline.orientation(t0 + tau), rep.duration, rate)
-    _write_csv(args.output, gimbal.names, t0 + r.times, r.joints)
+    _, r = retimed_source(gimbal, spline, traj.start, traj.duration, rate, playback=pb)
+    _write_csv(args.output, gimbal.names, traj.start + r.times, r.joints)
     pct = 100.0 * r.time_added / r.original_duration
     print(f"{name}: retimed from {r.original_duration:.3f} s to {r.duration:.3f} s "
           f"(time added {r.time_added:.3f} s, +{pct:.1f} %), {len(r.times)} samples at {rate:g} Hz "
-          f"→ {args.output}", file=info)
+          f"→ {args.output}{start}", file=info)
     return 0
 
 
