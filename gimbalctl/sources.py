@@ -263,12 +263,13 @@ def check_playback(gimbal: Gimbal, traj: Any, pb: Playback, name: str | None = N
     # times in the report and its messages count from the first sample (a file's may be 1.3e9 s)
     rep = judge_playback(gimbal, src, pb, name, 0.0, jumps=True)
     gaps = np.diff(np.asarray(traj.times, dtype=float)) / pb.scale
-    short = np.flatnonzero(gaps < pb.dt)
+    # one cycle within rounding (0.015 − 0.010 is 0.00499…; an epoch time in a double is ±2.4e-7 s) is one cycle
+    short = np.flatnonzero(gaps < pb.dt * (1.0 - 1e-3))
     if len(short) and not rep.ok:     # name the cause: a step shorter than a cycle is one goal step
         i = int(short[0])
-        t0, t1 = float(traj.times[i]), float(traj.times[i + 1])
+        t0, t1 = float(traj.times[i] - traj.start), float(traj.times[i + 1] - traj.start)   # from the first sample
         more = f" ({len(short) - 1} more such gaps)" if len(short) > 1 else ""
-        msg = (f"{name}: keyframes {i + 1} and {i + 2} (t = {t0:g} and {t1:g} s) are {gaps[i]:.3g} s apart "
+        msg = (f"{name}: keyframes {i + 1} and {i + 2} (t = {t0:.6g} and {t1:.6g} s) are {gaps[i]:.3g} s apart "
                f"in playback, less than one control cycle ({pb.dt:g} s): the move between them is one "
                f"goal step{more}")
         rep = dataclasses.replace(rep, extra={**rep.extra, "problems": [*rep.extra.get("problems", ()), msg]})

@@ -11,6 +11,7 @@ import pytest
 
 from gimbalctl.cli import main
 from gimbalctl.errors import TrajectoryError
+from gimbalctl.trajectory.model import file_start
 from gimbalctl.trajectory import read_trajectory
 from gimbalctl.trajectory.clean import Cleaning
 from gimbalctl.interpolate import quat_log
@@ -42,8 +43,10 @@ def test_euroc_ground_truth_is_read_as_it_is(tmp_path):
     tr = read_trajectory(_euroc(tmp_path / "data.csv", sep="\r\n"))
     assert tr.fmt == "euroc" and len(tr) == 5 and tr.lines == (2, 3, 4, 5, 6)
     # nanoseconds (the header does not say so): 5 ms apart, starting at the stamp in seconds
-    np.testing.assert_allclose(np.diff(tr.times), 0.005, atol=1e-6)
-    assert tr.start == pytest.approx(T0 / 1e9) and tr.duration == pytest.approx(0.02, abs=1e-6)
+    # integer stamps kept exact: the first subtracted as an integer, the times count from it
+    assert np.all(np.abs(np.diff(tr.times) - 0.005) < 1e-15) and tr.start == 0.0 and tr.duration == 0.02
+    assert tr.times.tolist() == [i * 5_000_000 / 1e9 for i in range(5)]
+    assert file_start(tr) == pytest.approx(T0 / 1e9) and tr.provenance["file_start_stamp"] == str(T0)
     np.testing.assert_allclose(tr.quats[3], _yaw_q(6.0), atol=1e-15)
     assert tr.warnings == ()
 
@@ -56,7 +59,7 @@ def test_rostopic_csv_takes_the_stamp_and_the_quaternion_by_name(tmp_path):
                  f"1000000999,0,1000000000,1,0,0,{_yaw_q(10)[3]},{_yaw_q(10)[0]},7\n"
                  f"1500000999,1,1500000000,1,0,0,{_yaw_q(20)[3]},{_yaw_q(20)[0]},7\n")
     tr = read_trajectory(p)
-    assert tr.fmt == "euroc" and tr.times.tolist() == [1.0, 1.5]
+    assert tr.fmt == "euroc" and tr.times.tolist() == [0.0, 0.5] and file_start(tr) == 1.0
     np.testing.assert_allclose(tr.quats[1], _yaw_q(20), atol=1e-15)
 
 
@@ -222,3 +225,27 @@ def test_kitti_poses_in_a_txt_are_optical_camera_poses_10_hz_apart(tmp_path):
     with pytest.raises(TrajectoryError, match=r"not a rotation") as e:
         read_trajectory(bad)
     assert e.value.line == 2
+
+
+def test_epoch_nanosecond_stamps_stay_exact_through_reading_checking_and_converting(tmp_path, capsys):
+    from gimbalctl.cli import main
+
+    t0 = 1403636579758555392
+    rows = ["#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z []"]
+    for i in range(400):                   # 2 s at 200 Hz, a slow smooth yaw turn at rest at both ends
+        u = i / 399
+        w, x, y, z = _yaw_q(20 * (10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5))
+        rows.append(f"{t0 + i * 5_000_000},0,0,0,{w!r},{x!r},{y!r},{z!r}")
+    p = tmp_path / "gt.csv"
+    p.write_text("\n".join(rows) + "\n")
+    tr = read_trajectory(p)
+    assert np.all(np.abs(np.diff(tr.times) - 0.005) < 1e-15)       # not 0.00499988 … 0.00500035
+    out = tmp_path / "back.csv"
+    assert main(["convert", str(p), str(out), "--to", "euroc"]) == 0
+    stamps = [ln.split(",")[0] for ln in out.read_text().splitlines()[1:]]
+    assert stamps[1] == str(t0 + 5_000_000) and stamps[-1] == str(t0 + 399 * 5_000_000)
+    capsys.readouterr()
+    # a gap of exactly one control cycle is not "less than one control cycle"
+    assert main(["check", str(p)]) == 0
+    text = capsys.readouterr().out
+    assert "less than one control cycle" not in text and "at 1403636579.758555392 s" in text

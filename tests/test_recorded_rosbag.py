@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from gimbalctl.trajectory.model import file_start
 import pytest
 
 pytest.importorskip("mcap_ros2")
@@ -59,7 +61,7 @@ def test_a_pose_topic_is_read_by_its_stamps_scalar_first(tmp_path):
     tr = read_trajectory(p)
     assert tr.fmt == "mcap" and len(tr) == 5 and tr.lines == (1, 2, 3, 4, 5)
     np.testing.assert_allclose(tr.times - tr.start, np.arange(5) * 0.05, atol=1e-6)   # stamps, not log times (7 ms later)
-    assert tr.start == pytest.approx(T0 / 1e9)
+    assert tr.start == 0.0 and file_start(tr) == pytest.approx(T0 / 1e9)   # exact stamps, from the first
     a = math.radians(20.0) / 2
     np.testing.assert_allclose(tr.quats[2], [math.cos(a), 0, 0, math.sin(a)], atol=1e-15)
     assert "/cam/pose (geometry_msgs/msg/PoseStamped), header stamps" == tr.provenance["topic"]

@@ -32,6 +32,7 @@ from ..config import GimbalConfig
 from ..errors import InfeasibleError, InputError, UnreachableError
 from ..kinematics import Gimbal, Report, check_path, load_gimbal, retime
 from ..sources import check_playback, check_rate, sample_and_solve
+from ..trajectory.model import file_start, file_start_text
 
 
 def register(sub: Any) -> None:
@@ -105,7 +106,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     pb = playback_for(cfg, ControllerOptions(rate_hz=rate))
     rep = check_playback(gimbal, traj, pb, name, args.winding)   # what `check` judges: play's goals
     info = sys.stderr if args.output == "-" else sys.stdout
-    start = f"; times from the file's first sample, at {traj.start:.10g} s" if traj.start else ""
+    start = f"; times from the file's first sample, at {file_start_text(traj)} s" if file_start(traj) else ""
     if rep.ok:
         _write_csv(args.output, gimbal.names, t, J)
         print(f"{name}: {len(t)} samples at {rate:g} Hz, {rep.duration:.3f} s, "
@@ -161,12 +162,12 @@ def cmd_check(args: argparse.Namespace) -> int:
                      jumps=rep.jumps)
     if args.json:
         d = rep.to_dict()
-        d = {"trajectory": args.trajectory, "config": cfg.name, "rate_hz": rate, "file_start_s": traj.start, **d}
+        d = {"trajectory": args.trajectory, "config": cfg.name, "rate_hz": rate, "file_start_s": file_start(traj), **d}
         print(json.dumps(_finite(d), indent=2, allow_nan=False))
     else:
         print(f"{args.trajectory}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
               f"config {cfg.name} ({gimbal.sequence})"
-              + (f"; times from the file's first sample, at {traj.start:.10g} s" if traj.start else ""))
+              + (f"; times from the file's first sample, at {file_start_text(traj)} s" if file_start(traj) else ""))
         print(rep.summary())
     return 0 if rep.ok else NOT_PLAYABLE
 

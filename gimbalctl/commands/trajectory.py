@@ -85,6 +85,8 @@ def cmd_convert(args: argparse.Namespace) -> int:
 
 def cmd_info(args: argparse.Namespace) -> int:
     """Print the summary of FILE."""
+    from ..trajectory.model import file_start, file_start_text
+
     traj = read_trajectory(args.file, fmt=args.from_fmt, **file_reading(args))
     say_reading(traj, args.file)
     pk = traj.peaks(boundary=args.boundary, winding=args.winding)
@@ -93,8 +95,8 @@ def cmd_info(args: argparse.Namespace) -> int:
         "file": args.file,
         "format": traj.fmt,
         "keyframes": len(traj),
-        "start_s": traj.start,
-        "end_s": traj.end,
+        "start_s": file_start(traj),
+        "end_s": file_start(traj) + traj.end - traj.start,
         "duration_s": traj.duration,
         "boundary": args.boundary,
         "winding": args.winding,
@@ -112,9 +114,9 @@ def cmd_info(args: argparse.Namespace) -> int:
         print(json.dumps(info))
         return 0
     print(f"{args.file}: {traj.fmt}, {len(traj)} keyframe{'' if len(traj) == 1 else 's'}")
-    print(f"  duration        {traj.duration:.6g} s" + (f"  (the file's times start at {traj.start:.6f} s; "
+    print(f"  duration        {traj.duration:.6g} s" + (f"  (the file's times start at {file_start_text(traj)} s; "
                                                          "times here count from its first sample)"
-                                                         if traj.start != 0 else ""))
+                                                         if file_start(traj) != 0 else ""))
     if dt:
         print(f"  keyframe gaps   {min(dt):.6g} s to {max(dt):.6g} s")
     print(f"  peak speed      {math.degrees(pk.speed):.4g} deg/s  ({pk.speed:.4g} rad/s) at t = {pk.speed_time - traj.start:.4g} s")

@@ -254,6 +254,16 @@ def _gaps(t: Array, q: Array, lines: list[int], clean: Cleaning, name: str,
     return np.concatenate(ts), np.concatenate(qs), ls
 
 
+def _decimal(stamp: int, div: int) -> str:
+    """An integer stamp in units of 1/``div`` s as an exact decimal number of seconds."""
+    if div == 1:
+        return str(stamp)
+    digits = len(str(div)) - 1
+    sign = "-" if stamp < 0 else ""
+    whole, frac = divmod(abs(stamp), div)
+    return f"{sign}{whole}.{frac:0{digits}d}".rstrip("0").rstrip(".")
+
+
 def keyframes(times: Sequence[float | int], quats: ArrayLike, name: str, lines: list[int], fmt: str,
               clean: Cleaning | None = None, *, unit: str = "s", said: str | None = None,
               unit_line: int | None = None) -> Trajectory:
@@ -264,8 +274,14 @@ def keyframes(times: Sequence[float | int], quats: ArrayLike, name: str, lines: 
     u = _resolve_unit(clean, unit, said, name, unit_line)
     div = _DIVISOR[u]
     first = times[0]
-    # exact integer stamps (ns) are divided, not multiplied: 500000000 ns is 0.5 s exactly
-    t = np.array([float(x) / div for x in times], dtype=np.float64)
+    exact = len(times) > 0 and all(isinstance(x, (int, np.integer)) for x in times)
+    if exact:
+        # exact integer stamps (ns): the first subtracted as an integer, then divided (a double holds
+        # 1.4e9 s only to 2.4e-7 s); the times count from the first sample, the absolute start is kept
+        # exactly in the provenance (writers put it back)
+        t = np.array([float(int(x) - int(first)) / div for x in times], dtype=np.float64)
+    else:
+        t = np.array([float(x) / div for x in times], dtype=np.float64)
     warnings = []
     w = unit_warning(float(first), float(times[-1] - first), u, len(times)) if said is None else None
     if w:
@@ -291,7 +307,12 @@ def keyframes(times: Sequence[float | int], quats: ArrayLike, name: str, lines: 
     traj = Trajectory(t, q, name, lines=lines, fmt=fmt)
     traj.notes = tuple(notes)
     traj.warnings = tuple(warnings)
-    traj.provenance = {"time_unit": u, "file_start_s": f"{t[0]:.10g}"}
+    if exact:     # times count from the file's first stamp, kept exactly here
+        traj.provenance = {"time_unit": u, "file_start_s": _decimal(int(first), int(div)),
+                           "file_start_stamp": str(int(first))}
+    else:
+        r = repr(float(t[0]))
+        traj.provenance = {"time_unit": u, "file_start_s": r[:-2] if r.endswith(".0") else r}
     if notes:
         traj.provenance["cleaning"] = "; ".join(notes)
     return traj

@@ -138,9 +138,16 @@ def write_euroc(traj: Trajectory, *, euler: str | None, degrees: bool, rotvec: b
     if euler is not None or rotvec:
         raise TrajectoryError("EuRoC CSV holds quaternions only (no --out-euler / --out-rotvec)")
     times = traj.times.tolist()
+    prov = getattr(traj, "provenance", {}) or {}
+    origin = 0
+    if "file_start_stamp" in prov:     # times from the file's first integer stamp: put it back exactly
+        origin = int(prov["file_start_stamp"]) * {"s": 10**9, "ms": 10**6, "us": 10**3, "ns": 1}[prov["time_unit"]]
     ns = [round(t * 1e9) for t in times]
     exact = all(n / 1e9 == t for n, t in zip(ns, times))
-    stamps = [str(n) for n in ns] if exact else [repr(t) for t in times]
+    if exact:
+        stamps = [str(origin + n) for n in ns]
+    else:
+        stamps = [repr(t + origin / 1e9) for t in times]
     out = [f"#timestamp [{'ns' if exact else 's'}],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],"
            "q_RS_w [],q_RS_x [],q_RS_y [],q_RS_z []"]
     for t, q in zip(stamps, traj.quats.tolist()):

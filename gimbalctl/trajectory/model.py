@@ -19,7 +19,7 @@ from ..errors import InputError, TrajectoryError
 from ..interpolate import Spline, quat_exp
 from .euler import euler_angles, euler_to_quat_continuous
 
-__all__ = ["Trajectory", "Peaks", "NORM_TOL"]
+__all__ = ["Trajectory", "Peaks", "NORM_TOL", "file_start", "file_start_text"]
 
 Array = NDArray[np.float64]
 #: quaternion norms within this of 1 are normalised; others are refused
@@ -201,3 +201,21 @@ class Trajectory:
         """Keyframe Euler angles (N, 3) in ``seq``, rad or degrees (see :func:`euler_angles`)."""
         a = euler_angles(self._q, seq, continuous=continuous, winding=winding)
         return np.rad2deg(a) if degrees else a
+
+
+def file_start(traj: "Trajectory") -> float:
+    """The file's first time (s; absolute, e.g. epoch): ``traj.start``, or where exact integer stamps
+    were made to count from the first one (:func:`gimbalctl.trajectory.clean.keyframes`), that stamp."""
+    prov = getattr(traj, "provenance", {}) or {}
+    if "file_start_stamp" in prov:
+        return float(prov["file_start_s"])
+    return float(traj.start)
+
+
+def file_start_text(traj: "Trajectory") -> str:
+    """:func:`file_start` in full precision (the exact decimal of an integer stamp): for messages."""
+    prov = getattr(traj, "provenance", {}) or {}
+    if "file_start_stamp" in prov:
+        return str(prov["file_start_s"])
+    r = repr(float(traj.start))
+    return r[:-2] if r.endswith(".0") else r

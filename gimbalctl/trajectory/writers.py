@@ -60,6 +60,15 @@ def _values(traj: Trajectory, euler: str | None, degrees: bool, rotvec: bool, wi
     return q
 
 
+def file_times(traj: Trajectory) -> Array:
+    """The file's own times (s) of the keyframes: absolute again where exact integer stamps were made
+    to count from the first one (:func:`gimbalctl.trajectory.model.file_start`)."""
+    prov = getattr(traj, "provenance", {}) or {}
+    if "file_start_stamp" in prov:
+        return float(prov["file_start_s"]) + np.asarray(traj.times, dtype=float)
+    return np.asarray(traj.times, dtype=float)
+
+
 def write_tum(traj: Trajectory, *, euler: str | None = None, degrees: bool = False,
               rotvec: bool = False, winding: str = "short") -> str:
     """TUM text: ``timestamp tx ty tz qx qy qz qw`` a line, positions 0 (quaternions only)."""
@@ -68,7 +77,7 @@ def write_tum(traj: Trajectory, *, euler: str | None = None, degrees: bool = Fal
                          "drop --out-euler/--out-rotvec or write csv/json")
     out = io.StringIO()
     out.write("# timestamp tx ty tz qx qy qz qw (gimbalctl: orientation only, positions 0)\n")
-    for ti, (w, x, y, z) in zip(traj.times, traj.quats):
+    for ti, (w, x, y, z) in zip(file_times(traj), traj.quats):
         out.write(f"{_f(ti)} 0 0 0 {_f(x)} {_f(y)} {_f(z)} {_f(w)}\n")
     return out.getvalue()
 
@@ -86,7 +95,7 @@ def write_csv(traj: Trajectory, *, euler: str | None = None, degrees: bool = Fal
     else:
         cols = ["qw", "qx", "qy", "qz"]
     out.write(",".join(["t"] + cols) + "\n")
-    for ti, row in zip(traj.times, vals):
+    for ti, row in zip(file_times(traj), vals):
         out.write(",".join([_f(ti)] + [_f(v) for v in row]) + "\n")
     return out.getvalue()
 
@@ -94,7 +103,7 @@ def write_csv(traj: Trajectory, *, euler: str | None = None, degrees: bool = Fal
 def write_json(traj: Trajectory, *, euler: str | None = None, degrees: bool = False,
                rotvec: bool = False, winding: str = "short") -> str:
     """JSON text: the ``gimbalctl-trajectory`` object, one keyframe a line."""
-    t = traj.times
+    t = file_times(traj)
     vals = _values(traj, euler, degrees, rotvec, winding)
     out = io.StringIO()
     key = "angles" if euler is not None else ("rotvec" if rotvec else "q")
