@@ -150,8 +150,9 @@ def _gap(tmp_path):
 
 def test_a_gap_is_noted_by_default_and_refused_past_max_gap(tmp_path):
     tr = read_trajectory(_gap(tmp_path))
-    assert len(tr) == 20 and any("1 gap in the samples (longest 2 s after 0.090 s" in n for n in tr.notes)
-    with pytest.raises(TrajectoryError, match=r"gap of 2 s between t = 0.09 s \(line 11\) and 2.09 s, longer "
+    assert len(tr) == 20 and any("1 gap in the samples (longest 2 s after 0.090 s, before line 12" in n
+                                 for n in tr.notes)
+    with pytest.raises(TrajectoryError, match=r"gap of 2 s between t = 0.090 s \(line 11\) and 2.090 s \(line 12\), longer "
                                               r"than --max-gap 0.5 s \(--gaps bridge\|hold") as e:
         read_trajectory(_gap(tmp_path), clean=Cleaning(max_gap=0.5))
     assert e.value.line == 12
@@ -249,3 +250,21 @@ def test_epoch_nanosecond_stamps_stay_exact_through_reading_checking_and_convert
     assert main(["check", str(p)]) == 0
     text = capsys.readouterr().out
     assert "less than one control cycle" not in text and "at 1403636579.758555392 s" in text
+
+
+def test_gap_messages_count_from_the_first_sample_and_agree_on_the_line(tmp_path):
+    # epoch times: the messages say 0.090 s, not 1.7e+09 s; the note, the refusal and the bridge name
+    # the same line (the sample after the gap)
+    p = tmp_path / "epoch.csv"
+    t0 = 1_700_000_000.0
+    rows = ["t,qw,qx,qy,qz"]
+    rows += [f"{t0 + i * 0.01:.2f},{','.join(map(str, _yaw_q(0)))}" for i in range(10)]
+    rows += [f"{t0 + 2.09 + i * 0.01:.2f},{','.join(map(str, _yaw_q(60)))}" for i in range(10)]
+    p.write_text("\n".join(rows) + "\n")
+    note = [n for n in read_trajectory(p).notes if "gap" in n][0]
+    with pytest.raises(TrajectoryError) as e:
+        read_trajectory(p, clean=Cleaning(max_gap=0.5))
+    bridged = [n for n in read_trajectory(p, clean=Cleaning(max_gap=0.5, gaps="bridge")).notes if "gap" in n][0]
+    for text in (note, str(e.value), bridged):
+        assert "e+09" not in text and "1700000000" not in text and "0.090 s" in text
+    assert "before line 12" in note and "before line 12" in bridged and "2.090 s (line 12)" in str(e.value)

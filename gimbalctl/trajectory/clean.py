@@ -210,13 +210,14 @@ def _gaps(t: Array, q: Array, lines: list[int], clean: Cleaning, name: str,
     if len(t) < 3:
         return t, q, lines
     dt = np.diff(t)
+    r = t - t[0]             # times in messages count from the first sample (t may be epoch seconds)
     if clean.max_gap is None:
         med = float(np.median(dt))
         big = np.flatnonzero((dt > GAP_FACTOR * med) & (dt > GAP_MIN_S))
         if len(big):
             i = int(big[np.argmax(dt[big])])
             notes.append(f"{len(big)} gap{'s' if len(big) > 1 else ''} in the samples (longest {dt[i]:.3g} s "
-                         f"after {t[i]:.3f} s, {_lines_text(lines, [i + 1])}; the median interval is "
+                         f"after {r[i]:.3f} s, before {_lines_text(lines, [i + 1])}; the median interval is "
                          f"{med:.3g} s); --max-gap S with --gaps bridge|hold decides how to cross "
                          f"{'them' if len(big) > 1 else 'it'}")
         return t, q, lines
@@ -226,8 +227,8 @@ def _gaps(t: Array, q: Array, lines: list[int], clean: Cleaning, name: str,
     i = int(big[0])
     if clean.gaps == "refuse":
         more = f" ({len(big)} gaps longer than that)" if len(big) > 1 else ""
-        raise TrajectoryError(f"gap of {dt[i]:.6g} s between t = {t[i]:.6g} s (line {lines[i]}) and "
-                              f"{t[i + 1]:.6g} s, longer than --max-gap {clean.max_gap:g} s{more} "
+        raise TrajectoryError(f"gap of {dt[i]:.6g} s between t = {r[i]:.3f} s (line {lines[i]}) and "
+                              f"{r[i + 1]:.3f} s (line {lines[i + 1]}), longer than --max-gap {clean.max_gap:g} s{more} "
                               "(--gaps bridge|hold to cross it)", file=name, line=lines[i + 1])
     ts, qs, ls = [t[:big[0] + 1]], [q[:big[0] + 1]], list(lines[:big[0] + 1])
     for n, i in enumerate(big.tolist()):
@@ -250,7 +251,7 @@ def _gaps(t: Array, q: Array, lines: list[int], clean: Cleaning, name: str,
     total = float(dt[big].sum())
     how = "bridged by the geodesic" if clean.gaps == "bridge" else "held, then turned along the geodesic"
     notes.append(f"{len(big)} gap{'s' if len(big) > 1 else ''} over {clean.max_gap:g} s ({total:.3g} s in all, "
-                 f"first after {t[big[0]]:.3f} s, line {lines[big[0]]}) {how}")
+                 f"first after {r[big[0]]:.3f} s, before line {lines[big[0] + 1]}) {how}")
     return np.concatenate(ts), np.concatenate(qs), ls
 
 
