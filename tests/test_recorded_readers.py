@@ -268,3 +268,24 @@ def test_gap_messages_count_from_the_first_sample_and_agree_on_the_line(tmp_path
     for text in (note, str(e.value), bridged):
         assert "e+09" not in text and "1700000000" not in text and "0.090 s" in text
     assert "before line 12" in note and "before line 12" in bridged and "2.090 s (line 12)" in str(e.value)
+
+
+def _rows(path, header, times):
+    path.write_text("# euler: ZYX\n" + header + ",yaw_deg,pitch_deg,roll_deg\n"
+                    + "".join(f"{t},{0.01 * i},0,0\n" for i, t in enumerate(times)))
+    return path
+
+
+def test_a_stated_unit_that_gives_an_implausible_duration_is_warned_about(tmp_path):
+    # a t_ns column holding epoch seconds: 4e-09 s long, which the header cannot be right about
+    tr = read_trajectory(_rows(tmp_path / "a.csv", "t_ns", [f"{1.7e9 + 0.01 * i:.2f}" for i in range(401)]))
+    assert len(tr.warnings) == 1 and "epoch seconds" in tr.warnings[0] and "--time-unit s" in tr.warnings[0]
+
+
+def test_milliseconds_read_as_seconds_are_warned_about_by_their_sparse_samples(tmp_path):
+    # 100 Hz in ms read as s: 4000 s (a plausible length) but samples 10 s apart (not a recording)
+    tr = read_trajectory(_rows(tmp_path / "ms.csv", "t", [10 * i for i in range(401)]))
+    assert len(tr.warnings) == 1 and "10 s apart" in tr.warnings[0] and "--time-unit ms" in tr.warnings[0]
+    # hand-written keyframes seconds apart are not warned about
+    assert read_trajectory(_rows(tmp_path / "k.csv", "t", [3 * i for i in range(6)])).warnings == ()
+    assert read_trajectory(_rows(tmp_path / "ok.csv", "t_ms", [10 * i for i in range(401)])).warnings == ()

@@ -83,22 +83,45 @@ class Cleaning:
             raise InputError(f"--norm-tol: expected more than 0 and at most 0.5, got {self.norm_tol!r}")
 
 
-def unit_warning(first: float, duration: float, unit: str, n: int) -> str | None:
-    """A warning when raw times (``first`` sample, ``duration``, in the file's numbers) read in ``unit``
-    give an implausible duration and another unit a plausible one (naming it, and whether the times look
-    like epoch time in it); None when the reading is plausible."""
+_NAMES = {"s": "seconds", "ms": "milliseconds", "us": "microseconds", "ns": "nanoseconds"}
+_SLOW_S = 2.0               # s: recorded motion (≥ _RECORDED samples) sampled this sparsely is implausible …
+_RATE_S = (1e-4, 0.1)       # s: … when another unit makes its median interval a recording's (10 Hz to 10 kHz)
+_RECORDED = 50
+
+
+def unit_warning(first: float, duration: float, unit: str, n: int, median: float | None = None,
+                 said: bool = False) -> str | None:
+    """A warning when raw times (``first`` sample, ``duration``, ``median`` interval, in the file's
+    numbers) read in ``unit`` give an implausible duration — or, for a recording of many samples, an
+    implausibly sparse one (10 s between samples: milliseconds read as seconds) — and another unit a
+    plausible one (naming it, and whether the times look like epoch time in it); ``said``: the unit is
+    the file's own (a ``t_ns`` column, a ``[ns]`` header). None when the reading is plausible."""
     lo, hi = _PLAUSIBLE_S
-    if n < 2 or lo <= duration * TIME_UNITS[unit] <= hi:
+    if n < 2:
         return None
-    fits = [u for u, s in TIME_UNITS.items() if u != unit and lo <= duration * s <= hi]
+    how = f"times read as {unit}" + (" (as the file's header says)" if said else "")
+
+    def fix(u: str) -> str:
+        return (f"the header's unit is wrong: correct it, or drop the unit from the header and pass --time-unit {u}"
+                if said else f"pass --time-unit {u}")
+    if not (lo <= duration * TIME_UNITS[unit] <= hi):
+        fits = [u for u, s in TIME_UNITS.items() if u != unit and lo <= duration * s <= hi]
+        if not fits:
+            return None
+        epoch = [u for u in fits if _EPOCH_S[0] <= first * TIME_UNITS[u] <= _EPOCH_S[1]]
+        u = (epoch or fits)[0]
+        what = f"epoch {_NAMES[u]}" if epoch else _NAMES[u]
+        return (f"{how} make a duration of {duration * TIME_UNITS[unit]:.3g} s: they look like "
+                f"{what} (first {first:.10g}); {fix(u)}")
+    if median is None or n < _RECORDED or median * TIME_UNITS[unit] <= _SLOW_S:
+        return None
+    fits = [u for u, s in TIME_UNITS.items()
+            if s < TIME_UNITS[unit] and _RATE_S[0] <= median * s <= _RATE_S[1] and lo <= duration * s]
     if not fits:
         return None
-    epoch = [u for u in fits if _EPOCH_S[0] <= first * TIME_UNITS[u] <= _EPOCH_S[1]]
-    u = (epoch or fits)[0]
-    names = {"s": "seconds", "ms": "milliseconds", "us": "microseconds", "ns": "nanoseconds"}
-    what = f"epoch {names[u]}" if epoch else names[u]
-    return (f"times read as {unit} make a duration of {duration * TIME_UNITS[unit]:.3g} s: they look like "
-            f"{what} (first {first:.10g}); pass --time-unit {u}")
+    u = fits[0]
+    return (f"{how} put the {n} samples {median * TIME_UNITS[unit]:.3g} s apart ({duration * TIME_UNITS[unit]:.4g} s "
+            f"in all): they look like {_NAMES[u]} ({median * TIME_UNITS[u]:.3g} s apart); {fix(u)}")
 
 
 def _resolve_unit(clean: Cleaning, default: str, said: str | None, name: str, line: int | None) -> str:
@@ -284,7 +307,9 @@ def keyframes(times: Sequence[float | int], quats: ArrayLike, name: str, lines: 
     else:
         t = np.array([float(x) / div for x in times], dtype=np.float64)
     warnings = []
-    w = unit_warning(float(first), float(times[-1] - first), u, len(times)) if said is None else None
+    med = float(np.median(np.diff(np.array([float(int(x) - int(first)) if exact else float(x) - float(first)
+                                             for x in times])))) if len(times) > 1 else None
+    w = unit_warning(float(first), float(times[-1] - first), u, len(times), med, said is not None)
     if w:
         warnings.append(w)
     q = np.asarray(quats, dtype=np.float64)
