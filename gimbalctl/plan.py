@@ -18,7 +18,7 @@ from .kinematics import Gimbal, Report
 from .sources import SplineSource, check_playback, retimed_source
 
 __all__ = ["State", "ServoHealth", "Move", "Cycle", "Plan", "Interrupted", "STOP_ACTIONS", "check", "read_play", "plan_play",
-           "playable_part",
+           "playable_part", "ease_hint", "moving_end_hint",
            "check_move"]
 
 Quat = tuple[float, float, float, float]
@@ -240,8 +240,10 @@ def plan_play(gimbal: Gimbal, trajectory: Any, playback: Playback, *, winding: s
         note = f"{cut}\n{note}" if cut else note
         return Plan(f"play {name}", src, float(np.interp(start_at / scale, r.tau, r.times)), 1.0, rep, note,
                     trajectory=traj)
+    eh = ease_hint(rep, traj, scale)
     hint = ("(a joint limit forces a jump: no time law fixes that; change the path or the limits)"
-            if rep.jumps else "(use --retime to slow it down where needed)")
+            if rep.jumps else f"({eh}; or --retime to slow it down where needed)" if eh
+            else "(use --retime to slow it down where needed)")
     raise InfeasibleError(f"{name}: not playable on {config_name} as it is:\n{rep.summary()}\n{hint}", report=rep)
 
 
@@ -277,6 +279,17 @@ def moving_end_hint(traj: Any, at: float, scale: float = 1.0) -> str:
         if abs(at - edge) <= near and _end_speed(t, traj.quats, at_end) > MOVING:
             return (f"the recording {'ends' if at_end else 'starts'} moving: --ease S gives it a clock that "
                     f"{'ends' if at_end else 'starts'} at rest (e.g. --ease 0.3)")
+    return ""
+
+
+def ease_hint(rep: Report, traj: Any, scale: float = 1.0) -> str:
+    """The ``--ease`` hint (:func:`moving_end_hint`) when a violation of ``rep`` (playback times, at
+    ``scale``) lies at a moving start or end of ``traj``; else ''."""
+    for v in rep.violations:
+        for t in (v.t_start, v.t_end):
+            h = moving_end_hint(traj, max(t, 0.0) * scale, scale)
+            if h:
+                return h
     return ""
 
 

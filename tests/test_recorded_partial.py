@@ -164,3 +164,14 @@ def test_as_far_as_possible_stops_before_the_first_infeasible_sample(tmp_path, c
     assert plan.report.ok and "stopping at rest before" in plan.note and "pitch" in plan.note
     end = float(np.interp(plan.trajectory.duration, *plan.trajectory.clock))
     assert 0.8 < end < 3.0
+
+
+def test_a_violation_at_a_moving_end_names_ease(tmp_path, capsys):
+    p = _smooth_unreachable(tmp_path / "u.csv")
+    assert main(["check", str(p), "--end-at", "2.5"]) == 3           # cut while moving: an abrupt stop
+    out = capsys.readouterr().out
+    assert "hint: the recording ends moving: --ease S" in out
+    assert main(["check", str(p), "--end-at", "2.5", "--ease", "0.3"]) == 0
+    capsys.readouterr()
+    assert main(["play", str(p), "--end-at", "2.5"]) == 2
+    assert "--ease S" in capsys.readouterr().err

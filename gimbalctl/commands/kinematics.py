@@ -169,6 +169,12 @@ def cmd_check(args: argparse.Namespace) -> int:
               f"config {cfg.name} ({gimbal.sequence})"
               + (f"; times from the file's first sample, at {file_start_text(traj)} s" if file_start(traj) else ""))
         print(rep.summary())
+        if not rep.ok and not rep.jumps and rep.unreachable is None:
+            from ..plan import ease_hint
+
+            hint = ease_hint(rep, traj)
+            if hint:
+                print(f"hint: {hint}")
     return 0 if rep.ok else NOT_PLAYABLE
 
 
