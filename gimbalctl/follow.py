@@ -102,6 +102,9 @@ def follow(gimbal: Gimbal, traj: Any, playback: Playback, name: str = "trajector
     q_f = gimbal.fk_quat(Fa)
     times = np.arange(len(Fa)) * h
     dev = deviation(q_f[:K + 1], quats)
+    played = tau >= playback.start_at - 1e-9        # what a playback from start_at plays
+    if played.any():
+        dev, tau = dev[played], tau[played]
     i = int(np.argmax(dev))
     out_traj = Trajectory(traj.start + times, q_f, traj.source, fmt=traj.fmt)
     out_traj.notes = traj.notes

@@ -58,6 +58,17 @@ def register(sub: Any) -> None:
                     "lock, and a verdict. Exit 0 if it is playable as it is, 3 if not, 2 on bad input.")
     _common(c)
     c.add_argument("--json", action="store_true", help="print the report as JSON")
+    # play's options that change what it writes: `check X --opts` judges what `play X --opts` plays
+    c.add_argument("--start-at", type=float, default=0.0, metavar="T",
+                   help="judge the playback from T s into the trajectory, run-up included (as play --start-at)")
+    c.add_argument("--rate-scale", type=float, default=1.0, metavar="X", help="as play --rate-scale")
+    c.add_argument("--lead", default="auto", metavar="auto|off|SECONDS", help="as play --lead")
+    c.add_argument("--servo-model", metavar="FILE", default=None,
+                   help="servo response model (as play --servo-model): the lead it sets is judged")
+    c.add_argument("--follow", action="store_true", help="judge what play --follow plays (the followed motion)")
+    c.add_argument("--retime", action="store_true", help="judge what play --retime plays (the retimed goals)")
+    c.add_argument("--as-far-as-possible", action="store_true",
+                   help="judge what play --as-far-as-possible plays (the part up to where it stops)")
     c.set_defaults(func=cmd_check)
 
 
@@ -138,11 +149,29 @@ def cmd_check(args: argparse.Namespace) -> int:
     """Print the check report of a trajectory; exit 0 only if it is playable as it is."""
     from ..controller import ControllerOptions, playback_for
 
+    from ..plan import read_play
+    from ..servo_model import servo_model_of
+
     cfg, gimbal, traj, rate = _load(args)
+    lead: str | float = args.lead
+    if lead not in ("auto", "off"):
+        try:
+            lead = float(lead)
+        except ValueError:
+            raise InputError(f"--lead: expected auto, off or seconds, got {args.lead!r}") from None
+        if not (0.0 <= lead <= 0.5):
+            raise InputError(f"--lead: expected 0 to 0.5 s, got {lead}")
+    opts = ControllerOptions(rate_hz=rate, lead=lead, rate_scale=args.rate_scale,
+                             servo_model=servo_model_of(args.servo_model, cfg))
+    pb = playback_for(cfg, opts, args.start_at)
+    read_play(traj, rate_scale=args.rate_scale, start_at=args.start_at)     # the options in range
+    if args.follow or args.retime or args.as_far_as_possible:
+        if args.json:
+            raise InputError("check --json: not with --follow, --retime or --as-far-as-possible")
+        return check_play(gimbal, traj, pb, args, args.trajectory, cfg.name, rate, read=False)
     try:
-        # what `play` writes with its defaults at this control rate
-        rep = check_playback(gimbal, traj, playback_for(cfg, ControllerOptions(rate_hz=rate)),
-                             args.trajectory, args.winding)
+        # what `play` writes with these options at this control rate
+        rep = check_playback(gimbal, traj, pb, args.trajectory, args.winding)
     except UnreachableError as err:
         rate = check_rate(traj, rate)
         t, quats = traj.sample(rate, winding=args.winding)
@@ -191,7 +220,7 @@ def _finite(x: Any) -> Any:
 
 
 def check_play(gimbal: Gimbal, source: Any, pb: Any, args: argparse.Namespace, name: str, config_name: str,
-               rate: float) -> int:
+               rate: float, read: bool = True) -> int:
     """``play --check-only``: plan the playback exactly as ``play`` does (:func:`gimbalctl.plan.plan_play`:
     reading, ``--follow``, ``--as-far-as-possible``, ``--retime``) and print the report of the goals it
     would write; 0 if it plays, 3 if not."""
@@ -202,8 +231,11 @@ def check_play(gimbal: Gimbal, source: Any, pb: Any, args: argparse.Namespace, n
 
     from ..plan import read_play
 
-    traj = read_play(source, rate_scale=pb.scale, start_at=pb.start_at, **file_reading(args))
-    say_reading(traj, name)
+    if read:      # else ``source`` is the trajectory, read (and said) already
+        traj = read_play(source, rate_scale=pb.scale, start_at=pb.start_at, **file_reading(args))
+        say_reading(traj, name)
+    else:
+        traj = source
     try:
         plan = plan_play(gimbal, traj, pb, winding=args.winding, retime=args.retime,
                          config_name=config_name, name=name, partial=args.as_far_as_possible,
