@@ -175,3 +175,13 @@ def test_a_violation_at_a_moving_end_names_ease(tmp_path, capsys):
     capsys.readouterr()
     assert main(["play", str(p), "--end-at", "2.5"]) == 2
     assert "--ease S" in capsys.readouterr().err
+
+
+def test_a_recording_of_an_eased_play_does_not_say_as_in_the_file(tmp_path, capsys):
+    rows = ["t,yaw_deg,pitch_deg,roll_deg"] + [f"{i * 0.01:.2f},{5.0 * i * 0.01:.4f},0,0" for i in range(101)]
+    p = tmp_path / "moving.csv"
+    p.write_text("# euler: ZYX\n" + "\n".join(rows) + "\n")
+    rec = tmp_path / "run.csv"
+    assert main(["play", str(p), "--ease", "0.3", "--record", str(rec)]) == 0
+    meta = read_recording(rec).meta
+    assert meta["timing"] != "as in the file" and "eased" in meta["ease"]

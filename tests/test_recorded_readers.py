@@ -289,3 +289,12 @@ def test_milliseconds_read_as_seconds_are_warned_about_by_their_sparse_samples(t
     # hand-written keyframes seconds apart are not warned about
     assert read_trajectory(_rows(tmp_path / "k.csv", "t", [3 * i for i in range(6)])).warnings == ()
     assert read_trajectory(_rows(tmp_path / "ok.csv", "t_ms", [10 * i for i in range(401)])).warnings == ()
+
+
+def test_info_names_a_rostopic_csv_as_what_it_is(tmp_path, capsys):
+    p = tmp_path / "pose.csv"
+    p.write_text("%time,field.header.stamp,field.pose.orientation.x,field.pose.orientation.y,"
+                 "field.pose.orientation.z,field.pose.orientation.w\n"
+                 "1000000999,1000000000,0,0,0,1\n1500000999,1500000000,0,0,0,1\n")
+    assert main(["info", str(p)]) == 0
+    assert "rostopic echo -p CSV, 2 keyframes" in capsys.readouterr().out

@@ -325,7 +325,8 @@ def cmd_play(args: argparse.Namespace) -> int:
     meta = {"trajectory": str(name), "bus": url}
     if plan.trajectory is not None:     # what reading, frames, smoothing and retiming did
         meta.update({k: v for k, v in plan.trajectory.provenance.items()})
-        meta["timing"] = plan.note or "as in the file"
+        eased = getattr(plan.trajectory, "clock", None) is not None
+        meta["timing"] = plan.note or ("eased (see ease)" if eased else "as in the file")
     if source is not name and not args.joints:       # a recording, replayed
         meta["replay"] = args.replay or "target"
     with contextlib.ExitStack() as stack:

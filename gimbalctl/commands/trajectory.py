@@ -113,7 +113,8 @@ def cmd_info(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info))
         return 0
-    print(f"{args.file}: {traj.fmt}, {len(traj)} keyframe{'' if len(traj) == 1 else 's'}")
+    kind = traj.provenance.get("dialect", traj.fmt) if getattr(traj, "provenance", None) else traj.fmt
+    print(f"{args.file}: {kind}, {len(traj)} keyframe{'' if len(traj) == 1 else 's'}")
     print(f"  duration        {traj.duration:.6g} s" + (f"  (the file's times start at {file_start_text(traj)} s; "
                                                          "times here count from its first sample)"
                                                          if file_start(traj) != 0 else ""))

@@ -101,7 +101,10 @@ def read_euroc(text: str, name: str, *, euler: str | None = None, degrees: bool 
         raise TrajectoryError("empty: no header and no samples", file=name, line=max(1, last))
     if not times:
         raise TrajectoryError("header but no samples", file=name, line=hline)
-    return _make(times, np.array(quats), name, lines, "euroc", clean, unit="ns", said=said, unit_line=hline)
+    tr = _make(times, np.array(quats), name, lines, "euroc", clean, unit="ns", said=said, unit_line=hline)
+    if any(n.lower() == "%time" or n.lower().startswith("field.") for n, _ in header):
+        tr.provenance["dialect"] = "rostopic echo -p CSV"      # read as EuRoC's kind; named as what it is
+    return tr
 
 
 def _columns(header: list[tuple[str, str | None]], name: str, line: int) -> tuple[int, list[int], str | None]:
