@@ -269,7 +269,7 @@ _MARGINS = (0.0, 0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 
 def moving_end_hint(traj: Any, at: float, scale: float = 1.0) -> str:
     """A hint naming ``--ease`` when a problem at ``at`` s (from the first sample) lies at a moving
     start or end of ``traj`` (where an ease, not a slower clock, is what helps); else ''."""
-    from .trajectory.recorded import MOVING, _end_speed
+    from .trajectory.recorded import MOVING, end_speed as _end_speed
 
     t = np.asarray(traj.times, dtype=float) - traj.start
     if len(t) < 3:
@@ -339,8 +339,12 @@ def playable_part(gimbal: Gimbal, traj: Any, playback: Playback, name: str, wind
         if best is not None:
             part, r2, cut = best
             ramp = getattr(part, "stop_ramp", 0.0)
-            note = (f"{name}: plays the file up to {cut:.3f} s of {traj.duration:.3f} s, stopping at rest "
-                    f"before {at:.3f} s: {why}"
+            clock = getattr(traj, "clock", None)       # an eased file: say the file's own times
+
+            def src(x: float) -> float:
+                return float(np.interp(x, clock[0], clock[1])) if clock is not None else x
+            note = (f"{name}: plays the file up to {src(cut):.3f} s of {src(traj.duration):.3f} s, stopping at "
+                    f"rest before {src(at):.3f} s: {why}"
                     + (f" (braking over the last {ramp:.2f} s)" if ramp else ""))
             return part, r2, note
         if not restart:

@@ -185,3 +185,17 @@ def test_a_recording_of_an_eased_play_does_not_say_as_in_the_file(tmp_path, caps
     assert main(["play", str(p), "--ease", "0.3", "--record", str(rec)]) == 0
     meta = read_recording(rec).meta
     assert meta["timing"] != "as in the file" and "eased" in meta["ease"]
+
+
+def test_as_far_as_possible_on_an_eased_file_says_the_files_own_times(tmp_path):
+    # moving from the first sample (eased by --ease), a velocity step of pitch at 1.5 s (infeasible)
+    rows = ["t,yaw_deg,pitch_deg,roll_deg"]
+    rows += [f"{i * 0.01:.2f},{20 * i * 0.01:.4f},{-30 * max(0.0, i * 0.01 - 1.5):.4f},0" for i in range(301)]
+    p = tmp_path / "e.csv"
+    p.write_text("# euler: ZYX\n" + "\n".join(rows) + "\n")
+    cfg, gimbal = load_gimbal(None)
+    plan = plan_play(gimbal, p, playback_for(cfg, ControllerOptions()), partial=True,
+                     prepare=Preparation(ease=0.3))
+    assert plan.report.ok
+    before = float(plan.note.split("stopping at rest before ")[1].split(" s")[0])
+    assert 1.45 <= before <= 1.51 and "of 3.000 s" in plan.note           # not the eased clock's 1.65 s

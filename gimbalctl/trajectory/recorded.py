@@ -40,7 +40,7 @@ from ..interpolate import relative_rotvec, slerp
 from .model import Trajectory
 
 __all__ = ["Preparation", "prepared", "stopped", "RELATIVE", "POSE_FRAMES", "POSE_WORLDS", "heading", "ease_times",
-           "EASE_ACCEL", "MOVING"]
+           "EASE_ACCEL", "MOVING", "end_speed"]
 
 Array = NDArray[np.float64]
 Quat = tuple[float, float, float, float]
@@ -144,6 +144,11 @@ def _end_speed(t: Array, q: Array, at_end: bool, window: float = 0.1) -> float:
     k = min(max(int(np.searchsorted(t, t[0] + window)), 1), len(t) - 1)
     r = relative_rotvec(q[0], q[k])
     return float(np.linalg.norm(r) / (t[k] - t[0]))
+
+
+def end_speed(t: Array, q: Array, at_end: bool) -> float:
+    """Angular speed (rad/s) at the start (``at_end`` False) or end of samples ``t`` (s), ``q``."""
+    return _end_speed(t, q, at_end)
 
 
 def ease_times(t: Array, ramp_in: float, ramp_out: float) -> Array:
