@@ -11,6 +11,7 @@ import pytest
 
 from gimbalctl.cli import main
 from gimbalctl.errors import TrajectoryError
+from gimbalctl.trajectory.model import file_start
 from gimbalctl.trajectory import read_trajectory
 from gimbalctl.trajectory.clean import Cleaning
 from gimbalctl.interpolate import quat_log
@@ -42,8 +43,10 @@ def test_euroc_ground_truth_is_read_as_it_is(tmp_path):
     tr = read_trajectory(_euroc(tmp_path / "data.csv", sep="\r\n"))
     assert tr.fmt == "euroc" and len(tr) == 5 and tr.lines == (2, 3, 4, 5, 6)
     # nanoseconds (the header does not say so): 5 ms apart, starting at the stamp in seconds
-    np.testing.assert_allclose(np.diff(tr.times), 0.005, atol=1e-6)
-    assert tr.start == pytest.approx(T0 / 1e9) and tr.duration == pytest.approx(0.02, abs=1e-6)
+    # integer stamps kept exact: the first subtracted as an integer, the times count from it
+    assert np.all(np.abs(np.diff(tr.times) - 0.005) < 1e-15) and tr.start == 0.0 and tr.duration == 0.02
+    assert tr.times.tolist() == [i * 5_000_000 / 1e9 for i in range(5)]
+    assert file_start(tr) == pytest.approx(T0 / 1e9) and tr.provenance["file_start_stamp"] == str(T0)
     np.testing.assert_allclose(tr.quats[3], _yaw_q(6.0), atol=1e-15)
     assert tr.warnings == ()
 
@@ -56,7 +59,7 @@ def test_rostopic_csv_takes_the_stamp_and_the_quaternion_by_name(tmp_path):
                  f"1000000999,0,1000000000,1,0,0,{_yaw_q(10)[3]},{_yaw_q(10)[0]},7\n"
                  f"1500000999,1,1500000000,1,0,0,{_yaw_q(20)[3]},{_yaw_q(20)[0]},7\n")
     tr = read_trajectory(p)
-    assert tr.fmt == "euroc" and tr.times.tolist() == [1.0, 1.5]
+    assert tr.fmt == "euroc" and tr.times.tolist() == [0.0, 0.5] and file_start(tr) == 1.0
     np.testing.assert_allclose(tr.quats[1], _yaw_q(20), atol=1e-15)
 
 
@@ -147,8 +150,9 @@ def _gap(tmp_path):
 
 def test_a_gap_is_noted_by_default_and_refused_past_max_gap(tmp_path):
     tr = read_trajectory(_gap(tmp_path))
-    assert len(tr) == 20 and any("1 gap in the samples (longest 2 s after 0.090 s" in n for n in tr.notes)
-    with pytest.raises(TrajectoryError, match=r"gap of 2 s between t = 0.09 s \(line 11\) and 2.09 s, longer "
+    assert len(tr) == 20 and any("1 gap in the samples (longest 2 s after 0.090 s, before line 12" in n
+                                 for n in tr.notes)
+    with pytest.raises(TrajectoryError, match=r"gap of 2 s between t = 0.090 s \(line 11\) and 2.090 s \(line 12\), longer "
                                               r"than --max-gap 0.5 s \(--gaps bridge\|hold") as e:
         read_trajectory(_gap(tmp_path), clean=Cleaning(max_gap=0.5))
     assert e.value.line == 12
@@ -222,3 +226,75 @@ def test_kitti_poses_in_a_txt_are_optical_camera_poses_10_hz_apart(tmp_path):
     with pytest.raises(TrajectoryError, match=r"not a rotation") as e:
         read_trajectory(bad)
     assert e.value.line == 2
+
+
+def test_epoch_nanosecond_stamps_stay_exact_through_reading_checking_and_converting(tmp_path, capsys):
+    from gimbalctl.cli import main
+
+    t0 = 1403636579758555392
+    rows = ["#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z []"]
+    for i in range(400):                   # 2 s at 200 Hz, a slow smooth yaw turn at rest at both ends
+        u = i / 399
+        w, x, y, z = _yaw_q(20 * (10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5))
+        rows.append(f"{t0 + i * 5_000_000},0,0,0,{w!r},{x!r},{y!r},{z!r}")
+    p = tmp_path / "gt.csv"
+    p.write_text("\n".join(rows) + "\n")
+    tr = read_trajectory(p)
+    assert np.all(np.abs(np.diff(tr.times) - 0.005) < 1e-15)       # not 0.00499988 … 0.00500035
+    out = tmp_path / "back.csv"
+    assert main(["convert", str(p), str(out), "--to", "euroc"]) == 0
+    stamps = [ln.split(",")[0] for ln in out.read_text().splitlines()[1:]]
+    assert stamps[1] == str(t0 + 5_000_000) and stamps[-1] == str(t0 + 399 * 5_000_000)
+    capsys.readouterr()
+    # a gap of exactly one control cycle is not "less than one control cycle"
+    assert main(["check", str(p)]) == 0
+    text = capsys.readouterr().out
+    assert "less than one control cycle" not in text and "at 1403636579.758555392 s" in text
+
+
+def test_gap_messages_count_from_the_first_sample_and_agree_on_the_line(tmp_path):
+    # epoch times: the messages say 0.090 s, not 1.7e+09 s; the note, the refusal and the bridge name
+    # the same line (the sample after the gap)
+    p = tmp_path / "epoch.csv"
+    t0 = 1_700_000_000.0
+    rows = ["t,qw,qx,qy,qz"]
+    rows += [f"{t0 + i * 0.01:.2f},{','.join(map(str, _yaw_q(0)))}" for i in range(10)]
+    rows += [f"{t0 + 2.09 + i * 0.01:.2f},{','.join(map(str, _yaw_q(60)))}" for i in range(10)]
+    p.write_text("\n".join(rows) + "\n")
+    note = [n for n in read_trajectory(p).notes if "gap" in n][0]
+    with pytest.raises(TrajectoryError) as e:
+        read_trajectory(p, clean=Cleaning(max_gap=0.5))
+    bridged = [n for n in read_trajectory(p, clean=Cleaning(max_gap=0.5, gaps="bridge")).notes if "gap" in n][0]
+    for text in (note, str(e.value), bridged):
+        assert "e+09" not in text and "1700000000" not in text and "0.090 s" in text
+    assert "before line 12" in note and "before line 12" in bridged and "2.090 s (line 12)" in str(e.value)
+
+
+def _rows(path, header, times):
+    path.write_text("# euler: ZYX\n" + header + ",yaw_deg,pitch_deg,roll_deg\n"
+                    + "".join(f"{t},{0.01 * i},0,0\n" for i, t in enumerate(times)))
+    return path
+
+
+def test_a_stated_unit_that_gives_an_implausible_duration_is_warned_about(tmp_path):
+    # a t_ns column holding epoch seconds: 4e-09 s long, which the header cannot be right about
+    tr = read_trajectory(_rows(tmp_path / "a.csv", "t_ns", [f"{1.7e9 + 0.01 * i:.2f}" for i in range(401)]))
+    assert len(tr.warnings) == 1 and "epoch seconds" in tr.warnings[0] and "--time-unit s" in tr.warnings[0]
+
+
+def test_milliseconds_read_as_seconds_are_warned_about_by_their_sparse_samples(tmp_path):
+    # 100 Hz in ms read as s: 4000 s (a plausible length) but samples 10 s apart (not a recording)
+    tr = read_trajectory(_rows(tmp_path / "ms.csv", "t", [10 * i for i in range(401)]))
+    assert len(tr.warnings) == 1 and "10 s apart" in tr.warnings[0] and "--time-unit ms" in tr.warnings[0]
+    # hand-written keyframes seconds apart are not warned about
+    assert read_trajectory(_rows(tmp_path / "k.csv", "t", [3 * i for i in range(6)])).warnings == ()
+    assert read_trajectory(_rows(tmp_path / "ok.csv", "t_ms", [10 * i for i in range(401)])).warnings == ()
+
+
+def test_info_names_a_rostopic_csv_as_what_it_is(tmp_path, capsys):
+    p = tmp_path / "pose.csv"
+    p.write_text("%time,field.header.stamp,field.pose.orientation.x,field.pose.orientation.y,"
+                 "field.pose.orientation.z,field.pose.orientation.w\n"
+                 "1000000999,1000000000,0,0,0,1\n1500000999,1500000000,0,0,0,1\n")
+    assert main(["info", str(p)]) == 0
+    assert "rostopic echo -p CSV, 2 keyframes" in capsys.readouterr().out
