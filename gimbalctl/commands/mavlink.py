@@ -5,7 +5,8 @@ ground station.
 It runs until Ctrl-C or SIGTERM (or ``--max-time``): the gimbal brakes and the stop action runs
 (``--stop``, else the config's), as for every moving command. Exit codes: 0 stopped by
 ``--max-time``; 130/143 Ctrl-C/SIGTERM; 1 a fault stopped the gimbal (torque went off at once, the
-device reported it over MAVLink until it was stopped); 2 bad input (nothing opened, nothing moved).
+device reported it over MAVLink until it was stopped), or the link could not be opened (a UDP port in
+use, a TCP peer not there: nothing moved) or was lost; 2 bad input (nothing opened, nothing moved).
 pymavlink is imported only when this command runs (``pip install 'gimbalctl[mavlink]'``).
 """
 from __future__ import annotations
@@ -31,8 +32,9 @@ def register(sub: Any) -> None:
                     "gimbal reaches; retract → park, neutral → home). On sim:// the simulated gimbal runs "
                     "in real time. Runs until Ctrl-C.")
     p.add_argument("--connect", metavar="URL", default=DEFAULT_CONNECT,
-                   help=f"MAVLink connection: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT "
-                        f"or a serial device (default {DEFAULT_CONNECT})")
+                   help=f"MAVLink connection: udpin:HOST:PORT (listen; answers the peers heard, one device "
+                        f"per port), udpout:HOST:PORT (send to), tcp:HOST:PORT (connect to) or a serial "
+                        f"device (default {DEFAULT_CONNECT}); a bare udp: is refused as ambiguous")
     p.add_argument("--baud", type=int, default=115200, help="serial baud rate (default 115200)")
     p.add_argument("--allow-remote", action="store_true",
                    help="allow a --connect address other than loopback")
@@ -98,9 +100,9 @@ def cmd_mavlink(args: argparse.Namespace) -> int:
                 elif device.fault is None:
                     raise
             if device.fault is not None:
-                _stderr(f"mavlink: {device.counts.summary()}")
+                _stderr(f"mavlink: {device.summary()}")
                 raise device.fault
     finally:
         link.close()
-    _stderr(f"mavlink: {device.counts.summary()}")
+    _stderr(f"mavlink: {device.summary()}")
     return _summary(move, args, cfg, "mavlink")

@@ -98,14 +98,23 @@ class Counts:
 
     received: Counter = field(default_factory=Counter)
     refused: Counter = field(default_factory=Counter)
-    status_sent: int = 0
+    status_sent: int = 0              #: status messages sent to a peer (udpin: one heard)
+    status_unsent: int = 0            #: status slots with nobody to send to (udpin before a peer was heard)
     status_late: int = 0              #: status slots skipped because the loop woke too late
 
-    def summary(self) -> str:
+    def summary(self, peers: str | None, spec: str, manager: tuple[int, int] | None) -> str:
+        """One line: what came in, from whom, and what was really sent to whom (``peers``, None when
+        nobody was heard on the listening link ``spec``)."""
         got = ", ".join(f"{n} {k}" for k, n in sorted(self.received.items())) or "nothing"
+        who = (f"autopilot {manager[0]}/{manager[1]}" if manager is not None
+               else "no autopilot or gimbal manager heard")
+        if peers is None:
+            sent = f"0 status sent (no peer heard on {spec} to send to)"
+        else:
+            sent = (f"sent {self.status_sent} status to {peers} ({self.status_late} late slots"
+                    + (f", {self.status_unsent} before a peer was heard" if self.status_unsent else "") + ")")
         bad = ", ".join(f"{n} {k}" for k, n in sorted(self.refused.items()))
-        return (f"received {got}; sent {self.status_sent} status ({self.status_late} late slots)"
-                + (f"; ignored {bad}" if bad else ""))
+        return f"received {got}; {who}; {sent}" + (f"; ignored {bad}" if bad else "")
 
 
 class GimbalDevice:
@@ -211,6 +220,10 @@ class GimbalDevice:
             if now >= t_hb:
                 self.send_heartbeat()
                 t_hb = max(t_hb + hb, now)
+
+    def summary(self) -> str:
+        """What the device received, who it heard, what it sent to whom (:meth:`Counts.summary`)."""
+        return self.counts.summary(self.link.peers(), self.link.spec, self._manager)
 
     def _loop_ended(self) -> None:
         """The control loop stopped by itself (a fault): record it; torque is already off."""
@@ -543,6 +556,9 @@ class GimbalDevice:
             flags, q, w, yaw, yaw_rate = (st.YAW_IN_VEHICLE_FRAME, (_NAN,) * 4, (_NAN,) * 3, _NAN, _NAN)
         else:
             flags, q, w, yaw, yaw_rate = self._report(c)
+        if not self.link.can_send():           # udpin before a peer was heard: it would go nowhere
+            self.counts.status_unsent += 1
+            return
         self.link.mav.gimbal_device_attitude_status_send(
             0, 0, self._time_boot_ms(now), flags, q, w[0], w[1], w[2], self.failure_flags(now),
             yaw, yaw_rate, 0)

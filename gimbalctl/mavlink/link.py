@@ -1,23 +1,32 @@
 """The MAVLink connection of the gimbal device: the ``--connect`` string checked, pymavlink opened
 with MAVLink 2 framing, messages received without blocking the caller longer than asked.
 
-Connection strings (pymavlink's): ``udpin:HOST:PORT`` (listen; replies go to every peer heard),
-``udpout:HOST:PORT`` (send to), ``tcp:HOST:PORT`` (connect to, e.g. a SITL's or a router's TCP
-port; the device ends when it closes), or a serial device (``/dev/ttyACM0``; the baud with ``baud=``). A network address other
-than loopback is refused unless ``allow_remote``: a gimbal on a network answers whoever talks to it.
+Connection strings (pymavlink's): ``udpin:HOST:PORT`` (listen; replies go to every peer heard, so
+nothing is sent before one is heard), ``udpout:HOST:PORT`` (send to), ``tcp:HOST:PORT`` (connect to,
+e.g. a SITL's or a router's TCP port; the device ends when it closes), or a serial device
+(``/dev/ttyACM0``; the baud with ``baud=``). pymavlink's bare ``udp:`` (an alias of ``udpin``, while
+MAVProxy's ``--out udp:`` sends) is refused as ambiguous. A network address other than loopback is
+refused unless ``allow_remote``: a gimbal on a network answers whoever talks to it.
+
+Opening: a ``udpin`` port is this device's alone (pymavlink binds with ``SO_REUSEADDR``, which on
+Linux lets a second listener share the port and take its datagrams: the port is checked free first
+and the option cleared once bound); a port in use, a refused or unreachable TCP peer, a serial
+device that cannot be opened are runtime faults (:class:`~gimbalctl.errors.LinkError`, exit 1);
+an address that is not of this machine or cannot be resolved is bad input (exit 2).
 
 Importing this module imports pymavlink (``pip install 'gimbalctl[mavlink]'``); it sets
 ``MAVLINK20=1`` first, since the gimbal messages (280–286) exist only in MAVLink 2.
 """
 from __future__ import annotations
 
+import errno
 import os
 import select
 import socket
 import time
 from typing import Any
 
-from ..errors import InputError, LinkError
+from ..errors import GimbalError, InputError, LinkError
 from ..live import checked_port
 
 os.environ["MAVLINK20"] = "1"      # before pymavlink is first imported: messages 280-286 are v2-only
@@ -30,7 +39,9 @@ mavlink = mavutil.mavlink      # the dialect (ardupilotmega, which includes comm
 
 __all__ = ["Link", "check_connect", "mavlink", "NETWORK_SCHEMES"]
 
-NETWORK_SCHEMES = ("udpin", "udpout", "udp", "tcp")
+NETWORK_SCHEMES = ("udpin", "udpout", "tcp")
+#: errors of opening that say the address itself is wrong (bad input), not that its peer or port is busy
+_BAD_ADDRESS = (errno.EADDRNOTAVAIL, errno.EAFNOSUPPORT, errno.EINVAL)
 
 
 def check_connect(spec: str, allow_remote: bool) -> tuple[str, str]:
@@ -40,6 +51,9 @@ def check_connect(spec: str, allow_remote: bool) -> tuple[str, str]:
     if not text:
         raise InputError("--connect: empty; expected e.g. udpin:127.0.0.1:14560, tcp:127.0.0.1:5760 or /dev/ttyACM0")
     scheme, sep, rest = text.partition(":")
+    if scheme == "udp" and sep:
+        raise InputError(f"--connect {spec!r}: udp: is ambiguous (pymavlink listens, MAVProxy's --out sends); "
+                         f"use udpin:{rest} to listen for the autopilot or udpout:{rest} to send to it")
     if not sep or scheme not in NETWORK_SCHEMES:
         if text.startswith("/dev/") or text.upper().startswith("COM"):
             return "serial", text
@@ -65,10 +79,16 @@ class Link:
             kw["baud"] = baud
         if self.scheme == "tcp":
             kw["retries"] = 0
+        host, _, port = self.spec.partition(":")[2].rpartition(":")
+        self.address = f"{host}:{port}" if self.scheme != "serial" else self.spec
         try:
+            if self.scheme == "udpin":
+                _check_udp_free(host, int(port))
             self.conn = mavutil.mavlink_connection(self.spec, **kw)
-        except (OSError, socket.error) as e:
-            raise InputError(f"--connect {spec}: cannot open: {getattr(e, 'strerror', None) or e}") from None
+            if self.scheme == "udpin":     # once bound, no later listener may share the port
+                self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
+        except OSError as e:
+            raise self._open_error(e) from None
         except ValueError as e:
             raise InputError(f"--connect {spec}: {e}") from None
         self.mav = self.conn.mav
@@ -78,6 +98,33 @@ class Link:
             # a closed peer is a lost link here
             self.conn.handle_eof = self._lost
             self.conn.handle_disconnect = self._lost
+
+    def _open_error(self, e: OSError) -> GimbalError:
+        """The error of a failed open: bad input for an address that cannot be this machine's or be
+        resolved, else a runtime fault (a port in use, a peer refusing or not there)."""
+        why = e.strerror or str(e)
+        if isinstance(e, socket.gaierror) or e.errno in _BAD_ADDRESS:
+            return InputError(f"--connect {self.spec}: {self.address} cannot be used here: {why}")
+        if e.errno == errno.EADDRINUSE:
+            port = int(self.address.rpartition(":")[2])
+            return LinkError(f"--connect {self.spec}: UDP port {port} is in use by {_udp_holder(port)}; "
+                             "one gimbal device per port (stop the other one or choose another port)")
+        if e.errno == errno.ECONNREFUSED:
+            return LinkError(f"--connect {self.spec}: nothing accepts connections at {self.address} "
+                             "(is the autopilot, SITL or router running and listening there?)")
+        return LinkError(f"--connect {self.spec}: cannot open: {why}")
+
+    def can_send(self) -> bool:
+        """False while a send would reach nobody (``udpin`` before a peer was heard)."""
+        return self.scheme != "udpin" or bool(getattr(self.conn, "clients", ()))
+
+    def peers(self) -> str | None:
+        """Who a message sent now goes to: ``udpin`` the peers heard so far (None before the first);
+        ``udpout``/``tcp`` the address (whether anyone listens on UDP is not known); serial the device."""
+        if self.scheme == "udpin":
+            heard = sorted(getattr(self.conn, "clients", ()))
+            return ", ".join(f"{h}:{p}" for h, p in heard) or None
+        return self.address
 
     @property
     def sysid(self) -> int:
@@ -122,3 +169,37 @@ class Link:
         if not self.closed:
             self.closed = True
             self.conn.close()
+
+
+def _check_udp_free(host: str, port: int) -> None:
+    """Bind ``host:port`` without ``SO_REUSEADDR`` and let it go: OSError (EADDRINUSE) if any socket
+    holds the port, even one that allows sharing it (as pymavlink's listeners do)."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind((host, port))
+    finally:
+        probe.close()
+
+
+def _udp_holder(port: int, proc: str = "/proc") -> str:
+    """Who holds UDP ``port``: ``PID 1234 (gimbalctl mavlink …)`` from ``/proc/net/udp`` and the
+    processes' descriptors, else ``another process``."""
+    from ..dxl.usb import describe_holder
+
+    inodes = set()
+    try:
+        with open(os.path.join(proc, "net", "udp"), encoding="ascii") as f:
+            for line in f.readlines()[1:]:
+                parts = line.split()
+                if len(parts) > 9 and int(parts[1].rpartition(":")[2], 16) == port:
+                    inodes.add(f"socket:[{parts[9]}]")
+    except (OSError, ValueError):
+        pass
+    for pid in sorted(int(d) for d in os.listdir(proc) if d.isdigit()) if inodes else ():
+        fd_dir = os.path.join(proc, str(pid), "fd")
+        try:
+            if any(os.readlink(os.path.join(fd_dir, fd)) in inodes for fd in os.listdir(fd_dir)):
+                return describe_holder(pid, proc=proc)
+        except OSError:
+            continue
+    return "another process"
