@@ -97,3 +97,30 @@ def test_px4_horizon_lock_with_yaw_in_the_vehicle_frame(running):
     q_EB = frames.from_ned(vehicle)
     q_EP = frames.from_ned(euler_q_ned(0.0, D(-20), D(40)))
     assert _angle_deg(dev.session.bus.world.payload_quat(), frames.payload_in_base(q_EB, q_EP)) < 0.6
+
+
+def test_px4_pitch_lock_alone_holds_pitch_to_the_horizon_and_roll_follows_the_vehicle(running):
+    """PX4 with only PITCH_LOCK (no yaw bits: the legacy rule, yaw in the vehicle frame): pitch is held
+    to the horizon, roll follows the vehicle's (the config's [stabilise] follow: 2/s, no dead band)."""
+    dev = running()
+    px = PX4Manager(dev.port)
+    target = euler_q_ned(0.0, D(-20), 0.0)                   # 20° down from the horizon, along the nose
+    try:
+        assert px.find_device() is not None
+        for vehicle, seconds in ((euler_q_ned(D(15), D(10), D(30)), 1.0),
+                                 (euler_q_ned(D(-10), D(5), D(30)), 2.5)):    # rolls 25° the other way
+            def step(vehicle=vehicle) -> None:
+                px.set_attitude(st.PITCH_LOCK, target)
+                px.autopilot_state(vehicle)
+            px.run_for(seconds, step, hz=20.0)
+        s = px.statuses()[-1]
+        assert s.flags & st.YAW_IN_VEHICLE_FRAME and s.flags & st.PITCH_LOCK
+        assert not s.flags & (st.ROLL_LOCK | st.YAW_LOCK)
+    finally:
+        px.close()
+    dev.stop()
+    assert dev.device.modes.axes[1].mode == "lock" and dev.device.modes.axes[2].mode == "follow"
+    # in the earth frame: the vehicle's heading and roll, 20° down from the horizon whatever its pitch
+    q_EB = frames.from_ned(vehicle)
+    q_EP = frames.from_ned(euler_q_ned(D(-10), D(-20), D(30)))
+    assert _angle_deg(dev.session.bus.world.payload_quat(), frames.payload_in_base(q_EB, q_EP)) < 0.6

@@ -186,3 +186,16 @@ def test_vehicle_state_becomes_the_base_attitude_once_converted():
     assert v.fresh(0.3) is s
     now[0] = 10.5
     assert v.fresh(0.3) is None
+
+
+def test_lock_bits_become_per_axis_modes():
+    from gimbalctl.mavlink.device import modes_of
+    from gimbalctl.stabilise_modes import AxisMode
+
+    follow = (AxisMode("lock"), AxisMode("lock", speed=3.0), AxisMode("lock", speed=5.0, deadband=0.1))
+    m = modes_of((False, True, False), follow)                 # PITCH_LOCK alone
+    assert [a.mode for a in m.axes] == ["lock", "lock", "follow"] and not m.locked
+    assert (m.axes[2].speed, m.axes[2].deadband) == (5.0, 0.1)  # roll follows as the config says
+    m = modes_of((True, False, True), follow)                  # ROLL_LOCK | YAW_LOCK
+    assert [a.mode for a in m.axes] == ["lock", "follow", "lock"] and m.axes[1].speed == 3.0
+    assert modes_of((True, True, False), follow).locked          # the horizon lock: all held

@@ -15,7 +15,10 @@ control); V, roll and pitch locked to the horizon with yaw relative to the vehic
 in the earth frame. V and E use the autopilot's AUTOPILOT_STATE_FOR_GIMBAL_DEVICE (:mod:`.vehicle`)
 as the stabilisation's base attitude; the first such command with a fresh state switches from live
 control to stabilised pointing (a brake in between), which then serves every frame, falling back to B
-for a cycle whose vehicle state is stale.
+for a cycle whose vehicle state is stale. Per axis (:func:`modes_of`): a roll or pitch without its
+LOCK bit follows the vehicle's (the stabilisation's ``follow`` mode with the config's ``[stabilise]``
+follow settings for that axis), with the target's angle as an offset; a locked one is held to the
+horizon. Yaw is E (held in the earth frame) or V (the vehicle's heading plus the target's).
 
 Status conventions: q is the payload's FRD axes in a z-down frame — NED while an earth-frame lock
 holds (``YAW_IN_EARTH_FRAME``), else the vehicle frame (``YAW_IN_VEHICLE_FRAME``: the earth frame
@@ -41,13 +44,14 @@ from ..errors import BusError, GimbalError, InputError, LinkError, ServoFault
 from ..plan import Cycle
 from ..so3 import scalar
 from ..stabilise import StabiliseOptions, heading_of
+from ..stabilise_modes import AxisMode, Modes
 from . import status as st
 from .attitude import Command, Refused, clip_to_reachable, narrowed, read_set_attitude
 from .link import Link, mavlink
 from .motion import EarthMotion, LiveMotion
 from .vehicle import VehicleState, rotate
 
-__all__ = ["DeviceOptions", "GimbalDevice", "ON_TIMEOUT"]
+__all__ = ["DeviceOptions", "GimbalDevice", "ON_TIMEOUT", "modes_of"]
 
 Quat = tuple[float, float, float, float]
 ON_TIMEOUT = ("hold", "neutral")
@@ -155,6 +159,8 @@ class GimbalDevice:
         self.move: Any = None                 # the last motion's Move once it stopped normally
         self.on_set_attitude: Callable[[float], None] | None = None   # benchmarks: a command's arrival time
         self._narrow = narrowed(gimbal, EARTH_MARGIN)
+        self._follow = Modes.from_config(config.stabilise).axes    # how a followed axis follows
+        self.modes = Modes()                  # the earth loop's per-axis modes (updated in place)
         self._earth_clipped = (False, False, False)
 
     # ----------------------------------------------------------- the control loop's side
@@ -356,6 +362,7 @@ class GimbalDevice:
             assert cmd.q is not None
             self._mode, self._rates = "attitude", None
             self._ref, self._ref_frame = cmd.q, _frame_of(cmd)
+            self._set_modes(cmd)
             self._update_target()
         else:
             assert cmd.rates is not None
@@ -366,7 +373,15 @@ class GimbalDevice:
                 self._ref, self._ref_frame = self._present_in(frame), frame    # integrate from here
             self._mode = "rate"
             self._rates = tuple(0.0 if w is None else w for w in cmd.rates)  # type: ignore[assignment]
+            self._set_modes(cmd)
             self._update_target()
+
+    def _set_modes(self, cmd: Command) -> None:
+        """The per-axis modes of ``cmd``'s lock bits, handed to the earth loop when they change (its
+        followers then start again at the vehicle's angles)."""
+        new = modes_of(cmd.locks, self._follow)
+        if tuple(a.mode for a in new.axes) != tuple(a.mode for a in self.modes.axes):
+            self.modes.update(new)
 
     def _pose(self, mode: str, name: str) -> None:
         """Go to the config's ``park`` (retract) or ``home`` (neutral) pose; without one, hold."""
@@ -430,7 +445,8 @@ class GimbalDevice:
             return
         assert self.vehicle is not None
         opt = StabiliseOptions(timeout=self.opt.vehicle_timeout + 0.05)
-        self._motion = EarthMotion(self._session, self.vehicle.base, self._earth_target, self._earth_frame, opt)
+        self._motion = EarthMotion(self._session, self.vehicle.base, self._earth_target, self._earth_frame, opt,
+                                   self.modes)
         self.say("mavlink: earth-frame lock on the autopilot's attitude")
 
     def _earth_frame(self) -> str:
@@ -444,6 +460,12 @@ class GimbalDevice:
         s = self._earth()
         if self._frame_now == "earth" and ref is not None and s is not None:
             q_EP = scalar.quat_multiply(_yaw(_heading(s.q_EB)), ref) if self._ref_frame == "V" else ref
+            if not self.modes.locked:
+                # a followed axis moves the target after this (the loop's modes): clipping here would
+                # clip the wrong orientation; the loop keeps the joints within their limits, and the
+                # limit flags come from the measured joints
+                self._earth_clipped = (False, False, False)
+                return q_EP
             q_BP, clipped = clip_to_reachable(self._narrow, frames.payload_in_base(s.q_EB, q_EP), self._joints())
             self._earth_clipped = clipped
             return frames.payload_in_earth(s.q_EB, q_BP) if any(clipped) else q_EP
@@ -539,12 +561,15 @@ class GimbalDevice:
             locked = isinstance(self._motion, EarthMotion) and self._frame_now == "earth"
             q_EP = frames.payload_in_earth(s.q_EB, q_BP)
             w = rotate(s.q_EB, w)
+            axes = self.modes.axes
+            held = ((st.PITCH_LOCK if axes[1].mode == "lock" else 0)
+                    | (st.ROLL_LOCK if axes[2].mode == "lock" else 0)) if locked else 0
             if locked and self._ref_frame == "E":
-                q, flags = q_EP, flags | st.YAW_IN_EARTH_FRAME | st.ROLL_LOCK | st.PITCH_LOCK | st.YAW_LOCK
+                q, flags = q_EP, flags | st.YAW_IN_EARTH_FRAME | st.YAW_LOCK | held
             else:
                 q = scalar.quat_multiply(_yaw(-heading), q_EP)
                 w = rotate(_yaw(-heading), w)
-                flags |= st.YAW_IN_VEHICLE_FRAME | (st.ROLL_LOCK | st.PITCH_LOCK if locked else 0)
+                flags |= st.YAW_IN_VEHICLE_FRAME | held
             flags |= st.ACCEPTS_YAW_IN_EARTH_FRAME
         # project (z up, FLU) → MAVLink (z down, FRD): the same flip for the earth and the vehicle frame
         return flags, frames.to_ned(q), (w[0], -w[1], -w[2]), yaw, yaw_rate
@@ -563,6 +588,15 @@ class GimbalDevice:
             0, 0, self._time_boot_ms(now), flags, q, w[0], w[1], w[2], self.failure_flags(now),
             yaw, yaw_rate, 0)
         self.counts.status_sent += 1
+
+
+def modes_of(locks: tuple[bool, bool, bool], follow: tuple[AxisMode, AxisMode, AxisMode]) -> Modes:
+    """The stabilisation's per-axis modes of the (roll, pitch, yaw) LOCK bits: a locked roll or pitch is
+    ``lock``, an unlocked one ``follow`` with ``follow``'s (yaw, pitch, roll) settings for it. Yaw is
+    always ``lock`` here: its frame (earth, or the vehicle's heading) is the device's reference frame."""
+    def axis(locked: bool, how: AxisMode) -> AxisMode:
+        return AxisMode("lock" if locked else "follow", how.speed, how.deadband, how.expo)
+    return Modes(AxisMode("lock"), axis(locks[1], follow[1]), axis(locks[0], follow[2]))
 
 
 def _frame_of(cmd: Command) -> str:

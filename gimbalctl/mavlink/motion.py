@@ -41,12 +41,14 @@ class LiveMotion:
 class EarthMotion:
     """Targets on :meth:`gimbalctl.api.Session.stabilise` with the autopilot's attitude as the base:
     each cycle ``frame()`` says ``earth`` or ``base`` and ``target(t)`` gives the orientation in it, so
-    a lock that loses the vehicle's attitude falls back to the vehicle frame without a restart."""
+    a lock that loses the vehicle's attitude falls back to the vehicle frame without a restart.
+    ``modes`` (:class:`~gimbalctl.stabilise_modes.Modes`, updated in place by the device) say which
+    axes are locked and which follow the vehicle."""
 
     kind = "earth"
 
     def __init__(self, session: Any, base: Any, target: Callable[[float], Quat], frame: Callable[[], str],
-                 options: Any):
+                 options: Any, modes: Any = None):
         self._halt = threading.Event()
         self.move: Any = None
         self.error: BaseException | None = None
@@ -54,7 +56,7 @@ class EarthMotion:
         def body() -> None:
             try:
                 self.move = session.stabilise(target=target, base=base, options=options, duration=math.inf,
-                                              frame=frame, halted=self._halt.is_set)
+                                              frame=frame, halted=self._halt.is_set, modes=modes)
             except BaseException as e:     # noqa: BLE001 - handed to the device
                 self.error = e
 
