@@ -189,7 +189,7 @@ def test_vehicle_state_becomes_the_base_attitude_once_converted():
 
 
 def test_lock_bits_become_per_axis_modes():
-    from gimbalctl.mavlink.device import modes_of
+    from gimbalctl.mavlink.attitude import modes_of
     from gimbalctl.stabilise_modes import AxisMode
 
     follow = (AxisMode("lock"), AxisMode("lock", speed=3.0), AxisMode("lock", speed=5.0, deadband=0.1))

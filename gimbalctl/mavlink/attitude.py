@@ -10,7 +10,9 @@ PX4 send; see the module docs of :mod:`gimbalctl.mavlink`):
 * RETRACT takes precedence over everything, NEUTRAL over everything else;
 * all four ``q`` NaN: a rate-only command (rates NaN = that axis not commanded);
 * yaw frame: ``YAW_IN_VEHICLE_FRAME`` / ``YAW_IN_EARTH_FRAME``; neither (ArduPilot, older PX4):
-  the legacy rule, ``YAW_LOCK`` ⇒ earth frame, else vehicle frame.
+  the legacy rule, ``YAW_LOCK`` ⇒ earth frame, else vehicle frame;
+* per axis (:func:`modes_of`): a roll or pitch LOCK bit holds that axis to the horizon, an axis
+  without it follows the vehicle's.
 
 Frames: MAVLink gives the payload's FRD axes in a z-down reference frame (the vehicle's, or NED);
 the project's are FLU in a z-up frame, so both become ``D·R·D`` with ``D = diag(1, −1, −1)``
@@ -25,9 +27,10 @@ from typing import Any, Sequence
 from .. import frames
 from ..errors import GimbalError
 from ..so3 import scalar
+from ..stabilise_modes import AxisMode, Modes
 from . import status as st
 
-__all__ = ["Command", "Refused", "read_set_attitude", "clip_to_reachable", "narrowed", "UNIT_TOLERANCE"]
+__all__ = ["Command", "Refused", "read_set_attitude", "modes_of", "clip_to_reachable", "narrowed", "UNIT_TOLERANCE"]
 
 Quat = tuple[float, float, float, float]
 Vec3 = tuple[float, float, float]
@@ -147,3 +150,12 @@ def narrowed(gimbal: Any, margin: float) -> Any:
         lo.append(a + m)
         hi.append(b - m)
     return Gimbal(gimbal.axes, gimbal.directions, gimbal.zeros, lo, hi, gimbal.names)
+
+
+def modes_of(locks: tuple[bool, bool, bool], follow: tuple[AxisMode, AxisMode, AxisMode]) -> Modes:
+    """The stabilisation's per-axis modes of the (roll, pitch, yaw) LOCK bits: a locked roll or pitch is
+    ``lock``, an unlocked one ``follow`` with ``follow``'s (yaw, pitch, roll) settings for it. Yaw is
+    always ``lock`` here: its frame (earth, or the vehicle's heading) is the device's reference frame."""
+    def axis(locked: bool, how: AxisMode) -> AxisMode:
+        return AxisMode("lock" if locked else "follow", how.speed, how.deadband, how.expo)
+    return Modes(AxisMode("lock"), axis(locks[1], follow[1]), axis(locks[0], follow[2]))

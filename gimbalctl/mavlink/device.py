@@ -15,7 +15,7 @@ control); V, roll and pitch locked to the horizon with yaw relative to the vehic
 in the earth frame. V and E use the autopilot's AUTOPILOT_STATE_FOR_GIMBAL_DEVICE (:mod:`.vehicle`)
 as the stabilisation's base attitude; the first such command with a fresh state switches from live
 control to stabilised pointing (a brake in between), which then serves every frame, falling back to B
-for a cycle whose vehicle state is stale. Per axis (:func:`modes_of`): a roll or pitch without its
+for a cycle whose vehicle state is stale. Per axis (:func:`.attitude.modes_of`): a roll or pitch without its
 LOCK bit follows the vehicle's (the stabilisation's ``follow`` mode with the config's ``[stabilise]``
 follow settings for that axis), with the target's angle as an offset; a locked one is held to the
 horizon. Yaw is E (held in the earth frame) or V (the vehicle's heading plus the target's).
@@ -44,14 +44,14 @@ from ..errors import BusError, GimbalError, InputError, LinkError, ServoFault
 from ..plan import Cycle
 from ..so3 import scalar
 from ..stabilise import StabiliseOptions, heading_of
-from ..stabilise_modes import AxisMode, Modes
+from ..stabilise_modes import Modes
 from . import status as st
-from .attitude import Command, Refused, clip_to_reachable, narrowed, read_set_attitude
+from .attitude import Command, Refused, clip_to_reachable, modes_of, narrowed, read_set_attitude
 from .link import Link, mavlink
 from .motion import EarthMotion, LiveMotion
 from .vehicle import VehicleState, rotate
 
-__all__ = ["DeviceOptions", "GimbalDevice", "ON_TIMEOUT", "modes_of"]
+__all__ = ["DeviceOptions", "GimbalDevice", "ON_TIMEOUT"]
 
 Quat = tuple[float, float, float, float]
 ON_TIMEOUT = ("hold", "neutral")
@@ -588,15 +588,6 @@ class GimbalDevice:
             0, 0, self._time_boot_ms(now), flags, q, w[0], w[1], w[2], self.failure_flags(now),
             yaw, yaw_rate, 0)
         self.counts.status_sent += 1
-
-
-def modes_of(locks: tuple[bool, bool, bool], follow: tuple[AxisMode, AxisMode, AxisMode]) -> Modes:
-    """The stabilisation's per-axis modes of the (roll, pitch, yaw) LOCK bits: a locked roll or pitch is
-    ``lock``, an unlocked one ``follow`` with ``follow``'s (yaw, pitch, roll) settings for it. Yaw is
-    always ``lock`` here: its frame (earth, or the vehicle's heading) is the device's reference frame."""
-    def axis(locked: bool, how: AxisMode) -> AxisMode:
-        return AxisMode("lock" if locked else "follow", how.speed, how.deadband, how.expo)
-    return Modes(AxisMode("lock"), axis(locks[1], follow[1]), axis(locks[0], follow[2]))
 
 
 def _frame_of(cmd: Command) -> str:
