@@ -98,3 +98,19 @@ def test_udpin_counts_as_sent_only_what_reached_a_peer():
     finally:
         peer.close()
         link.close()
+
+
+def test_a_listener_that_slipped_in_before_the_bind_is_found_after_it(monkeypatch):
+    """Two devices started at once: the other binds (sharing, as pymavlink does) between the check
+    before the bind and the bind; the check after it still refuses."""
+    import gimbalctl.mavlink.link as link_mod
+
+    port = free_udp_port()
+    monkeypatch.setattr(link_mod, "_check_udp_free", lambda host, port: None)   # the check passed just before
+    other = _reuse_socket(port)
+    try:
+        with pytest.raises(LinkError, match=rf"UDP port {port} is in use by PID \d+"):
+            Link(f"udpin:127.0.0.1:{port}")
+    finally:
+        other.close()
+    Link(f"udpin:127.0.0.1:{port}").close()

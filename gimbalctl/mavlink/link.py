@@ -9,10 +9,11 @@ MAVProxy's ``--out udp:`` sends) is refused as ambiguous. A network address othe
 refused unless ``allow_remote``: a gimbal on a network answers whoever talks to it.
 
 Opening: a ``udpin`` port is this device's alone (pymavlink binds with ``SO_REUSEADDR``, which on
-Linux lets a second listener share the port and take its datagrams: the port is checked free first
-and the option cleared once bound); a port in use, a refused or unreachable TCP peer, a serial
-device that cannot be opened are runtime faults (:class:`~gimbalctl.errors.LinkError`, exit 1);
-an address that is not of this machine or cannot be resolved is bad input (exit 2).
+Linux lets a second listener share the port and take its datagrams: the port is checked free first,
+the option cleared once bound, and no other socket found on it then); a port in use, a refused or
+unreachable TCP peer, a serial device that cannot be opened are runtime faults
+(:class:`~gimbalctl.errors.LinkError`, exit 1); an address that is not of this machine or cannot be
+resolved is bad input (exit 2).
 
 Importing this module imports pymavlink (``pip install 'gimbalctl[mavlink]'``); it sets
 ``MAVLINK20=1`` first, since the gimbal messages (280–286) exist only in MAVLink 2.
@@ -87,6 +88,7 @@ class Link:
             self.conn = mavutil.mavlink_connection(self.spec, **kw)
             if self.scheme == "udpin":     # once bound, no later listener may share the port
                 self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
+                self._check_alone()
         except OSError as e:
             raise self._open_error(e) from None
         except ValueError as e:
@@ -98,6 +100,17 @@ class Link:
             # a closed peer is a lost link here
             self.conn.handle_eof = self._lost
             self.conn.handle_disconnect = self._lost
+
+    def _check_alone(self) -> None:
+        """After binding: no other socket shares the port (one that bound with ``SO_REUSEADDR`` between
+        the check before and this bind, e.g. two devices started at once); OSError EADDRINUSE if one
+        does. Where ``/proc/net/udp`` is not readable, the check before the bind is all there is."""
+        sock = self.conn.port
+        host, port = sock.getsockname()[:2]
+        others = _udp_inodes(host, port) - {str(os.fstat(sock.fileno()).st_ino)}
+        if others:
+            self.conn.close()
+            raise OSError(errno.EADDRINUSE, os.strerror(errno.EADDRINUSE))
 
     def _open_error(self, e: OSError) -> GimbalError:
         """The error of a failed open: bad input for an address that cannot be this machine's or be
@@ -181,20 +194,31 @@ def _check_udp_free(host: str, port: int) -> None:
         probe.close()
 
 
-def _udp_holder(port: int, proc: str = "/proc") -> str:
-    """Who holds UDP ``port``: ``PID 1234 (gimbalctl mavlink …)`` from ``/proc/net/udp`` and the
-    processes' descriptors, else ``another process``."""
-    from ..dxl.usb import describe_holder
-
-    inodes = set()
+def _udp_inodes(host: str, port: int, proc: str = "/proc") -> set[str]:
+    """The inodes of the IPv4 UDP sockets bound to ``port`` on ``host`` or the wildcard address (all of
+    them when ``host`` is the wildcard), from ``/proc/net/udp``; empty where it is not readable."""
+    found = set()
     try:
         with open(os.path.join(proc, "net", "udp"), encoding="ascii") as f:
             for line in f.readlines()[1:]:
                 parts = line.split()
-                if len(parts) > 9 and int(parts[1].rpartition(":")[2], 16) == port:
-                    inodes.add(f"socket:[{parts[9]}]")
+                if len(parts) <= 9:
+                    continue
+                addr_hex, _, port_hex = parts[1].partition(":")
+                addr = socket.inet_ntoa(bytes.fromhex(addr_hex)[::-1])
+                if int(port_hex, 16) == port and (addr in (host, "0.0.0.0") or host == "0.0.0.0"):
+                    found.add(parts[9])
     except (OSError, ValueError):
         pass
+    return found
+
+
+def _udp_holder(port: int, host: str = "0.0.0.0", proc: str = "/proc") -> str:
+    """Who holds UDP ``port``: ``PID 1234 (gimbalctl mavlink …)`` from ``/proc/net/udp`` and the
+    processes' descriptors, else ``another process``."""
+    from ..dxl.usb import describe_holder
+
+    inodes = {f"socket:[{i}]" for i in _udp_inodes(host, port, proc)}
     for pid in sorted(int(d) for d in os.listdir(proc) if d.isdigit()) if inodes else ():
         fd_dir = os.path.join(proc, str(pid), "fd")
         try:
