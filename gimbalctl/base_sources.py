@@ -227,13 +227,14 @@ class LineBase(PushedBase):
 
 
 def open_line_reader(base: LineBase, *, udp: str | None, allow_remote: bool = False,
-                     say: Callable[[str], None] | None = None) -> Callable[[Any], Callable[[], None]]:
+                     say: Callable[[str], None] | None = None,
+                     option: str = "--base-udp") -> Callable[[Any], Callable[[], None]]:
     """Open the input of ``base`` now (``udp`` ``HOST:PORT`` — loopback unless ``allow_remote`` — or
     stdin: errors before anything moves) and return ``start(session) → stop()``, which starts the
-    reader thread (warnings rate-limited to ``say``)."""
+    reader thread (warnings rate-limited to ``say``); ``option`` names the address in messages."""
     from . import live
 
-    source = live.udp_socket(udp, allow_remote) if udp else live.stdin_fd()
+    source = live.udp_socket(udp, allow_remote, option) if udp else live.stdin_fd()
     report = live.Warnings(say or (lambda text: None))
 
     def start(session: Any) -> Callable[[], None]:

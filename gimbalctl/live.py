@@ -310,18 +310,18 @@ def read_udp(sock: socket.socket, live: Target, report: Report, current: Callabl
         time.sleep(READER_PAUSE_S)
 
 
-def udp_address(spec: str, allow_remote: bool) -> tuple[str, int]:
+def udp_address(spec: str, allow_remote: bool, option: str = "--udp") -> tuple[str, int]:
     """``HOST:PORT``, ``[IPV6]:PORT`` (e.g. ``[::1]:5005``) or ``PORT`` (on 127.0.0.1) → (host, port);
-    a host other than loopback is refused unless ``allow_remote``."""
+    a host other than loopback is refused unless ``allow_remote``; ``option`` names it in messages."""
     host, port_s = "127.0.0.1", spec
     if spec.startswith("["):
         host, sep, port_s = spec[1:].partition("]:")
         if not sep:
-            raise InputError(f"--udp: expected [IPV6]:PORT, e.g. [::1]:5005, got {spec!r}")
+            raise InputError(f"{option}: expected [IPV6]:PORT, e.g. [::1]:5005, got {spec!r}")
     elif ":" in spec:
         host, _, port_s = spec.rpartition(":")
         host = host or "127.0.0.1"
-    return host, checked_port(host, port_s, allow_remote, what="--udp", usage=f"HOST:PORT, got {spec!r}")
+    return host, checked_port(host, port_s, allow_remote, what=option, usage=f"HOST:PORT, got {spec!r}")
 
 
 def checked_port(host: str, port_s: str, allow_remote: bool, *, what: str, usage: str) -> int:
@@ -342,15 +342,15 @@ def checked_port(host: str, port_s: str, allow_remote: bool, *, what: str, usage
     return port
 
 
-def udp_socket(spec: str, allow_remote: bool) -> socket.socket:
-    """A UDP socket bound to the address of ``--udp`` (see :func:`udp_address`)."""
-    host, port = udp_address(spec, allow_remote)
+def udp_socket(spec: str, allow_remote: bool, option: str = "--udp") -> socket.socket:
+    """A UDP socket bound to the address of ``option`` (``--udp``; see :func:`udp_address`)."""
+    host, port = udp_address(spec, allow_remote, option)
     s = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
     try:
         s.bind((host, port))
     except OSError as e:
         s.close()
-        raise InputError(f"--udp: cannot listen on {host}:{port}: {e.strerror}") from None
+        raise InputError(f"{option}: cannot listen on {host}:{port}: {e.strerror}") from None
     return s
 
 
