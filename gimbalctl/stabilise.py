@@ -166,6 +166,14 @@ def _body_rate(q0: Quat, q1: Quat, dt: float) -> Vec3:
 
 # --------------------------------------------------------------------------- the limiter
 
+#: the limits a :class:`TrackingLimiter` may clip the motion at, by priority (the name said)
+LIMITS = ("position", "velocity", "acceleration")
+_POS, _VEL, _ACC = 1, 2, 4
+#: rad: a clip leaving the command closer than this to its goal is no saturation (a limit active for
+#: a cycle because the goal's differentiated velocity jitters, or the lead moves it unevenly)
+SAT_TOLERANCE = math.radians(0.1)
+
+
 class TrackingLimiter:
     """A joint command that follows a moving goal within the joints' limits, without windup.
 
@@ -174,40 +182,50 @@ class TrackingLimiter:
     more than ``a_max·dt`` from the goal's), its part beyond the
     goal's own velocity ``v_ff`` is limited to the braking speed ``√(2·a·|e|)`` (so it never
     overshoots); then the velocity is limited to ``±v_max``, its change to ``±a_max·dt``, and towards
-    an angle limit to the speed that still stops there. Any of these active makes the cycle
-    *saturated*. There is no state but the command itself (position and
-    velocity): when the goal comes back within reach the command joins it smoothly.
+    an angle limit to the speed that still stops there. There is no state but the command itself
+    (position and velocity): when the goal comes back within reach the command joins it smoothly.
+
+    A cycle is *saturated* when a limit clipped a joint's motion and left its command more than
+    ``tolerance`` rad from its goal: :attr:`limit` then names the limit (``position`` — the joint's
+    range, ``velocity`` or ``acceleration``; the first of :data:`LIMITS` among the joints saturated),
+    :attr:`deviation` the largest distance (rad) of a command from its goal after the cycle.
     """
 
-    def __init__(self, config: Any, q: Sequence[float], v: Sequence[float] = (0.0, 0.0, 0.0)):
+    def __init__(self, config: Any, q: Sequence[float], v: Sequence[float] = (0.0, 0.0, 0.0),
+                 tolerance: float = SAT_TOLERANCE):
         self.lo = tuple(j.min for j in config.joints)
         self.hi = tuple(j.max for j in config.joints)
         self.vmax = tuple(j.max_velocity for j in config.joints)
         self.amax = tuple(j.max_acceleration for j in config.joints)
         self.q = [float(x) for x in q]
         self.v = [float(x) for x in v]
+        self.tolerance = float(tolerance)
+        self.limit = ""
+        self.deviation = 0.0
         self._dt: float | None = None
 
     def step(self, goal: Sequence[float], v_ff: Sequence[float], dt: float) -> bool:
-        """One cycle of ``dt`` s towards ``goal`` (rad) moving at ``v_ff`` (rad/s); True if a limit was
-        active."""
-        sat = False
+        """One cycle of ``dt`` s towards ``goal`` (rad) moving at ``v_ff`` (rad/s); True if a limit
+        clipped the motion beyond the tolerance (:attr:`limit` says which)."""
         q, v = self.q, self.v
         # velocities are averages over their cycles: two of them are (dt + dt_prev)/2 apart (cycles of
         # different length, as after an overrun on a wall clock)
         span = dt if self._dt is None else 0.5 * (dt + self._dt)
         self._dt = dt
+        hit, worst = 0, 0.0
         for i in range(3):
             a, vm, lo, hi = self.amax[i], self.vmax[i], self.lo[i], self.hi[i]
+            clip = 0
             g = min(max(goal[i], lo), hi)
             if g != goal[i]:
-                sat = True
+                clip |= _POS
             e = g - q[i]
             want = e / dt
             ad = a * span * (1.0 + 1e-9)
             # reachable: this cycle's change of velocity, and arriving at a velocity from which the
             # goal's own can be matched next cycle
             if abs(want - v[i]) > ad or abs(want - v_ff[i]) > ad or abs(want) > vm:
+                clip |= _VEL if abs(want) > vm else _ACC
                 # out of reach this cycle: close in on the goal (moving at v_ff) no faster than
                 # what still brakes in time, so the command never overshoots it
                 ff = v_ff[i]
@@ -216,40 +234,60 @@ class TrackingLimiter:
                 if abs(rel) > brake:
                     rel = math.copysign(brake, rel)
                 want = ff + rel
-                sat = True
             # towards an angle limit: no faster than what still stops there
             up = math.sqrt(2.0 * a * max(hi - q[i], 0.0))
             dn = -math.sqrt(2.0 * a * max(q[i] - lo, 0.0))
             lim_hi, lim_lo = min(vm, up), max(-vm, dn)
             if want > lim_hi + 1e-12:
-                want, sat = lim_hi, True
+                want = lim_hi
+                clip |= _VEL if lim_hi == vm else _POS
             elif want < lim_lo - 1e-12:
-                want, sat = lim_lo, True
+                want = lim_lo
+                clip |= _VEL if lim_lo == -vm else _POS
             dv = want - v[i]
             if abs(dv) > ad:
                 dv = math.copysign(a * span, dv)
-                sat = True
+                clip |= _ACC
             v[i] += dv
             x = q[i] + v[i] * dt
             if x < lo or x > hi:
                 x = min(max(x, lo), hi)
                 v[i] = (x - q[i]) / dt
+                clip |= _POS
             q[i] = x
-        return sat
+            dev = abs(x - goal[i])
+            worst = max(worst, dev)
+            if clip and dev > self.tolerance:
+                hit |= clip
+        self.deviation = worst
+        self.limit = next((n for n, b in zip(LIMITS, (_POS, _VEL, _ACC)) if hit & b), "")
+        return bool(hit)
 
 
 # --------------------------------------------------------------------------- one cycle
 
 @dataclass
 class StabiliseStats:
-    """What a stabilised run did: cycles per state, the true or estimated earth-frame error (deg)."""
+    """What a stabilised run did: cycles per state (``saturated_by``: the saturated ones by the limit
+    that clipped, :data:`LIMITS`), the true or estimated earth-frame error (deg) of the cycles from the
+    first one on target (``acquired_at``, s since the run began; None: never), and before it the
+    approach (``approach_cycles``, its largest error ``approach_max_deg``); the payload's last earth
+    orientation ``last_earth`` (w, x, y, z) and error ``last_error_deg``; ``source_ended``: when
+    (s since the run began) the base attitude's input ended (end of stdin), else None."""
 
     locked: int = 0
     saturated: int = 0
     stale: int = 0
     waiting: int = 0
     stale_episodes: int = 0
+    saturated_by: dict[str, int] = field(default_factory=dict)
     earth_errors: list[float] = field(default_factory=list, repr=False)
+    acquired_at: float | None = None
+    approach_cycles: int = 0
+    approach_max_deg: float = 0.0
+    last_earth: Quat | None = None
+    last_error_deg: float = math.nan
+    source_ended: float | None = None
 
     @property
     def earth_rms_deg(self) -> float:
@@ -259,6 +297,11 @@ class StabiliseStats:
     @property
     def earth_max_deg(self) -> float:
         return max(self.earth_errors, default=0.0)
+
+    @property
+    def received(self) -> bool:
+        """Whether any base attitude arrived (a cycle locked, saturated or stale)."""
+        return self.locked + self.saturated + self.stale > 0
 
 
 class Stabiliser:
@@ -284,6 +327,7 @@ class Stabiliser:
         self._hi = tuple(j.max for j in config.joints)
         self._prev: Joints = tuple(float(x) for x in q0)  # type: ignore[assignment]
         self.state = STATE_WAITING
+        self.limit = ""                           # the limit that saturated the last cycle (LIMITS)
         self._hold_from: Joints = self._prev
         self._goal: Joints | None = None          # the last goal (None after a hold: no velocity)
         self._t_last: float | None = None
@@ -342,6 +386,7 @@ class Stabiliser:
             if st == STATE_STALE and self.opt.on_stale == "hold":
                 goal = self._hold_from
             lim.step(goal, (0.0, 0.0, 0.0), dt)
+            self.limit = ""
             self._goal = None
             self.state = st
             self._prev = tuple(lim.q)  # type: ignore[assignment]
@@ -372,6 +417,7 @@ class Stabiliser:
         vg = v if pg is None else ((goal[0] - pg[0]) / dt, (goal[1] - pg[1]) / dt, (goal[2] - pg[2]) / dt)
         self._goal = goal
         sat = lim.step(goal, vg, dt) or out0
+        self.limit = "position" if out0 else lim.limit       # out of the joints' reach: their range
         self.state = STATE_SATURATED if sat else STATE_LOCKED
         return (lim.q[0], lim.q[1], lim.q[2]), self.state
 
@@ -388,12 +434,18 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
     base moves, for ``max_time`` s of the bus clock (until Ctrl-C or ``halted()`` with ``inf``).
 
     ``target(t)`` (``t``: bus-clock s since the run began) is the earth-frame orientation (returning
-    None, or ``target`` None: level, with the base's heading at the first base sample); ``frame()``,
-    when given, says per cycle whether it is ``earth`` or ``base``. ``truth()``: the payload's true
-    earth orientation (default: the simulator's, ``payload_earth_quat``, when ``source`` is its own
-    base IMU; else the estimate ``q_EB · fk(measured)``). ``say`` gets the stale/back messages (once
-    per episode), also noted in the recording; ``on_stabiliser(stab)`` gets the :class:`Stabiliser`
-    once made (its ``state``, ``limiter``, ``q_EB``: for a caller integrating rate targets).
+    None, or ``target`` None: level, with the base's heading at the first base sample); a target with
+    ``begin(t, q_EP)`` is told the payload's earth orientation at the first cycle with a base attitude
+    (where a move starts from), one with ``observe(t, err_deg, state)`` gets each cycle's earth-frame
+    error, and one with ``done(t)`` ends the run when that says True (e.g.
+    :class:`gimbalctl.stabilise_point.EarthTurn`). ``frame()``, when given, says per cycle whether it is
+    ``earth`` or ``base``. ``truth()``: the payload's true earth orientation (default: the simulator's,
+    ``payload_earth_quat``, when ``source`` is its own base IMU; else the estimate
+    ``q_EB · fk(measured)``). ``say`` gets the stale/back messages (once per episode), also noted in the
+    recording; ``on_stabiliser(stab)`` gets the :class:`Stabiliser` once made (its ``state``,
+    ``limiter``, ``q_EB``: for a caller integrating rate targets). A source whose input ends (``closed``
+    True, as :class:`~gimbalctl.base_sources.LineBase` at the end of stdin) ends the run once its
+    attitude is stale and held ``ctl.opt.settle_s``, saying so.
 
     Returns the :class:`~gimbalctl.controller.RunResult`; its error figures are the earth-frame error,
     from the first cycle on target (not the approach). ``stats`` (a :class:`StabiliseStats`) is filled
@@ -406,6 +458,7 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
     rec = ctl.recorder
     set_extra = getattr(rec, "set_extra", None) if rec is not None else None
     fk = ctl.gimbal.fk_quat_scalar
+    begin, observe, done = (getattr(target, k, None) for k in ("begin", "observe", "done"))
 
     def body(res: Any, t_begin: float) -> None:
         q0 = ctl.start()
@@ -414,9 +467,14 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
         if on_stabiliser is not None:
             on_stabiliser(stab)
         held: list[Quat] = []
-        acquired = [False]          # the error counts from the first cycle on target (not the approach)
+        begun = [begin is None]
+        clock = [0.0]               # this cycle's time, s since the run began
 
         def tgt(t: float) -> Quat:
+            if not begun[0]:
+                # where the payload is in E now: the base predicted to now · fk(the joints commanded)
+                begin(t - t_begin, _hamilton(stab.base.at(t), fk(tuple(stab.limiter.q))))
+                begun[0] = True
             q = target(t - t_begin) if target is not None else None
             if q is not None:
                 return q
@@ -436,11 +494,19 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
             earth = truth() if truth is not None else _K.hamilton(q_EB, fk(state.positions))
             t_e = stab.target_earth
             err = _angle(*_hamilton(conjugate(t_e), earth))
-            if stab.state == STATE_LOCKED:
-                acquired[0] = True
-            if acquired[0] and stab.state in (STATE_LOCKED, STATE_SATURATED):
-                st.earth_errors.append(err * _DEG)
-                res.errors.append(err)
+            on = stab.state in (STATE_LOCKED, STATE_SATURATED)
+            if stab.state == STATE_LOCKED and st.acquired_at is None:
+                st.acquired_at = clock[0]
+            if on:
+                st.last_earth, st.last_error_deg = tuple(earth), err * _DEG   # type: ignore[assignment]
+                if st.acquired_at is not None:
+                    st.earth_errors.append(err * _DEG)
+                    res.errors.append(err)
+                else:
+                    st.approach_cycles += 1
+                    st.approach_max_deg = max(st.approach_max_deg, err * _DEG)
+            if observe is not None and on:
+                observe(clock[0], err * _DEG, stab.state)
             if set_extra is not None:
                 set_extra((*earth, *t_e, *q_EB, err * _DEG, stab.state))
 
@@ -448,15 +514,27 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
         deadline = ctl.clock.now() + ctl.dt
         last_state = STATE_WAITING
         stale_since = 0.0
+        ended: float | None = None            # when the source's input ended and its attitude went stale
+        what = "the last joint pose" if opt.on_stale == "hold" else "the neutral pose"
         try:
             while ctl.clock.now() - t_begin < max_time and not (halted is not None and halted()):
                 now = ctl.clock.now()
+                clock[0] = now - t_begin
+                if done is not None and begun[0] and done(clock[0]):
+                    break
                 fr = frame() if frame is not None else "earth"
                 q, state = stab.step(now, tgt, fr)
-                if state == STATE_STALE and last_state != STATE_STALE:
+                if state in (STATE_STALE, STATE_WAITING) and getattr(source, "closed", False):
+                    if ended is None:
+                        ended, st.source_ended = now, clock[0]
+                        _tell(f"base attitude: end of input ({'no sample came' if not st.received else 'stale'} "
+                              f"at {clock[0]:.2f} s): holding {what} {ctl.opt.settle_s:g} s, then stopping",
+                              say, rec)
+                    if now - ended >= ctl.opt.settle_s:
+                        break
+                elif state == STATE_STALE and last_state != STATE_STALE:
                     st.stale_episodes += 1
                     stale_since = now
-                    what = "the last joint pose" if opt.on_stale == "hold" else "the neutral pose"
                     age = stab.base.age
                     _tell(f"base attitude stale (no sample for {age:.3f} s > timeout {opt.timeout:g} s): "
                           f"holding {what}", say, rec)
@@ -465,6 +543,8 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
                 last_state = state
                 st.locked += state == STATE_LOCKED
                 st.saturated += state == STATE_SATURATED
+                if state == STATE_SATURATED:
+                    st.saturated_by[stab.limit] = st.saturated_by.get(stab.limit, 0) + 1
                 st.stale += state == STATE_STALE
                 st.waiting += state == STATE_WAITING
                 ctl._cycle(None, q, stab.target_base, deadline, res, track=False)

@@ -56,6 +56,7 @@ def test_limiter_saturates_without_jump_overshoot_or_windup(cfg_g):
     assert np.abs(v).max() <= vmax * (1 + 1e-9)
     assert np.abs(np.diff(v)).max() <= amax * DT * (1 + 1e-9)
     assert any(sats[:150]) and not any(sats[-50:])
+    assert lim.limit == "" and S.TrackingLimiter(cfg, (0.0, 0.0, 0.0)).limit == ""
     # the command caught up within the limits and stopped on the goal: no windup, no overshoot
     assert max(qs) <= 2.0 + 1e-9 and qs[-1] == pytest.approx(2.0, abs=1e-9)
 
@@ -68,6 +69,39 @@ def test_limiter_never_leaves_the_joint_limits(cfg_g):
         sat = lim.step((0.0, hi + 1.0, 0.0), (0.0, 3.0, 0.0), DT)
         assert lim.q[1] <= hi + 1e-12
     assert sat and lim.q[1] == pytest.approx(hi, abs=1e-6) and abs(lim.v[1]) < 1e-6
+    assert lim.limit == "position"
+
+
+def test_limiter_names_the_velocity_limit_and_ignores_jitter_of_the_goal_velocity(cfg_g):
+    """A goal running away faster than the joint can: saturated, the velocity limit. A reachable goal
+    whose differentiated velocity jitters by more than a cycle's acceleration (a base rate from
+    differences, the lead): a limit is active but the command stays on the goal: no saturation."""
+    cfg, _ = cfg_g
+    vmax, amax = cfg.joints[0].max_velocity, cfg.joints[0].max_acceleration
+    lim = S.TrackingLimiter(cfg, (0.0, 0.0, 0.0), (vmax, 0.0, 0.0))
+    sats = [lim.step((1.5 * vmax * k * DT, 0.0, 0.0), (1.5 * vmax, 0.0, 0.0), DT) for k in range(1, 60)]
+    assert sats[-1] and lim.limit == "velocity" and lim.deviation > S.SAT_TOLERANCE
+    lim = S.TrackingLimiter(cfg, (0.0, 0.0, 0.0), (0.5, 0.0, 0.0))
+    jitter = 1.5 * amax * DT
+    clipped = 0
+    for k in range(1, 400):
+        t = k * DT
+        goal = (0.1 * math.sin(5 * t), 0.0, 0.0)
+        vg = (0.5 * math.cos(5 * t) + (jitter if k % 2 else -jitter), 0.0, 0.0)
+        assert lim.step(goal, vg, DT) is False, k
+        clipped += lim.deviation > 1e-9
+        assert abs(lim.q[0] - goal[0]) <= S.SAT_TOLERANCE
+    assert clipped > 100                    # the limits were active (what used to count as saturation)
+
+
+def test_a_mild_multirotor_base_never_saturates(cfg_g):
+    """The joints stay under a third of their speed limit, far from their ranges: not saturated."""
+    cfg, g = cfg_g
+    with open_bus(f"sim://?base={MULTIROTOR}", cfg) as bus:
+        ctl = Controller(bus, g, ControllerOptions(stop="hold"))
+        stats = S.StabiliseStats()
+        S.run_stabilised(ctl, bus.base_source(), max_time=2.0, stats=stats)
+    assert stats.locked > 350 and stats.saturated == 0 and stats.saturated_by == {}
 
 
 # --------------------------------------------------------------------------- the prediction
@@ -251,7 +285,19 @@ def test_cli_stabilise_bad_inputs_exit_2_before_moving(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "bad.csv" in err and ":4" in err and not rec.exists()
     assert main(["stabilise", "--base-udp", "10.1.2.3:5005"]) == 2
-    assert "loopback" in capsys.readouterr().err
+    assert "--base-udp: 10.1.2.3 is not loopback" in capsys.readouterr().err
+    assert main(["stabilise", "--base-udp", "127.0.0.1:99999"]) == 2
+    assert "--base-udp: expected HOST:PORT" in capsys.readouterr().err
+    assert main(["track", "--udp", "10.1.2.3:5005"]) == 2            # track's own option, as before
+    assert "--udp: 10.1.2.3 is not loopback" in capsys.readouterr().err
+    # a base file refused for what a reading option would fix: the hint names what works
+    dup = tmp_path / "dup.csv"
+    dup.write_text("# euler: ZYX\nt,yaw_deg,pitch_deg,roll_deg\n0,0,0,0\n1,1,0,0\n1,2,0,0\n2,3,0,0\n")
+    assert main(["stabilise", "--base", str(dup)]) == 2
+    err = capsys.readouterr().err
+    assert "dup.csv:5" in err and "to merge them" not in err
+    assert f"gimbalctl convert {dup} {tmp_path / 'dup-clean.csv'} --duplicates drop|last|mean" in err
+    assert main(["convert", str(dup), str(tmp_path / "dup-clean.csv"), "--duplicates", "drop"]) == 0
     assert main(["stabilise", "--base", str(bad), "--bus", "sim://?base=x.csv"]) == 2
 
 
@@ -267,6 +313,7 @@ def test_a_target_out_of_reach_saturates_at_the_limit(cfg_g):
                             (0.0, 0.0, 0.0)))
         q, state = stab.step(n * DT, lambda t: level)
     assert state == S.STATE_SATURATED and q[1] == pytest.approx(cfg.joints[1].min, abs=1e-9)
+    assert stab.limit == "position"
     for n in range(300, 500):
         src.push(BaseSample(n * DT, scalar.euler_to_quat((0.0, math.radians(10.0), 0.0), "ZYX"), (0.0, 0.0, 0.0)))
         q, state = stab.step(n * DT, lambda t: level)

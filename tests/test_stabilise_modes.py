@@ -117,7 +117,8 @@ def test_earth_lock_across_gimbal_lock():
                         options=S.StabiliseOptions(max_prediction=0.0))
     nadir = zyx(0, 90, 0)
     prev = None
-    worst = 0.0
+    worst = near = 0.0
+    exact = 0
     for n in range(400):
         src.t = n * DT
         q, state = stab.step(src.t, lambda t: nadir)
@@ -126,6 +127,10 @@ def test_earth_lock_across_gimbal_lock():
                 assert abs(q[i] - prev[i]) <= j.max_velocity * DT * (1 + 1e-9)
         prev = q
         if n > 40 and state == S.STATE_LOCKED:
-            worst = max(worst, quat_angle_scalar(scalar.quat_multiply(src.latest().q_EB, g.fk_quat_scalar(q)), nadir))
-    assert worst < 1e-6
+            err = quat_angle_scalar(scalar.quat_multiply(src.latest().q_EB, g.fk_quat_scalar(q)), nadir)
+            near = max(near, err)               # locked: within the saturation tolerance of the goal
+            if stab.limiter.deviation < 1e-12:  # no limit active: exactly on it
+                worst = max(worst, err)
+                exact += 1
+    assert worst < 1e-6 and exact > 250 and near < 2 * S.SAT_TOLERANCE
     assert abs(q[1] - 90 * D) < 0.2            # at the lock: pitch 90°, yaw and roll share the base's turn

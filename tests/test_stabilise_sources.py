@@ -136,13 +136,58 @@ def test_point_and_frame_errors(tmp_path, capsys):
     base = base_file(tmp_path, [(0, 0, 0, 0), (1, 20, 0, 0)])
     assert main(["point", "--frame", "earth", "--euler", "ZYX:0,-15,0", "--degrees", "--base", str(base),
                  "--no-progress"]) == 0
-    assert "point (earth frame): end after 1.0" in capsys.readouterr().out
+    assert "point (earth frame): end after" in capsys.readouterr().out
     assert main(["point", "--euler", "ZYX:0,0,0", "--base", str(base)]) == 2
     assert "need --frame earth" in capsys.readouterr().err
     assert main(["play", "trajectories/lock-pass.csv", "--frame", "earth"]) == 2
     assert "needs the base attitude" in capsys.readouterr().err
     assert main(["track", "--stdin", "--frame", "earth", "--base-stdin"]) == 2
     assert "cannot both read standard input" in capsys.readouterr().err
+
+
+def test_point_frame_earth_is_a_point_move_at_max_speed(tmp_path, capsys):
+    """A still, tilted base for 10 s; the earth target 40° of yaw away: the turn keeps to --max-speed
+    (the joints, on a still base, to the same), ends once settled (not at the file's end), and the
+    summary says what the error covers, the earth pose reached and the stop action."""
+    base = base_file(tmp_path, [(0, 20, 5, 0), (10, 20, 5, 0)])
+    rec = tmp_path / "p.csv"
+    assert main(["point", "--frame", "earth", "--euler", "ZYX:60,0,0", "--degrees", "--base", str(base),
+                 "--max-speed", "30", "--record", str(rec), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    r = read_recording(rec)
+    t = r["t_s"]
+    yaw = np.diff(r["cmd_yaw_deg"]) / np.diff(t)
+    turn = 1.875 * 40.3 / 30                             # minimum jerk: peak speed 1.875× the mean
+    assert np.abs(yaw).max() <= 30 * 1.05 and np.abs(yaw).max() > 25
+    assert turn < t[-1] < turn + 1.5                     # settled and ended, far before the file's 10 s
+    assert f"during the {turn:.1f}" in out and "after acquisition at 0.0" in out and "settled within 1°" in out
+    assert "reached earth ZYX 60.0" in out and "then torque off" in out
+    locked = np.isin(r["stab_state"], (0, 1))
+    assert np.nanmax(r["earth_err_deg"][locked]) < 1.0   # the target moves with the turn: no 40° error
+    tq = np.column_stack([r[f"target_earth_q{c}"] for c in "wxyz"])[locked][-1]
+    assert np.degrees(scalar.quat_to_euler(tuple(tq), "ZYX")) == pytest.approx((60, 0, 0), abs=1e-6)
+    # --duration: the turn's length; --hold: held on after settling
+    assert main(["point", "--frame", "earth", "--euler", "ZYX:60,0,0", "--degrees", "--base", str(base),
+                 "--duration", "0.5", "--hold", "1", "--record", str(rec), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "during the 0.50 s turn" in out and "held 1 s" in out
+    assert 1.8 < read_recording(rec)["t_s"][-1] < 3.0
+
+
+def test_stabilise_says_what_the_error_covers(tmp_path, capsys):
+    """stabilise onto a target 90° away: the approach is not in the RMS/max, and the summary says so."""
+    base = base_file(tmp_path, [(0, 0, 0, 0), (1.5, 0, 0, 0)])
+    rec = tmp_path / "s.csv"
+    assert main(["stabilise", "--base", str(base), "--euler", "ZYX:90,0,0", "--degrees", "--record", str(rec),
+                 "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    r = read_recording(rec)
+    on = np.isin(r["stab_state"], (0, 1))
+    first = int(np.argmax(r["stab_state"] == 0))
+    at = r["t_s"][first]
+    assert at > 0.3 and f"after acquisition at {at - r['t_s'][0]:.1f}" in out
+    before = np.nanmax(r["earth_err_deg"][on][: int(on[:first].sum())])
+    assert before > 80 and f"turning onto the target ({int(on[:first].sum())} cycles): max {before:.1f}" in out
 
 
 def test_track_frame_earth_and_a_stdin_base(tmp_path):
@@ -163,8 +208,21 @@ def test_track_frame_earth_and_a_stdin_base(tmp_path):
     tq = np.column_stack([r[f"target_earth_q{c}"] for c in "wxyz"])[locked][-1]
     assert np.degrees(scalar.quat_to_euler(tuple(tq), "ZYX"))[1] == pytest.approx(-20, abs=1e-6)
 
+    # the end of a stdin base ends the run: stale, held the settle time, said once (no --duration)
     lines = "".join('{"q": [1, 0, 0, 0], "w": [0, 0, 0]}\n' for _ in range(5))
-    q = subprocess.run([exe, "stabilise", "--base-stdin", "--duration", "0.6", "--base-timeout", "0.05"],
+    q = subprocess.run([exe, "stabilise", "--base-stdin", "--base-timeout", "0.05"],
                        input=lines, capture_output=True, text=True, timeout=60)
     assert q.returncode == 0, q.stderr
-    assert q.stderr.count("base attitude stale") == 1 and "estimated from base attitude" in q.stdout
+    assert q.stderr.count("base attitude: end of input (stale at") == 1 and "then stopping" in q.stderr
+    assert "estimated from base attitude" in q.stdout and "base attitude input ended at" in q.stdout
+
+
+def test_a_base_that_never_arrives_is_a_fault(tmp_path, capsys):
+    """--base-udp with no sender: the summary, then exit 1 saying no base attitude came."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    assert main(["stabilise", "--base-udp", f"127.0.0.1:{port}", "--duration", "0.2", "--no-progress"]) == 1
+    cap = capsys.readouterr()
+    assert "stabilise: end after" in cap.out
+    assert f"no base attitude arrived from udp 127.0.0.1:{port} in 0.2" in cap.err

@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
+import shlex
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 from urllib.parse import quote
 
@@ -110,8 +113,7 @@ def earth_setup(args: argparse.Namespace, cfg: Any, url: str, say: Callable[[str
     duration = math.inf
     start = None
     if args.base is not None:
-        from ..trajectory import read_trajectory
-        traj = read_trajectory(args.base)
+        traj = read_base_file(args.base)
         duration = traj.duration
         if scheme == "sim":
             url = with_base(url, args.base)
@@ -121,17 +123,67 @@ def earth_setup(args: argparse.Namespace, cfg: Any, url: str, say: Callable[[str
     else:
         from ..base_sources import LineBase, open_line_reader
         base = LineBase(degrees=getattr(args, "degrees", False))
-        start = open_line_reader(base, udp=args.base_udp, allow_remote=args.allow_remote, say=say)
+        start = open_line_reader(base, udp=args.base_udp, allow_remote=args.allow_remote, say=say,
+                                 option="--base-udp")
     from ..stabilise import StabiliseStats
     truth = ("true, from the simulator" if scheme == "sim" and base is None
              else "estimated from base attitude and joints")
     return EarthSetup(url, base, duration, opts, modes, start, truth, StabiliseStats())
 
 
+#: the reading options a trajectory file's refusal may name (commands reading TRAJ have them)
+_READING_OPTIONS = re.compile(r"--(time-unit|duplicates|max-gap|gaps|norm-tol|topic|in-euler|in-units|euler|"
+                              r"degrees|pose-frame|pose-world)\b( [^ );,]+)?")
+
+
+def read_base_file(path: str) -> Any:
+    """The base-motion file ``path`` as a Trajectory. A refusal that names a reading option (e.g.
+    ``--duplicates drop``: the earth-frame commands have none for the base file) says instead what
+    works: ``gimbalctl convert`` with that option, and the cleaned file as ``--base``."""
+    from ..errors import TrajectoryError
+    from ..trajectory import read_trajectory
+
+    try:
+        return read_trajectory(path)
+    except TrajectoryError as e:
+        m = _READING_OPTIONS.search(e.message)
+        if m is None:
+            raise
+        fix = m.group(0).strip()
+        clean = str(Path(path).with_name(Path(path).stem + "-clean.csv"))
+        msg = re.sub(r" ?\([^()]*" + re.escape(fix) + r"[^()]*\)", "", e.message).replace(fix, "").rstrip(" ;,(")
+        raise TrajectoryError(f"{msg} (the base file takes no reading options: clean it first with "
+                              f"`gimbalctl convert {shlex.quote(path)} {shlex.quote(clean)} {fix}`, then "
+                              f"--base {shlex.quote(clean)})", file=e.file, line=e.line) from None
+
+
+def error_coverage(stats: Any) -> str:
+    """`` (after acquisition at 0.57 s; before it, turning onto the target: max 91.7°)``: what the
+    earth-frame error figures of a run's summary cover."""
+    if stats.acquired_at is None:
+        return ""
+    before = (f"; before it, turning onto the target ({stats.approach_cycles} cycles): max "
+              f"{stats.approach_max_deg:.2f}°" if stats.approach_cycles else "")
+    return f" (after acquisition at {stats.acquired_at:.2f} s{before})"
+
+
+def never_on_target(stats: Any) -> str:
+    """``; never on target (…)`` for a run whose base attitude came but whose error never counted."""
+    if stats.acquired_at is not None or not stats.approach_cycles:
+        return ""
+    return (f"; never on target: the earth-frame error stayed up to {stats.approach_max_deg:.2f}° "
+            f"(last {stats.last_error_deg:.2f}°) over {stats.approach_cycles} cycles, saturated")
+
+
 def summary_then(stats: Any) -> str:
-    """``; saturated N of M cycles; base attitude stale …`` for a run's summary."""
+    """``; saturated N of M cycles (velocity limit n, …); base attitude stale …`` for a run's summary."""
     total = stats.locked + stats.saturated
-    sat = f"; saturated {stats.saturated} of {total} cycles" if total else ""
+    by = ", ".join(f"{k} {stats.saturated_by[k]}" for k in ("position", "velocity", "acceleration")
+                   if stats.saturated_by.get(k))
+    sat = (f"; saturated {stats.saturated} of {total} cycles (a limit held a joint more than 0.1° off its "
+           f"goal: {by})" if stats.saturated else f"; never saturated ({total} cycles)" if total else "")
     stale = (f"; base attitude stale {stats.stale_episodes}× ({stats.stale} cycles held)"
              if stats.stale_episodes else "")
-    return sat + stale
+    ended = (f"; base attitude input ended at {stats.source_ended:.2f} s" if stats.source_ended is not None
+             else "")
+    return sat + stale + ended

@@ -16,9 +16,10 @@ import math
 from typing import Any, Callable
 
 from .control import _check_outputs, _load, _one_move, _stderr, _summary
-from .earth import add_base_options, add_stabilise_options, earth_setup, summary_then
+from .earth import (add_base_options, add_stabilise_options, earth_setup, error_coverage, never_on_target,
+                    summary_then)
 from .options import add_moving_options
-from ..errors import InputError
+from ..errors import GimbalError, InputError
 
 
 def register(sub: Any) -> None:
@@ -49,8 +50,11 @@ _FRAME_HELP = {
     "play": "the frame TRAJ's orientations are in: base (relative to the mount, default) or earth (E, NWU: "
             "played stabilised on a moving base, with --base …; its feasibility depends on the base's motion, "
             "so it is not checked before: beyond the limits the gimbal saturates, marked in the recording)",
-    "point": "the frame of the target: base (default) or earth (held stabilised with --base … for --duration, "
-             "the base file's length, or until Ctrl-C)",
+    "point": "the frame of the target: base (default) or earth (E, NWU, with --base …: a point move in the "
+             "earth frame — the turn from where the camera points at --max-speed or over --duration, the "
+             "earth speed: the joints add the base's motion — held stabilised until the earth-frame error is "
+             "within 1° for 0.3 s, then --hold S more, then the stop action; to hold it on and on: "
+             "gimbalctl stabilise --euler …)",
     "track": "the frame of the live targets: base (default) or earth (stabilised with --base …; a target is "
              "held until the next one; also rate lines {\"rate\": [wx, wy, wz], \"frame\": \"earth\"|\"base\", "
              "\"degrees\": true}, integrated within the limits, stopping after --timeout without a new one)",
@@ -68,6 +72,10 @@ def _extend(sub: Any) -> None:
         grp = p.add_argument_group("earth frame (--frame earth): the base attitude")
         add_base_options(grp, required=False)
         add_stabilise_options(grp)
+        if name == "point":
+            grp.add_argument("--hold", type=float, default=0.0, metavar="S",
+                             help="--frame earth: after settling on the target, hold it stabilised S s more "
+                                  "(default 0; inf: until Ctrl-C or the end of a --base file)")
         base_func = p.get_default("func")
         p.set_defaults(func=_by_frame(base_func, run))
 
@@ -110,22 +118,27 @@ def _play_earth(args: argparse.Namespace) -> int:
 
 
 def _point_earth(args: argparse.Namespace) -> int:
-    """``point --frame earth``: hold an earth-frame orientation (``--quat``/``--euler``/``--look-at`` in E)."""
+    """``point --frame earth``: a point move in the earth frame (``--quat``/``--euler``/``--look-at`` in E):
+    the turn (:class:`gimbalctl.stabilise_point.EarthTurn`), settled, ``--hold``, the stop action."""
+    from .. import api
+    from ..stabilise_point import EarthTurn
     from ..targets import look_at, parse_euler, parse_quat, parse_vector
 
     if args.look_at:
         target = look_at(parse_vector(args.look_at), (1.0, 0.0, 0.0, 0.0))
     else:
         target = parse_quat(args.quat) if args.quat else parse_euler(args.euler, args.degrees)
-    if args.duration is not None and not args.duration > 0:
-        raise InputError(f"--duration: expected a positive number of seconds, got {args.duration:g}")
+    api.check_move(args.duration, args.max_speed)
+    if not (args.hold >= 0):
+        raise InputError(f"--hold: expected seconds ≥ 0 (or inf), got {args.hold:g}")
+    turn = EarthTurn(target, duration=args.duration, max_speed_deg=args.max_speed, hold_s=args.hold)
 
     def move(g: Any, setup: Any) -> Any:
-        duration = args.duration if args.duration is not None else setup.duration
-        return g.stabilise(target, base=setup.base, duration=duration, options=setup.options, modes=setup.modes,
-                           stats=setup.stats, say=_stderr)
+        limit = setup.duration if math.isinf(args.hold) else math.inf     # the base file's end
+        return g.stabilise(target=turn, base=setup.base, duration=limit, options=setup.options,
+                           modes=setup.modes, stats=setup.stats, say=_stderr)
 
-    return run_earth(args, "point (earth frame)", move)
+    return run_earth(args, "point (earth frame)", move, outcome=turn.outcome)
 
 
 class _EarthLines:
@@ -190,12 +203,15 @@ def _track_earth(args: argparse.Namespace) -> int:
 
 
 def run_earth(args: argparse.Namespace, what: str, move: Callable[[Any, Any], Any],
-              inputs: dict[str, str | None] | None = None) -> int:
+              inputs: dict[str, str | None] | None = None, outcome: Callable[[], str] | None = None) -> int:
     """An earth-frame one-move command: checks, the base setup, ``move(session, setup)``, the summary
-    with the earth-frame error, saturation and stale counts."""
+    with the earth-frame error (and what it covers), saturation and stale counts; ``outcome()``: a point
+    move's turn and settle, with the earth pose reached and the stop action after it. A base attitude
+    that never came is a runtime fault (exit 1) once the summary is out."""
     cfg, gimbal, url = _load(args)
     _check_outputs(args, cfg, {"--base": args.base, **(inputs or {})})
     setup = earth_setup(args, cfg, url, _stderr)
+    source = (args.base or (f"udp {args.base_udp}" if args.base_udp else "standard input"))
     meta = {"command": what, "bus": setup.url, "base": args.base or args.base_udp or "stdin",
             "modes": repr(setup.modes)}
     stop_reading: Callable[[], None] = lambda: None  # noqa: E731
@@ -209,7 +225,36 @@ def run_earth(args: argparse.Namespace, what: str, move: Callable[[Any, Any], An
         mv = _one_move(args, cfg, setup.url, meta, one, earth=True)
     finally:
         stop_reading()
-    return _summary(mv, args, cfg, what, summary_then(setup.stats), err_label=f"earth-frame error ({setup.truth})")
+    st = setup.stats
+    cover = error_coverage(st)
+    if outcome is not None:
+        cover = cover[:-1] + "; " + outcome() + ")" if cover else f" ({outcome()})"
+    then = cover + never_on_target(st) + summary_then(st)
+    if outcome is not None:
+        then += _reached_earth(mv, args, cfg, st)
+    rc = _summary(mv, args, cfg, what, then, err_label=f"earth-frame error ({setup.truth})")
+    if not st.received and rc == 0:
+        raise GimbalError(f"no base attitude arrived from {source} in {mv.result.duration:.2f} s: nothing was "
+                          "stabilised (is the sender running, and sending to this address?)"
+                          if args.base_udp else
+                          f"no base attitude arrived from {source} in {mv.result.duration:.2f} s: nothing was "
+                          "stabilised")
+    return rc
+
+
+def _reached_earth(mv: Any, args: argparse.Namespace, cfg: Any, st: Any) -> str:
+    """``; reached earth ZYX a°, b°, c° (error e°; joints …); then <the stop action>`` of a point move."""
+    from .control import _THEN
+    from ..so3 import scalar
+
+    if mv.reached is None or st.last_earth is None:
+        return ""
+    r = mv.reached
+    e = [math.degrees(x) for x in scalar.quat_to_euler(st.last_earth, r.sequence)]
+    joints = ", ".join(f"{n} {x:.2f}°" for n, x in zip(cfg.joint_names, r.joints_deg))
+    stop = args.stop or cfg.stop
+    return (f"; reached earth {r.sequence} {', '.join(f'{x:.2f}°' for x in e)} (error {st.last_error_deg:.2f}°; "
+            f"joints {joints}); {_THEN.get(stop, 'then ' + stop)}")
 
 
 def cmd_stabilise(args: argparse.Namespace) -> int:
