@@ -169,9 +169,11 @@ def _body_rate(q0: Quat, q1: Quat, dt: float) -> Vec3:
 #: the limits a :class:`TrackingLimiter` may clip the motion at, by priority (the name said)
 LIMITS = ("position", "velocity", "acceleration")
 _POS, _VEL, _ACC = 1, 2, 4
-#: rad: a clip leaving the command closer than this to its goal is no saturation (a limit active for
-#: a cycle because the goal's differentiated velocity jitters, or the lead moves it unevenly)
-SAT_TOLERANCE = math.radians(0.1)
+#: rad: a clip leaving the command closer than this to its goal is no saturation: a limit active for
+#: a cycle or two because the goal's velocity jitters (a base rate differentiated from samples, moved
+#: by the lead; a 50 Hz source without rates leaves the command up to ~0.12° off), half the 0.5° RMS
+#: that stabilisation aims at
+SAT_TOLERANCE = math.radians(0.25)
 
 
 class TrackingLimiter:
@@ -215,17 +217,16 @@ class TrackingLimiter:
         hit, worst = 0, 0.0
         for i in range(3):
             a, vm, lo, hi = self.amax[i], self.vmax[i], self.lo[i], self.hi[i]
-            clip = 0
             g = min(max(goal[i], lo), hi)
-            if g != goal[i]:
-                clip |= _POS
+            clip = _POS if g != goal[i] else 0       # the goal beyond the range
+            bound = 0                                # the clip that acted last: what bound the motion
             e = g - q[i]
             want = e / dt
             ad = a * span * (1.0 + 1e-9)
             # reachable: this cycle's change of velocity, and arriving at a velocity from which the
             # goal's own can be matched next cycle
             if abs(want - v[i]) > ad or abs(want - v_ff[i]) > ad or abs(want) > vm:
-                clip |= _VEL if abs(want) > vm else _ACC
+                bound = _ACC                         # braking in time
                 # out of reach this cycle: close in on the goal (moving at v_ff) no faster than
                 # what still brakes in time, so the command never overshoots it
                 ff = v_ff[i]
@@ -240,21 +241,22 @@ class TrackingLimiter:
             lim_hi, lim_lo = min(vm, up), max(-vm, dn)
             if want > lim_hi + 1e-12:
                 want = lim_hi
-                clip |= _VEL if lim_hi == vm else _POS
+                bound = _VEL if lim_hi == vm else _POS
             elif want < lim_lo - 1e-12:
                 want = lim_lo
-                clip |= _VEL if lim_lo == -vm else _POS
+                bound = _VEL if lim_lo == -vm else _POS
             dv = want - v[i]
             if abs(dv) > ad:
                 dv = math.copysign(a * span, dv)
-                clip |= _ACC
+                bound = _ACC
             v[i] += dv
             x = q[i] + v[i] * dt
             if x < lo or x > hi:
                 x = min(max(x, lo), hi)
                 v[i] = (x - q[i]) / dt
-                clip |= _POS
+                bound = _POS
             q[i] = x
+            clip |= bound
             dev = abs(x - goal[i])
             worst = max(worst, dev)
             if clip and dev > self.tolerance:

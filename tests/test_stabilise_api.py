@@ -198,7 +198,8 @@ def test_rate_targets_integrate_within_the_limits(tmp_path):
             h.set_rate((0, -90, 0), degrees=True, frame="base")        # nose up, into the −45° limit
             w.wait_for(lambda c: h.stats.saturated > 60 and c.commanded[1] < -44 * D)
             h.set_rate((0, 90, 0), degrees=True, frame="base")
-            w.wait_for(lambda c: c.commanded[1] > -30 * D)
+            # (the command runs ahead of the target by the lead and the integral against the droop)
+            w.wait_for(lambda c: c.commanded[1] > -28 * D)
             h.stop()
     r = read_recording(rec)
     tq = np.column_stack([r[f"target_earth_q{c}"] for c in "wxyz"])

@@ -180,8 +180,10 @@ def summary_then(stats: Any) -> str:
     total = stats.locked + stats.saturated
     by = ", ".join(f"{k} {stats.saturated_by[k]}" for k in ("position", "velocity", "acceleration")
                    if stats.saturated_by.get(k))
-    sat = (f"; saturated {stats.saturated} of {total} cycles (a limit held a joint more than 0.1° off its "
-           f"goal: {by})" if stats.saturated else f"; never saturated ({total} cycles)" if total else "")
+    from ..stabilise import SAT_TOLERANCE
+    sat = (f"; saturated {stats.saturated} of {total} cycles (a limit held a joint more than "
+           f"{math.degrees(SAT_TOLERANCE):g}° off its goal: {by})" if stats.saturated
+           else f"; never saturated ({total} cycles)" if total else "")
     stale = (f"; base attitude stale {stats.stale_episodes}× ({stats.stale} cycles held)"
              if stats.stale_episodes else "")
     ended = (f"; base attitude input ended at {stats.source_ended:.2f} s" if stats.source_ended is not None
