@@ -522,7 +522,7 @@ def run_stabilised(ctl: Any, source: BaseSource, target: Callable[[float], Quat]
             while ctl.clock.now() - t_begin < max_time and not (halted is not None and halted()):
                 now = ctl.clock.now()
                 clock[0] = now - t_begin
-                if done is not None and begun[0] and done(clock[0]):
+                if done is not None and done(clock[0]):
                     break
                 fr = frame() if frame is not None else "earth"
                 q, state = stab.step(now, tgt, fr)

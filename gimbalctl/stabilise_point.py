@@ -9,7 +9,8 @@ move at the turn's speed plus the base's). After the turn it holds the goal unti
 has stayed under ``tolerance_deg`` for ``settle_s`` of cycles on target — *settled* — then ``hold_s``
 more, and the run ends (the session's stop action follows, as after any point move). Not settled
 within ``settle_timeout`` s of the turn's end (the base moves faster than the joints can follow, or
-the goal is out of their reach from this base attitude), it ends anyway and says why (:meth:`outcome`).
+the goal is out of their reach from this base attitude), it ends anyway and says why (:meth:`outcome`);
+so does a turn that cannot begin: no base attitude within ``start_timeout`` s.
 """
 from __future__ import annotations
 
@@ -26,11 +27,12 @@ class EarthTurn:
 
     def __init__(self, goal: Sequence[float], *, duration: float | None = None, max_speed_deg: float | None = 60.0,
                  tolerance_deg: float = 1.0, settle_s: float = 0.3, settle_timeout: float = 2.0,
-                 hold_s: float = 0.0):
+                 hold_s: float = 0.0, start_timeout: float = 5.0):
         self.goal: Quat = tuple(float(x) for x in goal)  # type: ignore[assignment]
         self.duration, self.max_speed_deg = duration, max_speed_deg
         self.tolerance_deg, self.settle_s = float(tolerance_deg), float(settle_s)
         self.settle_timeout, self.hold_s = float(settle_timeout), float(hold_s)
+        self.start_timeout = float(start_timeout)
         self.t0: float | None = None           # when the turn began
         self.turn_s = 0.0                      # its length
         self.start: Quat | None = None         # where it began (E)
@@ -80,9 +82,10 @@ class EarthTurn:
             self._under = None
 
     def done(self, t: float) -> bool:
-        """Settled and held ``hold_s``, or not settled ``settle_timeout`` s after the turn."""
+        """Settled and held ``hold_s``, or not settled ``settle_timeout`` s after the turn, or no base
+        attitude to begin from within ``start_timeout`` s."""
         if self.t0 is None:
-            return False
+            return t >= self.start_timeout
         if self.settled_at is not None:
             return t - self.settled_at >= self.hold_s
         return t - self.t0 - self.turn_s >= self.settle_timeout

@@ -172,6 +172,11 @@ def test_point_frame_earth_is_a_point_move_at_max_speed(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "during the 0.50 s turn" in out and "held 1 s" in out
     assert 1.8 < read_recording(rec)["t_s"][-1] < 3.0
+    # out of the pitch joint's reach (−45°) from this base: not settled, said, exit 1
+    assert main(["point", "--frame", "earth", "--euler", "ZYX:20,-75,0", "--degrees", "--base", str(base),
+                 "--no-progress"]) == 1
+    cap = capsys.readouterr()
+    assert "NOT settled" in cap.out and "not reached" in cap.err
 
 
 def test_stabilise_says_what_the_error_covers(tmp_path, capsys):

@@ -30,8 +30,10 @@ def register(sub: Any) -> None:
                                    "--duration. Each cycle the base attitude is predicted to the time the "
                                    "servos get there (its rate and the source's latency, plus the servo lag) "
                                    "and the joints realise R_BP = R_EB⁻¹·R_EP within their limits; beyond "
-                                   "them the gimbal saturates gracefully (marked in the recording). A base "
-                                   "attitude older than --base-timeout holds the last pose.")
+                                   "them the gimbal saturates gracefully (marked in the recording, counted "
+                                   "when a limit holds a joint more than 0.25° off its goal). A base "
+                                   "attitude older than --base-timeout holds the last pose; the end of "
+                                   "--base-stdin's input ends the run; no base attitude at all: exit 1.")
     add_base_options(p)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--euler", metavar="SEQ:A,B,C", help="earth-frame target as Euler angles, e.g. ZYX:30,-20,0 "
@@ -39,7 +41,7 @@ def register(sub: Any) -> None:
     g.add_argument("--quat", metavar="W,X,Y,Z", help="earth-frame target quaternion, scalar first")
     p.add_argument("--degrees", action="store_true", help="--euler angles (and JSON base rates) are in degrees")
     p.add_argument("--duration", type=float, default=math.inf, metavar="S", help="stop after S seconds (default: "
-                   "until Ctrl-C, or the end of a --base file)")
+                   "until Ctrl-C, the end of a --base file or of --base-stdin's input)")
     add_stabilise_options(p)
     add_moving_options(p)
     p.set_defaults(func=cmd_stabilise)
@@ -138,7 +140,10 @@ def _point_earth(args: argparse.Namespace) -> int:
         return g.stabilise(target=turn, base=setup.base, duration=limit, options=setup.options,
                            modes=setup.modes, stats=setup.stats, say=_stderr)
 
-    return run_earth(args, "point (earth frame)", move, outcome=turn.outcome)
+    rc = run_earth(args, "point (earth frame)", move, outcome=turn.outcome)
+    if rc == 0 and turn.t0 is not None and turn.settled_at is None:
+        raise GimbalError("point --frame earth: the target was not reached (not settled; see the summary)")
+    return rc
 
 
 class _EarthLines:
