@@ -15,9 +15,9 @@ so does a turn that cannot begin: no base attitude within ``start_timeout`` s.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Any, Sequence
 
-__all__ = ["EarthTurn"]
+__all__ = ["EarthTurn", "EarthPath"]
 
 Quat = tuple[float, float, float, float]
 
@@ -105,3 +105,54 @@ class EarthTurn:
         held = f", held {self.hold_s:g} s" if self.hold_s > 0 else ""
         return (f"{turn}; settled within {self.tolerance_deg:g}° {self.settled_at - self.t0 - self.turn_s:.2f} s "
                 f"after it{held} (max {self.after_max_deg:.2f}° after the turn)")
+
+
+class EarthPath:
+    """A trajectory's earth-frame orientations as a :func:`~gimbalctl.stabilise.run_stabilised` target
+    (``play TRAJ --frame earth``) that pauses: ``f(τ)`` (an orientation at trajectory time τ, s) from
+    ``τ0``, ``scale`` trajectory s per run s, for ``length`` trajectory s, then ``settle_s`` of its end.
+
+    While ``pause`` (a :class:`threading.Event`, e.g. :class:`gimbalctl.keys.PauseKey`'s) is set, the
+    trajectory's clock slows to a stop over ``ramp_s`` (its rate σ falls linearly 1 → 0: the earth target
+    decelerates smoothly and the stabiliser goes on holding it on the moving base); cleared, σ rises
+    back over ``ramp_s`` and the path goes on where it stopped. :attr:`pauses` counts them; ``say``
+    gets "paused"/"resumed" once each."""
+
+    def __init__(self, f: Any, t0: float, scale: float, length: float, *, pause: Any = None,
+                 ramp_s: float = 0.5, settle_s: float = 0.3, say: Any = None):
+        self.f, self.t0, self.scale, self.length = f, float(t0), float(scale), float(length)
+        self.pause, self.ramp_s, self.settle_s, self.say = pause, float(ramp_s), float(settle_s), say
+        self.tau = 0.0          # trajectory time played, s from t0
+        self.sigma = 1.0        # its rate now (1: playing, 0: paused)
+        self.pauses = 0
+        self._t: float | None = None
+        self._paused = False
+        self._end: float | None = None
+
+    def _advance(self, t: float) -> None:
+        if self._t is None or t <= self._t:
+            self._t = t if self._t is None else self._t
+            return
+        dt = t - self._t
+        self._t = t
+        want = 0.0 if self.pause is not None and self.pause.is_set() else 1.0
+        if (want == 0.0) != self._paused:
+            self._paused = want == 0.0
+            self.pauses += self._paused
+            if self.say is not None:
+                self.say("paused (space resumes)" if self._paused else "resumed")
+        s0 = self.sigma
+        step = dt / self.ramp_s if self.ramp_s > 0 else 1.0
+        self.sigma = min(s0 + step, want) if want > s0 else max(s0 - step, want)
+        self.tau = min(self.tau + 0.5 * (s0 + self.sigma) * dt * self.scale, self.length)
+        if self.tau >= self.length and self._end is None:
+            self._end = t
+
+    def __call__(self, t: float) -> Quat:
+        """The earth-frame target at run time ``t`` (s; called with increasing times, twice a cycle)."""
+        self._advance(t)
+        return tuple(self.f(self.t0 + self.tau))  # type: ignore[return-value]
+
+    def done(self, t: float) -> bool:
+        """The path's end reached and held ``settle_s``."""
+        return self._end is not None and t - self._end >= self.settle_s

@@ -231,3 +231,32 @@ def test_a_base_that_never_arrives_is_a_fault(tmp_path, capsys):
     cap = capsys.readouterr()
     assert "stabilise: end after" in cap.out
     assert f"no base attitude arrived from udp 127.0.0.1:{port} in 0.2" in cap.err
+
+
+def test_earth_path_pauses_with_a_ramp_and_resumes_where_it_stopped():
+    """play --frame earth's path clock: paused at 1 s, it ramps to a stop over 0.5 s (0.25 s more of
+    the path), holds until 2 s, and resumes over 0.5 s from there; its rate never jumps."""
+    from gimbalctl.stabilise_point import EarthPath
+
+    ev = threading.Event()
+    said = []
+    path = EarthPath(lambda tau: (math.cos(tau / 2), 0.0, 0.0, math.sin(tau / 2)), 0.0, 1.0, 10.0, pause=ev,
+                     say=said.append)
+    taus, dt = [], 0.005
+    for k in range(801):
+        t = k * dt
+        if k == 200:
+            ev.set()
+        if k == 400:
+            ev.clear()
+        path(t)
+        path(t + dt)                                   # the stabiliser asks for now and the next cycle
+        taus.append(path.tau)
+    tau = np.array(taus)
+    assert tau[199] == pytest.approx(1.0, abs=1e-9)
+    assert tau[300:400] == pytest.approx(np.full(100, 1.25), abs=1e-6)              # held
+    assert tau[-1] == pytest.approx(3.0 + dt, abs=1e-6)          # 1 s lost: the held 0.5 s, two ramps
+    rate = np.diff(tau) / dt
+    assert np.abs(np.diff(rate)).max() <= dt / 0.5 + 1e-9                             # σ ramps, no step
+    assert path.pauses == 1 and said == ["paused (space resumes)", "resumed"]
+    assert not path.done(4.0)

@@ -12,6 +12,7 @@ attitude and the joints elsewhere).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 from typing import Any, Callable
 
@@ -100,6 +101,8 @@ def _play_earth(args: argparse.Namespace) -> int:
     """``play TRAJ --frame earth``: the trajectory's orientations are earth-frame targets, stabilised."""
     from .options import file_reading
     from .. import api
+    from ..keys import PauseKey, pause_key_available
+    from ..stabilise_point import EarthPath
 
     if args.joints or args.trajectory is None:
         raise InputError("play --frame earth plays a trajectory file (not --joints)")
@@ -111,12 +114,20 @@ def _play_earth(args: argparse.Namespace) -> int:
     t0, scale = traj.start + args.start_at, args.rate_scale
     f = spline.orientation_scalar
 
-    def move(g: Any, setup: Any) -> Any:
-        return g.stabilise(target=lambda t: f(t0 + t * scale), base=setup.base,
-                           duration=(traj.duration - args.start_at) / scale + 0.3, options=setup.options,
-                           modes=setup.modes, stats=setup.stats, say=_stderr)
+    with contextlib.ExitStack() as stack:
+        # space pauses (the path's clock ramps to a stop, the stabiliser holds on): on a terminal that
+        # is not also the base attitude's input
+        pause = (stack.enter_context(PauseKey()) if pause_key_available() and not args.base_stdin else None)
+        path = EarthPath(f, t0, scale, traj.duration - args.start_at, pause=pause, say=_stderr)
 
-    return run_earth(args, f"play {args.trajectory} (earth frame)", move, {"the trajectory": args.trajectory})
+        def move(g: Any, setup: Any) -> Any:
+            return g.stabilise(target=path, base=setup.base, options=setup.options, modes=setup.modes,
+                               stats=setup.stats, say=_stderr)
+
+        rc = run_earth(args, f"play {args.trajectory} (earth frame)", move, {"the trajectory": args.trajectory})
+    if path.pauses:
+        print(f"paused {path.pauses}× (resumed each time where it paused)")
+    return rc
 
 
 def _point_earth(args: argparse.Namespace) -> int:
