@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from datetime import datetime, timezone
 from typing import Any
 
-from ..bus import open_bus
+from ..bus import BUS_ENV, open_bus
 from ..controller import Controller, ControllerOptions
 from ..errors import InputError
 from ..kinematics import load_gimbal
@@ -44,7 +45,7 @@ def register(sub: Any) -> None:
                     "position limits against the config's, input voltage, temperature, hardware errors; then "
                     "the measured round trip and the loop rate it allows. Nothing moves. --fix changes only "
                     "what a finding names, with that servo's torque off; EEPROM values only after a yes "
-                    "(or --yes). Exit 0 when no problem is left, 1 otherwise.")
+                    "(or --yes); never a Homing Offset (it moves the joint's zero). Exit 0 when no problem is left, 1 otherwise.")
     add_config_option(d)
     add_bus_option(d, help="dxl:// URL of the servos (default: $GIMBALCTL_BUS, else the config's [bus] url)")
     d.add_argument("--fix", action="store_true", help="fix what can be fixed (asks before each EEPROM write)")
@@ -101,7 +102,13 @@ def cmd_doctor(args: argparse.Namespace) -> int:
     cfg, _ = load_gimbal(args.config)
     if args.yes and not args.fix:
         raise InputError("--yes only goes with --fix")
-    doc = Doctor(cfg, bus_url(args, cfg))
+    if args.bus is not None:
+        origin = "--bus"
+    elif os.environ.get(BUS_ENV, "").strip():
+        origin = f"${BUS_ENV}"
+    else:
+        origin = f"[bus] url of {cfg.source or 'the config ' + cfg.name}"
+    doc = Doctor(cfg, bus_url(args, cfg), origin)
     findings = doc.run(fix=args.fix, confirm=(lambda q: True) if args.yes else _ask)
     for note in doc.fixed:
         print(f"fixed: {note}")
@@ -118,7 +125,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     """Calibrate on the bus, write the config, check it against the servos."""
     from pathlib import Path
 
-    from ..calibrate import calibrate, check_calibration, rewrite_config
+    from ..calibrate import calibrate, check_calibration, rewrite_bus_url, rewrite_config
 
     cfg, _ = load_gimbal(args.config)
     if not (0.0 <= args.margin_deg <= 20.0):
@@ -138,6 +145,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         for c in cals:
             print(c.summary())
         new_text = rewrite_config(text, cals)
+        if url.startswith("sim:") and url != cfg.bus.url:
+            new_text = rewrite_bus_url(new_text, url)     # the same simulated gimbal (mounting, payload) again
         with open(args.output, "w", encoding="utf-8") as f:
             f.write(f"# calibrated by gimbalctl calibrate on {url} from {cfg.source}\n" + new_text)
         new_cfg, _ = load_gimbal(args.output)      # the file parses and its orientations are reachable

@@ -31,6 +31,7 @@ from .options import (NOT_PLAYABLE, add_bus_option, add_config_option, add_file_
                       check_outputs, config_of, controller_options, file_reading, lead_warning, say_reading, show_progress,
                       view_options)
 from .. import api
+from .kinematics import check_play
 from ..api import Interrupted, Move, Session
 from ..bus import open_bus
 from ..config import GimbalConfig
@@ -176,7 +177,10 @@ def _check_outputs(args: argparse.Namespace, cfg: GimbalConfig, inputs: dict[str
 
 
 def _stderr(text: str) -> None:
-    print(text, file=sys.stderr, flush=True)
+    """A message line; on a terminal it first clears the progress bar's line (the bar redraws below)."""
+    err = sys.stderr
+    lead = "\r\x1b[K" if getattr(err, "isatty", lambda: False)() else ""
+    print(lead + text, file=err, flush=True)
 
 
 def _connect(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[str, str],
@@ -313,24 +317,7 @@ def cmd_play(args: argparse.Namespace) -> int:
     pb = playback_for(cfg, options, args.start_at)
     source, name = play_input(args.trajectory, gimbal, replay=args.replay, joints=args.joints, config_name=cfg.name)
     if args.check_only:
-        traj = api.read_play(source, rate_scale=args.rate_scale, start_at=args.start_at, **file_reading(args))
-        say_reading(traj, str(name))
-        if args.follow:
-            from ..follow import follow
-            f = follow(gimbal, traj, pb, str(name), args.winding)
-            traj = f.trajectory
-            print(f"{name}: followed on the source's clock: deviation RMS {math.degrees(f.rms_deviation):.3f} deg, "
-                  f"max {math.degrees(f.max_deviation):.3f} deg at {f.max_time:.3f} s")
-        if args.as_far_as_possible:
-            from ..plan import playable_part
-            traj, rep, cut = playable_part(gimbal, traj, pb, str(name), args.winding, args.retime)
-            if cut:
-                print(cut)
-        rep = api.check(gimbal, traj, pb, winding=args.winding)
-        print(f"{name}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
-              f"config {cfg.name} ({gimbal.sequence})")
-        print(rep.summary())
-        return 0 if rep.ok else NOT_PLAYABLE
+        return check_play(gimbal, source, pb, args, str(name), cfg.name, rate)
     plan = api.plan_play(gimbal, source, pb, winding=args.winding, retime=args.retime,
                          **file_reading(args), config_name=cfg.name, name=str(name),
                          partial=args.as_far_as_possible, follow=args.follow)
@@ -341,7 +328,8 @@ def cmd_play(args: argparse.Namespace) -> int:
     meta = {"trajectory": str(name), "bus": url}
     if plan.trajectory is not None:     # what reading, frames, smoothing and retiming did
         meta.update({k: v for k, v in plan.trajectory.provenance.items()})
-        meta["timing"] = plan.note or "as in the file"
+        eased = getattr(plan.trajectory, "clock", None) is not None
+        meta["timing"] = plan.note or ("eased (see ease)" if eased else "as in the file")
     if source is not name and not args.joints:       # a recording, replayed
         meta["replay"] = args.replay or "target"
     with contextlib.ExitStack() as stack:

@@ -32,6 +32,7 @@ from ..config import GimbalConfig
 from ..errors import InfeasibleError, InputError, UnreachableError
 from ..kinematics import Gimbal, Report, check_path, load_gimbal, retime
 from ..sources import check_playback, check_rate, sample_and_solve
+from ..trajectory.model import file_start, file_start_text
 
 
 def register(sub: Any) -> None:
@@ -57,6 +58,17 @@ def register(sub: Any) -> None:
                     "lock, and a verdict. Exit 0 if it is playable as it is, 3 if not, 2 on bad input.")
     _common(c)
     c.add_argument("--json", action="store_true", help="print the report as JSON")
+    # play's options that change what it writes: `check X --opts` judges what `play X --opts` plays
+    c.add_argument("--start-at", type=float, default=0.0, metavar="T",
+                   help="judge the playback from T s into the trajectory, run-up included (as play --start-at)")
+    c.add_argument("--rate-scale", type=float, default=1.0, metavar="X", help="as play --rate-scale")
+    c.add_argument("--lead", default="auto", metavar="auto|off|SECONDS", help="as play --lead")
+    c.add_argument("--servo-model", metavar="FILE", default=None,
+                   help="servo response model (as play --servo-model): the lead it sets is judged")
+    c.add_argument("--follow", action="store_true", help="judge what play --follow plays (the followed motion)")
+    c.add_argument("--retime", action="store_true", help="judge what play --retime plays (the retimed goals)")
+    c.add_argument("--as-far-as-possible", action="store_true",
+                   help="judge what play --as-far-as-possible plays (the part up to where it stops)")
     c.set_defaults(func=cmd_check)
 
 
@@ -92,37 +104,37 @@ def _write_csv(path: str, names: tuple[str, ...], t: np.ndarray, J: np.ndarray) 
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    """Write the joint angles of a trajectory (retimed with ``--retime`` when infeasible)."""
+    """Write the joint angles of a trajectory (retimed with ``--retime`` when infeasible): judged by the
+    rules ``check`` and ``play`` judge by (:func:`gimbalctl.sources.check_playback`)."""
+    from ..controller import ControllerOptions, playback_for
+    from ..sources import retimed_source
+
     cfg, gimbal, traj, rate = _load(args)
     check_outputs({"--output": args.output}, {"the trajectory": args.trajectory, "the config": cfg.source})
     name = args.trajectory
     # unreachable raises, with or without --retime: no time law reaches an unreachable orientation
     t, J = sample_and_solve(gimbal, traj, rate, name, args.winding)
-    crate = check_rate(traj, rate)
-    if crate > rate:     # judge feasibility on a dense grid; the output stays at --rate
-        tc, Jc = sample_and_solve(gimbal, traj, crate, name, args.winding)
-        rep = check_path(gimbal, tc, Jc)
-    else:
-        rep = check_path(gimbal, t, J)
+    pb = playback_for(cfg, ControllerOptions(rate_hz=rate))
+    rep = check_playback(gimbal, traj, pb, name, args.winding)   # what `check` judges: play's goals
     info = sys.stderr if args.output == "-" else sys.stdout
+    start = f"; times from the file's first sample, at {file_start_text(traj)} s" if file_start(traj) else ""
     if rep.ok:
         _write_csv(args.output, gimbal.names, t, J)
         print(f"{name}: {len(t)} samples at {rate:g} Hz, {rep.duration:.3f} s, "
-              f"playable as is → {args.output}", file=info)
+              f"playable as is (judged as check and play judge it) → {args.output}{start}", file=info)
         return 0
     if not args.retime:
         raise InfeasibleError(
-            f"{name}: infeasible for {cfg.name}:\n" + _violations_text(rep)
+            f"{name}: infeasible for {cfg.name}{start}:\n" + _violations_text(rep)
             + "\n(use --retime to slow it down where needed, or gimbalctl check for the full report)",
             report=rep)
     spline = traj.spline(boundary="rest", winding=args.winding)
-    t0 = float(t[0])
-    r = retime(gimbal, lambda tau: spline.orientation(t0 + tau), rep.duration, rate)
-    _write_csv(args.output, gimbal.names, t0 + r.times, r.joints)
+    _, r = retimed_source(gimbal, spline, traj.start, traj.duration, rate, playback=pb)
+    _write_csv(args.output, gimbal.names, traj.start + r.times, r.joints)
     pct = 100.0 * r.time_added / r.original_duration
     print(f"{name}: retimed from {r.original_duration:.3f} s to {r.duration:.3f} s "
           f"(time added {r.time_added:.3f} s, +{pct:.1f} %), {len(r.times)} samples at {rate:g} Hz "
-          f"→ {args.output}", file=info)
+          f"→ {args.output}{start}", file=info)
     return 0
 
 
@@ -137,11 +149,29 @@ def cmd_check(args: argparse.Namespace) -> int:
     """Print the check report of a trajectory; exit 0 only if it is playable as it is."""
     from ..controller import ControllerOptions, playback_for
 
+    from ..plan import read_play
+    from ..servo_model import servo_model_of
+
     cfg, gimbal, traj, rate = _load(args)
+    lead: str | float = args.lead
+    if lead not in ("auto", "off"):
+        try:
+            lead = float(lead)
+        except ValueError:
+            raise InputError(f"--lead: expected auto, off or seconds, got {args.lead!r}") from None
+        if not (0.0 <= lead <= 0.5):
+            raise InputError(f"--lead: expected 0 to 0.5 s, got {lead}")
+    opts = ControllerOptions(rate_hz=rate, lead=lead, rate_scale=args.rate_scale,
+                             servo_model=servo_model_of(args.servo_model, cfg))
+    pb = playback_for(cfg, opts, args.start_at)
+    read_play(traj, rate_scale=args.rate_scale, start_at=args.start_at)     # the options in range
+    if args.follow or args.retime or args.as_far_as_possible:
+        if args.json:
+            raise InputError("check --json: not with --follow, --retime or --as-far-as-possible")
+        return check_play(gimbal, traj, pb, args, args.trajectory, cfg.name, rate, read=False)
     try:
-        # what `play` writes with its defaults at this control rate
-        rep = check_playback(gimbal, traj, playback_for(cfg, ControllerOptions(rate_hz=rate)),
-                             args.trajectory, args.winding)
+        # what `play` writes with these options at this control rate
+        rep = check_playback(gimbal, traj, pb, args.trajectory, args.winding)
     except UnreachableError as err:
         rate = check_rate(traj, rate)
         t, quats = traj.sample(rate, winding=args.winding)
@@ -161,13 +191,19 @@ def cmd_check(args: argparse.Namespace) -> int:
                      jumps=rep.jumps)
     if args.json:
         d = rep.to_dict()
-        d = {"trajectory": args.trajectory, "config": cfg.name, "rate_hz": rate, "file_start_s": traj.start, **d}
+        d = {"trajectory": args.trajectory, "config": cfg.name, "rate_hz": rate, "file_start_s": file_start(traj), **d}
         print(json.dumps(_finite(d), indent=2, allow_nan=False))
     else:
         print(f"{args.trajectory}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
               f"config {cfg.name} ({gimbal.sequence})"
-              + (f"; times from the file's first sample, at {traj.start:.10g} s" if traj.start else ""))
+              + (f"; times from the file's first sample, at {file_start_text(traj)} s" if file_start(traj) else ""))
         print(rep.summary())
+        if not rep.ok and not rep.jumps and rep.unreachable is None:
+            from ..plan import ease_hint
+
+            hint = ease_hint(rep, traj)
+            if hint:
+                print(f"hint: {hint}")
     return 0 if rep.ok else NOT_PLAYABLE
 
 
@@ -181,3 +217,43 @@ def _finite(x: Any) -> Any:
     if isinstance(x, (list, tuple)):
         return [_finite(v) for v in x]
     return x
+
+
+def check_play(gimbal: Gimbal, source: Any, pb: Any, args: argparse.Namespace, name: str, config_name: str,
+               rate: float, read: bool = True) -> int:
+    """``play --check-only``: plan the playback exactly as ``play`` does (:func:`gimbalctl.plan.plan_play`:
+    reading, ``--follow``, ``--as-far-as-possible``, ``--retime``) and print the report of the goals it
+    would write; 0 if it plays, 3 if not."""
+    import dataclasses
+
+    from ..plan import plan_play
+    from ..sources import RetimedSource, judge_playback
+
+    from ..plan import read_play
+
+    if read:      # else ``source`` is the trajectory, read (and said) already
+        traj = read_play(source, rate_scale=pb.scale, start_at=pb.start_at, **file_reading(args))
+        say_reading(traj, name)
+    else:
+        traj = source
+    try:
+        plan = plan_play(gimbal, traj, pb, winding=args.winding, retime=args.retime,
+                         config_name=config_name, name=name, partial=args.as_far_as_possible,
+                         follow=args.follow)
+    except InfeasibleError as e:
+        if e.report is None:
+            raise
+        print(f"{name}: {e.report.samples} samples at {rate:g} Hz, {e.report.duration:.3f} s, "
+              f"config {config_name} ({gimbal.sequence})")
+        print(e.report.summary())
+        return NOT_PLAYABLE
+    if plan.note:
+        print(plan.note)
+    rep = plan.report
+    if isinstance(plan.source, RetimedSource):     # judge what is played: the retimed goals
+        rep = judge_playback(gimbal, plan.source, dataclasses.replace(pb, scale=1.0, start_at=plan.start_at),
+                             name, jumps=True)
+    print(f"{name}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
+          f"config {config_name} ({gimbal.sequence})")
+    print(rep.summary())
+    return 0 if rep.ok else NOT_PLAYABLE

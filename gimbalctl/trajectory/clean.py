@@ -83,22 +83,45 @@ class Cleaning:
             raise InputError(f"--norm-tol: expected more than 0 and at most 0.5, got {self.norm_tol!r}")
 
 
-def unit_warning(first: float, duration: float, unit: str, n: int) -> str | None:
-    """A warning when raw times (``first`` sample, ``duration``, in the file's numbers) read in ``unit``
-    give an implausible duration and another unit a plausible one (naming it, and whether the times look
-    like epoch time in it); None when the reading is plausible."""
+_NAMES = {"s": "seconds", "ms": "milliseconds", "us": "microseconds", "ns": "nanoseconds"}
+_SLOW_S = 2.0               # s: recorded motion (≥ _RECORDED samples) sampled this sparsely is implausible …
+_RATE_S = (1e-4, 0.1)       # s: … when another unit makes its median interval a recording's (10 Hz to 10 kHz)
+_RECORDED = 50
+
+
+def unit_warning(first: float, duration: float, unit: str, n: int, median: float | None = None,
+                 said: bool = False) -> str | None:
+    """A warning when raw times (``first`` sample, ``duration``, ``median`` interval, in the file's
+    numbers) read in ``unit`` give an implausible duration — or, for a recording of many samples, an
+    implausibly sparse one (10 s between samples: milliseconds read as seconds) — and another unit a
+    plausible one (naming it, and whether the times look like epoch time in it); ``said``: the unit is
+    the file's own (a ``t_ns`` column, a ``[ns]`` header). None when the reading is plausible."""
     lo, hi = _PLAUSIBLE_S
-    if n < 2 or lo <= duration * TIME_UNITS[unit] <= hi:
+    if n < 2:
         return None
-    fits = [u for u, s in TIME_UNITS.items() if u != unit and lo <= duration * s <= hi]
+    how = f"times read as {unit}" + (" (as the file's header says)" if said else "")
+
+    def fix(u: str) -> str:
+        return (f"the header's unit is wrong: correct it, or drop the unit from the header and pass --time-unit {u}"
+                if said else f"pass --time-unit {u}")
+    if not (lo <= duration * TIME_UNITS[unit] <= hi):
+        fits = [u for u, s in TIME_UNITS.items() if u != unit and lo <= duration * s <= hi]
+        if not fits:
+            return None
+        epoch = [u for u in fits if _EPOCH_S[0] <= first * TIME_UNITS[u] <= _EPOCH_S[1]]
+        u = (epoch or fits)[0]
+        what = f"epoch {_NAMES[u]}" if epoch else _NAMES[u]
+        return (f"{how} make a duration of {duration * TIME_UNITS[unit]:.3g} s: they look like "
+                f"{what} (first {first:.10g}); {fix(u)}")
+    if median is None or n < _RECORDED or median * TIME_UNITS[unit] <= _SLOW_S:
+        return None
+    fits = [u for u, s in TIME_UNITS.items()
+            if s < TIME_UNITS[unit] and _RATE_S[0] <= median * s <= _RATE_S[1] and lo <= duration * s]
     if not fits:
         return None
-    epoch = [u for u in fits if _EPOCH_S[0] <= first * TIME_UNITS[u] <= _EPOCH_S[1]]
-    u = (epoch or fits)[0]
-    names = {"s": "seconds", "ms": "milliseconds", "us": "microseconds", "ns": "nanoseconds"}
-    what = f"epoch {names[u]}" if epoch else names[u]
-    return (f"times read as {unit} make a duration of {duration * TIME_UNITS[unit]:.3g} s: they look like "
-            f"{what} (first {first:.10g}); pass --time-unit {u}")
+    u = fits[0]
+    return (f"{how} put the {n} samples {median * TIME_UNITS[unit]:.3g} s apart ({duration * TIME_UNITS[unit]:.4g} s "
+            f"in all): they look like {_NAMES[u]} ({median * TIME_UNITS[u]:.3g} s apart); {fix(u)}")
 
 
 def _resolve_unit(clean: Cleaning, default: str, said: str | None, name: str, line: int | None) -> str:
@@ -210,13 +233,14 @@ def _gaps(t: Array, q: Array, lines: list[int], clean: Cleaning, name: str,
     if len(t) < 3:
         return t, q, lines
     dt = np.diff(t)
+    r = t - t[0]             # times in messages count from the first sample (t may be epoch seconds)
     if clean.max_gap is None:
         med = float(np.median(dt))
         big = np.flatnonzero((dt > GAP_FACTOR * med) & (dt > GAP_MIN_S))
         if len(big):
             i = int(big[np.argmax(dt[big])])
             notes.append(f"{len(big)} gap{'s' if len(big) > 1 else ''} in the samples (longest {dt[i]:.3g} s "
-                         f"after {t[i]:.3f} s, {_lines_text(lines, [i + 1])}; the median interval is "
+                         f"after {r[i]:.3f} s, before {_lines_text(lines, [i + 1])}; the median interval is "
                          f"{med:.3g} s); --max-gap S with --gaps bridge|hold decides how to cross "
                          f"{'them' if len(big) > 1 else 'it'}")
         return t, q, lines
@@ -226,8 +250,8 @@ def _gaps(t: Array, q: Array, lines: list[int], clean: Cleaning, name: str,
     i = int(big[0])
     if clean.gaps == "refuse":
         more = f" ({len(big)} gaps longer than that)" if len(big) > 1 else ""
-        raise TrajectoryError(f"gap of {dt[i]:.6g} s between t = {t[i]:.6g} s (line {lines[i]}) and "
-                              f"{t[i + 1]:.6g} s, longer than --max-gap {clean.max_gap:g} s{more} "
+        raise TrajectoryError(f"gap of {dt[i]:.6g} s between t = {r[i]:.3f} s (line {lines[i]}) and "
+                              f"{r[i + 1]:.3f} s (line {lines[i + 1]}), longer than --max-gap {clean.max_gap:g} s{more} "
                               "(--gaps bridge|hold to cross it)", file=name, line=lines[i + 1])
     ts, qs, ls = [t[:big[0] + 1]], [q[:big[0] + 1]], list(lines[:big[0] + 1])
     for n, i in enumerate(big.tolist()):
@@ -250,8 +274,18 @@ def _gaps(t: Array, q: Array, lines: list[int], clean: Cleaning, name: str,
     total = float(dt[big].sum())
     how = "bridged by the geodesic" if clean.gaps == "bridge" else "held, then turned along the geodesic"
     notes.append(f"{len(big)} gap{'s' if len(big) > 1 else ''} over {clean.max_gap:g} s ({total:.3g} s in all, "
-                 f"first after {t[big[0]]:.3f} s, line {lines[big[0]]}) {how}")
+                 f"first after {r[big[0]]:.3f} s, before line {lines[big[0] + 1]}) {how}")
     return np.concatenate(ts), np.concatenate(qs), ls
+
+
+def _decimal(stamp: int, div: int) -> str:
+    """An integer stamp in units of 1/``div`` s as an exact decimal number of seconds."""
+    if div == 1:
+        return str(stamp)
+    digits = len(str(div)) - 1
+    sign = "-" if stamp < 0 else ""
+    whole, frac = divmod(abs(stamp), div)
+    return f"{sign}{whole}.{frac:0{digits}d}".rstrip("0").rstrip(".")
 
 
 def keyframes(times: Sequence[float | int], quats: ArrayLike, name: str, lines: list[int], fmt: str,
@@ -264,10 +298,18 @@ def keyframes(times: Sequence[float | int], quats: ArrayLike, name: str, lines: 
     u = _resolve_unit(clean, unit, said, name, unit_line)
     div = _DIVISOR[u]
     first = times[0]
-    # exact integer stamps (ns) are divided, not multiplied: 500000000 ns is 0.5 s exactly
-    t = np.array([float(x) / div for x in times], dtype=np.float64)
+    exact = len(times) > 0 and all(isinstance(x, (int, np.integer)) for x in times)
+    if exact:
+        # exact integer stamps (ns): the first subtracted as an integer, then divided (a double holds
+        # 1.4e9 s only to 2.4e-7 s); the times count from the first sample, the absolute start is kept
+        # exactly in the provenance (writers put it back)
+        t = np.array([float(int(x) - int(first)) / div for x in times], dtype=np.float64)
+    else:
+        t = np.array([float(x) / div for x in times], dtype=np.float64)
     warnings = []
-    w = unit_warning(float(first), float(times[-1] - first), u, len(times)) if said is None else None
+    med = float(np.median(np.diff(np.array([float(int(x) - int(first)) if exact else float(x) - float(first)
+                                             for x in times])))) if len(times) > 1 else None
+    w = unit_warning(float(first), float(times[-1] - first), u, len(times), med, said is not None)
     if w:
         warnings.append(w)
     q = np.asarray(quats, dtype=np.float64)
@@ -291,7 +333,12 @@ def keyframes(times: Sequence[float | int], quats: ArrayLike, name: str, lines: 
     traj = Trajectory(t, q, name, lines=lines, fmt=fmt)
     traj.notes = tuple(notes)
     traj.warnings = tuple(warnings)
-    traj.provenance = {"time_unit": u, "file_start_s": f"{t[0]:.10g}"}
+    if exact:     # times count from the file's first stamp, kept exactly here
+        traj.provenance = {"time_unit": u, "file_start_s": _decimal(int(first), int(div)),
+                           "file_start_stamp": str(int(first))}
+    else:
+        r = repr(float(t[0]))
+        traj.provenance = {"time_unit": u, "file_start_s": r[:-2] if r.endswith(".0") else r}
     if notes:
         traj.provenance["cleaning"] = "; ".join(notes)
     return traj
