@@ -27,7 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from .options import NOT_PLAYABLE, add_config_option, add_file_options, check_outputs, file_reading, say_reading
+from .options import (NOT_PLAYABLE, add_config_option, add_file_options, check_outputs, file_reading, lead_option,
+                      say_reading)
 from ..config import GimbalConfig
 from ..errors import InfeasibleError, InputError, UnreachableError
 from ..kinematics import Gimbal, Report, check_path, load_gimbal, retime
@@ -153,14 +154,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     from ..servo_model import servo_model_of
 
     cfg, gimbal, traj, rate = _load(args)
-    lead: str | float = args.lead
-    if lead not in ("auto", "off"):
-        try:
-            lead = float(lead)
-        except ValueError:
-            raise InputError(f"--lead: expected auto, off or seconds, got {args.lead!r}") from None
-        if not (0.0 <= lead <= 0.5):
-            raise InputError(f"--lead: expected 0 to 0.5 s, got {lead}")
+    lead = lead_option(args)
     opts = ControllerOptions(rate_hz=rate, lead=lead, rate_scale=args.rate_scale,
                              servo_model=servo_model_of(args.servo_model, cfg))
     pb = playback_for(cfg, opts, args.start_at)

@@ -24,7 +24,7 @@ from ..servo_model import servo_model_of
 from ..view import DEFAULT_PORT, ViewOptions, view_settings
 
 __all__ = ["NOT_PLAYABLE", "MIN_RATE", "add_config_option", "add_bus_option", "add_file_options", "file_reading", "say_reading", "add_moving_options",
-           "config_of", "lead_warning", "bus_url", "show_progress", "controller_options", "view_options", "check_outputs"]
+           "config_of", "lead_warning", "bus_url", "show_progress", "controller_options", "view_options", "check_outputs", "lead_option"]
 
 NOT_PLAYABLE = 3   # exit code of `check` and `play --check-only` for a trajectory that is not playable
 #                    as it is (2 stays bad input: a malformed file or option)
@@ -243,9 +243,8 @@ def show_progress(args: argparse.Namespace) -> bool:
     return args.progress if args.progress is not None else sys.stderr.isatty()
 
 
-def controller_options(args: argparse.Namespace, cfg: GimbalConfig | None = None) -> ControllerOptions:
-    """The controller options of :func:`add_moving_options` (``--rate``, ``--lead``, ``--stop``,
-    ``--progress``, ``--correction``; ``--servo-model``, or the file ``cfg`` names, when ``cfg`` is given), checked."""
+def lead_option(args: argparse.Namespace) -> str | float:
+    """``--lead``: ``auto``, ``off`` or a lead time of 0 to 0.5 s, checked."""
     lead: str | float = args.lead
     if lead not in ("auto", "off"):
         try:
@@ -254,6 +253,13 @@ def controller_options(args: argparse.Namespace, cfg: GimbalConfig | None = None
             raise InputError(f"--lead: expected auto, off or seconds, got {args.lead!r}") from None
         if not (0.0 <= lead <= 0.5):
             raise InputError(f"--lead: expected 0 to 0.5 s, got {lead}")
+    return lead
+
+
+def controller_options(args: argparse.Namespace, cfg: GimbalConfig | None = None) -> ControllerOptions:
+    """The controller options of :func:`add_moving_options` (``--rate``, ``--lead``, ``--stop``,
+    ``--progress``, ``--correction``; ``--servo-model``, or the file ``cfg`` names, when ``cfg`` is given), checked."""
+    lead = lead_option(args)
     rate = args.rate
     if rate is not None and not (MIN_RATE <= rate <= MAX_RATE):
         hint = ""
