@@ -203,8 +203,6 @@ class Controller:
         #: called with each cycle's state before it is recorded (a stabilised run adds its columns)
         self.on_state: Callable[[ServoState], None] | None = None
         self.comp = self._compensator()
-        self._ref: tuple[Sequence[float], Sequence[float]] | None = None   # this cycle's path without lead
-        self._update = False           # this cycle's error feeds the correction
 
     def _compensator(self) -> Compensator | None:
         """The servo-model feedforward and correction (None when the lead alone is the model)."""
@@ -229,15 +227,18 @@ class Controller:
                     raise ServoFault(servo_id=j.id, bits=bits, joint=j.name)
 
     def _cycle(self, traj_t: float | None, q_goal: Sequence[float], target: Quat | None, deadline: float,
-               res: RunResult, track: bool) -> ServoState:
+               res: RunResult, track: bool, ref: tuple[Sequence[float], Sequence[float]] | None = None,
+               learn: bool = False) -> ServoState:
         """Write, read, record. ``traj_t``: source time of this cycle (None outside the trajectory:
         start move, settling, braking, parking); the recording's ``t_s`` is bus-clock time since the
         run began, so it always increases. The goal is clamped to the limits here, once, and becomes
-        the commanded state (``q_cmd``, and ``v_cmd`` from the step since the last command)."""
+        the commanded state (``q_cmd``, and ``v_cmd`` from the step since the last command).
+        With a servo model's compensator: ``ref`` is this cycle's path without lead (position,
+        velocity), ``learn`` whether its error feeds the correction."""
         t0 = time.perf_counter()
         comp = self.comp
         if comp is not None:
-            q_goal = comp.shape(q_goal, self._ref, self._update)
+            q_goal = comp.shape(q_goal, ref, learn)
         q_goal = self._clamp(q_goal)
         self.bus.write_goals(q_goal)
         qc, r = self.q_cmd, self.rate
@@ -511,15 +512,13 @@ class Controller:
         progress = self.opt.progress
         k = 0
         sc = self.opt.rate_scale
+        comp = self.comp
         while True:
             tau, g, tgt = goals.at(k)
-            ref = goals.ref
-            self._ref = None if ref is None else (ref[0], (ref[1][0] * sc, ref[1][1] * sc, ref[1][2] * sc))
-            self._update = True
-            try:
-                self._cycle(tau, g, tgt, deadline, res, track=True)
-            finally:
-                self._ref, self._update = None, False
+            ref = goals.ref if comp is not None else None      # the path without lead, in real time
+            if ref is not None:
+                ref = (ref[0], (ref[1][0] * sc, ref[1][1] * sc, ref[1][2] * sc))
+            self._cycle(tau, g, tgt, deadline, res, track=True, ref=ref, learn=True)
             if progress is not None and res.errors:
                 progress(tau, tau / dur if dur and math.isfinite(dur) else 0.0, math.degrees(res.errors[-1]))
             deadline = self._pace(deadline)
@@ -540,11 +539,7 @@ class Controller:
         t0 = self.clock.now()
         deadline = t0 + self.dt
         while self.clock.now() - t0 < self.opt.settle_s:
-            self._update = True           # the hold's error feeds the correction too
-            try:
-                self._cycle(None, q, tgt, deadline, res, track=False)
-            finally:
-                self._update = False
+            self._cycle(None, q, tgt, deadline, res, track=False, learn=True)   # the hold's error feeds the correction too
             deadline = self._pace(deadline)
 
     def _safe_stop(self, res: RunResult, decelerate: bool) -> None:

@@ -206,11 +206,8 @@ def track(ctl: Controller, live: LiveTarget, *, timeout: float = 0.5, max_time: 
             else:
                 settle_until = math.inf
             q = fol.step(q_target, ctl.dt) if following else fol.brake(ctl.dt)
-            ctl._ref, ctl._update = (q, fol.v), following      # the servo model's feedforward and correction
-            try:
-                ctl._cycle(None, fol.goal(), ctl._fk(q), deadline, res, track=following)
-            finally:
-                ctl._ref, ctl._update = None, False
+            ctl._cycle(None, fol.goal(), ctl._fk(q), deadline, res, track=following,
+                       ref=(q, fol.v), learn=following)        # the servo model's feedforward and correction
             ctl.q_cmd, ctl.v_cmd = list(q), list(fol.v)     # brake from the follower's state, not the lead
             deadline = ctl._pace(deadline)
 

@@ -4,12 +4,12 @@ on messages, not on time) show in the status's failure flags and the heartbeat's
 then stops the device with torque off on every servo that still listens, exit 1 for the fault."""
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
 import subprocess
-import sys
-from pathlib import Path
+from typing import Iterator
 
 import pytest
 
@@ -17,12 +17,11 @@ from gimbalctl.config import load_config
 from gimbalctl.telemetry import read_recording
 from gimbalctl.mavlink import status as st
 
-from conftest import CONFIGS
+from conftest import CONFIGS, GIMBALCTL
 from mavlink_clients import ArduPilotMount, M, euler_q_ned, free_udp_port
 
 emulator = pytest.importorskip("gimbalctl_sim.emulator")
 CFG = load_config(CONFIGS / "yaw-pitch-roll.toml")
-GIMBALCTL = str(Path(sys.executable).parent / "gimbalctl")
 
 
 def _device(emu, port: int, *extra: str) -> subprocess.Popen:
@@ -32,12 +31,24 @@ def _device(emu, port: int, *extra: str) -> subprocess.Popen:
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
 
+@contextlib.contextmanager
+def _driven(emu, port: int, *extra: str) -> Iterator[tuple[subprocess.Popen, ArduPilotMount]]:
+    """The device process and an ArduPilot-like client on it; both gone on the way out."""
+    p = _device(emu, port, *extra)
+    ap = ArduPilotMount(port)
+    try:
+        yield p, ap
+    finally:
+        ap.close()
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
 def test_servo_faults_become_failure_flags_and_sigterm_leaves_torque_off(fast_thread_switch):
     port = free_udp_port()
     with emulator.Emulator(CFG, seed=3) as emu:
-        p = _device(emu, port)
-        ap = ArduPilotMount(port)
-        try:
+        with _driven(emu, port) as (p, ap):
             assert ap.discover(limit=30), "no gimbal heartbeat"
             assert ap.get_information() is not None
             target = euler_q_ned(0.0, math.radians(-25), math.radians(15))
@@ -62,11 +73,6 @@ def test_servo_faults_become_failure_flags_and_sigterm_leaves_torque_off(fast_th
             assert not ap.statuses()[-1].failure_flags & (st.POWER_ERROR | st.ENCODER_ERROR)
             p.send_signal(signal.SIGTERM)
             out, err = p.communicate(timeout=20)
-        finally:
-            ap.close()
-            if p.poll() is None:
-                p.kill()
-                p.wait()
         with emu.lock:
             torque = [fw.regs[64] for fw in emu.world.servos]
     assert p.returncode == 1, err
@@ -78,20 +84,13 @@ def test_sigterm_brakes_and_runs_the_stop_action(fast_thread_switch, tmp_path):
     port = free_udp_port()
     rec = tmp_path / "mavlink.csv"
     with emulator.Emulator(CFG) as emu:
-        p = _device(emu, port, "--record", str(rec))
-        ap = ArduPilotMount(port)
-        try:
+        with _driven(emu, port, "--record", str(rec)) as (p, ap):
             assert ap.discover(limit=30) and ap.get_information() is not None
             ap.stream(0.8, euler_q_ned(0.0, math.radians(-10), 0.0))
             with emu.lock:
                 assert [fw.regs[64] for fw in emu.world.servos] == [1, 1, 1]
             p.send_signal(signal.SIGTERM)
             out, err = p.communicate(timeout=20)
-        finally:
-            ap.close()
-            if p.poll() is None:
-                p.kill()
-                p.wait()
         with emu.lock:
             torque = [fw.regs[64] for fw in emu.world.servos]
     assert p.returncode == 143, err
