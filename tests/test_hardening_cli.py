@@ -28,11 +28,10 @@ from gimbalctl.errors import InputError
 from gimbalctl.kinematics import Gimbal
 from gimbalctl.telemetry import read_recording
 
-from conftest import CONFIGS
+from conftest import CONFIGS, GIMBALCTL
 
 CFG = load_config(CONFIGS / "yaw-pitch-roll.toml")
 GIMBAL = Gimbal.from_config(CFG)
-GIMBALCTL = str(Path(sys.executable).parent / "gimbalctl")
 TRAJ = "# euler: ZYX\nt,yaw_deg,pitch_deg,roll_deg\n0,0,0,0\n0.5,20,10,0\n"
 
 

@@ -22,13 +22,12 @@ from gimbalctl.cli import main  # noqa: E402
 from gimbalctl.config import load_config  # noqa: E402
 from gimbalctl.kinematics import Gimbal  # noqa: E402
 
-from conftest import CONFIGS, REPO  # noqa: E402
+from conftest import CONFIGS, GIMBALCTL, REPO  # noqa: E402
 from foxglove_client import (channel_decoder, chain_quat, protobuf_decoder, quat_mul,  # noqa: E402
                              receive_all, ros2_decoder, same_rotation)
 
 CFG = load_config(CONFIGS / "yaw-pitch-roll.toml")
 GIMBAL = Gimbal.from_config(CFG)
-GIMBALCTL = str(Path(sys.executable).parent / "gimbalctl")
 TOPICS = [TF, STATE, "/gimbal/target", "/gimbal/scene"]
 
 
