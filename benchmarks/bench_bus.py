@@ -61,6 +61,83 @@ def loadavg() -> str:
         return " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
+def steal_ticks() -> int:
+    """CPU time the hypervisor gave to others while this VM wanted it (``/proc/stat`` steal, in
+    USER_HZ ticks, 10 ms each): a round with steal was stalled from outside the machine."""
+    try:
+        return int(Path("/proc/stat").read_text().split("\n", 1)[0].split()[8])
+    except (OSError, IndexError, ValueError):
+        return 0
+
+
+def wakeup_round_trip(n: int = 2000) -> tuple[float, float]:
+    """Median round trip (s) of one byte to a child process and back over pipes, the parent
+    blocking in read(), then spinning on a non-blocking read: what a wake-up costs on this
+    machine (on a VM whose idle vCPUs halt, blocking pays for waking one)."""
+    out = []
+    for spin in (False, True):
+        a_r, a_w = os.pipe()
+        b_r, b_w = os.pipe()
+        pid = os.fork()
+        if pid == 0:                       # the echo: blocks, as the emulator does
+            try:
+                while True:
+                    d = os.read(a_r, 1)
+                    if d in (b"q", b""):
+                        break
+                    os.write(b_w, d)
+            finally:
+                os._exit(0)
+        os.set_blocking(b_r, not spin)
+        ts = []
+        try:
+            for _ in range(n):
+                t = time.perf_counter()
+                os.write(a_w, b"x")
+                while True:
+                    try:
+                        if os.read(b_r, 1):
+                            break
+                    except BlockingIOError:
+                        pass
+                ts.append(time.perf_counter() - t)
+        finally:
+            os.write(a_w, b"q")
+            os.waitpid(pid, 0)
+            for fd in (a_r, a_w, b_r, b_w):
+                os.close(fd)
+        out.append(statistics.median(ts))
+    return out[0], out[1]
+
+
+def set_fifo(pid: int, priority: int) -> bool:
+    """SCHED_FIFO ``priority`` for every thread of process ``pid``; False if not allowed."""
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (OSError, AttributeError):
+        return False
+
+
+class Burners:
+    """``n`` processes spinning at normal priority: a loaded machine, while inside."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.ps: list[subprocess.Popen] = []
+
+    def __enter__(self) -> "Burners":
+        self.ps = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(self.n)]
+        time.sleep(0.3)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for p in self.ps:
+            p.kill()
+            p.wait()
+
+
 # --------------------------------------------------------------------------- the emulator process
 
 def set_timer_slack(ns: int) -> bool:
@@ -267,6 +344,7 @@ def compare(emu: EmulatorProcess, config, cycles: int, rounds: int, label: str) 
     emu.reset()
     io0 = getattr(bus.port, "io_calls", None)
     spun0 = getattr(bus._reader, "spun", None)
+    steal0 = steal_ticks()
     for r in range(rounds):
         meds = {}
         for who in (("sdk", "ours") if r % 2 == 0 else ("ours", "sdk")):    # SDK first in every other round
@@ -284,7 +362,7 @@ def compare(emu: EmulatorProcess, config, cycles: int, rounds: int, label: str) 
         cpu_ratios.append(g_cpu[-1] / s_cpu[-1])
     io1 = getattr(bus.port, "io_calls", None)
     print(f"{label}: {rounds} rounds × {cycles} cycles of each loop, interleaved "
-          "(SDK then gimbalctl, then gimbalctl then SDK, …)")
+          f"(SDK then gimbalctl, then gimbalctl then SDK, …); steal {steal_ticks() - steal0} ticks")
     print(row("raw dynamixel-sdk", s_all, statistics.median(s_cpu), s_fail))
     print(row("gimbalctl DynamixelBus", g_all, statistics.median(g_cpu), g_fail))
     print(f"  rate ratio gimbalctl/SDK per round: {spread(ratios)}")
@@ -367,12 +445,15 @@ def syscalls(emu: EmulatorProcess, config, n: int = 500) -> None:
         bus.close()
 
 
-def paced(pty: str, config, hz: float, seconds: float, rounds: int = 5) -> None:
+def paced(pty: str, config, hz: float, seconds: float, rounds: int = 5, priority: int | None = None,
+          label: str = "") -> dict[str, dict[str, list]]:
     """A sustained paced loop (the bus's WallClock) with torque on, streaming a slow sine on
     every joint; ``rounds`` rounds of ``seconds / rounds`` each, so that one burst of load from
     elsewhere on the machine shows as one bad round rather than as the whole figure. The raw
     SDK loop runs the same pacing in alternate rounds (same goals, as ticks), so that what the
-    machine allows at the moment is measured beside gimbalctl."""
+    machine allows at the moment is measured beside gimbalctl. ``priority``: both loops at
+    SCHED_FIFO (gimbalctl's ``--realtime``, :func:`gimbalctl.realtime.loop_priority`)."""
+    from gimbalctl.realtime import loop_priority
     clock = WallClock()
     with open_dxl(pty, config) as bus:
         raw = RawSDK(pty, bus.config.ids)
@@ -395,49 +476,63 @@ def paced(pty: str, config, hz: float, seconds: float, rounds: int = 5) -> None:
             raw.cycle([round(2048 + (q + a) * tick) for q in q0])
             return True
 
-        print(f"paced {hz:.0f} Hz, torque on, streaming: {rounds} rounds × {n} cycles of each loop, "
+        print(f"paced {hz:.0f} Hz{label}, torque on, streaming: {rounds} rounds × {n} cycles of each loop, "
               f"alternating (goal for gimbalctl: ≥ 995 Hz, p99 cycle ≤ 1000 µs, overruns < 1 %); "
               f"load average {loadavg()}")
-        stats: dict[str, dict[str, list]] = {w: {"rate": [], "p99": [], "cyc": [], "late": [0], "failed": [0]}
-                                              for w in ("gimbalctl", "sdk")}
+        stats: dict[str, dict[str, list]] = {w: {"rate": [], "p99": [], "cyc": [], "late": [0], "failed": [0],
+                                                  "steal": []} for w in ("gimbalctl", "sdk")}
         for r in range(rounds):
             for who, fn in (("gimbalctl", ours), ("sdk", theirs)):
-                cyc, late = [], 0
-                t0 = clock.now()
-                deadline = t0 + dt
-                for k in range(n):
-                    t = clock.now()
-                    try:
-                        fn(0.05 * math.sin(2 * math.pi * 0.5 * (t - t0)))
-                    except (OSError, RuntimeError):     # a failed read: counted, the loop goes on
-                        stats[who]["failed"][0] += 1
-                    done = clock.now()
-                    cyc.append(done - t)
-                    if done > deadline:
-                        late += 1
-                        deadline = done + dt
-                    else:
-                        clock.sleep_until(deadline)
-                        deadline += dt
-                total = clock.now() - t0
+                cyc: list[float] = []
+                steal0 = steal_ticks()
+                with loop_priority(priority):
+                    late, wall = _paced_round(clock, fn, n, dt, cyc, stats[who]["failed"])
+                steal = steal_ticks() - steal0
                 st = stats[who]
-                st["rate"].append(n / total)
+                st["rate"].append(n / wall)
                 st["p99"].append(pct(cyc, 99))
                 st["cyc"] += cyc
                 st["late"][0] += late
-                print(f"  round {r + 1} {who:<9}: {n / total:5.0f} Hz achieved  cycle median "
+                st["steal"].append(steal)
+                print(f"  round {r + 1} {who:<9}: {n / wall:5.0f} Hz achieved  cycle median "
                       f"{statistics.median(cyc) * 1e6:4.0f} µs  p99 {pct(cyc, 99) * 1e6:5.0f} µs  "
-                      f"max {max(cyc) * 1e6:6.0f} µs  overruns {late}")
+                      f"max {max(cyc) * 1e6:6.0f} µs  overruns {late:3d}  steal {steal} ticks")
         raw.close()
     for who in ("gimbalctl", "sdk"):
         st = stats[who]
         cyc, late = st["cyc"], st["late"][0]
+        clean = [r for r, k in zip(st["rate"], st["steal"]) if k == 0]
         print(f"  {who:<9} median of rounds: {statistics.median(st['rate']):.0f} Hz, p99 "
               f"{statistics.median(st['p99']) * 1e6:.0f} µs; all {len(cyc)} cycles: p99 {pct(cyc, 99) * 1e6:.0f} µs, "
               f"p99.9 {pct(cyc, 99.9) * 1e6:.0f} µs, overruns {late} ({100 * late / len(cyc):.1f} %), "
-              f"failed reads {st['failed'][0]}")
+              f"failed reads {st['failed'][0]}; rounds without steal: {len(clean)}"
+              + (f", their median {statistics.median(clean):.0f} Hz" if clean else ""))
         print(f"  {'':<9} achievable on this machine now: {1 / statistics.median(cyc):.0f} Hz unpaced "
               f"(1/median cycle), {1 / pct(cyc, 99):.0f} Hz with 99 % of cycles inside the period (1/p99)")
+    return stats
+
+
+def _paced_round(clock, fn, n: int, dt: float, cyc: list[float], failed: list[int]) -> tuple[int, float]:
+    """``n`` cycles of ``fn`` paced at ``dt`` as the controller paces (no catch-up after an
+    overrun); appends each cycle's time to ``cyc``; returns the overruns and the wall time (s)."""
+    late = 0
+    t0 = clock.now()
+    deadline = t0 + dt
+    for k in range(n):
+        t = clock.now()
+        try:
+            fn(0.05 * math.sin(2 * math.pi * 0.5 * (t - t0)))
+        except (OSError, RuntimeError):     # a failed read: counted, the loop goes on
+            failed[0] += 1
+        done = clock.now()
+        cyc.append(done - t)
+        if done > deadline:
+            late += 1
+            deadline = done + dt
+        else:
+            clock.sleep_until(deadline)
+            deadline += dt
+    return late, clock.now() - t0
 
 
 def scans(pty: str) -> None:
@@ -477,6 +572,46 @@ def wire_run(config_path: str, config, a: argparse.Namespace, slack_ns: int | No
         emu.stop()
 
 
+def rt_runs(emu: EmulatorProcess, config, a: argparse.Namespace) -> None:
+    """The paced run at real-time priority (gimbalctl's ``--realtime 50``, the SDK loop given the
+    same; the emulator, which stands in for servos that do not share the host's CPU, at 60), quiet,
+    then with the machine loaded by one spinning process per core (at normal priority, both ways)."""
+    from gimbalctl.realtime import check_priority
+    from gimbalctl.errors import InputError
+    try:
+        check_priority(50)
+    except InputError as e:
+        print(f"paced at real-time priority: skipped ({e})")
+        return
+    set_fifo(emu.p.pid, 60)
+    try:
+        paced(emu.pty, config, 1000.0, a.seconds, priority=50,
+              label=" at real-time priority (both loops SCHED_FIFO 50, the emulator 60)")
+    finally:
+        set_other(emu.p.pid)
+    if a.no_load:
+        return
+    n = os.cpu_count() or 2
+    with Burners(n):
+        paced(emu.pty, config, 1000.0, a.seconds,
+              label=f", loaded ({n} spinning processes), normal priority")
+        set_fifo(emu.p.pid, 60)
+        try:
+            paced(emu.pty, config, 1000.0, a.seconds, priority=50,
+                  label=f", loaded ({n} spinning processes), real-time priority (loops 50, emulator 60)")
+        finally:
+            set_other(emu.p.pid)
+
+
+def set_other(pid: int) -> None:
+    """Every thread of ``pid`` back to normal scheduling."""
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+    except OSError:
+        pass
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=500, help="cycles per round and loop")
@@ -485,6 +620,8 @@ def main() -> int:
     ap.add_argument("--config", default=None)
     ap.add_argument("--no-scan", action="store_true", help="skip the scans")
     ap.add_argument("--no-strace", action="store_true", help="skip the system call count")
+    ap.add_argument("--no-rt", action="store_true", help="skip the paced runs at real-time priority")
+    ap.add_argument("--no-load", action="store_true", help="skip the paced runs on a loaded machine")
     ap.add_argument("--serve-emulator", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--wire-timing", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--timer-slack-ns", type=int, default=None, help=argparse.SUPPRESS)
@@ -500,10 +637,16 @@ def main() -> int:
           f"dynamixel-sdk {getattr(sdk, '__version__', '4.1.0')}, python {sys.version.split()[0]}")
     print(f"load average at start: {loadavg()}")
 
+    block, spin = wakeup_round_trip()
+    print(f"wake-up cost here: a byte to another process and back over pipes {block * 1e6:.1f} µs blocking, "
+          f"{spin * 1e6:.1f} µs spinning (a loop that blocks pays the difference once per reply)")
+
     emu = EmulatorProcess(config_path, wire_timing=False)
     try:
         compare(emu, config, a.cycles, a.rounds, "no wire timing (emulator in its own process)")
         paced(emu.pty, config, 1000.0, a.seconds)
+        if not a.no_rt:
+            rt_runs(emu, config, a)
         if not a.no_strace:
             syscalls(emu, config)
         if not a.no_scan:

@@ -498,7 +498,7 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
             progress: Callable[[float, float, float], None] | None = None,
             record_options: dict[str, object] | None = None, say: Callable[[str], None] | None = None,
             camera: float | None = None, base: Any = None, earth: bool = False, servo_model: Any = None,
-            correction: bool = False) -> Session:
+            correction: bool = False, realtime: int | None = None) -> Session:
     """Open a gimbal: ``bus`` a URL (default: ``$GIMBALCTL_BUS`` if set, else the config's, ``sim://``), ``config`` a path, a shipped
     config's name or a loaded config (default: the shipped default).
 
@@ -519,8 +519,17 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
     ``servo_model``: a ``servo-model.toml`` path (``gimbalctl identify``) or a
     :class:`gimbalctl.servo_model.ResponseModel` — the lead and feedforward use it (default: the file the
     config's ``[gimbal] servo_model`` names, else the datasheet); ``correction`` switches on the
-    closed-loop correction (:mod:`gimbalctl.servo_model`)."""
+    closed-loop correction (:mod:`gimbalctl.servo_model`). ``realtime``: the control loop's SCHED_FIFO
+    priority (1–99) while it runs on a bus that keeps to real time (:mod:`gimbalctl.realtime`; checked
+    here, before the bus opens; default: the config's ``[bus] realtime_priority``; 0 = off)."""
     cfg, gimbal = load_gimbal(config)
+    from .realtime import check_priority
+    if realtime is None and cfg.bus.realtime_priority:
+        realtime = check_priority(cfg.bus.realtime_priority, f"{cfg.source}: bus.realtime_priority")
+    elif realtime == 0:
+        realtime = None                 # off, whatever the config says
+    elif realtime is not None:
+        check_priority(realtime, "realtime")
     stop = stop or cfg.stop
     if stop not in STOP_ACTIONS:
         raise InputError(f"stop: expected one of {', '.join(STOP_ACTIONS)}, got {stop!r}")
@@ -528,7 +537,8 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
         raise InputError(f"stop: park needs [orientations.park] in {cfg.source}")
     url = default_bus(bus, cfg, where="bus")
     options = ControllerOptions(rate_hz=rate_hz, lead=lead, progress=progress, say=say,
-                                servo_model=servo_model_of(servo_model, cfg), correction=bool(correction))
+                                servo_model=servo_model_of(servo_model, cfg), correction=bool(correction),
+                                realtime_priority=realtime)
     rate = rate_hz or cfg.bus.rate_hz
     view_opt = None
     if view is not False and view is not None:

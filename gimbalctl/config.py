@@ -13,7 +13,7 @@ Conventions
 The file layout (see configs/*.toml for complete examples)::
 
     [gimbal]                      name, mjcf (model file in sim/), description, servo_model (file)
-    [bus]                         url, baud, rate_hz, latency_timer_ms, watchdog_ms
+    [bus]                         url, baud, rate_hz, latency_timer_ms, watchdog_ms, realtime_priority
     [stop]                        on_exit = "torque_off" | "hold" | "park"
     [sim]                         sim:// options (e.g. payload_mass = 1.0, payload_com = [0.05, 0, 0.02])
     [[joints]]                    three tables, base → payload
@@ -95,6 +95,7 @@ class BusConfig:
     rate_hz: float = 200.0
     latency_timer_ms: int = 1
     watchdog_ms: int = 100     # bus watchdog armed on real servos; 0 disables
+    realtime_priority: int = 0  # SCHED_FIFO priority of the control loop (1..99); 0 = normal scheduling
 
 
 @dataclass(frozen=True)
@@ -402,8 +403,11 @@ def parse_config(data: Mapping[str, Any], source: str | None = None) -> GimbalCo
     watchdog = b.get("watchdog_ms", int, 100)
     if watchdog and not 20 <= watchdog <= 127 * 20:
         raise b.err("watchdog_ms", f"expected 0 (off) or 20..2540 ms, got {watchdog}")
+    rt = b.get("realtime_priority", int, 0)
+    if not 0 <= rt <= 99:
+        raise b.err("realtime_priority", f"expected 0 (off) or a SCHED_FIFO priority 1..99, got {rt}")
     b.finish()
-    bus = BusConfig(url, baud, rate, latency, watchdog)
+    bus = BusConfig(url, baud, rate, latency, watchdog, rt)
 
     s = _Reader(top.get("stop", dict, {}, "a [stop] table"), "stop", source)
     stop = s.get("on_exit", str, "torque_off")

@@ -51,6 +51,7 @@ from .config import GimbalConfig
 from .errors import (BusError, BusTimeoutError, GimbalError, InputError, LimitError, PoseLimitError,
                      ProtocolError, ServoFault, decode_hardware_error)
 from .playback import Goals, Limits, Playback, lead_time, servo_lag_time
+from .realtime import loop_priority
 from .servo_model import Compensator, ResponseModel, datasheet_model
 from .signals import Terminated, interrupt_on
 from .so3 import _kernels as _k
@@ -147,6 +148,7 @@ class ControllerOptions:
     say: Callable[[str], None] | None = None     # what the run tells its user as it happens (a pause)
     servo_model: ResponseModel | None = None   # the identified response (None: the datasheet lag)
     correction: bool = False         # the closed-loop correction beside the feedforward (servo_model.py)
+    realtime_priority: int | None = None   # SCHED_FIFO priority of the loop on a paced clock (realtime.py)
 
 
 def playback_for(config: GimbalConfig, options: ControllerOptions | None = None, start_at: float = 0.0
@@ -203,6 +205,7 @@ class Controller:
         #: called with each cycle's state before it is recorded (a stabilised run adds its columns)
         self.on_state: Callable[[ServoState], None] | None = None
         self.comp = self._compensator()
+        self._told_priority = False
 
     def _compensator(self) -> Compensator | None:
         """The servo-model feedforward and correction (None when the lead alone is the model)."""
@@ -283,6 +286,22 @@ class Controller:
         if fault and not missed:
             self._check_faults(st)
         return st
+
+    def _priority(self) -> int | None:
+        """The loop's real-time priority: only on a clock that keeps to the wall clock (a sim:// run
+        as fast as it can never sleeps: a real-time priority would only starve the machine)."""
+        prio = self.opt.realtime_priority
+        if not prio:
+            return None
+        told, self._told_priority = self._told_priority, True
+        if not self.clock.realtime:
+            if not told:
+                self._tell(f"--realtime {prio}: not applied, this sim:// run does not keep to real time "
+                           "(sim://?realtime=1 does)")
+            return None
+        if not told and self.recorder is not None:
+            self.recorder.note(f"loop at real-time priority {prio} (SCHED_FIFO)")
+        return prio
 
     def _pace(self, deadline: float) -> float:
         """Sleep until ``deadline``; returns the next deadline (no catch-up burst after an overrun)."""
@@ -465,7 +484,8 @@ class Controller:
         restore = interrupt_on()            # SIGTERM → Terminated, the same safe stop as Ctrl-C
         try:
             try:
-                body(res, t_begin)
+                with loop_priority(self._priority()):
+                    body(res, t_begin)
                 self.decelerate(res)
                 self.finish(res)
             except KeyboardInterrupt as e:

@@ -199,7 +199,7 @@ def _connect(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[s
                        stop=stop or args.stop, lead=options.lead, rate_hz=options.rate_hz,
                        progress=options.progress if progress else None, meta=meta, record_options=record_options, say=_stderr,
                        camera=getattr(args, "view_camera", None), servo_model=options.servo_model,
-                       correction=options.correction, **more)
+                       correction=options.correction, realtime=options.realtime_priority, **more)
 
 
 def _one_move(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[str, str],

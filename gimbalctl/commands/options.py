@@ -18,6 +18,7 @@ from typing import Any, Mapping
 from ..bus import default_bus
 from ..config import GimbalConfig
 from ..controller import ControllerOptions, print_progress
+from ..realtime import DEFAULT_PRIORITY, MAX_PRIORITY, check_priority
 from ..errors import InputError
 from ..kinematics import load_gimbal
 from ..servo_model import servo_model_of
@@ -68,6 +69,17 @@ def add_file_options(p: argparse.ArgumentParser, *, winding: bool = True, aliase
                        help="turns over 180° between keyframes: the short way (default) or the way the "
                             "keyframes wind (e.g. Euler yaw 0, 270)")
     _add_recorded_options(p)
+
+
+def _priority_arg(text: str) -> int:
+    """``--realtime PRIO``: 0 (off) or 1..99."""
+    try:
+        prio = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a priority 0 (off) or 1..99, got {text!r}") from None
+    if not 0 <= prio <= MAX_PRIORITY:
+        raise argparse.ArgumentTypeError(f"expected a priority 0 (off) or 1..99, got {prio}")
+    return prio
 
 
 def _smooth_arg(text: str) -> float:
@@ -212,6 +224,10 @@ def add_moving_options(p: argparse.ArgumentParser) -> None:
                    help="what to do at the end (default: the config's stop.on_exit)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar (default: when stderr is a terminal)")
+    p.add_argument("--realtime", type=_priority_arg, default=None, metavar="PRIO",
+                   help=f"run the control loop at real-time priority PRIO (Linux SCHED_FIFO, 1-99; "
+                        f"{DEFAULT_PRIORITY} is usual; needs root, CAP_SYS_NICE or an rtprio limit) so that a loaded "
+                        "machine does not make it miss periods; 0: off (default: the config's bus.realtime_priority)")
     g = p.add_argument_group("live view (Foxglove WebSocket; needs gimbalctl[view])")
     g.add_argument("--view", action="store_true",
                    help="serve the run live to Foxglove (a sim:// run then keeps to real time)")
@@ -270,7 +286,10 @@ def controller_options(args: argparse.Namespace, cfg: GimbalConfig | None = None
         raise InputError(f"--control-rate (--rate): expected a control rate of {MIN_RATE:g} to "
                          f"{MAX_RATE:g} Hz, got {rate:g}{hint}")
     model = servo_model_of(getattr(args, "servo_model", None), cfg) if cfg is not None else None
-    return ControllerOptions(rate_hz=rate, lead=lead, stop=args.stop,
+    realtime = getattr(args, "realtime", None)
+    if realtime:
+        check_priority(realtime)             # allowed here? said before anything opens
+    return ControllerOptions(rate_hz=rate, lead=lead, stop=args.stop, realtime_priority=realtime,
                              progress=print_progress() if show_progress(args) else None,
                              servo_model=model, correction=getattr(args, "correction", "off") == "on")
 
