@@ -33,7 +33,7 @@ from .bus import CENTER_TICK, RAD_PER_TICK, parse_bus_url
 from .config import GimbalConfig
 from .errors import BusError, InputError
 
-__all__ = ["Finding", "Doctor", "latency_finding"]
+__all__ = ["Finding", "Doctor", "latency_finding", "scheduling_finding"]
 
 _ORDER = {"ok": 0, "warn": 1, "problem": 2}
 
@@ -59,6 +59,34 @@ class Finding:
         if self.fixed:
             out += f"\n          fixed: {self.fixed}"
         return out
+
+
+def scheduling_finding(config: GimbalConfig) -> Finding:
+    """Whether the loop may run at real-time priority (:mod:`gimbalctl.realtime`): a problem if the
+    config asks for it and this process may not take it; a warning at 500 Hz and more when it is
+    neither asked for nor available (a loaded host then makes the loop miss periods)."""
+    from .realtime import DEFAULT_PRIORITY, check_priority
+    prio = config.bus.realtime_priority
+    try:
+        check_priority(prio or DEFAULT_PRIORITY, "real-time priority")
+        allowed, why = True, ""
+    except InputError as e:
+        allowed, why = False, str(e)
+    key = f"[bus] realtime_priority = {prio}" if prio else "not asked for"
+    if prio:
+        if allowed:
+            return Finding("scheduling", "ok", f"{key}: the control loop runs at SCHED_FIFO {prio}")
+        return Finding("scheduling", "problem", f"{key}, and this process may not take it: every moving "
+                       "command will refuse to start", why.split("; ", 1)[-1])
+    if allowed:
+        return Finding("scheduling", "ok", f"real-time priority {key} (allowed here: --realtime "
+                       f"{DEFAULT_PRIORITY} or [bus] realtime_priority keeps a loaded host from making the "
+                       "loop miss periods)")
+    if config.bus.rate_hz < 500:
+        return Finding("scheduling", "ok", f"real-time priority {key} (not allowed for this process; rarely "
+                       f"needed at {config.bus.rate_hz:g} Hz)", why.split("; ", 1)[-1])
+    return Finding("scheduling", "warn", f"real-time priority {key} and not allowed for this process: at "
+                   f"{config.bus.rate_hz:g} Hz a loaded host makes the loop miss periods", why.split("; ", 1)[-1])
 
 
 def latency_finding(port: str) -> tuple[Finding, int | None]:
@@ -121,12 +149,12 @@ class Doctor:
         self.port = bus.port
         self.port.open()
         try:
-            self.findings = [lat] + self._check_servos() + self._timing(repeats)
+            self.findings = [lat] + self._check_servos() + self._timing(repeats) + [scheduling_finding(self.config)]
             if fix:
                 self._fix(confirm)
                 self.fixed = [f.fixed for f in self.findings if f.fixed]
                 lat2, self.latency_ms = latency_finding(self.path)
-                self.findings = [lat2] + self._check_servos() + self._timing(repeats)
+                self.findings = [lat2] + self._check_servos() + self._timing(repeats) + [scheduling_finding(self.config)]
         finally:
             self.port.close()
         return self.findings

@@ -191,3 +191,29 @@ def test_a_non_dxl_bus_names_where_it_came_from(config, capsys, monkeypatch: pyt
     assert "$GIMBALCTL_BUS" in capsys.readouterr().err
     assert main(["doctor", "--bus", "sim://"]) == 2
     assert "from --bus" in capsys.readouterr().err
+
+
+def test_scheduling_finding_says_whether_realtime_may_be_taken(config, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The real-time priority the config asks for, checked against what this process may take."""
+    import dataclasses
+    import os
+
+    from gimbalctl.doctor import scheduling_finding
+
+    asks = dataclasses.replace(config, bus=dataclasses.replace(config.bus, realtime_priority=40))
+    fast = dataclasses.replace(config, bus=dataclasses.replace(config.bus, rate_hz=1000.0))
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *a: (_ for _ in ()).throw(PermissionError(1, "no")))
+    f = scheduling_finding(asks)
+    assert f.status == "problem" and "realtime_priority = 40" in f.what and "CAP_SYS_NICE" in f.how
+    assert scheduling_finding(fast).status == "warn"
+    assert scheduling_finding(config).status == "ok"          # 200 Hz: not needed
+    monkeypatch.undo()
+    from gimbalctl.realtime import check_priority
+    try:
+        check_priority(40)
+    except InputError:
+        pytest.skip("this process may not take SCHED_FIFO")
+    f = scheduling_finding(asks)
+    assert f.status == "ok" and "SCHED_FIFO 40" in f.what
+    with _emulator(config) as emu:                 # and it is among doctor's findings
+        assert _by_check(Doctor(config, f"dxl://{emu.port}?{TIMEOUT}").run())["scheduling"].status == "ok"
