@@ -20,11 +20,17 @@ Printed:
 * system calls per cycle of each loop, counted by ``strace -c`` attached to this process
   for a separate batch of cycles (strace slows syscalls, so the SDK spins fewer times
   under it than without), and gimbalctl's own count of its port calls (untraced);
-* a paced 1 kHz run (goal ≥ 995 Hz, p99 ≤ 1 ms, overruns < 1 %);
+* what a wake-up costs on this machine (a byte to another process and back, blocking vs
+  spinning) and, per round, the CPU time the hypervisor stole (``/proc/stat``): the two things
+  outside the project that move these figures from one machine (or boot) to the next;
+* a paced 1 kHz run (goal ≥ 995 Hz, p99 ≤ 1 ms, overruns < 1 %), then the same with both loops
+  at real-time priority (``--realtime 50``; the emulator, standing in for servos that do not
+  share the host's CPU, at 60), and both again with the machine loaded by one spinning process
+  per core (skip with ``--no-rt`` / ``--no-load``; real-time priority needs root or CAP_SYS_NICE);
 * the cycle with 4 Mbps wire timing against the wire limit (90 bytes per cycle = 4.4 kHz);
 * the two ways of scanning ids 0–252.
 
-    .venv/bin/python benchmarks/bench_bus.py [--cycles 1000] [--rounds 10] [--seconds 5]
+    .venv/bin/python benchmarks/bench_bus.py [--cycles 500] [--rounds 20] [--seconds 5] [--no-rt] [--no-load]
 """
 from __future__ import annotations
 
@@ -319,7 +325,7 @@ def print_service(emu: EmulatorProcess, cycle_s: float) -> dict:
     for name in ("SYNC_WRITE", "FAST_SYNC_READ", "advance", "wire_late"):
         s = st.get(name)
         if s:
-            parts.append(f"{name} {s['median_us']:.1f} µs (p99 {s['p99_us']:.0f})")
+            parts.append(f"{name} {s['median_us']:.1f} µs (p99 {s['p99_us']:.0f}, max {s.get('max_us', 0):.0f})")
     per_cycle = sum(st.get(n, {}).get("median_us", 0.0) for n in ("SYNC_WRITE", "FAST_SYNC_READ"))
     print(f"  emulator service time, medians: {'; '.join(parts)}")
     print(f"  emulator busy per cycle ≈ {per_cycle:.0f} µs of a {cycle_s * 1e6:.0f} µs cycle "
@@ -446,7 +452,7 @@ def syscalls(emu: EmulatorProcess, config, n: int = 500) -> None:
 
 
 def paced(pty: str, config, hz: float, seconds: float, rounds: int = 5, priority: int | None = None,
-          label: str = "") -> dict[str, dict[str, list]]:
+          label: str = "", emu: "EmulatorProcess | None" = None) -> dict[str, dict[str, list]]:
     """A sustained paced loop (the bus's WallClock) with torque on, streaming a slow sine on
     every joint; ``rounds`` rounds of ``seconds / rounds`` each, so that one burst of load from
     elsewhere on the machine shows as one bad round rather than as the whole figure. The raw
@@ -457,6 +463,8 @@ def paced(pty: str, config, hz: float, seconds: float, rounds: int = 5, priority
     clock = WallClock()
     with open_dxl(pty, config) as bus:
         raw = RawSDK(pty, bus.config.ids)
+        if emu is not None:
+            emu.reset()
         q0 = [(t - 2048) * 2 * math.pi / 4096 for t in bus.initial_positions]
         q0 = [min(max(q, j.min + 0.1), j.max - 0.1) for q, j in zip(q0, config.joints)]
         bus.write_goals(q0)
@@ -498,6 +506,11 @@ def paced(pty: str, config, hz: float, seconds: float, rounds: int = 5, priority
                       f"{statistics.median(cyc) * 1e6:4.0f} µs  p99 {pct(cyc, 99) * 1e6:5.0f} µs  "
                       f"max {max(cyc) * 1e6:6.0f} µs  overruns {late:3d}  steal {steal} ticks")
         raw.close()
+    if emu is not None:
+        svc = emu.stats()["service"]
+        print("  the emulator's service in this run (both loops): " + "; ".join(
+            f"{k} median {v['median_us']:.0f} µs, p99 {v['p99_us']:.0f}, max {v['max_us']:.0f}"
+            for k, v in svc.items() if k in ("SYNC_WRITE", "FAST_SYNC_READ")))
     for who in ("gimbalctl", "sdk"):
         st = stats[who]
         cyc, late = st["cyc"], st["late"][0]
@@ -585,7 +598,7 @@ def rt_runs(emu: EmulatorProcess, config, a: argparse.Namespace) -> None:
         return
     set_fifo(emu.p.pid, 60)
     try:
-        paced(emu.pty, config, 1000.0, a.seconds, priority=50,
+        paced(emu.pty, config, 1000.0, a.seconds, priority=50, emu=emu,
               label=" at real-time priority (both loops SCHED_FIFO 50, the emulator 60)")
     finally:
         set_other(emu.p.pid)
@@ -593,11 +606,11 @@ def rt_runs(emu: EmulatorProcess, config, a: argparse.Namespace) -> None:
         return
     n = os.cpu_count() or 2
     with Burners(n):
-        paced(emu.pty, config, 1000.0, a.seconds,
+        paced(emu.pty, config, 1000.0, a.seconds, emu=emu,
               label=f", loaded ({n} spinning processes), normal priority")
         set_fifo(emu.p.pid, 60)
         try:
-            paced(emu.pty, config, 1000.0, a.seconds, priority=50,
+            paced(emu.pty, config, 1000.0, a.seconds, priority=50, emu=emu,
                   label=f", loaded ({n} spinning processes), real-time priority (loops 50, emulator 60)")
         finally:
             set_other(emu.p.pid)
@@ -644,7 +657,7 @@ def main() -> int:
     emu = EmulatorProcess(config_path, wire_timing=False)
     try:
         compare(emu, config, a.cycles, a.rounds, "no wire timing (emulator in its own process)")
-        paced(emu.pty, config, 1000.0, a.seconds)
+        paced(emu.pty, config, 1000.0, a.seconds, emu=emu)
         if not a.no_rt:
             rt_runs(emu, config, a)
         if not a.no_strace:

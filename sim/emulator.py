@@ -164,15 +164,15 @@ class ServiceTimes:
         self._counts.clear()
 
     def summary(self) -> dict[str, dict[str, float]]:
-        """``{name: {"n", "median_us", "p99_us", "mean_us"}}`` (n: all counted; the rest: of the
-        kept samples)."""
+        """``{name: {"n", "median_us", "p99_us", "max_us", "mean_us"}}`` (n: all counted; the rest: of
+        the kept samples)."""
         out = {}
         for name, xs in list(self._samples.items()):
             s = sorted(xs)
             if not s:
                 continue
             out[name] = {"n": self._counts.get(name, len(s)), "median_us": s[len(s) // 2] * 1e6,
-                         "p99_us": s[min(len(s) - 1, int(0.99 * len(s)))] * 1e6,
+                         "p99_us": s[min(len(s) - 1, int(0.99 * len(s)))] * 1e6, "max_us": s[-1] * 1e6,
                          "mean_us": sum(s) / len(s) * 1e6}
         return out
 
