@@ -34,8 +34,8 @@ from .config import GimbalConfig
 from .errors import InputError
 
 __all__ = ["TF", "STATE", "TARGET", "SCENE", "LOG", "STATE_SCHEMA_NAME", "STATE_MSG", "STATE_FIELDS",
-           "require", "frame_names", "camera_mount", "CycleEncoder", "decode_state", "Channels",
-           "open_channels", "scene_update", "log_message"]
+           "STATE_LAYOUTS", "require", "frame_names", "camera_mount", "CycleEncoder", "decode_state",
+           "Channels", "open_channels", "scene_update", "log_message"]
 
 TF = "/tf"
 STATE = "/gimbal/state"
@@ -70,6 +70,8 @@ def require(modules: Sequence[str], what: str) -> list[ModuleType]:
 STATE_FIELDS: tuple[tuple[str, str, int], ...] = (
     ("t_s", "float64", 0),              # time since the run began, s (bus clock: sim time on sim://)
     ("traj_t_s", "float64", 0),         # trajectory (source) time, s; NaN outside the trajectory
+    ("src_t_s", "float64", 0),          # the file's time of the pose played (traj_t_s before retiming and
+                                        # easing), s from its first sample; NaN outside the trajectory
     ("target_q", "float64", 4),         # commanded orientation w, x, y, z (base frame)
     ("cmd_deg", "float64", 3),          # goal position sent to each servo (servo angle)
     ("meas_deg", "float64", 3),         # present position read back
@@ -84,29 +86,47 @@ STATE_FIELDS: tuple[tuple[str, str, int], ...] = (
     ("fault", "string", 0),             # empty, or the fault of this cycle (servo error bits, missed read)
 )
 STATE_SCHEMA_NAME = "gimbalctl/msg/GimbalState"
-STATE_MSG = ("# One control cycle of gimbalctl. Joints base -> payload; angles in degrees, times in seconds.\n"
-             + "".join(f"{t}{f'[{n}]' if n else ''} {name}\n" for name, t, n in STATE_FIELDS))
-_N_DOUBLES = sum(n or 1 for _, t, n in STATE_FIELDS if t == "float64")
-# CDR (little endian): encapsulation header, the float64s (8-aligned from the header's end), uint32,
-# bool, 3 bytes padding to the string's uint32 length (which counts the closing NUL), the string.
-_STATE = struct.Struct(f"<4s{_N_DOUBLES}dI?3xI")
+
+
+def _state_msg(fields: Sequence[tuple[str, str, int]]) -> str:
+    return ("# One control cycle of gimbalctl. Joints base -> payload; angles in degrees, times in seconds.\n"
+            + "".join(f"{t}{f'[{n}]' if n else ''} {name}\n" for name, t, n in fields))
+
+
+STATE_MSG = _state_msg(STATE_FIELDS)
+_FIELDS_V1 = tuple(f for f in STATE_FIELDS if f[0] != "src_t_s")
+#: the schema text of every GimbalState layout a recording may carry → its fields: the present one and
+#: the one before ``src_t_s`` (recordings made before it was added still read back, without that column)
+STATE_LAYOUTS: dict[str, tuple[tuple[str, str, int], ...]] = {STATE_MSG: STATE_FIELDS,
+                                                               _state_msg(_FIELDS_V1): _FIELDS_V1}
+
+
+def _cdr(fields: Sequence[tuple[str, str, int]]) -> struct.Struct:
+    # CDR (little endian): encapsulation header, the float64s (8-aligned from the header's end), uint32,
+    # bool, 3 bytes padding to the string's uint32 length (which counts the closing NUL), the string.
+    return struct.Struct(f"<4s{sum(n or 1 for _, t, n in fields if t == 'float64')}dI?3xI")
+
+
+_STATE = _cdr(STATE_FIELDS)
+_STRUCTS = {f: _cdr(f) for f in STATE_LAYOUTS.values()}
 _CDR_LE = b"\x00\x01\x00\x00"
 
 
-def decode_state(data: bytes) -> dict[str, Any]:
+def decode_state(data: bytes, fields: Sequence[tuple[str, str, int]] = STATE_FIELDS) -> dict[str, Any]:
     """One /gimbal/state message → {field: float, tuple, int, bool or str} (the inverse of
-    :meth:`CycleEncoder.state`)."""
-    if len(data) < _STATE.size + 1 or data[:4] != _CDR_LE:
+    :meth:`CycleEncoder.state`); ``fields``: its layout (:data:`STATE_LAYOUTS` of its schema text)."""
+    st = _STATE if fields is STATE_FIELDS else _STRUCTS.get(tuple(fields)) or _cdr(fields)
+    if len(data) < st.size + 1 or data[:4] != _CDR_LE:
         raise ValueError("not a little-endian CDR GimbalState message")
-    v = _STATE.unpack_from(data)
+    v = st.unpack_from(data)
     n = v[-1]
-    if n < 1 or _STATE.size + n > len(data):
+    if n < 1 or st.size + n > len(data):
         raise ValueError("GimbalState: bad fault string length")
     out: dict[str, Any] = {}
     i = 1
-    for name, typ, k in STATE_FIELDS:
+    for name, typ, k in fields:
         if typ == "string":
-            out[name] = data[_STATE.size:_STATE.size + n - 1].decode("utf-8", "replace")
+            out[name] = data[st.size:st.size + n - 1].decode("utf-8", "replace")
         elif k:
             out[name] = tuple(v[i:i + k])
             i += k
@@ -237,9 +257,10 @@ class CycleEncoder:
 
     def state(self, cycle: int, t: float, traj_t: float | None, target: Quat, cmd: Sequence[float],
               prev_cmd: Sequence[float] | None, meas: Sequence[float], vel: Sequence[float], err: float,
-              cycle_s: float, overrun: bool, fault: str) -> bytes:
+              cycle_s: float, overrun: bool, fault: str, src_t: float | None = None) -> bytes:
         """gimbalctl/msg/GimbalState (CDR) of one cycle; angles in rad, times in s (written as STATE_FIELDS
-        says). ``prev_cmd``: the previous cycle's goal (None for the first: commanded velocity 0)."""
+        says). ``prev_cmd``: the previous cycle's goal (None for the first: commanded velocity 0);
+        ``src_t``: the file's time of the pose played (None: NaN)."""
         r, D = self.rate, DEG
         lo, hi, vm = self._lo, self._hi, self._vmax
         c0, c1, c2 = cmd
@@ -251,7 +272,8 @@ class CycleEncoder:
             w0, w1, w2 = (c0 - prev_cmd[0]) * r * D, (c1 - prev_cmd[1]) * r * D, (c2 - prev_cmd[2]) * r * D
         fb = fault.encode("utf-8") if fault else b""
         return _STATE.pack(
-            _CDR_LE, t, math.nan if traj_t is None else traj_t, target[0], target[1], target[2], target[3],
+            _CDR_LE, t, math.nan if traj_t is None else traj_t, math.nan if src_t is None else src_t,
+            target[0], target[1], target[2], target[3],
             c0 * D, c1 * D, c2 * D, m0 * D, m1 * D, m2 * D, w0, w1, w2, v0 * D, v1 * D, v2 * D, err * D,
             min(m0 - lo[0], hi[0] - m0) * D, min(m1 - lo[1], hi[1] - m1) * D, min(m2 - lo[2], hi[2] - m2) * D,
             (vm[0] - abs(v0)) * D, (vm[1] - abs(v1)) * D, (vm[2] - abs(v2)) * D, cycle_s * 1e6,

@@ -103,6 +103,8 @@ class LiveView:
             from .camera_feed import camera_channel
             self.camera_channel = camera_channel(fg, self._ctx)
         self._slot: tuple | None = None
+        #: trajectory time → the file's time (set by the session for each plan): /gimbal/state's src_t_s
+        self.source_time: Callable[[float], float] | None = None
         self._prev: Sequence[float] | None = None
         self._anchor: int | None = None
         self._notes: collections.deque[tuple[int, str]] = collections.deque(maxlen=64)
@@ -144,7 +146,8 @@ class LiveView:
         """Offer one cycle (the Recorder signature): kept in the latest-value slot, nothing else."""
         if self._anchor is None:
             self._anchor = time.time_ns() - int(t * 1e9)
-        self._slot = (self.rows, t, traj_t, target, cmd, self._prev, meas, vel, err, cycle_s, overrun, fault)
+        self._slot = (self.rows, t, traj_t, target, cmd, self._prev, meas, vel, err, cycle_s, overrun, fault,
+                      self.source_time)
         self._prev = cmd
         self.rows += 1
 
@@ -187,10 +190,11 @@ class LiveView:
         ch = self._ch
         if not ch.subscribed():
             return
-        (n, t, traj_t, target, cmd, prev, meas, vel, err, cycle_s, overrun, fault) = frame
+        (n, t, traj_t, target, cmd, prev, meas, vel, err, cycle_s, overrun, fault, source_time) = frame
         ns = (self._anchor or 0) + int(t * 1e9)
         enc = self._enc
-        ch.state.log(enc.state(n, t, traj_t, target, cmd, prev, meas, vel, err, cycle_s, overrun, fault),
+        src = None if traj_t is None else traj_t if source_time is None else source_time(traj_t)
+        ch.state.log(enc.state(n, t, traj_t, target, cmd, prev, meas, vel, err, cycle_s, overrun, fault, src),
                      log_time=ns)
         ch.tf.log(enc.tf(ns, meas, target), log_time=ns)
         ch.target.log(enc.target(ns, target), log_time=ns)
