@@ -26,16 +26,17 @@ from __future__ import annotations
 
 import io
 import json
+import logging
 import os
 import struct
 import time
 from pathlib import Path
-from typing import Any, BinaryIO, Callable, Mapping, NoReturn, Sequence
+from typing import Any, BinaryIO, Callable, Mapping, Sequence
 
 import numpy as np
 
 from . import __version__
-from .channels import (STATE, STATE_LAYOUTS, STATE_SCHEMA_NAME, CycleEncoder, decode_state, log_message,
+from .channels import (STATE, STATE_FIELDS, STATE_LAYOUTS, STATE_SCHEMA_NAME, CycleEncoder, decode_state, log_message,
                        open_channels, require, scene_update)
 from .config import GimbalConfig
 from .errors import InputError, RecordingError, TrajectoryError
@@ -58,6 +59,9 @@ _CHUNK, _DATA_END, _FOOTER = 0x06, 0x0F, 0x02
 _TAIL = (struct.pack("<BQI", _DATA_END, 4, 0) + struct.pack("<BQQQI", _FOOTER, 20, 0, 0, 0) + MCAP_MAGIC)
 
 
+_SDK_LOGGER = "foxglove.log_sink_set"     # where the SDK logs a message it could not write
+
+
 def _open_file(path: Path) -> BinaryIO:
     """The recording's file, unbuffered: each write of the SDK reaches the OS (and fails) at once."""
     return open(path, "wb", buffering=0)
@@ -71,6 +75,11 @@ class _Output(io.RawIOBase):
         super().__init__()
         self.file = f
         self.error: OSError | None = None
+        logging.getLogger(_SDK_LOGGER).addFilter(self._quiet)
+
+    def _quiet(self, record: logging.LogRecord) -> bool:
+        """Drop the SDK's log lines about this file's failure (with a traceback): RecordingError says it."""
+        return self.error is None or "McapError" not in record.getMessage()
 
     def _guard(self, op: Callable[..., Any], *args: Any) -> Any:
         try:
@@ -100,6 +109,12 @@ class _Output(io.RawIOBase):
             self._guard(self.file.flush)
 
     def close(self) -> None:
+        """The SDK's close: the file stays open (the recorder may have to finish it); :meth:`release`."""
+        super().close()
+
+    def release(self) -> None:
+        """Close the file."""
+        logging.getLogger(_SDK_LOGGER).removeFilter(self._quiet)
         try:
             self.file.close()
         finally:
@@ -142,7 +157,7 @@ class McapRecorder:
                     self._writer.close()
                 except Exception:   # noqa: BLE001 - the error below says what failed
                     pass
-            self._out.close()
+            self._out.release()
             why = self._out.error.strerror or self._out.error if self._out.error is not None else e
             raise InputError(f"{self.path}: cannot write recording: {why}") from None
         self._enc = CycleEncoder(config, rate_hz)
@@ -226,29 +241,23 @@ class McapRecorder:
         except Exception:           # noqa: BLE001 - the write error is the one to report
             pass
         try:
-            end_ns = finish_cut(self._out.file)
+            self._out.release()
+        except OSError:
+            pass
+        try:
+            end_ns = finish_cut(self.path)
             kept = ("no whole chunk of cycles had reached the file (it holds the metadata)" if end_ns is None
                     else "the cycles written before are kept" if self._anchor is None
                     else f"the cycles up to t_s = {max(end_ns - self._anchor, 0) / 1e9:.3f} s are kept")
-            kept += " (the file is finished without an index: the mcap tools and gimbalctl plot read it)"
+            kept += " (a finished MCAP file without an index: gimbalctl plot and MCAP readers read it)"
         except OSError as e2:
             kept = (f"the file could not be finished ({e2.strerror or e2}): gimbalctl plot reads the whole "
-                    "records it holds, the mcap tools may not open it")
-        finally:
-            try:
-                self._out.close()
-            except OSError:
-                pass
+                    "records it holds, other MCAP readers may refuse it (no footer)")
         why = (err.strerror or str(err)) if err is not None else "unknown error"
         e = RecordingError(f"recording {self.path}: write failed after {self.rows} cycles ({why}); "
                            f"the run stopped, {kept}")
         e.__cause__ = err
         return e
-
-    @property
-    def failed(self) -> bool:
-        """Whether a write failed (the recorder writes nothing more)."""
-        return self._out.error is not None
 
     @property
     def context(self) -> Any:
@@ -268,7 +277,7 @@ class McapRecorder:
                 self._pending = self._failed()
             else:
                 self._writer = None
-                self._out.close()
+                self._out.release()
         if self._pending is not None:
             e, self._pending = self._pending, None
             raise e
@@ -302,23 +311,25 @@ def _whole_records(read: Callable[[int, int], bytes], size: int) -> tuple[int, i
         off += 9 + n
 
 
-def finish_cut(f: BinaryIO) -> int | None:
-    """Make the MCAP file open in ``f`` (a real file) readable after a failed write: cut it after its last
-    whole record and close its data section (a data end, a footer without a summary, the magic), which
-    the ``mcap`` readers read from the start. Returns the last message time of the chunks kept (ns; None
-    without one); raises OSError when the file cannot be cut or written (nothing to keep: not even the
-    magic reached it)."""
-    fd = f.fileno()
-    size = os.fstat(fd).st_size
-    if size < len(MCAP_MAGIC) or os.pread(fd, len(MCAP_MAGIC), 0) != MCAP_MAGIC:
-        raise OSError("nothing readable reached the file")
-    end, end_ns, _ = _whole_records(lambda o, n: os.pread(fd, n, o), size)
-    os.ftruncate(fd, end)
-    tail, pos = _TAIL, end
-    while tail:
-        k = os.pwrite(fd, tail, pos)
-        tail, pos = tail[k:], pos + k
-    return end_ns
+def finish_cut(path: str | Path) -> int | None:
+    """Make the MCAP file at ``path`` readable after a failed write: cut it after its last whole record and
+    close its data section (a data end, a footer without a summary, the magic), which the ``mcap`` readers
+    read from the start. Returns the last message time of the chunks kept (ns; None without one); raises
+    OSError when the file cannot be cut or written (or nothing to keep reached it: not even the magic)."""
+    fd = os.open(path, os.O_RDWR)
+    try:
+        size = os.fstat(fd).st_size
+        if size < len(MCAP_MAGIC) or os.pread(fd, len(MCAP_MAGIC), 0) != MCAP_MAGIC:
+            raise OSError("nothing readable reached the file")
+        end, end_ns, _ = _whole_records(lambda o, n: os.pread(fd, n, o), size)
+        os.ftruncate(fd, end)
+        tail, pos = _TAIL, end
+        while tail:
+            k = os.pwrite(fd, tail, pos)
+            tail, pos = tail[k:], pos + k
+        return end_ns
+    finally:
+        os.close(fd)
 
 
 def _config_text(config: GimbalConfig) -> str:
@@ -393,6 +404,8 @@ def read_mcap(data: bytes, name: str) -> Recording:
         raise
     except (McapError, ValueError, KeyError, IndexError, OverflowError, MemoryError) as e:
         raise error(f"not a valid MCAP file ({type(e).__name__}: {e})") from None
+    if joints is None and "joints" in meta and "version" in meta:
+        joints, layout = meta["joints"].split(","), STATE_FIELDS    # ours, cut before its first cycle
     if joints is None:
         raise error(f"no {STATE} channel: not a gimbalctl recording")
     if len(joints) != 3:
@@ -426,7 +439,7 @@ def _columns(rows: list[dict[str, Any]], joints: Sequence[str], fields: set[str]
         return np.fromiter((r[field] for r in rows), dtype=float, count=n)
 
     def per_joint(field: str) -> np.ndarray:
-        return np.array([r[field] for r in rows], dtype=float).reshape(n, -1)
+        return np.array([r[field] for r in rows], dtype=float).reshape(n, 4 if field == "target_q" else 3)
 
     cols["t_s"], cols["traj_t_s"] = col("t_s"), col("traj_t_s")
     if "src_t_s" in fields:
