@@ -36,8 +36,8 @@ from typing import Any, BinaryIO, Callable, Mapping, Sequence
 import numpy as np
 
 from . import __version__
-from .channels import (STATE, STATE_FIELDS, STATE_LAYOUTS, STATE_SCHEMA_NAME, CycleEncoder, decode_state, log_message,
-                       open_channels, require, scene_update)
+from .channels import (STATE, STATE_FIELDS, STATE_LAYOUTS, STATE_SCHEMA_NAME, CycleEncoder, decode_state,
+                       log_message, open_channels, require, scene_update)
 from .config import GimbalConfig
 from .errors import InputError, RecordingError, TrajectoryError
 from .recording import Recording
@@ -56,9 +56,7 @@ MAX_CYCLES = 10_000_000
 _MAX_RECORD = 64 * 1024 * 1024
 # MCAP record opcodes and the records that finish a data section without a summary (crc 0: not computed)
 _CHUNK, _DATA_END, _FOOTER = 0x06, 0x0F, 0x02
-_TAIL = (struct.pack("<BQI", _DATA_END, 4, 0) + struct.pack("<BQQQI", _FOOTER, 20, 0, 0, 0) + MCAP_MAGIC)
-
-
+_TAIL = struct.pack("<BQI", _DATA_END, 4, 0) + struct.pack("<BQQQI", _FOOTER, 20, 0, 0, 0) + MCAP_MAGIC
 _SDK_LOGGER = "foxglove.log_sink_set"     # where the SDK logs a message it could not write
 
 
