@@ -434,7 +434,7 @@ class Controller:
     def _approach(self, source: Source, pb: Playback, res: RunResult) -> Goals:
         """The start of a playback: a smooth joint move from the present command to the run-up's first
         point, then the run-up, which arrives at the first goal at the trajectory's velocity."""
-        goals = Goals(source, pb, self.gimbal.solve_quat, self.limits)
+        goals = Goals(source, pb, self.gimbal.solve_quat, self.limits, self.gimbal.start_state)
         path, problem = goals.runup()
         if problem is not None:
             raise LimitError(problem)

@@ -21,7 +21,10 @@ second) from ``start_at`` τ0 writes, one goal per cycle:
    ``start_scale``). A start that cannot be joined inside the joint range is refused;
 2. **the trajectory**: cycle k writes G_k for τ_k = τ0 + k·h (h = s·dt) while τ_k < D, and the end
    sample τ_K = D last — always, so a duration shorter than a cycle is one step, never skipped.
-   G_k is the path decomposed continuously (each solution nearest the one before, from ``q0``);
+   G_k is the path decomposed continuously (each solution nearest the one before, from the start
+   state of ``q0``: ``q0`` itself unless the first sample decomposed is on gimbal lock, where the split
+   of the outer joints comes from the path's departure — :meth:`Gimbal.start_state`, the rule the
+   check's path solve starts from too);
    with a lead L > 0 (real time) it is the chord through the path's solutions at ``ta`` and
    ``tb = min(τ_k + h/2, D)`` (``ta`` = the previous ``tb``; ``max(τ0 − h/2, 0)`` at first),
    extrapolated to τ_k + L·s: q(τ) + L·q̇ to first order, one solve a cycle. Every goal is clamped
@@ -45,7 +48,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, NamedTuple, Sequence
+from typing import Any, Callable, Iterator, NamedTuple, Sequence
 
 from .config import SERVO_MODELS, GimbalConfig
 
@@ -204,7 +207,10 @@ class Goals:
     end q(D) once the end sample has been computed.
     """
 
-    def __init__(self, source: Any, pb: Playback, solve: Callable[..., Joints], lim: Limits):
+    def __init__(self, source: Any, pb: Playback, solve: Callable[..., Joints], lim: Limits,
+                 start: Callable[..., Sequence[float] | None]):
+        """``solve(q, previous)``: the decomposition (:meth:`Gimbal.solve_quat`); ``start(samples, q0)``:
+        the state it starts from (:meth:`Gimbal.start_state`), given :meth:`samples`."""
         self.pb = pb
         self.lim = lim
         self.duration = float(source.duration)
@@ -214,7 +220,7 @@ class Goals:
         self._lead = pb.lead * pb.scale         # the servo lag is real time; source time runs `scale`×
         self._start, self._step, self._h2 = pb.start_at, pb.step, 0.5 * pb.step
         self._lo, self._hi = lim.lo, lim.hi
-        q0 = getattr(source, "q0", None)
+        q0 = start(self.samples(), getattr(source, "q0", None))
         if self._lead > 0:
             self._tb = pb.first_lookahead(self.duration)
             self._qb: Joints = solve(self._target(self._tb), q0)
@@ -227,6 +233,24 @@ class Goals:
         #: without lead (for a servo-model feedforward, :mod:`gimbalctl.servo_model`)
         self.ref: tuple[Joints, Joints] | None = None
         self._ref_cache: dict[int, tuple[Joints, Joints] | None] = {}
+
+    def samples(self) -> Iterator[tuple[float, Quat]]:
+        """(source time, target) of the samples this playback decomposes, in order: τ_0, τ_1, … (with a
+        lead: the first look-ahead ``ta``, then each cycle's ``tb``) up to the end sample — the samples
+        :func:`gimbalctl.sources.playback_goals` solves as one path."""
+        D, last, pb = self.duration, self.last, self.pb
+        if self._lead > 0:
+            ta = pb.first_lookahead(D)
+            yield ta, self._target(ta)
+        k = 0
+        while last is None or k <= last:
+            t = D if k == last else self._start + k * self._step
+            if self._lead > 0:
+                t = t + self._h2
+                if t > D:
+                    t = D
+            yield t, self._target(t)
+            k += 1
 
     def at(self, k: int) -> tuple[float, Joints, Quat]:
         """Cycle ``k``'s source time, goal (clamped) and target orientation.

@@ -137,12 +137,13 @@ def check_rate(traj: Any, rate: float, scale: float = 1.0) -> float:
 def solve_samples(gimbal: Gimbal, t: np.ndarray, quats: np.ndarray, name: str,
                   q0: Sequence[float] | None = None) -> np.ndarray:
     """Joint angles (N, 3) rad for the samples ``quats`` taken at times ``t`` of the file ``name``,
-    decomposed in turn from ``q0`` (None: the rest state).
+    decomposed in turn from ``q0`` (None: the rest state; at a start on gimbal lock, with the split of
+    the path's departure: :meth:`Gimbal.start_state` on these samples, as the playback starts).
 
     An unreachable sample raises :class:`UnreachableError` with ``time`` set and a message
     ``"<name>: t = <time> s (sample <i>): …"``."""
     try:
-        return gimbal.solve_path_quat(quats, q0)
+        return gimbal.solve_path_quat(quats, q0, t)
     except UnreachableError as e:
         i = e.index
         at = float(t[i]) if i is not None else None

@@ -14,13 +14,13 @@ Angles in radians, joints base → payload, ``R = Rot(a0, θ0)·Rot(a1, θ1)·Ro
 """
 from __future__ import annotations
 
-from .decompose import FREE_TOL, LIMIT_SLACK, NEAR_LOCK
+from .decompose import FREE_TOL, LIMIT_SLACK, LOCK_START, NEAR_LOCK
 from .feasibility import (JUMP, KEYHOLE_DELTA, REFINE_STEP, Jump, JointPeak, Keyhole, Report,
                           Retimed, Violation, check_path, find_jumps, path_speed, retime)
 from .geometry import Gimbal, load_gimbal
 
 __all__ = [
-    "Gimbal", "NEAR_LOCK", "FREE_TOL", "LIMIT_SLACK", "Report", "JointPeak", "Violation", "Keyhole", "Jump",
+    "Gimbal", "NEAR_LOCK", "FREE_TOL", "LIMIT_SLACK", "LOCK_START", "Report", "JointPeak", "Violation", "Keyhole", "Jump",
     "check_path", "retime", "Retimed", "path_speed", "KEYHOLE_DELTA", "find_jumps", "load_gimbal",
     "JUMP", "REFINE_STEP",
 ]

@@ -33,13 +33,23 @@ consecutive samples do not depend on the state, so they are decided for all samp
 once (``so3._kernels.quat_to_euler_block``); samples near the lock or where a limit
 interferes go through ``solve_theta`` one at a time.
 
+Where a path starts
+-------------------
+A path's first sample has no previous sample to take F from. When it lies on the lock (within
+:data:`LOCK_START`) the orientation leaves F free, so :meth:`Decomposition.start_state` takes it from
+where the path goes next: the first samples that leave the lock, solved by continuity, extrapolated
+back to the last sample on the lock — the split the continuous solution has there. ``q0`` is kept
+when it already has that split (to the extrapolation's accuracy), or when the path never leaves the
+lock; off the lock ``q0`` is used as given. ``solve_path_quat`` starts from it, and so does the
+control loop's playback (:class:`gimbalctl.playback.Goals`): one rule for the check and the run.
+
 No clipping: an orientation without a solution inside the limits raises
 :class:`~gimbalctl.errors.UnreachableError` naming the joint whose limit blocks it.
 """
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from typing import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -48,7 +58,8 @@ from ..errors import GimbalError, InputError, UnreachableError
 from ..so3 import ROTATION_TOL
 from ..so3 import _kernels as _K
 
-__all__ = ["Decomposition", "NEAR_LOCK", "FREE_TOL", "WIDE_WINDOW", "LIMIT_SLACK", "deg"]
+__all__ = ["Decomposition", "NEAR_LOCK", "FREE_TOL", "WIDE_WINDOW", "LIMIT_SLACK", "LOCK_START",
+           "START_LOOKAHEAD", "deg"]
 
 Array = NDArray[np.float64]
 Theta = tuple[float, float, float]
@@ -69,6 +80,13 @@ WIDE_WINDOW = 0.1
 #: rad: a solution this close beyond a limit (round-off of an angle exactly at the limit)
 #: counts as inside and is returned exactly at the limit.
 LIMIT_SLACK = 1e-12
+
+#: rad: a path whose first sample is this close to gimbal lock starts on the lock (F free to about
+#: FREE_TOL/δ ≥ 2e-7 rad); later samples this close still belong to it, the first beyond it are the
+#: departure that decides F (:meth:`Decomposition.start_state`)
+LOCK_START = 1e-6
+#: samples :meth:`Decomposition.start_state` looks ahead at most for the departure from the lock
+START_LOOKAHEAD = 100_000
 
 _floor = math.floor
 _ceil = math.ceil
@@ -422,17 +440,84 @@ class Decomposition:
                 self._prev_theta(previous)   # refuses a malformed previous with its own message
         return np.array(self.solve_quat(_K.shepperd(a, b, c, d, e, f, g, h, i), previous))
 
+    # ------------------------------------------------------------------ the start of a path
+
+    def _lock_distance(self, q1: float) -> float:
+        """sin δ (≈ δ, rad) of the middle joint at servo angle ``q1`` (rad): 0 at gimbal lock."""
+        t1 = self.directions[1] * (q1 - self.zeros[1])
+        return abs(math.sin(t1)) if self.symmetric else abs(math.cos(t1))
+
+    def start_state(self, samples: Iterable[tuple[float, Sequence[float]]],
+                    q0: Sequence[float] | None = None) -> Sequence[float] | None:
+        """The joint state (rad) to decompose a path's first sample from (module doc, "Where a path
+        starts"): ``q0`` itself (None: the rest state) unless the first sample is on the lock and the
+        path leaves it with a split ``q0`` does not have; then the first sample's solution with the
+        departure's split (inside the limits, nearest it).
+
+        ``samples``: the path's (time s, quaternion (w, x, y, z)) in order, consumed lazily: only the
+        first one unless it is on the lock, then until three samples have left the lock (at most
+        START_LOOKAHEAD). Raises what solving the first sample from ``q0`` raises."""
+        it = iter(samples)
+        first = next(it, None)
+        if first is None:
+            return q0
+        solve, dist = self.solve_quat, self._lock_distance
+        t_lock, q_first = float(first[0]), tuple(first[1])
+        P0 = P = solve(q_first, q0, 0)
+        if dist(P0[1]) >= LOCK_START:
+            return q0
+        # the path by continuity from there: the lock's last sample, then the departure's first three
+        dep: list[tuple[float, Theta]] = []
+        for i, (t, q) in enumerate(it, 1):
+            if i > START_LOOKAHEAD:
+                break
+            try:
+                P = solve(tuple(q), P, i)
+            except UnreachableError:       # the path solve raises it at that sample; the look-ahead ends
+                break
+            if dist(P[1]) < LOCK_START:
+                if dep:                    # back on the lock
+                    break
+                t_lock = float(t)
+                continue
+            dep.append((float(t), P))
+            if len(dep) == 3:
+                break
+        if not dep:
+            return q0                      # it never leaves the lock: nothing asks for another split
+        ta, A = dep[0]
+        seed, tol = A, 0.0
+        if len(dep) >= 2 and dep[1][0] > ta > t_lock:
+            # the departure extrapolated back to the lock's last sample (to first order: no step in
+            # the joint velocity at the start)
+            tb, B = dep[1]
+            c = (ta - t_lock) / (tb - ta)
+            seed = tuple(a + c * (a - b) for a, b in zip(A, B))
+            # its error, q0 within which has the split already: the free combination's slide within
+            # FREE_TOL at A and B (the window 2·FREE_TOL/sin δ), and the second-order term (from the
+            # second divided difference)
+            tol = 2.0 * FREE_TOL * ((1.0 + c) / dist(A[1]) + c / dist(B[1]))
+            if len(dep) == 3 and dep[2][0] > tb:
+                tc, C = dep[2]
+                w = (ta - t_lock) * (tb - t_lock) / (tc - ta)
+                tol += max(abs(((z - b) / (tc - tb) - (b - a) / (tb - ta)) * w) for a, b, z in zip(A, B, C))
+        J0 = solve(q_first, seed, 0)
+        if max(abs(x - y) for x, y in zip(J0, P0)) <= tol + LIMIT_SLACK:
+            return q0
+        return J0
+
     # ------------------------------------------------------------------ paths (vectorised)
 
-    def solve_path_quat(self, qs: ArrayLike, q0: Sequence[float] | None = None) -> Array:
+    def solve_path_quat(self, qs: ArrayLike, q0: Sequence[float] | None = None,
+                        times: ArrayLike | None = None) -> Array:
         """Joint angles (N, 3) rad for quaternions (N, 4) (see ``Gimbal.solve_path_quat``)."""
         Q = np.asarray(qs, dtype=np.float64)
         if Q.ndim != 2 or Q.shape[1] != 4:
             raise InputError(f"qs: expected quaternions of shape (N, 4), got {Q.shape}")
-        return self._chain(np.ascontiguousarray(Q.T), q0)
+        return self._chain(np.ascontiguousarray(Q.T), q0, times)
 
-    def solve_path(self, Rs: ArrayLike, q0: Sequence[float] | None = None, validate: bool = True
-                   ) -> Array:
+    def solve_path(self, Rs: ArrayLike, q0: Sequence[float] | None = None, validate: bool = True,
+                   times: ArrayLike | None = None) -> Array:
         """Joint angles (N, 3) rad for rotation matrices (N, 3, 3) (see ``Gimbal.solve_path``)."""
         M = np.asarray(Rs, dtype=np.float64)
         if M.ndim != 3 or M.shape[1:] != (3, 3):
@@ -445,18 +530,30 @@ class Decomposition:
                 i = int(np.argmax(bad))
                 raise InputError(f"Rs: sample {i} is not a rotation matrix (expected RᵀR = I within "
                                  f"{ROTATION_TOL:g} and det R = +1)")
-        return self._chain(np.stack(_K.shepperd_block(c)), q0)
+        return self._chain(np.stack(_K.shepperd_block(c)), q0, times)
 
-    def _chain(self, Qt: Array, q0: Sequence[float] | None) -> Array:
-        """The path solver on quaternion components ``Qt`` (4, N) (any scale and sign)."""
+    def _chain(self, Qt: Array, q0: Sequence[float] | None, times: ArrayLike | None = None) -> Array:
+        """The path solver on quaternion components ``Qt`` (4, N) (any scale and sign), from
+        :meth:`start_state` of ``q0`` (``times`` (N,) s of the samples; None: their indices)."""
         n2 = _K.sumsq_block(*Qt)
         bad = ~((n2 > 1e-12) & (n2 < 1e12))
         if bad.any():
             i = int(np.argmax(bad))
             raise InputError(f"qs: sample {i} is not a non-zero finite quaternion: {Qt[:, i].tolist()!r}")
         N = Qt.shape[1]
+        ts: Sequence[float] = range(N)
+        if times is not None:
+            ts = np.asarray(times, dtype=np.float64)
+            if ts.shape != (N,) or not np.isfinite(ts).all():
+                raise InputError(f"times: expected {N} finite sample times (s), got shape {ts.shape}")
         if N == 0:
             return np.empty((0, 3))
+
+        def samples() -> Iterator[tuple[float, tuple[float, float, float, float]]]:
+            for i in range(N):
+                yield float(ts[i]), (float(Qt[0, i]), float(Qt[1, i]), float(Qt[2, i]), float(Qt[3, i]))
+
+        q0 = self.start_state(samples(), q0)
         out = [np.empty(N), np.empty(N), np.empty(N)]
         # the stateless split of every sample: branch A, branch B and the distance δ to the
         # lock (from the middle angle: ~1e-16 rad, enough to pick the samples redone one by one)

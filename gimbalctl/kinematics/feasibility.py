@@ -519,7 +519,7 @@ def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: floa
     # dense grid in original time for the derivatives along the path
     n = max(int(math.ceil(T * rate * oversample)), 16)
     tau = np.linspace(0.0, T, n + 1)
-    Jd = gimbal.solve_path_quat(orientation(tau), q0)
+    Jd = gimbal.solve_path_quat(orientation(tau), q0, tau)
     _refuse_jumps(gimbal, orientation, tau, Jd)
     # refine where the joints move fast along the path (keyholes): ≤ REFINE_STEP per interval
     steps = np.abs(np.diff(Jd, axis=0)).max(axis=1)
@@ -531,7 +531,7 @@ def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: floa
         first = np.repeat(np.cumsum(sub) - sub, sub)
         frac = np.arange(int(sub.sum())) - first
         tau = np.append(starts + frac * width, T)
-        Jd = gimbal.solve_path_quat(orientation(tau), q0)
+        Jd = gimbal.solve_path_quat(orientation(tau), q0, tau)
     n = len(tau) - 1
     d1 = np.gradient(Jd, tau, axis=0)
     d2 = np.gradient(d1, tau, axis=0)
@@ -577,7 +577,7 @@ def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: floa
         taus = np.interp(ts, tn, tau)
         taus[-1] = T
         Q = orientation(taus)
-        J = gimbal.solve_path_quat(Q, q0)
+        J = gimbal.solve_path_quat(Q, q0, ts)
         rep = check_path(gimbal, ts, J) if judge is None else judge(ts, taus)
         last = rep
         if rep.ok:

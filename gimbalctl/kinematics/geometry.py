@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -238,23 +238,36 @@ class Gimbal:
         """
         return self._solver.solve(R, previous, validate)
 
-    def solve_path_quat(self, qs: ArrayLike, q0: Sequence[float] | None = None) -> Array:
+    def solve_path_quat(self, qs: ArrayLike, q0: Sequence[float] | None = None,
+                        times: ArrayLike | None = None) -> Array:
         """Joint angles (N, 3) rad for a sampled path of quaternions (N, 4) (w, x, y, z).
 
         The result of calling :meth:`solve_quat` on every sample in turn, starting
-        from ``q0`` (None: :attr:`rest`), computed with vectorised numpy. An
+        from :meth:`start_state` of ``q0`` (None: :attr:`rest`) — ``q0`` itself unless the
+        path starts on gimbal lock — computed with vectorised numpy. ``times`` (N,) s of
+        the samples (None: equally spaced) serve that start only. An
         ``UnreachableError`` carries the sample ``index``.
         """
-        return self._solver.solve_path_quat(qs, q0)
+        return self._solver.solve_path_quat(qs, q0, times)
 
-    def solve_path(self, Rs: ArrayLike, q0: Sequence[float] | None = None, validate: bool = True
-                   ) -> Array:
+    def solve_path(self, Rs: ArrayLike, q0: Sequence[float] | None = None, validate: bool = True,
+                   times: ArrayLike | None = None) -> Array:
         """Joint angles (N, 3) rad for a sampled path of rotation matrices (N, 3, 3).
 
         Same as :meth:`solve_path_quat` on the matrices' quaternions. ``validate``
         refuses non-rotations.
         """
-        return self._solver.solve_path(Rs, q0, validate)
+        return self._solver.solve_path(Rs, q0, validate, times)
+
+    def start_state(self, samples: Iterable[tuple[float, Sequence[float]]],
+                    q0: Sequence[float] | None = None) -> Sequence[float] | None:
+        """The joint state (rad) a path's decomposition starts from: ``q0`` (None: :attr:`rest`),
+        unless the path's first sample is on gimbal lock, where the orientation leaves the split of
+        the outer joints free: then the split of the path's departure from the lock (the continuous
+        solution's), or ``q0``'s when it has that split. ``samples``: (time s, quaternion) pairs in
+        order, read lazily (see :mod:`.decompose`). :meth:`solve_path_quat` and the playback
+        (:class:`gimbalctl.playback.Goals`) both start from it."""
+        return self._solver.start_state(samples, q0)
 
 
 def load_gimbal(spec: str | Path | GimbalConfig | None = None) -> tuple[GimbalConfig, Gimbal]:
