@@ -143,7 +143,7 @@ def solve_samples(gimbal: Gimbal, t: np.ndarray, quats: np.ndarray, name: str,
     An unreachable sample raises :class:`UnreachableError` with ``time`` set and a message
     ``"<name>: t = <time> s (sample <i>): …"``."""
     try:
-        return gimbal.solve_path_quat(quats, q0, t)
+        return gimbal.solve_path_quat(quats, gimbal.start_state(zip(t, quats), q0))
     except UnreachableError as e:
         i = e.index
         at = float(t[i]) if i is not None else None

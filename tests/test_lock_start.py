@@ -19,12 +19,10 @@ import pytest
 from gimbalctl import so3
 from gimbalctl.cli import main
 from gimbalctl.config import load_config
-from gimbalctl.controller import ControllerOptions, playback_for
-from gimbalctl.interpolate import point_to_point
+from gimbalctl.controller import playback_for
 from gimbalctl.kinematics import Gimbal, load_gimbal
 from gimbalctl.playback import Goals, Limits, Playback
-from gimbalctl.sources import MoveSource, SplineSource, judge_playback, playback_goals, point_source
-from gimbalctl.trajectory import read_trajectory
+from gimbalctl.sources import judge_playback, playback_goals, point_source, solve_samples
 
 from conftest import CONFIGS
 from test_goal_limits import assert_within_limits, recorded_goals
@@ -108,6 +106,11 @@ def cfg_gimbal():
 
 # --------------------------------------------------------------------------- every sequence
 
+def played(g: Gimbal, t: np.ndarray, Q: np.ndarray, q0=None) -> np.ndarray:
+    """The path solve of check and play (sample times ``t``): from the start state of ``q0``."""
+    return solve_samples(g, t, Q, "path", q0)
+
+
 def _leaving(g: Gimbal, seq: str, seed: int, side: int, speed: float = 1.0, n: int = 100):
     """A path in joint space that starts on the lock and leaves it at once (θ linear in t: its
     continuous solution is θ itself); quaternions (n, 4), θ (n, 3), t (n,)."""
@@ -130,7 +133,7 @@ def test_a_start_on_the_lock_takes_the_departure_split(seq, side):
     g = Gimbal.from_sequence(seq)
     for seed in range(4):
         Q, th, t = _leaving(g, seq, 100 * seed + side, side)
-        J = g.solve_path_quat(Q)
+        J = played(g, t, Q)
         assert so3.quat_distance(g.fk_quat(J), Q).max() < 1e-12
         step = np.abs(np.diff(J, axis=0)).max()
         nominal = np.abs(np.diff(th, axis=0)).max()
@@ -138,7 +141,7 @@ def test_a_start_on_the_lock_takes_the_departure_split(seq, side):
         acc = np.abs(np.diff(J, 2, axis=0)).max()
         assert acc < 1e-9, (seed, acc)
         # the same from q0 anywhere (here a pose off the lock): the split comes from the departure
-        J1 = g.solve_path_quat(Q, (0.3, 0.2, -0.4))
+        J1 = played(g, t, Q, (0.3, 0.2, -0.4))
         assert np.abs(np.diff(J1, axis=0)).max() <= nominal * (1 + 1e-6)
 
 
@@ -149,12 +152,12 @@ def test_a_consistent_start_pose_is_kept_and_an_inconsistent_one_is_not(seq):
     departure's (the controller's move onto the path swings the null space at rest)."""
     g = Gimbal.from_sequence(seq)
     Q, th, t = _leaving(g, seq, 7, 0)
-    J = g.solve_path_quat(Q, tuple(th[0]))
+    J = played(g, t, Q, tuple(th[0]))
     assert np.abs(J[0] - th[0]).max() < 1e-12
     # another pose of the same orientation: S = θ0 + σθ2 kept, F changed by 1.4 rad
     wrong = next(w for w in (th[0] + [0.7, 0.0, 0.7], th[0] + [0.7, 0.0, -0.7])
                  if so3.quat_distance(g.fk_quat(w)[None], Q[:1])[0] < 1e-12)
-    J2 = g.solve_path_quat(Q, tuple(wrong))
+    J2 = played(g, t, Q, tuple(wrong))
     assert np.abs(np.diff(J2, axis=0)).max() <= np.abs(np.diff(th, axis=0)).max() * (1 + 1e-6)
     assert np.abs(J2[0] - th[0]).max() < 1e-9
 
@@ -169,7 +172,7 @@ def test_a_path_that_stays_on_the_lock_keeps_the_split_of_q0(seq):
     th = np.stack([0.4 + 2.0 * t, np.full_like(t, lock), np.full_like(t, -0.3)], 1)
     Q = g.fk_quat(th)
     q0 = (1.0, lock + 0.2, 0.5)
-    J = g.solve_path_quat(Q, q0)
+    J = played(g, t, Q, q0)
     prev, seqout = q0, []
     for q in Q:
         prev = g.solve_quat(tuple(q.tolist()), prev)
@@ -189,7 +192,7 @@ def test_limits_hold_at_a_lock_start(seq):
     for sgn in (1.0, -1.0):
         th[:, 2] = sgn * 0.9
         Q = g.fk_quat(th)
-        J = g.solve_path_quat(Q)
+        J = played(g, t, Q)
         assert (J >= np.radians([a for a, _ in lim]) - 1e-12).all()
         assert (J <= np.radians([b for _, b in lim]) + 1e-12).all()
         assert so3.quat_distance(g.fk_quat(J), Q).max() < 1e-12

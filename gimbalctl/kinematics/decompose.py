@@ -36,12 +36,16 @@ interferes go through ``solve_theta`` one at a time.
 Where a path starts
 -------------------
 A path's first sample has no previous sample to take F from. When it lies on the lock (within
-:data:`LOCK_START`) the orientation leaves F free, so :meth:`Decomposition.start_state` takes it from
-where the path goes next: the first samples that leave the lock, solved by continuity, extrapolated
-back to the last sample on the lock — the split the continuous solution has there. ``q0`` is kept
-when it already has that split (to the extrapolation's accuracy), or when the path never leaves the
-lock; off the lock ``q0`` is used as given. ``solve_path_quat`` starts from it, and so does the
-control loop's playback (:class:`gimbalctl.playback.Goals`): one rule for the check and the run.
+:data:`LOCK_START`) the orientation leaves F free, and ``q0``'s F (the rest state's, say) is
+arbitrary: the first sample leaving the lock would jump to the F the path needs.
+:meth:`Decomposition.start_state` takes F from where the path goes next instead: the first samples
+that leave the lock, solved by continuity, extrapolated back to the last sample on the lock — the
+split the continuous solution has there. ``q0`` is kept when it already has that split (to the
+extrapolation's accuracy), when the path never leaves the lock, and whenever the first sample is off
+the lock. ``solve_path_quat`` decomposes from the ``q0`` it is given (sample by sample); what plays
+or judges a path starts it from ``start_state`` — the check's path solve
+(:func:`gimbalctl.sources.solve_samples`), :func:`~.feasibility.retime` and the control loop's
+playback (:class:`gimbalctl.playback.Goals`): one rule for the check and the run.
 
 No clipping: an orientation without a solution inside the limits raises
 :class:`~gimbalctl.errors.UnreachableError` naming the joint whose limit blocks it.
@@ -49,7 +53,7 @@ No clipping: an orientation without a solution inside the limits raises
 from __future__ import annotations
 
 import math
-from typing import Callable, Iterable, Iterator, Sequence
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -508,16 +512,15 @@ class Decomposition:
 
     # ------------------------------------------------------------------ paths (vectorised)
 
-    def solve_path_quat(self, qs: ArrayLike, q0: Sequence[float] | None = None,
-                        times: ArrayLike | None = None) -> Array:
+    def solve_path_quat(self, qs: ArrayLike, q0: Sequence[float] | None = None) -> Array:
         """Joint angles (N, 3) rad for quaternions (N, 4) (see ``Gimbal.solve_path_quat``)."""
         Q = np.asarray(qs, dtype=np.float64)
         if Q.ndim != 2 or Q.shape[1] != 4:
             raise InputError(f"qs: expected quaternions of shape (N, 4), got {Q.shape}")
-        return self._chain(np.ascontiguousarray(Q.T), q0, times)
+        return self._chain(np.ascontiguousarray(Q.T), q0)
 
-    def solve_path(self, Rs: ArrayLike, q0: Sequence[float] | None = None, validate: bool = True,
-                   times: ArrayLike | None = None) -> Array:
+    def solve_path(self, Rs: ArrayLike, q0: Sequence[float] | None = None, validate: bool = True
+                   ) -> Array:
         """Joint angles (N, 3) rad for rotation matrices (N, 3, 3) (see ``Gimbal.solve_path``)."""
         M = np.asarray(Rs, dtype=np.float64)
         if M.ndim != 3 or M.shape[1:] != (3, 3):
@@ -530,30 +533,18 @@ class Decomposition:
                 i = int(np.argmax(bad))
                 raise InputError(f"Rs: sample {i} is not a rotation matrix (expected RᵀR = I within "
                                  f"{ROTATION_TOL:g} and det R = +1)")
-        return self._chain(np.stack(_K.shepperd_block(c)), q0, times)
+        return self._chain(np.stack(_K.shepperd_block(c)), q0)
 
-    def _chain(self, Qt: Array, q0: Sequence[float] | None, times: ArrayLike | None = None) -> Array:
-        """The path solver on quaternion components ``Qt`` (4, N) (any scale and sign), from
-        :meth:`start_state` of ``q0`` (``times`` (N,) s of the samples; None: their indices)."""
+    def _chain(self, Qt: Array, q0: Sequence[float] | None) -> Array:
+        """The path solver on quaternion components ``Qt`` (4, N) (any scale and sign)."""
         n2 = _K.sumsq_block(*Qt)
         bad = ~((n2 > 1e-12) & (n2 < 1e12))
         if bad.any():
             i = int(np.argmax(bad))
             raise InputError(f"qs: sample {i} is not a non-zero finite quaternion: {Qt[:, i].tolist()!r}")
         N = Qt.shape[1]
-        ts: Sequence[float] = range(N)
-        if times is not None:
-            ts = np.asarray(times, dtype=np.float64)
-            if ts.shape != (N,) or not np.isfinite(ts).all():
-                raise InputError(f"times: expected {N} finite sample times (s), got shape {ts.shape}")
         if N == 0:
             return np.empty((0, 3))
-
-        def samples() -> Iterator[tuple[float, tuple[float, float, float, float]]]:
-            for i in range(N):
-                yield float(ts[i]), (float(Qt[0, i]), float(Qt[1, i]), float(Qt[2, i]), float(Qt[3, i]))
-
-        q0 = self.start_state(samples(), q0)
         out = [np.empty(N), np.empty(N), np.empty(N)]
         # the stateless split of every sample: branch A, branch B and the distance δ to the
         # lock (from the middle angle: ~1e-16 rad, enough to pick the samples redone one by one)

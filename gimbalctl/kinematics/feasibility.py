@@ -481,6 +481,12 @@ def _smooth_below(tau: Array, x: Array, w: float, bins: int = 8) -> Array:
     return np.minimum(np.interp(tau, edges[:-1] + 0.5 * d, m), x)
 
 
+def _solve_played(gimbal: Gimbal, t: Array, Q: Array, q0: Sequence[float] | None) -> Array:
+    """The joints of samples ``Q`` at times ``t`` as a playback decomposes them: from
+    :meth:`Gimbal.start_state` (the departure's split at a start on gimbal lock)."""
+    return gimbal.solve_path_quat(Q, gimbal.start_state(zip(t, Q), q0))
+
+
 def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: float, rate_hz: float,
            q0: Sequence[float] | None = None, *, margin: float = 0.97, oversample: int = 8,
            max_iter: int = 12, judge: Callable[[Array, Array], Report] | None = None,
@@ -519,7 +525,7 @@ def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: floa
     # dense grid in original time for the derivatives along the path
     n = max(int(math.ceil(T * rate * oversample)), 16)
     tau = np.linspace(0.0, T, n + 1)
-    Jd = gimbal.solve_path_quat(orientation(tau), q0, tau)
+    Jd = _solve_played(gimbal, tau, orientation(tau), q0)
     _refuse_jumps(gimbal, orientation, tau, Jd)
     # refine where the joints move fast along the path (keyholes): ≤ REFINE_STEP per interval
     steps = np.abs(np.diff(Jd, axis=0)).max(axis=1)
@@ -531,7 +537,7 @@ def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: floa
         first = np.repeat(np.cumsum(sub) - sub, sub)
         frac = np.arange(int(sub.sum())) - first
         tau = np.append(starts + frac * width, T)
-        Jd = gimbal.solve_path_quat(orientation(tau), q0, tau)
+        Jd = _solve_played(gimbal, tau, orientation(tau), q0)
     n = len(tau) - 1
     d1 = np.gradient(Jd, tau, axis=0)
     d2 = np.gradient(d1, tau, axis=0)
@@ -577,7 +583,7 @@ def retime(gimbal: Gimbal, orientation: Callable[[Array], Array], duration: floa
         taus = np.interp(ts, tn, tau)
         taus[-1] = T
         Q = orientation(taus)
-        J = gimbal.solve_path_quat(Q, q0, ts)
+        J = _solve_played(gimbal, ts, Q, q0)
         rep = check_path(gimbal, ts, J) if judge is None else judge(ts, taus)
         last = rep
         if rep.ok:

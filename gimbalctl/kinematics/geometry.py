@@ -238,26 +238,24 @@ class Gimbal:
         """
         return self._solver.solve(R, previous, validate)
 
-    def solve_path_quat(self, qs: ArrayLike, q0: Sequence[float] | None = None,
-                        times: ArrayLike | None = None) -> Array:
+    def solve_path_quat(self, qs: ArrayLike, q0: Sequence[float] | None = None) -> Array:
         """Joint angles (N, 3) rad for a sampled path of quaternions (N, 4) (w, x, y, z).
 
         The result of calling :meth:`solve_quat` on every sample in turn, starting
-        from :meth:`start_state` of ``q0`` (None: :attr:`rest`) — ``q0`` itself unless the
-        path starts on gimbal lock — computed with vectorised numpy. ``times`` (N,) s of
-        the samples (None: equally spaced) serve that start only. An
-        ``UnreachableError`` carries the sample ``index``.
+        from ``q0`` (None: :attr:`rest`), computed with vectorised numpy. An
+        ``UnreachableError`` carries the sample ``index``. (A path to be played starts
+        from :meth:`start_state`.)
         """
-        return self._solver.solve_path_quat(qs, q0, times)
+        return self._solver.solve_path_quat(qs, q0)
 
-    def solve_path(self, Rs: ArrayLike, q0: Sequence[float] | None = None, validate: bool = True,
-                   times: ArrayLike | None = None) -> Array:
+    def solve_path(self, Rs: ArrayLike, q0: Sequence[float] | None = None, validate: bool = True
+                   ) -> Array:
         """Joint angles (N, 3) rad for a sampled path of rotation matrices (N, 3, 3).
 
         Same as :meth:`solve_path_quat` on the matrices' quaternions. ``validate``
         refuses non-rotations.
         """
-        return self._solver.solve_path(Rs, q0, validate, times)
+        return self._solver.solve_path(Rs, q0, validate)
 
     def start_state(self, samples: Iterable[tuple[float, Sequence[float]]],
                     q0: Sequence[float] | None = None) -> Sequence[float] | None:
@@ -265,8 +263,9 @@ class Gimbal:
         unless the path's first sample is on gimbal lock, where the orientation leaves the split of
         the outer joints free: then the split of the path's departure from the lock (the continuous
         solution's), or ``q0``'s when it has that split. ``samples``: (time s, quaternion) pairs in
-        order, read lazily (see :mod:`.decompose`). :meth:`solve_path_quat` and the playback
-        (:class:`gimbalctl.playback.Goals`) both start from it."""
+        order, read lazily (see :mod:`.decompose`). What plays or judges a path decomposes it from
+        this state: :func:`gimbalctl.sources.solve_samples`, :func:`~.feasibility.retime` and the
+        playback (:class:`gimbalctl.playback.Goals`)."""
         return self._solver.start_state(samples, q0)
 
 
