@@ -83,6 +83,18 @@ def test_play_relative_to_park_starts_on_the_lock_without_a_swing(tmp_path, caps
     assert np.abs(np.diff(q, axis=0)).max() * RATE < 0.5 * CFG.joints[0].max_velocity
 
 
+def test_retime_of_a_fast_departure_from_nadir(tmp_path, capsys):
+    """The same departure in 0.25 s is too fast: --retime slows it down (it used to give up — the
+    start's jump cannot be slowed — stretching 0.25 s to 1296 s)."""
+    f = tmp_path / "fast.csv"
+    f.write_text(NADIR_ROLL.replace("\n1.5,", "\n0.25,"))
+    assert main(["check", str(f)]) == 3
+    rec = tmp_path / "r.csv"
+    assert main(["play", str(f), "--retime", "--record", str(rec), "--no-progress"]) == 0
+    assert "retimed from 0.250 s" in capsys.readouterr().out
+    assert_within_limits(recorded_goals(rec), "fast nadir-roll, retimed")
+
+
 def test_point_move_off_the_lock_takes_the_geodesic(cfg_gimbal):
     """A point move from the park pose (at the lock) towards a pose whose split differs: its first
     sample used to keep the parked split and jump, so the geodesic was refused (moved in joint
@@ -182,13 +194,14 @@ def test_a_path_that_stays_on_the_lock_keeps_the_split_of_q0(seq):
 
 @pytest.mark.parametrize("seq", INTRINSIC)
 def test_limits_hold_at_a_lock_start(seq):
-    """With the outer joints limited to ±60°, a departure whose split needs more is not followed
-    past a limit: every solution is inside the limits and reproduces the path."""
+    """With the outer joints limited to ±60°, a departure needing both at ±51.6° (F = 103°, beyond
+    what either joint alone could take) starts with exactly that split: inside the limits, exact, and
+    no step larger than the path's."""
     lim = [(-60, 60), (-400, 400), (-60, 60)]
     g = Gimbal.from_sequence(seq, limits_deg=lim)
     lock = lock_values(seq)[0]
     t = np.arange(100) / RATE
-    th = np.stack([np.full_like(t, 0.9), lock - 0.5 * t, np.full_like(t, 0.9)], 1)   # needs 51.6° … fine
+    th = np.stack([np.full_like(t, 0.9), lock - 0.5 * t, np.full_like(t, 0.9)], 1)
     for sgn in (1.0, -1.0):
         th[:, 2] = sgn * 0.9
         Q = g.fk_quat(th)

@@ -85,9 +85,9 @@ WIDE_WINDOW = 0.1
 #: counts as inside and is returned exactly at the limit.
 LIMIT_SLACK = 1e-12
 
-#: rad: a path whose first sample is this close to gimbal lock starts on the lock (F free to about
-#: FREE_TOL/δ ≥ 2e-7 rad); later samples this close still belong to it, the first beyond it are the
-#: departure that decides F (:meth:`Decomposition.start_state`)
+#: rad: a path whose first sample is this close to gimbal lock starts on the lock (the orientation
+#: fixes F there only to 2·FREE_TOL/δ ≥ 2e-7 rad); later samples this close still belong to it, the
+#: first ones beyond it are the departure that decides F (:meth:`Decomposition.start_state`)
 LOCK_START = 1e-6
 #: samples :meth:`Decomposition.start_state` looks ahead at most for the departure from the lock
 START_LOOKAHEAD = 100_000
