@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -243,7 +243,8 @@ class Gimbal:
 
         The result of calling :meth:`solve_quat` on every sample in turn, starting
         from ``q0`` (None: :attr:`rest`), computed with vectorised numpy. An
-        ``UnreachableError`` carries the sample ``index``.
+        ``UnreachableError`` carries the sample ``index``. (A path to be played starts
+        from :meth:`start_state`.)
         """
         return self._solver.solve_path_quat(qs, q0)
 
@@ -255,6 +256,17 @@ class Gimbal:
         refuses non-rotations.
         """
         return self._solver.solve_path(Rs, q0, validate)
+
+    def start_state(self, samples: Iterable[tuple[float, Sequence[float]]],
+                    q0: Sequence[float] | None = None) -> Sequence[float] | None:
+        """The joint state (rad) a path's decomposition starts from: ``q0`` (None: :attr:`rest`),
+        unless the path's first sample is on gimbal lock, where the orientation leaves the split of
+        the outer joints free: then the split of the path's departure from the lock (the continuous
+        solution's), or ``q0``'s when it has that split. ``samples``: (time s, quaternion) pairs in
+        order, read lazily (see :mod:`.decompose`). What plays or judges a path decomposes it from
+        this state: :func:`gimbalctl.sources.solve_samples`, :func:`~.feasibility.retime` and the
+        playback (:class:`gimbalctl.playback.Goals`)."""
+        return self._solver.start_state(samples, q0)
 
 
 def load_gimbal(spec: str | Path | GimbalConfig | None = None) -> tuple[GimbalConfig, Gimbal]:
