@@ -118,14 +118,18 @@ class Plan:
     report: Report
     note: str = ""
     trajectory: Any = field(default=None, repr=False, compare=False)   # what was read (its notes, provenance)
+    source_end: float | None = None   # s: the file's time of the last pose a --follow run plays (else None)
 
     def source_time(self, t: float) -> float:
         """The file's time (s from its first sample) of the pose the source plays at its time ``t``:
-        through retiming (the source's) and easing (the trajectory's ``clock``)."""
+        through retiming (the source's) and easing (the trajectory's ``clock``). A follow run
+        (``source_end`` set) stays within the file, 0 to ``source_end``: while the follower settles
+        after the file's end it plays the file's last pose."""
         f = getattr(self.source, "source_time", None)
         tau = f(t) if f is not None else t
         clock = getattr(self.trajectory, "clock", None)
-        return float(np.interp(tau, clock[0], clock[1])) if clock is not None else tau
+        out = float(np.interp(tau, clock[0], clock[1])) if clock is not None else tau
+        return out if self.source_end is None else min(max(out, 0.0), self.source_end)
 
 
 class Interrupted(KeyboardInterrupt):
@@ -193,6 +197,7 @@ def plan_play(gimbal: Gimbal, trajectory: Any, playback: Playback, *, winding: s
                      clean=clean, prepare=prepare)
     name = name or str(traj.source or "trajectory")
     cut = ""
+    source_end = None
     if follow:
         if retime:
             raise InputError("--follow and --retime: choose one (follow keeps the clock, retime the path)")
@@ -202,6 +207,7 @@ def plan_play(gimbal: Gimbal, trajectory: Any, playback: Playback, *, winding: s
         from .trajectory.recorded import stopped
 
         before = ""
+        followed = traj
         try:
             f = _follow(gimbal, traj, playback, name, winding)
         except UnreachableError as e:
@@ -212,9 +218,12 @@ def plan_play(gimbal: Gimbal, trajectory: Any, playback: Playback, *, winding: s
             if cut <= start_at + playback.step:
                 raise InfeasibleError(f"{name}: nothing after {start_at:g} s plays on this gimbal: "
                                       f"at {e.time:.3f} s unreachable: {e}") from e
-            f = _follow(gimbal, stopped(traj, cut), playback, name, winding)
+            followed = stopped(traj, cut)
+            f = _follow(gimbal, followed, playback, name, winding)
             before = (f"{name}: follows the file up to {cut:.3f} s of {traj.duration:.3f} s, stopping at rest "
                       f"before {e.time:.3f} s: unreachable: {e}\n")
+        clock = getattr(followed, "clock", None)        # the file's time of the followed part's end
+        source_end = float(clock[1][-1]) if clock is not None else float(followed.duration)
         traj = f.trajectory
         d = math.degrees
         cut = (f"{name}: followed on the source's clock within the joint limits (jerk-limited): deviation "
@@ -231,7 +240,7 @@ def plan_play(gimbal: Gimbal, trajectory: Any, playback: Playback, *, winding: s
     spline = traj.spline(boundary="rest", winding=winding)
     if rep.ok:
         return Plan(f"play {name}", SplineSource(spline, traj.start, traj.duration), start_at, scale, rep,
-                    cut, trajectory=traj)
+                    cut, trajectory=traj, source_end=source_end)
     if retime:
         # retimed in playback time (trajectory time / rate-scale); the source then runs at scale 1
         src, r = retimed_source(gimbal, spline, traj.start, traj.duration, playback.rate, scale=scale,

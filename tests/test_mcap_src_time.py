@@ -56,8 +56,8 @@ def test_the_mcap_carries_the_csvs_src_time(swing, tmp_path, opts, capsys):
     m = np.isfinite(b["traj_t_s"])
     src, played = b["src_t_s"][m], b["traj_t_s"][m]
     assert src[0] == pytest.approx(0.0, abs=1e-6) and np.all(np.diff(src) >= -1e-9)
-    if opts[0] == "--follow":               # the source's own clock
-        np.testing.assert_allclose(src, played, atol=1e-9)
+    if opts[0] == "--follow":               # the source's own clock, within the file (its last pose while settling)
+        np.testing.assert_allclose(src, np.minimum(played, 2.0), atol=1e-9)
     else:                                   # retimed or eased: the file's time is not the played time
         assert src[-1] == pytest.approx(2.0, abs=1e-6) and played[-1] > src[-1] + 0.3
 
