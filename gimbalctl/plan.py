@@ -119,6 +119,9 @@ class Plan:
     note: str = ""
     trajectory: Any = field(default=None, repr=False, compare=False)   # what was read (its notes, provenance)
     source_end: float | None = None   # s: the file's time of the last pose a --follow run plays (else None)
+    #: what planning did, as numbers (the note's figures): keys "follow", "retime", "as_far_as_possible"
+    #: when asked for (see :func:`plan_play`); seconds and degrees
+    facts: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     def source_time(self, t: float) -> float:
         """The file's time (s from its first sample) of the pose the source plays at its time ``t``:
@@ -191,13 +194,20 @@ def plan_play(gimbal: Gimbal, trajectory: Any, playback: Playback, *, winding: s
     saying where and why (:func:`playable_part`). ``follow``: keep the source's clock and follow it as
     closely as the limits allow (:func:`gimbalctl.follow.follow`: the alternative to ``retime``), the
     deviation in the note. Touches no bus. ``name`` names the trajectory in
-    messages (default: its source)."""
+    messages (default: its source).
+
+    The plan's ``facts`` hold the note's figures, one dict per option asked for: ``follow``
+    (``rms_deviation_deg``, ``max_deviation_deg``, ``max_deviation_at_s``, ``catch_up_s``), ``retime``
+    (``retimed``, ``original_duration_s``, ``duration_s``, ``time_added_s``, ``time_added_pct``: playback
+    time) and ``as_far_as_possible`` (``whole``, ``plays_to_s``, ``file_duration_s``, ``stops_before_s``,
+    ``reason``, ``braking_s``: the file's times; the last three None when the whole plays)."""
     scale, start_at = playback.scale, playback.start_at
     traj = read_play(trajectory, rate_scale=scale, start_at=start_at, euler=euler, degrees=degrees,
                      clean=clean, prepare=prepare)
     name = name or str(traj.source or "trajectory")
     cut = ""
     source_end = None
+    facts: dict[str, Any] = {}
     if follow:
         if retime:
             raise InputError("--follow and --retime: choose one (follow keeps the clock, retime the path)")
@@ -222,6 +232,9 @@ def plan_play(gimbal: Gimbal, trajectory: Any, playback: Playback, *, winding: s
             f = _follow(gimbal, followed, playback, name, winding)
             before = (f"{name}: follows the file up to {cut:.3f} s of {traj.duration:.3f} s, stopping at rest "
                       f"before {e.time:.3f} s: unreachable: {e}\n")
+            facts["as_far_as_possible"] = {"whole": False, "plays_to_s": cut, "file_duration_s": traj.duration,
+                                           "stops_before_s": e.time, "reason": f"unreachable: {e}",
+                                           "braking_s": getattr(followed, "stop_ramp", 0.0)}
         clock = getattr(followed, "clock", None)        # the file's time of the followed part's end
         source_end = float(clock[1][-1]) if clock is not None else float(followed.duration)
         traj = f.trajectory
@@ -231,24 +244,35 @@ def plan_play(gimbal: Gimbal, trajectory: Any, playback: Playback, *, winding: s
                + (f"; +{f.catch_up:.3f} s to reach the end at rest" if f.catch_up > 0 else ""))
         traj.provenance["timing"] = cut
         cut = before + cut
+        facts["follow"] = {"rms_deviation_deg": d(f.rms_deviation), "max_deviation_deg": d(f.max_deviation),
+                           "max_deviation_at_s": f.max_time, "catch_up_s": f.catch_up}
     if partial:
         note0 = cut
-        traj, rep, cut = playable_part(gimbal, traj, playback, name, winding, retime)
+        traj, rep, cut, part = _playable_part(gimbal, traj, playback, name, winding, retime)
         cut = "\n".join(x for x in (note0, cut) if x)
+        if part["whole"] and source_end is not None:      # the followed motion's end is the file's
+            part["plays_to_s"] = part["file_duration_s"] = source_end
+        if not part["whole"] or "as_far_as_possible" not in facts:    # a follow's cut, else this one
+            facts["as_far_as_possible"] = part
     else:
         rep = check_playback(gimbal, traj, playback, name, winding)
     spline = traj.spline(boundary="rest", winding=winding)
     if rep.ok:
+        if retime:
+            facts["retime"] = {"retimed": False, "original_duration_s": traj.duration / scale,
+                               "duration_s": traj.duration / scale, "time_added_s": 0.0, "time_added_pct": 0.0}
         return Plan(f"play {name}", SplineSource(spline, traj.start, traj.duration), start_at, scale, rep,
-                    cut, trajectory=traj, source_end=source_end)
+                    cut, trajectory=traj, source_end=source_end, facts=facts)
     if retime:
         # retimed in playback time (trajectory time / rate-scale); the source then runs at scale 1
         src, r = retimed_source(gimbal, spline, traj.start, traj.duration, playback.rate, scale=scale,
                                 playback=playback)
         note = f"{name}: retimed from {r.original_duration:.3f} s to {r.duration:.3f} s (+{r.time_added:.3f} s)"
         note = f"{cut}\n{note}" if cut else note
+        facts["retime"] = {"retimed": True, "original_duration_s": r.original_duration, "duration_s": r.duration,
+                           "time_added_s": r.time_added, "time_added_pct": 100.0 * r.time_added / r.original_duration}
         return Plan(f"play {name}", src, float(np.interp(start_at / scale, r.tau, r.times)), 1.0, rep, note,
-                    trajectory=traj)
+                    trajectory=traj, facts=facts)
     eh = ease_hint(rep, traj, scale)
     hint = ("(a joint limit forces a jump: no time law fixes that; change the path or the limits)"
             if rep.jumps else f"({eh}; or --retime to slow it down where needed)" if eh
@@ -309,6 +333,13 @@ def playable_part(gimbal: Gimbal, traj: Any, playback: Playback, name: str, wind
     the latest cut that plays, braked to rest there (:func:`gimbalctl.trajectory.recorded.stopped`: the
     path kept, the clock slowed to rest), its report and a note saying where it stops and why (empty
     when the whole plays). Refuses (``InfeasibleError``) when nothing after ``start_at`` plays."""
+    part, rep, note, _ = _playable_part(gimbal, traj, playback, name, winding, retime)
+    return part, rep, note
+
+
+def _playable_part(gimbal: Gimbal, traj: Any, playback: Playback, name: str, winding: str = "short",
+                   retime: bool = False) -> tuple[Any, Report, str, dict[str, Any]]:
+    """:func:`playable_part` and its note's figures (the ``as_far_as_possible`` facts of :func:`plan_play`)."""
     from .errors import UnreachableError
     from .trajectory.recorded import stopped
 
@@ -326,7 +357,10 @@ def playable_part(gimbal: Gimbal, traj: Any, playback: Playback, name: str, wind
 
     problem, rep = judge(traj)
     if problem is None and rep is not None and (rep.ok or retime):
-        return traj, rep, ""
+        clock = getattr(traj, "clock", None)
+        end = float(clock[1][-1]) if clock is not None else traj.duration
+        return traj, rep, "", {"whole": True, "plays_to_s": end, "file_duration_s": end, "stops_before_s": None,
+                               "reason": None, "braking_s": None}
     at, why = problem if problem is not None else (traj.duration, "not playable")
     while True:
         restart = False
@@ -355,7 +389,8 @@ def playable_part(gimbal: Gimbal, traj: Any, playback: Playback, name: str, wind
             note = (f"{name}: plays the file up to {src(cut):.3f} s of {src(traj.duration):.3f} s, stopping at "
                     f"rest before {src(at):.3f} s: {why}"
                     + (f" (braking over the last {ramp:.2f} s)" if ramp else ""))
-            return part, r2, note
+            return part, r2, note, {"whole": False, "plays_to_s": src(cut), "file_duration_s": src(traj.duration),
+                                    "stops_before_s": src(at), "reason": why, "braking_s": float(ramp)}
         if not restart:
             break
     hint = moving_end_hint(traj, at, scale)

@@ -47,3 +47,81 @@ def test_a_follow_recordings_src_time_stays_within_the_file(swing, tmp_path, ext
     assert src.min() == pytest.approx(0.0, abs=1e-6)
     assert src.max() == pytest.approx(2.0, abs=1e-6)                # ... its pose: the file's last one
     np.testing.assert_allclose(src, np.minimum(played, 2.0), atol=2e-6)
+
+
+# --------------------------------------------------------------------------- check --json with a mode
+
+def _check(capsys, traj: Path, *opts: str) -> tuple[int, str]:
+    rc = main(["check", str(traj), *opts])
+    return rc, capsys.readouterr().out
+
+
+def _num(pattern: str, text: str) -> list[float]:
+    m = re.search(pattern, text)
+    assert m, f"{pattern!r} not in:\n{text}"
+    return [float(x) for x in m.groups()]
+
+
+def _header(text: str) -> tuple[int, float]:
+    n, dur = _num(r": (\d+) samples at [\d.]+ Hz, ([\d.]+) s, config", text)
+    return int(n), dur
+
+
+@pytest.mark.parametrize("mode", ["--follow", "--retime", "--as-far-as-possible"])
+def test_check_json_works_with_each_mode_and_says_what_the_text_says(swing, mode, capsys):
+    rc_text, text = _check(capsys, swing, mode)
+    rc_json, out = _check(capsys, swing, mode, "--json")
+    d = json.loads(out)                                   # one JSON object, nothing else on stdout
+    assert rc_json == rc_text == 0
+    # the plain report's keys, unchanged, for the goals judged
+    for k in ("trajectory", "config", "rate_hz", "file_start_s", "verdict", "ok", "duration_s", "samples",
+              "unreachable", "joints", "violations", "jumps", "keyholes"):
+        assert k in d, k
+    assert d["ok"] is True and d["verdict"] == "playable" and d["trajectory"] == str(swing)
+    n, dur = _header(text)
+    assert d["samples"] == n and d["duration_s"] == pytest.approx(dur, abs=6e-4)
+    key = mode[2:].replace("-", "_")
+    assert d["mode"] == [key] and key in d
+    assert d["notes"] and d["notes"][0] in text               # the lines printed before the report
+    m = d[key]
+    if mode == "--follow":
+        rms, mx, at = _num(r"deviation RMS ([\d.]+) deg, max ([\d.]+) deg at ([\d.]+) s", text)
+        (catch,) = _num(r"\+([\d.]+) s to reach the end at rest", text)
+        assert m["rms_deviation_deg"] == pytest.approx(rms, abs=6e-4) and m["rms_deviation_deg"] > 1
+        assert m["max_deviation_deg"] == pytest.approx(mx, abs=6e-4)
+        assert m["max_deviation_at_s"] == pytest.approx(at, abs=6e-4)
+        assert m["catch_up_s"] == pytest.approx(catch, abs=6e-4) and catch > 0
+    elif mode == "--retime":
+        orig, new, added = _num(r"retimed from ([\d.]+) s to ([\d.]+) s \(\+([\d.]+) s\)", text)
+        assert m["retimed"] is True
+        assert m["original_duration_s"] == pytest.approx(orig, abs=6e-4) and orig == pytest.approx(2.0)
+        assert m["duration_s"] == pytest.approx(new, abs=6e-4)
+        assert m["duration_s"] == pytest.approx(d["duration_s"])          # the retimed goals are judged
+        assert m["time_added_s"] == pytest.approx(added, abs=6e-4) and added > 0.1
+        assert m["time_added_pct"] == pytest.approx(100 * m["time_added_s"] / m["original_duration_s"])
+    else:
+        to, of, before = _num(r"plays the file up to ([\d.]+) s of ([\d.]+) s, stopping at rest before ([\d.]+) s",
+                              text)
+        (brake,) = _num(r"braking over the last ([\d.]+) s", text)
+        assert m["whole"] is False
+        assert m["plays_to_s"] == pytest.approx(to, abs=6e-4) and to < 2.0
+        assert m["file_duration_s"] == pytest.approx(of, abs=6e-4)
+        assert m["stops_before_s"] == pytest.approx(before, abs=6e-4)
+        assert m["braking_s"] == pytest.approx(brake, abs=6e-3)
+        assert m["reason"] and m["reason"] in text
+
+
+def test_check_json_of_a_mode_that_plays_as_is_and_of_one_refused(swing, tmp_path, capsys):
+    # --retime on a path already within the limits: nothing retimed, nothing added
+    easy = tmp_path / "easy.csv"
+    easy.write_text("t,qw,qx,qy,qz\n0,1,0,0,0\n2,0.9961947,0,0,0.0871557\n")
+    rc, out = _check(capsys, easy, "--retime", "--as-far-as-possible", "--json")
+    d = json.loads(out)
+    assert rc == 0 and d["mode"] == ["retime", "as_far_as_possible"] and d["notes"] == []
+    assert d["retime"] == {"retimed": False, "original_duration_s": 2.0, "duration_s": 2.0,
+                           "time_added_s": 0.0, "time_added_pct": 0.0}
+    assert d["as_far_as_possible"]["whole"] is True and d["as_far_as_possible"]["reason"] is None
+    # plain check --json keeps its keys (no mode keys added)
+    rc, out = _check(capsys, swing, "--json")
+    d = json.loads(out)
+    assert rc == 3 and d["verdict"] == "infeasible" and "mode" not in d and "notes" not in d

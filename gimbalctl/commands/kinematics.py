@@ -15,7 +15,7 @@ gimbal lock, and a verdict; it exits 0 only if the trajectory is playable as
 it is, 3 if it is not (2: bad input). It judges what ``play`` would write with its
 defaults (the goals at the control rate, lead, end sample and settle included:
 :func:`gimbalctl.sources.check_playback`), so the two cannot disagree. ``--json`` prints the
-report as JSON.
+report as JSON (:data:`CHECK_JSON_HELP`: one schema for every mode).
 """
 from __future__ import annotations
 
@@ -34,6 +34,20 @@ from ..errors import InfeasibleError, InputError, UnreachableError
 from ..kinematics import Gimbal, Report, check_path, load_gimbal, retime
 from ..sources import check_playback, check_rate, sample_and_solve
 from ..trajectory.model import file_start, file_start_text
+
+
+#: the schema of ``check --json`` (also its --help)
+CHECK_JSON_HELP = (
+    "print the report as one JSON object. Every mode: trajectory, config, rate_hz, file_start_s and the "
+    "report of the goals judged (verdict, ok, duration_s, samples, unreachable, joints, violations, "
+    "problems, jumps, keyholes; seconds and degrees, null for what is not finite). With --follow, "
+    "--retime or --as-far-as-possible also: mode (the options given, e.g. [\"follow\"]), notes (the lines "
+    "the text prints before the report) and one object per option: follow {rms_deviation_deg, "
+    "max_deviation_deg, max_deviation_at_s, catch_up_s}; retime {retimed, original_duration_s, duration_s, "
+    "time_added_s, time_added_pct} (playback time; retimed false and nothing added when it plays as is); "
+    "as_far_as_possible {whole, plays_to_s, file_duration_s, stops_before_s, reason, braking_s} (the "
+    "file's times; stops_before_s, reason and braking_s null when the whole plays). An option whose "
+    "planning was refused with a report (not playable) has no object.")
 
 
 def register(sub: Any) -> None:
@@ -58,7 +72,7 @@ def register(sub: Any) -> None:
                     "velocity and acceleration against their limits, keyhole passages near gimbal "
                     "lock, and a verdict. Exit 0 if it is playable as it is, 3 if not, 2 on bad input.")
     _common(c)
-    c.add_argument("--json", action="store_true", help="print the report as JSON")
+    c.add_argument("--json", action="store_true", help=CHECK_JSON_HELP)
     # play's options that change what it writes: `check X --opts` judges what `play X --opts` plays
     c.add_argument("--start-at", type=float, default=0.0, metavar="T",
                    help="judge the playback from T s into the trajectory, run-up included (as play --start-at)")
@@ -160,8 +174,6 @@ def cmd_check(args: argparse.Namespace) -> int:
     pb = playback_for(cfg, opts, args.start_at)
     read_play(traj, rate_scale=args.rate_scale, start_at=args.start_at)     # the options in range
     if args.follow or args.retime or args.as_far_as_possible:
-        if args.json:
-            raise InputError("check --json: not with --follow, --retime or --as-far-as-possible")
         return check_play(gimbal, traj, pb, args, args.trajectory, cfg.name, rate, read=False)
     try:
         # what `play` writes with these options at this control rate
@@ -184,9 +196,7 @@ def cmd_check(args: argparse.Namespace) -> int:
                      unreachable=str(err), unreachable_time=err.time, unreachable_joint=err.joint,
                      jumps=rep.jumps)
     if args.json:
-        d = rep.to_dict()
-        d = {"trajectory": args.trajectory, "config": cfg.name, "rate_hz": rate, "file_start_s": file_start(traj), **d}
-        print(json.dumps(_finite(d), indent=2, allow_nan=False))
+        _print_json(_head(args.trajectory, cfg.name, rate, traj), rep)
     else:
         print(f"{args.trajectory}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
               f"config {cfg.name} ({gimbal.sequence})"
@@ -199,6 +209,16 @@ def cmd_check(args: argparse.Namespace) -> int:
             if hint:
                 print(f"hint: {hint}")
     return 0 if rep.ok else NOT_PLAYABLE
+
+
+def _head(name: str, config_name: str, rate: float, traj: Any) -> dict[str, Any]:
+    """The keys every ``check --json`` starts with."""
+    return {"trajectory": name, "config": config_name, "rate_hz": rate, "file_start_s": file_start(traj)}
+
+
+def _print_json(head: dict[str, Any], rep: Report, extra: dict[str, Any] | None = None) -> None:
+    """One ``check --json`` object: ``head``, the report, then ``extra`` (:data:`CHECK_JSON_HELP`)."""
+    print(json.dumps(_finite({**head, **rep.to_dict(), **(extra or {})}), indent=2, allow_nan=False))
 
 
 def _finite(x: Any) -> Any:
@@ -230,6 +250,9 @@ def check_play(gimbal: Gimbal, source: Any, pb: Any, args: argparse.Namespace, n
         say_reading(traj, name)
     else:
         traj = source
+    as_json = bool(getattr(args, "json", False))       # check --json (play --check-only has none)
+    modes = [m for m, on in (("follow", args.follow), ("retime", args.retime),
+                             ("as_far_as_possible", args.as_far_as_possible)) if on]
     try:
         plan = plan_play(gimbal, traj, pb, winding=args.winding, retime=args.retime,
                          config_name=config_name, name=name, partial=args.as_far_as_possible,
@@ -237,16 +260,24 @@ def check_play(gimbal: Gimbal, source: Any, pb: Any, args: argparse.Namespace, n
     except InfeasibleError as e:
         if e.report is None:
             raise
+        if as_json:
+            _print_json(_head(name, config_name, rate, traj), e.report, {"mode": modes, "notes": []})
+            return NOT_PLAYABLE
         print(f"{name}: {e.report.samples} samples at {rate:g} Hz, {e.report.duration:.3f} s, "
               f"config {config_name} ({gimbal.sequence})")
         print(e.report.summary())
         return NOT_PLAYABLE
-    if plan.note:
-        print(plan.note)
     rep = plan.report
     if isinstance(plan.source, RetimedSource):     # judge what is played: the retimed goals
         rep = judge_playback(gimbal, plan.source, dataclasses.replace(pb, scale=1.0, start_at=plan.start_at),
                              name, jumps=True)
+    if as_json:
+        _print_json(_head(name, config_name, rate, traj), rep,
+                    {"mode": modes, "notes": plan.note.splitlines() if plan.note else [],
+                     **{k: plan.facts[k] for k in modes if k in plan.facts}})
+        return 0 if rep.ok else NOT_PLAYABLE
+    if plan.note:
+        print(plan.note)
     print(f"{name}: {rep.samples} samples at {rate:g} Hz, {rep.duration:.3f} s, "
           f"config {config_name} ({gimbal.sequence})")
     print(rep.summary())
