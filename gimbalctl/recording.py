@@ -1,9 +1,20 @@
-"""A recording read back (CSV or MCAP): its columns, metadata and faults — the type both readers return."""
+"""A recording read back (CSV or MCAP): its columns, metadata and faults — the type both readers return —
+and the one rule telling a gimbalctl MCAP recording from a ROS 2 bag (:func:`mcap_is_recording`)."""
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 
-__all__ = ["Recording"]
+__all__ = ["Recording", "mcap_is_recording"]
+
+
+def mcap_is_recording(summary: Any) -> bool:
+    """Whether an MCAP file's summary (``mcap`` reader's ``get_summary()``) is a gimbalctl recording: it has
+    gimbalctl's state channel (:data:`gimbalctl.channels.STATE`); a ROS 2 bag has only other topics."""
+    from .channels import STATE
+
+    return any(c.topic == STATE for c in summary.channels.values())
 
 
 class Recording:

@@ -67,14 +67,14 @@ def _mcap_has_state(path: str | Path) -> bool:
     try:
         from mcap.reader import make_reader
 
-        from .channels import STATE
+        from .recording import mcap_is_recording
         with open(path, "rb") as f:
             summary = make_reader(f).get_summary()
     except Exception:         # no mcap package, or a damaged file: read_recording says what is wrong
         return True
     if summary is None:
         return True
-    return any(c.topic == STATE for c in summary.channels.values())
+    return mcap_is_recording(summary)
 
 
 def _check_joints(names: list[str], gimbal: Gimbal, config_name: str, what: str) -> None:

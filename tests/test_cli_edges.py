@@ -125,3 +125,100 @@ def test_check_json_of_a_mode_that_plays_as_is_and_of_one_refused(swing, tmp_pat
     rc, out = _check(capsys, swing, "--json")
     d = json.loads(out)
     assert rc == 3 and d["verdict"] == "infeasible" and "mode" not in d and "notes" not in d
+
+
+# --------------------------------------------------------------------------- info on a recording
+
+_HAS_MCAP = all(__import__("importlib").util.find_spec(m) is not None for m in ("foxglove", "mcap"))
+
+
+@pytest.fixture(scope="module")
+def recordings(swing, tmp_path_factory):
+    """The same --follow play of the swing recorded as CSV and as MCAP (when the MCAP extras are there)."""
+    d = tmp_path_factory.mktemp("rec")
+    out = {}
+    for ext in ("csv", "mcap") if _HAS_MCAP else ("csv",):
+        out[ext] = d / f"run.{ext}"
+        assert main(["play", str(swing), "--follow", "--record", str(out[ext]), "--no-progress"]) == 0
+    return out
+
+
+def _info(capsys, path: Path, *opts: str) -> tuple[int, str]:
+    rc = main(["info", str(path), *opts])
+    return rc, capsys.readouterr().out
+
+
+@pytest.mark.parametrize("ext", ["csv", pytest.param("mcap", marks=pytest.mark.skipif(not _HAS_MCAP,
+                                                                                       reason="needs foxglove, mcap"))])
+def test_info_summarises_a_recording(recordings, swing, ext, capsys):
+    rec = recordings[ext]
+    r = read_recording(rec)
+    rc, text = _info(capsys, rec)
+    assert rc == 0
+    assert f"gimbalctl recording ({ext.upper()}), {len(r)} cycles at 200 Hz" in text
+    (dur,) = _num(r"duration\s+([\d.]+) s", text)
+    assert dur == pytest.approx(r["t_s"][-1] - r["t_s"][0], abs=1e-3)
+    assert str(swing) in text and "config yaw-pitch-roll (joints yaw, pitch, roll), bus sim://" in text
+    assert "file time 0 to 2 s (src_t_s)" in text and "followed on the source's clock" in text
+    rc, out = _info(capsys, rec, "--json")
+    d = json.loads(out)
+    from gimbalctl.commands.trajectory import RECORDING_JSON_KEYS
+    assert rc == 0 and tuple(d) == RECORDING_JSON_KEYS
+    assert d["format"] == "recording" and d["container"] == ext and d["samples"] == len(r) > 300
+    assert d["duration_s"] == pytest.approx(dur, abs=1e-3) and d["rate_hz"] == pytest.approx(200)
+    assert d["trajectory"] == str(swing) and d["joints"] == ["yaw", "pitch", "roll"]
+    assert d["src_t_range_s"] == pytest.approx([0.0, 2.0]) and d["traj_t_range_s"][1] > 2.1
+    m = np.isfinite(r["traj_t_s"])
+    assert d["tracking_error_rms_deg"] == pytest.approx(float(np.sqrt(np.mean(r["err_deg"][m] ** 2))), rel=1e-9)
+    rms, mx = _num(r"tracking error\s+RMS ([\d.]+) deg, max ([\d.]+) deg", text)
+    assert rms == pytest.approx(d["tracking_error_rms_deg"], rel=1e-3)
+    assert mx == pytest.approx(d["tracking_error_max_deg"], rel=1e-3)
+    assert d["faults"] == 0 and d["overruns"] == 0 and "err_deg" in d["columns"]
+
+
+@pytest.mark.skipif(not _HAS_MCAP, reason="needs foxglove, mcap")
+def test_info_says_the_same_of_a_csv_and_an_mcap_recording(recordings, capsys):
+    a = json.loads(_info(capsys, recordings["csv"], "--json")[1])
+    b = json.loads(_info(capsys, recordings["mcap"], "--json")[1])
+    for k in ("samples", "start_s", "end_s", "config", "joints", "trajectory", "bus", "timing", "faults",
+              "overruns", "traj_t_range_s", "src_t_range_s"):
+        assert a[k] == pytest.approx(b[k], abs=1e-6) if isinstance(a[k], (float, list)) else a[k] == b[k], k
+    assert a["duration_s"] == pytest.approx(b["duration_s"], abs=1e-6)
+    assert a["tracking_error_rms_deg"] == pytest.approx(b["tracking_error_rms_deg"], abs=1e-4)   # CSV: 5 decimals
+    # the text reports alike, but for their names, container and columns
+    ta = _info(capsys, recordings["csv"])[1].replace(str(recordings["csv"]), "REC").splitlines()
+    tb = _info(capsys, recordings["mcap"])[1].replace(str(recordings["mcap"]), "REC").splitlines()
+    strip = [ln for ln in ta if "columns" not in ln and "recording (" not in ln]
+    assert strip == [ln for ln in tb if "columns" not in ln and "recording (" not in ln]
+
+
+@pytest.mark.skipif(not _HAS_MCAP, reason="needs foxglove, mcap")
+def test_check_judges_a_recording_as_play_replays_it_and_convert_refuses_it(recordings, tmp_path, capsys):
+    rec = recordings["mcap"]
+    rc, text = _check(capsys, rec)
+    assert rc == main(["play", str(rec), "--check-only"]) == 0
+    assert capsys.readouterr().out == text                     # the same report as play's
+    assert main(["convert", str(rec), str(tmp_path / "x.csv")]) == 2
+    assert not (tmp_path / "x.csv").exists()
+    assert "a gimbalctl recording" in capsys.readouterr().err
+
+
+def test_info_on_a_ros2_bag_still_reads_it_as_a_trajectory(tmp_path, capsys):
+    pytest.importorskip("mcap_ros2")
+    from test_recorded_rosbag import _bag
+
+    bag = _bag(tmp_path / "bag.mcap", second_topic=False)
+    rc, out = _info(capsys, bag, "--json")
+    d = json.loads(out)
+    assert rc == 0 and d["format"] == "mcap" and d["keyframes"] == 5 and d["duration_s"] == pytest.approx(0.2)
+    rc, text = _info(capsys, bag)
+    assert rc == 0 and "mcap, 5 keyframes" in text and "recording" not in text
+
+
+@pytest.mark.skipif(not _HAS_MCAP, reason="needs foxglove, mcap")
+def test_reading_a_recording_as_a_trajectory_says_what_it_is(recordings):
+    from gimbalctl.errors import TrajectoryError
+    from gimbalctl.trajectory import read_trajectory
+
+    with pytest.raises(TrajectoryError, match="a gimbalctl recording .*not a ROS 2 bag"):
+        read_trajectory(recordings["mcap"])

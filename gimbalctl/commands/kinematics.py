@@ -88,7 +88,9 @@ def register(sub: Any) -> None:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("trajectory", metavar="TRAJ", help="trajectory file (.csv, .tum/.txt, .json)")
+    p.add_argument("trajectory", metavar="TRAJ",
+                   help="trajectory file (.csv, .tum/.txt, .json, .mcap bag), or a recording (CSV or MCAP of "
+                        "play --record): its target orientation, as play replays it")
     add_config_option(p)
     p.add_argument("--control-rate", "--rate", dest="rate", type=float, metavar="HZ", default=None,
                    help="sample (control) rate in Hz (default: the config's bus.rate_hz)")
@@ -96,13 +98,22 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def _load(args: argparse.Namespace) -> tuple[GimbalConfig, Gimbal, Any, float]:
+    from ..replay import is_recording, recording_trajectory
     from ..trajectory import read_trajectory   # imported late: only these commands need it
 
     cfg, gimbal = load_gimbal(args.config)
     rate = cfg.bus.rate_hz if args.rate is None else float(args.rate)
     if not (math.isfinite(rate) and 0 < rate <= 100_000):
         raise InputError(f"--control-rate (--rate): expected a rate in Hz within (0, 100000], got {args.rate!r}")
-    traj = read_trajectory(args.trajectory, **file_reading(args))
+    reading = file_reading(args)
+    if args.trajectory != "-" and is_recording(args.trajectory):    # judged as play replays it (its target)
+        from ..trajectory.recorded import prepared
+
+        traj = recording_trajectory(args.trajectory, gimbal, config_name=cfg.name)
+        if reading.get("prepare") is not None:
+            traj = prepared(traj, reading["prepare"])
+    else:
+        traj = read_trajectory(args.trajectory, **reading)
     say_reading(traj, args.trajectory)
     check_rate(traj, rate)
     return cfg, gimbal, traj, rate

@@ -62,6 +62,11 @@ def read_mcap(data: Any, name: str, *, euler: str | None = None, degrees: bool |
         if summary is None:
             raise TrajectoryError("MCAP without a summary section (was the bag closed?); re-index it "
                                   "with 'mcap recover'", file=name)
+        from ..recording import mcap_is_recording
+        if mcap_is_recording(summary):     # the rule play uses (gimbalctl.replay.is_recording)
+            raise TrajectoryError("a gimbalctl recording (of play --record), not a ROS 2 bag of poses: "
+                                  "gimbalctl info summarises it, play replays it, check judges that replay",
+                                  file=name)
         kinds = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()
                  if c.schema_id in summary.schemas}
         usable = {t: k for t, k in kinds.items() if k in ORIENTATION_FIELDS}
