@@ -1,7 +1,8 @@
 """Base attitude sources (:class:`~gimbalctl.base_attitude.BaseSource`) outside the simulator.
 
-* :class:`FileBase` — a base-motion file (any trajectory format gimbalctl reads: its orientations
-  are ``q_EB``) played on the controller's clock from the first :meth:`~FileBase.latest` call: for
+* :class:`FileBase` — a base-motion file (any trajectory format gimbalctl reads, cleaned and its
+  frames converted as a trajectory file's are — the CLI's ``--base-duplicates``, ``--base-pose-world
+  ned`` …: :mod:`gimbalctl.commands.earth` — its orientations are ``q_EB``) played on the controller's clock from the first :meth:`~FileBase.latest` call: for
   runs on buses without a simulated moving base (the emulator, a bench rig on a turntable script).
 * :func:`parse_base_line` and :class:`LineBase` — JSON lines ``{"t": s, "q": [w,x,y,z], "w": [wx,wy,wz]}``
   from stdin or UDP (:mod:`gimbalctl.live`'s readers: malformed lines reported and skipped, floods
@@ -58,10 +59,12 @@ class FileBase(BaseSource):
         self.count = 0
 
     @classmethod
-    def from_file(cls, path: str | Path, clock: Any = None) -> "FileBase":
-        """Read ``path`` (errors name the file and line)."""
+    def from_file(cls, path: str | Path, clock: Any = None, **reading: Any) -> "FileBase":
+        """Read ``path`` (errors name the file and line) with ``reading``: the keyword arguments of
+        :func:`gimbalctl.trajectory.read_trajectory` (``clean=``, ``prepare=`` for the frames …; the
+        CLI's ``--base-*`` options give them)."""
         from .trajectory import read_trajectory
-        return cls(read_trajectory(path), clock, source=str(path))
+        return cls(read_trajectory(path, **reading), clock, source=str(path))
 
     def bind(self, clock: Any) -> None:
         """Play on ``clock`` (``now()`` in s; the controller's), from its next :meth:`latest` call."""

@@ -1,7 +1,10 @@
 """A moving base for ``sim://``: the MJCF base body driven along a base-motion file, and its IMU.
 
 ``sim://?base=FILE`` (any trajectory format gimbalctl reads; the file's orientations are the base
-attitude ``q_EB``, base FLU in earth NWU, its first keyframe at sim time 0) turns the model's
+attitude ``q_EB``, base FLU in earth NWU, its first keyframe at sim time 0; read as its URL options
+``base_time_unit=``, ``base_duplicates=``, ``base_max_gap=``/``base_gaps=``, ``base_pose_world=ned``,
+``base_pose_frame=frd`` … say: the options ``--base-time-unit`` … of the earth-frame commands, which
+add them) turns the model's
 ``base`` body into a driven body: a ball joint (about the base origin) with a large armature ``A``
 and three motors, whose torque each physics step is ``A·(ω_chord + k·e − ω_act)/dt``: the step's body
 rate becomes the chord rate to the file's next attitude (plus a small drift correction ``k·e``). So the
@@ -74,10 +77,14 @@ class BaseMotion:
         self.chord = np.vstack([chord, np.zeros((1, 3))])
 
     @classmethod
-    def from_file(cls, path: str | Path, dt: float) -> "BaseMotion":
-        """Read ``path`` (any trajectory format; errors name the file and line)."""
-        from gimbalctl.trajectory import read_trajectory
-        return cls(read_trajectory(path), dt, source=str(path))
+    def from_file(cls, path: str | Path, dt: float, reading: dict[str, str] | None = None) -> "BaseMotion":
+        """Read ``path`` (any trajectory format; errors name the file and line) with the base file's
+        reading options ``reading`` in URL form (``{"base_duplicates": "mean", "base_pose_world":
+        "ned", …}``: :func:`gimbalctl.commands.earth.reading_from_query`, the declaration and mapping
+        of ``--base-duplicates`` …)."""
+        from gimbalctl.commands.earth import read_base_file, reading_from_query
+        kwargs = reading_from_query(reading) if reading else None
+        return cls(read_base_file(str(path), kwargs, url=True), dt, source=str(path))
 
     def index(self, t: float) -> int:
         """The step index of sim time ``t`` (clamped to the motion's end)."""
@@ -210,7 +217,8 @@ class BaseDrive:
 
 @dataclass(frozen=True)
 class BaseOptions:
-    """The ``sim://`` options of a moving base: the motion file and the IMU's settings."""
+    """The ``sim://`` options of a moving base: the motion file, the IMU's settings, and the file's
+    reading options (``(("base_duplicates", "mean"), …)``: URL form, as ``--base-duplicates mean``)."""
 
     path: str
     imu_rate: float = 200.0
@@ -218,10 +226,11 @@ class BaseOptions:
     imu_noise: float = 0.0
     gyro_noise: float = 0.0
     imu_seed: int = 0
+    reading: tuple[tuple[str, str], ...] = ()
 
     def attach(self, world: Any) -> tuple[BaseDrive, BaseImu]:
         """Drive ``world`` (built by :func:`moving_base_model`) along the file; returns the drive and its IMU."""
-        motion = BaseMotion.from_file(self.path, world.dt)
+        motion = BaseMotion.from_file(self.path, world.dt, dict(self.reading))
         rate = min(self.imu_rate, 1.0 / world.dt)
         imu = BaseImu(world, rate_hz=rate, latency=self.imu_latency, noise=self.imu_noise,
                       gyro_noise=self.gyro_noise, seed=self.imu_seed)
@@ -231,15 +240,18 @@ class BaseOptions:
         return drive, imu
 
 
-BASE_OPTIONS = ("base", "imu_rate", "imu_latency", "imu_noise", "gyro_noise", "imu_seed")
+BASE_OPTIONS = ("base", "imu_rate", "imu_latency", "imu_noise", "gyro_noise", "imu_seed",
+                "base_<reading option> (base_time_unit, base_duplicates, base_max_gap, base_gaps, base_pose_world, …)")
+_READING = "base_"       # the prefix of the base file's reading options (checked where the file is read)
 
 
 def pop_base_options(options: dict[str, Any]) -> BaseOptions | None:
     """Remove the moving-base options from ``sim://`` options; None when ``base`` is not given (then
     any ``imu_*`` option is an error: the IMU is the moving base's)."""
     path = options.pop("base", None)
+    reading = tuple((k, str(options.pop(k))) for k in sorted(options) if k.startswith(_READING))
     if path is None:
-        given = [k for k in BASE_OPTIONS if k in options]
+        given = [k for k in BASE_OPTIONS if k in options] + [k for k, _ in reading]
         if given:
             raise InputError(f"sim:// option(s) {', '.join(given)} need a moving base: add base=FILE "
                              "(a base-motion trajectory file)")
@@ -254,4 +266,7 @@ def pop_base_options(options: dict[str, Any]) -> BaseOptions | None:
     seed = pop_float(options, "imu_seed", 0, "sim", 0, 2 ** 32 - 1)
     if seed != int(seed):  # type: ignore[arg-type]
         raise InputError(f"sim:// option imu_seed={seed:g}: expected a whole number")
-    return BaseOptions(path, rate, lat, noise, gyro, int(seed))  # type: ignore[arg-type]
+    if reading:
+        from gimbalctl.commands.earth import reading_from_query
+        reading_from_query(dict(reading))             # a bad option refused now, before the world is built
+    return BaseOptions(path, rate, lat, noise, gyro, int(seed), reading)  # type: ignore[arg-type]

@@ -290,14 +290,13 @@ def test_cli_stabilise_bad_inputs_exit_2_before_moving(tmp_path, capsys):
     assert "--base-udp: expected HOST:PORT" in capsys.readouterr().err
     assert main(["track", "--udp", "10.1.2.3:5005"]) == 2            # track's own option, as before
     assert "--udp: 10.1.2.3 is not loopback" in capsys.readouterr().err
-    # a base file refused for what a reading option would fix: the hint names what works
+    # a base file refused for what a reading option would fix: the hint names the base file's option
     dup = tmp_path / "dup.csv"
     dup.write_text("# euler: ZYX\nt,yaw_deg,pitch_deg,roll_deg\n0,0,0,0\n1,1,0,0\n1,2,0,0\n2,3,0,0\n")
     assert main(["stabilise", "--base", str(dup)]) == 2
     err = capsys.readouterr().err
-    assert "dup.csv:5" in err and "to merge them" not in err
-    assert f"gimbalctl convert {dup} {tmp_path / 'dup-clean.csv'} --duplicates drop|last|mean" in err
-    assert main(["convert", str(dup), str(tmp_path / "dup-clean.csv"), "--duplicates", "drop"]) == 0
+    assert "dup.csv:5" in err and "(--base-duplicates drop|last|mean to merge them)" in err
+    assert "gimbalctl convert" not in err
     assert main(["stabilise", "--base", str(bad), "--bus", "sim://?base=x.csv"]) == 2
 
 

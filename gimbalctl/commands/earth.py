@@ -10,22 +10,53 @@ from __future__ import annotations
 import argparse
 import math
 import re
-import shlex
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 from urllib.parse import quote
 
 from ..bus import parse_bus_url
 from ..errors import InputError
 
-__all__ = ["add_base_options", "add_stabilise_options", "EarthSetup", "earth_setup", "with_base"]
+__all__ = ["add_base_options", "add_stabilise_options", "EarthSetup", "earth_setup", "with_base", "BASE_PREFIX",
+           "base_reading", "base_query", "reading_from_query", "read_base_file"]
+
+
+#: the prefix of the base file's reading options (``--base-duplicates`` …; URL ``base_duplicates=`` …)
+BASE_PREFIX = "base-"
+
+_BASE_HELPS = {
+    "in-euler": "Euler sequence of the base file's angle columns (e.g. an attitude log's yaw,pitch,roll), when it "
+                "has no '# euler:' line",
+    "in-units": "unit of the base file's angle columns without a _deg/_rad suffix",
+    "time-unit": "unit of the base file's times where the file does not say it (default: s; EuRoC and rostopic "
+                 "CSV: ns)",
+    "duplicates": "base samples whose time does not increase: refuse (default), drop (keep the first), last (keep "
+                  "the last), mean (average them)",
+    "max-gap": "an interval longer than S seconds between base samples is a gap, crossed as --base-gaps says",
+    "norm-tol": "normalise the base file's quaternions whose norm is within TOL of 1 (default 0.001); refuse others",
+    "topic": "a ROS 2 bag (.mcap) as the base file: the topic of the base's poses (default: the only one)",
+    "pose-frame": "the body frame of the base file's attitudes: flu (x forward, y left, z up; default; payload is "
+                  "the same) or frd (x forward, y right, z down: an autopilot's, MAVLink's)",
+    "pose-world": "the world frame of the base file's attitudes: nwu (default), ned (an autopilot's, MAVLink's) "
+                  "or enu (ROS)",
+}
+_BASE_TITLE = "the base-motion file (--base FILE): how it is read"
+#: why the base file takes no --relative, --end-at, --smooth, --ease (said in --base's help)
+_ABSOLUTE = ("its attitudes are absolute (q_EB: the mount in the earth frame, NWU/FLU unless --base-pose-world/"
+             "--base-pose-frame say otherwise), so it takes no --relative (re-zeroing would make a tilted base "
+             "look level: the horizon held wrong) and no --end-at/--smooth/--ease (they would change the base's "
+             "motion or clock)")
 
 
 def add_base_options(p: argparse.ArgumentParser, required: bool = True) -> None:
-    """``--base FILE | --base-udp HOST:PORT | --base-stdin`` (+ ``--allow-remote``)."""
+    """``--base FILE | --base-udp HOST:PORT | --base-stdin`` (+ ``--allow-remote``), and the base file's
+    reading options ``--base-time-unit``, ``--base-duplicates`` … (:func:`.options.add_file_options`
+    with :data:`BASE_PREFIX`; read by :func:`base_reading`)."""
+    from .options import add_file_options
+
     src = p.add_mutually_exclusive_group(required=required)
-    src.add_argument("--base", metavar="FILE", help="base-motion file (any trajectory format): on sim:// it moves "
+    src.add_argument("--base", metavar="FILE", help="base-motion file (any trajectory format, read as the "
+                     "--base-time-unit, --base-duplicates … options say; " + _ABSOLUTE + "): on sim:// it moves "
                      "the simulated base, whose IMU feeds the controller (IMU settings: --bus "
                      "'sim://?imu_latency=0.005&imu_rate=200&imu_noise=0.0005&gyro_noise=0.01')")
     src.add_argument("--base-udp", metavar="HOST:PORT", help="base attitude as JSON lines on UDP "
@@ -33,6 +64,7 @@ def add_base_options(p: argparse.ArgumentParser, required: bool = True) -> None:
     src.add_argument("--base-stdin", action="store_true", help="base attitude as JSON lines on standard input")
     if not any("--allow-remote" in a.option_strings for a in p._actions):
         p.add_argument("--allow-remote", action="store_true", help="allow UDP on an address other than loopback")
+    add_file_options(p, prefix=BASE_PREFIX, title=_BASE_TITLE, helps=_BASE_HELPS)
 
 
 def add_stabilise_options(p: argparse.ArgumentParser) -> None:
@@ -64,13 +96,20 @@ def add_stabilise_options(p: argparse.ArgumentParser) -> None:
                    help="follow expo 0..1: gentler for small errors, full speed for large ones")
 
 
-def with_base(url: str, path: str) -> str:
-    """``sim://…`` with ``base=PATH`` added to its query (refused when it has one already)."""
+def with_base(url: str, path: str, reading: Mapping[str, str] | None = None) -> str:
+    """``sim://…`` with ``base=PATH`` and the base file's reading options ``reading`` (URL form,
+    :func:`base_query`) added to its query (refused when it names a base or a base file's reading
+    option already)."""
     _, _, query = parse_bus_url(url)
     if "base" in query:
         raise InputError(f"--base {path}: the bus URL {url!r} names a base already (base={query['base']})")
+    given = sorted(k for k in query if k.startswith("base_"))
+    if given:
+        raise InputError(f"--base {path}: the bus URL {url!r} has {given[0]}={query[given[0]]}: give the base "
+                         f"file's reading options as --{given[0].replace('_', '-')} …")
     sep = "&" if "?" in url else "?"
-    return f"{url}{sep}base={quote(path, safe='/')}"
+    more = "".join(f"&{k}={quote(v, safe='/')}" for k, v in (reading or {}).items())
+    return f"{url}{sep}base={quote(path, safe='/')}{more}"
 
 
 @dataclass
@@ -112,15 +151,22 @@ def earth_setup(args: argparse.Namespace, cfg: Any, url: str, say: Callable[[str
     base: Any = None
     duration = math.inf
     start = None
+    query = base_query(args)
     if args.base is not None:
-        traj = read_base_file(args.base)
-        duration = traj.duration
+        from .options import say_reading
         if scheme == "sim":
-            url = with_base(url, args.base)
-        else:
+            url = with_base(url, args.base, query)      # the simulator reads the file as the CLI does
+        traj = read_base_file(args.base, base_reading(args))
+        say_reading(traj, args.base)
+        duration = traj.duration
+        if scheme != "sim":
             from ..base_sources import FileBase
             base = FileBase(traj, source=args.base)
     else:
+        if query:
+            first = next(iter(query))
+            raise InputError(f"--{first.replace('_', '-')}: only with --base FILE (the reading options of a "
+                             "base-motion file)")
         from ..base_sources import LineBase, open_line_reader
         base = LineBase(degrees=getattr(args, "degrees", False))
         start = open_line_reader(base, udp=args.base_udp, allow_remote=args.allow_remote, say=say,
@@ -131,30 +177,98 @@ def earth_setup(args: argparse.Namespace, cfg: Any, url: str, say: Callable[[str
     return EarthSetup(url, base, duration, opts, modes, start, truth, StabiliseStats())
 
 
-#: the reading options a trajectory file's refusal may name (commands reading TRAJ have them)
-_READING_OPTIONS = re.compile(r"--(time-unit|duplicates|max-gap|gaps|norm-tol|topic|in-euler|in-units|euler|"
-                              r"degrees|pose-frame|pose-world)\b( [^ );,]+)?")
+def base_reading(args: argparse.Namespace) -> dict[str, Any]:
+    """The keyword arguments of :func:`gimbalctl.trajectory.read_trajectory` for the base file, from
+    its ``--base-*`` reading options (:func:`.options.file_reading` with :data:`BASE_PREFIX`; a bad
+    value is refused naming the ``--base-`` option)."""
+    from .options import file_reading
+    return file_reading(args, prefix=BASE_PREFIX)
 
 
-def read_base_file(path: str) -> Any:
-    """The base-motion file ``path`` as a Trajectory. A refusal that names a reading option (e.g.
-    ``--duplicates drop``: the earth-frame commands have none for the base file) says instead what
-    works: ``gimbalctl convert`` with that option, and the cleaned file as ``--base``."""
+def _reading_dests() -> dict[str, Any]:
+    """``{dest: default}`` of the base file's reading options (``base_duplicates: "refuse"`` …)."""
+    from .options import add_file_options
+    p = argparse.ArgumentParser(add_help=False)
+    add_file_options(p, prefix=BASE_PREFIX)
+    return vars(p.parse_args([]))
+
+
+def base_query(args: argparse.Namespace) -> dict[str, str]:
+    """The base file's reading options given (not their defaults) as ``sim://`` URL options, e.g.
+    ``{"base_duplicates": "mean", "base_max_gap": "0.5"}``: what ``sim://?base=FILE`` reads the file
+    with (:func:`reading_from_query`)."""
+    out = {}
+    for dest, default in _reading_dests().items():
+        v = getattr(args, dest, default)
+        if v is not None and v != default:
+            out[dest] = repr(v) if isinstance(v, float) else str(v)
+    return out
+
+
+class _Refusing(argparse.ArgumentParser):
+    """A parser whose errors are InputError (not an exit)."""
+
+    def error(self, message: str) -> Any:      # type: ignore[override]
+        raise InputError(message)
+
+
+def reading_from_query(query: Mapping[str, str], where: str = "sim://") -> dict[str, Any]:
+    """The read_trajectory keyword arguments of the base file's reading options in URL form
+    (``{"base_duplicates": "mean", …}``, as :func:`base_query` writes them): parsed by the same
+    declaration and mapping as ``--base-duplicates mean`` …; errors name the URL option."""
+    from .options import file_reading
+
+    dests = _reading_dests()
+    unknown = sorted(set(query) - set(dests))
+    if unknown:
+        raise InputError(f"{where} option {unknown[0]}: not a base file's reading option; known: "
+                         f"{', '.join(sorted(dests))}")
+    from .options import add_file_options
+    p = _Refusing(add_help=False)
+    add_file_options(p, prefix=BASE_PREFIX)
+    argv = [f"--{k.replace('_', '-')}={v}" for k, v in query.items()]
+    try:
+        return file_reading(p.parse_args(argv), prefix=BASE_PREFIX)
+    except InputError as e:
+        raise InputError(f"{where} option {_url_spelling(str(e))}") from None
+
+
+_PREFIXED = re.compile(r"(?:argument )?--" + re.escape(BASE_PREFIX) + r"([a-z-]+)(?:[ =]([^\s);,:]+))?")
+
+
+def _url_spelling(text: str) -> str:
+    """``--base-duplicates drop|last|mean`` → ``base_duplicates=drop|last|mean`` (a refusal for a URL user)."""
+    return _PREFIXED.sub(lambda m: f"{_dest_of(m.group(1))}={m.group(2) or '…'}", text)
+
+
+def _dest_of(name: str) -> str:
+    return (BASE_PREFIX + name).replace("-", "_")
+
+
+def read_base_file(path: str, reading: Mapping[str, Any] | None = None, url: bool = False) -> Any:
+    """The base-motion file ``path`` as a Trajectory (its orientations ``q_EB``), read with ``reading``
+    (:func:`base_reading`; None: as a trajectory file by default). A refusal naming a reading option
+    names the base file's: ``--base-duplicates`` (``base_duplicates=`` with ``url``, for
+    ``sim://?base=``), with the file and line; so do its warnings and notes."""
     from ..errors import TrajectoryError
     from ..trajectory import read_trajectory
+    from .options import prefixed
 
     try:
-        return read_trajectory(path)
-    except TrajectoryError as e:
-        m = _READING_OPTIONS.search(e.message)
-        if m is None:
+        traj = read_trajectory(path, **(reading or {}))
+    except InputError as e:
+        if type(e) not in (InputError, TrajectoryError):
             raise
-        fix = m.group(0).strip()
-        clean = str(Path(path).with_name(Path(path).stem + "-clean.csv"))
-        msg = re.sub(r" ?\([^()]*" + re.escape(fix) + r"[^()]*\)", "", e.message).replace(fix, "").rstrip(" ;,(")
-        raise TrajectoryError(f"{msg} (the base file takes no reading options: clean it first with "
-                              f"`gimbalctl convert {shlex.quote(path)} {shlex.quote(clean)} {fix}`, then "
-                              f"--base {shlex.quote(clean)})", file=e.file, line=e.line) from None
+        text = prefixed(getattr(e, "message", str(e)) if type(e) is TrajectoryError else str(e), BASE_PREFIX)
+        if url:
+            text = _url_spelling(text)
+        if type(e) is TrajectoryError:
+            raise TrajectoryError(text, file=e.file, line=e.line) from None   # type: ignore[attr-defined]
+        raise InputError(text) from None
+    spell = _url_spelling if url else (lambda text: text)
+    traj.warnings = tuple(spell(prefixed(w, BASE_PREFIX)) for w in traj.warnings)   # e.g. "pass --time-unit ns"
+    traj.notes = tuple(spell(prefixed(n, BASE_PREFIX)) for n in traj.notes)
+    return traj
 
 
 def error_coverage(stats: Any) -> str:

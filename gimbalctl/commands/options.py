@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 from typing import Any, Mapping
 
@@ -51,24 +52,61 @@ def add_bus_option(p: argparse.ArgumentParser, help: str = "servo bus (default: 
     p.add_argument("--bus", metavar=metavar, default=None, help=help)
 
 
-def add_file_options(p: argparse.ArgumentParser, *, winding: bool = True, aliases: bool = True) -> None:
+def add_file_options(p: argparse.ArgumentParser, *, winding: bool = True, aliases: bool = True,
+                     prefix: str = "", title: str | None = None, helps: Mapping[str, str] | None = None) -> None:
     """How to read a trajectory file, spelled the same in every command that reads one:
     ``--in-euler SEQ`` (the sequence of its angle columns), ``--in-units deg|rad`` (the unit of its
     angle columns without a ``_deg``/``_rad`` suffix) and ``--winding``. ``aliases``: the older
-    spellings ``--euler`` and ``--degrees`` too (not in ``convert``, where they name the output)."""
-    p.add_argument("--in-euler", *(("--euler",) if aliases else ()), dest="in_euler", metavar="SEQ", default=None,
-                   help="Euler sequence of the file's angle columns, when it has no '# euler:' line"
-                        + (" (--euler: the older spelling)" if aliases else ""))
-    p.add_argument("--in-units", dest="in_units", choices=("deg", "rad"), default=None,
-                   help="unit of the file's angle columns without a _deg/_rad suffix"
-                        + (" (--degrees: the older spelling of --in-units deg)" if aliases else ""))
+    spellings ``--euler`` and ``--degrees`` too (not in ``convert``, where they name the output).
+
+    ``prefix`` (e.g. ``"base-"``): the same options for a second file of a command, spelled
+    ``--base-in-euler``, ``--base-time-unit`` … (dest ``base_in_euler`` …; read by
+    ``file_reading(args, prefix)``): only :data:`PREFIXED_READING` (the columns, cleaning and
+    frames; no aliases, no ``--winding``, none of the playback options), in a group ``title``
+    (unless ``p`` is a group);
+    ``helps`` replaces the help of an option (by its unprefixed name, e.g. ``"pose-frame"``)."""
+    o = _spelling(prefix)
+    h = dict(helps or {})
+    if prefix:
+        aliases = winding = False
+        if not isinstance(p, argparse._ArgumentGroup):      # a group already: no nesting (deprecated)
+            p = p.add_argument_group(title or f"the {prefix.rstrip('-')} file (read, clean, frames)")  # type: ignore[assignment]
+    p.add_argument(o("in-euler"), *(("--euler",) if aliases else ()), dest=_dest(prefix, "in_euler"), metavar="SEQ",
+                   default=None, help=h.get("in-euler", "Euler sequence of the file's angle columns, when it has no "
+                                        "'# euler:' line" + (" (--euler: the older spelling)" if aliases else "")))
+    p.add_argument(o("in-units"), dest=_dest(prefix, "in_units"), choices=("deg", "rad"), default=None,
+                   help=h.get("in-units", "unit of the file's angle columns without a _deg/_rad suffix"
+                              + (" (--degrees: the older spelling of --in-units deg)" if aliases else "")))
     if aliases:
         p.add_argument("--degrees", dest="in_units", action="store_const", const="deg", help=argparse.SUPPRESS)
     if winding:
         p.add_argument("--winding", choices=("short", "follow"), default="short",
                        help="turns over 180° between keyframes: the short way (default) or the way the "
                             "keyframes wind (e.g. Euler yaw 0, 270)")
-    _add_recorded_options(p)
+    _add_recorded_options(p, prefix, h)
+
+
+#: the reading options ``add_file_options(prefix=…)`` declares (unprefixed names): how the file's
+#: columns, times and quaternions are read and cleaned, and its frames
+PREFIXED_READING = ("in-euler", "in-units", "time-unit", "duplicates", "max-gap", "gaps", "norm-tol", "topic",
+                    "pose-frame", "pose-world")
+_PREFIXABLE = re.compile(r"(?<![\w-])--(" + "|".join(PREFIXED_READING) + r")\b")
+
+
+def _spelling(prefix: str) -> Any:
+    """``name → "--{prefix}{name}"``."""
+    return lambda name: f"--{prefix}{name}"
+
+
+def _dest(prefix: str, name: str) -> str:
+    """The attribute of option ``name`` (``in_euler``) under ``prefix`` (``base_in_euler``)."""
+    return prefix.replace("-", "_") + name
+
+
+def prefixed(text: str, prefix: str) -> str:
+    """``text`` (a refusal of the readers, which name the unprefixed options) with the reading options
+    it names spelled with ``prefix``: ``--duplicates drop`` → ``--base-duplicates drop``."""
+    return _PREFIXABLE.sub(lambda m: f"--{prefix}{m.group(1)}", text) if prefix else text
 
 
 def _priority_arg(text: str) -> int:
@@ -91,31 +129,39 @@ def _smooth_arg(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a tolerance in degrees (e.g. 0.3 or 0.3deg), got {text!r}") from None
 
 
-def _add_recorded_options(p: argparse.ArgumentParser) -> None:
-    """The options for recorded motion (:mod:`gimbalctl.trajectory.clean`, :mod:`~.recorded`)."""
+def _add_recorded_options(p: argparse.ArgumentParser, prefix: str = "", helps: Mapping[str, str] | None = None) -> None:
+    """The options for recorded motion (:mod:`gimbalctl.trajectory.clean`, :mod:`~.recorded`); with
+    ``prefix``, only the reading ones (:data:`PREFIXED_READING`), in ``p`` (a group already)."""
     from ..trajectory.clean import DUPLICATES, GAPS, TIME_UNITS
     from ..trajectory.recorded import POSE_FRAMES, POSE_WORLDS, RELATIVE
 
-    g = p.add_argument_group("recorded motion (read, clean, frames, smoothing)")
-    g.add_argument("--time-unit", choices=tuple(TIME_UNITS), default=None,
-                   help="unit of the file's times where the file does not say it (default: s; EuRoC and "
-                        "rostopic CSV: ns)")
-    g.add_argument("--duplicates", choices=DUPLICATES, default="refuse",
-                   help="samples whose time does not increase: refuse (default), drop (keep the first), "
-                        "last (keep the last), mean (average them)")
-    g.add_argument("--max-gap", type=float, default=None, metavar="S",
-                   help="an interval longer than S seconds between samples is a gap, crossed as --gaps says")
-    g.add_argument("--gaps", choices=GAPS, default="refuse",
-                   help="with --max-gap: refuse (default), bridge by the geodesic, or hold then turn")
-    g.add_argument("--norm-tol", type=float, default=None, metavar="TOL",
-                   help="normalise quaternions whose norm is within TOL of 1 (default 0.001); refuse others")
-    g.add_argument("--topic", default=None, metavar="NAME",
-                   help="a ROS 2 bag (.mcap): the topic of poses to read (default: the only one)")
-    g.add_argument("--pose-frame", choices=POSE_FRAMES, default="payload",
-                   help="the camera frame of the file's poses: payload/flu (x forward, default), optical "
-                        "(z forward, x right, y down: RGB-D, SLAM, ROS *_optical) or frd")
-    g.add_argument("--pose-world", choices=POSE_WORLDS, default="nwu",
-                   help="the world frame of the file's poses (default nwu; ned, enu)")
+    o, h = _spelling(prefix), dict(helps or {})
+    g = p if prefix else p.add_argument_group("recorded motion (read, clean, frames, smoothing)")
+    g.add_argument(o("time-unit"), dest=_dest(prefix, "time_unit"), choices=tuple(TIME_UNITS), default=None,
+                   help=h.get("time-unit", "unit of the file's times where the file does not say it (default: s; "
+                                           "EuRoC and rostopic CSV: ns)"))
+    g.add_argument(o("duplicates"), dest=_dest(prefix, "duplicates"), choices=DUPLICATES, default="refuse",
+                   help=h.get("duplicates", "samples whose time does not increase: refuse (default), drop (keep "
+                                            "the first), last (keep the last), mean (average them)"))
+    g.add_argument(o("max-gap"), dest=_dest(prefix, "max_gap"), type=float, default=None, metavar="S",
+                   help=h.get("max-gap", f"an interval longer than S seconds between samples is a gap, crossed "
+                                         f"as {o('gaps')} says"))
+    g.add_argument(o("gaps"), dest=_dest(prefix, "gaps"), choices=GAPS, default="refuse",
+                   help=h.get("gaps", f"with {o('max-gap')}: refuse (default), bridge by the geodesic, or hold "
+                                      f"then turn"))
+    g.add_argument(o("norm-tol"), dest=_dest(prefix, "norm_tol"), type=float, default=None, metavar="TOL",
+                   help=h.get("norm-tol", "normalise quaternions whose norm is within TOL of 1 (default 0.001); "
+                                          "refuse others"))
+    g.add_argument(o("topic"), dest=_dest(prefix, "topic"), default=None, metavar="NAME",
+                   help=h.get("topic", "a ROS 2 bag (.mcap): the topic of poses to read (default: the only one)"))
+    g.add_argument(o("pose-frame"), dest=_dest(prefix, "pose_frame"), choices=POSE_FRAMES, default="payload",
+                   help=h.get("pose-frame", "the camera frame of the file's poses: payload/flu (x forward, "
+                                            "default), optical (z forward, x right, y down: RGB-D, SLAM, ROS "
+                                            "*_optical) or frd"))
+    g.add_argument(o("pose-world"), dest=_dest(prefix, "pose_world"), choices=POSE_WORLDS, default="nwu",
+                   help=h.get("pose-world", "the world frame of the file's poses (default nwu; ned, enu)"))
+    if prefix:
+        return
     g.add_argument("--relative", nargs="?", const="first", choices=RELATIVE, default=None,
                    help="first: the first pose becomes --relative-to (the config's home) and the motion is "
                         "played relative to it; heading: only the first pose's heading is removed, tilt kept")
@@ -158,26 +204,40 @@ def _relative_to(args: argparse.Namespace) -> tuple[tuple[float, float, float, f
     return (float(q[0]), float(q[1]), float(q[2]), float(q[3])), f"the config's {name}"
 
 
-def file_reading(args: argparse.Namespace) -> dict[str, Any]:
+def file_reading(args: argparse.Namespace, prefix: str = "") -> dict[str, Any]:
     """The keyword arguments of :func:`gimbalctl.trajectory.read_trajectory` that
     :func:`add_file_options` declares: ``euler`` and ``degrees`` (None: not given), ``clean``
     (:class:`~gimbalctl.trajectory.clean.Cleaning`) and ``prepare``
-    (:class:`~gimbalctl.trajectory.recorded.Preparation`; None when nothing is asked)."""
+    (:class:`~gimbalctl.trajectory.recorded.Preparation`; None when nothing is asked). ``prefix``:
+    the options ``add_file_options(prefix=…)`` declares (refusals name them so spelled; ``prepare``
+    only from ``--PREFIXpose-frame``/``--PREFIXpose-world``)."""
     import math
 
     from ..trajectory.clean import Cleaning
     from ..trajectory.model import NORM_TOL
     from ..trajectory.recorded import Preparation
 
-    units = getattr(args, "in_units", None)
-    out: dict[str, Any] = {"euler": getattr(args, "in_euler", None),
+    def get(name: str) -> Any:
+        return getattr(args, _dest(prefix, name), None)
+
+    units = get("in_units")
+    out: dict[str, Any] = {"euler": get("in_euler"),
                            "degrees": None if units is None else units == "deg"}
-    if not hasattr(args, "duplicates"):
+    if not hasattr(args, _dest(prefix, "duplicates")):
         return out
-    tol = NORM_TOL if args.norm_tol is None else args.norm_tol
-    out["clean"] = Cleaning(args.time_unit, args.duplicates, args.max_gap, args.gaps, tol, args.topic)
-    if args.gaps != "refuse" and args.max_gap is None:
-        raise InputError(f"--gaps {args.gaps}: needs --max-gap S (how long an interval is a gap)")
+    try:
+        tol = NORM_TOL if get("norm_tol") is None else get("norm_tol")
+        out["clean"] = Cleaning(get("time_unit"), get("duplicates"), get("max_gap"), get("gaps"), tol, get("topic"))
+        if get("gaps") != "refuse" and get("max_gap") is None:
+            raise InputError(f"--gaps {get('gaps')}: needs --max-gap S (how long an interval is a gap)")
+        if prefix:
+            prep = Preparation(get("pose_frame"), get("pose_world"))
+            out["prepare"] = prep if prep.active else None
+            return out
+    except InputError as e:
+        if not prefix:
+            raise
+        raise InputError(prefixed(str(e), prefix)) from None
     if args.relative_to is not None and args.relative != "first":
         raise InputError("--relative-to: only with --relative first")
     end_at = args.end_at
