@@ -25,7 +25,7 @@ from ..kinematics import load_gimbal
 from ..servo_model import servo_model_of
 from ..view import DEFAULT_PORT, ViewOptions, view_settings
 
-__all__ = ["NOT_PLAYABLE", "MIN_RATE", "add_config_option", "add_bus_option", "add_file_options", "file_reading", "say_reading", "add_moving_options",
+__all__ = ["NOT_PLAYABLE", "MIN_RATE", "add_config_option", "add_bus_option", "add_file_options", "file_reading", "PREFIXED_READING", "prefixed", "say_reading", "add_moving_options",
            "config_of", "lead_warning", "bus_url", "show_progress", "controller_options", "view_options", "check_outputs", "lead_option"]
 
 NOT_PLAYABLE = 3   # exit code of `check` and `play --check-only` for a trajectory that is not playable
