@@ -75,6 +75,9 @@ def test_base_reading_options_need_a_base_file_and_good_values(tmp_path, capsys)
     f.write_text(DUP)
     assert _run(["stabilise", "--base-stdin", "--base-duplicates", "mean", "--duration", "1"]) == 2
     assert "--base-duplicates: only with --base FILE" in capsys.readouterr().err
+    # a base-frame move has no base file: its reading options are refused, not ignored
+    assert _run(["point", "--euler", "ZYX:5,0,0", "--degrees", "--base-duplicates", "mean"]) == 2
+    assert "--base-duplicates: only with --base FILE" in capsys.readouterr().err
     assert _run(["stabilise", "--base", str(f), "--base-gaps", "bridge", "--duration", "1"]) == 2
     assert "--base-gaps bridge: needs --base-max-gap S" in capsys.readouterr().err
     assert _run(["stabilise", "--base", str(f), "--base-max-gap", "-1", "--duration", "1"]) == 2

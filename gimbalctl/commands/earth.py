@@ -163,10 +163,7 @@ def earth_setup(args: argparse.Namespace, cfg: Any, url: str, say: Callable[[str
             from ..base_sources import FileBase
             base = FileBase(traj, source=args.base)
     else:
-        if query:
-            first = next(iter(query))
-            raise InputError(f"--{first.replace('_', '-')}: only with --base FILE (the reading options of a "
-                             "base-motion file)")
+        refuse_base_reading(query)
         from ..base_sources import LineBase, open_line_reader
         base = LineBase(degrees=getattr(args, "degrees", False))
         start = open_line_reader(base, udp=args.base_udp, allow_remote=args.allow_remote, say=say,
@@ -175,6 +172,14 @@ def earth_setup(args: argparse.Namespace, cfg: Any, url: str, say: Callable[[str
     truth = ("true, from the simulator" if scheme == "sim" and base is None
              else "estimated from base attitude and joints")
     return EarthSetup(url, base, duration, opts, modes, start, truth, StabiliseStats())
+
+
+def refuse_base_reading(query: dict[str, str]) -> None:
+    """The base file's reading options given (:func:`base_query`) without a base file: refused."""
+    if query:
+        first = next(iter(query))
+        raise InputError(f"--{first.replace('_', '-')}: only with --base FILE (the reading options of a "
+                         "base-motion file)")
 
 
 def base_reading(args: argparse.Namespace) -> dict[str, Any]:

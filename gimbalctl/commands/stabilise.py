@@ -90,6 +90,8 @@ def _by_frame(base_func: Callable[[argparse.Namespace], int],
         if args.frame != "earth":
             if given:
                 raise InputError("--base/--base-udp/--base-stdin need --frame earth")
+            from .earth import base_query, refuse_base_reading
+            refuse_base_reading(base_query(args))
             return base_func(args)
         if not given:
             raise InputError("--frame earth needs the base attitude: --base FILE, --base-udp HOST:PORT or --base-stdin")
