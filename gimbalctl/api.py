@@ -498,7 +498,7 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
             progress: Callable[[float, float, float], None] | None = None,
             record_options: dict[str, object] | None = None, say: Callable[[str], None] | None = None,
             camera: float | None = None, base: Any = None, earth: bool = False, servo_model: Any = None,
-            correction: bool = False, realtime: int | None = None) -> Session:
+            correction: bool = False, realtime: int | None = None, realtime_option: str = "realtime") -> Session:
     """Open a gimbal: ``bus`` a URL (default: ``$GIMBALCTL_BUS`` if set, else the config's, ``sim://``), ``config`` a path, a shipped
     config's name or a loaded config (default: the shipped default).
 
@@ -520,16 +520,19 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
     :class:`gimbalctl.servo_model.ResponseModel` — the lead and feedforward use it (default: the file the
     config's ``[gimbal] servo_model`` names, else the datasheet); ``correction`` switches on the
     closed-loop correction (:mod:`gimbalctl.servo_model`). ``realtime``: the control loop's SCHED_FIFO
-    priority (1–99) while it runs on a bus that keeps to real time (:mod:`gimbalctl.realtime`; checked
-    here, before the bus opens; default: the config's ``[bus] realtime_priority``; 0 = off)."""
+    priority (1–99) while it runs on a bus that keeps to real time (:mod:`gimbalctl.realtime`; default:
+    the config's ``[bus] realtime_priority``; 0 = off); whether this process may take it is checked
+    once the bus is open, before anything moves or a recording is made, and only where it applies (not
+    on a sim:// run as fast as it can); ``realtime_option`` is its name in that error (the CLI's
+    ``--realtime``)."""
     cfg, gimbal = load_gimbal(config)
     from .realtime import check_priority
     if realtime is None and cfg.bus.realtime_priority:
-        realtime = check_priority(cfg.bus.realtime_priority, f"{cfg.source}: bus.realtime_priority")
+        realtime, realtime_option = cfg.bus.realtime_priority, f"{cfg.source}: bus.realtime_priority"
     elif realtime == 0:
         realtime = None                 # off, whatever the config says
     elif realtime is not None:
-        check_priority(realtime, "realtime")
+        check_priority(realtime, realtime_option, permission=False)     # its range, before anything opens
     stop = stop or cfg.stop
     if stop not in STOP_ACTIONS:
         raise InputError(f"stop: expected one of {', '.join(STOP_ACTIONS)}, got {stop!r}")
@@ -561,6 +564,8 @@ def connect(bus: str | None = None, config: str | Path | GimbalConfig | None = N
             if say is not None:
                 say(f"view: {live_view.url} (Foxglove: Open connection → Foxglove WebSocket)")
         b = open_bus(url, cfg)
+        if realtime is not None and (b.clock.realtime or view_opt is not None or camera is not None):
+            check_priority(realtime, realtime_option)    # allowed? (a loop that keeps to real time takes it)
         check_calibration(b, cfg)       # the servos still match what calibrate left (Homing Offset)
         if record is not None:
             try:

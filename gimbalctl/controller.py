@@ -296,11 +296,11 @@ class Controller:
         told, self._told_priority = self._told_priority, True
         if not self.clock.realtime:
             if not told:
-                self._tell(f"--realtime {prio}: not applied, this sim:// run does not keep to real time "
-                           "(sim://?realtime=1 does)")
+                self._tell(f"real-time priority {prio}: not applied, this sim:// run does not keep to real "
+                           "time (sim://?realtime=1 does)")
             return None
-        if not told and self.recorder is not None:
-            self.recorder.note(f"loop at real-time priority {prio} (SCHED_FIFO)")
+        if not told:
+            self._tell(f"loop at real-time priority {prio} (SCHED_FIFO)")
         return prio
 
     def _pace(self, deadline: float) -> float:

@@ -46,14 +46,16 @@ def _set(policy: int, priority: int) -> None:
     os.sched_setscheduler(0, policy, os.sched_param(priority))
 
 
-def check_priority(priority: int, what: str = "--realtime") -> int:
-    """``priority`` (1–99), checked: that it is in range and that this process may take
-    ``SCHED_FIFO`` at it (tried, then given back at once). Raises :class:`InputError` naming
+def check_priority(priority: int, what: str = "--realtime", *, permission: bool = True) -> int:
+    """``priority`` (1–99), checked: that it is in range and (``permission``) that this process may
+    take ``SCHED_FIFO`` at it (tried, then given back at once). Raises :class:`InputError` naming
     ``what`` and how to allow it."""
     if isinstance(priority, bool) or not isinstance(priority, int):
         raise InputError(f"{what}: expected a priority {MIN_PRIORITY}..{MAX_PRIORITY}, got {priority!r}")
     if not MIN_PRIORITY <= priority <= MAX_PRIORITY:
         raise InputError(f"{what}: expected a priority {MIN_PRIORITY}..{MAX_PRIORITY}, got {priority}")
+    if not permission:
+        return priority
     if not _supported():
         raise InputError(f"{what}: real-time scheduling (SCHED_FIFO) is not available on this system")
     before = current()

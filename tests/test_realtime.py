@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -50,8 +51,8 @@ def test_permission_denied_names_the_fix_and_changes_nothing(monkeypatch):
     assert realtime.current() == before
 
 
-def test_connect_refuses_before_the_bus_opens(monkeypatch, tmp_path):
-    """Not allowed → InputError from connect, and no recording file is made (nothing opened)."""
+def test_connect_refuses_before_anything_moves_or_records(monkeypatch, tmp_path):
+    """Not allowed → InputError from connect (the bus opened, nothing moved), no recording file made."""
     monkeypatch.setattr(os, "sched_setscheduler", lambda *a: (_ for _ in ()).throw(PermissionError(1, "no")))
     rec = tmp_path / "run.csv"
     with pytest.raises(InputError, match="realtime 30"):
@@ -119,17 +120,18 @@ def test_not_applied_on_a_sim_run_as_fast_as_it_can():
         g.point(euler=(5, 0, 0), seq="ZYX", degrees=True, duration=0.2)
         g.point(euler=(0, 0, 0), seq="ZYX", degrees=True, duration=0.2)
     assert seen and os.SCHED_FIFO not in {p for p, _ in seen}
-    notes = [s for s in said if "--realtime 12: not applied" in s]
+    notes = [s for s in said if "real-time priority 12: not applied" in s]
     assert len(notes) == 1                  # said once per session, not once per move
 
 
 @needs_fifo
-def test_cli_records_the_priority(tmp_path):
+def test_cli_says_and_records_the_priority(tmp_path):
     rec = tmp_path / "run.csv"
     r = subprocess.run([GIMBALCTL, "point", "--euler", "ZYX:5,0,0", "--degrees", "--duration", "0.2",
                         "--bus", "sim://?realtime=1", "--realtime", "40", "--record", str(rec)],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
+    assert "loop at real-time priority 40 (SCHED_FIFO)" in r.stderr
     assert "# loop at real-time priority 40 (SCHED_FIFO)" in rec.read_text()
 
 
@@ -160,3 +162,23 @@ def test_cli_refused_when_not_allowed(tmp_path):
     assert "--realtime 50" in r.stderr and "CAP_SYS_NICE" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert not rec.exists()
+
+
+def test_cli_unprivileged_where_it_does_not_apply(tmp_path):
+    """Where no paced loop runs, the priority is neither taken nor asked for: a sim:// run as fast as
+    it can (said once), a check, and `torque off` with a config that asks for it all work unprivileged."""
+    pre = _unprivileged()
+    r = subprocess.run(pre + [GIMBALCTL, "point", "--euler", "ZYX:5,0,0", "--degrees", "--duration", "0.2",
+                              "--realtime", "50"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.count("real-time priority 50: not applied") == 1
+    r = subprocess.run(pre + [GIMBALCTL, "play", "trajectories/lock-pass.csv", "--check-only", "--realtime", "50"],
+                       capture_output=True, text=True, timeout=120, cwd=Path(__file__).resolve().parent.parent)
+    assert r.returncode == 0, r.stderr
+    cfg = _config(tmp_path, 50)
+    r = subprocess.run(pre + [GIMBALCTL, "torque", "off", "--bus", "sim://?realtime=1", "--config", cfg.source],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run(pre + [GIMBALCTL, "point", "--euler", "ZYX:5,0,0", "--degrees", "--bus", "sim://?realtime=1",
+                              "--config", cfg.source], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "bus.realtime_priority 50" in r.stderr and "CAP_SYS_NICE" in r.stderr

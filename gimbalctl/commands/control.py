@@ -199,7 +199,8 @@ def _connect(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[s
                        stop=stop or args.stop, lead=options.lead, rate_hz=options.rate_hz,
                        progress=options.progress if progress else None, meta=meta, record_options=record_options, say=_stderr,
                        camera=getattr(args, "view_camera", None), servo_model=options.servo_model,
-                       correction=options.correction, realtime=options.realtime_priority, **more)
+                       correction=options.correction, realtime=options.realtime_priority,
+                       realtime_option="--realtime", **more)
 
 
 def _one_move(args: argparse.Namespace, cfg: GimbalConfig, url: str, meta: dict[str, str],
@@ -400,7 +401,7 @@ def cmd_park(args: argparse.Namespace) -> int:
 def cmd_torque(args: argparse.Namespace) -> int:
     """Torque on (holding the present position) or off."""
     on = args.state == "on"
-    with api.connect(args.bus, args.config, stop="hold" if on else "torque_off") as g:
+    with api.connect(args.bus, args.config, stop="hold" if on else "torque_off", realtime=0) as g:   # no loop
         g.torque(on)
     print(f"torque {args.state}")
     return 0

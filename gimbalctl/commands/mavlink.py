@@ -88,7 +88,7 @@ def cmd_mavlink(args: argparse.Namespace) -> int:
         with api.connect(url, cfg, record=args.record, stop=args.stop, lead=options.lead, rate_hz=options.rate_hz,
                          view=view if view is not None else False, camera=args.view_camera,
                          on_cycle=device.on_cycle, meta={"command": "mavlink", "bus": url}, say=_stderr,
-                         earth=True, realtime=options.realtime_priority) as g:
+                         earth=True, realtime=options.realtime_priority, realtime_option="--realtime") as g:
             _stderr(f"mavlink: gimbal device {link.sysid}/{link.compid} on {link.spec} ({cfg.name}, bus {url}); "
                     "Ctrl-C to stop")
             try:

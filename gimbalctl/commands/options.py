@@ -19,7 +19,7 @@ from typing import Any, Mapping
 from ..bus import default_bus
 from ..config import GimbalConfig
 from ..controller import ControllerOptions, print_progress
-from ..realtime import DEFAULT_PRIORITY, MAX_PRIORITY, check_priority
+from ..realtime import DEFAULT_PRIORITY, MAX_PRIORITY
 from ..errors import InputError
 from ..kinematics import load_gimbal
 from ..servo_model import servo_model_of
@@ -286,8 +286,10 @@ def add_moving_options(p: argparse.ArgumentParser) -> None:
                    help="progress bar (default: when stderr is a terminal)")
     p.add_argument("--realtime", type=_priority_arg, default=None, metavar="PRIO",
                    help=f"run the control loop at real-time priority PRIO (Linux SCHED_FIFO, 1-99; "
-                        f"{DEFAULT_PRIORITY} is usual; needs root, CAP_SYS_NICE or an rtprio limit) so that a loaded "
-                        "machine does not make it miss periods; 0: off (default: the config's bus.realtime_priority)")
+                        f"{DEFAULT_PRIORITY} is usual, as in ros2_control; avoid 99, the kernel's own threads' level; "
+                        "needs root, CAP_SYS_NICE or an rtprio limit) so that a loaded machine does not make it miss "
+                        "periods; only where the loop keeps to real time (not a sim:// run as fast as it can); "
+                        "0: off (default: the config's bus.realtime_priority)")
     g = p.add_argument_group("live view (Foxglove WebSocket; needs gimbalctl[view])")
     g.add_argument("--view", action="store_true",
                    help="serve the run live to Foxglove (a sim:// run then keeps to real time)")
@@ -347,8 +349,6 @@ def controller_options(args: argparse.Namespace, cfg: GimbalConfig | None = None
                          f"{MAX_RATE:g} Hz, got {rate:g}{hint}")
     model = servo_model_of(getattr(args, "servo_model", None), cfg) if cfg is not None else None
     realtime = getattr(args, "realtime", None)
-    if realtime:
-        check_priority(realtime)             # allowed here? said before anything opens
     return ControllerOptions(rate_hz=rate, lead=lead, stop=args.stop, realtime_priority=realtime,
                              progress=print_progress() if show_progress(args) else None,
                              servo_model=model, correction=getattr(args, "correction", "off") == "on")
