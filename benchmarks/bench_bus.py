@@ -163,7 +163,8 @@ def serve_emulator(a: argparse.Namespace) -> int:
     ``reset`` (forget them); end of input stops it."""
     from gimbalctl_sim.emulator import Emulator
     config = load_config(resolve_config(a.config))
-    emu = Emulator(config, wire_timing=a.wire_timing, baud=BAUD if a.wire_timing else None)
+    emu = Emulator(config, wire_timing=a.wire_timing, baud=BAUD if a.wire_timing else None,
+                   usb_latency_ms=a.usb_latency_ms)
     if a.timer_slack_ns is not None:          # inherited by the serving thread started below
         set_timer_slack(a.timer_slack_ns)
     emu.start()
@@ -184,8 +185,9 @@ def serve_emulator(a: argparse.Namespace) -> int:
 class EmulatorProcess:
     """The emulator serving from its own process (this script with ``--serve-emulator``)."""
 
-    def __init__(self, config_path: str | None, wire_timing: bool, timer_slack_ns: int | None = None):
-        cmd = [sys.executable, __file__, "--serve-emulator"]
+    def __init__(self, config_path: str | None, wire_timing: bool, timer_slack_ns: int | None = None,
+                 usb_latency_ms: float = 0.0):
+        cmd = [sys.executable, __file__, "--serve-emulator", "--usb-latency-ms", str(usb_latency_ms)]
         if config_path:
             cmd += ["--config", config_path]
         if wire_timing:
@@ -560,14 +562,22 @@ def scans(pty: str) -> None:
     print(f"  scan ids 0-20  by ping     : {time.perf_counter() - t:.2f} s, found {[f.id for f in found]}")
 
 
-def wire_run(config_path: str, config, a: argparse.Namespace, slack_ns: int | None, label: str) -> None:
-    """Both loops against the emulator with 4 Mbps wire timing; the fraction of the wire limit
-    each reaches, and where a gimbalctl cycle's time goes."""
-    emu = EmulatorProcess(config_path, wire_timing=True, timer_slack_ns=slack_ns)
+def wire_run(config_path: str, config, a: argparse.Namespace, slack_ns: int | None, label: str,
+             usb_ms: float = 0.0) -> None:
+    """Both loops against the emulator with 4 Mbps wire timing (and, ``usb_ms``, a USB adapter's
+    latency timer); the fraction of the wire limit each reaches, and where a gimbalctl cycle's time goes."""
+    emu = EmulatorProcess(config_path, wire_timing=True, timer_slack_ns=slack_ns, usb_latency_ms=usb_ms)
     try:
         gm, sm = compare(emu, config, max(100, a.cycles // 2), a.rounds, label)
         limit = BAUD / (10 * WIRE_BYTES)
         wire = WIRE_BYTES * 10 / BAUD
+        if usb_ms:
+            model = 1 / (wire + usb_ms * 1e-3)
+            print(f"  with the adapter's latency timer at {usb_ms:g} ms a cycle is at least the wire + the timer: "
+                  f"{model:.0f} Hz; gimbalctl "
+                  f"reaches {1 / gm:.0f} Hz = {1 / gm / model:.0%} of that, the SDK {1 / sm:.0f} Hz = "
+                  f"{1 / sm / model:.0%}")
+            return
         print(f"  wire limit for {WIRE_BYTES} bytes at 4 Mbps: {limit:.0f} Hz ({wire * 1e6:.0f} µs); gimbalctl "
               f"reaches {1 / gm:.0f} Hz = {1 / gm / limit:.0%} of it, the SDK {1 / sm:.0f} Hz = {1 / sm / limit:.0%}")
         st = emu.stats()["service"]
@@ -580,7 +590,7 @@ def wire_run(config_path: str, config, a: argparse.Namespace, slack_ns: int | No
               f"service slower than the wire); the rest {max(0.0, rest):.0f} µs: hand-offs through the pty "
               f"and wake-ups of the emulator and the client, the client's own work, and the emulator's "
               f"service ({sw:.0f} µs sync write + {fsr:.0f} µs fast sync read) where it does not overlap "
-              f"the modelled wire time. (No USB latency is modelled: a pty has none.)")
+              f"the modelled wire time. (No USB latency here: a pty has none; the last run models an adapter's.)")
     finally:
         emu.stop()
 
@@ -638,6 +648,7 @@ def main() -> int:
     ap.add_argument("--serve-emulator", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--wire-timing", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--timer-slack-ns", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--usb-latency-ms", type=float, default=0.0, help=argparse.SUPPRESS)
     ap.add_argument("--no-precise", action="store_true",
                     help="skip the wire-timing run with the emulator's timer slack at 1 ns")
     a = ap.parse_args()
@@ -671,6 +682,8 @@ def main() -> int:
     wire_run(config_path, config, a, None, "4 Mbps wire timing")
     if not a.no_precise:
         wire_run(config_path, config, a, 1, "4 Mbps wire timing, the emulator's timer slack 1 ns (precise pacing)")
+    wire_run(config_path, config, a, 1, "4 Mbps wire timing and a USB adapter with its latency timer at 1 ms "
+             "(a U2D2/FTDI model; timer slack 1 ns)", usb_ms=1.0)
     print(f"load average at end: {loadavg()}  ({time.perf_counter() - t_start:.0f} s)")
     return 0
 

@@ -34,6 +34,9 @@ def register(sub: Any) -> None:
     p.add_argument("--faults", default=None, metavar="SPEC", help=FAULT_HELP)
     p.add_argument("--wire-timing", action="store_true",
                    help="simulate the wire: 10 bits per byte at the servos' baud, plus Return Delay Time")
+    p.add_argument("--usb-latency-ms", type=float, default=0.0, metavar="MS",
+                   help="with --wire-timing: model a USB serial adapter (U2D2/FTDI) whose latency timer is MS "
+                        "(1 once set, 16 by default): the tail of each reply reaches the host MS after the wire")
     p.add_argument("--baud", type=int, default=None,
                    help="the servos' baud rate: the only one they answer at, and --wire-timing's "
                         "(default: the config's bus.baud)")
@@ -58,7 +61,7 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     emulated = with_servos(config, args.servo)
     world = World.from_config(emulated)
     emu = Emulator(emulated, faults=faults, wire_timing=args.wire_timing, baud=args.baud, seed=args.seed,
-                   world=world)
+                   world=world, usb_latency_ms=args.usb_latency_ms)
     apply_settings(world, settings)             # after the baud the emulator commissions
     restore = signals.interrupt_on(signal.SIGTERM, signal.SIGINT)   # both raise KeyboardInterrupt
     try:

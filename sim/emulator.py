@@ -28,6 +28,13 @@ Wire timing (``wire_timing=True``): every byte costs 10 bit-times at the servo's
 units) first. The bus is half duplex: a request cannot start before the previous reply has
 ended. Without wire timing, replies go out as soon as they are computed.
 
+USB adapter (``usb_latency_ms``, with wire timing): a USB serial adapter (the U2D2 is an FTDI
+FT232H) passes what the servos send to the host in 62-byte USB packets; a full one goes at once,
+the last, partial one when the adapter's latency timer runs out (1 ms once set, 16 ms by default).
+So the tail of each reply (a whole reply under 62 bytes) reaches the host ``usb_latency_ms`` after
+its last byte left the wire: "adds up to its latency timer per read", 816 Hz for write + fast read
+at 4 Mbps with the timer at 1 ms. The bus itself is free at the reply's end on the wire.
+
 Faults (``--faults SPEC``: drop, crc, delay, hwerror, disconnect): :mod:`gimbalctl_sim.faults`.
 
 Service time: :attr:`Emulator.service` keeps, per instruction, how long the emulator itself
@@ -83,7 +90,7 @@ from typing import Any, Sequence
 
 from gimbalctl import control_table as ct
 from gimbalctl.config import GimbalConfig
-from gimbalctl.errors import BusError
+from gimbalctl.errors import BusError, InputError
 from gimbalctl.protocol2 import (
     BROADCAST_ID, CLEAR_MULTITURN_PARAMS, BACKUP_RESTORE_PARAMS, BACKUP_STORE_PARAMS, Err, Inst,
     Packet, PacketReader, fast_read_reply, parse_bulk_read_params, parse_bulk_write_params,
@@ -201,9 +208,15 @@ class Emulator:
 
     def __init__(self, config: GimbalConfig, *, faults: str | Sequence[Fault | str] | Fault | None = None,
                  wire_timing: bool = False, realtime: bool = True, world: Any = None,
-                 baud: int | None = None, seed: int | None = 0, idle_poll: float = 0.002):
+                 baud: int | None = None, seed: int | None = 0, idle_poll: float = 0.002,
+                 usb_latency_ms: float = 0.0):
+        if usb_latency_ms and not wire_timing:
+            raise InputError("usb_latency_ms: models a USB adapter on a timed wire: needs wire_timing")
+        if not 0.0 <= usb_latency_ms <= 255.0:
+            raise InputError(f"usb_latency_ms: expected 0 to 255 ms (an FTDI latency timer), got {usb_latency_ms:g}")
         self.config = config
         self.wire_timing = bool(wire_timing)
+        self.usb_latency = float(usb_latency_ms) * 1e-3
         self.realtime = bool(realtime)
         self.baud = baud
         self.idle_poll = float(idle_poll)
@@ -404,21 +417,38 @@ class Emulator:
             return 0.0
         t = self._bus_free if self.wire_timing else time.monotonic()
         waited = 0.0
+        usb = self.usb_latency
+        held = bytearray()              # in the USB adapter, not yet sent on to the host
         for rep in replies:
             if self.wire_timing:
                 t += rep.rdt
                 t += len(rep.data) * 10.0 / rep.baud
             t += rep.delay
-            if t > time.monotonic():
-                w0 = time.perf_counter()
-                _sleep_until(t)
-                waited += time.perf_counter() - w0
+            waited += self._wait_until(t)
             if self.wire_timing:        # behind the wire model: sleep overshoot or slow service
                 self.service.add("wire_late", max(0.0, time.monotonic() - t))
-            self._write(rep.data)
+            if not usb:
+                self._write(rep.data)
+                continue
+            held += rep.data            # full USB packets go at once, the rest waits for the timer
+            full = len(held) - len(held) % _USB_PACKET
+            if full:
+                self._write(bytes(held[:full]))
+                del held[:full]
+        if held:
+            waited += self._wait_until(t + usb)
+            self._write(bytes(held))
         if self.wire_timing:
             self._bus_free = t
         return waited
+
+    def _wait_until(self, t: float) -> float:
+        """Sleep until monotonic ``t`` (if it is ahead); returns the seconds slept."""
+        if t <= time.monotonic():
+            return 0.0
+        w0 = time.perf_counter()
+        _sleep_until(t)
+        return time.perf_counter() - w0
 
     def _write(self, data: bytes) -> None:
         assert self._master is not None
@@ -703,6 +733,9 @@ class Emulator:
 
 
 # --------------------------------------------------------------------------- helpers
+
+_USB_PACKET = 62          # data bytes of an FTDI full-speed USB packet (64 with its 2 status bytes)
+
 
 def _sleep_until(t: float) -> None:
     """Sleep (never spin: the SDK's busy-polling client needs the CPU) until monotonic ``t``."""

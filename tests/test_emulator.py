@@ -698,6 +698,77 @@ def test_wire_timing_lower_bound(config):
             c.close()
 
 
+def test_usb_latency_lower_bound(config):
+    """A 1 ms-class USB adapter model: a reply under 62 bytes reaches the host no sooner than the
+    latency timer after its wire time (here 5 ms, so that it dwarfs the wire at 4 Mbps)."""
+    with Emulator(config, world=_world(config), wire_timing=True, baud=4_000_000, usb_latency_ms=5) as e:
+        c = Client(e.port, 4_000_000)
+        try:
+            assert c.ph.ping(c.port, 1)[1] == COMM_SUCCESS
+            t = time.perf_counter()
+            assert c.ph.ping(c.port, 1)[1] == COMM_SUCCESS
+            assert time.perf_counter() - t >= 0.005 + 24 * 10 / 4_000_000
+        finally:
+            c.close()
+
+
+class _FakeTime:
+    """monotonic/perf_counter that only a sleep advances (the emulator's send on a fake clock)."""
+
+    def __init__(self):
+        self.now = 100.0
+
+    def monotonic(self):
+        return self.now
+
+    perf_counter = monotonic
+
+
+def test_usb_latency_model_holds_the_partial_packet(config, monkeypatch):
+    """What the adapter passes on, and when: whole 62-byte USB packets as they fill on the wire, the
+    partial rest the latency timer after the last byte; the bus is free at the wire's end."""
+    import gimbalctl_sim.emulator as em
+
+    fake = _FakeTime()
+    monkeypatch.setattr(em, "time", fake)
+    monkeypatch.setattr(em, "_sleep_until", lambda t: setattr(fake, "now", max(fake.now, t)))
+    e = Emulator(config, world=_world(config), wire_timing=True, baud=4_000_000, usb_latency_ms=1)
+    sent: list[tuple[float, bytes]] = []
+    monkeypatch.setattr(e, "_write", lambda data: sent.append((fake.now, bytes(data))))
+    e._master = -1
+    byte = 10 / 4_000_000
+    # one 111-byte reply: 62 bytes at its end on the wire, the 49 left 1 ms later
+    e._bus_free = fake.now
+    t0 = fake.now
+    long = bytes(range(111))
+    e._send([em._Reply(1, long, 0.0, 0.0, 4_000_000)])
+    assert [len(d) for _, d in sent] == [62, 49] and b"".join(d for _, d in sent) == long
+    assert sent[0][0] == pytest.approx(t0 + 111 * byte) and sent[1][0] == pytest.approx(t0 + 111 * byte + 1e-3)
+    assert e._bus_free == pytest.approx(t0 + 111 * byte)
+    # three 19-byte status packets back to back (a plain sync read): one transfer, after the timer
+    sent.clear()
+    e._bus_free = t0 = fake.now
+    reps = [em._Reply(i, bytes([i]) * 19, 0.0, 0.0, 4_000_000) for i in (1, 2, 3)]
+    e._send(reps)
+    assert [len(d) for _, d in sent] == [57] and sent[0][0] == pytest.approx(t0 + 57 * byte + 1e-3)
+    # without the model, each reply as it ends on the wire
+    e.usb_latency = 0.0
+    sent.clear()
+    e._bus_free = t0 = fake.now
+    e._send(reps)
+    assert [round((t - t0) / byte) for t, _ in sent] == [19, 38, 57]
+
+
+def test_usb_latency_needs_wire_timing(config, capsys):
+    from gimbalctl.cli import main
+    with pytest.raises(InputError, match="needs wire_timing"):
+        Emulator(config, world=_world(config), usb_latency_ms=1)
+    assert main(["emulate", "--usb-latency-ms", "1"]) == 2
+    assert "needs wire_timing" in capsys.readouterr().err
+    with pytest.raises(InputError, match="0 to 255 ms"):
+        Emulator(config, world=_world(config), wire_timing=True, usb_latency_ms=300)
+
+
 # ------------------------------------------------------------------ the command
 
 def _env() -> dict[str, str]:
