@@ -13,7 +13,8 @@ In this order (frames as in ``DESIGN.md`` "Frames", written in :mod:`gimbalctl.f
 3. **relative**: ``first`` — the recorded world turned rigidly so that the first pose lands on
    ``relative_to`` (the config's home, or any orientation): ``q_B_P(t) = q_ref · q_E_P(0)⁻¹ · q_E_P(t)``,
    so every later move is the recorded one seen from the start; ``heading`` — only the first pose's
-   heading (its ZYX yaw about earth z) is removed, ``q_B_P(t) = Rz(−ψ₀) · q_E_P(t)``: tilt stays as
+   heading (:func:`heading`: its forward axis's direction on the horizon, the image top's where that
+   axis is vertical) is removed, ``q_B_P(t) = Rz(−ψ₀) · q_E_P(t)``: tilt stays as
    recorded (a gravity-aligned world such as a motion-capture room, a base that is level);
    none — the poses are the base-frame targets as they are (``q_B_P = q_E_P``: a level, fixed base);
 4. **ease** (``ease`` s, or automatic with ``smooth``): a recording that starts (ends) moving gets a
@@ -39,7 +40,7 @@ from ..errors import InputError
 from ..interpolate import relative_rotvec, slerp
 from .model import Trajectory
 
-__all__ = ["Preparation", "prepared", "stopped", "RELATIVE", "POSE_FRAMES", "POSE_WORLDS", "heading", "ease_times",
+__all__ = ["Preparation", "prepared", "stopped", "RELATIVE", "POSE_FRAMES", "POSE_WORLDS", "heading", "vertical_angle", "ease_times",
            "EASE_ACCEL", "MOVING", "end_speed"]
 
 Array = NDArray[np.float64]
@@ -86,10 +87,51 @@ class Preparation:
         return self != Preparation()
 
 
+#: within this angle (rad) of straight down/up the forward axis has no horizontal direction to read
+#: a heading from (its projection is rounding noise): the heading is read from the left axis instead
+HEADING_VERTICAL = 1e-9
+#: the first pose closer than this (rad) to straight down/up: ``--relative heading`` says it is ill-defined
+HEADING_NOTE = math.radians(0.1)
+
+
 def heading(q: Sequence[float]) -> float:
-    """The heading (rad) of an earth-frame pose: the ZYX yaw, about earth z, of its x axis."""
+    """The heading (rad, about earth z, counter-clockwise from x) of an earth-frame pose ``q``
+    (w, x, y, z): the direction of its forward (x) axis projected on the horizon — its ZYX yaw.
+
+    Where the forward axis is vertical (within :data:`HEADING_VERTICAL` rad of nadir or zenith, the
+    gimbal lock of ZYX) it has no horizontal direction; the heading is then that of the left (y)
+    axis, horizontal there, turned 90° clockwise: the direction the image's top (z) points at nadir,
+    its bottom at zenith, as a camera operator reads the heading of a nadir image. For a pose
+    without roll this is the limit of the forward-axis heading as pitch → ±90° (continuous up to
+    the lock); at the lock yaw and roll are one angle, so a pose given as yaw ψ, pitch ±90°, roll φ
+    has heading ψ − φ at nadir (pitch +90°) and ψ + φ at zenith (pitch −90°)."""
     w, x, y, z = (float(v) for v in q)
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    n = w * w + x * x + y * y + z * z
+    r00 = n - 2.0 * (y * y + z * z)        # the x axis: (r00, r10, r20), scaled by |q|²
+    r10 = 2.0 * (x * y + w * z)
+    if math.hypot(r00, r10) > HEADING_VERTICAL * n:
+        return math.atan2(r10, r00)
+    r01 = 2.0 * (x * y - w * z)            # the y axis: (r01, r11, r21)
+    r11 = n - 2.0 * (x * x + z * z)
+    return math.atan2(-r01, r11)
+
+
+def _axis_headings(q: Sequence[float]) -> tuple[float, float]:
+    """The headings (rad) of pose ``q``'s forward axis and of its left axis turned 90° clockwise
+    (the image top's at nadir); either is atan2(0, 0) = 0 where its axis is vertical."""
+    w, x, y, z = (float(v) for v in q)
+    n = w * w + x * x + y * y + z * z
+    return (math.atan2(2.0 * (x * y + w * z), n - 2.0 * (y * y + z * z)),
+            math.atan2(-2.0 * (x * y - w * z), n - 2.0 * (x * x + z * z)))
+
+
+def vertical_angle(q: Sequence[float]) -> float:
+    """The angle (rad, 0..π/2) between the forward (x) axis of pose ``q`` and the vertical: how far
+    from nadir or zenith it points."""
+    w, x, y, z = (float(v) for v in q)
+    n = w * w + x * x + y * y + z * z
+    r20 = 2.0 * (x * z - w * y)
+    return math.acos(min(1.0, abs(r20) / n))
 
 
 def _end(traj: Trajectory, end_at: float, notes: list[str]) -> tuple[Array, Array, list[int] | None]:
@@ -116,7 +158,7 @@ def _end(traj: Trajectory, end_at: float, notes: list[str]) -> tuple[Array, Arra
 
 def _frames(q: Array, p: Preparation, notes: list[str], prov: dict[str, str]) -> Array:
     q = frames.to_project(q, p.pose_world, p.pose_frame)
-    said = []
+    said, lock = [], ""
     if p.pose_frame not in ("payload", "flu") or p.pose_world != "nwu":
         said.append(f"poses of the {p.pose_frame} frame in a {p.pose_world} world")
     if p.relative == "first":
@@ -125,13 +167,30 @@ def _frames(q: Array, p: Preparation, notes: list[str], prov: dict[str, str]) ->
         said.append(f"relative to the first pose, which becomes {p.relative_name}")
     elif p.relative == "heading":
         psi = heading(q[0])
+        v = vertical_angle(q[0])
+        if v < HEADING_NOTE:
+            lock = _lock_note(q[0], v, psi)
         rz = np.array([math.cos(-psi / 2), 0.0, 0.0, math.sin(-psi / 2)])
         q = so3.quat_multiply(rz, q)
         said.append(f"first heading ({math.degrees(psi):.2f} deg) removed, tilt as recorded")
     if said:
         notes.append("; ".join(said))
         prov["frames"] = "; ".join(said)
+    if lock:
+        notes.append(lock)
     return q
+
+
+def _lock_note(q0: Sequence[float], v: float, psi: float) -> str:
+    """The note for a first pose ``q0`` within :data:`HEADING_NOTE` (``v`` rad) of straight down/up,
+    where its heading (``psi`` rad, removed) is ill-defined: what its view and its image top say."""
+    d = math.degrees
+    view, top = _axis_headings(q0)
+    which = "down" if q0[0] * q0[2] - q0[1] * q0[3] > 0 else "up"
+    seen = (f"its view has none, its image top's is {d(top):.2f} deg" if v < HEADING_VERTICAL
+            else f"its view's is {d(view):.2f} deg, its image top's {d(top):.2f} deg")
+    return (f"heading ill-defined: the first pose looks {d(v):.2g} deg from straight {which}, where yaw and roll "
+            f"are nearly one angle ({seen}); removed {d(psi):.2f} deg")
 
 
 def _end_speed(t: Array, q: Array, at_end: bool, window: float = 0.1) -> float:
