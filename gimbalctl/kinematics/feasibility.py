@@ -303,7 +303,9 @@ def check_path(gimbal: Gimbal, times: ArrayLike, joints: ArrayLike) -> Report:
     accelerations the differences of those (at the inner samples): the demand at
     the sampled rate, compared with each joint's ``max_velocity`` and
     ``max_acceleration``. Also reports angles against the position limits and
-    the keyhole passages (closest approaches within ``KEYHOLE_DELTA`` of the lock).
+    the keyhole passages (closest approaches within ``KEYHOLE_DELTA`` of the lock). Times before 0
+    (when the path also reaches past 0) are a run-up before the trajectory's first sample: a passage
+    found there (a path that starts at the lock) is reported from 0 s.
     """
     t = np.asarray(times, dtype=float).reshape(-1)
     J = np.asarray(joints, dtype=float)
@@ -355,13 +357,21 @@ def check_path(gimbal: Gimbal, times: ArrayLike, joints: ArrayLike) -> Report:
     if len(t) >= 3:
         w = path_speed(gimbal, t, J)
         outer = np.maximum(np.abs(V[:, 0]), np.abs(V[:, 2]))
+        # times before 0 are a run-up (the goals before the trajectory's first sample): a passage is
+        # reported from 0 at the earliest, as every report time counts from the first sample
+        t_min = 0.0 if t[0] < 0.0 <= t[-1] else float(t[0])
         for s, e in true_runs(delta < KEYHOLE_DELTA):
-            k = min(max(s + int(np.argmin(delta[s:e])), 1), len(t) - 2)
+            # the first sample at the run's minimum (within rounding): a path that sits at the lock
+            # (a plateau of δ ≈ 0) is there from its first, not from a sample picked by rounding noise
+            dmin = float(delta[s:e].min())
+            first = s + int(np.argmax(delta[s:e] <= dmin + 1e-9))
+            k = min(max(first, 1), len(t) - 2)
             ws = 0.5 * float(w[k - 1] + w[k])
             tk, dk, need = _closest_approach(gimbal, t[k - 1:k + 2], J[k - 1:k + 2])
+            tk = max(tk, t_min)
             vs, ve = max(s - 1, 0), min(e, len(V))
             pk = float(outer[vs:ve].max()) if ve > vs else 0.0
-            keyholes.append(Keyhole(tk, float(t[s]), float(t[e - 1]), dk, ws, need, pk,
+            keyholes.append(Keyhole(tk, max(float(t[s]), t_min), float(t[e - 1]), dk, ws, need, pk,
                                     f"{names[0]}/{names[2]}",
                                     float(min(gimbal.max_velocity[0], gimbal.max_velocity[2]))))
     viol.sort(key=lambda v: (v.t_start, v.joint))
