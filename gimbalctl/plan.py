@@ -301,17 +301,24 @@ _MARGINS = (0.0, 0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 
 
 def moving_end_hint(traj: Any, at: float, scale: float = 1.0) -> str:
     """A hint naming ``--ease`` when a problem at ``at`` s (from the first sample) lies at a moving
-    start or end of ``traj`` (where an ease, not a slower clock, is what helps); else ''."""
+    start or end of ``traj`` (where an ease, not a slower clock, is what helps) that is not eased
+    already (``traj.eased``: the ramps of :func:`~gimbalctl.trajectory.recorded.prepared`, e.g. the
+    automatic ease of ``--smooth``, or a braked stop); else ''."""
     from .trajectory.recorded import MOVING, end_speed as _end_speed
 
     t = np.asarray(traj.times, dtype=float) - traj.start
     if len(t) < 3:
         return ""
     near = 0.25 * scale + 0.05
+    eased = getattr(traj, "eased", (0.0, 0.0))
     for at_end, edge in ((False, 0.0), (True, float(t[-1]))):
+        if eased[int(at_end)] > 0:
+            continue                # at rest there by its eased clock: no --ease to suggest
         if abs(at - edge) <= near and _end_speed(t, traj.quats, at_end) > MOVING:
+            cut = getattr(traj, "provenance", {}).get("end_at_s") if at_end else None
             return (f"the recording {'ends' if at_end else 'starts'} moving: --ease S gives it a clock that "
-                    f"{'ends' if at_end else 'starts'} at rest (e.g. --ease 0.3)")
+                    f"{'ends' if at_end else 'starts'} at rest (e.g. --ease 0.3)"
+                    + (f"; the cut at {cut} s is not eased" if cut else ""))
     return ""
 
 

@@ -239,7 +239,10 @@ def _ramp_inverse(s: Array) -> Array:
     return u
 
 
-def _ease(t: Array, q: Array, p: Preparation, notes: list[str], prov: dict[str, str], clock: list[Array]) -> Array:
+def _ease(t: Array, q: Array, p: Preparation, notes: list[str], prov: dict[str, str], clock: list[Array],
+          eased: list[float]) -> Array:
+    """The new times of samples ``t`` (from 0) under the ease ``p`` asks for (see the module); ``clock``
+    gets (new, old) and ``eased`` the ramps (s, start and end; 0: that end not eased) when it eases."""
     if p.ease == 0 or (p.ease is None and p.smooth is None) or len(t) < 3:
         return t
     ramps = []
@@ -257,9 +260,13 @@ def _ease(t: Array, q: Array, p: Preparation, notes: list[str], prov: dict[str, 
         return t
     new = ease_times(t, ramps[0], ramps[1])
     clock.extend([new, t])
+    eased[:] = ramps
     ends = " and ".join(w for w, r in zip(("starts", "ends"), ramps) if r)
-    text = (f"eased: the recording {ends} moving; the clock ramps from/to rest over "
-            + ", ".join(f"{r:.2f} s" for r in ramps if r) + f" (+{new[-1] - t[-1]:.2f} s)")
+    how = [what for what, r in zip((f"its clock starts from rest over the first {ramps[0]:.2f} s",
+                                    f"slows to rest over the last {ramps[1]:.2f} s"), ramps) if r]
+    if len(how) == 1:
+        how[0] = how[0].replace("slows", "its clock slows")
+    text = f"eased: the recording {ends} moving; " + " and ".join(how) + f" (+{new[-1] - t[-1]:.2f} s)"
     notes.append(text)
     prov["ease"] = text
     return new
@@ -279,7 +286,8 @@ def prepared(traj: Trajectory, p: Preparation) -> Trajectory:
     q = _frames(q, p, notes, prov)
     t0 = float(t[0])
     clock: list[Array] = []
-    t = _ease(t - t0, q, p, notes, prov, clock)
+    eased = [0.0, 0.0]
+    t = _ease(t - t0, q, p, notes, prov, clock, eased)
     if p.smooth is not None and len(t) > 2:
         from ..interpolate.smooth import fit
 
@@ -296,6 +304,10 @@ def prepared(traj: Trajectory, p: Preparation) -> Trajectory:
     out.warnings = traj.warnings
     out.provenance = prov
     out.clock = (clock[0], clock[1]) if clock else getattr(traj, "clock", None)
+    prior = getattr(traj, "eased", (0.0, 0.0))
+    if p.end_at is not None and traj.start + p.end_at < traj.end:
+        prior = (prior[0], 0.0)                 # cut: the eased end is gone
+    out.eased = (eased[0], eased[1]) if clock else prior
     return out
 
 
@@ -322,4 +334,5 @@ def stopped(traj: Trajectory, end_at: float, ramp: float | None = None) -> Traje
     out.provenance["stop"] = f"brakes to rest over the last {r:.2f} s (moving {math.degrees(w):.1f} deg/s at {end_at:.3f} s)"
     out.clock = (new, src)
     out.stop_ramp = r
+    out.eased = (getattr(traj, "eased", (0.0, 0.0))[0], r)
     return out
