@@ -47,9 +47,9 @@ def _unit(q: Sequence[float], what: str) -> Quat:
     return (w, x, y, z) if w >= 0 else (-w, -x, -y, -z)
 
 
-def parse_quat(text: str) -> Quat:
-    """``"W,X,Y,Z"`` → unit quaternion."""
-    return _unit(_numbers(text, 4, "--quat"), "--quat")
+def parse_quat(text: str, what: str = "--quat") -> Quat:
+    """``"W,X,Y,Z"`` → unit quaternion; errors name ``what`` (the option the text came from)."""
+    return _unit(_numbers(text, 4, what), what)
 
 
 def parse_euler(text: str, degrees: bool = False) -> Quat:
