@@ -54,7 +54,7 @@ if TYPE_CHECKING:
     from .kinematics import Gimbal
     from .mcap_log import McapRecorder
 
-__all__ = ["Recorder", "read_recording", "Recording", "plot_recording", "open_recorder", "Tee", "EARTH_COLUMNS"]
+__all__ = ["Recorder", "read_recording", "Recording", "plot_recording", "recording_limits", "open_recorder", "Tee", "EARTH_COLUMNS"]
 
 DEG = 180.0 / math.pi
 
@@ -369,12 +369,35 @@ def _earth_overlay(ax: Any, rec: Recording) -> None:
     ax.legend(fontsize=7, loc="upper right", framealpha=0.9)
 
 
+def recording_limits(rec: Recording) -> tuple[list[float] | None, str]:
+    """The joint velocity limits (deg/s) of the config a recording names in its header (``config``:
+    a shipped config of that name with the recording's joints), and where they come from; or None
+    and why they are not known."""
+    from .config import CONFIG_DIR, load_config
+    from .errors import GimbalError
+
+    name = rec.meta.get("config", "").strip()
+    if not name:
+        return None, "the recording names no config (plot --config C gives them)"
+    for path in sorted(CONFIG_DIR.glob("*.toml")):
+        try:
+            cfg = load_config(path)
+        except (GimbalError, OSError):
+            continue
+        if cfg.name == name and list(cfg.joint_names) == list(rec.joint_names):
+            return [math.degrees(j.max_velocity) for j in cfg.joints], f"config {name}, named by the recording"
+    return None, f"the recording's config {name!r} is not a shipped one (plot --config C gives them)"
+
+
 LOCK_BAND_DEG = 5.0     # the plot shades where the commanded joints are this close to gimbal lock
 
 
 def plot_recording(rec: Recording, out: str | Path, *, limits_deg_s: Sequence[float] | None = None,
                    title: str | None = None, gimbal: "Gimbal | None" = None) -> Path:
     """Commanded vs measured joints, orientation error, joint velocities vs limits → PNG (headless).
+
+    ``limits_deg_s`` (per joint, ± dashed in its colour): None takes them from the config the recording
+    names (:func:`recording_limits`); the velocity panel's title says when they are not known.
 
     With ``gimbal`` (the recording's), the joint panel also shades the passages within
     :data:`LOCK_BAND_DEG` of gimbal lock and shows, thin and grey, what a stateless Euler decomposition
@@ -388,7 +411,7 @@ def plot_recording(rec: Recording, out: str | Path, *, limits_deg_s: Sequence[fl
         raise InputError("plotting needs matplotlib: .venv/bin/pip install -e '.[plot]'") from None
     t = rec["t_s"]
     names = rec.joint_names
-    fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(10.5, 9), sharex=True)
     colors = ["tab:blue", "tab:orange", "tab:green"]
     for n, c in zip(names, colors):
         axes[0].plot(t, rec[f"cmd_{n}_deg"], color=c, lw=1.2, ls="--", label=f"{n} commanded")
@@ -396,7 +419,6 @@ def plot_recording(rec: Recording, out: str | Path, *, limits_deg_s: Sequence[fl
     if gimbal is not None and len(t) and len(names) == 3:
         _lock_overlay(axes[0], rec, names, colors, gimbal)
     axes[0].set_ylabel("joint angle [deg]")
-    axes[0].legend(ncol=2, fontsize=7, loc="lower left", framealpha=0.9)
     axes[1].plot(t, rec["err_deg"], color="tab:red", lw=1.0)
     e = rec["err_deg"]
     if "traj_t_s" in rec.columns and np.isfinite(rec["traj_t_s"]).any():
@@ -411,26 +433,33 @@ def plot_recording(rec: Recording, out: str | Path, *, limits_deg_s: Sequence[fl
                       fontsize=9)
     if "earth_err_deg" in rec.columns:
         _earth_overlay(axes[1], rec)
+    why = ""
+    if limits_deg_s is None:
+        limits_deg_s, why = recording_limits(rec)
     vmax_data = 0.0
     for i, (n, c) in enumerate(zip(names, colors)):
         v = rec[f"vel_{n}_deg_s"]
         axes[2].plot(t, v, color=c, lw=1.0, label=n)
         vmax_data = max(vmax_data, float(np.nanmax(np.abs(v), initial=0.0)))
-    top = max(1.25 * vmax_data, 1.0)              # scaled to the data, not to the limits
-    axes[2].set_ylim(-top, top)
+    top = max(1.25 * vmax_data, 1.0)
     if limits_deg_s is not None:
-        for i, (lim, c) in enumerate(zip(limits_deg_s, colors)):
-            if lim <= top:
-                for sgn in (1, -1):
-                    axes[2].axhline(sgn * lim, color=c, lw=0.8, ls=":")
-                axes[2].annotate(f"{names[i]} limit ±{lim:g}°/s", xy=(1.0, lim), xycoords=("axes fraction", "data"),
-                                 xytext=(-3, 2), textcoords="offset points", ha="right", fontsize=7, color=c)
-        off = [f"{n} ±{lim:g}" for n, lim in zip(names, limits_deg_s) if lim > top]
-        if off:
-            axes[2].set_title(f"velocity limits (off this scale): {', '.join(off)} °/s", fontsize=8)
+        lims = [float(x) for x in limits_deg_s]
+        top = max(top, 1.12 * max(lims, default=0.0))      # the limits in view: velocities against them
+        period = 4.0 * len(lims)                           # equal limits: their dashes alternate, all seen
+        for i, (lim, c) in enumerate(zip(lims, colors)):
+            for sgn in (1, -1):
+                axes[2].axhline(sgn * lim, color=c, lw=1.0, ls=(4.0 * i, (4.0, period - 4.0)),
+                                label=f"{names[i]} limit ±{lim:g}°/s" if sgn > 0 else None)
+        axes[2].set_title("joint velocities (solid) against their limits (dashed"
+                          + (f"; {why})" if why else ")"), fontsize=9)
+    else:
+        axes[2].set_title(f"joint velocities; limits unknown: {why}", fontsize=9)
+    axes[2].set_ylim(-top, top)
     axes[2].set_ylabel("joint velocity [deg/s]")
     axes[2].set_xlabel("time since the run began [s]")
-    axes[2].legend(ncol=3, fontsize=8, loc="lower left")
+    # legends beside the panels, where they hide nothing
+    axes[0].legend(ncol=1, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), framealpha=0.9)
+    axes[2].legend(ncol=1, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     for k, (tf, text) in enumerate(fault_marks(rec)):
         for ax in axes:
             ax.axvline(tf, color="crimson", lw=1.2, ls="-", zorder=5)
@@ -442,7 +471,7 @@ def plot_recording(rec: Recording, out: str | Path, *, limits_deg_s: Sequence[fl
     fig.tight_layout()
     out = Path(out)
     try:
-        fig.savefig(out, dpi=90)
+        fig.savefig(out, dpi=90, bbox_inches="tight")   # the legends beside the panels included
     except OSError as e:
         raise InputError(f"{out}: cannot write plot: {e.strerror}") from None
     finally:
