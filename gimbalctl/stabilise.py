@@ -95,13 +95,14 @@ class StabiliseOptions:
 # --------------------------------------------------------------------------- small frame helpers
 
 def heading_of(q_EX: Quat) -> float:
-    """The heading (rad, about E's z, from x towards y) of a frame's x axis projected on the horizon
-    (of its y axis when x points straight up or down)."""
+    """The heading (rad, about E's z, from x towards y) of a frame's x axis projected on the horizon;
+    when x points straight up or down, that of its y axis less 90° (the limit of the x axis's heading
+    for a frame without roll: ZYX (ψ, ±90°, 0) has heading ψ)."""
     w, x, y, z = q_EX
     r00 = 1.0 - 2.0 * (y * y + z * z)
     r10 = 2.0 * (x * y + w * z)
     if r00 * r00 + r10 * r10 < 1e-12:
-        return math.atan2(1.0 - 2.0 * (x * x + z * z), -2.0 * (x * y - w * z))
+        return math.atan2(2.0 * (w * z - x * y), 1.0 - 2.0 * (x * x + z * z))   # y = (r01, r11) turned −90°
     return math.atan2(r10, r00)
 
 

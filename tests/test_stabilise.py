@@ -160,6 +160,10 @@ def test_heading_and_level_target():
     q = scalar.euler_to_quat((0.7, 0.3, -0.4), "ZYX")
     assert S.heading_of(q) == pytest.approx(0.7, abs=1e-12)
     assert S.heading_of(S.level_with_heading(-2.0)) == pytest.approx(-2.0)
+    # looking straight down or up: the limit of the heading as the pitch goes there (no jump)
+    for pitch in (89.99, 90.0, -89.99, -90.0):
+        q = scalar.euler_to_quat((math.radians(40), math.radians(pitch), 0.0), "ZYX")
+        assert math.degrees(S.heading_of(q)) == pytest.approx(40.0, abs=1e-6), pitch
     with pytest.raises(Exception, match="on_stale"):
         S.StabiliseOptions(on_stale="drift").check()
 

@@ -128,8 +128,6 @@ def test_the_quaternion_parser_names_the_option_it_reads():
         parse_quat("1,0,0")
 
 
-@pytest.mark.xfail(strict=True, reason="needs commands/options.py _relative_to: parse_quat(spec, '--relative-to') "
-                                       "(the lead's file); remove this mark with that change")
 def test_a_bad_relative_to_quaternion_names_relative_to(tmp_path, capsys):
     p = _poses(tmp_path / "h.csv", (0, 0, 10, 0), (1, 0, 20, 0))
     assert main(["check", str(p), "--relative", "first", "--relative-to", "1,0,0"]) == 2

@@ -164,7 +164,8 @@ def _add_recorded_options(p: argparse.ArgumentParser, prefix: str = "", helps: M
         return
     g.add_argument("--relative", nargs="?", const="first", choices=RELATIVE, default=None,
                    help="first: the first pose becomes --relative-to (the config's home) and the motion is "
-                        "played relative to it; heading: only the first pose's heading is removed, tilt kept")
+                        "played relative to it; heading: only the first pose's heading is removed (its view's direction on "
+                        "the horizon; looking straight down or up: its image top's), tilt kept")
     g.add_argument("--relative-to", default=None, metavar="NAME|W,X,Y,Z",
                    help="with --relative first: a config orientation name (default home) or a quaternion")
     g.add_argument("--smooth", type=_smooth_arg, default=None, metavar="DEG",
@@ -186,7 +187,7 @@ def _relative_to(args: argparse.Namespace) -> tuple[tuple[float, float, float, f
 
     spec = getattr(args, "relative_to", None)
     if spec is not None and "," in spec:
-        q = parse_quat(spec)
+        q = parse_quat(spec, "--relative-to")
         return (float(q[0]), float(q[1]), float(q[2]), float(q[3])), f"({spec})"
     name = spec or "home"
     if not hasattr(args, "config"):
