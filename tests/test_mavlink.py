@@ -157,11 +157,15 @@ def test_px4_manager_rates_neutral_timeout_and_malformed_messages(running):
         # rate-only (NaN q): yaw right at 0.6 rad/s, roll and pitch not commanded
         px.stream(0.8, (NAN,) * 4, rates=(NAN, NAN, 0.6))
         n = len(px.statuses())
-        px.run_for(0.9)                                         # silence: after 0.4 s the rates stop (hold)
+        px.run_for(1.3)                                         # silence: after 0.4 s the rates stop (hold)
         held = px.statuses()[n:]
         yaw = [math.atan2(2 * (m.q[0] * m.q[3] + m.q[1] * m.q[2]), 1 - 2 * (m.q[2] ** 2 + m.q[3] ** 2)) for m in held]
         assert yaw[-1] > 0.3                                    # turned right (NED yaw +)
-        assert abs(yaw[-1] - yaw[len(yaw) // 2]) < math.radians(0.3)     # and stopped: held
+        # and stopped: held over the window's last 0.3 s of the device's own time (0.4 s timeout and
+        # the brake are long over by then, however late the client saw the statuses)
+        t_end = held[-1].time_boot_ms
+        last = [a for a, m in zip(yaw, held) if m.time_boot_ms >= t_end - 300]
+        assert len(last) >= 3 and max(last) - min(last) < math.radians(0.3)
         # malformed or contradictory: ignored and counted, the pose stays
         before = dev.device.counts.refused.copy()
         for _ in range(3):
