@@ -10,6 +10,7 @@
 """
 from __future__ import annotations
 
+import math
 import os
 import signal
 import sys
@@ -80,3 +81,16 @@ def fast_thread_switch():
     sys.setswitchinterval(0.0002)
     yield
     sys.setswitchinterval(old)
+
+
+def write_swing(path: Path, t0: float = 0.0) -> Path:
+    """A 2 s, 100 Hz trajectory file from ``t0`` s: yaw 60·(1 − cos 3.5t)° (too fast near its end for
+    the limits: --retime slows it), pitch 10·t²°; starts at rest, ends moving (--smooth eases its clock)."""
+    rows = ["t,qw,qx,qy,qz"]
+    for i in range(201):
+        t = i * 0.01
+        yaw, pit = math.radians(60 * (1 - math.cos(3.5 * t))), math.radians(10 * t * t)
+        cy, sy, cp, sp = math.cos(yaw / 2), math.sin(yaw / 2), math.cos(pit / 2), math.sin(pit / 2)
+        rows.append(f"{t0 + t:.3f},{cy * cp:.9f},{-sy * sp:.9f},{cy * sp:.9f},{sy * cp:.9f}")   # Rz(yaw)·Ry(pit)
+    path.write_text("\n".join(rows) + "\n")
+    return path

@@ -4,7 +4,6 @@ bag still reads as a trajectory; and a ``play --follow`` recording's ``src_t_s``
 from __future__ import annotations
 
 import json
-import math
 import re
 from pathlib import Path
 
@@ -13,18 +12,11 @@ import pytest
 
 from gimbalctl.cli import main
 from gimbalctl.telemetry import read_recording
+from conftest import write_swing
 
 
 def _swing(path: Path) -> Path:
-    """2 s at 100 Hz: yaw 60·(1 − cos 3.5t)° (too fast near its end for the limits), pitch 10·t²°."""
-    rows = ["t,qw,qx,qy,qz"]
-    for i in range(201):
-        t = i * 0.01
-        yaw, pit = math.radians(60 * (1 - math.cos(3.5 * t))), math.radians(10 * t * t)
-        cy, sy, cp, sp = math.cos(yaw / 2), math.sin(yaw / 2), math.cos(pit / 2), math.sin(pit / 2)
-        rows.append(f"{t:.3f},{cy * cp:.9f},{-sy * sp:.9f},{cy * sp:.9f},{sy * cp:.9f}")   # Rz(yaw)·Ry(pit)
-    path.write_text("\n".join(rows) + "\n")
-    return path
+    return write_swing(path)
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,6 @@ short sim:// play recorded both ways gives the same t_s / traj_t_s / src_t_s und
 made before the field existed (the older GimbalState layout) still reads back, without the column."""
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
@@ -19,19 +18,11 @@ from gimbalctl.cli import main  # noqa: E402
 from gimbalctl.telemetry import read_recording  # noqa: E402
 
 from foxglove_client import decoder_for  # noqa: E402
+from conftest import write_swing
 
 
 def _swing(path):
-    """2 s at 100 Hz, from 50 s: yaw 60·(1 − cos 3.5t)° (too fast near its end: --retime slows it),
-    pitch 10·t²°; starts at rest, ends moving (--smooth eases its clock)."""
-    rows = ["t,qw,qx,qy,qz"]
-    for i in range(201):
-        t = i * 0.01
-        yaw, pit = math.radians(60 * (1 - math.cos(3.5 * t))), math.radians(10 * t * t)
-        cy, sy, cp, sp = math.cos(yaw / 2), math.sin(yaw / 2), math.cos(pit / 2), math.sin(pit / 2)
-        rows.append(f"{50 + t:.3f},{cy * cp:.9f},{-sy * sp:.9f},{cy * sp:.9f},{sy * cp:.9f}")   # Rz(yaw)·Ry(pit)
-    path.write_text("\n".join(rows) + "\n")
-    return path
+    return write_swing(path, 50.0)       # from 50 s: an absolute start
 
 
 @pytest.fixture(scope="module")
