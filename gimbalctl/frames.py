@@ -104,6 +104,39 @@ def to_ned(q_E_B: Quat) -> Quat:
     return q if q[0] >= 0.0 else (-q[0], -q[1], -q[2], -q[3])
 
 
+#: within this angle (rad) of straight down/up the forward axis has no horizontal direction to read
+#: a heading from (its projection is rounding noise): the heading is read from the left axis instead
+HEADING_VERTICAL = 1e-9
+
+
+def axis_headings(q: Quat) -> tuple[float, float]:
+    """The headings (rad, about earth z, counter-clockwise from x) of pose ``q``'s (w, x, y, z) forward
+    (x) axis projected on the horizon, and of its left (y) axis turned 90° clockwise (the direction of
+    the image's top at nadir); either is atan2(0, 0) = 0 where its axis is vertical."""
+    w, x, y, z = (float(v) for v in q)
+    n = w * w + x * x + y * y + z * z
+    return (math.atan2(2.0 * (x * y + w * z), n - 2.0 * (y * y + z * z)),
+            math.atan2(-2.0 * (x * y - w * z), n - 2.0 * (x * x + z * z)))
+
+
+def heading(q: Quat) -> float:
+    """The heading (rad, about earth z, counter-clockwise from x) of an earth-frame pose ``q``
+    (w, x, y, z): the direction of its forward (x) axis projected on the horizon — its ZYX yaw.
+
+    Where the forward axis is vertical (within :data:`HEADING_VERTICAL` rad of nadir or zenith, the
+    gimbal lock of ZYX) it has no horizontal direction; the heading is then that of the left (y)
+    axis, horizontal there, turned 90° clockwise: the direction the image's top (z) points at nadir,
+    its bottom at zenith, as a camera operator reads the heading of a nadir image. For a pose
+    without roll this is the limit of the forward-axis heading as pitch → ±90° (continuous up to
+    the lock); at the lock yaw and roll are one angle, so a pose given as yaw ψ, pitch ±90°, roll φ
+    has heading ψ − φ at nadir (pitch +90°) and ψ + φ at zenith (pitch −90°)."""
+    w, x, y, z = (float(v) for v in q)
+    n = w * w + x * x + y * y + z * z
+    view, top = axis_headings(q)
+    horizontal = math.hypot(n - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z))   # of the x axis, × |q|²
+    return view if horizontal > HEADING_VERTICAL * n else top
+
+
 def vector_from(world_name: str, v: tuple[float, float, float]) -> tuple[float, float, float]:
     """A vector (e.g. an angular velocity) in a world or body convention, in the project's axes
     (NED/FRD → NWU/FLU: y and z negated; ENU → NWU: (x, y) → (y, −x))."""

@@ -30,7 +30,7 @@ from typing import Any, Callable, Sequence
 
 from .base_attitude import BaseSample, BaseSource
 from .errors import InputError, UnreachableError
-from .frames import IDENTITY, conjugate
+from .frames import IDENTITY, conjugate, heading
 from .so3 import _kernels as _K
 from .so3 import scalar
 
@@ -94,16 +94,9 @@ class StabiliseOptions:
 
 # --------------------------------------------------------------------------- small frame helpers
 
-def heading_of(q_EX: Quat) -> float:
-    """The heading (rad, about E's z, from x towards y) of a frame's x axis projected on the horizon;
-    when x points straight up or down, that of its y axis less 90° (the limit of the x axis's heading
-    for a frame without roll: ZYX (ψ, ±90°, 0) has heading ψ)."""
-    w, x, y, z = q_EX
-    r00 = 1.0 - 2.0 * (y * y + z * z)
-    r10 = 2.0 * (x * y + w * z)
-    if r00 * r00 + r10 * r10 < 1e-12:
-        return math.atan2(2.0 * (w * z - x * y), 1.0 - 2.0 * (x * x + z * z))   # y = (r01, r11) turned −90°
-    return math.atan2(r10, r00)
+#: the heading (rad) of a frame's x axis on the horizon; straight up/down, its image top's
+#: (:func:`gimbalctl.frames.heading`)
+heading_of = heading
 
 
 def level_with_heading(heading: float) -> Quat:

@@ -87,42 +87,9 @@ class Preparation:
         return self != Preparation()
 
 
-#: within this angle (rad) of straight down/up the forward axis has no horizontal direction to read
-#: a heading from (its projection is rounding noise): the heading is read from the left axis instead
-HEADING_VERTICAL = 1e-9
 #: the first pose closer than this (rad) to straight down/up: ``--relative heading`` says it is ill-defined
 HEADING_NOTE = math.radians(0.1)
-
-
-def heading(q: Sequence[float]) -> float:
-    """The heading (rad, about earth z, counter-clockwise from x) of an earth-frame pose ``q``
-    (w, x, y, z): the direction of its forward (x) axis projected on the horizon — its ZYX yaw.
-
-    Where the forward axis is vertical (within :data:`HEADING_VERTICAL` rad of nadir or zenith, the
-    gimbal lock of ZYX) it has no horizontal direction; the heading is then that of the left (y)
-    axis, horizontal there, turned 90° clockwise: the direction the image's top (z) points at nadir,
-    its bottom at zenith, as a camera operator reads the heading of a nadir image. For a pose
-    without roll this is the limit of the forward-axis heading as pitch → ±90° (continuous up to
-    the lock); at the lock yaw and roll are one angle, so a pose given as yaw ψ, pitch ±90°, roll φ
-    has heading ψ − φ at nadir (pitch +90°) and ψ + φ at zenith (pitch −90°)."""
-    w, x, y, z = (float(v) for v in q)
-    n = w * w + x * x + y * y + z * z
-    r00 = n - 2.0 * (y * y + z * z)        # the x axis: (r00, r10, r20), scaled by |q|²
-    r10 = 2.0 * (x * y + w * z)
-    if math.hypot(r00, r10) > HEADING_VERTICAL * n:
-        return math.atan2(r10, r00)
-    r01 = 2.0 * (x * y - w * z)            # the y axis: (r01, r11, r21)
-    r11 = n - 2.0 * (x * x + z * z)
-    return math.atan2(-r01, r11)
-
-
-def _axis_headings(q: Sequence[float]) -> tuple[float, float]:
-    """The headings (rad) of pose ``q``'s forward axis and of its left axis turned 90° clockwise
-    (the image top's at nadir); either is atan2(0, 0) = 0 where its axis is vertical."""
-    w, x, y, z = (float(v) for v in q)
-    n = w * w + x * x + y * y + z * z
-    return (math.atan2(2.0 * (x * y + w * z), n - 2.0 * (y * y + z * z)),
-            math.atan2(-2.0 * (x * y - w * z), n - 2.0 * (x * x + z * z)))
+heading = frames.heading          # the heading of a pose (straight down/up: its image top's)
 
 
 def vertical_angle(q: Sequence[float]) -> float:
@@ -185,9 +152,9 @@ def _lock_note(q0: Sequence[float], v: float, psi: float) -> str:
     """The note for a first pose ``q0`` within :data:`HEADING_NOTE` (``v`` rad) of straight down/up,
     where its heading (``psi`` rad, removed) is ill-defined: what its view and its image top say."""
     d = math.degrees
-    view, top = _axis_headings(q0)
+    view, top = frames.axis_headings(q0)
     which = "down" if q0[0] * q0[2] - q0[1] * q0[3] > 0 else "up"
-    seen = (f"its view has none, its image top's is {d(top):.2f} deg" if v < HEADING_VERTICAL
+    seen = (f"its view has none, its image top's is {d(top):.2f} deg" if v < frames.HEADING_VERTICAL
             else f"its view's is {d(view):.2f} deg, its image top's {d(top):.2f} deg")
     return (f"heading ill-defined: the first pose looks {d(v):.2g} deg from straight {which}, where yaw and roll "
             f"are nearly one angle ({seen}); removed {d(psi):.2f} deg")
