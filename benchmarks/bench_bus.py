@@ -35,6 +35,7 @@ Printed:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -116,14 +117,20 @@ def wakeup_round_trip(n: int = 2000) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def set_fifo(pid: int, priority: int) -> bool:
-    """SCHED_FIFO ``priority`` for every thread of process ``pid``; False if not allowed."""
-    try:
+@contextlib.contextmanager
+def fifo(pid: int, priority: int):
+    """Every thread of process ``pid`` at SCHED_FIFO ``priority`` inside the block, normal after."""
+    def policy(pol: int, prio: int) -> None:
         for tid in os.listdir(f"/proc/{pid}/task"):
-            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
-        return True
-    except (OSError, AttributeError):
-        return False
+            os.sched_setscheduler(int(tid), pol, os.sched_param(prio))
+    policy(os.SCHED_FIFO, priority)
+    try:
+        yield
+    finally:
+        try:
+            policy(os.SCHED_OTHER, 0)
+        except OSError:            # the process ended
+            pass
 
 
 class Burners:
@@ -454,7 +461,7 @@ def syscalls(emu: EmulatorProcess, config, n: int = 500) -> None:
 
 
 def paced(pty: str, config, hz: float, seconds: float, rounds: int = 5, priority: int | None = None,
-          label: str = "", emu: "EmulatorProcess | None" = None) -> dict[str, dict[str, list]]:
+          label: str = "", emu: "EmulatorProcess | None" = None) -> None:
     """A sustained paced loop (the bus's WallClock) with torque on, streaming a slow sine on
     every joint; ``rounds`` rounds of ``seconds / rounds`` each, so that one burst of load from
     elsewhere on the machine shows as one bad round rather than as the whole figure. The raw
@@ -524,7 +531,6 @@ def paced(pty: str, config, hz: float, seconds: float, rounds: int = 5, priority
               + (f", their median {statistics.median(clean):.0f} Hz" if clean else ""))
         print(f"  {'':<9} achievable on this machine now: {1 / statistics.median(cyc):.0f} Hz unpaced "
               f"(1/median cycle), {1 / pct(cyc, 99):.0f} Hz with 99 % of cycles inside the period (1/p99)")
-    return stats
 
 
 def _paced_round(clock, fn, n: int, dt: float, cyc: list[float], failed: list[int]) -> tuple[int, float]:
@@ -606,33 +612,18 @@ def rt_runs(emu: EmulatorProcess, config, a: argparse.Namespace) -> None:
     except InputError as e:
         print(f"paced at real-time priority: skipped ({e})")
         return
-    set_fifo(emu.p.pid, 60)
-    try:
+    with fifo(emu.p.pid, 60):
         paced(emu.pty, config, 1000.0, a.seconds, priority=50, emu=emu,
               label=" at real-time priority (both loops SCHED_FIFO 50, the emulator 60)")
-    finally:
-        set_other(emu.p.pid)
     if a.no_load:
         return
     n = os.cpu_count() or 2
     with Burners(n):
         paced(emu.pty, config, 1000.0, a.seconds, emu=emu,
               label=f", loaded ({n} spinning processes), normal priority")
-        set_fifo(emu.p.pid, 60)
-        try:
+        with fifo(emu.p.pid, 60):
             paced(emu.pty, config, 1000.0, a.seconds, priority=50, emu=emu,
                   label=f", loaded ({n} spinning processes), real-time priority (loops 50, emulator 60)")
-        finally:
-            set_other(emu.p.pid)
-
-
-def set_other(pid: int) -> None:
-    """Every thread of ``pid`` back to normal scheduling."""
-    try:
-        for tid in os.listdir(f"/proc/{pid}/task"):
-            os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
-    except OSError:
-        pass
 
 
 def main() -> int:

@@ -56,6 +56,13 @@ def check_priority(priority: int, what: str = "--realtime", *, permission: bool 
         raise InputError(f"{what}: expected a priority {MIN_PRIORITY}..{MAX_PRIORITY}, got {priority}")
     if not permission:
         return priority
+    _set(*_take(priority, what))
+    return priority
+
+
+def _take(priority: int, what: str) -> tuple[int, int]:
+    """The calling thread to ``SCHED_FIFO`` ``priority``; returns the (policy, priority) it had.
+    Refused (:class:`InputError` naming ``what`` and how to allow it) where not allowed."""
     if not _supported():
         raise InputError(f"{what}: real-time scheduling (SCHED_FIFO) is not available on this system")
     before = current()
@@ -66,8 +73,7 @@ def check_priority(priority: int, what: str = "--realtime", *, permission: bool 
                          f"(SCHED_FIFO {priority}: permission denied); {_HOW}") from None
     except OSError as e:
         raise InputError(f"{what} {priority}: SCHED_FIFO {priority} refused ({e.strerror or e})") from None
-    _set(*before)
-    return priority
+    return before
 
 
 @contextlib.contextmanager
@@ -78,9 +84,7 @@ def loop_priority(priority: int | None) -> Iterator[None]:
     if priority is None:
         yield
         return
-    before = current()
-    check_priority(priority)
-    _set(os.SCHED_FIFO, priority)
+    before = _take(check_priority(priority, permission=False), "--realtime")
     try:
         yield
     finally:
