@@ -130,9 +130,15 @@ class Plan:
         after the file's end it plays the file's last pose."""
         f = getattr(self.source, "source_time", None)
         tau = f(t) if f is not None else t
-        clock = getattr(self.trajectory, "clock", None)
-        out = float(np.interp(tau, clock[0], clock[1])) if clock is not None else tau
+        out = _file_time(self.trajectory, tau)
         return out if self.source_end is None else min(max(out, 0.0), self.source_end)
+
+
+def _file_time(traj: Any, t: float) -> float:
+    """The file's time (s from its first sample) of ``traj``'s time ``t``: through its eased ``clock``
+    (new → old times) when it has one."""
+    clock = getattr(traj, "clock", None)
+    return float(np.interp(t, clock[0], clock[1])) if clock is not None else float(t)
 
 
 class Interrupted(KeyboardInterrupt):
@@ -235,8 +241,7 @@ def plan_play(gimbal: Gimbal, trajectory: Any, playback: Playback, *, winding: s
             facts["as_far_as_possible"] = {"whole": False, "plays_to_s": cut, "file_duration_s": traj.duration,
                                            "stops_before_s": e.time, "reason": f"unreachable: {e}",
                                            "braking_s": getattr(followed, "stop_ramp", 0.0)}
-        clock = getattr(followed, "clock", None)        # the file's time of the followed part's end
-        source_end = float(clock[1][-1]) if clock is not None else float(followed.duration)
+        source_end = _file_time(followed, followed.duration)      # the file's time of the followed part's end
         traj = f.trajectory
         d = math.degrees
         cut = (f"{name}: followed on the source's clock within the joint limits (jerk-limited): deviation "
@@ -364,8 +369,7 @@ def _playable_part(gimbal: Gimbal, traj: Any, playback: Playback, name: str, win
 
     problem, rep = judge(traj)
     if problem is None and rep is not None and (rep.ok or retime):
-        clock = getattr(traj, "clock", None)
-        end = float(clock[1][-1]) if clock is not None else traj.duration
+        end = _file_time(traj, traj.duration)
         return traj, rep, "", {"whole": True, "plays_to_s": end, "file_duration_s": end, "stops_before_s": None,
                                "reason": None, "braking_s": None}
     at, why = problem if problem is not None else (traj.duration, "not playable")
@@ -389,10 +393,8 @@ def _playable_part(gimbal: Gimbal, traj: Any, playback: Playback, name: str, win
         if best is not None:
             part, r2, cut = best
             ramp = getattr(part, "stop_ramp", 0.0)
-            clock = getattr(traj, "clock", None)       # an eased file: say the file's own times
-
-            def src(x: float) -> float:
-                return float(np.interp(x, clock[0], clock[1])) if clock is not None else x
+            def src(x: float) -> float:               # an eased file: say the file's own times
+                return _file_time(traj, x)
             note = (f"{name}: plays the file up to {src(cut):.3f} s of {src(traj.duration):.3f} s, stopping at "
                     f"rest before {src(at):.3f} s: {why}"
                     + (f" (braking over the last {ramp:.2f} s)" if ramp else ""))
