@@ -240,8 +240,10 @@ class BaseOptions:
         return drive, imu
 
 
-BASE_OPTIONS = ("base", "imu_rate", "imu_latency", "imu_noise", "gyro_noise", "imu_seed",
-                "base_<reading option> (base_time_unit, base_duplicates, base_max_gap, base_gaps, base_pose_world, …)")
+BASE_OPTIONS = ("base", "imu_rate", "imu_latency", "imu_noise", "gyro_noise", "imu_seed")
+#: the same, as an error lists them (the base file's reading options are a family: ``base_…``)
+BASE_OPTIONS_SAID = BASE_OPTIONS + ("base_<reading option> (base_time_unit, base_duplicates, base_max_gap, "
+                                    "base_gaps, base_pose_world, …)",)
 _READING = "base_"       # the prefix of the base file's reading options (checked where the file is read)
 
 

@@ -32,7 +32,7 @@ from gimbalctl.protocol2 import Err, error_name
 
 from gimbalctl.base_attitude import BaseSource
 
-from .base_motion import BASE_OPTIONS, pop_base_options
+from .base_motion import BASE_OPTIONS_SAID, pop_base_options
 from .firmware import Firmware, PHYSICS, _COMMON_PHYSICS
 from .variants import VARIANT_KEYS, Variant
 from .world import World
@@ -95,7 +95,7 @@ class SimBus(ServoBus):
         if opts:
             raise InputError(f"sim:// option(s) {', '.join(sorted(opts))} unknown (URL query or the config's "
                              f"[sim] table); known: "
-                             f"{', '.join(_OPTIONS)}, a moving base's {', '.join(BASE_OPTIONS)}, "
+                             f"{', '.join(_OPTIONS)}, a moving base's {', '.join(BASE_OPTIONS_SAID)}, "
                              f"firmware physics {', '.join(sorted(physics_keys))} "
                              f"and variant keys {', '.join(VARIANT_KEYS)} (gimbalctl_sim.variants)")
         if world is None:
